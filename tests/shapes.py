@@ -1,0 +1,108 @@
+"""Meshes whose planning answers are known: prisms extruded from 2D outlines (mm)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _ear_clip(p):
+    """Triangles (index triples) of a simple CCW polygon by ear clipping."""
+    idx = list(range(len(p)))
+    out = []
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    while len(idx) > 3:
+        for k in range(len(idx)):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
+            a, b, c = p[i0], p[i1], p[i2]
+            if cross(a, b, c) <= 1e-12:
+                continue
+            if any(cross(a, b, p[j]) >= 0 and cross(b, c, p[j]) >= 0 and cross(c, a, p[j]) >= 0
+                   for j in idx if j not in (i0, i1, i2)):
+                continue
+            out.append((i0, i1, i2))
+            idx.pop(k)
+            break
+        else:
+            raise ValueError("not a simple polygon")
+    out.append(tuple(idx))
+    return out
+
+
+def _prism(outline, height):
+    """Closed prism (n, 3, 3) over a simple CCW outline."""
+    p = np.asarray(outline, dtype=np.float64)
+    n = len(p)
+    tris = []
+    for i0, i1, i2 in _ear_clip(p):
+        a, b, c = p[i0], p[i1], p[i2]
+        tris.append([[*a, height], [*b, height], [*c, height]])
+        tris.append([[*a, 0.0], [*c, 0.0], [*b, 0.0]])
+    for i in range(n):
+        a, b = p[i], p[(i + 1) % n]
+        tris.append([[*a, 0.0], [*b, 0.0], [*b, height]])
+        tris.append([[*a, 0.0], [*b, height], [*a, height]])
+    return np.asarray(tris)
+
+
+def square(side=40.0, height=10.0):
+    h = side / 2
+    return _prism([[-h, -h], [h, -h], [h, h], [-h, h]], height)
+
+
+def disc(radius=20.0, height=10.0, n=256):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return _prism(np.stack([radius * np.cos(t), radius * np.sin(t)], 1), height)
+
+
+def star(r_out=25.0, r_in=10.0, tips=5, height=8.0):
+    t = np.linspace(0, 2 * np.pi, 2 * tips, endpoint=False) + np.pi / 2
+    r = np.where(np.arange(2 * tips) % 2 == 0, r_out, r_in)
+    return _prism(np.stack([r * np.cos(t), r * np.sin(t)], 1), height)
+
+
+def l_shape(size=40.0, arm=15.0, height=10.0):
+    """L: a size x size square less its upper-right corner; inner corner at (arm, arm)."""
+    return _prism([[0, 0], [size, 0], [size, arm], [arm, arm], [arm, size], [0, size]], height)
+
+
+def ring(r_out=20.0, r_in=12.0, height=6.0, n=256):
+    """Annulus: outer and inner cylinders walls, top and bottom annuli (closed)."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    o = np.stack([r_out * np.cos(t), r_out * np.sin(t)], 1)
+    i = np.stack([r_in * np.cos(t), r_in * np.sin(t)], 1)
+    tris = []
+    for k in range(n):
+        a, b = o[k], o[(k + 1) % n]
+        c, d = i[k], i[(k + 1) % n]
+        tris += [[[*a, height], [*b, height], [*d, height]],
+                 [[*a, height], [*d, height], [*c, height]]]
+        tris += [[[*a, 0], [*d, 0], [*b, 0]], [[*a, 0], [*c, 0], [*d, 0]]]
+        tris += [[[*a, 0], [*b, 0], [*b, height]], [[*a, 0], [*b, height], [*a, height]]]
+        tris += [[[*c, 0], [*d, height], [*d, 0]], [[*c, 0], [*c, height], [*d, height]]]
+    return np.asarray(tris)
+
+
+def write_binary_stl(path, triangles):
+    tris = np.asarray(triangles, dtype=np.float32).reshape(-1, 3, 3)
+    rec = np.zeros(len(tris), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec["v"] = tris
+    with open(path, "wb") as f:
+        f.write(b"\0" * 80)
+        f.write(np.uint32(len(tris)).tobytes())
+        f.write(rec.tobytes())
+    return str(path)
+
+
+def write_ascii_stl(path, triangles):
+    with open(path, "w") as f:
+        f.write("solid test\n")
+        for t in np.asarray(triangles).reshape(-1, 3, 3):
+            f.write(" facet normal 0 0 0\n  outer loop\n")
+            for v in t:
+                f.write(f"   vertex {v[0]:.6e} {v[1]:.6e} {v[2]:.6e}\n")
+            f.write("  endloop\n endfacet\n")
+        f.write("endsolid test\n")
+    return str(path)

@@ -1,0 +1,169 @@
+"""Outer contour, arc-length resampling, curvature classes and approach directions. Pure.
+
+Paper III.C-E. Every contour returned here runs clockwise in the part frame (x right, y up), so
+the turning angle of equations 8-9 is negative at convex corners whatever order OpenCV traced
+the pixels in, and the inward normal is the tangent rotated 90 degrees clockwise.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+CONCAVE, FLAT, CONVEX = 0, 1, 2
+KIND_NAMES = ("concave", "flat", "convex")
+
+
+def outer_contour_px(mask: np.ndarray) -> np.ndarray:
+    """Largest outer contour of a binary mask; holes are ignored (wires cannot reach them).
+
+    Returns
+    -------
+    (n, 2) float64
+        Pixel coordinates (column, row) of the contour pixels, in OpenCV's tracing order.
+    """
+    import cv2
+
+    contours, _ = cv2.findContours((mask > 0).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        raise ValueError("the offset silhouette is empty")
+    areas = [cv2.contourArea(c) for c in contours]
+    best = int(np.argmax(areas))
+    if len(contours) > 1:
+        log.warning("silhouette has %d separate outlines; using the largest", len(contours))
+    return contours[best][:, 0, :].astype(np.float64)
+
+
+def signed_area(poly) -> float:
+    """Shoelace area of a closed polygon (n, 2); positive when counter-clockwise."""
+    p = np.asarray(poly, dtype=np.float64)
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def make_clockwise(poly) -> np.ndarray:
+    """The polygon (n, 2) in clockwise order (x right, y up)."""
+    p = np.asarray(poly, dtype=np.float64)
+    return p[::-1].copy() if signed_area(p) > 0 else p
+
+
+def resample_closed(poly, n_points: int) -> np.ndarray:
+    """Exactly ``n_points`` points evenly spaced by arc length along a closed polyline.
+
+    Parameters
+    ----------
+    poly : (m, 2) float
+        Closed polyline (the last point connects back to the first).
+    n_points : int
+        Number of output points.
+
+    Returns
+    -------
+    (n_points, 2) float64
+        The first point is ``poly[0]``; spacing is perimeter / n_points.
+    """
+    p = np.asarray(poly, dtype=np.float64)
+    closed = np.vstack([p, p[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = cum[-1]
+    if total <= 0:
+        raise ValueError("contour has zero length")
+    s = np.arange(n_points) * (total / n_points)
+    x = np.interp(s, cum, closed[:, 0])
+    y = np.interp(s, cum, closed[:, 1])
+    return np.stack([x, y], axis=1)
+
+
+def turning_angles_deg(points) -> np.ndarray:
+    """Signed turning angle at every point of a closed polygon, equations 8-9, degrees.
+
+    v1 = p[i] - p[i-1], v2 = p[i+1] - p[i]; positive for a left (counter-clockwise) turn.
+
+    Returns
+    -------
+    (n,) float64 in [-180, 180)
+    """
+    p = np.asarray(points, dtype=np.float64)
+    v1 = p - np.roll(p, 1, axis=0)
+    v2 = np.roll(p, -1, axis=0) - p
+    d = np.arctan2(v2[:, 1], v2[:, 0]) - np.arctan2(v1[:, 1], v1[:, 0])
+    d = np.mod(d + np.pi, 2 * np.pi) - np.pi
+    return np.degrees(d)
+
+
+def classify(turn_deg, convex_angle_deg: float) -> np.ndarray:
+    """Curvature class of each point of a clockwise contour.
+
+    Convex if turn < -threshold, concave if turn > +threshold, flat otherwise; then both
+    cyclic neighbours of every convex point become convex too.
+
+    Returns
+    -------
+    (n,) int8 with values CONCAVE, FLAT, CONVEX
+    """
+    t = np.asarray(turn_deg, dtype=np.float64)
+    kind = np.full(t.shape, FLAT, dtype=np.int8)
+    kind[t > convex_angle_deg] = CONCAVE
+    convex = t < -convex_angle_deg
+    grown = convex | np.roll(convex, 1) | np.roll(convex, -1)
+    kind[grown] = CONVEX
+    return kind
+
+
+def inward_directions(points) -> np.ndarray:
+    """Unit approach direction at each point of a clockwise contour: the tangent
+    p[i+1] - p[i-1] rotated 90 degrees clockwise, which points to the interior.
+
+    Returns
+    -------
+    (n, 2) float64 unit vectors
+    """
+    p = np.asarray(points, dtype=np.float64)
+    d = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
+    n = np.stack([d[:, 1], -d[:, 0]], axis=1)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(norm > 0, norm, 1.0)
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Candidate grasp points on the offset contour, part frame.
+
+    Attributes
+    ----------
+    xy_m : (n, 2) float64
+        Positions, m, clockwise along the offset contour.
+    kind : (n,) int8
+        CONCAVE, FLAT or CONVEX.
+    dir_xy : (n, 2) float64
+        Unit inward approach directions.
+    turn_deg : (n,) float64
+        Signed turning angles, degrees (negative = convex).
+    """
+
+    xy_m: np.ndarray
+    kind: np.ndarray
+    dir_xy: np.ndarray
+    turn_deg: np.ndarray
+
+    @property
+    def usable(self) -> np.ndarray:
+        """(n,) bool: points that may carry a wire (not convex)."""
+        return self.kind != CONVEX
+
+    def counts(self) -> dict:
+        return {name: int(np.count_nonzero(self.kind == k)) for k, name in enumerate(KIND_NAMES)}
+
+
+def make_candidates(contour_xy_m, n_points: int, convex_angle_deg: float) -> Candidates:
+    """Resample a closed contour (part frame, any orientation) and classify it."""
+    pts = resample_closed(make_clockwise(contour_xy_m), n_points)
+    turn = turning_angles_deg(pts)
+    return Candidates(xy_m=pts, kind=classify(turn, convex_angle_deg),
+                      dir_xy=inward_directions(pts), turn_deg=turn)

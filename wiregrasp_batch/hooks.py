@@ -1,0 +1,95 @@
+"""Hook poses (paper equations 10-11) and hook meshes for export. Pure geometry."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HookPoses:
+    """Poses of the four hooks of each grasp, part frame.
+
+    Attributes
+    ----------
+    xy_m : (k, 4, 2) float64
+        Wire axis positions, m.
+    yaw_rad : (k, 4) float64
+        Yaw of each hook: its bent tip points along (cos yaw, sin yaw), the inward direction.
+    """
+
+    xy_m: np.ndarray
+    yaw_rad: np.ndarray
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        """(k, 4, 4) rotation about z by yaw, equation 11, MuJoCo order (w, x, y, z)."""
+        h = 0.5 * self.yaw_rad
+        q = np.zeros(self.yaw_rad.shape + (4,))
+        q[..., 0] = np.cos(h)
+        q[..., 3] = np.sin(h)
+        return q
+
+    def transforms(self, z_m: float) -> np.ndarray:
+        """(k, 4, 4, 4) homogeneous transforms of equation 10 at height ``z_m``."""
+        c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
+        t = np.zeros(self.yaw_rad.shape + (4, 4))
+        t[..., 0, 0], t[..., 0, 1], t[..., 1, 0], t[..., 1, 1] = c, -s, s, c
+        t[..., 2, 2] = t[..., 3, 3] = 1.0
+        t[..., 0, 3], t[..., 1, 3], t[..., 2, 3] = self.xy_m[..., 0], self.xy_m[..., 1], z_m
+        return t
+
+
+def hook_poses(xy, dir_xy, quads) -> HookPoses:
+    """Poses for each quadruple of candidate indices.
+
+    Parameters
+    ----------
+    xy : (n, 2) float
+        Candidate positions, m.
+    dir_xy : (n, 2) float
+        Unit inward directions.
+    quads : (k, 4) int
+        Candidate indices.
+    """
+    q = np.asarray(quads, dtype=np.int64).reshape(-1, 4)
+    p = np.asarray(xy, dtype=np.float64)[q]
+    d = np.asarray(dir_xy, dtype=np.float64)[q]
+    return HookPoses(xy_m=p, yaw_rad=np.arctan2(d[..., 1], d[..., 0]))
+
+
+def poses_from_placements(placements) -> HookPoses:
+    """Poses from explicit placements: (k, 4, 2) positions and (k, 4, 2) directions."""
+    xy, d = placements
+    d = np.asarray(d, dtype=np.float64)
+    return HookPoses(xy_m=np.asarray(xy, dtype=np.float64),
+                     yaw_rad=np.arctan2(d[..., 1], d[..., 0]))
+
+
+def default_tip_length_m(offset_m: float) -> float:
+    """A tip that reaches 2 mm under the part from the offset contour, m."""
+    return offset_m + 2e-3
+
+
+def hook_meshes(poses: HookPoses, grasp: int, wire_radius_m: float, wire_length_m: float,
+                tip_length_m: float, tip_z_m: float):
+    """Four hook meshes (vertical wire + bent tip, as capsules) of one grasp, part frame.
+
+    Returns
+    -------
+    list of trimesh.Trimesh
+    """
+    import trimesh
+
+    meshes = []
+    for t in poses.transforms(tip_z_m)[grasp]:
+        wire = trimesh.creation.capsule(height=wire_length_m, radius=wire_radius_m, count=[12, 12])
+        wire.apply_translation([0.0, 0.0, 0.5 * wire_length_m])
+        tip = trimesh.creation.capsule(height=tip_length_m, radius=wire_radius_m, count=[12, 12])
+        tip.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        tip.apply_translation([0.5 * tip_length_m, 0.0, 0.0])
+        hook = trimesh.util.concatenate([wire, tip])
+        hook.apply_transform(t)
+        meshes.append(hook)
+    return meshes

@@ -1,0 +1,154 @@
+"""From a validated STL mesh to candidate points and every valid quadruple (paper III.A-F).
+
+Orchestrates the pure stages; reads and writes no files.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiregrasp_batch import contour, quadruples, silhouette
+from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.params import PlanParams
+from wiregrasp_batch.part import Part, make_part
+
+log = logging.getLogger(__name__)
+
+MIN_OUTLINE_PX = 8.0  # an outline this small in the bitmap cannot give n_target+1 points
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything planning produced for one part.
+
+    Attributes
+    ----------
+    part : Part
+        The metric part.
+    frame : silhouette.BitmapFrame
+        Bitmap <-> part-frame mapping.
+    silhouette_px, offset_px : (H, W) uint8
+        Binary silhouette and its offset.
+    contour_xy_m : (m, 2) float64
+        The full-resolution offset contour, part frame, clockwise.
+    candidates : contour.Candidates
+        The n_target + 1 resampled points with class and direction.
+    centroid_m : (2,) float64
+        Part centroid on XY, m.
+    centroid_source : str
+        'center_of_mass' (watertight mesh) or 'silhouette_area'.
+    max_distance_m : float
+        Polygon-centroid distance threshold, m.
+    quadruples : (k, 4) int32
+        Valid quadruples of candidate indices.
+    timings_s : dict
+        Seconds spent in each stage.
+    """
+
+    part: Part
+    frame: silhouette.BitmapFrame
+    silhouette_px: np.ndarray
+    offset_px: np.ndarray
+    contour_xy_m: np.ndarray
+    candidates: contour.Candidates
+    centroid_m: np.ndarray
+    centroid_source: str
+    max_distance_m: float
+    quadruples: np.ndarray
+    params: PlanParams
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def offset_m(self) -> float:
+        return self.params.offset_m
+
+
+def plan_part(path: str, triangles, params: PlanParams) -> Plan:
+    """Run the planning pipeline on raw triangles (file units).
+
+    Parameters
+    ----------
+    path : str
+        The file the triangles came from (for error messages only).
+    triangles : (n, 3, 3) float
+        Triangles in file units.
+    params : PlanParams
+
+    Raises
+    ------
+    InputError
+        The projection has no area, or the part does not fit the bitmap at the chosen scale.
+    """
+    timings = {}
+    t0 = time.perf_counter()
+    part = make_part(triangles, params.units, params.orientation)
+    tris = part.vertices[part.faces]
+    xy_tris = tris[:, :, :2]
+    e1, e2 = xy_tris[:, 1] - xy_tris[:, 0], xy_tris[:, 2] - xy_tris[:, 0]
+    proj_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    bounds = part.bounds_m
+    extent = bounds[1] - bounds[0]
+    if proj_area.sum() <= 1e-12 * max(float(extent.max()), 1e-12) ** 2 or extent[:2].min() <= 0:
+        raise InputError(path, "the part's projection onto XY has no area")
+    timings["load"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    offset_m = params.offset_m
+    frame = silhouette.choose_frame(bounds[:, :2], offset_m, params.bitmap_size_px,
+                                    params.pixels_per_mm)
+    lo = frame.to_px(bounds[0, :2] - offset_m)
+    hi = frame.to_px(bounds[1, :2] + offset_m)
+    fits = (min(lo[0], hi[1]) >= 1 and max(hi[0], lo[1]) <= params.bitmap_size_px - 2)
+    if not fits:
+        need = (params.bitmap_size_px - 4) / ((float(extent[:2].max()) + 2 * offset_m) * 1e3)
+        raise InputError(path, f"part plus offset does not fit a {params.bitmap_size_px}-pixel "
+                               f"bitmap at {frame.scale_px_per_m / 1e3:g} px/mm; use "
+                               f"--pixels-per-mm <= {need:.3g} or a larger --bitmap-size")
+    if float(extent[:2].max()) * frame.scale_px_per_m < MIN_OUTLINE_PX:
+        raise InputError(path, "the part is smaller than a few pixels at this --pixels-per-mm")
+    sil = silhouette.rasterize(xy_tris, frame)
+    timings["rasterize"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    off = silhouette.offset_silhouette(sil, offset_m * frame.scale_px_per_m, params.dilation)
+    timings["offset"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    outline_px = contour.outer_contour_px(off)
+    outline_m = contour.make_clockwise(frame.to_world(outline_px))
+    cands = contour.make_candidates(outline_m, params.n_target + 1, params.convex_angle_deg)
+    timings["contour"] = time.perf_counter() - t0
+
+    com = part.center_of_mass_xy()
+    if com is not None:
+        centroid, source = com, "center_of_mass"
+    else:
+        centroid = frame.to_world(silhouette.silhouette_centroid_px(sil)[None])[0]
+        source = "silhouette_area"
+    diag_xy = float(np.linalg.norm(extent[:2]))
+    max_dist = params.distance_factor * diag_xy
+
+    t0 = time.perf_counter()
+    quads = quadruples.find_quadruples(cands.xy_m, cands.usable, centroid, max_dist,
+                                       params.min_interval)
+    timings["quadruples"] = time.perf_counter() - t0
+    return Plan(part=part, frame=frame, silhouette_px=sil, offset_px=off, contour_xy_m=outline_m,
+                candidates=cands, centroid_m=np.asarray(centroid, np.float64),
+                centroid_source=source, max_distance_m=max_dist, quadruples=quads,
+                params=params, timings_s=timings)
+
+
+def plan_file(path: str, params: PlanParams):
+    """Read an STL file and plan it. Returns (RawMesh, Plan)."""
+    from wiregrasp_batch.loading import read_stl
+
+    t0 = time.perf_counter()
+    raw = read_stl(path)
+    t_read = time.perf_counter() - t0
+    plan = plan_part(path, raw.triangles, params)
+    plan.timings_s["read"] = t_read
+    return raw, plan
