@@ -12,7 +12,15 @@ import sys
 import time
 
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
-from wiregrasp_batch.params import DILATIONS, ORIENTATIONS, UNITS, Config, PlanParams
+from wiregrasp_batch.params import (
+    DILATIONS,
+    ORIENTATIONS,
+    UNITS,
+    Config,
+    PlanParams,
+    SceneParams,
+    SimParams,
+)
 
 log = logging.getLogger("wiregrasp_batch")
 
@@ -54,6 +62,56 @@ def _plan_params(a) -> PlanParams:
                       distance_factor=a.distance_factor)
 
 
+def _add_sim_options(p):
+    g = p.add_argument_group("physics scene")
+    g.add_argument("--coacd-threshold", type=float, default=0.05, help="CoACD concavity")
+    g.add_argument("--max-hull-vertices", type=int, default=64, help="per convex piece")
+    g.add_argument("--max-pieces", type=int, default=32, help="cap on convex pieces")
+    g.add_argument("--density-kg-m3", type=float, default=4500.0,
+                   help="part density (green binder-jet steel)")
+    g.add_argument("--friction", type=float, default=0.8,
+                   help="sliding friction of part, wires and bed")
+    g.add_argument("--tip-length-mm", type=float, default=None,
+                   help="bent tip length (default: offset + 3 mm, reaching 3 mm under the part)")
+    g.add_argument("--tip-gap-mm", type=float, default=0.5,
+                   help="gap between tip top and part bottom at the start")
+    g.add_argument("--cache-dir", default=None,
+                   help="decomposition cache (default $WIREGRASP_CACHE_DIR or "
+                        "~/.cache/wiregrasp_batch)")
+    g = p.add_argument_group("lift and verdicts")
+    g.add_argument("--backend", choices=("auto", "cuda", "cpu", "mujoco"), default="auto",
+                   help="auto: CUDA if present else Warp CPU; mujoco: MuJoCo C rollout")
+    g.add_argument("--timestep-s", type=float, default=0.0005)
+    g.add_argument("--settle-s", type=float, default=0.1, help="rest before the lift starts")
+    g.add_argument("--lift-speed-mm-s", type=float, default=100.0)
+    g.add_argument("--lift-height-mm", type=float, default=800.0)
+    g.add_argument("--lift-s", type=float, default=10.0, help="simulated seconds in all")
+    g.add_argument("--fall-threshold-mm", type=float, default=5.0)
+    g.add_argument("--tilt-threshold-deg", type=float, default=10.0)
+    g.add_argument("--max-worlds", type=int, default=16384, help="worlds stepped at once")
+    g.add_argument("--max-combinations", type=int, default=None,
+                   help="validate a reproducible random subset of this many")
+    g.add_argument("--seed", type=int, default=0, help="seed of that subset")
+    g.add_argument("--nconmax", type=int, default=None, help="contacts per world (auto)")
+    g.add_argument("--njmax", type=int, default=None, help="constraint rows per world (auto)")
+
+
+def _config(a) -> Config:
+    plan = _plan_params(a) if hasattr(a, "n_target") else PlanParams(
+        wire_diameter_mm=a.wire_diameter_mm)
+    scene = SceneParams(coacd_threshold=a.coacd_threshold, max_hull_vertices=a.max_hull_vertices,
+                        max_pieces=a.max_pieces, density_kg_m3=a.density_kg_m3,
+                        friction=a.friction, wire_diameter_mm=a.wire_diameter_mm,
+                        tip_length_mm=a.tip_length_mm, tip_gap_mm=a.tip_gap_mm)
+    sim = SimParams(backend=a.backend, timestep_s=a.timestep_s, settle_s=a.settle_s,
+                    lift_speed_mm_s=a.lift_speed_mm_s, lift_height_mm=a.lift_height_mm,
+                    lift_s=a.lift_s, fall_threshold_mm=a.fall_threshold_mm,
+                    tilt_threshold_deg=a.tilt_threshold_deg, max_worlds=a.max_worlds,
+                    max_combinations=a.max_combinations, seed=a.seed, nconmax=a.nconmax,
+                    njmax=a.njmax)
+    return Config(plan=plan, scene=scene, sim=sim)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="wiregrasp_batch",
                 description="Find and prove grasps for four-wire grippers from STL files.")
@@ -70,6 +128,30 @@ def build_parser() -> argparse.ArgumentParser:
                          "(repeatable)")
     _add_plan_options(pl)
     pl.set_defaults(func=cmd_plan)
+
+    rn = sub.add_parser("run", help="plan a part, then validate every quadruple in physics",
+                        description="Plan, then lift every valid quadruple in one batched "
+                                    "simulation. Writes plan.json, candidates.png, results.json, "
+                                    "combinations.csv, scene.xml and best_grasp.png.")
+    rn.add_argument("part", help="STL file (binary or ASCII)")
+    rn.add_argument("--out", required=True, help="output folder")
+    _add_plan_options(rn)
+    _add_sim_options(rn)
+    rn.set_defaults(func=cmd_run)
+
+    va = sub.add_parser("validate", help="validate given hook placements on a part",
+                        description="Lift given grasps. GRASPS.json: a list of grasps, each a "
+                                    "list of four {x_m, y_m, dir: [dx, dy]} in the part frame of "
+                                    "plan.json.")
+    va.add_argument("part", help="STL file")
+    va.add_argument("--grasps", required=True, help="GRASPS.json")
+    va.add_argument("--out", required=True, help="output folder")
+    va.add_argument("--units", choices=UNITS, default="auto")
+    va.add_argument("--orientation", choices=ORIENTATIONS, default="as-is")
+    va.add_argument("--wire-diameter-mm", type=float, default=0.8)
+    va.add_argument("--clearance-mm", type=float, default=1.1)
+    _add_sim_options(va)
+    va.set_defaults(func=cmd_validate)
     return p
 
 
@@ -119,6 +201,123 @@ def cmd_plan(a) -> int:
           f"centroid from {plan.centroid_source.replace('_', ' ')}, "
           f"{plan.timings_s['total']:.2f} s")
     print(f"wrote {os.path.join(a.out, 'plan.json')} and candidates.png")
+    return 0
+
+
+def _subset(n: int, sim: SimParams):
+    """Indices of the combinations to validate: all, or a seeded sorted random subset."""
+    import numpy as np
+
+    if sim.max_combinations is None or sim.max_combinations >= n:
+        return np.arange(n)
+    rng = np.random.default_rng(sim.seed)
+    return np.sort(rng.choice(n, size=sim.max_combinations, replace=False))
+
+
+def _print_summary(name, summary):
+    rows = [("number of valid candidate points", summary["n_candidates"]),
+            ("number of valid combinations", summary["n_combinations"]),
+            ("number of cases falling", summary["n_fall"]),
+            ("number of cases tilting", summary["n_tilt"]),
+            ("number of cases unstable", summary["n_unstable"]),
+            ("number of success combinations", summary["n_success"]),
+            ("success rate", "-" if summary["success_rate"] is None
+             else f"{100 * summary['success_rate']:.1f} %")]
+    width = max(len(r[0]) for r in rows)
+    print(f"{name}  ({summary['backend']} on {summary['device']}, "
+          f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
+          f"{summary['wall_seconds']:.1f} s wall)")
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")
+    pen = summary["max_rest_penetration_mm"]
+    if pen is not None:
+        print(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} "
+              f"(limit {summary['penetration_limit_mm']:g})")
+    for n in summary["notes"]:
+        print(f"  note: {n}")
+
+
+def _validate_and_write(a, config, part, offset_m, poses, n_candidates, t_start, indices=None,
+                        sha256=None):
+    from wiregrasp_batch.results import validation_summary, write_validation
+    from wiregrasp_batch.validate import validate_grasps
+
+    if len(poses.xy_m) == 0:
+        raise InputError(a.part, "no valid quadruple to validate")
+    val = validate_grasps(part, offset_m, poses, config, cache_dir=a.cache_dir)
+    summary = validation_summary(val, n_candidates, time.perf_counter() - t_start, config.sim)
+    write_validation(a.out, val, summary, config.to_dict(), indices, a.part, sha256)
+    _print_summary(os.path.basename(a.part), summary)
+    print(f"wrote {os.path.join(a.out, 'results.json')}, combinations.csv, scene.xml, "
+          f"best_grasp.png")
+    return val, summary
+
+
+def cmd_run(a) -> int:
+    from wiregrasp_batch.hooks import hook_poses
+    from wiregrasp_batch.results import write_plan
+
+    config = _config(a)
+    t0 = time.perf_counter()
+    raw, plan = _plan(a, config)
+    plan.timings_s["total"] = time.perf_counter() - t0
+    write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
+    sel = _subset(len(plan.quadruples), config.sim)
+    quads = plan.quadruples[sel]
+    c = plan.candidates
+    poses = hook_poses(c.xy_m, c.dir_xy, quads)
+    _validate_and_write(a, config, plan.part, plan.offset_m, poses, int(c.usable.sum()), t0,
+                        indices=quads, sha256=raw.sha256)
+    return 0
+
+
+def read_grasps(path):
+    """GRASPS.json -> (positions (k, 4, 2), unit directions (k, 4, 2)); InputError if malformed."""
+    import json
+
+    import numpy as np
+
+    if not os.path.isfile(path):
+        raise InputError(path, "no such file")
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except (OSError, ValueError) as e:
+        raise InputError(path, f"not valid JSON ({e})") from None
+    if not isinstance(doc, list) or not doc:
+        raise InputError(path, "must be a non-empty list of grasps")
+    xy, d = [], []
+    for k, g in enumerate(doc):
+        if not isinstance(g, list) or len(g) != 4:
+            raise InputError(path, f"grasp {k}: must be a list of four hooks")
+        for h, hook in enumerate(g):
+            try:
+                p = [float(hook["x_m"]), float(hook["y_m"])]
+                v = [float(hook["dir"][0]), float(hook["dir"][1])]
+            except (KeyError, TypeError, ValueError, IndexError):
+                raise InputError(path, f"grasp {k} hook {h}: needs x_m, y_m and dir [dx, dy]"
+                                 ) from None
+            n = float(np.hypot(*v))
+            if not (np.all(np.isfinite(p)) and np.isfinite(n) and n > 0):
+                raise InputError(path, f"grasp {k} hook {h}: non-finite position or zero "
+                                       f"direction")
+            xy.append(p)
+            d.append([v[0] / n, v[1] / n])
+    return np.array(xy).reshape(-1, 4, 2), np.array(d).reshape(-1, 4, 2)
+
+
+def cmd_validate(a) -> int:
+    from wiregrasp_batch.hooks import poses_from_placements
+    from wiregrasp_batch.loading import read_stl
+    from wiregrasp_batch.part import make_part
+
+    config = _config(a)
+    placements = read_grasps(a.grasps)
+    t0 = time.perf_counter()
+    raw = read_stl(a.part)
+    part = make_part(raw.triangles, a.units, a.orientation)
+    poses = poses_from_placements(placements)
+    _validate_and_write(a, config, part, config.plan.offset_m, poses, 0, t0, sha256=raw.sha256)
     return 0
 
 

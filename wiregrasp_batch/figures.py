@@ -64,3 +64,78 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
     body = np.full((h, band.shape[1], 3), 255, np.uint8)
     body[:, :w] = img
     return np.vstack([band, body])
+
+
+def grasp_figure(val, k: int, size_px: int = 900) -> np.ndarray:
+    """Top and side views of grasp k: part pieces, wires and bent tips, with its verdict.
+
+    Returns
+    -------
+    (h, w, 3) uint8 BGR image.
+    """
+    import cv2
+    import mujoco
+
+    from wiregrasp_batch.verdicts import VERDICT_NAMES
+
+    mjm, info = val.mjm, val.info
+    verts = []
+    for g in range(mjm.ngeom):
+        if mjm.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            mid = mjm.geom_dataid[g]
+            a, n = mjm.mesh_vertadr[mid], mjm.mesh_vertnum[mid]
+            v = mjm.mesh_vert[a:a + n]
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, mjm.geom_quat[g])
+            verts.append(v @ rot.reshape(3, 3).T + mjm.geom_pos[g])
+    pts = np.concatenate(verts)
+    hooks_xy = val.poses.xy_m[k]
+    yaw = val.poses.yaw_rad[k]
+    tip = info.tip_length_m
+    ends = hooks_xy + tip * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    lo = np.minimum(pts.min(axis=0), np.r_[hooks_xy.min(axis=0), info.tip_z_m])
+    hi = np.maximum(pts.max(axis=0), np.r_[hooks_xy.max(axis=0), pts[:, 2].max()])
+    span = float(max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])) * 1.15
+    half = size_px // 2
+    s = (half - 20) / span
+
+    def panel(a, b, polys_from):
+        img = np.full((half, half, 3), 255, np.uint8)
+        c = 0.5 * (lo + hi)
+
+        def px(p):
+            return np.stack([(p[:, 0] - c[a]) * s + half / 2,
+                             half / 2 - (p[:, 1] - c[b]) * s], axis=1)
+
+        polys_from(img, px)
+        return img
+
+    def top(img, px):
+        for v in verts:
+            hull = cv2.convexHull(np.round(px(v[:, [0, 1]])).astype(np.int32))
+            cv2.fillConvexPoly(img, hull, (190, 190, 195), cv2.LINE_AA)
+            cv2.polylines(img, [hull], True, (120, 120, 125), 1, cv2.LINE_AA)
+        for p, e in zip(px(hooks_xy), px(ends), strict=True):
+            cv2.line(img, tuple(np.round(p).astype(int)), tuple(np.round(e).astype(int)),
+                     (40, 60, 210), 2, cv2.LINE_AA)
+            cv2.circle(img, tuple(np.round(p).astype(int)), 4, (40, 60, 210), -1, cv2.LINE_AA)
+
+    def side(img, px):
+        for v in verts:
+            hull = cv2.convexHull(np.round(px(v[:, [0, 2]])).astype(np.int32))
+            cv2.fillConvexPoly(img, hull, (190, 190, 195), cv2.LINE_AA)
+        top_z = hi[2] + 0.1 * span
+        for p, e in zip(hooks_xy, ends, strict=True):
+            a = px(np.array([[p[0], info.tip_z_m], [p[0], top_z], [e[0], info.tip_z_m]]))
+            a = np.round(a).astype(int)
+            cv2.line(img, tuple(a[0]), tuple(a[1]), (40, 60, 210), 2, cv2.LINE_AA)
+            cv2.line(img, tuple(a[0]), tuple(a[2]), (40, 60, 210), 2, cv2.LINE_AA)
+
+    img = np.hstack([panel(0, 1, top), panel(0, 2, side)])
+    r = val.result
+    title = (f"grasp {k}: {VERDICT_NAMES[int(r.code[k])]}, max tilt "
+             f"{np.degrees(r.max_tilt_rad[k]):.2f} deg, max slip {1e3 * r.max_slip_m[k]:.3f} mm"
+             f"  (left: top view, right: side view XZ)")
+    band = np.full((30, img.shape[1], 3), 255, np.uint8)
+    cv2.putText(band, title, (8, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([band, img])

@@ -102,15 +102,19 @@ class SceneParams:
         CoACD concavity threshold (smaller: more pieces).
     max_hull_vertices : int
         Cap on the vertices of each convex piece.
+    max_pieces : int
+        Cap on the number of convex pieces (CoACD merges beyond it).
     density_kg_m3 : float
         Part density, kg/m^3 (green binder-jet steel ~4500).
     friction : float
-        Sliding friction coefficient between wires and part (steel on green part).
+        Sliding friction coefficient of part, wires and bed (steel wire on a green binder-jet
+        part: rough, powder-coated; 0.8 is a middle value, the tips carry the part from below so
+        verdicts depend little on it).
     wire_diameter_mm : float
         Wire diameter, mm.
     tip_length_mm : float or None
         Length of the bent tip, mm; None: long enough to reach under the part from the offset
-        contour (offset + 2 mm).
+        contour (offset + 3 mm).
     tip_gap_mm : float
         Vertical gap between the top of the tip and the part's lowest point at the start, mm.
     wire_length_mm : float
@@ -119,8 +123,9 @@ class SceneParams:
 
     coacd_threshold: float = 0.05
     max_hull_vertices: int = 64
+    max_pieces: int = 32
     density_kg_m3: float = 4500.0
-    friction: float = 0.5
+    friction: float = 0.8
     wire_diameter_mm: float = 0.8
     tip_length_mm: float | None = None
     tip_gap_mm: float = 0.5
@@ -130,6 +135,7 @@ class SceneParams:
         _check(0.01 <= self.coacd_threshold <= 1.0, "--coacd-threshold",
                f"must be between 0.01 and 1, got {self.coacd_threshold}")
         _between(self.max_hull_vertices, 4, 256, "--max-hull-vertices")
+        _between(self.max_pieces, 1, 512, "--max-pieces")
         _between(self.density_kg_m3, 10.0, 30000.0, "--density-kg-m3")
         _between(self.friction, 0.0, 5.0, "--friction")
         _between(self.wire_diameter_mm, 0.05, 20.0, "--wire-diameter-mm")
@@ -169,10 +175,19 @@ class SimParams:
         Validate a reproducible random subset of this many combinations (None: all).
     seed : int
         Seed of that subset.
+    solref_timeconst_s, solref_dampratio : float
+        Contact stiffness (MuJoCo solref). Kinematic hooks have no velocity in the contact
+        equations, so a rising hook lags into the part by about 2 v timeconst dampratio^2:
+        0.036 mm at 0.1 m/s with these defaults (measured), under 10 % of the wire diameter.
+    solver_iterations, ls_iterations : int
+        Newton solver and line-search iterations.
+    nconmax, njmax : int or None
+        Contact and constraint buffers per world; None sizes them from the scene (and an
+        overflow reruns the batch with doubled buffers).
     """
 
     backend: str = "auto"
-    timestep_s: float = 0.002
+    timestep_s: float = 0.0005
     settle_s: float = 0.1
     lift_speed_mm_s: float = 100.0
     lift_height_mm: float = 800.0
@@ -183,6 +198,12 @@ class SimParams:
     max_worlds: int = 16384
     max_combinations: int | None = None
     seed: int = 0
+    solref_timeconst_s: float = 0.002
+    solref_dampratio: float = 0.3
+    solver_iterations: int = 20
+    ls_iterations: int = 50
+    nconmax: int | None = None
+    njmax: int | None = None
 
     def __post_init__(self):
         _check(self.backend in ("auto", "cuda", "cpu", "mujoco"), "--backend",
@@ -199,6 +220,11 @@ class SimParams:
         _between(self.max_worlds, 1, 1 << 22, "--max-worlds")
         if self.max_combinations is not None:
             _between(self.max_combinations, 1, 1 << 31, "--max-combinations")
+        _check(self.solref_timeconst_s >= 2 * self.timestep_s, "--timestep-s",
+               f"must be at most half the contact time constant ({self.solref_timeconst_s} s)")
+        _between(self.solref_dampratio, 0.05, 2.0, "--solref-dampratio")
+        _between(self.solver_iterations, 1, 1000, "--solver-iterations")
+        _between(self.ls_iterations, 1, 1000, "--ls-iterations")
 
     @property
     def nstep(self) -> int:

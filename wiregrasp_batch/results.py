@@ -96,3 +96,118 @@ def export_grasp(out_dir, plan, k: int, scene_params) -> list:
     scene.export(paths[0])
     trimesh.util.concatenate([part, *hooks]).export(paths[1])
     return paths
+
+
+def _fmt(x, scale=1.0, nd=6):
+    return None if x is None or not np.isfinite(x) else round(float(x) * scale, nd)
+
+
+def validation_rows(val, indices=None) -> list:
+    """One dict per grasp, in input order (the ``combinations`` of results.json)."""
+    from wiregrasp_batch.verdicts import NONE, VERDICT_NAMES
+
+    r, p = val.result, val.poses
+    rows = []
+    for k in range(len(r.code)):
+        hooks = [{"x_m": float(p.xy_m[k, h, 0]), "y_m": float(p.xy_m[k, h, 1]),
+                  "yaw_rad": float(p.yaw_rad[k, h])} for h in range(4)]
+        code = int(r.code[k])
+        rows.append({
+            "indices": None if indices is None else [int(i) for i in indices[k]],
+            "hooks": hooks,
+            "verdict": VERDICT_NAMES[code],
+            "t_fail_s": None if code == NONE else _fmt(r.t_fail_s[k]),
+            "max_tilt_deg": _fmt(np.degrees(r.max_tilt_rad[k])),
+            "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
+            "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
+            "trusted": not bool(r.untrusted[k]),
+        })
+    return rows
+
+
+def best_grasp(val) -> int:
+    """Index of the grasp to show: a success with the least tilt + slip, else the least slip."""
+    r = val.result
+    score = np.degrees(r.max_tilt_rad) + 1e3 * r.max_slip_m
+    score = np.where(np.isfinite(score), score, np.inf)
+    ok = r.code == 0
+    if ok.any():
+        return int(np.flatnonzero(ok)[np.argmin(score[ok])])
+    return int(np.argmin(score))
+
+
+def validation_summary(val, n_candidates: int, wall_s: float, sim) -> dict:
+    r = val.result
+    n = len(r.code)
+    counts = {k: int(np.count_nonzero(r.code == c)) for c, k in enumerate(
+        ("success", "fall", "tilt", "unstable"))}
+    pen_rest = None
+    if r.pen_wire_m is not None:
+        pen_rest = _fmt(np.max(r.pen_wire_m[~r.untrusted]) if (~r.untrusted).any() else np.nan,
+                        1e3)
+    return {
+        "n_candidates": int(n_candidates),
+        "n_combinations": n,
+        "n_fall": counts["fall"], "n_tilt": counts["tilt"], "n_unstable": counts["unstable"],
+        "n_success": counts["success"],
+        "success_rate": round(counts["success"] / n, 6) if n else None,
+        "backend": val.backend, "device": val.device,
+        "timestep_s": sim.timestep_s, "sim_seconds": sim.nstep * sim.timestep_s,
+        "wall_seconds": round(wall_s, 4),
+        "max_rest_penetration_mm": pen_rest,
+        "max_bed_penetration_mm": (None if r.pen_bed_m is None else
+                                   _fmt(np.max(r.pen_bed_m) if n else np.nan, 1e3)),
+        "penetration_limit_mm": round(2e3 * val.info.wire_radius_m, 6),
+        "n_untrusted": int(np.count_nonzero(r.untrusted)),
+        "n_pieces": val.info.npieces,
+        "part_mass_kg": round(val.info.part_mass_kg, 6),
+        "decomposition_cached": val.decomposition_cached,
+        "notes": list(val.notes),
+        "timings_s": {k: round(float(v), 4) for k, v in val.timings_s.items()},
+    }
+
+
+def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=None,
+                     part_path=None, sha256=None) -> dict:
+    """results.json, combinations.csv, scene.xml (best grasp) and best_grasp.png."""
+    import csv
+
+    from wiregrasp_batch.figures import grasp_figure
+
+    rows = validation_rows(val, indices)
+    doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
+           "summary": summary, "params": config_dict, "combinations": rows}
+    os.makedirs(out_dir, exist_ok=True)
+    tmp = os.path.join(out_dir, ".combinations.csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["index", "indices", "verdict", "t_fail_s", "max_tilt_deg", "max_slip_mm",
+                    "max_penetration_mm", "trusted"] +
+                   [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")])
+        for k, row in enumerate(rows):
+            w.writerow([k, "" if row["indices"] is None else " ".join(map(str, row["indices"])),
+                        row["verdict"], row["t_fail_s"], row["max_tilt_deg"], row["max_slip_mm"],
+                        row["max_penetration_mm"], row["trusted"]] +
+                       [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")])
+    os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
+    if len(rows):
+        best = best_grasp(val)
+        doc["best"] = best
+        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best)
+        write_image(os.path.join(out_dir, "best_grasp.png"), grasp_figure(val, best))
+    write_json_atomic(os.path.join(out_dir, "results.json"), doc)
+    return doc
+
+
+def write_scene_xml(path, val, k: int) -> None:
+    """MJCF of grasp k (opens with ``python -m mujoco.viewer --mjcf scene.xml``)."""
+    spec = val.spec
+    for h in range(4):
+        b = spec.body(f"hook{h}")
+        yaw = float(val.poses.yaw_rad[k, h])
+        b.pos = [float(val.poses.xy_m[k, h, 0]), float(val.poses.xy_m[k, h, 1]),
+                 float(val.info.tip_z_m)]
+        b.quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+    spec.compile()
+    with open(path, "w") as f:
+        f.write(spec.to_xml())

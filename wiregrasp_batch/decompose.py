@@ -1,0 +1,93 @@
+"""Convex decomposition of the part with CoACD, for collision. Pure (no files).
+
+Every piece is returned as its own convex hull with at most ``max_hull_vertices`` vertices, which
+is what MuJoCo collides anyway; capping them keeps the GJK/EPA narrow phase cheap on the GPU.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def mesh_key(vertices, faces, threshold: float, max_hull_vertices: int, max_pieces: int = 32,
+             seed: int = 0) -> str:
+    """Cache key: sha256 of the metric mesh and the decomposition parameters."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    h.update(f"coacd|{threshold:.6g}|{max_hull_vertices}|{max_pieces}|{seed}".encode())
+    return h.hexdigest()
+
+
+def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vertices: int = 64,
+                         max_pieces: int = 32, seed: int = 0):
+    """Decompose a mesh into convex pieces.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Mesh vertices, m.
+    faces : (m, 3) int
+        Triangles.
+    threshold : float
+        CoACD concavity threshold.
+    max_hull_vertices : int
+        Cap on the vertices of each piece's hull.
+    max_pieces : int
+        Cap on the number of pieces (CoACD's max_convex_hull, merging beyond it).
+
+    Returns
+    -------
+    list of (verts (k, 3) float64, faces (j, 3) int32)
+        Convex pieces in the part frame, m.
+    """
+    import coacd
+    import trimesh
+
+    coacd.set_log_level("error")
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(v) <= 64 and _is_convex(v, f):  # already convex (a box): one piece, no search
+        parts = [(v, f)]
+    else:
+        parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=threshold, decimate=True,
+                                max_ch_vertex=max_hull_vertices, max_convex_hull=max_pieces,
+                                seed=seed)
+    pieces = []
+    for pv, pf in parts:
+        hull = trimesh.Trimesh(np.asarray(pv, dtype=np.float64), np.asarray(pf)).convex_hull
+        hull = cap_hull_vertices(hull, max_hull_vertices)
+        if hull.volume <= 0:
+            continue
+        pieces.append((np.asarray(hull.vertices, np.float64), np.asarray(hull.faces, np.int32)))
+    if not pieces:
+        raise ValueError("CoACD returned no convex piece with volume")
+    return pieces
+
+
+def cap_hull_vertices(hull, max_vertices: int):
+    """Hull of at most ``max_vertices`` of its vertices (farthest-point selection)."""
+    v = np.asarray(hull.vertices)
+    if len(v) <= max_vertices:
+        return hull
+    import trimesh
+
+    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
+    d = np.linalg.norm(v - v[chosen[0]], axis=1)
+    while len(chosen) < max_vertices:
+        k = int(np.argmax(d))
+        chosen.append(k)
+        d = np.minimum(d, np.linalg.norm(v - v[k], axis=1))
+    return trimesh.Trimesh(v[chosen]).convex_hull
+
+
+def _is_convex(v, f) -> bool:
+    import trimesh
+
+    m = trimesh.Trimesh(v, f, process=True)
+    return bool(m.is_volume and abs(m.convex_hull.volume - m.volume) <= 1e-9 * m.convex_hull.volume)

@@ -1,0 +1,1 @@
+"""Warp kernels of the batched lift (imported only by the simulation module)."""

@@ -1,0 +1,168 @@
+"""The physics scene as an MjSpec: part, powder bed, four kinematic hooks.
+
+Hooks are **mocap bodies**: kinematic, so they follow their prescribed rise exactly (the paper's
+prismatic joints with 10^4 stiffness and damping approximate exactly that), and their poses live
+in per-world Data (``mocap_pos``, ``mocap_quat``), so one Model serves every combination.
+
+Collision bits (MuJoCo collides a pair when ``contype_a & conaffinity_b`` or the reverse):
+part contype 1 / conaffinity 3, wires 1 / 0, bed 2 / 0: part-bed and part-wire collide,
+wire-bed and wire-wire never do, so the tips start buried in the bed just under the part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wiregrasp_batch.hooks import default_tip_length_m
+from wiregrasp_batch.params import SceneParams, SimParams
+
+PART_BITS = (1, 3)
+WIRE_BITS = (1, 0)
+BED_BITS = (2, 0)
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """Ids and sizes of the compiled scene.
+
+    Attributes
+    ----------
+    part_body, bed_geom : int
+        Body id of the part, geom id of the powder bed.
+    part_qposadr, part_dofadr : int
+        Addresses of the part's free joint in qpos / qvel.
+    wire_geoms : (8,) int
+        Geom ids of the wires (vertical and tip of each hook).
+    npieces : int
+        Convex pieces of the part.
+    tip_z_m : float
+        Height of the tip axes at the start, m.
+    wire_radius_m, tip_length_m : float
+    part_mass_kg : float
+    """
+
+    part_body: int
+    bed_geom: int
+    part_qposadr: int
+    part_dofadr: int
+    wire_geoms: tuple
+    npieces: int
+    tip_z_m: float
+    wire_radius_m: float
+    tip_length_m: float
+    part_mass_kg: float
+
+
+def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim: SimParams,
+               hook_xy=None, hook_yaw=None):
+    """Build the MjSpec of one lift.
+
+    Parameters
+    ----------
+    pieces : list of (verts (k, 3), faces (j, 3))
+        Convex pieces of the part in the part frame, m.
+    z_min_m : float
+        Lowest point of the part, m (the bed's surface).
+    offset_m : float
+        Outline offset of the plan (for the default tip length), m.
+    hook_xy : (4, 2) float, optional
+        Nominal hook positions baked into the model (scene.xml); per-world poses override them.
+    hook_yaw : (4,) float, optional
+        Nominal hook yaws, rad.
+    """
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.modelname = "wiregrasp"
+    o = spec.option
+    o.timestep = sim.timestep_s
+    o.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    o.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    o.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    o.iterations = sim.solver_iterations
+    o.ls_iterations = sim.ls_iterations
+    o.tolerance = 1e-8
+    # No springs or dampers in this scene: skipping passive forces also saves kernel compiles.
+    o.disableflags |= mujoco.mjtDisableBit.mjDSBL_SPRING | mujoco.mjtDisableBit.mjDSBL_DAMPER
+
+    r = 0.5 * scene.wire_diameter_mm * 1e-3
+    tip_len = (scene.tip_length_mm * 1e-3 if scene.tip_length_mm is not None
+               else default_tip_length_m(offset_m) + 1e-3)
+    tip_z = z_min_m - scene.tip_gap_mm * 1e-3 - r
+    solref = [sim.solref_timeconst_s, sim.solref_dampratio]
+    solimp = [0.99, 0.999, 0.0005, 0.5, 2.0]
+    friction = [scene.friction, 0.005, 0.0001]
+
+    wb = spec.worldbody
+    bed = wb.add_geom(name="bed", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.01],
+                      pos=[0, 0, z_min_m], rgba=[0.55, 0.5, 0.45, 1])
+    bed.contype, bed.conaffinity = BED_BITS
+
+    part = wb.add_body(name="part", pos=[0, 0, 0])
+    part.add_freejoint(name="part_free")
+    for i, (v, f) in enumerate(pieces):
+        mesh = spec.add_mesh(name=f"piece{i}")
+        mesh.uservert = np.asarray(v, np.float64).ravel().tolist()
+        mesh.userface = np.asarray(f, np.int32).ravel().tolist()
+        g = part.add_geom(name=f"piece{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"piece{i}",
+                          rgba=[0.7, 0.7, 0.75, 1])
+        g.density = scene.density_kg_m3
+        g.contype, g.conaffinity = PART_BITS
+
+    if hook_xy is None:
+        hook_xy = np.zeros((4, 2))
+        hook_yaw = np.zeros(4)
+    length = scene.wire_length_mm * 1e-3
+    for h in range(4):
+        yaw = float(hook_yaw[h])
+        b = wb.add_body(name=f"hook{h}", mocap=True,
+                        pos=[float(hook_xy[h][0]), float(hook_xy[h][1]), tip_z],
+                        quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+        for name, fromto in (("wire", [0, 0, 0, 0, 0, length]), ("tip", [0, 0, 0, tip_len, 0, 0])):
+            g = b.add_geom(name=f"hook{h}_{name}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                           size=[r, 0, 0], rgba=[0.8, 0.25, 0.15, 1])
+            g.fromto = fromto
+            g.contype, g.conaffinity = WIRE_BITS
+    for g in spec.geoms:
+        g.solref = solref
+        g.solimp = solimp
+        g.margin = 0.0
+        g.friction = friction
+    return spec, tip_z, tip_len
+
+
+def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float):
+    """Compile the spec; returns (MjModel, SceneInfo)."""
+    mjm = spec.compile()
+    part = mjm.body("part").id
+    jnt = mjm.body_jntadr[part]
+    wires = tuple(mjm.geom(f"hook{h}_{n}").id for h in range(4) for n in ("wire", "tip"))
+    info = SceneInfo(part_body=part, bed_geom=mjm.geom("bed").id,
+                     part_qposadr=int(mjm.jnt_qposadr[jnt]), part_dofadr=int(mjm.jnt_dofadr[jnt]),
+                     wire_geoms=wires, npieces=npieces, tip_z_m=tip_z,
+                     wire_radius_m=wire_radius_m, tip_length_m=tip_len,
+                     part_mass_kg=float(mjm.body_subtreemass[part]))
+    return mjm, info
+
+
+def build_scene(pieces, z_min_m, offset_m, scene: SceneParams, sim: SimParams, hook_xy=None,
+                hook_yaw=None):
+    """Build and compile. Returns (MjModel, SceneInfo, MjSpec)."""
+    spec, tip_z, tip_len = build_spec(pieces, z_min_m, offset_m, scene, sim, hook_xy, hook_yaw)
+    mjm, info = compile_scene(spec, tip_z, tip_len, len(pieces),
+                              0.5 * scene.wire_diameter_mm * 1e-3)
+    return mjm, info, spec
+
+
+def buffer_sizes(info: SceneInfo, sim: SimParams, scale: int = 1):
+    """Contact and constraint buffers per world: (nconmax, njmax).
+
+    Up to 4 contacts per piece on the bed while resting, and a few per tip on the pieces it
+    touches; 3 constraint rows per contact (elliptic cone, condim 3). ``scale`` doubles them on
+    each rerun after an overflow.
+    """
+    ncon = sim.nconmax or (4 * info.npieces + 8 * 4 + 8)
+    njmax = sim.njmax or 3 * ncon
+    return int(ncon * scale), int(njmax * scale)

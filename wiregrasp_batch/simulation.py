@@ -1,0 +1,222 @@
+"""Batched lift simulation: one mujoco_warp world per combination, stepped together.
+
+The only module (with ``kernels/``) that imports warp. Arrays are allocated once per batch, the
+step loop (hook motion, ``mjw.step``, verdict and penetration kernels) is captured in a graph of
+``chunk`` steps and replayed with no host sync; the host copies results once per batch.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiregrasp_batch.verdicts import VerdictParams
+
+log = logging.getLogger(__name__)
+
+_GRAPH_CHUNK = 100  # steps per captured graph
+
+
+@dataclass
+class BatchResult:
+    """Per-world outcome of one batch (any backend).
+
+    Attributes
+    ----------
+    code : (n,) int32
+        Final verdict codes (verdicts.NONE/FALL/TILT/UNSTABLE).
+    t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
+    pen_wire_m, pen_bed_m : (n,) float64 or None
+        Deepest part-wire and part-bed penetration, m (None where not measured).
+    untrusted : (n,) bool
+        Worlds whose simulation could not be trusted (overflow, deep penetration).
+    counts : dict
+        Verdict name -> count, reduced on the device.
+    """
+
+    code: np.ndarray
+    t_fail_s: np.ndarray
+    max_tilt_rad: np.ndarray
+    max_slip_m: np.ndarray
+    rise_m: np.ndarray
+    pen_wire_m: np.ndarray | None
+    pen_bed_m: np.ndarray | None
+    untrusted: np.ndarray
+    counts: dict
+    timings_s: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+def resolve_device(backend: str) -> str:
+    """Warp device for a backend: 'cuda' / 'cpu'; 'auto' picks CUDA when present."""
+    import warp as wp
+
+    wp.config.log_level = logging.WARNING  # no "module ... load took" line per kernel
+    wp.init()
+    if backend == "cpu":
+        return "cpu"
+    if backend in ("cuda", "auto"):
+        if wp.is_cuda_available():
+            return "cuda:0"
+        if backend == "cuda":
+            raise RuntimeError("--backend cuda: no CUDA device is available")
+        return "cpu"
+    raise ValueError(backend)
+
+
+def overflow_mask() -> int:
+    """Overflow bits that make a world untrustworthy: dropped contacts or constraint rows.
+
+    Solver and line-search iteration limits are not included: they leave a valid (if less
+    converged) state, and are reported through the penetration and instability checks.
+    """
+    import mujoco_warp as mjw
+
+    t = mjw.OverflowType
+    bits = t.NEFC | t.NJMAX_NNZ | t.BROADPHASE | t.NARROWPHASE | t.CCD | t.NVMAX | t.EPA_HORIZON
+    return int(bits)
+
+
+class WarpBatch:
+    """One batch of worlds on a Warp device; allocates in ``__init__``, launches in ``run``.
+
+    Parameters
+    ----------
+    mjm : mujoco.MjModel
+    info : scene.SceneInfo
+    hook_xy : (nworld, 4, 2) float
+        Hook positions per world, m.
+    hook_yaw : (nworld, 4) float
+        Hook yaws per world, rad.
+    vp : VerdictParams
+    device : str
+        'cpu' or 'cuda:N'.
+    nconmax, njmax : int
+        Contact and constraint buffers per world.
+    """
+
+    def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
+                 nconmax: int, njmax: int):
+        import mujoco_warp as mjw
+        import warp as wp
+
+        t0 = time.perf_counter()
+        self.device = device
+        self.info, self.vp = info, vp
+        self.nworld = nw = len(hook_xy)
+        self.dt = float(mjm.opt.timestep)
+        with wp.ScopedDevice(device):
+            self.m = mjw.put_model(mjm)
+            self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
+            pos = np.zeros((nw, 4, 3), np.float32)
+            pos[:, :, :2] = hook_xy
+            pos[:, :, 2] = info.tip_z_m
+            half = 0.5 * np.asarray(hook_yaw, np.float64)
+            quat = np.zeros((nw, 4, 4), np.float32)
+            quat[:, :, 0], quat[:, :, 3] = np.cos(half), np.sin(half)
+            self.d.mocap_pos.assign(pos)
+            self.d.mocap_quat.assign(quat)
+            self.hook_z0 = wp.array(pos[:, :, 2], dtype=float)
+            self.wire_z0 = wp.array(pos[:, :, 2].mean(axis=1), dtype=float)
+            z = lambda dtype=float: wp.zeros(nw, dtype=dtype)  # noqa: E731
+            self.code, self.t_fail = z(int), z()
+            self.max_tilt, self.max_slip, self.ref_rel, self.ref_z, self.rise = (
+                z(), z(), z(), z(), z())
+            self.ref_quat = wp.array(np.tile([1, 0, 0, 0], (nw, 1)).astype(np.float32),
+                                     dtype=wp.vec4)
+            self.pen_bed, self.pen_wire = z(), z()
+            self.untrusted = z(int)
+            self.counts = wp.zeros(4, dtype=int)
+        self.timings = {"allocate": time.perf_counter() - t0}
+
+    def _steps(self, n: int) -> None:
+        import mujoco_warp as mjw
+        import warp as wp
+
+        from wiregrasp_batch.kernels import lift
+
+        m, d, vp, info = self.m, self.d, self.vp, self.info
+        for _ in range(n):
+            wp.launch(lift.hook_motion, dim=(self.nworld, 4),
+                      inputs=[vp.settle_s, vp.lift_speed_m_s, vp.lift_height_m, d.time,
+                              self.hook_z0], outputs=[d.mocap_pos])
+            mjw.step(m, d)
+            wp.launch(lift.verdict_step, dim=self.nworld,
+                      inputs=[info.part_qposadr, info.part_dofadr, vp.settle_s, vp.lift_speed_m_s,
+                              vp.lift_height_m, vp.slack_m, vp.fall_m, vp.tilt_rad,
+                              vp.max_speed_m_s, d.time, d.qpos, d.qvel, self.wire_z0],
+                      outputs=[self.code, self.t_fail, self.max_tilt, self.max_slip,
+                               self.ref_rel, self.ref_z, self.ref_quat, self.rise])
+            wp.launch(lift.max_penetration, dim=d.naconmax,
+                      inputs=[info.bed_geom, d.nacon, d.contact.dist, d.contact.geom,
+                              d.contact.worldid], outputs=[self.pen_bed, self.pen_wire])
+
+    def run(self, nstep: int, use_graph: bool = True) -> BatchResult:
+        """Step ``nstep`` times and reduce. One host copy at the end."""
+        import warp as wp
+
+        from wiregrasp_batch.kernels import lift
+
+        with wp.ScopedDevice(self.device):
+            t0 = time.perf_counter()
+            self._steps(1)  # first step outside capture: loads (compiles) every module
+            wp.synchronize()
+            self.timings["first_step"] = time.perf_counter() - t0
+            done = 1
+            chunk = min(_GRAPH_CHUNK, max(nstep - 1, 1))
+            graph = None
+            if use_graph and nstep - done >= chunk:
+                t0 = time.perf_counter()
+                with wp.ScopedCapture() as cap:
+                    self._steps(chunk)
+                graph = cap.graph
+                self.timings["capture"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            while graph is not None and nstep - done >= chunk:
+                wp.capture_launch(graph)
+                done += chunk
+            self._steps(nstep - done)
+            t_end = float(nstep * self.dt)
+            wp.launch(lift.finalize, dim=self.nworld,
+                      inputs=[t_end, 0.5 * float(min(self.vp.lift_speed_m_s * max(
+                          t_end - self.vp.settle_s, 0.0), self.vp.lift_height_m)),
+                              2.0 * self.info.wire_radius_m, overflow_mask(), self.d.overflow,
+                              self.pen_wire, self.rise],
+                      outputs=[self.code, self.t_fail, self.untrusted, self.counts])
+            wp.synchronize()
+            self.timings["step"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            out = self._read()
+            self.timings["read"] = time.perf_counter() - t0
+        out.timings_s = dict(self.timings)
+        return out
+
+    def _read(self) -> BatchResult:
+        from wiregrasp_batch.verdicts import VERDICT_NAMES
+
+        counts = self.counts.numpy()
+        nacon, naconmax = int(self.d.nacon.numpy()[0]), int(self.d.naconmax)
+        untrusted = self.untrusted.numpy().astype(bool)
+        notes = []
+        if nacon > naconmax:  # the shared contact pool itself overflowed
+            untrusted[:] = True
+            notes.append(f"contact pool overflow: {nacon} contacts for {naconmax} slots")
+        code = self.code.numpy()
+        code[untrusted] = 3
+        counts = np.bincount(code, minlength=4) if untrusted.any() else counts
+        return BatchResult(
+            code=code, t_fail_s=self.t_fail.numpy().astype(np.float64),
+            max_tilt_rad=self.max_tilt.numpy().astype(np.float64),
+            max_slip_m=self.max_slip.numpy().astype(np.float64),
+            rise_m=self.rise.numpy().astype(np.float64),
+            pen_wire_m=self.pen_wire.numpy().astype(np.float64),
+            pen_bed_m=self.pen_bed.numpy().astype(np.float64), untrusted=untrusted,
+            counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)}, notes=notes)
+
+    def overflowed(self) -> bool:
+        """Whether any world dropped contacts or constraints (one host read)."""
+        return bool((self.d.overflow.numpy() & overflow_mask()).any()
+                    or int(self.d.nacon.numpy()[0]) > int(self.d.naconmax))

@@ -1,0 +1,187 @@
+"""Validation of grasps in physics: decomposition, scene, batched lift, verdicts.
+
+Orchestrates the stages and the backends; returns one :class:`Validation` whatever the backend.
+Reads and writes no files except through the decomposition cache.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiregrasp_batch.hooks import HookPoses
+from wiregrasp_batch.params import Config
+from wiregrasp_batch.simulation import BatchResult
+from wiregrasp_batch.verdicts import VerdictParams
+
+log = logging.getLogger(__name__)
+
+MAX_BUFFER_RETRIES = 2  # reruns of an overflowing batch, each with doubled buffers
+
+
+@dataclass
+class Validation:
+    """Outcome of validating k grasps.
+
+    Attributes
+    ----------
+    result : BatchResult
+        Per-grasp arrays, in input order.
+    poses : HookPoses
+        The grasps validated.
+    backend, device : str
+    mjm : mujoco.MjModel
+    spec : mujoco.MjSpec
+        The scene (for scene.xml).
+    info : scene.SceneInfo
+    timings_s : dict
+    notes : list of str
+        Reruns after overflow and other things a user should know.
+    """
+
+    result: BatchResult
+    poses: HookPoses
+    backend: str
+    device: str
+    mjm: object
+    spec: object
+    info: object
+    timings_s: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+    decomposition_cached: bool = False
+
+
+def verdict_params(config: Config, info) -> VerdictParams:
+    s = config.sim
+    return VerdictParams(settle_s=s.settle_s, lift_speed_m_s=s.lift_speed_mm_s * 1e-3,
+                         lift_height_m=s.lift_height_mm * 1e-3,
+                         slack_m=config.scene.tip_gap_mm * 1e-3,
+                         fall_m=s.fall_threshold_mm * 1e-3,
+                         tilt_rad=math.radians(s.tilt_threshold_deg),
+                         max_speed_m_s=s.max_speed_m_s)
+
+
+def check_lift_is_judgeable(config: Config) -> None:
+    """The hooks must rise well past the fall threshold, or no verdict can be told apart."""
+    from wiregrasp_batch.errors import ParamError
+
+    s = config.sim
+    rise_mm = min(s.lift_speed_mm_s * (s.lift_s - s.settle_s), s.lift_height_mm)
+    need = 2.0 * (s.fall_threshold_mm + config.scene.tip_gap_mm)
+    if rise_mm < need:
+        raise ParamError(f"--lift-s the hooks rise only {rise_mm:.3g} mm; at least {need:.3g} mm "
+                         f"(twice fall threshold + tip gap) is needed to judge a grasp")
+
+
+def _concat(results) -> BatchResult:
+    if len(results) == 1:
+        return results[0]
+
+    def cat(name):
+        vals = [getattr(r, name) for r in results]
+        return None if any(v is None for v in vals) else np.concatenate(vals)
+
+    counts = {}
+    for r in results:
+        for k, v in r.counts.items():
+            counts[k] = counts.get(k, 0) + v
+    timings = {}
+    for r in results:
+        for k, v in r.timings_s.items():
+            timings[k] = timings.get(k, 0.0) + v
+    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"), max_tilt_rad=cat("max_tilt_rad"),
+                       max_slip_m=cat("max_slip_m"), rise_m=cat("rise_m"),
+                       pen_wire_m=cat("pen_wire_m"), pen_bed_m=cat("pen_bed_m"),
+                       untrusted=cat("untrusted"), counts=counts, timings_s=timings,
+                       notes=[n for r in results for n in r.notes])
+
+
+def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cache_dir=None,
+                    pieces=None) -> Validation:
+    """Validate every grasp of ``poses`` on ``part`` with the configured backend.
+
+    Parameters
+    ----------
+    part : part.Part
+    offset_m : float
+        Outline offset of the plan, m (for the default tip length).
+    poses : HookPoses
+        k grasps of four hooks.
+    pieces : list, optional
+        Precomputed convex pieces (else decomposed, through the cache).
+    """
+    from wiregrasp_batch.cache import decompose_cached
+    from wiregrasp_batch.scene import buffer_sizes, build_scene
+
+    check_lift_is_judgeable(config)
+    timings, notes = {}, []
+    t0 = time.perf_counter()
+    hit = True
+    if pieces is None:
+        sp = config.scene
+        pieces, hit = decompose_cached(part.vertices, part.faces, sp.coacd_threshold,
+                                       sp.max_hull_vertices, sp.max_pieces, cache_dir)
+    timings["decompose"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    z_min = float(part.bounds_m[0, 2])
+    mjm, info, spec = build_scene(pieces, z_min, offset_m, config.scene, config.sim,
+                                  poses.xy_m[0] if len(poses.xy_m) else None,
+                                  poses.yaw_rad[0] if len(poses.xy_m) else None)
+    timings["scene"] = time.perf_counter() - t0
+    vp = verdict_params(config, info)
+    sim = config.sim
+    nstep = sim.nstep
+    backend = sim.backend
+    t0 = time.perf_counter()
+    if backend == "mujoco":
+        import os
+
+        from wiregrasp_batch.mujoco_c import run_mujoco
+
+        nthread = os.cpu_count() or 1
+        device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
+        results = [run_mujoco(mjm, info, poses.xy_m[s:s + sim.max_worlds],
+                              poses.yaw_rad[s:s + sim.max_worlds], vp, nstep, nthread)
+                   for s in range(0, len(poses.xy_m), sim.max_worlds)]
+        notes.append("mujoco backend: penetration is not measured (no contact read-back "
+                     "from mujoco.rollout); MuJoCo C has no fixed contact buffer to overflow")
+    else:
+        import warp as wp
+
+        from wiregrasp_batch.simulation import WarpBatch, resolve_device
+
+        dev = resolve_device(backend)
+        device = wp.get_device(dev).name if dev != "cpu" else f"Warp CPU ({platform.machine()})"
+        backend = "cuda" if dev.startswith("cuda") else "cpu"
+        results = []
+        for s in range(0, len(poses.xy_m), sim.max_worlds):
+            xy, yaw = poses.xy_m[s:s + sim.max_worlds], poses.yaw_rad[s:s + sim.max_worlds]
+            for attempt in range(MAX_BUFFER_RETRIES + 1):
+                nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
+                batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax)
+                res = batch.run(nstep)
+                if not batch.overflowed():
+                    break
+                if attempt < MAX_BUFFER_RETRIES:
+                    notes.append(f"worlds {s}..{s + len(xy) - 1}: contact/constraint buffer "
+                                 f"overflow at nconmax={nconmax}, njmax={njmax}; rerun with "
+                                 f"doubled buffers")
+                else:
+                    notes.append(f"worlds {s}..{s + len(xy) - 1}: buffers still overflowing at "
+                                 f"nconmax={nconmax}, njmax={njmax}; affected worlds are marked "
+                                 f"unstable")
+            results.append(res)
+            del batch
+    timings["simulate"] = time.perf_counter() - t0
+    result = _concat(results)
+    notes.extend(result.notes)
+    for k, v in result.timings_s.items():
+        timings["sim_" + k] = v
+    return Validation(result=result, poses=poses, backend=backend, device=device, mjm=mjm,
+                      spec=spec, info=info, timings_s=timings, notes=notes,
+                      decomposition_cached=hit)

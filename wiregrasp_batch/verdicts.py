@@ -1,0 +1,132 @@
+"""Grasp verdicts from part trajectories: the NumPy reference of the Warp kernels. Pure.
+
+Per world and step, after the part has settled (t > settle_s):
+
+* **fall**: the part's height relative to the mean wire height, ``rel = z_part - z_wire``, has
+  dropped by more than ``fall_m`` below its value at the end of settling, beyond the initial
+  gap between tip and part (``slack_m``). The paper's per-step rule bounds the per-step change
+  of ``rel``; summing those changes since pick-up gives this cumulative rule, which also catches
+  a slow slide that never exceeds the per-step threshold, and a part the wires never picked up.
+* **tilt**: the angle of R_current R_ref^T, from its trace, exceeds the threshold; R_ref is the
+  settled orientation.
+* **unstable**: NaN/Inf in the state, or a speed above ``max_speed_m_s``.
+
+The first failure is recorded with its time; ``max_tilt`` and ``max_slip`` are kept to the end.
+A world succeeds when nothing failed and the part rose by at least half the hooks' rise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NONE, FALL, TILT, UNSTABLE = 0, 1, 2, 3
+VERDICT_NAMES = {NONE: "success", FALL: "fall", TILT: "tilt", UNSTABLE: "unstable"}
+
+
+@dataclass(frozen=True)
+class VerdictParams:
+    """Thresholds of the verdicts, SI units."""
+
+    settle_s: float
+    lift_speed_m_s: float
+    lift_height_m: float
+    slack_m: float
+    fall_m: float
+    tilt_rad: float
+    max_speed_m_s: float
+
+
+def wire_rise(t, vp: VerdictParams):
+    """Hook rise above the start height at time t (s), m: 0 while settling, then v t, capped."""
+    return np.clip(vp.lift_speed_m_s * (np.asarray(t) - vp.settle_s), 0.0, vp.lift_height_m)
+
+
+def tilt_angle(q, q_ref):
+    """Angle (rad) of R(q) R(q_ref)^T from its trace; q, q_ref (..., 4) unit quats (w, x, y, z).
+
+    trace(R_rel) = 4 w_rel^2 - 1 with w_rel = <q, q_ref>, so angle = acos((trace - 1) / 2).
+    """
+    w = np.sum(np.asarray(q) * np.asarray(q_ref), axis=-1)
+    tr = 4.0 * w * w - 1.0
+    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+
+
+class VerdictTracker:
+    """Streaming verdicts over chunks of steps (the NumPy twin of kernel ``verdict_step``).
+
+    Parameters
+    ----------
+    nworld : int
+    vp : VerdictParams
+    wire_z0 : (nworld,) float
+        Mean wire height at the start, m.
+    """
+
+    def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
+        self.vp = vp
+        self.wire_z0 = np.asarray(wire_z0, np.float64)
+        self.code = np.zeros(nworld, np.int32)
+        self.t_fail = np.zeros(nworld)
+        self.max_tilt = np.zeros(nworld)
+        self.max_slip = np.zeros(nworld)
+        self.ref_rel = np.zeros(nworld)
+        self.ref_z = np.zeros(nworld)
+        self.ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
+        self.rise = np.zeros(nworld)
+
+    def update(self, times, pos, quat, vel) -> None:
+        """Fold in a chunk: times (nstep,) s after each step; pos (nworld, nstep, 3) m;
+        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular)."""
+        vp = self.vp
+        for s in range(len(times)):
+            t = float(times[s])
+            with np.errstate(invalid="ignore", over="ignore"):
+                finite = (np.isfinite(pos[:, s]).all(1) & np.isfinite(quat[:, s]).all(1)
+                          & np.isfinite(vel[:, s]).all(1))
+                speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
+            good = finite & (speed <= vp.max_speed_m_s)
+            new = ~good & (self.code == NONE)
+            self.code[new], self.t_fail[new] = UNSTABLE, t
+            z = np.where(good, pos[:, s, 2], 0.0)
+            rel = z - (self.wire_z0 + wire_rise(t, vp))
+            if t <= vp.settle_s:
+                self.ref_rel[good], self.ref_z[good] = rel[good], z[good]
+                self.ref_q[good] = quat[good, s]
+                continue
+            slip = np.maximum(self.ref_rel - rel - vp.slack_m, 0.0)
+            ang = tilt_angle(np.where(good[:, None], quat[:, s], self.ref_q), self.ref_q)
+            self.max_slip[good] = np.maximum(self.max_slip[good], slip[good])
+            self.max_tilt[good] = np.maximum(self.max_tilt[good], ang[good])
+            new = good & (self.code == NONE) & (slip > vp.fall_m)
+            self.code[new], self.t_fail[new] = FALL, t
+            new = good & (self.code == NONE) & (ang > vp.tilt_rad)
+            self.code[new], self.t_fail[new] = TILT, t
+            self.rise[good] = z[good] - self.ref_z[good]
+
+
+def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None):
+    """Final verdicts (the twin of kernel ``finalize``).
+
+    An untrusted world (overflow, deep penetration) is unstable whatever it did; a world that
+    never failed but did not rise by half the hooks' rise is a fall at ``t_end_s``.
+
+    Returns (code, t_fail) copies.
+    """
+    code = np.asarray(code, np.int32).copy()
+    t_fail = np.asarray(t_fail, np.float64).copy()
+    rise = np.asarray(rise_m)
+    bad = np.zeros(code.shape, bool) if untrusted is None else np.asarray(untrusted, bool)
+    t_fail[bad & (code == NONE)] = t_end_s
+    code[bad] = UNSTABLE
+    with np.errstate(invalid="ignore"):
+        not_lifted = ~bad & (code == NONE) & ~(rise >= min_rise_m(t_end_s, vp))
+    code[not_lifted] = FALL
+    t_fail[not_lifted] = t_end_s
+    return code, t_fail
+
+
+def min_rise_m(t_end_s, vp: VerdictParams) -> float:
+    """Least part rise that counts as 'rose with the wires': half the hooks' rise, m."""
+    return 0.5 * float(wire_rise(t_end_s, vp))
