@@ -1,0 +1,243 @@
+"""Physics validation on a 40 x 40 x 10 mm box whose answers are known (CPU fallback)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import shapes
+
+pytest.importorskip("mujoco")
+wp = pytest.importorskip("warp")
+pytest.importorskip("mujoco_warp")
+
+from wiregrasp_batch.cli import main  # noqa: E402
+from wiregrasp_batch.hooks import HookPoses  # noqa: E402
+from wiregrasp_batch.params import Config, SimParams  # noqa: E402
+from wiregrasp_batch.part import make_part  # noqa: E402
+from wiregrasp_batch.validate import validate_grasps  # noqa: E402
+from wiregrasp_batch.verdicts import (  # noqa: E402
+    FALL,
+    NONE,
+    TILT,
+    UNSTABLE,
+    VerdictParams,
+    VerdictTracker,
+    final_verdicts,
+)
+
+OFFSET = 1.5e-3
+H = 0.020 + OFFSET
+SHORT = dict(lift_s=0.3, settle_s=0.05)  # 25 mm of lift: enough to tell the verdicts apart
+
+
+def box_part():
+    return make_part(shapes.square(40.0, 10.0), "mm", "as-is")
+
+
+def known_grasps():
+    """[inward at the side midpoints, all four on one side, tips pointing outward]."""
+    mid = np.array([[H, 0], [-H, 0], [0, H], [0, -H]])
+    inward = np.array([np.pi, 0.0, -np.pi / 2, np.pi / 2])
+    one_side = np.array([[-H, y] for y in (-0.015, -0.005, 0.005, 0.015)])
+    xy = np.stack([mid, one_side, mid])
+    yaw = np.stack([inward, np.zeros(4), inward + np.pi])
+    return HookPoses(xy_m=xy, yaw_rad=yaw)
+
+
+def run(backend, poses, **sim):
+    cfg = Config(sim=SimParams(backend=backend, **{**SHORT, **sim}))
+    return validate_grasps(box_part(), OFFSET, poses, cfg)
+
+
+@pytest.fixture(scope="module")
+def warp_cpu():
+    return run("cpu", known_grasps())
+
+
+@pytest.fixture(scope="module")
+def mujoco_c():
+    return run("mujoco", known_grasps())
+
+
+def test_box_known_answers_warp_cpu(warp_cpu):
+    r = warp_cpu.result
+    assert r.code[0] == NONE  # inward at the midpoints: lifted level
+    assert r.code[1] in (FALL, TILT)  # all on one side
+    assert r.code[2] == FALL  # tips outward: never picked up
+    assert r.rise_m[0] > 0.02 and abs(r.rise_m[2]) < 1e-3
+    assert np.degrees(r.max_tilt_rad[0]) < 1.0
+    assert warp_cpu.backend == "cpu" and not r.untrusted.any()
+
+
+def test_penetration_is_measured_and_small(warp_cpu):
+    r = warp_cpu.result
+    # Resting on the tips: under 10 % of the 0.8 mm wire; never through a wire.
+    assert 0 < r.pen_wire_m[0] < 0.08e-3
+    assert np.all(r.pen_wire_m < 0.8e-3)
+    assert 0 <= r.pen_bed_m[0] < 0.08e-3
+
+
+def test_warp_cpu_agrees_with_mujoco_c(warp_cpu, mujoco_c):
+    a, b = warp_cpu.result, mujoco_c.result
+    assert np.mean(a.code == b.code) >= 0.95
+    # The lifted and the never-lifted worlds follow the same path; the one-sided one tumbles
+    # (chaotic: float32 against float64), so only its verdict is compared.
+    for w in (0, 2):
+        assert abs(a.rise_m[w] - b.rise_m[w]) < 0.05e-3
+        assert abs(a.max_tilt_rad[w] - b.max_tilt_rad[w]) < math.radians(0.1)
+        assert abs(a.max_slip_m[w] - b.max_slip_m[w]) < 0.05e-3
+
+
+def test_same_run_twice_gives_identical_verdicts(warp_cpu):
+    again = run("cpu", known_grasps())
+    assert np.array_equal(again.result.code, warp_cpu.result.code)
+    assert np.allclose(again.result.max_tilt_rad, warp_cpu.result.max_tilt_rad)
+
+
+def test_tiny_contact_buffer_is_detected_and_never_passes():
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.validate import verdict_params
+
+    part = box_part()
+    poses = known_grasps()
+    cfg = Config(sim=SimParams(backend="cpu", **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    batch = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, verdict_params(cfg, info), "cpu",
+                      nconmax=1, njmax=3)
+    res = batch.run(cfg.sim.nstep)
+    assert batch.overflowed()
+    assert res.untrusted.all() and np.all(res.code == UNSTABLE)
+    assert res.counts["success"] == 0 and res.counts["unstable"] == 3
+
+
+def test_overflow_reruns_with_larger_buffers():
+    v = run("cpu", known_grasps(), nconmax=4, njmax=12)
+    assert any("overflow" in n for n in v.notes)
+    assert v.result.code[0] == NONE and not v.result.untrusted.any()
+
+
+# ---- kernels against the NumPy reference, on synthetic trajectories ----
+
+VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
+                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0)
+
+
+def synthetic(nworld=6, nstep=400, dt=0.0005, seed=3):
+    """Part trajectories: follows the wires, slips, tilts, blows up, never lifted, noisy."""
+    rng = np.random.default_rng(seed)
+    t = (np.arange(nstep) + 1) * dt
+    rise = np.clip(VP.lift_speed_m_s * (t - VP.settle_s), 0, VP.lift_height_m)
+    pos = np.zeros((nworld, nstep, 3))
+    quat = np.zeros((nworld, nstep, 4))
+    quat[..., 0] = 1
+    vel = np.zeros((nworld, nstep, 6))
+    for w in range(nworld):
+        pos[w, :, 2] = 0.005 + np.maximum(rise - 0.5e-3, 0)
+    pos[1, 250:, 2] -= np.linspace(0, 0.01, nstep - 250)  # slides down 10 mm
+    ang = np.linspace(0, math.radians(20), nstep)  # tilts 20 degrees about x
+    quat[2, :, 0], quat[2, :, 1] = np.cos(ang / 2), np.sin(ang / 2)
+    pos[3, 300:, 2] = np.nan  # blows up
+    vel[3, 200, 0] = 1e3
+    pos[4, :, 2] = 0.005  # never lifted
+    pos[5] += rng.normal(0, 1e-5, pos[5].shape)
+    return t, pos, quat, vel
+
+
+def test_verdict_kernel_matches_numpy_reference():
+    from wiregrasp_batch.kernels import lift
+
+    t, pos, quat, vel = synthetic()
+    nworld, nstep = pos.shape[:2]
+    wire_z0 = np.zeros(nworld)
+    ref = VerdictTracker(nworld, VP, wire_z0)
+    ref.update(t, pos, quat, vel)
+    with wp.ScopedDevice("cpu"):
+        z = lambda dtype=float: wp.zeros(nworld, dtype=dtype)  # noqa: E731
+        code, t_fail, mtilt, mslip, rrel, rz, rise = z(int), z(), z(), z(), z(), z(), z()
+        rq = wp.array(np.tile([1, 0, 0, 0], (nworld, 1)).astype(np.float32), dtype=wp.vec4)
+        qpos = wp.zeros((nworld, 7), dtype=float)
+        qvel = wp.zeros((nworld, 6), dtype=float)
+        time = wp.zeros(nworld, dtype=float)
+        wz0 = wp.array(wire_z0.astype(np.float32), dtype=float)
+        for s in range(nstep):
+            qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
+            qvel.assign(vel[:, s].astype(np.float32))
+            time.assign(np.full(nworld, t[s], np.float32))
+            wp.launch(lift.verdict_step, dim=nworld,
+                      inputs=[0, 0, VP.settle_s, VP.lift_speed_m_s, VP.lift_height_m, VP.slack_m,
+                              VP.fall_m, VP.tilt_rad, VP.max_speed_m_s, time, qpos, qvel, wz0],
+                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise])
+        counts = wp.zeros(4, dtype=int)
+        untrusted = z(int)
+        t_end = float(t[-1])
+        min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
+        overflow = wp.array(np.array([0, 0, 0, 0, 8, 0], np.int32), dtype=int)  # world 4 overflowed
+        pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3], np.float32), dtype=float)  # world 5 deep
+        k_code_pre = code.numpy().copy()
+        wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
+                                                       rise], outputs=[code, t_fail, untrusted,
+                                                                       counts])
+    assert np.array_equal(k_code_pre, ref.code)
+    assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE]
+    assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
+    assert np.allclose(mslip.numpy(), ref.max_slip, atol=2e-6)
+    assert np.allclose(rise.numpy(), ref.rise, atol=2e-6)
+    fail = ref.code != NONE
+    assert np.allclose(t_fail.numpy()[fail], ref.t_fail[fail], atol=1e-6)
+    ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
+                                 untrusted=np.array([0, 0, 0, 0, 1, 1], bool))
+    assert np.array_equal(code.numpy(), ref_code)
+    assert code.numpy().tolist() == [NONE, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE]
+    assert counts.numpy().tolist() == np.bincount(ref_code, minlength=4).tolist()
+
+
+def test_not_lifted_is_a_fall_in_the_reference():
+    t, pos, quat, vel = synthetic()
+    ref = VerdictTracker(6, VP, np.zeros(6))
+    # World 4 stays on the bed: its slip passes the threshold once the hooks are 5.5 mm up.
+    ref.update(t, pos, quat, vel)
+    assert ref.code[4] == FALL
+
+
+def test_validate_command_with_grasps_json(tmp_path, capsys):
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    g = known_grasps()
+    grasps = [[{"x_m": float(g.xy_m[k, h, 0]), "y_m": float(g.xy_m[k, h, 1]),
+                "dir": [math.cos(g.yaw_rad[k, h]), math.sin(g.yaw_rad[k, h])]} for h in range(4)]
+              for k in range(3)]
+    gj = tmp_path / "grasps.json"
+    gj.write_text(json.dumps(grasps))
+    out = tmp_path / "out"
+    code = main(["validate", stl, "--grasps", str(gj), "--out", str(out), "--backend", "mujoco",
+                 "--lift-s", "0.3", "--settle-s", "0.05", "--cache-dir", str(tmp_path / "c")])
+    assert code == 0
+    doc = json.load(open(out / "results.json"))
+    verdicts = [c["verdict"] for c in doc["combinations"]]
+    assert verdicts[0] == "success" and verdicts[1] != "success" and verdicts[2] == "fall"
+    s = doc["summary"]
+    assert s["n_combinations"] == 3 and s["n_success"] == 1 and s["backend"] == "mujoco"
+    assert (out / "scene.xml").exists() and (out / "combinations.csv").exists()
+    import mujoco
+
+    mujoco.MjModel.from_xml_path(str(out / "scene.xml"))  # the exported scene opens
+    assert "success" in capsys.readouterr().out
+
+
+def test_bad_grasps_json_is_one_line(tmp_path, capsys):
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    gj = tmp_path / "g.json"
+    gj.write_text('[[{"x_m": 0}]]')
+    code = main(["validate", stl, "--grasps", str(gj), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "g.json" in err[0]
+
+
+def test_lift_too_short_to_judge_is_rejected(tmp_path, capsys):
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    code = main(["run", stl, "--out", str(tmp_path / "o"), "--lift-s", "0.12",
+                 "--backend", "mujoco"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--lift-s" in err[0]
