@@ -57,14 +57,14 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
 
     Returns (pieces, hit: bool).
     """
-    from wiregrasp_batch.decompose import convex_decomposition, mesh_key
+    from wiregrasp_batch.decompose import decompose_isolated, mesh_key
 
     key = mesh_key(vertices, faces, threshold, max_hull_vertices, max_pieces)
     cache_dir = cache_dir or default_cache_dir()
     pieces = load_pieces(cache_dir, key)
     if pieces is not None:
         return pieces, True
-    pieces = convex_decomposition(vertices, faces, threshold, max_hull_vertices, max_pieces)
+    pieces = decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces)
     try:
         save_pieces(cache_dir, key, pieces)
     except OSError as e:

@@ -11,6 +11,7 @@ import os
 import sys
 import time
 
+from wiregrasp_batch.decompose import DecompositionError
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
 from wiregrasp_batch.params import (
     DILATIONS,
@@ -152,6 +153,23 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("--clearance-mm", type=float, default=1.1)
     _add_sim_options(va)
     va.set_defaults(func=cmd_validate)
+
+    be = sub.add_parser("bench", help="throughput benchmark: Warp vs MuJoCo C, end to end",
+                        description="Measure simulation throughput (world-steps/s) of the Warp "
+                                    "backend and of MuJoCo C on the same worlds, a part's "
+                                    "end-to-end validation and planning. Writes bench.json and "
+                                    "bench.md.")
+    be.add_argument("--parts", nargs="+", default=None,
+                    help="STL files (default: the example part)")
+    be.add_argument("--out", default="bench_out")
+    be.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 4096, 16384])
+    be.add_argument("--nstep", type=int, default=1001, help="Warp steps per size")
+    be.add_argument("--mujoco-nstep", type=int, default=200, help="MuJoCo C steps per size")
+    be.add_argument("--lift-s", type=float, default=10.0, help="end-to-end simulated seconds")
+    be.add_argument("--e2e-combinations", type=int, default=300)
+    be.add_argument("--backend", choices=("auto", "cuda", "cpu"), default="auto")
+    be.add_argument("--cache-dir", default=None)
+    be.set_defaults(func=cmd_bench)
     return p
 
 
@@ -321,6 +339,23 @@ def cmd_validate(a) -> int:
     return 0
 
 
+def cmd_bench(a) -> int:
+    from wiregrasp_batch.bench import run_bench
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    parts = a.parts or [os.path.join(here, "examples", "angle_block.stl")]
+    for p in parts:
+        if not os.path.isfile(p):
+            raise InputError(p, "no such file")
+    doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
+                    a.backend, a.e2e_combinations)
+    from wiregrasp_batch.bench import to_markdown
+
+    print(to_markdown(doc))
+    print(f"wrote {os.path.join(a.out, 'bench.json')} and bench.md")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
@@ -337,6 +372,9 @@ def main(argv=None) -> int:
     except ParamError as e:
         sys.stderr.write(f"error: {path}: {e}\n")
         return 2
+    except DecompositionError as e:
+        sys.stderr.write(f"error: {path}: {e}\n")
+        return 1
     except SimulationError as e:
         sys.stderr.write(f"error: {path}: {e}\n")
         return 1

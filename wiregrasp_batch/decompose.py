@@ -25,7 +25,7 @@ def mesh_key(vertices, faces, threshold: float, max_hull_vertices: int, max_piec
 
 
 def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vertices: int = 64,
-                         max_pieces: int = 32, seed: int = 0):
+                         max_pieces: int = 32, seed: int = 0, preprocess: str = "auto"):
     """Decompose a mesh into convex pieces.
 
     Parameters
@@ -57,7 +57,7 @@ def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vert
     else:
         parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=threshold, decimate=True,
                                 max_ch_vertex=max_hull_vertices, max_convex_hull=max_pieces,
-                                seed=seed)
+                                seed=seed, preprocess_mode=preprocess)
     pieces = []
     for pv, pf in parts:
         hull = trimesh.Trimesh(np.asarray(pv, dtype=np.float64), np.asarray(pf)).convex_hull
@@ -91,3 +91,67 @@ def _is_convex(v, f) -> bool:
 
     m = trimesh.Trimesh(v, f, process=True)
     return bool(m.is_volume and abs(m.convex_hull.volume - m.volume) <= 1e-9 * m.convex_hull.volume)
+
+
+class DecompositionError(RuntimeError):
+    """CoACD failed on this mesh (it can abort the whole process, hence the subprocess)."""
+
+
+# CoACD asserts (and aborts the process) on some meshes; each attempt runs in a child process.
+# The second attempt forces its manifold preprocessing and another seed.
+_ATTEMPTS = (("auto", 0), ("on", 1))
+
+
+def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces,
+                       timeout_s: float = 1800.0):
+    """:func:`convex_decomposition` in a child process, so a CoACD abort cannot kill the caller.
+
+    Raises
+    ------
+    DecompositionError
+        Every attempt failed (the message says how).
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    errors = []
+    with tempfile.TemporaryDirectory(prefix="wiregrasp-coacd-") as tmp:
+        src = os.path.join(tmp, "in.npz")
+        np.savez(src, v=np.asarray(vertices, np.float64), f=np.asarray(faces, np.int64))
+        for preprocess, seed in _ATTEMPTS:
+            dst = os.path.join(tmp, f"out_{seed}.npz")
+            cmd = [sys.executable, "-m", "wiregrasp_batch.decompose", src, dst, repr(threshold),
+                   str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
+            try:
+                r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                errors.append(f"timed out after {timeout_s:.0f} s")
+                continue
+            if r.returncode == 0 and os.path.exists(dst):
+                with np.load(dst) as z:
+                    n = int(z["n"])
+                    return [(z[f"v{i}"], z[f"f{i}"]) for i in range(n)]
+            tail = (r.stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
+            errors.append(tail[-160:])
+            log.info("CoACD attempt (preprocess=%s, seed=%d) failed: %s", preprocess, seed, tail)
+    raise DecompositionError("CoACD convex decomposition failed: " + "; ".join(errors))
+
+
+def _main(argv):
+    src, dst, threshold, max_v, max_p, seed, preprocess = argv
+    with np.load(src) as z:
+        v, f = z["v"], z["f"]
+    pieces = convex_decomposition(v, f, float(threshold), int(max_v), int(max_p), int(seed),
+                                  preprocess)
+    arrays = {"n": np.array(len(pieces))}
+    for i, (pv, pf) in enumerate(pieces):
+        arrays[f"v{i}"], arrays[f"f{i}"] = pv, pf
+    np.savez(dst, **arrays)
+
+
+if __name__ == "__main__":
+    import sys
+
+    _main(sys.argv[1:])

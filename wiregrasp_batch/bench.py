@@ -1,0 +1,231 @@
+"""``bench``: simulation throughput (Warp vs MuJoCo C on the same worlds), end-to-end split,
+planning rate and device memory per world. Writes bench.json and bench.md. Speed is measured
+here, never asserted in tests.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+from wiregrasp_batch.params import Config, PlanParams, SimParams
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("warp-lang", "mujoco", "mujoco-warp", "numpy", "coacd"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            import importlib
+
+            mod = {"warp-lang": "warp", "mujoco-warp": "mujoco_warp"}.get(name, name)
+            try:
+                out[name] = getattr(importlib.import_module(mod), "__version__", "?")
+            except ImportError:
+                out[name] = None
+    return out
+
+
+def _prepare(path, cache_dir, config: Config):
+    from wiregrasp_batch.cache import decompose_cached
+    from wiregrasp_batch.hooks import hook_poses
+    from wiregrasp_batch.planning import plan_file
+    from wiregrasp_batch.scene import build_scene
+
+    t0 = time.perf_counter()
+    raw, plan = plan_file(path, config.plan)
+    t_plan = time.perf_counter() - t0
+    sp = config.scene
+    t0 = time.perf_counter()
+    pieces, hit = decompose_cached(plan.part.vertices, plan.part.faces, sp.coacd_threshold,
+                                   sp.max_hull_vertices, sp.max_pieces, cache_dir)
+    t_dec = time.perf_counter() - t0
+    c = plan.candidates
+    poses = hook_poses(c.xy_m, c.dir_xy, plan.quadruples)
+    t0 = time.perf_counter()
+    mjm, info, _ = build_scene(pieces, float(plan.part.bounds_m[0, 2]), plan.offset_m, sp,
+                               config.sim, poses.xy_m[0], poses.yaw_rad[0])
+    t_scene = time.perf_counter() - t0
+    return plan, poses, mjm, info, {"plan": t_plan, "decompose": t_dec, "decompose_cached": hit,
+                                    "scene": t_scene}
+
+
+def _tile(poses, n):
+    k = np.arange(n) % len(poses.xy_m)
+    return poses.xy_m[k], poses.yaw_rad[k]
+
+
+def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_nstep: int,
+                   backends=("warp", "mujoco")):
+    """World-steps/s per nworld for the Warp backend and MuJoCo C on the same worlds."""
+    from wiregrasp_batch.validate import verdict_params
+
+    vp = verdict_params(config, info)
+    rows = []
+    dev = None
+    if "warp" in backends:
+        import warp as wp
+
+        from wiregrasp_batch.scene import buffer_sizes
+        from wiregrasp_batch.simulation import WarpBatch, resolve_device
+
+        dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
+        nconmax, njmax = buffer_sizes(info, config.sim)
+        warm = WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, nconmax, njmax)
+        t0 = time.perf_counter()
+        warm.run(min(nstep, 2 * 100 + 1))
+        t_compile = time.perf_counter() - t0
+        del warm
+    for n in sizes:
+        row = {"nworld": int(n)}
+        xy, yaw = _tile(poses, n)
+        if "warp" in backends:
+            free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
+            b = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax)
+            free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
+            res = b.run(nstep)
+            t = res.timings_s
+            row.update({"warp_device": dev, "warp_step_s": t["step"],
+                        "warp_capture_s": t.get("capture", 0.0),
+                        "warp_first_step_s": t["first_step"],
+                        "warp_world_steps_per_s": n * (nstep - 1) / t["step"],
+                        "warp_overflow": bool(b.overflowed()),
+                        "warp_success": int(res.counts["success"]),
+                        "device_bytes_per_world": (None if free0 is None
+                                                   else (free0 - free1) / n)})
+            del b
+        if "mujoco" in backends:
+            from wiregrasp_batch.mujoco_c import run_mujoco
+
+            nm = min(n, 4096)
+            t0 = time.perf_counter()
+            run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep)
+            dt = time.perf_counter() - t0
+            row.update({"mujoco_nworld": nm, "mujoco_nstep": mujoco_nstep, "mujoco_s": dt,
+                        "mujoco_world_steps_per_s": nm * mujoco_nstep / dt})
+        if "warp_world_steps_per_s" in row and "mujoco_world_steps_per_s" in row:
+            row["ratio"] = row["warp_world_steps_per_s"] / row["mujoco_world_steps_per_s"]
+        rows.append(row)
+    return rows, (t_compile if "warp" in backends else None)
+
+
+def end_to_end(path, config: Config, cache_dir, max_combinations):
+    """A part's validation (all valid quadruples, or a seeded subset) split by stage."""
+    from wiregrasp_batch.validate import validate_grasps
+
+    plan, poses, mjm, info, t = _prepare(path, cache_dir, config)
+    n = len(poses.xy_m)
+    if max_combinations and n > max_combinations:
+        sel = np.sort(np.random.default_rng(0).choice(n, max_combinations, replace=False))
+        from wiregrasp_batch.hooks import HookPoses
+
+        poses = HookPoses(poses.xy_m[sel], poses.yaw_rad[sel])
+    t0 = time.perf_counter()
+    v = validate_grasps(plan.part, plan.offset_m, poses, config, cache_dir)
+    wall = time.perf_counter() - t0
+    return {"part": os.path.basename(path), "n_combinations": len(poses.xy_m),
+            "sim_seconds": config.sim.nstep * config.sim.timestep_s, "wall_s": wall,
+            "plan_s": t["plan"], "decompose_first_s": t["decompose"],
+            "decompose_first_cached": t["decompose_cached"],
+            "stages_s": {k: round(float(x), 4) for k, x in v.timings_s.items()},
+            "n_success": int(np.count_nonzero(v.result.code == 0)), "backend": v.backend,
+            "device": v.device, "n_pieces": info.npieces}
+
+
+def planning_rate(paths, params: PlanParams):
+    from math import comb
+
+    from wiregrasp_batch.planning import plan_file
+
+    rows = []
+    for p in paths:
+        t0 = time.perf_counter()
+        _, plan = plan_file(p, params)
+        dt = time.perf_counter() - t0
+        n_use = int(plan.candidates.usable.sum())
+        rows.append({"part": os.path.basename(p), "plan_s": dt,
+                     "quadruples_s": plan.timings_s["quadruples"], "n_quadruples":
+                     len(plan.quadruples), "combos_per_s": comb(n_use, 4) / max(
+                         plan.timings_s["quadruples"], 1e-9)})
+    return rows
+
+
+def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
+              backend="auto", e2e_max_combinations=300) -> dict:
+    os.makedirs(out_dir, exist_ok=True)
+    config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
+    doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
+           "timestep_s": config.sim.timestep_s, "sizes": list(sizes), "parts": []}
+    try:
+        import warp as wp
+
+        from wiregrasp_batch.simulation import resolve_device
+
+        dev = resolve_device(backend if backend != "mujoco" else "auto")
+        doc["gpu"] = wp.get_device(dev).name if dev != "cpu" else None
+    except Exception:  # noqa: BLE001 - report what is there
+        doc["gpu"] = None
+    doc["planning"] = planning_rate(parts, config.plan)
+    for p in parts:
+        plan, poses, mjm, info, t = _prepare(p, cache_dir, config)
+        if len(poses.xy_m) == 0:
+            continue
+        rows, t_compile = sim_throughput(mjm, info, poses, config, sizes, nstep, mujoco_nstep)
+        doc["parts"].append({"part": os.path.basename(p), "n_pieces": info.npieces,
+                             "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s":
+                             t_compile, "prepare_s": t, "throughput": rows})
+    e2e_config = Config(sim=SimParams(backend=backend))
+    doc["end_to_end"] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
+    with open(os.path.join(out_dir, "bench.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    md = to_markdown(doc)
+    with open(os.path.join(out_dir, "bench.md"), "w") as f:
+        f.write(md)
+    return doc
+
+
+def to_markdown(doc) -> str:
+    v = doc["versions"]
+    lines = [f"CPU: {doc['cpu']} ({doc['cpu_cores']} cores); GPU: {doc['gpu'] or 'none'}; "
+             f"warp {v.get('warp-lang')}, mujoco {v.get('mujoco')}, mujoco-warp "
+             f"{v.get('mujoco-warp')}, Python {v.get('python')}; timestep {doc['timestep_s']} s",
+             "", "| part | pieces | nworld | Warp world-steps/s | MuJoCo C world-steps/s | ratio | "
+                 "capture s | bytes/world |", "|---|---|---|---|---|---|---|---|"]
+    for p in doc["parts"]:
+        for r in p["throughput"]:
+            bpw = r.get("device_bytes_per_world")
+            lines.append(f"| {p['part']} | {p['n_pieces']} | {r['nworld']} | "
+                         f"{r.get('warp_world_steps_per_s', float('nan')):.3g} | "
+                         f"{r.get('mujoco_world_steps_per_s', float('nan')):.3g} | "
+                         f"{r.get('ratio', float('nan')):.2f} | "
+                         f"{r.get('warp_capture_s', float('nan')):.2f} | "
+                         f"{'-' if bpw is None else f'{bpw:.0f}'} |")
+    e = doc["end_to_end"]
+    lines += ["", f"End to end, {e['part']}: {e['n_combinations']} combinations x "
+                  f"{e['sim_seconds']:g} s simulated on {e['device']}: {e['wall_s']:.2f} s wall "
+                  f"({e['n_success']} successes); stages: " +
+              ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
+    lines += ["", "| part | plan s | quadruples s | quadruples | combos/s |",
+              "|---|---|---|---|---|"]
+    for r in doc["planning"]:
+        lines.append(f"| {r['part']} | {r['plan_s']:.3f} | {r['quadruples_s']:.3f} | "
+                     f"{r['n_quadruples']} | {r['combos_per_s']:.3g} |")
+    return "\n".join(lines) + "\n"
