@@ -170,6 +170,27 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--backend", choices=("auto", "cuda", "cpu"), default="auto")
     be.add_argument("--cache-dir", default=None)
     be.set_defaults(func=cmd_bench)
+
+    sw = sub.add_parser("sweep", help="run many STL files, resumable, into results.sqlite",
+                        description="Plan and validate every STL file under the given folders "
+                                    "or globs into OUT/results.sqlite. Rerunning skips parts "
+                                    "already done with the same parameters.")
+    sw.add_argument("inputs", nargs="+", metavar="DIR_OR_GLOB")
+    sw.add_argument("--out", required=True)
+    sw.add_argument("--retry-errors", action="store_true", help="retry parts that failed")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="CPU workers planning/decomposing ahead (default: cores - 1)")
+    sw.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                    help="run each part as a Ray task (one GPU each where GPUs exist)")
+    sw.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
+    _add_plan_options(sw)
+    _add_sim_options(sw)
+    sw.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser("report", help="HTML report and CSVs of a sweep",
+                        description="Write OUT/report/index.html, parts.csv, combinations.csv.")
+    rp.add_argument("out", metavar="OUT")
+    rp.set_defaults(func=cmd_report)
     return p
 
 
@@ -356,10 +377,53 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def cmd_sweep(a) -> int:
+    from wiregrasp_batch.sweep import run_sweep
+
+    config = _config(a)
+    if a.workers is not None and not 1 <= a.workers <= 256:
+        raise ParamError(f"--workers must be between 1 and 256, got {a.workers}")
+    from wiregrasp_batch.validate import check_lift_is_judgeable
+
+    check_lift_is_judgeable(config)
+    try:
+        res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.quiet,
+                        a.ray)
+    except FileNotFoundError as e:
+        raise InputError(str(e), "no such file or folder") from None
+    if res["files"] == 0:
+        raise InputError(" ".join(a.inputs), "no STL files found")
+    rows = res["rows"]
+    print(f"sweep: {res['files']} files, {res['done']} done, {res['failed']} failed, "
+          f"{res['skipped']} skipped (already in {os.path.join(a.out, 'results.sqlite')}"
+          + (f", {res['skipped_errors']} of them failed earlier: --retry-errors retries them)"
+             if res["skipped_errors"] else ")"))
+    if rows:
+        w = max(len(os.path.basename(r["path"])) for r in rows)
+        for r in rows:
+            name = os.path.basename(r["path"])
+            if r["status"] == "done":
+                print(f"  {name:<{w}}  done   {r['n_combinations']:>7} combinations  "
+                      f"{100 * (r['success_rate'] or 0):5.1f} % success  {r['wall_s']:7.1f} s")
+            else:
+                print(f"  {name:<{w}}  ERROR  {r['error']}")
+    return 1 if res["failed"] or res["skipped_errors"] else 0
+
+
+def cmd_report(a) -> int:
+    from wiregrasp_batch.report import write_report
+
+    if not os.path.exists(os.path.join(a.out, "results.sqlite")):
+        raise InputError(a.out, "no results.sqlite here (run a sweep into it first)")
+    r = write_report(a.out)
+    print(f"wrote {r['index']} ({r['parts']} parts, {r['combinations']} combinations)")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
-    path = getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch"
+    path = (getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch")
     handler = _OneLineWarnings(path)
     log.addHandler(handler)
     log.setLevel(logging.INFO if getattr(a, "verbose", False) else logging.WARNING)

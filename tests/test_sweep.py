@@ -1,0 +1,169 @@
+"""Sweeps: resume after SIGKILL, broken files, duplicates, parameter changes, Ray, report."""
+
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+import shapes
+
+from wiregrasp_batch.cli import main
+
+FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
+        "4", "--workers", "1", "--quiet"]
+
+
+def make_parts(folder, n=3, broken=True, duplicate=True):
+    folder.mkdir(parents=True, exist_ok=True)
+    for k in range(n):
+        shapes.write_binary_stl(folder / f"box{k}.stl", shapes.square(30.0 + 4 * k, 8.0))
+    if duplicate:
+        (folder / "sub").mkdir(exist_ok=True)
+        shutil.copy(folder / "box0.stl", folder / "sub" / "copy_of_box0.STL")
+    if broken:
+        (folder / "broken.stl").write_bytes(b"solid nothing here\n")
+    return folder
+
+
+def rows(db, sql):
+    with sqlite3.connect(db) as c:
+        return c.execute(sql).fetchall()
+
+
+def sweep(*args, capsys=None):
+    code = main(["sweep", *map(str, args), *FAST])
+    if capsys is not None:
+        capsys.readouterr()
+    return code
+
+
+def test_broken_file_duplicates_resume_and_params(tmp_path, capsys):
+    parts = make_parts(tmp_path / "in")
+    out = tmp_path / "out"
+    db = out / "results.sqlite"
+    assert sweep(parts, "--out", out, capsys=capsys) == 1  # one part failed
+    status = dict(rows(db, "SELECT path, status FROM parts"))
+    assert sorted(os.path.basename(p) for p in status) == ["box0.stl", "box1.stl", "box2.stl",
+                                                           "broken.stl"]
+    assert [s for p, s in status.items() if p.endswith("broken.stl")] == ["error"]
+    err = rows(db, "SELECT error FROM parts WHERE status='error'")[0][0]
+    assert "not an STL" in err or "STL" in err
+    # The duplicate is recorded once, under both paths.
+    assert rows(db, "SELECT COUNT(*) FROM part_paths")[0][0] == 5
+    assert rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 12
+    before = rows(db, "SELECT sha256, finished_at FROM parts ORDER BY sha256")
+
+    # Rerun: everything skipped, nothing rewritten; the earlier failure still counts.
+    assert sweep(parts, "--out", out, capsys=capsys) == 1
+    assert rows(db, "SELECT sha256, finished_at FROM parts ORDER BY sha256") == before
+    # --retry-errors retries the broken one only.
+    assert sweep(parts, "--out", out, "--retry-errors", capsys=capsys) == 1
+    after = dict(rows(db, "SELECT sha256, finished_at FROM parts"))
+    changed = [s for s, t in before if after[s] != t]
+    assert len(changed) == 1
+
+    # A parameter change recomputes every good part under a new params_hash.
+    code = main(["sweep", str(parts), "--out", str(out), *FAST, "--fall-threshold-mm", "4"])
+    capsys.readouterr()
+    assert code == 1
+    assert rows(db, "SELECT COUNT(DISTINCT params_hash) FROM parts")[0][0] == 2
+    assert rows(db, "SELECT COUNT(*) FROM parts WHERE status='done'")[0][0] == 6
+
+
+def test_sigkill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
+    parts = make_parts(tmp_path / "in", n=6, broken=False, duplicate=False)
+    out = tmp_path / "out"
+    db = out / "results.sqlite"
+    cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(parts), "--out", str(out),
+           *FAST]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 300
+    done = 0
+    while time.time() < deadline and proc.poll() is None:
+        if db.exists():
+            try:
+                done = rows(db, "SELECT COUNT(*) FROM parts WHERE status='done'")[0][0]
+            except sqlite3.OperationalError:
+                done = 0
+            if done >= 1:
+                break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    kept = rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
+    assert 1 <= len(kept) < 6
+    n_comb_kept = rows(db, "SELECT COUNT(*) FROM combinations")[0][0]
+    assert n_comb_kept == 4 * len(kept)  # every part's rows complete, or absent
+
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    final = rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
+    assert len(final) == 6 and len({s for s, _ in final}) == 6
+    assert set(kept) <= set(final)  # finished parts were not recomputed
+    assert rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 24
+
+
+def test_ray_path_gives_the_same_rows_as_the_local_path(tmp_path, capsys):
+    ray = pytest.importorskip("ray")
+    parts = make_parts(tmp_path / "in", n=2, broken=True, duplicate=False)
+    local, viaray = tmp_path / "local", tmp_path / "ray"
+    assert sweep(parts, "--out", local, capsys=capsys) == 1
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        code = main(["sweep", str(parts), "--out", str(viaray), *FAST, "--ray", "auto"])
+        capsys.readouterr()
+    finally:
+        ray.shutdown()
+    assert code == 1
+    q = ("SELECT p.path, p.status, p.n_combinations, p.n_success, c.idx, c.indices, c.verdict, "
+         "c.max_tilt_deg FROM parts p LEFT JOIN combinations c ON c.part_sha256 = p.sha256 "
+         "ORDER BY p.path, c.idx")
+    a = [(os.path.basename(r[0]),) + r[1:] for r in rows(local / "results.sqlite", q)]
+    b = [(os.path.basename(r[0]),) + r[1:] for r in rows(viaray / "results.sqlite", q)]
+    assert a == b and len(a) == 9
+
+
+def test_no_stl_found_is_usage_error(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    code = main(["sweep", str(tmp_path / "empty"), "--out", str(tmp_path / "o"), *FAST])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "no STL files" in err[0]
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def test_report_opens_in_headless_chromium(tmp_path, capsys):
+    parts = make_parts(tmp_path / "in", n=2)
+    out = tmp_path / "out"
+    sweep(parts, "--out", out, capsys=capsys)
+    assert main(["report", str(out)]) == 0
+    capsys.readouterr()
+    index = out / "report" / "index.html"
+    for f in ("parts.csv", "combinations.csv"):
+        assert (out / "report" / f).stat().st_size > 0
+    chromium = _chromium()
+    if chromium is None:
+        pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium)")
+    r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=5000",
+                        "--dump-dom", index.as_uri()], capture_output=True, text=True,
+                       timeout=120)
+    dom = r.stdout
+    for name in ("box0.stl", "box1.stl", "broken.stl"):
+        assert f'data-part="{name}"' in dom
+    # 2 done parts x (Fig. 4 + best grasp) images, all loaded by the browser.
+    assert 'data-images="4/4 loaded, 0 failed"' in dom
