@@ -171,7 +171,7 @@ def planning_rate(paths, params: PlanParams):
 def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
               backend="auto", e2e_max_combinations=300) -> dict:
     os.makedirs(out_dir, exist_ok=True)
-    config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
+    config = Config(sim=SimParams(backend=backend))
     doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
            "timestep_s": config.sim.timestep_s, "sizes": list(sizes), "parts": []}
     try:
@@ -192,7 +192,7 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
         doc["parts"].append({"part": os.path.basename(p), "n_pieces": info.npieces,
                              "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s":
                              t_compile, "prepare_s": t, "throughput": rows})
-    e2e_config = Config(sim=SimParams(backend=backend))
+    e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
     doc["end_to_end"] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
     with open(os.path.join(out_dir, "bench.json"), "w") as f:
         json.dump(doc, f, indent=1)

@@ -1,0 +1,33 @@
+"""The bench command runs on a CPU-only machine at a tiny size (timings are never asserted)."""
+
+import json
+
+import pytest
+import shapes
+
+pytest.importorskip("mujoco_warp")
+
+from wiregrasp_batch.cli import main  # noqa: E402
+
+
+def test_bench_tiny_on_cpu(tmp_path, capsys):
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    out = tmp_path / "bench"
+    code = main(["bench", "--parts", stl, "--sizes", "4", "8", "--nstep", "101",
+                 "--mujoco-nstep", "20", "--lift-s", "0.3", "--e2e-combinations", "4",
+                 "--backend", "cpu", "--out", str(out)])
+    assert code == 0
+    doc = json.load(open(out / "bench.json"))
+    rows = doc["parts"][0]["throughput"]
+    assert [r["nworld"] for r in rows] == [4, 8]
+    for r in rows:
+        assert r["warp_world_steps_per_s"] > 0 and r["mujoco_world_steps_per_s"] > 0
+        assert r["ratio"] == pytest.approx(r["warp_world_steps_per_s"] /
+                                           r["mujoco_world_steps_per_s"])
+        assert not r["warp_overflow"]
+    e = doc["end_to_end"]
+    assert e["n_combinations"] == 4 and e["sim_seconds"] == pytest.approx(0.3)
+    assert {"simulate", "scene", "decompose"} <= set(e["stages_s"])
+    md = (out / "bench.md").read_text()
+    assert doc["cpu"] in md and "mujoco-warp" in md
+    assert "world-steps/s" in capsys.readouterr().out
