@@ -78,6 +78,29 @@ def check_lift_is_judgeable(config: Config) -> None:
                          f"(twice fall threshold + tip gap) is needed to judge a grasp")
 
 
+MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
+
+
+def worlds_in_memory_budget(mjm, info, sim, device: str, probe: int = 64) -> int:
+    """Most worlds whose Data (with buffers doubled twice for overflow reruns) fit in
+    MEMORY_BUDGET of the free device memory, measured by allocating ``probe`` worlds."""
+    import mujoco_warp as mjw
+    import warp as wp
+
+    from wiregrasp_batch.scene import buffer_sizes
+
+    nconmax, njmax = buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)
+    dev = wp.get_device(device)
+    with wp.ScopedDevice(device):
+        wp.synchronize()
+        free0 = dev.free_memory
+        d = mjw.make_data(mjm, nworld=probe, nconmax=nconmax, njmax=njmax)
+        wp.synchronize()
+        per_world = max((free0 - dev.free_memory) / probe, 1.0)
+        del d
+    return max(1, int(MEMORY_BUDGET * free0 / per_world))
+
+
 def _concat(results) -> BatchResult:
     if len(results) == 1:
         return results[0]
@@ -159,8 +182,13 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
         device = wp.get_device(dev).name if dev != "cpu" else f"Warp CPU ({platform.machine()})"
         backend = "cuda" if dev.startswith("cuda") else "cpu"
         results = []
-        for s in range(0, len(poses.xy_m), sim.max_worlds):
-            xy, yaw = poses.xy_m[s:s + sim.max_worlds], poses.yaw_rad[s:s + sim.max_worlds]
+        chunk = sim.max_worlds
+        if backend == "cuda":
+            chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, dev))
+            if chunk < min(sim.max_worlds, len(poses.xy_m)):
+                notes.append(f"device memory allows {chunk} worlds at once: batches of {chunk}")
+        for s in range(0, len(poses.xy_m), chunk):
+            xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
             for attempt in range(MAX_BUFFER_RETRIES + 1):
                 nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
                 batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax)
