@@ -99,7 +99,8 @@ def _add_sim_options(p):
 
 def _config(a) -> Config:
     plan = _plan_params(a) if hasattr(a, "n_target") else PlanParams(
-        wire_diameter_mm=a.wire_diameter_mm)
+        units=a.units, orientation=a.orientation, wire_diameter_mm=a.wire_diameter_mm,
+        clearance_mm=a.clearance_mm)
     scene = SceneParams(coacd_threshold=a.coacd_threshold, max_hull_vertices=a.max_hull_vertices,
                         max_pieces=a.max_pieces, density_kg_m3=a.density_kg_m3,
                         friction=a.friction, wire_diameter_mm=a.wire_diameter_mm,
@@ -254,7 +255,8 @@ def _subset(n: int, sim: SimParams):
 
 
 def _print_summary(name, summary):
-    rows = [("number of valid candidate points", summary["n_candidates"]),
+    rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
+             else summary["n_candidates"]),
             ("number of valid combinations", summary["n_combinations"]),
             ("number of cases falling", summary["n_fall"]),
             ("number of cases tilting", summary["n_tilt"]),
@@ -356,7 +358,8 @@ def cmd_validate(a) -> int:
     raw = read_stl(a.part)
     part = make_part(raw.triangles, a.units, a.orientation)
     poses = poses_from_placements(placements)
-    _validate_and_write(a, config, part, config.plan.offset_m, poses, 0, t0, sha256=raw.sha256)
+    _validate_and_write(a, config, part, config.plan.offset_m, poses, None, t0,
+                        sha256=raw.sha256)
     return 0
 
 

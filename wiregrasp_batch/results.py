@@ -146,7 +146,7 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim) -> dict:
         pen_rest = _fmt(np.max(r.pen_wire_m[~r.untrusted]) if (~r.untrusted).any() else np.nan,
                         1e3)
     return {
-        "n_candidates": int(n_candidates),
+        "n_candidates": None if n_candidates is None else int(n_candidates),
         "n_combinations": n,
         "n_fall": counts["fall"], "n_tilt": counts["tilt"], "n_unstable": counts["unstable"],
         "n_success": counts["success"],
