@@ -17,7 +17,11 @@ from wiregrasp_batch.verdicts import VerdictParams
 
 log = logging.getLogger(__name__)
 
-_GRAPH_CHUNK = 100  # steps per captured graph
+# Steps per captured graph. On CUDA, long graphs amortise launch gaps. On Warp's CPU device a
+# captured launch costs more to record than to replay and its recording is never freed (measured:
+# ~1.5 MB per world per part with 100-step graphs, flat with 2-step graphs, which also ran 3x
+# faster end to end): keep CPU graphs short.
+_GRAPH_CHUNK = {"cuda": 100, "cpu": 2}
 
 
 @dataclass
@@ -166,7 +170,8 @@ class WarpBatch:
             wp.synchronize()
             self.timings["first_step"] = time.perf_counter() - t0
             done = 1
-            chunk = min(_GRAPH_CHUNK, max(nstep - 1, 1))
+            chunk = min(_GRAPH_CHUNK["cpu" if self.device == "cpu" else "cuda"],
+                        max(nstep - 1, 1))
             graph = None
             if use_graph and nstep - done >= chunk:
                 t0 = time.perf_counter()
