@@ -81,9 +81,10 @@ def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: i
             trip_d.append(np.tile(ds, len(sel)))
     if not trip_b:
         return np.zeros((0, 4), np.int32)
-    tb = np.concatenate(trip_b).astype(np.int32)
-    tc = np.concatenate(trip_c).astype(np.int32)
-    td = np.concatenate(trip_d).astype(np.int32)
+    # intp indices: np.take would convert int32 ones on every call.
+    tb = np.concatenate(trip_b).astype(np.intp)
+    tc = np.concatenate(trip_c).astype(np.intp)
+    td = np.concatenate(trip_d).astype(np.intp)
     order = np.lexsort((td, tc, tb))
     tb, tc, td = tb[order], tc[order], td[order]
     # Inner-edge sums b->c->d, once per triple.
@@ -133,7 +134,10 @@ def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: i
             area2 *= area2
             area2 *= r2x9
             ok &= sx <= area2
-            ok &= t_ray[s:e] ^ ra[b] ^ ra[d]
+            inside = np.take(ra, b)
+            inside ^= np.take(ra, d)
+            inside ^= t_ray[s:e]
+            ok &= inside
             ok &= orig_d[s:e] <= idx[a] + n - g
             hit = np.flatnonzero(ok) + s
             if len(hit):
