@@ -272,8 +272,9 @@ def _print_summary(name, summary):
         print(f"  {k:<{width}}  {v}")
     pen = summary["max_rest_penetration_mm"]
     if pen is not None:
-        print(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} "
-              f"(limit {summary['penetration_limit_mm']:g})")
+        lim = summary["penetration_limit_mm"]
+        print(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} (target < {0.1 * lim:g}, "
+              f"untrusted above {lim:g})")
     for n in summary["notes"]:
         print(f"  note: {n}")
 
