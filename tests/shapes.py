@@ -28,6 +28,7 @@ def _ear_clip(p):
         else:
             raise ValueError("not a simple polygon")
     out.append(tuple(idx))
+    assert len(out) == len(p) - 2, "ear clipping must give n - 2 triangles"
     return out
 
 
