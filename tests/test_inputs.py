@@ -132,6 +132,17 @@ def test_plan_json_and_figure(tmp_path, capsys):
     assert all(len(q) == 4 for q in doc["quadruples"]) and doc["quadruples"]
     for f in ("candidates.png", "grasp_0.glb", "grasp_0.stl"):
         assert os.path.getsize(tmp_path / "o" / f) > 1000
+    # The exported hooks have the simulated geometry: tip axis 0.5 mm + 0.4 mm under the part,
+    # tips reaching offset + 3 mm = 4.5 mm from the wire axis.
+    import trimesh
+
+    from wiregrasp_batch.hooks import hook_geometry
+    from wiregrasp_batch.params import SceneParams
+
+    g = hook_geometry(SceneParams(), 1.5e-3, 0.0)
+    assert g.tip_z_m == pytest.approx(-0.9e-3) and g.tip_length_m == pytest.approx(4.5e-3)
+    merged = trimesh.load(tmp_path / "o" / "grasp_0.stl")
+    assert merged.bounds[0, 2] == pytest.approx(g.tip_z_m - g.wire_radius_m, abs=1e-5)
 
 
 def test_export_grasp_out_of_range(tmp_path, capsys):

@@ -132,12 +132,11 @@ def end_to_end(path, config: Config, cache_dir, max_combinations):
     from wiregrasp_batch.validate import validate_grasps
 
     plan, poses, mjm, info, t = _prepare(path, cache_dir, config)
-    n = len(poses.xy_m)
-    if max_combinations and n > max_combinations:
-        sel = np.sort(np.random.default_rng(0).choice(n, max_combinations, replace=False))
-        from wiregrasp_batch.hooks import HookPoses
+    from wiregrasp_batch.hooks import HookPoses
+    from wiregrasp_batch.quadruples import select_subset
 
-        poses = HookPoses(poses.xy_m[sel], poses.yaw_rad[sel])
+    sel = select_subset(len(poses.xy_m), max_combinations or None, 0)
+    poses = HookPoses(poses.xy_m[sel], poses.yaw_rad[sel])
     t0 = time.perf_counter()
     v = validate_grasps(plan.part, plan.offset_m, poses, config, cache_dir)
     wall = time.perf_counter() - t0

@@ -244,16 +244,6 @@ def cmd_plan(a) -> int:
     return 0
 
 
-def _subset(n: int, sim: SimParams):
-    """Indices of the combinations to validate: all, or a seeded sorted random subset."""
-    import numpy as np
-
-    if sim.max_combinations is None or sim.max_combinations >= n:
-        return np.arange(n)
-    rng = np.random.default_rng(sim.seed)
-    return np.sort(rng.choice(n, size=sim.max_combinations, replace=False))
-
-
 def _print_summary(name, summary):
     rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
              else summary["n_candidates"]),
@@ -304,7 +294,9 @@ def cmd_run(a) -> int:
     raw, plan = _plan(a, config)
     plan.timings_s["total"] = time.perf_counter() - t0
     write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
-    sel = _subset(len(plan.quadruples), config.sim)
+    from wiregrasp_batch.quadruples import select_subset
+
+    sel = select_subset(len(plan.quadruples), config.sim.max_combinations, config.sim.seed)
     quads = plan.quadruples[sel]
     c = plan.candidates
     poses = hook_poses(c.xy_m, c.dir_xy, quads)

@@ -25,11 +25,7 @@ class HookPoses:
     @property
     def quat_wxyz(self) -> np.ndarray:
         """(k, 4, 4) rotation about z by yaw, equation 11, MuJoCo order (w, x, y, z)."""
-        h = 0.5 * self.yaw_rad
-        q = np.zeros(self.yaw_rad.shape + (4,))
-        q[..., 0] = np.cos(h)
-        q[..., 3] = np.sin(h)
-        return q
+        return yaw_quat(self.yaw_rad)
 
     def transforms(self, z_m: float) -> np.ndarray:
         """(k, 4, 4, 4) homogeneous transforms of equation 10 at height ``z_m``."""
@@ -39,6 +35,24 @@ class HookPoses:
         t[..., 2, 2] = t[..., 3, 3] = 1.0
         t[..., 0, 3], t[..., 1, 3], t[..., 2, 3] = self.xy_m[..., 0], self.xy_m[..., 1], z_m
         return t
+
+
+def yaw_quat(yaw_rad) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z) of rotations about z by ``yaw_rad`` (equation 11)."""
+    h = 0.5 * np.asarray(yaw_rad, dtype=np.float64)
+    q = np.zeros(h.shape + (4,))
+    q[..., 0] = np.cos(h)
+    q[..., 3] = np.sin(h)
+    return q
+
+
+def mocap_pose(hook_xy, hook_yaw, tip_z_m: float):
+    """Mocap positions (k, 4, 3) and quaternions (k, 4, 4) of k grasps at the start height."""
+    xy = np.asarray(hook_xy, dtype=np.float64)
+    pos = np.empty(xy.shape[:-1] + (3,))
+    pos[..., :2] = xy
+    pos[..., 2] = tip_z_m
+    return pos, yaw_quat(hook_yaw)
 
 
 def hook_poses(xy, dir_xy, quads) -> HookPoses:
@@ -67,9 +81,25 @@ def poses_from_placements(placements) -> HookPoses:
                      yaw_rad=np.arctan2(d[..., 1], d[..., 0]))
 
 
-def default_tip_length_m(offset_m: float) -> float:
-    """A tip that reaches 2 mm under the part from the offset contour, m."""
-    return offset_m + 2e-3
+@dataclass(frozen=True)
+class HookGeometry:
+    """Wire radius, bent-tip length and start height of the tip axis, m."""
+
+    wire_radius_m: float
+    tip_length_m: float
+    tip_z_m: float
+
+
+def hook_geometry(scene_params, offset_m: float, z_min_m: float) -> HookGeometry:
+    """The hooks' geometry, shared by the physics scene and the exported meshes.
+
+    The default tip reaches 3 mm under the part from the offset contour; its top starts
+    ``tip_gap_mm`` below the part's lowest point ``z_min_m``.
+    """
+    r = 0.5 * scene_params.wire_diameter_mm * 1e-3
+    tip = (scene_params.tip_length_mm * 1e-3 if scene_params.tip_length_mm is not None
+           else offset_m + 3e-3)
+    return HookGeometry(r, tip, z_min_m - scene_params.tip_gap_mm * 1e-3 - r)
 
 
 def hook_meshes(poses: HookPoses, grasp: int, wire_radius_m: float, wire_length_m: float,

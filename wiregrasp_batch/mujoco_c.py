@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
+from wiregrasp_batch.hooks import mocap_pose
 from wiregrasp_batch.simulation import BatchResult
 from wiregrasp_batch.verdicts import (
-    NONE,
     VERDICT_NAMES,
     VerdictParams,
     VerdictTracker,
@@ -41,12 +41,7 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     dt = float(mjm.opt.timestep)
     full = mujoco.mjtState.mjSTATE_FULLPHYSICS
     spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
-    pos0 = np.zeros((nw, 4, 3))
-    pos0[:, :, :2] = hook_xy
-    pos0[:, :, 2] = info.tip_z_m
-    half = 0.5 * np.asarray(hook_yaw, np.float64)
-    quat = np.zeros((nw, 4, 4))
-    quat[:, :, 0], quat[:, :, 3] = np.cos(half), np.sin(half)
+    pos0, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
     d0 = mujoco.MjData(mjm)
     state = np.empty((nw, mujoco.mj_stateSize(mjm, full)))
     for w in range(nw):
@@ -80,5 +75,4 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
                       pen_bed_m=None, untrusted=np.zeros(nw, bool),
                       counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)},
                       timings_s=timings)
-    assert NONE == 0
     return res

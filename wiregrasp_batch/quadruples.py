@@ -148,6 +148,15 @@ def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: i
     return idx[np.concatenate(out)].astype(np.int32)
 
 
+def select_subset(n: int, max_combinations: int | None, seed: int) -> np.ndarray:
+    """Indices of the combinations to validate: all of ``n``, or a sorted random subset of
+    ``max_combinations`` drawn with ``seed`` (the same subset for every backend)."""
+    if max_combinations is None or max_combinations >= n:
+        return np.arange(n)
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(n, size=max_combinations, replace=False))
+
+
 def count_combinations_upper_bound(n_usable: int) -> int:
     """C(n_usable, 4): the most quadruples the filter can be asked to look at."""
     from math import comb

@@ -79,14 +79,12 @@ def export_grasp(out_dir, plan, k: int, scene_params) -> list:
     """
     import trimesh
 
-    from wiregrasp_batch.hooks import default_tip_length_m, hook_meshes, hook_poses
+    from wiregrasp_batch.hooks import hook_geometry, hook_meshes, hook_poses
 
     poses = hook_poses(plan.candidates.xy_m, plan.candidates.dir_xy, plan.quadruples[k:k + 1])
-    r = 0.5 * scene_params.wire_diameter_mm * 1e-3
-    tip_len = (scene_params.tip_length_mm * 1e-3 if scene_params.tip_length_mm is not None
-               else default_tip_length_m(plan.offset_m))
-    z_tip = plan.part.bounds_m[0, 2] - scene_params.tip_gap_mm * 1e-3 - r
-    hooks = hook_meshes(poses, 0, r, scene_params.wire_length_mm * 1e-3, tip_len, z_tip)
+    g = hook_geometry(scene_params, plan.offset_m, float(plan.part.bounds_m[0, 2]))
+    hooks = hook_meshes(poses, 0, g.wire_radius_m, scene_params.wire_length_mm * 1e-3,
+                        g.tip_length_m, g.tip_z_m)
     part = plan.part.trimesh()
     part.visual.face_colors = [170, 170, 180, 255]
     for h in hooks:
@@ -201,13 +199,15 @@ def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=Non
 
 def write_scene_xml(path, val, k: int) -> None:
     """MJCF of grasp k (opens with ``python -m mujoco.viewer --mjcf scene.xml``)."""
+    from wiregrasp_batch.hooks import yaw_quat
+
     spec = val.spec
     for h in range(4):
         b = spec.body(f"hook{h}")
         yaw = float(val.poses.yaw_rad[k, h])
         b.pos = [float(val.poses.xy_m[k, h, 0]), float(val.poses.xy_m[k, h, 1]),
                  float(val.info.tip_z_m)]
-        b.quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        b.quat = yaw_quat(yaw).tolist()
     spec.compile()
     with open(path, "w") as f:
         f.write(spec.to_xml())

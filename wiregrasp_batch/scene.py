@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wiregrasp_batch.hooks import default_tip_length_m
+from wiregrasp_batch.hooks import hook_geometry, yaw_quat
 from wiregrasp_batch.params import SceneParams, SimParams
 
 PART_BITS = (1, 3)
@@ -87,10 +87,8 @@ def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim:
     # No springs or dampers in this scene: skipping passive forces also saves kernel compiles.
     o.disableflags |= mujoco.mjtDisableBit.mjDSBL_SPRING | mujoco.mjtDisableBit.mjDSBL_DAMPER
 
-    r = 0.5 * scene.wire_diameter_mm * 1e-3
-    tip_len = (scene.tip_length_mm * 1e-3 if scene.tip_length_mm is not None
-               else default_tip_length_m(offset_m) + 1e-3)
-    tip_z = z_min_m - scene.tip_gap_mm * 1e-3 - r
+    geo = hook_geometry(scene, offset_m, z_min_m)
+    r, tip_len, tip_z = geo.wire_radius_m, geo.tip_length_m, geo.tip_z_m
     solref = [sim.solref_timeconst_s, sim.solref_dampratio]
     solimp = [0.99, 0.999, 0.0005, 0.5, 2.0]
     friction = [scene.friction, 0.005, 0.0001]
@@ -119,7 +117,7 @@ def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim:
         yaw = float(hook_yaw[h])
         b = wb.add_body(name=f"hook{h}", mocap=True,
                         pos=[float(hook_xy[h][0]), float(hook_xy[h][1]), tip_z],
-                        quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+                        quat=yaw_quat(yaw).tolist())
         for name, fromto in (("wire", [0, 0, 0, 0, 0, length]), ("tip", [0, 0, 0, tip_len, 0, 0])):
             g = b.add_geom(name=f"hook{h}_{name}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                            size=[r, 0, 0], rgba=[0.8, 0.25, 0.15, 1])

@@ -107,6 +107,8 @@ class WarpBatch:
         import mujoco_warp as mjw
         import warp as wp
 
+        from wiregrasp_batch.hooks import mocap_pose
+
         t0 = time.perf_counter()
         self.device = device
         self.info, self.vp = info, vp
@@ -115,12 +117,8 @@ class WarpBatch:
         with wp.ScopedDevice(device):
             self.m = mjw.put_model(mjm)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
-            pos = np.zeros((nw, 4, 3), np.float32)
-            pos[:, :, :2] = hook_xy
-            pos[:, :, 2] = info.tip_z_m
-            half = 0.5 * np.asarray(hook_yaw, np.float64)
-            quat = np.zeros((nw, 4, 4), np.float32)
-            quat[:, :, 0], quat[:, :, 3] = np.cos(half), np.sin(half)
+            pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
+            pos, quat = pos.astype(np.float32), quat.astype(np.float32)
             self.d.mocap_pos.assign(pos)
             self.d.mocap_quat.assign(quat)
             self.hook_z0 = wp.array(pos[:, :, 2], dtype=float)

@@ -85,12 +85,10 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
         t0 = time.perf_counter()
         raw, plan = plan_file(path, config.plan)
         write_plan(out_dir, plan, path, raw.sha256, config.to_dict())
-        quads = plan.quadruples
+        from wiregrasp_batch.quadruples import select_subset
+
         s = config.sim
-        if s.max_combinations is not None and len(quads) > s.max_combinations:
-            sel = np.sort(np.random.default_rng(s.seed).choice(len(quads), s.max_combinations,
-                                                               replace=False))
-            quads = quads[sel]
+        quads = plan.quadruples[select_subset(len(plan.quadruples), s.max_combinations, s.seed)]
         if len(quads) == 0:
             return {"error": "no valid quadruple to validate", "plan_s": time.perf_counter() - t0}
         c = plan.candidates

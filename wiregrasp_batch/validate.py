@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import platform
 import time
 from dataclasses import dataclass, field
@@ -162,8 +163,6 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     backend = sim.backend
     t0 = time.perf_counter()
     if backend == "mujoco":
-        import os
-
         from wiregrasp_batch.mujoco_c import run_mujoco
 
         nthread = os.cpu_count() or 1
