@@ -8,6 +8,6 @@ filter() { grep --line-buffered -v -e 'overflow' -e 'warn_overflow'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 nproc | tee -a "$OUT/gpu.txt"
 timeout ${CHECK_S:-200} python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
-timeout ${BENCH_S:-330} python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl} \
+timeout ${BENCH_S:-330} python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/pybullet__quadruped_microtaur_fr12_h101.stl} \
   --out "$OUT/bench" --sizes ${SIZES:-256 1024 4096 8192 16384} --nstep 1001 --mujoco-nstep 200 \
   --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"

@@ -74,8 +74,11 @@ def _tile(poses, n):
 
 
 def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_nstep: int,
-                   backends=("warp", "mujoco")):
-    """World-steps/s per nworld for the Warp backend and MuJoCo C on the same worlds."""
+                   backends=("warp", "mujoco"), on_row=None):
+    """World-steps/s per nworld for the Warp backend and MuJoCo C on the same worlds.
+
+    ``on_row(row)`` is called after each size, so a run cut short keeps what it measured.
+    """
     from wiregrasp_batch.validate import verdict_params
 
     vp = verdict_params(config, info)
@@ -124,6 +127,8 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
         if "warp_world_steps_per_s" in row and "mujoco_world_steps_per_s" in row:
             row["ratio"] = row["warp_world_steps_per_s"] / row["mujoco_world_steps_per_s"]
         rows.append(row)
+        if on_row is not None:
+            on_row(row)
     return rows, (t_compile if "warp" in backends else None)
 
 
@@ -183,22 +188,38 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     except Exception:  # noqa: BLE001 - report what is there
         doc["gpu"] = None
     doc["planning"] = planning_rate(parts, config.plan)
+    _save(doc, out_dir)
     for p in parts:
         plan, poses, mjm, info, t = _prepare(p, cache_dir, config)
         if len(poses.xy_m) == 0:
             continue
-        rows, t_compile = sim_throughput(mjm, info, poses, config, sizes, nstep, mujoco_nstep)
-        doc["parts"].append({"part": os.path.basename(p), "n_pieces": info.npieces,
-                             "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s":
-                             t_compile, "prepare_s": t, "throughput": rows})
+        entry = {"part": os.path.basename(p), "n_pieces": info.npieces,
+                 "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s": None,
+                 "prepare_s": t, "throughput": []}
+        doc["parts"].append(entry)
+
+        def on_row(row, entry=entry):
+            entry["throughput"].append(row)
+            print("bench:", entry["part"], json.dumps(row), flush=True)
+            _save(doc, out_dir)
+
+        _, t_compile = sim_throughput(mjm, info, poses, config, sizes, nstep, mujoco_nstep,
+                                      on_row=on_row)
+        entry["compile_and_first_steps_s"] = t_compile
+        _save(doc, out_dir)
     e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
     doc["end_to_end"] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
+    print("bench: end to end", json.dumps(doc["end_to_end"]), flush=True)
+    _save(doc, out_dir)
+    return doc
+
+
+def _save(doc, out_dir):
+    """Write bench.json and bench.md (again after every measurement)."""
     with open(os.path.join(out_dir, "bench.json"), "w") as f:
         json.dump(doc, f, indent=1)
-    md = to_markdown(doc)
     with open(os.path.join(out_dir, "bench.md"), "w") as f:
-        f.write(md)
-    return doc
+        f.write(to_markdown(doc))
 
 
 def to_markdown(doc) -> str:
@@ -217,11 +238,12 @@ def to_markdown(doc) -> str:
                          f"{r.get('ratio', float('nan')):.2f} | "
                          f"{r.get('warp_capture_s', float('nan')):.2f} | "
                          f"{'-' if bpw is None else f'{bpw:.0f}'} |")
-    e = doc["end_to_end"]
-    lines += ["", f"End to end, {e['part']}: {e['n_combinations']} combinations x "
-                  f"{e['sim_seconds']:g} s simulated on {e['device']}: {e['wall_s']:.2f} s wall "
-                  f"({e['n_success']} successes); stages: " +
-              ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
+    e = doc.get("end_to_end")
+    if e is not None:
+        lines += ["", f"End to end, {e['part']}: {e['n_combinations']} combinations x "
+                      f"{e['sim_seconds']:g} s simulated on {e['device']}: {e['wall_s']:.2f} s "
+                      f"wall ({e['n_success']} successes); stages: " +
+                  ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
     lines += ["", "| part | plan s | quadruples s | quadruples | combos/s |",
               "|---|---|---|---|---|"]
     for r in doc["planning"]:
