@@ -4,7 +4,7 @@
 source .gpuB/install.sh || exit 1
 export PYTHONPATH=/tmp/site:. WIREGRASP_CACHE_DIR=$PWD/.wgcache PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
-filter() { grep --line-buffered -v -e 'overflow' -e 'warn_overflow'; }
+filter() { grep --line-buffered -v -e 'overflow' -e 'limit reached'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 nproc | tee -a "$OUT/gpu.txt"
 timeout ${CHECK_S:-200} python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"

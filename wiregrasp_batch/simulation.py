@@ -116,6 +116,9 @@ class WarpBatch:
         self.dt = float(mjm.opt.timestep)
         with wp.ScopedDevice(device):
             self.m = mjw.put_model(mjm)
+            # Overflow bits are set in d.overflow whatever this says, and finalize() reads them;
+            # the per-world device printf would only flood the log and slow every step.
+            self.m.opt.warn_overflow = 0
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
             pos, quat = pos.astype(np.float32), quat.astype(np.float32)

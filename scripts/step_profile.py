@@ -1,0 +1,210 @@
+"""Where a batched step's time goes, and what each solver/collision lever buys.
+
+    python scripts/step_profile.py OUT_DIR [--part STL] [--sizes 64 1024 8192] [--levers]
+
+For one part's scene, per nworld: kernel launches per step (counted), mean Newton iterations,
+contacts and constraint rows per world, graph-replayed world-steps/s of the full step and of
+``mjw.step`` alone (the share of our hook and verdict kernels), and on CUDA a per-function GPU
+time trace of mujoco_warp's step (``EventTracer``). With ``--levers``: world-steps/s at the
+largest size for each lever (solver iterations and tolerance, line search, CCD iterations,
+broadphase) and how many verdicts of a 2 s lift change against the defaults.
+Writes step_profile.json into OUT_DIR and prints one line per measurement.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+here = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(here, ".."))
+
+from wiregrasp_batch.bench import _prepare, _tile  # noqa: E402
+from wiregrasp_batch.params import Config, SimParams  # noqa: E402
+
+# name -> (MjModel option changes, mujoco_warp-only option changes)
+LEVERS = {
+    "defaults": ({}, {}),
+    "tolerance 1e-6": ({"tolerance": 1e-6}, {}),
+    "iterations 8": ({"iterations": 8}, {}),
+    "iterations 4": ({"iterations": 4}, {}),
+    "ls_iterations 10": ({"ls_iterations": 10}, {}),
+    "ccd_iterations 12": ({"ccd_iterations": 12}, {}),
+    "broadphase sap_tile": ({}, {"broadphase": 1}),
+    "no graph_conditional": ({}, {"graph_conditional": False}),
+    "tol 1e-6 + ls 10": ({"tolerance": 1e-6, "ls_iterations": 10}, {}),
+}
+
+
+def make_batch(mjm, info, poses, n, vp, dev, bufs, mj_over=None, mjw_over=None):
+    from wiregrasp_batch.simulation import WarpBatch
+
+    saved = {k: getattr(mjm.opt, k) for k in (mj_over or {})}
+    for k, v in (mj_over or {}).items():
+        setattr(mjm.opt, k, v)
+    try:
+        b = WarpBatch(mjm, info, *_tile(poses, n), vp, dev, *bufs)
+    finally:
+        for k, v in saved.items():
+            setattr(mjm.opt, k, v)
+    for k, v in (mjw_over or {}).items():
+        setattr(b.m.opt, k, v)
+    return b
+
+
+def count_launches(b) -> int:
+    """Kernel launches of one eager step (hook motion + mjw.step + our verdict kernels)."""
+    import warp as wp
+
+    n = [0]
+    orig = wp.launch, wp.launch_tiled
+
+    def launch(*a, **k):
+        n[0] += 1
+        return orig[0](*a, **k)
+
+    def launch_tiled(*a, **k):
+        n[0] += 1
+        return orig[1](*a, **k)
+
+    wp.launch, wp.launch_tiled = launch, launch_tiled
+    try:
+        b._steps(1)
+        wp.synchronize()
+    finally:
+        wp.launch, wp.launch_tiled = orig
+    return n[0]
+
+
+def graph_rate(b, nstep: int, full: bool) -> float:
+    """World-steps/s of replayed graphs: the full step (``full``) or ``mjw.step`` alone."""
+    import mujoco_warp as mjw
+    import warp as wp
+
+    chunk = 100 if b.device != "cpu" else 2
+    with wp.ScopedCapture() as cap:
+        if full:
+            b._steps(chunk)
+        else:
+            for _ in range(chunk):
+                mjw.step(b.m, b.d)
+    reps = max(1, nstep // chunk)
+    wp.capture_launch(cap.graph)
+    wp.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        wp.capture_launch(cap.graph)
+    wp.synchronize()
+    return b.nworld * reps * chunk / (time.perf_counter() - t0)
+
+
+def trace(b, nstep: int) -> dict:
+    """Mean GPU ms per step of each mujoco_warp function (eager steps, CUDA events)."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from mujoco_warp._src.warp_util import EventTracer
+
+    total = {}
+
+    def add(prefix, tr):
+        for k, (events, sub) in tr.items():
+            total[prefix + k] = total.get(prefix + k, 0.0) + float(sum(events))
+            add(prefix + k + ".", sub)
+
+    for _ in range(nstep):
+        with EventTracer() as tracer:
+            mjw.step(b.m, b.d)
+            wp.synchronize()
+            add("", tracer.trace())
+    return {k: v / nstep for k, v in sorted(total.items(), key=lambda kv: -kv[1])}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--part", default=os.path.join(here, "..", "examples", "angle_block.stl"))
+    ap.add_argument("--sizes", type=int, nargs="+", default=[64, 1024, 8192])
+    ap.add_argument("--nstep", type=int, default=500)
+    ap.add_argument("--levers", action="store_true")
+    ap.add_argument("--agree-worlds", type=int, default=512)
+    ap.add_argument("--agree-lift-s", type=float, default=2.0)
+    ap.add_argument("--backend", default="auto")
+    a = ap.parse_args()
+    os.makedirs(a.out, exist_ok=True)
+
+    import mujoco_warp as mjw
+    import warp as wp
+
+    from wiregrasp_batch.scene import buffer_sizes
+    from wiregrasp_batch.simulation import resolve_device
+    from wiregrasp_batch.validate import verdict_params
+
+    config = Config(sim=SimParams(backend=a.backend))
+    dev = resolve_device(a.backend)
+    plan, poses, mjm, info, _ = _prepare(a.part, None, config)
+    vp = verdict_params(config, info)
+    bufs = buffer_sizes(info, config.sim)
+    doc = {"part": os.path.basename(a.part), "device": wp.get_device(dev).name,
+           "n_pieces": info.npieces, "nconmax": bufs[0], "njmax": bufs[1], "sizes": []}
+    path = os.path.join(a.out, "step_profile.json")
+
+    def save():
+        with open(path, "w") as f:
+            json.dump(doc, f, indent=1)
+
+    with wp.ScopedDevice(dev):
+        for n in a.sizes:
+            b = make_batch(mjm, info, poses, n, vp, dev, bufs)
+            b._steps(300)  # settle and lift off: contacts as during the lift
+            wp.synchronize()
+            row = {"nworld": n, "launches_per_step": count_launches(b),
+                   "solver_niter_mean": float(b.d.solver_niter.numpy().mean()),
+                   "nacon_per_world": int(b.d.nacon.numpy()[0]) / n,
+                   "nefc_mean": float(b.d.nefc.numpy().mean()),
+                   "full_world_steps_per_s": graph_rate(b, a.nstep, True),
+                   "mjw_step_world_steps_per_s": graph_rate(b, a.nstep, False)}
+            if dev != "cpu":
+                row["trace_ms"] = trace(b, 20)
+            print("profile:", json.dumps({k: v for k, v in row.items() if k != "trace_ms"}),
+                  flush=True)
+            if "trace_ms" in row:
+                print("  top:", {k: round(v, 4) for k, v in list(row["trace_ms"].items())[:12]},
+                      flush=True)
+            doc["sizes"].append(row)
+            save()
+            del b
+        if not a.levers:
+            return
+        n_big = max(a.sizes)
+        nagree = int(round(a.agree_lift_s / config.sim.timestep_s))
+        doc["levers"] = []
+        base_code = None
+        for name, (mj_over, mjw_over) in LEVERS.items():
+            b = make_batch(mjm, info, poses, n_big, vp, dev, bufs, mj_over, mjw_over)
+            b._steps(300)
+            rate = graph_rate(b, a.nstep, True)
+            del b
+            b = make_batch(mjm, info, poses, a.agree_worlds, vp, dev, bufs, mj_over, mjw_over)
+            t0 = time.perf_counter()
+            res = b.run(nagree)
+            wall = time.perf_counter() - t0
+            code = res.code.copy()
+            if base_code is None:
+                base_code = code
+            row = {"lever": name, "nworld": n_big, "world_steps_per_s": rate,
+                   "agree_worlds": a.agree_worlds, "agree_wall_s": wall,
+                   "agreement": float(np.mean(code == base_code)),
+                   "counts": res.counts,
+                   "max_pen_wire_mm": float(1e3 * np.max(res.pen_wire_m))}
+            print("lever:", json.dumps(row), flush=True)
+            doc["levers"].append(row)
+            save()
+            del b
+    _ = mjw
+
+
+if __name__ == "__main__":
+    main()
