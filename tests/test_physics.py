@@ -113,6 +113,34 @@ def test_tiny_contact_buffer_is_detected_and_never_passes():
     assert res.counts["success"] == 0 and res.counts["unstable"] == 3
 
 
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_part_thrown_by_over_stiff_contacts_is_unstable(backend):
+    """Wire contacts made absurdly stiff (direct stiffness 1e8 N/m per kg) inject energy: the
+    part shoots up off the wires. That must be unstable, never a success; the grasp whose
+    wires never touch the part stays a fall."""
+    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.validate import verdict_params
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend=backend, **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    wires = np.flatnonzero((mjm.geom_contype == 1) & (mjm.geom_conaffinity == 0))
+    assert len(wires) == 8
+    mjm.geom_priority[wires] = 1  # the wire's contact parameters win
+    mjm.geom_solref[wires] = (-1e8, -1.0)
+    vp = verdict_params(cfg, info)
+    if backend == "mujoco":
+        res = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
+    else:
+        res = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu",
+                        64, 192).run(cfg.sim.nstep)
+    assert res.code[0] == UNSTABLE and res.code[2] == FALL
+    assert res.counts["success"] == 0
+
+
 def test_overflow_reruns_with_larger_buffers():
     v = run("cpu", known_grasps(), nconmax=4, njmax=12)
     assert any("overflow" in n for n in v.notes)
@@ -125,8 +153,9 @@ VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m
                    fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0)
 
 
-def synthetic(nworld=6, nstep=400, dt=0.0005, seed=3):
-    """Part trajectories: follows the wires, slips, tilts, blows up, never lifted, noisy."""
+def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
+    """Part trajectories: follows the wires, slips, tilts, blows up, never lifted, noisy,
+    thrown up off the wires."""
     rng = np.random.default_rng(seed)
     t = (np.arange(nstep) + 1) * dt
     rise = np.clip(VP.lift_speed_m_s * (t - VP.settle_s), 0, VP.lift_height_m)
@@ -143,6 +172,7 @@ def synthetic(nworld=6, nstep=400, dt=0.0005, seed=3):
     vel[3, 200, 0] = 1e3
     pos[4, :, 2] = 0.005  # never lifted
     pos[5] += rng.normal(0, 1e-5, pos[5].shape)
+    pos[6, 250:, 2] += np.linspace(0, 0.03, nstep - 250)  # flies 30 mm up, slower than 20 m/s
     return t, pos, quat, vel
 
 
@@ -174,29 +204,31 @@ def test_verdict_kernel_matches_numpy_reference():
         untrusted = z(int)
         t_end = float(t[-1])
         min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
-        overflow = wp.array(np.array([0, 0, 0, 0, 8, 0], np.int32), dtype=int)  # world 4 overflowed
-        pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3], np.float32), dtype=float)  # world 5 deep
+        # world 4 overflowed
+        overflow = wp.array(np.array([0, 0, 0, 0, 8, 0, 0], np.int32), dtype=int)
+        pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3, 0], np.float32), dtype=float)  # world 5 deep
         k_code_pre = code.numpy().copy()
         wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
                                                        rise], outputs=[code, t_fail, untrusted,
                                                                        counts])
     assert np.array_equal(k_code_pre, ref.code)
-    assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE]
+    assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
     assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
     assert np.allclose(mslip.numpy(), ref.max_slip, atol=2e-6)
     assert np.allclose(rise.numpy(), ref.rise, atol=2e-6)
     fail = ref.code != NONE
     assert np.allclose(t_fail.numpy()[fail], ref.t_fail[fail], atol=1e-6)
     ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
-                                 untrusted=np.array([0, 0, 0, 0, 1, 1], bool))
+                                 untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
     assert np.array_equal(code.numpy(), ref_code)
-    assert code.numpy().tolist() == [NONE, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE]
+    assert code.numpy().tolist() == [NONE, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE,
+                                     UNSTABLE]
     assert counts.numpy().tolist() == np.bincount(ref_code, minlength=4).tolist()
 
 
 def test_not_lifted_is_a_fall_in_the_reference():
     t, pos, quat, vel = synthetic()
-    ref = VerdictTracker(6, VP, np.zeros(6))
+    ref = VerdictTracker(len(pos), VP, np.zeros(len(pos)))
     # World 4 stays on the bed: its slip passes the threshold once the hooks are 5.5 mm up.
     ref.update(t, pos, quat, vel)
     assert ref.code[4] == FALL

@@ -9,7 +9,11 @@ Per world and step, after the part has settled (t > settle_s):
   a slow slide that never exceeds the per-step threshold, and a part the wires never picked up.
 * **tilt**: the angle of R_current R_ref^T, from its trace, exceeds the threshold; R_ref is the
   settled orientation.
-* **unstable**: NaN/Inf in the state, or a speed above ``max_speed_m_s``.
+* **unstable**: NaN/Inf in the state, a speed above ``max_speed_m_s``, or the part thrown up:
+  ``rel`` more than ``fall_m`` *above* its settled value. Hooks rising at a steady speed can
+  carry a part or drop it, never lift it faster than themselves, so that is energy the
+  simulation made up (seen with over-stiff contacts), never a success. The MuJoCo C backend
+  also counts a world that MuJoCo reset (its clock jumped back) as unstable.
 
 The first failure is recorded with its time; ``max_tilt`` and ``max_slip`` are kept to the end.
 A world succeeds when nothing failed and the part rose by at least half the hooks' rise.
@@ -76,9 +80,11 @@ class VerdictTracker:
         self.ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
         self.rise = np.zeros(nworld)
 
-    def update(self, times, pos, quat, vel) -> None:
+    def update(self, times, pos, quat, vel, ok=None) -> None:
         """Fold in a chunk: times (nstep,) s after each step; pos (nworld, nstep, 3) m;
-        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular)."""
+        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular);
+        ok (nworld, nstep) bool, optional: False where the simulator itself reported the
+        state invalid (counted as unstable, like NaN)."""
         vp = self.vp
         for s in range(len(times)):
             t = float(times[s])
@@ -87,6 +93,8 @@ class VerdictTracker:
                           & np.isfinite(vel[:, s]).all(1))
                 speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
             good = finite & (speed <= vp.max_speed_m_s)
+            if ok is not None:
+                good &= ok[:, s]
             new = ~good & (self.code == NONE)
             self.code[new], self.t_fail[new] = UNSTABLE, t
             z = np.where(good, pos[:, s, 2], 0.0)
@@ -99,6 +107,8 @@ class VerdictTracker:
             ang = tilt_angle(np.where(good[:, None], quat[:, s], self.ref_q), self.ref_q)
             self.max_slip[good] = np.maximum(self.max_slip[good], slip[good])
             self.max_tilt[good] = np.maximum(self.max_tilt[good], ang[good])
+            new = good & (self.code == NONE) & (rel - self.ref_rel > vp.fall_m)
+            self.code[new], self.t_fail[new] = UNSTABLE, t
             new = good & (self.code == NONE) & (slip > vp.fall_m)
             self.code[new], self.t_fail[new] = FALL, t
             new = good & (self.code == NONE) & (ang > vp.tilt_rad)

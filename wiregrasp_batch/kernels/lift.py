@@ -105,7 +105,10 @@ def verdict_step(
     max_slip_out[worldid] = wp.max(max_slip_out[worldid], slip)
     max_tilt_out[worldid] = wp.max(max_tilt_out[worldid], ang)
     if code_out[worldid] == NONE:
-        if slip > fall_m:
+        if rel - ref_rel_out[worldid] > fall_m:  # thrown above the wires: not physical
+            code_out[worldid] = UNSTABLE
+            t_fail_out[worldid] = t
+        elif slip > fall_m:
             code_out[worldid] = FALL
             t_fail_out[worldid] = t
         elif ang > tilt_rad:
