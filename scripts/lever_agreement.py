@@ -67,7 +67,9 @@ def main():
             base_code, base_wall = res.code.copy(), wall
         row = {"lever": name, "n": len(sel), "n_pieces": info.npieces, "wall_s": wall,
                "speedup_cpu": base_wall / wall,
-               "agreement": float(np.mean(res.code == base_code)), "counts": res.counts}
+               "agreement": float(np.mean(res.code == base_code)),
+               "success_agreement": float(np.mean((res.code == 0) == (base_code == 0))),
+               "counts": res.counts}
         print("lever:", json.dumps(row), flush=True)
         rows.append(row)
         with open(os.path.join(a.out, "lever_agreement.json"), "w") as f:

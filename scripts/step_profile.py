@@ -12,6 +12,7 @@ Writes step_profile.json into OUT_DIR and prints one line per measurement.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -25,17 +26,16 @@ sys.path.insert(0, os.path.join(here, ".."))
 from wiregrasp_batch.bench import _prepare, _tile  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
 
-# name -> (MjModel option changes, mujoco_warp-only option changes)
+# name -> (MjModel option changes, mujoco_warp-only option changes, SceneParams changes)
 LEVERS = {
-    "defaults": ({}, {}),
-    "tolerance 1e-6": ({"tolerance": 1e-6}, {}),
-    "iterations 8": ({"iterations": 8}, {}),
-    "iterations 4": ({"iterations": 4}, {}),
-    "ls_iterations 10": ({"ls_iterations": 10}, {}),
-    "ccd_iterations 12": ({"ccd_iterations": 12}, {}),
-    "broadphase sap_tile": ({}, {"broadphase": 1}),
-    "no graph_conditional": ({}, {"graph_conditional": False}),
-    "tol 1e-6 + ls 10": ({"tolerance": 1e-6, "ls_iterations": 10}, {}),
+    "defaults": ({}, {}, {}),
+    "ccd_iterations 12": ({"ccd_iterations": 12}, {}, {}),
+    "hull vertices <= 32": ({}, {}, {"max_hull_vertices": 32}),
+    "tolerance 1e-6": ({"tolerance": 1e-6}, {}, {}),
+    "iterations 8": ({"iterations": 8}, {}, {}),
+    "ls_iterations 10": ({"ls_iterations": 10}, {}, {}),
+    "broadphase sap_tile": ({}, {"broadphase": 1}, {}),
+    "no graph_conditional": ({}, {"graph_conditional": False}, {}),
 }
 
 
@@ -182,12 +182,19 @@ def main():
         nagree = int(round(a.agree_lift_s / config.sim.timestep_s))
         doc["levers"] = []
         base_code = None
-        for name, (mj_over, mjw_over) in LEVERS.items():
-            b = make_batch(mjm, info, poses, n_big, vp, dev, bufs, mj_over, mjw_over)
+        for name, (mj_over, mjw_over, scene_over) in LEVERS.items():
+            if scene_over:
+                cfg = dataclasses.replace(
+                    config, scene=dataclasses.replace(config.scene, **scene_over))
+                _, lposes, lmjm, linfo, _ = _prepare(a.part, None, cfg)
+            else:
+                lposes, lmjm, linfo = poses, mjm, info
+            b = make_batch(lmjm, linfo, lposes, n_big, vp, dev, bufs, mj_over, mjw_over)
             b._steps(300)
             rate = graph_rate(b, a.nstep, True)
             del b
-            b = make_batch(mjm, info, poses, a.agree_worlds, vp, dev, bufs, mj_over, mjw_over)
+            b = make_batch(lmjm, linfo, lposes, a.agree_worlds, vp, dev, bufs, mj_over,
+                           mjw_over)
             t0 = time.perf_counter()
             res = b.run(nagree)
             wall = time.perf_counter() - t0
@@ -197,6 +204,7 @@ def main():
             row = {"lever": name, "nworld": n_big, "world_steps_per_s": rate,
                    "agree_worlds": a.agree_worlds, "agree_wall_s": wall,
                    "agreement": float(np.mean(code == base_code)),
+                   "success_agreement": float(np.mean((code == 0) == (base_code == 0))),
                    "counts": res.counts,
                    "max_pen_wire_mm": float(1e3 * np.max(res.pen_wire_m))}
             print("lever:", json.dumps(row), flush=True)
