@@ -124,6 +124,9 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
             dt = time.perf_counter() - t0
             row.update({"mujoco_nworld": nm, "mujoco_nstep": mujoco_nstep, "mujoco_s": dt,
                         "mujoco_world_steps_per_s": nm * mujoco_nstep / dt})
+        for k in ("warp", "mujoco"):  # whole lifts at the default length
+            if f"{k}_world_steps_per_s" in row:
+                row[f"{k}_combinations_per_s"] = row[f"{k}_world_steps_per_s"] / config.sim.nstep
         if "warp_world_steps_per_s" in row and "mujoco_world_steps_per_s" in row:
             row["ratio"] = row["warp_world_steps_per_s"] / row["mujoco_world_steps_per_s"]
         rows.append(row)
@@ -177,7 +180,8 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     os.makedirs(out_dir, exist_ok=True)
     config = Config(sim=SimParams(backend=backend))
     doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
-           "timestep_s": config.sim.timestep_s, "sizes": list(sizes), "parts": []}
+           "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
+           "lift_steps": config.sim.nstep, "sizes": list(sizes), "parts": []}
     try:
         import warp as wp
 
@@ -226,9 +230,12 @@ def to_markdown(doc) -> str:
     v = doc["versions"]
     lines = [f"CPU: {doc['cpu']} ({doc['cpu_cores']} cores); GPU: {doc['gpu'] or 'none'}; "
              f"warp {v.get('warp-lang')}, mujoco {v.get('mujoco')}, mujoco-warp "
-             f"{v.get('mujoco-warp')}, Python {v.get('python')}; timestep {doc['timestep_s']} s",
+             f"{v.get('mujoco-warp')}, Python {v.get('python')}; timestep {doc['timestep_s']} s; "
+             f"combinations/s = world-steps/s / {doc.get('lift_steps', '?')} steps of a "
+             f"{doc.get('lift_s_default', '?')} s lift",
              "", "| part | pieces | nworld | Warp world-steps/s | MuJoCo C world-steps/s | ratio | "
-                 "capture s | bytes/world |", "|---|---|---|---|---|---|---|---|"]
+                 "Warp combinations/s | MuJoCo C combinations/s | capture s | bytes/world |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for p in doc["parts"]:
         for r in p["throughput"]:
             bpw = r.get("device_bytes_per_world")
@@ -236,6 +243,8 @@ def to_markdown(doc) -> str:
                          f"{r.get('warp_world_steps_per_s', float('nan')):.3g} | "
                          f"{r.get('mujoco_world_steps_per_s', float('nan')):.3g} | "
                          f"{r.get('ratio', float('nan')):.2f} | "
+                         f"{r.get('warp_combinations_per_s', float('nan')):.3g} | "
+                         f"{r.get('mujoco_combinations_per_s', float('nan')):.3g} | "
                          f"{r.get('warp_capture_s', float('nan')):.2f} | "
                          f"{'-' if bpw is None else f'{bpw:.0f}'} |")
     e = doc.get("end_to_end")
