@@ -1,13 +1,23 @@
 #!/usr/bin/env bash
-# One full GPU call: checks, then benchmarks, tables under $OUT. Run from the repo root on the
-# GPU machine after .gpuA was copied to /root/gpuA (see the developers' brief).
+# One full GPU call: checks, benchmarks, then a step profile in the time left; tables under
+# $OUT. Run from the repo root on the GPU machine after .gpuA was copied to /root/gpuA (see the
+# developers' brief). TOTAL_S bounds the whole call (the device allows 600 s a command).
 source .gpuB/install.sh || exit 1
 export PYTHONPATH=/tmp/site:. WIREGRASP_CACHE_DIR=$PWD/.wgcache PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+TOTAL_S=${TOTAL_S:-570}
+left() { echo $(( TOTAL_S - SECONDS )); }
 filter() { grep --line-buffered -v -e 'overflow' -e 'limit reached'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 nproc | tee -a "$OUT/gpu.txt"
-timeout ${CHECK_S:-200} python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
-timeout ${BENCH_S:-330} python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/pybullet__quadruped_microtaur_fr12_h101.stl} \
+timeout ${CHECK_S:-150} python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
+b=$(( $(left) - ${PROFILE_S:-120} ))
+echo "bench: $b s"
+timeout $b python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/pybullet__quadruped_microtaur_fr12_h101.stl} \
   --out "$OUT/bench" --sizes ${SIZES:-256 1024 4096 8192 16384} --nstep 1001 --mujoco-nstep 200 \
   --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"
+p=$(( $(left) - 5 ))
+echo "profile: $p s"
+[ $p -gt 20 ] && timeout $p python3 scripts/step_profile.py "$OUT/profile" \
+  --sizes ${PROFILE_SIZES:-300 8192} ${LEVERS:---levers} 2>&1 | filter | tee "$OUT/profile.log"
+echo "done in $SECONDS s"
