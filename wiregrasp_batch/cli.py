@@ -247,7 +247,10 @@ def cmd_plan(a) -> int:
 def _print_summary(name, summary):
     rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
              else summary["n_candidates"]),
-            ("number of valid combinations", summary["n_combinations"]),
+            ("number of valid combinations", summary["n_combinations"]
+             if summary.get("n_valid_combinations") in (None, summary["n_combinations"])
+             else f"{summary['n_valid_combinations']} ({summary['n_combinations']} validated: "
+                  f"a seeded subset)"),
             ("number of cases falling", summary["n_fall"]),
             ("number of cases tilting", summary["n_tilt"]),
             ("number of cases unstable", summary["n_unstable"]),
@@ -270,14 +273,15 @@ def _print_summary(name, summary):
 
 
 def _validate_and_write(a, config, part, offset_m, poses, n_candidates, t_start, indices=None,
-                        sha256=None):
+                        sha256=None, n_valid=None):
     from wiregrasp_batch.results import validation_summary, write_validation
     from wiregrasp_batch.validate import validate_grasps
 
     if len(poses.xy_m) == 0:
         raise InputError(a.part, "no valid quadruple to validate")
     val = validate_grasps(part, offset_m, poses, config, cache_dir=a.cache_dir)
-    summary = validation_summary(val, n_candidates, time.perf_counter() - t_start, config.sim)
+    summary = validation_summary(val, n_candidates, time.perf_counter() - t_start, config.sim,
+                                 n_valid)
     write_validation(a.out, val, summary, config.to_dict(), indices, a.part, sha256)
     _print_summary(os.path.basename(a.part), summary)
     print(f"wrote {os.path.join(a.out, 'results.json')}, combinations.csv, scene.xml, "
@@ -301,7 +305,7 @@ def cmd_run(a) -> int:
     c = plan.candidates
     poses = hook_poses(c.xy_m, c.dir_xy, quads)
     _validate_and_write(a, config, plan.part, plan.offset_m, poses, int(c.usable.sum()), t0,
-                        indices=quads, sha256=raw.sha256)
+                        indices=quads, sha256=raw.sha256, n_valid=len(plan.quadruples))
     return 0
 
 

@@ -134,7 +134,11 @@ def best_grasp(val) -> int:
     return int(np.argmin(score))
 
 
-def validation_summary(val, n_candidates: int, wall_s: float, sim) -> dict:
+def validation_summary(val, n_candidates: int, wall_s: float, sim,
+                       n_valid: int | None = None) -> dict:
+    """Table III-style summary. ``n_combinations`` counts the grasps validated;
+    ``n_valid_combinations`` all valid quadruples of the plan (None for given grasps), more
+    than ``n_combinations`` when a seeded subset was validated."""
     r = val.result
     n = len(r.code)
     counts = {k: int(np.count_nonzero(r.code == c)) for c, k in enumerate(
@@ -146,6 +150,7 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim) -> dict:
     return {
         "n_candidates": None if n_candidates is None else int(n_candidates),
         "n_combinations": n,
+        "n_valid_combinations": None if n_valid is None else int(n_valid),
         "n_fall": counts["fall"], "n_tilt": counts["tilt"], "n_unstable": counts["unstable"],
         "n_success": counts["success"],
         "success_rate": round(counts["success"] / n, 6) if n else None,

@@ -98,7 +98,8 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
                                        sp.max_hull_vertices, sp.max_pieces, cache_dir)
         return {"error": None, "part": plan.part, "offset_m": plan.offset_m, "quads": quads,
                 "poses": poses, "pieces": pieces, "n_candidates": int(c.usable.sum()),
-                "decomposition_cached": hit, "prepare_s": time.perf_counter() - t0}
+                "n_valid": len(plan.quadruples), "decomposition_cached": hit,
+                "prepare_s": time.perf_counter() - t0}
     except Exception as e:  # isolation: every failure becomes this part's error row
         from wiregrasp_batch.errors import InputError
 
@@ -118,7 +119,8 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
                           pieces=prep["pieces"])
     val.decomposition_cached = prep["decomposition_cached"]
     wall = time.perf_counter() - t0 + prep.get("prepare_s", 0.0)
-    summary = validation_summary(val, prep["n_candidates"], wall, config.sim)
+    summary = validation_summary(val, prep["n_candidates"], wall, config.sim,
+                                 prep.get("n_valid"))
     write_validation(out_dir, val, summary, config.to_dict(), prep["quads"], path, sha256)
     import json
 
