@@ -193,10 +193,6 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
         doc["gpu"] = None
     doc["planning"] = planning_rate(parts, config.plan)
     _save(doc, out_dir)
-    e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
-    doc["end_to_end"] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
-    print("bench: end to end", json.dumps(doc["end_to_end"]), flush=True)
-    _save(doc, out_dir)
     for p in parts:
         plan, poses, mjm, info, t = _prepare(p, cache_dir, config)
         if len(poses.xy_m) == 0:
@@ -215,6 +211,10 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
                                       on_row=on_row)
         entry["compile_and_first_steps_s"] = t_compile
         _save(doc, out_dir)
+    e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
+    doc["end_to_end"] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
+    print("bench: end to end", json.dumps(doc["end_to_end"]), flush=True)
+    _save(doc, out_dir)
     return doc
 
 
