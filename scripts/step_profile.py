@@ -135,7 +135,6 @@ def main():
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
 
-    import mujoco_warp as mjw
     import warp as wp
 
     from wiregrasp_batch.scene import buffer_sizes
@@ -211,7 +210,6 @@ def main():
             doc["levers"].append(row)
             save()
             del b
-    _ = mjw
 
 
 if __name__ == "__main__":

@@ -37,8 +37,7 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     flags = mjm.opt.disableflags
     # MuJoCo C resets a world whose accelerations blow up and carries on from the start, which
     # would hide the instability from the verdicts. With the reset off, NaN or runaway values
-    # stay in the state and the tracker marks the world unstable (and a clock that jumps back
-    # is caught below as well).
+    # stay in the state and the tracker marks the world unstable.
     mjm.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_AUTORESET
     try:
         return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread)
@@ -78,10 +77,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread):
             ctrl = np.concatenate([mp.reshape(nw, n, 12),
                                    np.broadcast_to(quat.reshape(nw, 1, 16), (nw, n, 16))], axis=2)
             traj, _ = r.rollout(mjm, datas, state, ctrl, control_spec=spec, nstep=n)
-            t_after = (s0 + 1 + np.arange(n)) * dt
-            clock_ok = np.abs(traj[:, :, 0] - t_after[None]) < 0.5 * dt
-            tracker.update(t_after, traj[:, :, qa:qa + 3], traj[:, :, qa + 3:qa + 7],
-                           traj[:, :, da:da + 6], ok=np.minimum.accumulate(clock_ok, axis=1))
+            tracker.update((s0 + 1 + np.arange(n)) * dt, traj[:, :, qa:qa + 3],
+                           traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6])
             state = traj[:, -1].copy()
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt

@@ -120,7 +120,7 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
     val.decomposition_cached = prep["decomposition_cached"]
     wall = time.perf_counter() - t0 + prep.get("prepare_s", 0.0)
     summary = validation_summary(val, prep["n_candidates"], wall, config.sim,
-                                 prep.get("n_valid"))
+                                 prep["n_valid"])
     write_validation(out_dir, val, summary, config.to_dict(), prep["quads"], path, sha256)
     import json
 

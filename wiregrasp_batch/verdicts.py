@@ -13,7 +13,7 @@ Per world and step, after the part has settled (t > settle_s):
   ``rel`` more than ``fall_m`` *above* its settled value. Hooks rising at a steady speed can
   carry a part or drop it, never lift it faster than themselves, so that is energy the
   simulation made up (seen with over-stiff contacts), never a success. The MuJoCo C backend
-  also counts a world that MuJoCo reset (its clock jumped back) as unstable.
+  runs with MuJoCo's auto-reset off, so a blow-up stays in the state and is seen here.
 
 The first failure is recorded with its time; ``max_tilt`` and ``max_slip`` are kept to the end.
 A world succeeds when nothing failed and the part rose by at least half the hooks' rise.
@@ -80,11 +80,9 @@ class VerdictTracker:
         self.ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
         self.rise = np.zeros(nworld)
 
-    def update(self, times, pos, quat, vel, ok=None) -> None:
+    def update(self, times, pos, quat, vel) -> None:
         """Fold in a chunk: times (nstep,) s after each step; pos (nworld, nstep, 3) m;
-        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular);
-        ok (nworld, nstep) bool, optional: False where the simulator itself reported the
-        state invalid (counted as unstable, like NaN)."""
+        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular)."""
         vp = self.vp
         for s in range(len(times)):
             t = float(times[s])
@@ -93,8 +91,6 @@ class VerdictTracker:
                           & np.isfinite(vel[:, s]).all(1))
                 speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
             good = finite & (speed <= vp.max_speed_m_s)
-            if ok is not None:
-                good &= ok[:, s]
             new = ~good & (self.code == NONE)
             self.code[new], self.t_fail[new] = UNSTABLE, t
             z = np.where(good, pos[:, s, 2], 0.0)
