@@ -7,7 +7,10 @@ contacts and constraint rows per world, graph-replayed world-steps/s of the full
 ``mjw.step`` alone (the share of our hook and verdict kernels), and on CUDA a per-function GPU
 time trace of mujoco_warp's step (``EventTracer``). With ``--levers``: world-steps/s at the
 largest size for each lever (solver iterations and tolerance, line search, CCD iterations,
-broadphase) and how many verdicts of a 2 s lift change against the defaults.
+broadphase) and how many verdicts of a 2 s lift change against the defaults (``--lever NAME``:
+only some). With ``--repeatability``: the same grasps run twice with mujoco_warp's
+determinism off and on (``opt.deterministic``): equal verdicts, and the cost in world-steps/s.
+Throughput is of the raw physics (failed worlds not parked); verdict runs park them as users do.
 Writes step_profile.json into OUT_DIR and prints one line per measurement.
 """
 
@@ -39,14 +42,15 @@ LEVERS = {
 }
 
 
-def make_batch(mjm, info, poses, n, vp, dev, bufs, mj_over=None, mjw_over=None):
+def make_batch(mjm, info, poses, n, vp, dev, bufs, mj_over=None, mjw_over=None, retire=False):
+    """A WarpBatch of n tiled grasps; by default failed worlds are not parked (raw physics)."""
     from wiregrasp_batch.simulation import WarpBatch
 
     saved = {k: getattr(mjm.opt, k) for k in (mj_over or {})}
     for k, v in (mj_over or {}).items():
         setattr(mjm.opt, k, v)
     try:
-        b = WarpBatch(mjm, info, *_tile(poses, n), vp, dev, *bufs)
+        b = WarpBatch(mjm, info, *_tile(poses, n), vp, dev, *bufs, retire=retire)
     finally:
         for k, v in saved.items():
             setattr(mjm.opt, k, v)
@@ -128,7 +132,10 @@ def main():
     ap.add_argument("--part", default=os.path.join(here, "..", "examples", "angle_block.stl"))
     ap.add_argument("--sizes", type=int, nargs="+", default=[64, 1024, 8192])
     ap.add_argument("--nstep", type=int, default=500)
-    ap.add_argument("--levers", action="store_true")
+    ap.add_argument("--levers", action="store_true", help="every lever")
+    ap.add_argument("--lever", action="append", default=[], help="only these levers")
+    ap.add_argument("--repeatability", action="store_true",
+                    help="the same grasps twice, per determinism setting: equal verdicts?")
     ap.add_argument("--agree-worlds", type=int, default=512)
     ap.add_argument("--agree-lift-s", type=float, default=2.0)
     ap.add_argument("--backend", default="auto")
@@ -161,6 +168,7 @@ def main():
             wp.synchronize()
             row = {"nworld": n, "launches_per_step": count_launches(b),
                    "solver_niter_mean": float(b.d.solver_niter.numpy().mean()),
+                   "solver_niter_max": int(b.d.solver_niter.numpy().max()),
                    "nacon_per_world": int(b.d.nacon.numpy()[0]) / n,
                    "nefc_mean": float(b.d.nefc.numpy().mean()),
                    "full_world_steps_per_s": graph_rate(b, a.nstep, True),
@@ -175,13 +183,39 @@ def main():
             doc["sizes"].append(row)
             save()
             del b
-        if not a.levers:
-            return
         n_big = max(a.sizes)
         nagree = int(round(a.agree_lift_s / config.sim.timestep_s))
+        if a.repeatability:
+            doc["repeatability"] = []
+            for det in (0, 7):  # mjw.DeterminismType NONE, ALL
+                over = {"deterministic": det}
+                b = make_batch(mjm, info, poses, n_big, vp, dev, bufs, None, over)
+                b._steps(300)
+                rate = graph_rate(b, a.nstep, True)
+                del b
+                codes, walls = [], []
+                for _ in range(2):
+                    b = make_batch(mjm, info, poses, a.agree_worlds, vp, dev, bufs, None, over,
+                                   retire=True)
+                    t0 = time.perf_counter()
+                    codes.append(b.run(nagree).code.copy())
+                    walls.append(time.perf_counter() - t0)
+                    del b
+                row = {"deterministic": det, "nworld": n_big, "world_steps_per_s": rate,
+                       "agree_worlds": a.agree_worlds, "wall_s": walls,
+                       "rerun_agreement": float(np.mean(codes[0] == codes[1])),
+                       "rerun_success_agreement": float(np.mean((codes[0] == 0) ==
+                                                                (codes[1] == 0)))}
+                print("repeat:", json.dumps(row), flush=True)
+                doc["repeatability"].append(row)
+                save()
+        names = list(LEVERS) if a.levers else ["defaults"] + a.lever if a.lever else []
+        if not names:
+            return
         doc["levers"] = []
         base_code = None
-        for name, (mj_over, mjw_over, scene_over) in LEVERS.items():
+        for name in names:
+            mj_over, mjw_over, scene_over = LEVERS[name]
             if scene_over:
                 cfg = dataclasses.replace(
                     config, scene=dataclasses.replace(config.scene, **scene_over))
@@ -193,7 +227,7 @@ def main():
             rate = graph_rate(b, a.nstep, True)
             del b
             b = make_batch(lmjm, linfo, lposes, a.agree_worlds, vp, dev, bufs, mj_over,
-                           mjw_over)
+                           mjw_over, retire=True)
             t0 = time.perf_counter()
             res = b.run(nagree)
             wall = time.perf_counter() - t0

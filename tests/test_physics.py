@@ -192,22 +192,29 @@ def test_verdict_kernel_matches_numpy_reference():
         qvel = wp.zeros((nworld, 6), dtype=float)
         time = wp.zeros(nworld, dtype=float)
         wz0 = wp.array(wire_z0.astype(np.float32), dtype=float)
+        d_overflow, overflow = z(int), z(int)
         for s in range(nstep):
             qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
             qvel.assign(vel[:, s].astype(np.float32))
             time.assign(np.full(nworld, t[s], np.float32))
+            # world 4 overflows from the start; world 1 only at the last step, after its fall
+            d_overflow.assign(np.array([0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0], np.int32))
             wp.launch(lift.verdict_step, dim=nworld,
                       inputs=[0, 0, VP.settle_s, VP.lift_speed_m_s, VP.lift_height_m, VP.slack_m,
-                              VP.fall_m, VP.tilt_rad, VP.max_speed_m_s, time, qpos, qvel, wz0],
-                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise])
+                              VP.fall_m, VP.tilt_rad, VP.max_speed_m_s, time, qpos, qvel, wz0,
+                              d_overflow],
+                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow])
         counts = wp.zeros(4, dtype=int)
         untrusted = z(int)
         t_end = float(t[-1])
         min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
-        # world 4 overflowed
-        overflow = wp.array(np.array([0, 0, 0, 0, 8, 0, 0], np.int32), dtype=int)
         pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3, 0], np.float32), dtype=float)  # world 5 deep
         k_code_pre = code.numpy().copy()
+        # overflow bits and metrics are frozen at the failure: world 1's late overflow is not
+        # seen, world 2's tilt stops at the step that crossed 10 degrees (of its 20)
+        assert overflow.numpy().tolist() == [0, 0, 0, 0, 8, 0, 0]
+        step_deg = 20.0 / (nstep - 1)
+        assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
         wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
                                                        rise], outputs=[code, t_fail, untrusted,
                                                                        counts])
@@ -289,3 +296,40 @@ def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
     assert s["n_combinations"] == 3 and s["n_valid_combinations"] > 3
     assert f"{s['n_valid_combinations']} (3 validated" in printed
     assert s["n_success"] + s["n_fall"] + s["n_tilt"] + s["n_unstable"] == 3
+
+
+@pytest.mark.parametrize("backend", ["cpu", "mujoco"])
+def test_retiring_failed_worlds_changes_no_verdict(backend):
+    """Failed worlds are parked (their part at rest far above everything) so that they cost the
+    batch nothing; every verdict and metric is the same as when they are simulated to the end,
+    and only the failed worlds are parked."""
+    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.validate import verdict_params
+    from wiregrasp_batch.verdicts import PARK_Z_M
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend=backend, **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    vp = verdict_params(cfg, info)
+    out = {}
+    for retire in (False, True):
+        if backend == "mujoco":
+            out[retire] = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep,
+                                     nthread=2, retire=retire)
+            continue
+        b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192, retire=retire)
+        out[retire] = b.run(cfg.sim.nstep)
+        z = b.d.qpos.numpy()[:, info.part_qposadr + 2]
+        failed = out[retire].code != NONE
+        assert failed.tolist() == [False, True, True]
+        assert np.allclose(z[failed], PARK_Z_M) == retire and np.all(z[~failed] < 1.0)
+    a, b = out[False], out[True]
+    assert np.array_equal(a.code, b.code)
+    assert np.allclose(a.t_fail_s, b.t_fail_s)
+    assert np.allclose(a.max_tilt_rad, b.max_tilt_rad) and np.allclose(a.max_slip_m, b.max_slip_m)
+    assert np.allclose(a.rise_m, b.rise_m)
+    if backend == "cpu":
+        assert np.allclose(a.pen_wire_m, b.pen_wire_m) and np.allclose(a.pen_bed_m, b.pen_bed_m)

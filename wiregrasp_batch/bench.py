@@ -102,7 +102,8 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
         xy, yaw = _tile(poses, n)
         if "warp" in backends:
             free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
-            b = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax)
+            # Raw physics: every world simulated to the end (failed worlds are not parked).
+            b = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax, retire=False)
             free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
             res = b.run(nstep)
             t = res.timings_s
@@ -120,7 +121,7 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
 
             nm = min(n, 4096)
             t0 = time.perf_counter()
-            run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep)
+            run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep, retire=False)
             dt = time.perf_counter() - t0
             row.update({"mujoco_nworld": nm, "mujoco_nstep": mujoco_nstep, "mujoco_s": dt,
                         "mujoco_world_steps_per_s": nm * mujoco_nstep / dt})
@@ -136,7 +137,9 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
 
 
 def end_to_end(path, config: Config, cache_dir, max_combinations):
-    """A part's validation (all valid quadruples, or a seeded subset) split by stage."""
+    """A part's validation (all valid quadruples, or a seeded subset) split by stage.
+
+    Returns (row, verdict codes)."""
     from wiregrasp_batch.validate import validate_grasps
 
     plan, poses, mjm, info, t = _prepare(path, cache_dir, config)
@@ -154,7 +157,8 @@ def end_to_end(path, config: Config, cache_dir, max_combinations):
             "decompose_first_cached": t["decompose_cached"],
             "stages_s": {k: round(float(x), 4) for k, x in v.timings_s.items()},
             "n_success": int(np.count_nonzero(v.result.code == 0)), "backend": v.backend,
-            "device": v.device, "n_pieces": info.npieces}
+            "device": v.device, "n_pieces": info.npieces,
+            "retire_failed": config.sim.retire_failed, "counts": v.result.counts}, v.result.code
 
 
 def planning_rate(paths, params: PlanParams):
@@ -211,10 +215,17 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
                                       on_row=on_row)
         entry["compile_and_first_steps_s"] = t_compile
         _save(doc, out_dir)
-    e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s))
-    doc["end_to_end"] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
-    print("bench: end to end", json.dumps(doc["end_to_end"]), flush=True)
-    _save(doc, out_dir)
+    # End to end as users run it (failed worlds parked), then with every world simulated to
+    # the end: side by side in one run, with how many verdicts agree.
+    codes = {}
+    for key, retire in (("end_to_end", True), ("end_to_end_keep_failed", False)):
+        e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s, retire_failed=retire))
+        doc[key], codes[key] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
+        if key != "end_to_end":
+            doc[key]["verdicts_equal_to_end_to_end"] = float(
+                np.mean(codes[key] == codes["end_to_end"]))
+        print("bench:", key, json.dumps(doc[key]), flush=True)
+        _save(doc, out_dir)
     return doc
 
 
@@ -247,11 +258,17 @@ def to_markdown(doc) -> str:
                          f"{r.get('mujoco_combinations_per_s', float('nan')):.3g} | "
                          f"{r.get('warp_capture_s', float('nan')):.2f} | "
                          f"{'-' if bpw is None else f'{bpw:.0f}'} |")
-    e = doc.get("end_to_end")
-    if e is not None:
-        lines += ["", f"End to end, {e['part']}: {e['n_combinations']} combinations x "
+    for key, how in (("end_to_end", "failed worlds parked (the default)"),
+                     ("end_to_end_keep_failed", "every world simulated to the end")):
+        e = doc.get(key)
+        if e is None:
+            continue
+        agree = e.get("verdicts_equal_to_end_to_end")
+        lines += ["", f"End to end, {e['part']}, {how}: {e['n_combinations']} combinations x "
                       f"{e['sim_seconds']:g} s simulated on {e['device']}: {e['wall_s']:.2f} s "
-                      f"wall ({e['n_success']} successes); stages: " +
+                      f"wall ({e['n_success']} successes" +
+                      ("" if agree is None else f"; verdicts equal to the default run: "
+                                                f"{100 * agree:.1f} %") + "); stages: " +
                   ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
     lines += ["", "| part | plan s | quadruples s | quadruples | combos/s |",
               "|---|---|---|---|---|"]

@@ -95,6 +95,9 @@ def _add_sim_options(p):
     g.add_argument("--seed", type=int, default=0, help="seed of that subset")
     g.add_argument("--nconmax", type=int, default=None, help="contacts per world (auto)")
     g.add_argument("--njmax", type=int, default=None, help="constraint rows per world (auto)")
+    g.add_argument("--keep-failed", action="store_true",
+                   help="simulate failed grasps to the end (default: park them at the failure; "
+                        "same verdicts, less work)")
 
 
 def _config(a) -> Config:
@@ -110,7 +113,7 @@ def _config(a) -> Config:
                     lift_s=a.lift_s, fall_threshold_mm=a.fall_threshold_mm,
                     tilt_threshold_deg=a.tilt_threshold_deg, max_worlds=a.max_worlds,
                     max_combinations=a.max_combinations, seed=a.seed, nconmax=a.nconmax,
-                    njmax=a.njmax)
+                    njmax=a.njmax, retire_failed=not a.keep_failed)
     return Config(plan=plan, scene=scene, sim=sim)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from wiregrasp_batch.hooks import mocap_pose
 from wiregrasp_batch.simulation import BatchResult
 from wiregrasp_batch.verdicts import (
+    PARK_Z_M,
     VERDICT_NAMES,
     VerdictParams,
     VerdictTracker,
@@ -26,11 +27,13 @@ _TIME_CHUNK = 500
 
 
 def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
-               nthread: int | None = None) -> BatchResult:
+               nthread: int | None = None, retire: bool = True) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.simulation.WarpBatch`; ``nthread`` defaults to all
-    cores.
+    cores. With ``retire``, the part of a world whose verdict is decided is parked at rest at
+    ``PARK_Z_M`` between time chunks (as the Warp backends do every step): the verdicts are
+    frozen at the failure either way.
     """
     import mujoco
 
@@ -40,12 +43,12 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     # stay in the state and the tracker marks the world unstable.
     mjm.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_AUTORESET
     try:
-        return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread)
+        return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire)
     finally:
         mjm.opt.disableflags = flags
 
 
-def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread):
+def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
     import mujoco
     from mujoco import rollout
 
@@ -80,6 +83,10 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread):
             tracker.update((s0 + 1 + np.arange(n)) * dt, traj[:, :, qa:qa + 3],
                            traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6])
             state = traj[:, -1].copy()
+            if retire:
+                gone = tracker.decided()
+                state[gone, qa + 2] = PARK_Z_M
+                state[gone, da:da + 6] = 0.0
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
     code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp)

@@ -184,6 +184,10 @@ class SimParams:
     nconmax, njmax : int or None
         Contact and constraint buffers per world; None sizes them from the scene (and an
         overflow reruns the batch with doubled buffers).
+    retire_failed : bool
+        Park the part of a world as soon as its grasp has failed, so that it costs the batch
+        nothing more. Verdicts are frozen at the failure either way; False simulates every
+        world to the end (to time the raw physics).
     """
 
     backend: str = "auto"
@@ -204,6 +208,7 @@ class SimParams:
     ls_iterations: int = 50
     nconmax: int | None = None
     njmax: int | None = None
+    retire_failed: bool = True
 
     def __post_init__(self):
         _check(self.backend in ("auto", "cuda", "cpu", "mujoco"), "--backend",
@@ -246,6 +251,6 @@ class Config:
     def params_hash(self) -> str:
         """Hash of every parameter that changes a result (for sweep resume)."""
         d = self.to_dict()
-        d["sim"] = {k: v for k, v in d["sim"].items() if k not in ("backend", "max_worlds")}
+        d["sim"] = {k: v for k, v in d["sim"].items() if k not in ("backend", "max_worlds", "retire_failed")}
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]

@@ -100,10 +100,13 @@ class WarpBatch:
         'cpu' or 'cuda:N'.
     nconmax, njmax : int
         Contact and constraint buffers per world.
+    retire : bool
+        Park the part of every world whose verdict is decided (kernel ``park_failed``), so that
+        failed worlds stop costing collision and solver work; verdicts are the same either way.
     """
 
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
-                 nconmax: int, njmax: int):
+                 nconmax: int, njmax: int, retire: bool = True):
         import mujoco_warp as mjw
         import warp as wp
 
@@ -111,7 +114,7 @@ class WarpBatch:
 
         t0 = time.perf_counter()
         self.device = device
-        self.info, self.vp = info, vp
+        self.info, self.vp, self.retire = info, vp, retire
         self.nworld = nw = len(hook_xy)
         self.dt = float(mjm.opt.timestep)
         with wp.ScopedDevice(device):
@@ -134,6 +137,7 @@ class WarpBatch:
                                      dtype=wp.vec4)
             self.pen_bed, self.pen_wire = z(), z()
             self.untrusted = z(int)
+            self.overflow = z(int)  # d.overflow bits up to each world's failure
             self.counts = wp.zeros(4, dtype=int)
         self.timings = {"allocate": time.perf_counter() - t0}
 
@@ -148,16 +152,23 @@ class WarpBatch:
             wp.launch(lift.hook_motion, dim=(self.nworld, 4),
                       inputs=[vp.settle_s, vp.lift_speed_m_s, vp.lift_height_m, d.time,
                               self.hook_z0], outputs=[d.mocap_pos])
+            if self.retire:
+                wp.launch(lift.park_failed, dim=self.nworld,
+                          inputs=[info.part_qposadr, info.part_dofadr, self.code],
+                          outputs=[d.qpos, d.qvel])
             mjw.step(m, d)
+            wp.launch(lift.max_penetration, dim=d.naconmax,
+                      inputs=[info.bed_geom, d.nacon, d.contact.dist, d.contact.geom,
+                              d.contact.worldid, self.code],
+                      outputs=[self.pen_bed, self.pen_wire])
             wp.launch(lift.verdict_step, dim=self.nworld,
                       inputs=[info.part_qposadr, info.part_dofadr, vp.settle_s, vp.lift_speed_m_s,
                               vp.lift_height_m, vp.slack_m, vp.fall_m, vp.tilt_rad,
-                              vp.max_speed_m_s, d.time, d.qpos, d.qvel, self.wire_z0],
+                              vp.max_speed_m_s, d.time, d.qpos, d.qvel, self.wire_z0,
+                              d.overflow],
                       outputs=[self.code, self.t_fail, self.max_tilt, self.max_slip,
-                               self.ref_rel, self.ref_z, self.ref_quat, self.rise])
-            wp.launch(lift.max_penetration, dim=d.naconmax,
-                      inputs=[info.bed_geom, d.nacon, d.contact.dist, d.contact.geom,
-                              d.contact.worldid], outputs=[self.pen_bed, self.pen_wire])
+                               self.ref_rel, self.ref_z, self.ref_quat, self.rise,
+                               self.overflow])
 
     def run(self, nstep: int, use_graph: bool = True) -> BatchResult:
         """Step ``nstep`` times and reduce. One host copy at the end."""
@@ -189,7 +200,7 @@ class WarpBatch:
             wp.launch(lift.finalize, dim=self.nworld,
                       inputs=[t_end, 0.5 * float(min(self.vp.lift_speed_m_s * max(
                           t_end - self.vp.settle_s, 0.0), self.vp.lift_height_m)),
-                              2.0 * self.info.wire_radius_m, overflow_mask(), self.d.overflow,
+                              2.0 * self.info.wire_radius_m, overflow_mask(), self.overflow,
                               self.pen_wire, self.rise],
                       outputs=[self.code, self.t_fail, self.untrusted, self.counts])
             wp.synchronize()
@@ -223,6 +234,7 @@ class WarpBatch:
             counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)}, notes=notes)
 
     def overflowed(self) -> bool:
-        """Whether any world dropped contacts or constraints (one host read)."""
-        return bool((self.d.overflow.numpy() & overflow_mask()).any()
+        """Whether any world dropped contacts or constraints before its verdict was decided,
+        or the shared contact pool overflowed at the last step (one host read)."""
+        return bool((self.overflow.numpy() & overflow_mask()).any()
                     or int(self.d.nacon.numpy()[0]) > int(self.d.naconmax))

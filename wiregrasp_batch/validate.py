@@ -168,7 +168,8 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
         nthread = os.cpu_count() or 1
         device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
         results = [run_mujoco(mjm, info, poses.xy_m[s:s + sim.max_worlds],
-                              poses.yaw_rad[s:s + sim.max_worlds], vp, nstep, nthread)
+                              poses.yaw_rad[s:s + sim.max_worlds], vp, nstep, nthread,
+                              sim.retire_failed)
                    for s in range(0, len(poses.xy_m), sim.max_worlds)]
         notes.append("mujoco backend: penetration is not measured (no contact read-back "
                      "from mujoco.rollout); MuJoCo C has no fixed contact buffer to overflow")
@@ -190,7 +191,8 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
             xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
             for attempt in range(MAX_BUFFER_RETRIES + 1):
                 nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
-                batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax)
+                batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax,
+                                  sim.retire_failed)
                 res = batch.run(nstep)
                 if not batch.overflowed():
                     break

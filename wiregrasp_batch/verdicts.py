@@ -15,8 +15,12 @@ Per world and step, after the part has settled (t > settle_s):
   simulation made up (seen with over-stiff contacts), never a success. The MuJoCo C backend
   runs with MuJoCo's auto-reset off, so a blow-up stays in the state and is seen here.
 
-The first failure is recorded with its time; ``max_tilt`` and ``max_slip`` are kept to the end.
-A world succeeds when nothing failed and the part rose by at least half the hooks' rise.
+The first failure decides a world: it is recorded with its time, and from then on the world is
+frozen: ``max_tilt``, ``max_slip``, its penetration and its overflow bits are those up to the
+failure, whatever the part does afterwards. So the backends may retire a failed world (park its
+part, see kernel ``park_failed``) without changing any verdict, and a grasp that plainly fell
+is reported as a fall even if the tumbling part later upsets the simulation. A world succeeds
+when nothing failed and the part rose by at least half the hooks' rise.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 
 NONE, FALL, TILT, UNSTABLE = 0, 1, 2, 3
 VERDICT_NAMES = {NONE: "success", FALL: "fall", TILT: "tilt", UNSTABLE: "unstable"}
+PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (kernels.lift too)
 
 
 @dataclass(frozen=True)
@@ -86,13 +91,15 @@ class VerdictTracker:
         vp = self.vp
         for s in range(len(times)):
             t = float(times[s])
+            live = self.code == NONE  # a decided world is frozen at its failure
             with np.errstate(invalid="ignore", over="ignore"):
                 finite = (np.isfinite(pos[:, s]).all(1) & np.isfinite(quat[:, s]).all(1)
                           & np.isfinite(vel[:, s]).all(1))
                 speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
-            good = finite & (speed <= vp.max_speed_m_s)
-            new = ~good & (self.code == NONE)
+            ok = finite & (speed <= vp.max_speed_m_s)
+            new = live & ~ok
             self.code[new], self.t_fail[new] = UNSTABLE, t
+            good = live & ok
             z = np.where(good, pos[:, s, 2], 0.0)
             rel = z - (self.wire_z0 + wire_rise(t, vp))
             if t <= vp.settle_s:
@@ -103,13 +110,17 @@ class VerdictTracker:
             ang = tilt_angle(np.where(good[:, None], quat[:, s], self.ref_q), self.ref_q)
             self.max_slip[good] = np.maximum(self.max_slip[good], slip[good])
             self.max_tilt[good] = np.maximum(self.max_tilt[good], ang[good])
-            new = good & (self.code == NONE) & (rel - self.ref_rel > vp.fall_m)
+            new = good & (rel - self.ref_rel > vp.fall_m)
             self.code[new], self.t_fail[new] = UNSTABLE, t
             new = good & (self.code == NONE) & (slip > vp.fall_m)
             self.code[new], self.t_fail[new] = FALL, t
             new = good & (self.code == NONE) & (ang > vp.tilt_rad)
             self.code[new], self.t_fail[new] = TILT, t
             self.rise[good] = z[good] - self.ref_z[good]
+
+    def decided(self):
+        """(nworld,) bool: worlds whose verdict is decided (frozen from here on)."""
+        return self.code != NONE
 
 
 def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None):

@@ -11,6 +11,8 @@ NONE = wp.constant(0)
 FALL = wp.constant(1)
 TILT = wp.constant(2)
 UNSTABLE = wp.constant(3)
+PARK_Z_M = wp.constant(100.0)  # height a failed world's part is parked at, m (keep in step with
+# verdicts.PARK_Z_M): far above every hook and the bed, so it touches nothing
 
 
 @wp.func
@@ -38,6 +40,32 @@ def hook_motion(
 
 
 @wp.kernel
+def park_failed(
+    # Model:
+    qposadr: int,
+    dofadr: int,
+    # State in:
+    code_in: wp.array(dtype=int),
+    # Data out:
+    qpos_out: wp.array2d(dtype=float),
+    qvel_out: wp.array2d(dtype=float),
+):
+    """Retire a world whose verdict is decided: its part is parked at rest at PARK_Z_M.
+
+    Its verdict and metrics are frozen at the failure (``verdict_step`` returns early), so
+    nothing it does from here on is read; parked, it has no contacts and no constraint rows,
+    so it costs the batch's collision and solver loops (which run to the slowest world)
+    nothing. Launched before each ``mjw.step``.
+    """
+    worldid = wp.tid()
+    if code_in[worldid] == NONE:
+        return
+    qpos_out[worldid, qposadr + 2] = PARK_Z_M
+    for i in range(6):
+        qvel_out[worldid, dofadr + i] = 0.0
+
+
+@wp.kernel
 def verdict_step(
     # Model:
     qposadr: int,
@@ -55,6 +83,7 @@ def verdict_step(
     qpos_in: wp.array2d(dtype=float),
     qvel_in: wp.array2d(dtype=float),
     wire_z0_in: wp.array(dtype=float),
+    overflow_in: wp.array(dtype=int),
     # State in/out:
     code_out: wp.array(dtype=int),
     t_fail_out: wp.array(dtype=float),
@@ -64,9 +93,17 @@ def verdict_step(
     ref_z_out: wp.array(dtype=float),
     ref_quat_out: wp.array(dtype=wp.vec4),
     rise_out: wp.array(dtype=float),
+    overflow_out: wp.array(dtype=int),
 ):
-    """Update one world's verdict from the state after a step (see verdicts.py for the rules)."""
+    """Update one world's verdict from the state after a step (see verdicts.py for the rules).
+
+    A world whose verdict is decided is frozen: its metrics and its overflow bits are those up
+    to the failure, whatever it does afterwards (parked or not).
+    """
     worldid = wp.tid()
+    if code_out[worldid] != NONE:
+        return
+    overflow_out[worldid] = overflow_out[worldid] | overflow_in[worldid]
     t = time_in[worldid]
     x = wp.vec3(qpos_in[worldid, qposadr], qpos_in[worldid, qposadr + 1],
                 qpos_in[worldid, qposadr + 2])
@@ -88,9 +125,8 @@ def verdict_step(
     if finite:
         bad = not (wp.length(v) <= max_speed_m_s)
     if bad:
-        if code_out[worldid] == NONE:
-            code_out[worldid] = UNSTABLE
-            t_fail_out[worldid] = t
+        code_out[worldid] = UNSTABLE
+        t_fail_out[worldid] = t
         return
     rel = x[2] - (wire_z0_in[worldid] + _rise(t, settle_s, speed_m_s, height_m))
     if t <= settle_s:
@@ -104,16 +140,15 @@ def verdict_step(
     ang = wp.acos(wp.clamp(0.5 * (trace - 1.0), -1.0, 1.0))
     max_slip_out[worldid] = wp.max(max_slip_out[worldid], slip)
     max_tilt_out[worldid] = wp.max(max_tilt_out[worldid], ang)
-    if code_out[worldid] == NONE:
-        if rel - ref_rel_out[worldid] > fall_m:  # thrown above the wires: not physical
-            code_out[worldid] = UNSTABLE
-            t_fail_out[worldid] = t
-        elif slip > fall_m:
-            code_out[worldid] = FALL
-            t_fail_out[worldid] = t
-        elif ang > tilt_rad:
-            code_out[worldid] = TILT
-            t_fail_out[worldid] = t
+    if rel - ref_rel_out[worldid] > fall_m:  # thrown above the wires: not physical
+        code_out[worldid] = UNSTABLE
+        t_fail_out[worldid] = t
+    elif slip > fall_m:
+        code_out[worldid] = FALL
+        t_fail_out[worldid] = t
+    elif ang > tilt_rad:
+        code_out[worldid] = TILT
+        t_fail_out[worldid] = t
     rise_out[worldid] = x[2] - ref_z_out[worldid]
 
 
@@ -126,16 +161,21 @@ def max_penetration(
     dist_in: wp.array(dtype=float),
     geom_in: wp.array(dtype=wp.vec2i),
     worldid_in: wp.array(dtype=int),
+    code_in: wp.array(dtype=int),
     # Data out:
     pen_bed_out: wp.array(dtype=float),
     pen_wire_out: wp.array(dtype=float),
 ):
-    """Deepest penetration so far per world, part-on-bed and part-on-wire, m."""
+    """Deepest penetration per world until its verdict is decided, part-on-bed and
+    part-on-wire, m. Launched after ``mjw.step`` and before ``verdict_step``, so the contacts of
+    the step a world fails in still count."""
     conid = wp.tid()
     if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
         return
-    depth = -dist_in[conid]
     worldid = worldid_in[conid]
+    if code_in[worldid] != NONE:
+        return
+    depth = -dist_in[conid]
     g = geom_in[conid]
     if g[0] == bed_geom or g[1] == bed_geom:
         wp.atomic_max(pen_bed_out, worldid, depth)
