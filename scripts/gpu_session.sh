@@ -10,7 +10,8 @@ left() { echo $(( TOTAL_S - SECONDS )); }
 filter() { grep --line-buffered -v -e 'overflow' -e 'limit reached'; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 nproc | tee -a "$OUT/gpu.txt"
-timeout ${CHECK_S:-150} python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
+CHECK_S=${CHECK_S:-150}  # 0: skip the box check
+[ "$CHECK_S" -gt 0 ] && timeout $CHECK_S python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
 b=$(( $(left) - ${PROFILE_S:-120} ))
 echo "bench: $b s"
 timeout $b python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/pybullet__quadruped_microtaur_fr12_h101.stl} \
