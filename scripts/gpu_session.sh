@@ -15,10 +15,10 @@ CHECK_S=${CHECK_S:-150}  # 0: skip the box check
 b=$(( $(left) - ${PROFILE_S:-120} ))
 echo "bench: $b s"
 timeout $b python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/pybullet__quadruped_microtaur_fr12_h101.stl} \
-  --out "$OUT/bench" --sizes ${SIZES:-256 1024 4096 8192 16384} --nstep 1001 --mujoco-nstep 200 \
+  --out "$OUT/bench" --sizes ${SIZES:-1024 8192 16384 32768} --nstep 1001 --mujoco-nstep 200 \
   --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"
 p=$(( $(left) - 5 ))
 echo "profile: $p s"
 [ $p -gt 20 ] && timeout $p python3 scripts/step_profile.py "$OUT/profile" \
-  --sizes ${PROFILE_SIZES:-300 8192} ${LEVERS:---levers} 2>&1 | filter | tee "$OUT/profile.log"
+  --sizes ${PROFILE_SIZES:-300 16384} ${LEVERS:---repeatability} 2>&1 | filter | tee "$OUT/profile.log"
 echo "done in $SECONDS s"

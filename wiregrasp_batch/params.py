@@ -237,6 +237,11 @@ class SimParams:
         return max(1, int(round(self.lift_s / self.timestep_s)))
 
 
+# Bumped when the meaning of stored results changes, so that a sweep recomputes them.
+# 2: a world is frozen at its first failure (metrics, penetration and overflow up to it).
+RESULTS_VERSION = 2
+
+
 @dataclass(frozen=True)
 class Config:
     """All parameters of one run; saved as JSON beside every result."""
@@ -251,6 +256,8 @@ class Config:
     def params_hash(self) -> str:
         """Hash of every parameter that changes a result (for sweep resume)."""
         d = self.to_dict()
-        d["sim"] = {k: v for k, v in d["sim"].items() if k not in ("backend", "max_worlds", "retire_failed")}
+        same = ("backend", "max_worlds", "retire_failed")  # change speed, not results
+        d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
+        d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
