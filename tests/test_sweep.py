@@ -167,3 +167,14 @@ def test_report_opens_in_headless_chromium(tmp_path, capsys):
         assert f'data-part="{name}"' in dom
     # 2 done parts x (Fig. 4 + best grasp) images, all loaded by the browser.
     assert 'data-images="4/4 loaded, 0 failed"' in dom
+
+
+def test_params_hash_ignores_speed_only_options():
+    """Backend, batch size and parking failed worlds change speed, not results: a sweep resumed
+    with them changed must not recompute; a physics parameter must."""
+    from wiregrasp_batch.params import Config, SimParams
+
+    base = Config().params_hash()
+    fast = Config(sim=SimParams(backend="mujoco", max_worlds=64, retire_failed=False))
+    assert fast.params_hash() == base
+    assert Config(sim=SimParams(lift_s=5.0)).params_hash() != base
