@@ -14,8 +14,8 @@ CHECK_S=${CHECK_S:-150}  # 0: skip the box check
 [ "$CHECK_S" -gt 0 ] && timeout $CHECK_S python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
 b=$(( $(left) - ${PROFILE_S:-120} ))
 echo "bench: $b s"
-timeout $b python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/pybullet__quadruped_microtaur_fr12_h101.stl} \
-  --out "$OUT/bench" --sizes ${SIZES:-1024 8192 16384 32768} --nstep 1001 --mujoco-nstep 200 \
+timeout $b python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/*.[sS][tT][lL]} \
+  --out "$OUT/bench" --sizes ${SIZES:-8192 16384 32768} --nstep 1001 --mujoco-nstep 200 \
   --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"
 p=$(( $(left) - 5 ))
 echo "profile: $p s"

@@ -7,6 +7,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 PARTS_DIR = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "parts")
 EXAMPLES_DIR = os.path.join(os.path.dirname(__file__), "..", "examples")
+SCENE_PARTS_DIR = os.path.join(os.path.dirname(__file__), "..", "scenes", "parts")
 
 
 def pytest_addoption(parser):
@@ -15,7 +16,12 @@ def pytest_addoption(parser):
 
 
 @pytest.fixture
-def parts_dir():
-    if not os.path.isdir(PARTS_DIR):
-        pytest.skip("../shared/parts is not beside this checkout")
-    return PARTS_DIR
+def real_parts():
+    """Paths of the real STL parts: ../shared/parts when beside this checkout, else the copies
+    in scenes/parts and examples/ (all of them but the broken-mesh one)."""
+    if os.path.isdir(PARTS_DIR):
+        dirs = [PARTS_DIR]
+    else:
+        dirs = [SCENE_PARTS_DIR, EXAMPLES_DIR]
+    return sorted(os.path.join(d, f) for d in dirs for f in os.listdir(d)
+                  if f.lower().endswith(".stl"))

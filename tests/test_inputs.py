@@ -182,18 +182,19 @@ def test_flat_orientation_rests_on_largest_face(tmp_path, capsys):
     assert np.allclose(span, 0.043, atol=3e-4)  # 40 x 40 footprint + 2 x 1.5 mm offset
 
 
-EXPECTED_UNITS = {"trimesh__angle_block.STL": "in", "trimesh__plate_holes.STL": "mm",
+EXPECTED_UNITS = {"trimesh__angle_block.STL": "in", "angle_block.stl": "in",
+                  "trimesh__plate_holes.STL": "mm",
                   "trimesh__octagonal_pocket.stl": "m",
                   "pybullet__quadruped_microtaur_fr12_h101.stl": "m",
                   "pybullet__differential_diff_carrier.stl": "mm"}
 
 
-def test_real_parts_smoke(parts_dir, tmp_path, capsys):
-    names = sorted(f for f in os.listdir(parts_dir) if f.lower().endswith(".stl"))
-    assert len(names) >= 5
-    for name in names:
+def test_real_parts_smoke(real_parts, tmp_path, capsys):
+    assert len(real_parts) >= 10
+    for path in real_parts:
+        name = os.path.basename(path)
         out = tmp_path / name
-        code, _, err = run_cli(capsys, "plan", os.path.join(parts_dir, name), "--out", str(out))
+        code, _, err = run_cli(capsys, "plan", path, "--out", str(out))
         assert code == 0, err
         doc = json.load(open(out / "plan.json"))
         assert len(doc["candidates"]) == 81

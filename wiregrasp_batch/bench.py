@@ -61,8 +61,10 @@ def _prepare(path, cache_dir, config: Config):
     c = plan.candidates
     poses = hook_poses(c.xy_m, c.dir_xy, plan.quadruples)
     t0 = time.perf_counter()
+    first = len(poses.xy_m) > 0  # the scene shows the first grasp, if there is one
     mjm, info, _ = build_scene(pieces, float(plan.part.bounds_m[0, 2]), plan.offset_m, sp,
-                               config.sim, poses.xy_m[0], poses.yaw_rad[0])
+                               config.sim, poses.xy_m[0] if first else None,
+                               poses.yaw_rad[0] if first else None)
     t_scene = time.perf_counter() - t0
     return plan, poses, mjm, info, {"plan": t_plan, "decompose": t_dec, "decompose_cached": hit,
                                     "scene": t_scene}
@@ -200,6 +202,7 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     for p in parts:
         plan, poses, mjm, info, t = _prepare(p, cache_dir, config)
         if len(poses.xy_m) == 0:
+            print(f"bench: {os.path.basename(p)}: no valid quadruple, skipped", flush=True)
             continue
         entry = {"part": os.path.basename(p), "n_pieces": info.npieces,
                  "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s": None,
