@@ -34,6 +34,8 @@ LEVERS = {
     "ccd_iterations 12": ({"ccd_iterations": 12}, {}),
     "hull vertices <= 32": ({}, {"max_hull_vertices": 32}),
     "pieces <= 16": ({}, {"max_pieces": 16}),
+    "solver CG": ({"solver": 1}, {}),  # mjtSolver: PGS 0, CG 1, Newton 2
+    "cone pyramidal": ({"cone": 0}, {}),  # mjtCone: pyramidal 0, elliptic 1
 }
 
 
@@ -44,6 +46,7 @@ def main():
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--lift-s", type=float, default=2.0)
     ap.add_argument("--cache-dir", default=None)
+    ap.add_argument("--lever", action="append", default=[], help="only these (and defaults)")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
 
@@ -52,7 +55,9 @@ def main():
 
     base = Config(sim=SimParams(backend="mujoco", lift_s=a.lift_s))
     rows, base_code = [], None
-    for name, (mj_over, scene_over) in LEVERS.items():
+    names = ["defaults"] + a.lever if a.lever else list(LEVERS)
+    for name in names:
+        mj_over, scene_over = LEVERS[name]
         cfg = dataclasses.replace(base, scene=dataclasses.replace(base.scene, **scene_over))
         _, poses, mjm, info, _ = _prepare(a.part, a.cache_dir, cfg)
         sel = select_subset(len(poses.xy_m), a.n, 0)

@@ -39,6 +39,8 @@ LEVERS = {
     "ls_iterations 10": ({"ls_iterations": 10}, {}, {}),
     "broadphase sap_tile": ({}, {"broadphase": 1}, {}),
     "no graph_conditional": ({}, {"graph_conditional": False}, {}),
+    "solver CG": ({"solver": 1}, {}, {}),
+    "cone pyramidal": ({"cone": 0}, {}, {}),
 }
 
 
