@@ -202,7 +202,9 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     for p in parts:
         plan, poses, mjm, info, t = _prepare(p, cache_dir, config)
         if len(poses.xy_m) == 0:
-            print(f"bench: {os.path.basename(p)}: no valid quadruple, skipped", flush=True)
+            print(f"bench: {os.path.basename(p)}: no valid quadruple, skipped"
+                  + (" (and no end to end, which runs on the first part)" if p == parts[0]
+                     else ""), flush=True)
             continue
         entry = {"part": os.path.basename(p), "n_pieces": info.npieces,
                  "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s": None,
@@ -218,18 +220,24 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
                                       on_row=on_row)
         entry["compile_and_first_steps_s"] = t_compile
         _save(doc, out_dir)
-    # End to end as users run it (failed worlds parked), then with every world simulated to
-    # the end: side by side in one run, with how many verdicts agree.
+        if p == parts[0] and e2e_max_combinations:
+            # Right after the first part (kernels compiled): a run cut short keeps it.
+            _end_to_end_pair(doc, out_dir, p, backend, lift_s, cache_dir, e2e_max_combinations)
+    return doc
+
+
+def _end_to_end_pair(doc, out_dir, part, backend, lift_s, cache_dir, max_combinations):
+    """End to end as users run it (failed worlds parked), then with every world simulated to
+    the end: side by side in one run, with how many verdicts agree."""
     codes = {}
     for key, retire in (("end_to_end", True), ("end_to_end_keep_failed", False)):
         e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s, retire_failed=retire))
-        doc[key], codes[key] = end_to_end(parts[0], e2e_config, cache_dir, e2e_max_combinations)
+        doc[key], codes[key] = end_to_end(part, e2e_config, cache_dir, max_combinations)
         if key != "end_to_end":
             doc[key]["verdicts_equal_to_end_to_end"] = float(
                 np.mean(codes[key] == codes["end_to_end"]))
         print("bench:", key, json.dumps(doc[key]), flush=True)
         _save(doc, out_dir)
-    return doc
 
 
 def _save(doc, out_dir):

@@ -170,7 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--nstep", type=int, default=1001, help="Warp steps per size")
     be.add_argument("--mujoco-nstep", type=int, default=200, help="MuJoCo C steps per size")
     be.add_argument("--lift-s", type=float, default=10.0, help="end-to-end simulated seconds")
-    be.add_argument("--e2e-combinations", type=int, default=300)
+    be.add_argument("--e2e-combinations", type=int, default=300,
+                    help="quadruples of the first part's end to end (0: no end to end)")
     be.add_argument("--backend", choices=("auto", "cuda", "cpu"), default="auto")
     be.add_argument("--cache-dir", default=None)
     be.set_defaults(func=cmd_bench)
