@@ -14,9 +14,17 @@ CHECK_S=${CHECK_S:-150}  # 0: skip the box check
 [ "$CHECK_S" -gt 0 ] && timeout $CHECK_S python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
 b=$(( $(left) - ${PROFILE_S:-120} ))
 echo "bench: $b s"
-timeout $b python3 -m wiregrasp_batch bench --parts ${PARTS:-examples/angle_block.stl scenes/parts/*.[sS][tT][lL]} \
-  --out "$OUT/bench" --sizes ${SIZES:-8192 16384 32768} --nstep 1001 --mujoco-nstep 200 \
+# First the main part at every size, with the end to end (both ways) right after its rows;
+# then the other parts at two sizes, into bench_parts/.
+timeout $b python3 -m wiregrasp_batch bench --parts ${PART:-examples/angle_block.stl} \
+  --out "$OUT/bench" --sizes ${SIZES:-8192 16384 32768 65536} --nstep 1001 --mujoco-nstep 200 \
   --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"
+b=$(( $(left) - ${PROFILE_S:-120} ))
+echo "bench, other parts: $b s"
+[ $b -gt 30 ] && timeout $b python3 -m wiregrasp_batch bench \
+  --parts ${PARTS:-scenes/parts/*.[sS][tT][lL]} --out "$OUT/bench_parts" \
+  --sizes ${PART_SIZES:-8192 32768} --nstep 1001 --mujoco-nstep 200 --e2e-combinations 0 \
+  2>&1 | filter | tee "$OUT/bench_parts.log"
 p=$(( $(left) - 5 ))
 echo "profile: $p s"
 [ $p -gt 20 ] && timeout $p python3 scripts/step_profile.py "$OUT/profile" \
