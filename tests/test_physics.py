@@ -333,3 +333,22 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
     assert np.allclose(a.rise_m, b.rise_m)
     if backend == "cpu":
         assert np.allclose(a.pen_wire_m, b.pen_wire_m) and np.allclose(a.pen_bed_m, b.pen_bed_m)
+
+
+def test_deterministic_mode_reaches_the_model_and_keeps_the_answers(warp_cpu):
+    """--deterministic turns on mujoco_warp's sorted contacts and canonical rows; on the box it
+    gives the known answers of the default mode (Warp CPU is deterministic either way)."""
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.validate import verdict_params
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend="cpu", deterministic=True, **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, verdict_params(cfg, info), "cpu", 64,
+                  192, deterministic=cfg.sim.deterministic)
+    assert b.m.opt.deterministic == 7  # mjw.DeterminismType.ALL
+    res = b.run(cfg.sim.nstep)
+    assert np.array_equal(res.code, warp_cpu.result.code)
+    assert abs(res.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3

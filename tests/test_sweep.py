@@ -175,6 +175,7 @@ def test_params_hash_ignores_speed_only_options():
     from wiregrasp_batch.params import Config, SimParams
 
     base = Config().params_hash()
-    fast = Config(sim=SimParams(backend="mujoco", max_worlds=64, retire_failed=False))
+    fast = Config(sim=SimParams(backend="mujoco", max_worlds=64, retire_failed=False,
+                                deterministic=True))
     assert fast.params_hash() == base
     assert Config(sim=SimParams(lift_s=5.0)).params_hash() != base

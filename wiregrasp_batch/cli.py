@@ -98,6 +98,8 @@ def _add_sim_options(p):
     g.add_argument("--keep-failed", action="store_true",
                    help="simulate failed grasps to the end (default: park them at the failure; "
                         "same verdicts, less work)")
+    g.add_argument("--deterministic", action="store_true",
+                   help="GPU runs repeat bit for bit (mujoco_warp's deterministic mode; slower)")
 
 
 def _config(a) -> Config:
@@ -113,7 +115,8 @@ def _config(a) -> Config:
                     lift_s=a.lift_s, fall_threshold_mm=a.fall_threshold_mm,
                     tilt_threshold_deg=a.tilt_threshold_deg, max_worlds=a.max_worlds,
                     max_combinations=a.max_combinations, seed=a.seed, nconmax=a.nconmax,
-                    njmax=a.njmax, retire_failed=not a.keep_failed)
+                    njmax=a.njmax, retire_failed=not a.keep_failed,
+                    deterministic=a.deterministic)
     return Config(plan=plan, scene=scene, sim=sim)
 
 

@@ -188,6 +188,10 @@ class SimParams:
         Park the part of a world as soon as its grasp has failed, so that it costs the batch
         nothing more. Verdicts are frozen at the failure either way; False simulates every
         world to the end (to time the raw physics).
+    deterministic : bool
+        mujoco_warp's deterministic mode on the Warp backends: a rerun on a GPU gives the same
+        bits (by default the GPU's contact order varies run to run). Warp CPU and MuJoCo C are
+        deterministic either way.
     """
 
     backend: str = "auto"
@@ -209,6 +213,7 @@ class SimParams:
     nconmax: int | None = None
     njmax: int | None = None
     retire_failed: bool = True
+    deterministic: bool = False
 
     def __post_init__(self):
         _check(self.backend in ("auto", "cuda", "cpu", "mujoco"), "--backend",
@@ -256,7 +261,8 @@ class Config:
     def params_hash(self) -> str:
         """Hash of every parameter that changes a result (for sweep resume)."""
         d = self.to_dict()
-        same = ("backend", "max_worlds", "retire_failed")  # change speed, not results
+        # These change speed or run-to-run bits, not what the results mean.
+        same = ("backend", "max_worlds", "retire_failed", "deterministic")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
         d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()

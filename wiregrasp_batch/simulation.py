@@ -103,10 +103,14 @@ class WarpBatch:
     retire : bool
         Park the part of every world whose verdict is decided (kernel ``park_failed``), so that
         failed worlds stop costing collision and solver work; verdicts are the same either way.
+    deterministic : bool
+        mujoco_warp's deterministic mode (sorted contacts, canonical constraint rows, ordered
+        atomics): a rerun on a GPU repeats every bit. Off by default: on a GPU the default
+        contact order comes from atomics and varies run to run.
     """
 
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
-                 nconmax: int, njmax: int, retire: bool = True):
+                 nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False):
         import mujoco_warp as mjw
         import warp as wp
 
@@ -122,6 +126,8 @@ class WarpBatch:
             # Overflow bits are set in d.overflow whatever this says, and finalize() reads them;
             # the per-world device printf would only flood the log and slow every step.
             self.m.opt.warn_overflow = 0
+            if deterministic:
+                self.m.opt.deterministic = int(mjw.DeterminismType.ALL)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
             pos, quat = pos.astype(np.float32), quat.astype(np.float32)

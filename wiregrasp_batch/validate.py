@@ -192,7 +192,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
             for attempt in range(MAX_BUFFER_RETRIES + 1):
                 nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
                 batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax,
-                                  sim.retire_failed)
+                                  sim.retire_failed, sim.deterministic)
                 res = batch.run(nstep)
                 if not batch.overflowed():
                     break
