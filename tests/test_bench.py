@@ -25,6 +25,8 @@ def test_bench_tiny_on_cpu(tmp_path, capsys):
         assert r["ratio"] == pytest.approx(r["warp_world_steps_per_s"] /
                                            r["mujoco_world_steps_per_s"])
         assert not r["warp_overflow"]
+        # device arrays per world: mujoco_warp Data of a 5-body scene is tens of kB
+        assert 1e3 < r["array_bytes_per_world"] < 1e6
     e = doc["end_to_end"]
     assert e["n_combinations"] == 4 and e["sim_seconds"] == pytest.approx(0.3)
     assert {"simulate", "scene", "decompose"} <= set(e["stages_s"])

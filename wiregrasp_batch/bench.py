@@ -116,7 +116,8 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
                         "warp_overflow": bool(b.overflowed()),
                         "warp_success": int(res.counts["success"]),
                         "device_bytes_per_world": (None if free0 is None
-                                                   else (free0 - free1) / n)})
+                                                   else (free0 - free1) / n),
+                        "array_bytes_per_world": b.array_bytes() / n})
             del b
         if "mujoco" in backends:
             from wiregrasp_batch.mujoco_c import run_mujoco
@@ -256,11 +257,17 @@ def to_markdown(doc) -> str:
              f"combinations/s = world-steps/s / {doc.get('lift_steps', '?')} steps of a "
              f"{doc.get('lift_s_default', '?')} s lift",
              "", "| part | pieces | nworld | Warp world-steps/s | MuJoCo C world-steps/s | ratio | "
-                 "Warp combinations/s | MuJoCo C combinations/s | capture s | bytes/world |",
+                 "Warp combinations/s | MuJoCo C combinations/s | capture s | "
+                 "array bytes/world (free-memory drop) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
+    # bytes/world: the batch's device arrays divided by nworld (exact); the GPU's free-memory
+    # drop per world, where measured, follows in brackets (it moves in pool granularity).
     for p in doc["parts"]:
         for r in p["throughput"]:
-            bpw = r.get("device_bytes_per_world")
+            bpw, abw = r.get("device_bytes_per_world"), r.get("array_bytes_per_world")
+            mem = "-" if abw is None else f"{abw:.0f}"
+            if bpw is not None:
+                mem += f" ({bpw:.0f})"
             lines.append(f"| {p['part']} | {p['n_pieces']} | {r['nworld']} | "
                          f"{r.get('warp_world_steps_per_s', float('nan')):.3g} | "
                          f"{r.get('mujoco_world_steps_per_s', float('nan')):.3g} | "
@@ -268,7 +275,7 @@ def to_markdown(doc) -> str:
                          f"{r.get('warp_combinations_per_s', float('nan')):.3g} | "
                          f"{r.get('mujoco_combinations_per_s', float('nan')):.3g} | "
                          f"{r.get('warp_capture_s', float('nan')):.2f} | "
-                         f"{'-' if bpw is None else f'{bpw:.0f}'} |")
+                         f"{mem} |")
     for key, how in (("end_to_end", "failed worlds parked (the default)"),
                      ("end_to_end_keep_failed", "every world simulated to the end")):
         e = doc.get(key)

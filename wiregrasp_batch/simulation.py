@@ -239,6 +239,32 @@ class WarpBatch:
             pen_bed_m=self.pen_bed.numpy().astype(np.float64), untrusted=untrusted,
             counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)}, notes=notes)
 
+    def array_bytes(self) -> int:
+        """Bytes of every device array this batch holds (mujoco_warp Data and ours), counted
+        from the arrays themselves: exact, unlike free-memory differences, which move in the
+        allocator's pool granularity."""
+        import dataclasses
+
+        import warp as wp
+
+        seen, total = set(), 0
+
+        def add(obj):
+            nonlocal total
+            if isinstance(obj, wp.array):
+                if id(obj) not in seen:
+                    seen.add(id(obj))
+                    total += int(obj.capacity or 0)
+            elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+                for f in dataclasses.fields(obj):
+                    add(getattr(obj, f.name, None))
+
+        add(self.d)
+        for v in vars(self).values():
+            if isinstance(v, wp.array):
+                add(v)
+        return total
+
     def overflowed(self) -> bool:
         """Whether any world dropped contacts or constraints before its verdict was decided,
         or the shared contact pool overflowed at the last step (one host read)."""
