@@ -33,6 +33,8 @@ class BatchResult:
     code : (n,) int32
         Final verdict codes (verdicts.NONE/FALL/TILT/UNSTABLE).
     t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
+        Failure time (s), largest tilt (rad) and slip (m) up to the failure (or the end), and
+        the part's rise at the last judged step (m).
     pen_wire_m, pen_bed_m : (n,) float64 or None
         Deepest part-wire and part-bed penetration, m (None where not measured).
     untrusted : (n,) bool
