@@ -33,6 +33,9 @@ def main():
     ap.add_argument("--worlds", type=int, default=64)
     ap.add_argument("--lift-s", type=float, default=2.0)
     ap.add_argument("--backend", default="cpu")
+    ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
+                    help="MjModel option to change first, e.g. tolerance=1e-6 (repeatable)")
+    ap.add_argument("--parked-only", action="store_true", help="only the run with parking")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
 
@@ -45,14 +48,17 @@ def main():
     config = Config(sim=SimParams(backend=a.backend, lift_s=a.lift_s))
     dev = resolve_device(a.backend)
     plan, poses, mjm, info, _ = _prepare(a.part, None, config)
+    for kv in a.opt:
+        k, v = kv.split("=", 1)
+        setattr(mjm.opt, k, type(getattr(mjm.opt, k))(float(v)))
     sel = select_subset(len(poses.xy_m), a.worlds, 0)
     vp = verdict_params(config, info)
     bufs = buffer_sizes(info, config.sim)
     nstep = config.sim.nstep
     doc = {"part": os.path.basename(a.part), "device": wp.get_device(dev).name,
-           "worlds": len(sel), "lift_s": a.lift_s, "nstep": nstep, "runs": []}
+           "worlds": len(sel), "lift_s": a.lift_s, "nstep": nstep, "opt": a.opt, "runs": []}
     with wp.ScopedDevice(dev):
-        for retire in (False, True):
+        for retire in (True,) if a.parked_only else (False, True):
             b = WarpBatch(mjm, info, poses.xy_m[sel], poses.yaw_rad[sel], vp, dev, *bufs,
                           retire=retire)
             niter_max, niter_mean, nefc, live = [], [], [], []
@@ -79,14 +85,19 @@ def main():
             print(json.dumps({k: v for k, v in row.items() if k != "per_tenth_s"}), flush=True)
             doc["runs"].append(row)
             del b
+    if len(doc["runs"]) == 2:
+        _ratios(doc)
+    with open(os.path.join(a.out, "solver_loop.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+
+
+def _ratios(doc):
     r0, r1 = doc["runs"]
     doc["loop_iterations_ratio"] = r0["loop_iterations"] / max(r1["loop_iterations"], 1)
     doc["constraint_rows_ratio"] = r0["constraint_rows"] / max(r1["constraint_rows"], 1)
     print("loop iterations, every world to the end / parked:",
           round(doc["loop_iterations_ratio"], 2), "; constraint rows:",
           round(doc["constraint_rows_ratio"], 2), flush=True)
-    with open(os.path.join(a.out, "solver_loop.json"), "w") as f:
-        json.dump(doc, f, indent=1)
 
 
 if __name__ == "__main__":
