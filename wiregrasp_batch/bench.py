@@ -139,13 +139,14 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
     return rows, (t_compile if "warp" in backends else None)
 
 
-def end_to_end(path, config: Config, cache_dir, max_combinations):
+def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None):
     """A part's validation (all valid quadruples, or a seeded subset) split by stage.
 
+    ``prepared``: the part's ``_prepare`` result when the caller has it (not planned again).
     Returns (row, verdict codes)."""
     from wiregrasp_batch.validate import validate_grasps
 
-    plan, poses, mjm, info, t = _prepare(path, cache_dir, config)
+    plan, poses, _, info, t = prepared or _prepare(path, cache_dir, config)
     from wiregrasp_batch.hooks import HookPoses
     from wiregrasp_batch.quadruples import select_subset
 
@@ -223,17 +224,21 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
         _save(doc, out_dir)
         if p == parts[0] and e2e_max_combinations:
             # Right after the first part (kernels compiled): a run cut short keeps it.
-            _end_to_end_pair(doc, out_dir, p, backend, lift_s, cache_dir, e2e_max_combinations)
+            _end_to_end_pair(doc, out_dir, p, (plan, poses, mjm, info, t), backend, lift_s,
+                             cache_dir, e2e_max_combinations)
     return doc
 
 
-def _end_to_end_pair(doc, out_dir, part, backend, lift_s, cache_dir, max_combinations):
+def _end_to_end_pair(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
+                     max_combinations):
     """End to end as users run it (failed worlds parked), then with every world simulated to
-    the end: side by side in one run, with how many verdicts agree."""
+    the end: side by side in one run, with how many verdicts agree. ``prepared`` is the part's
+    plan and decomposition from the throughput rows (the scene is rebuilt for the lift)."""
     codes = {}
     for key, retire in (("end_to_end", True), ("end_to_end_keep_failed", False)):
         e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s, retire_failed=retire))
-        doc[key], codes[key] = end_to_end(part, e2e_config, cache_dir, max_combinations)
+        doc[key], codes[key] = end_to_end(part, e2e_config, cache_dir, max_combinations,
+                                          prepared)
         if key != "end_to_end":
             doc[key]["verdicts_equal_to_end_to_end"] = float(
                 np.mean(codes[key] == codes["end_to_end"]))
