@@ -187,27 +187,32 @@ def main():
             del b
         n_big = max(a.sizes)
         nagree = int(round(a.agree_lift_s / config.sim.timestep_s))
+        def rate_of(lmjm, linfo, lposes, mj_over, mjw_over):
+            """Graph-replayed world-steps/s at n_big worlds, after 300 settling steps."""
+            b = make_batch(lmjm, linfo, lposes, n_big, vp, dev, bufs, mj_over, mjw_over)
+            b._steps(300)
+            return graph_rate(b, a.nstep, True)
+
+        def verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over):
+            """(BatchResult, wall s) of the agreement grasps' lift, failed worlds parked."""
+            b = make_batch(lmjm, linfo, lposes, a.agree_worlds, vp, dev, bufs, mj_over,
+                           mjw_over, retire=True)
+            t0 = time.perf_counter()
+            res = b.run(nagree)
+            return res, time.perf_counter() - t0
+
         if a.repeatability:
             doc["repeatability"] = []
             for det in (0, 7):  # mjw.DeterminismType NONE, ALL
                 over = {"deterministic": det}
-                b = make_batch(mjm, info, poses, n_big, vp, dev, bufs, None, over)
-                b._steps(300)
-                rate = graph_rate(b, a.nstep, True)
-                del b
-                codes, walls = [], []
-                for _ in range(2):
-                    b = make_batch(mjm, info, poses, a.agree_worlds, vp, dev, bufs, None, over,
-                                   retire=True)
-                    t0 = time.perf_counter()
-                    codes.append(b.run(nagree).code.copy())
-                    walls.append(time.perf_counter() - t0)
-                    del b
+                rate = rate_of(mjm, info, poses, None, over)
+                runs = [verdicts_of(mjm, info, poses, None, over) for _ in range(2)]
+                (r0, w0), (r1, w1) = runs
                 row = {"deterministic": det, "nworld": n_big, "world_steps_per_s": rate,
-                       "agree_worlds": a.agree_worlds, "wall_s": walls,
-                       "rerun_agreement": float(np.mean(codes[0] == codes[1])),
-                       "rerun_success_agreement": float(np.mean((codes[0] == 0) ==
-                                                                (codes[1] == 0)))}
+                       "agree_worlds": a.agree_worlds, "wall_s": [w0, w1],
+                       "rerun_agreement": float(np.mean(r0.code == r1.code)),
+                       "rerun_success_agreement": float(np.mean((r0.code == 0) ==
+                                                                (r1.code == 0)))}
                 print("repeat:", json.dumps(row), flush=True)
                 doc["repeatability"].append(row)
                 save()
@@ -224,16 +229,9 @@ def main():
                 _, lposes, lmjm, linfo, _ = _prepare(a.part, None, cfg)
             else:
                 lposes, lmjm, linfo = poses, mjm, info
-            b = make_batch(lmjm, linfo, lposes, n_big, vp, dev, bufs, mj_over, mjw_over)
-            b._steps(300)
-            rate = graph_rate(b, a.nstep, True)
-            del b
-            b = make_batch(lmjm, linfo, lposes, a.agree_worlds, vp, dev, bufs, mj_over,
-                           mjw_over, retire=True)
-            t0 = time.perf_counter()
-            res = b.run(nagree)
-            wall = time.perf_counter() - t0
-            code = res.code.copy()
+            rate = rate_of(lmjm, linfo, lposes, mj_over, mjw_over)
+            res, wall = verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over)
+            code = res.code
             if base_code is None:
                 base_code = code
             row = {"lever": name, "nworld": n_big, "world_steps_per_s": rate,
@@ -245,7 +243,6 @@ def main():
             print("lever:", json.dumps(row), flush=True)
             doc["levers"].append(row)
             save()
-            del b
 
 
 if __name__ == "__main__":
