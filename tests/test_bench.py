@@ -33,6 +33,9 @@ def test_bench_tiny_on_cpu(tmp_path, capsys):
     k = doc["end_to_end_keep_failed"]  # the same grasps with failed worlds never parked
     assert e["retire_failed"] and not k["retire_failed"] and k["n_combinations"] == 4
     assert k["verdicts_equal_to_end_to_end"] == 1.0 and k["counts"] == e["counts"]
+    c = doc["end_to_end_mujoco"]  # and on MuJoCo C, beside it
+    assert c["backend"] == "mujoco" and c["n_combinations"] == 4
+    assert 0.0 <= c["verdicts_equal_to_end_to_end"] <= 1.0
     md = (out / "bench.md").read_text()
     assert doc["cpu"] in md and "mujoco-warp" in md
     assert "world-steps/s" in capsys.readouterr().out

@@ -70,8 +70,10 @@ def test_box_known_answers_warp_cpu(warp_cpu):
     assert warp_cpu.backend == "cpu" and not r.untrusted.any()
 
 
-def test_penetration_is_measured_and_small(warp_cpu):
-    r = warp_cpu.result
+@pytest.mark.parametrize("which", ["warp_cpu", "mujoco_c"])
+def test_penetration_is_measured_and_small(which, request):
+    """Both backends measure it: Warp from the contacts, MuJoCo C from contact sensors."""
+    r = request.getfixturevalue(which).result
     # Resting on the tips: under 10 % of the 0.8 mm wire; never through a wire.
     assert 0 < r.pen_wire_m[0] < 0.08e-3
     assert np.all(r.pen_wire_m < 0.8e-3)
@@ -111,6 +113,34 @@ def test_tiny_contact_buffer_is_detected_and_never_passes():
     assert batch.overflowed()
     assert res.untrusted.all() and np.all(res.code == UNSTABLE)
     assert res.counts["success"] == 0 and res.counts["unstable"] == 3
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_part_sunk_deeper_into_a_wire_than_it_is_thick_is_never_a_success(backend):
+    """Wire contacts made soft (time constant 15 ms) let the part sink ~3 mm into the tips that
+    carry it level: without the penetration check it would rise with them and pass. It must be
+    untrusted, hence unstable; the grasp whose wires never touch the part stays a trusted fall."""
+    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.validate import verdict_params
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend=backend, **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    wires = np.array(info.wire_geoms)
+    mjm.geom_priority[wires] = 1  # the wire's contact parameters win
+    mjm.geom_solref[wires] = (0.015, 1.0)
+    vp = verdict_params(cfg, info)
+    if backend == "mujoco":
+        res = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
+    else:
+        res = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu",
+                        64, 192).run(cfg.sim.nstep)
+    assert res.pen_wire_m[0] > 0.8e-3 and res.rise_m[0] > 0.015  # sunk in, yet carried up
+    assert res.untrusted[0] and res.code[0] == UNSTABLE and res.counts["success"] == 0
+    assert res.code[2] == FALL and not res.untrusted[2]
 
 
 @pytest.mark.parametrize("backend", ["mujoco", "cpu"])

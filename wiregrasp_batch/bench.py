@@ -232,11 +232,14 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
 def _end_to_end_pair(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
                      max_combinations):
     """End to end as users run it (failed worlds parked), then with every world simulated to
-    the end: side by side in one run, with how many verdicts agree. ``prepared`` is the part's
+    the end, then on MuJoCo C (all cores, decided worlds dropped from the rollout): side by
+    side in one run, with how many verdicts agree with the first. ``prepared`` is the part's
     plan and decomposition from the throughput rows (the scene is rebuilt for the lift)."""
     codes = {}
-    for key, retire in (("end_to_end", True), ("end_to_end_keep_failed", False)):
-        e2e_config = Config(sim=SimParams(backend=backend, lift_s=lift_s, retire_failed=retire))
+    for key, be, retire in (("end_to_end", backend, True),
+                            ("end_to_end_keep_failed", backend, False),
+                            ("end_to_end_mujoco", "mujoco", True)):
+        e2e_config = Config(sim=SimParams(backend=be, lift_s=lift_s, retire_failed=retire))
         doc[key], codes[key] = end_to_end(part, e2e_config, cache_dir, max_combinations,
                                           prepared)
         if key != "end_to_end":
@@ -282,7 +285,8 @@ def to_markdown(doc) -> str:
                          f"{r.get('warp_capture_s', float('nan')):.2f} | "
                          f"{mem} |")
     for key, how in (("end_to_end", "failed worlds parked (the default)"),
-                     ("end_to_end_keep_failed", "every world simulated to the end")):
+                     ("end_to_end_keep_failed", "every world simulated to the end"),
+                     ("end_to_end_mujoco", "MuJoCo C, decided worlds dropped")):
         e = doc.get(key)
         if e is None:
             continue

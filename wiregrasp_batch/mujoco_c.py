@@ -1,8 +1,9 @@
 """The ``mujoco`` backend: MuJoCo C on the same MjModel through ``mujoco.rollout``, all cores.
 
 The reference in tests and the baseline in benchmarks. Hook poses per step are given as mocap
-controls; verdicts come from the NumPy twin of the Warp kernels (``verdicts.py``). Rolled out in
-time chunks so memory stays bounded for long lifts.
+controls; verdicts come from the NumPy twin of the Warp kernels (``verdicts.py``), penetration
+from contact sensors. Rolled out in time chunks so memory stays bounded for long lifts, and so
+that decided worlds drop out of the rollout.
 """
 
 from __future__ import annotations
@@ -13,9 +14,9 @@ import time
 import numpy as np
 
 from wiregrasp_batch.hooks import mocap_pose
+from wiregrasp_batch.scene import PEN_SENSORS
 from wiregrasp_batch.simulation import BatchResult
 from wiregrasp_batch.verdicts import (
-    PARK_Z_M,
     VERDICT_NAMES,
     VerdictParams,
     VerdictTracker,
@@ -31,9 +32,11 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.simulation.WarpBatch`; ``nthread`` defaults to all
-    cores. With ``retire``, the part of a world whose verdict is decided is parked at rest at
-    ``PARK_Z_M`` between time chunks (as the Warp backends do every step): the verdicts are
-    frozen at the failure either way.
+    cores. With ``retire``, a world whose verdict is decided is no longer rolled out from the
+    next time chunk on (the Warp backends park its part instead, every step): the verdicts are
+    frozen at the failure either way. Penetration is read from the scene's contact sensors
+    (``scene.PEN_SENSORS``); a world whose part went deeper into a wire than the wire is thick
+    is untrusted, hence unstable, as on the Warp backends.
     """
     import mujoco
 
@@ -66,6 +69,7 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
         d0.mocap_quat[:] = quat[w]
         mujoco.mj_getState(mjm, d0, state[w], full)
     qa, da = 1 + info.part_qposadr, 1 + mjm.nq + info.part_dofadr
+    sens = _pen_sensor_adr(mjm)
     tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
     datas = [mujoco.MjData(mjm) for _ in range(nthread)]
     timings = {"allocate": time.perf_counter() - t0}
@@ -73,27 +77,47 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
     with rollout.Rollout(nthread=nthread) as r:
         for s0 in range(0, nstep, _TIME_CHUNK):
             n = min(_TIME_CHUNK, nstep - s0)
+            # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
+            run = np.flatnonzero(~tracker.decided()) if retire else np.arange(nw)
+            if len(run) == 0:
+                break
             t_start = (s0 + np.arange(n)) * dt
-            z = pos0[:, None, :, 2] + wire_rise(t_start, vp)[None, :, None]
-            mp = np.broadcast_to(pos0[:, None], (nw, n, 4, 3)).copy()
+            z = pos0[run, None, :, 2] + wire_rise(t_start, vp)[None, :, None]
+            mp = np.broadcast_to(pos0[run, None], (len(run), n, 4, 3)).copy()
             mp[..., 2] = z
-            ctrl = np.concatenate([mp.reshape(nw, n, 12),
-                                   np.broadcast_to(quat.reshape(nw, 1, 16), (nw, n, 16))], axis=2)
-            traj, _ = r.rollout(mjm, datas, state, ctrl, control_spec=spec, nstep=n)
-            tracker.update((s0 + 1 + np.arange(n)) * dt, traj[:, :, qa:qa + 3],
-                           traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6])
-            state = traj[:, -1].copy()
-            if retire:
-                gone = tracker.decided()
-                state[gone, qa + 2] = PARK_Z_M
-                state[gone, da:da + 6] = 0.0
+            ctrl = np.concatenate(
+                [mp.reshape(len(run), n, 12),
+                 np.broadcast_to(quat[run].reshape(len(run), 1, 16), (len(run), n, 16))], axis=2)
+            traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n)
+            pq = np.zeros((nw, n, 13))  # decided worlds' rows are ignored by the tracker
+            pq[run, :, :7] = traj[:, :, qa:qa + 7]
+            pq[run, :, 7:] = traj[:, :, da:da + 6]
+            pen = np.zeros((nw, n, 2))
+            # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.
+            pen[run, :, 0] = -sd[:, :, sens[0]]
+            pen[run, :, 1] = -sd[:, :, sens[1:]].min(axis=2)
+            tracker.update((s0 + 1 + np.arange(n)) * dt, pq[:, :, :3], pq[:, :, 3:7],
+                           pq[:, :, 7:], pen)
+            state[run] = traj[:, -1]
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
-    code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp)
+    untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m)  # NaN counts as untrusted
+    code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp,
+                                  untrusted)
     counts = np.bincount(code, minlength=4)
     res = BatchResult(code=code, t_fail_s=t_fail, max_tilt_rad=tracker.max_tilt,
-                      max_slip_m=tracker.max_slip, rise_m=tracker.rise, pen_wire_m=None,
-                      pen_bed_m=None, untrusted=np.zeros(nw, bool),
+                      max_slip_m=tracker.max_slip, rise_m=tracker.rise,
+                      pen_wire_m=tracker.pen_wire, pen_bed_m=tracker.pen_bed,
+                      untrusted=untrusted,
                       counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)},
                       timings_s=timings)
     return res
+
+
+def _pen_sensor_adr(mjm):
+    """sensordata addresses of the penetration sensors (scene.PEN_SENSORS: bed, 4 hooks)."""
+    try:
+        return np.array([mjm.sensor_adr[mjm.sensor(n).id] for n in PEN_SENSORS])
+    except KeyError as e:
+        raise ValueError("the scene has no penetration sensors (build it with "
+                         "scene.build_scene)") from e

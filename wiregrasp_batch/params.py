@@ -244,7 +244,8 @@ class SimParams:
 
 # Bumped when the meaning of stored results changes, so that a sweep recomputes them.
 # 2: a world is frozen at its first failure (metrics, penetration and overflow up to it).
-RESULTS_VERSION = 2
+# 3: the mujoco backend measures penetration (contact sensors); deep penetration -> unstable.
+RESULTS_VERSION = 3
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,10 @@ from wiregrasp_batch.params import SceneParams, SimParams
 PART_BITS = (1, 3)
 WIRE_BITS = (1, 0)
 BED_BITS = (2, 0)
+# Contact sensor parameters: data = dist only (1 << mjCONDATA_DIST), reduce = mindist, one
+# contact: the sensor reads the signed distance of the deepest matching contact, m (0 if none).
+CONTACT_SENSOR_MINDIST = [1 << 3, 1, 1]
+PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,14 @@ def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim:
                            size=[r, 0, 0], rgba=[0.8, 0.25, 0.15, 1])
             g.fromto = fromto
             g.contype, g.conaffinity = WIRE_BITS
+    # Contact sensors for the MuJoCo C backend's penetration check (mujoco.rollout returns
+    # sensor data, not contacts): the deepest contact of the part with the bed and with each
+    # hook. The Warp backends read the contacts themselves and switch sensors off.
+    for name, reftype, ref in [("pen_bed", mujoco.mjtObj.mjOBJ_GEOM, "bed")] + [
+            (f"pen_hook{h}", mujoco.mjtObj.mjOBJ_BODY, f"hook{h}") for h in range(4)]:
+        spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname="part", reftype=reftype,
+                        refname=ref, intprm=CONTACT_SENSOR_MINDIST)
     for g in spec.geoms:
         g.solref = solref
         g.solimp = solimp

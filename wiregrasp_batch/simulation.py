@@ -128,6 +128,8 @@ class WarpBatch:
             # Overflow bits are set in d.overflow whatever this says, and finalize() reads them;
             # the per-world device printf would only flood the log and slow every step.
             self.m.opt.warn_overflow = 0
+            # The scene's contact sensors serve MuJoCo C; here the contacts are read directly.
+            self.m.opt.disableflags = int(self.m.opt.disableflags) | int(mjw.DisableBit.SENSOR)
             if deterministic:
                 self.m.opt.deterministic = int(mjw.DeterminismType.ALL)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)

@@ -171,8 +171,6 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
                               poses.yaw_rad[s:s + sim.max_worlds], vp, nstep, nthread,
                               sim.retire_failed)
                    for s in range(0, len(poses.xy_m), sim.max_worlds)]
-        notes.append("mujoco backend: penetration is not measured (no contact read-back "
-                     "from mujoco.rollout); MuJoCo C has no fixed contact buffer to overflow")
     else:
         import warp as wp
 

@@ -84,14 +84,22 @@ class VerdictTracker:
         self.ref_z = np.zeros(nworld)
         self.ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
         self.rise = np.zeros(nworld)
+        self.pen_bed = np.zeros(nworld)
+        self.pen_wire = np.zeros(nworld)
 
-    def update(self, times, pos, quat, vel) -> None:
+    def update(self, times, pos, quat, vel, pen=None) -> None:
         """Fold in a chunk: times (nstep,) s after each step; pos (nworld, nstep, 3) m;
-        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular)."""
+        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular);
+        pen (nworld, nstep, 2) m, optional: the step's deepest part-bed and part-wire
+        penetration (kernel ``max_penetration``: counted up to and including the step a world
+        fails in)."""
         vp = self.vp
         for s in range(len(times)):
             t = float(times[s])
             live = self.code == NONE  # a decided world is frozen at its failure
+            if pen is not None:
+                self.pen_bed[live] = np.maximum(self.pen_bed[live], pen[live, s, 0])
+                self.pen_wire[live] = np.maximum(self.pen_wire[live], pen[live, s, 1])
             with np.errstate(invalid="ignore", over="ignore"):
                 finite = (np.isfinite(pos[:, s]).all(1) & np.isfinite(quat[:, s]).all(1)
                           & np.isfinite(vel[:, s]).all(1))
