@@ -12,21 +12,27 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT
 nproc | tee -a "$OUT/gpu.txt"
 CHECK_S=${CHECK_S:-150}  # 0: skip the box check
 [ "$CHECK_S" -gt 0 ] && timeout $CHECK_S python3 scripts/gpu_check.py "$OUT" 2>&1 | filter | tee "$OUT/check.log"
-b=$(( $(left) - ${PROFILE_S:-120} ))
+b=$(( $(left) - ${PROFILE_S:-120} - ${PARTS_S:-60} - ${XO_S:-100} ))
 echo "bench: $b s"
-# First the main part at every size, with the end to end (both ways) right after its rows;
-# then the other parts at two sizes, into bench_parts/.
+# First the main part at every size, with the end to end (three ways) right after its rows;
+# the other parts come last, into bench_parts/.
 timeout $b python3 -m wiregrasp_batch bench --parts ${PART:-examples/angle_block.stl} \
   --out "$OUT/bench" --sizes ${SIZES:-8192 16384 32768 65536} --nstep 1001 --mujoco-nstep 200 \
   --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"
-b=$(( $(left) - ${PROFILE_S:-120} ))
-echo "bench, other parts: $b s"
-[ $b -gt 30 ] && timeout $b python3 -m wiregrasp_batch bench \
-  --parts ${PARTS:-scenes/parts/*.[sS][tT][lL]} --out "$OUT/bench_parts" \
-  --sizes ${PART_SIZES:-8192 32768} --nstep 1001 --mujoco-nstep 200 --e2e-combinations 0 \
-  2>&1 | filter | tee "$OUT/bench_parts.log"
-p=$(( $(left) - 5 ))
+# The end to end on the GPU and on MuJoCo C (16 cores) at growing sizes: where auto's
+# crossover lies.
+x=$(( $(left) - ${PROFILE_S:-120} - ${PARTS_S:-60} ))
+echo "crossover: $x s"
+[ $x -gt 30 ] && timeout $x python3 scripts/e2e_crossover.py "$OUT/crossover" \
+  --sizes ${XSIZES:-1000 3000} 2>&1 | filter | tee "$OUT/crossover.log"
+p=$(( $(left) - ${PARTS_S:-60} ))
 echo "profile: $p s"
 [ $p -gt 20 ] && timeout $p python3 scripts/step_profile.py "$OUT/profile" \
   --sizes ${PROFILE_SIZES:-300 16384} ${LEVERS:---repeatability} 2>&1 | filter | tee "$OUT/profile.log"
+b=$(( $(left) - 5 ))
+echo "bench, other parts: $b s"
+[ $b -gt 30 ] && timeout $b python3 -m wiregrasp_batch bench \
+  --parts ${PARTS:-scenes/parts/*.[sS][tT][lL]} --out "$OUT/bench_parts" \
+  --sizes ${PART_SIZES:-8192} --nstep 1001 --mujoco-nstep 200 --e2e-combinations 0 \
+  2>&1 | filter | tee "$OUT/bench_parts.log"
 echo "done in $SECONDS s"

@@ -313,12 +313,13 @@ def test_lift_too_short_to_judge_is_rejected(tmp_path, capsys):
 
 
 def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
-    """`run` end to end (MuJoCo C, short lift): plans a box, validates a seeded subset,
-    writes results whose summary says how many of the valid quadruples were validated."""
+    """`run` end to end (default backend, short lift): plans a box, validates a seeded subset,
+    writes results whose summary says how many of the valid quadruples were validated. The
+    default backend is CUDA where there is a GPU, else MuJoCo C on all cores."""
     stl = tmp_path / "box.stl"
     shapes.write_binary_stl(stl, shapes.square(40.0, 10.0))
     out = tmp_path / "o"
-    code = main(["run", str(stl), "--out", str(out), "--backend", "mujoco", "--lift-s", "0.3",
+    code = main(["run", str(stl), "--out", str(out), "--lift-s", "0.3",
                  "--settle-s", "0.05", "--max-combinations", "3"])
     printed = capsys.readouterr().out
     assert code == 0
@@ -326,6 +327,7 @@ def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
     assert s["n_combinations"] == 3 and s["n_valid_combinations"] > 3
     assert f"{s['n_valid_combinations']} (3 validated" in printed
     assert s["n_success"] + s["n_fall"] + s["n_tilt"] + s["n_unstable"] == 3
+    assert s["backend"] == ("cuda" if wp.is_cuda_available() else "mujoco")
 
 
 @pytest.mark.parametrize("backend", ["cpu", "mujoco"])

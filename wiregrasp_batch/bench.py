@@ -197,6 +197,7 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
 
         dev = resolve_device(backend if backend != "mujoco" else "auto")
         doc["gpu"] = wp.get_device(dev).name if dev != "cpu" else None
+        backend = "cpu" if dev == "cpu" else "cuda"  # the Warp side of every comparison
     except Exception:  # noqa: BLE001 - report what is there
         doc["gpu"] = None
     doc["planning"] = planning_rate(parts, config.plan)

@@ -102,6 +102,19 @@ def worlds_in_memory_budget(mjm, info, sim, device: str, probe: int = 64) -> int
     return max(1, int(MEMORY_BUDGET * free0 / per_world))
 
 
+def resolve_backend(backend: str) -> str:
+    """'auto' -> 'cuda' where a CUDA device is present, else 'mujoco' (MuJoCo C on all cores:
+    2-4x Warp CPU's speed on the same cores, measured by ``bench``); others unchanged."""
+    if backend != "auto":
+        return backend
+    try:
+        from wiregrasp_batch.simulation import resolve_device
+
+        return "cuda" if resolve_device("auto").startswith("cuda") else "mujoco"
+    except ImportError:  # no warp installed: MuJoCo C needs none
+        return "mujoco"
+
+
 def _concat(results) -> BatchResult:
     if len(results) == 1:
         return results[0]
@@ -160,7 +173,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     vp = verdict_params(config, info)
     sim = config.sim
     nstep = sim.nstep
-    backend = sim.backend
+    backend = resolve_backend(sim.backend)
     t0 = time.perf_counter()
     if backend == "mujoco":
         from wiregrasp_batch.mujoco_c import run_mujoco
