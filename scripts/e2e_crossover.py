@@ -46,13 +46,16 @@ def main(argv=None):
             print(f"e2e_crossover: {n} > {nq} quadruples, skipped", flush=True)
             continue
         row, codes = {"n_combinations": n}, {}
-        for be in (warp, "mujoco"):
+        for be in (warp, "mujoco") + (("auto",) if warp == "cuda" else ()):
             cfg = Config(sim=SimParams(backend=be, lift_s=a.lift_s))
             e, codes[be] = end_to_end(a.part, cfg, a.cache_dir, n, prepared)
             row[be] = {k: e[k] for k in ("wall_s", "stages_s", "counts", "device")}
             print("e2e_crossover:", n, be, json.dumps(row[be]), flush=True)
         row["mujoco_speedup"] = row[warp]["wall_s"] / row["mujoco"]["wall_s"]
         row["verdicts_equal"] = float(np.mean(codes[warp] == codes["mujoco"]))
+        if "auto" in row:
+            row["auto_speedup"] = row[warp]["wall_s"] / row["auto"]["wall_s"]
+            row["auto_verdicts_equal"] = float(np.mean(codes[warp] == codes["auto"]))
         doc["rows"].append(row)
         _save(doc, a.out, warp)
     _save(doc, a.out, warp)
@@ -64,11 +67,18 @@ def _save(doc, out, warp):
     lines = [f"{doc['part']}, {doc['lift_s']:g} s lift; CPU {doc['cpu']} ({doc['cpu_cores']} "
              f"cores)", "", f"| combinations | {warp} wall s | MuJoCo C wall s | MuJoCo C "
              "speed-up | verdicts equal | successes (warp / C) |", "|---|---|---|---|---|---|"]
+    auto = [r for r in doc["rows"] if "auto" in r]
     for r in doc["rows"]:
         lines.append(f"| {r['n_combinations']} | {r[warp]['wall_s']:.2f} | "
                      f"{r['mujoco']['wall_s']:.2f} | {r['mujoco_speedup']:.2f} | "
                      f"{100 * r['verdicts_equal']:.1f} % | {r[warp]['counts']['success']} / "
                      f"{r['mujoco']['counts']['success']} |")
+    if auto:
+        lines += ["", f"| combinations | auto wall s (GPU + MuJoCo C tail) | speed-up over {warp} "
+                      f"| verdicts equal to {warp} |", "|---|---|---|---|"]
+        lines += [f"| {r['n_combinations']} | {r['auto']['wall_s']:.2f} | "
+                  f"{r['auto_speedup']:.2f} | {100 * r['auto_verdicts_equal']:.1f} % |"
+                  for r in auto]
     if doc["rows"]:
         lines += ["", f"{warp} device: {doc['rows'][0][warp]['device']}"]
     with open(os.path.join(out, "e2e_crossover.md"), "w") as f:

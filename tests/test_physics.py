@@ -327,7 +327,41 @@ def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
     assert s["n_combinations"] == 3 and s["n_valid_combinations"] > 3
     assert f"{s['n_valid_combinations']} (3 validated" in printed
     assert s["n_success"] + s["n_fall"] + s["n_tilt"] + s["n_unstable"] == 3
-    assert s["backend"] == ("cuda" if wp.is_cuda_available() else "mujoco")
+    # auto: MuJoCo C without a GPU, and with one for a batch this small (--cpu-tail-worlds)
+    assert s["backend"] == "mujoco"
+
+
+@pytest.mark.parametrize("handover_live", [1, 3])
+def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, handover_live):
+    """The GPU's tail hand-over (--cpu-tail-worlds), run here from Warp CPU: the batch stops
+    once at most N worlds are undecided and MuJoCo C finishes them from their state. N = 3:
+    all three, two steps in; N = 1: the lifted one, after the other two failed. The answers and
+    the metrics are those of the run that never hands over."""
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.validate import _finish_on_cpu, verdict_params
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend="cpu", **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    vp = verdict_params(cfg, info)
+    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
+    res = b.run(cfg.sim.nstep, handover_live=handover_live)
+    assert b.live is not None and len(b.live.worlds) <= handover_live
+    assert 1 < b.live.step < cfg.sim.nstep // 2
+    if handover_live == 1:
+        assert b.live.worlds.tolist() == [0]
+    res = _finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
+                         cfg.sim.nstep, 2)
+    ref = warp_cpu.result
+    assert res.code.tolist() == ref.code.tolist() == [NONE, res.code[1], FALL]
+    assert res.counts == ref.counts
+    assert abs(res.rise_m[0] - ref.rise_m[0]) < 0.05e-3
+    assert abs(res.max_tilt_rad[0] - ref.max_tilt_rad[0]) < math.radians(0.1)
+    assert 0 < res.pen_wire_m[0] < 0.08e-3 and not res.untrusted.any()
+    if handover_live == 1:  # the failed worlds' outcome is the GPU side's, untouched
+        assert np.allclose(res.t_fail_s[1:], ref.t_fail_s[1:])
 
 
 @pytest.mark.parametrize("backend", ["cpu", "mujoco"])

@@ -232,14 +232,17 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
 
 def _end_to_end_pair(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
                      max_combinations):
-    """End to end as users run it (failed worlds parked), then with every world simulated to
-    the end, then on MuJoCo C (all cores, decided worlds dropped from the rollout): side by
-    side in one run, with how many verdicts agree with the first. ``prepared`` is the part's
+    """End to end on the Warp backend (failed worlds parked), then with every world simulated
+    to the end, then on MuJoCo C (all cores, decided worlds dropped from the rollout), and on a
+    GPU as ``auto`` runs it: side by side in one run, with how many verdicts agree with the
+    first. ``prepared`` is the part's
     plan and decomposition from the throughput rows (the scene is rebuilt for the lift)."""
     codes = {}
-    for key, be, retire in (("end_to_end", backend, True),
-                            ("end_to_end_keep_failed", backend, False),
-                            ("end_to_end_mujoco", "mujoco", True)):
+    runs = [("end_to_end", backend, True), ("end_to_end_keep_failed", backend, False),
+            ("end_to_end_mujoco", "mujoco", True)]
+    if backend == "cuda":  # and as `auto` runs it there: the GPU, its tail on MuJoCo C
+        runs.append(("end_to_end_auto", "auto", True))
+    for key, be, retire in runs:
         e2e_config = Config(sim=SimParams(backend=be, lift_s=lift_s, retire_failed=retire))
         doc[key], codes[key] = end_to_end(part, e2e_config, cache_dir, max_combinations,
                                           prepared)
@@ -287,7 +290,8 @@ def to_markdown(doc) -> str:
                          f"{mem} |")
     for key, how in (("end_to_end", "failed worlds parked (the default)"),
                      ("end_to_end_keep_failed", "every world simulated to the end"),
-                     ("end_to_end_mujoco", "MuJoCo C, decided worlds dropped")):
+                     ("end_to_end_mujoco", "MuJoCo C, decided worlds dropped"),
+                     ("end_to_end_auto", "--backend auto (GPU, then the tail on MuJoCo C)")):
         e = doc.get(key)
         if e is None:
             continue

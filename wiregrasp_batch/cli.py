@@ -98,6 +98,8 @@ def _add_sim_options(p):
     g.add_argument("--keep-failed", action="store_true",
                    help="simulate failed grasps to the end (default: park them at the failure; "
                         "same verdicts, less work)")
+    g.add_argument("--cpu-tail-worlds", type=int, default=256,
+                   help="auto on a GPU: the last N undecided worlds finish on MuJoCo C (0: never)")
     g.add_argument("--deterministic", action="store_true",
                    help="GPU runs repeat bit for bit (mujoco_warp's deterministic mode; slower)")
 
@@ -116,7 +118,7 @@ def _config(a) -> Config:
                     tilt_threshold_deg=a.tilt_threshold_deg, max_worlds=a.max_worlds,
                     max_combinations=a.max_combinations, seed=a.seed, nconmax=a.nconmax,
                     njmax=a.njmax, retire_failed=not a.keep_failed,
-                    deterministic=a.deterministic)
+                    deterministic=a.deterministic, cpu_tail_worlds=a.cpu_tail_worlds)
     return Config(plan=plan, scene=scene, sim=sim)
 
 

@@ -28,7 +28,7 @@ _TIME_CHUNK = 500
 
 
 def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
-               nthread: int | None = None, retire: bool = True) -> BatchResult:
+               nthread: int | None = None, retire: bool = True, start=None) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.simulation.WarpBatch`; ``nthread`` defaults to all
@@ -37,6 +37,9 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     frozen at the failure either way. Penetration is read from the scene's contact sensors
     (``scene.PEN_SENSORS``); a world whose part went deeper into a wire than the wire is thick
     is untrusted, hence unstable, as on the Warp backends.
+
+    ``start``: a ``simulation.LiveState`` of these worlds (same order) handed over mid-lift by
+    another backend: the rollout continues from its step, physical and verdict state.
     """
     import mujoco
 
@@ -46,12 +49,12 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     # stay in the state and the tracker marks the world unstable.
     mjm.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_AUTORESET
     try:
-        return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire)
+        return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start)
     finally:
         mjm.opt.disableflags = flags
 
 
-def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
+def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
     import mujoco
     from mujoco import rollout
 
@@ -64,18 +67,27 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
     pos0, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
     d0 = mujoco.MjData(mjm)
     state = np.empty((nw, mujoco.mj_stateSize(mjm, full)))
+    step0 = 0 if start is None else int(start.step)
     for w in range(nw):
-        d0.mocap_pos[:] = pos0[w]
+        d0.mocap_pos[:] = pos0[w]  # the hooks' poses of each step come in as controls
         d0.mocap_quat[:] = quat[w]
+        if start is not None:
+            d0.time = step0 * dt
+            d0.qpos[:], d0.qvel[:] = start.qpos[w], start.qvel[w]
         mujoco.mj_getState(mjm, d0, state[w], full)
     qa, da = 1 + info.part_qposadr, 1 + mjm.nq + info.part_dofadr
     sens = _pen_sensor_adr(mjm)
     tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
+    warm = None
+    untrusted0 = np.zeros(nw, bool)
+    if start is not None:
+        tracker.load(start)
+        warm, untrusted0 = start.qacc_warmstart, np.asarray(start.untrusted, bool)
     datas = [mujoco.MjData(mjm) for _ in range(nthread)]
     timings = {"allocate": time.perf_counter() - t0}
     t0 = time.perf_counter()
     with rollout.Rollout(nthread=nthread) as r:
-        for s0 in range(0, nstep, _TIME_CHUNK):
+        for s0 in range(step0, nstep, _TIME_CHUNK):
             n = min(_TIME_CHUNK, nstep - s0)
             # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
             run = np.flatnonzero(~tracker.decided()) if retire else np.arange(nw)
@@ -88,7 +100,9 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
             ctrl = np.concatenate(
                 [mp.reshape(len(run), n, 12),
                  np.broadcast_to(quat[run].reshape(len(run), 1, 16), (len(run), n, 16))], axis=2)
-            traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n)
+            traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n,
+                                 initial_warmstart=None if warm is None else warm[run])
+            warm = None  # later chunks: each thread's data carries its own
             pq = np.zeros((nw, n, 13))  # decided worlds' rows are ignored by the tracker
             pq[run, :, :7] = traj[:, :, qa:qa + 7]
             pq[run, :, 7:] = traj[:, :, da:da + 6]
@@ -101,7 +115,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire):
             state[run] = traj[:, -1]
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
-    untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m)  # NaN counts as untrusted
+    # Penetration deeper than the wire is thick (NaN included), or an earlier backend's overflow
+    untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m) | untrusted0
     code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp,
                                   untrusted)
     counts = np.bincount(code, minlength=4)

@@ -192,6 +192,13 @@ class SimParams:
         mujoco_warp's deterministic mode on the Warp backends: a rerun on a GPU gives the same
         bits (by default the GPU's contact order varies run to run). Warp CPU and MuJoCo C are
         deterministic either way.
+    cpu_tail_worlds : int
+        With ``backend='auto'`` on a GPU: once at most this many worlds of a batch are still
+        undecided, they finish on MuJoCo C on all cores (a GPU step costs about as much for 300
+        worlds as for 3, a CPU's falls with them), and a batch of at most this many
+        combinations runs there from the start. 0: the GPU does everything. Default from the
+        H100's measured rates: a 300-world step took 1.28 ms there, which 16 cores of MuJoCo C
+        match at about 370 worlds.
     """
 
     backend: str = "auto"
@@ -214,6 +221,7 @@ class SimParams:
     njmax: int | None = None
     retire_failed: bool = True
     deterministic: bool = False
+    cpu_tail_worlds: int = 256
 
     def __post_init__(self):
         _check(self.backend in ("auto", "cuda", "cpu", "mujoco"), "--backend",
@@ -228,6 +236,7 @@ class SimParams:
         _between(self.tilt_threshold_deg, 0.01, 180.0, "--tilt-threshold-deg")
         _between(self.max_speed_m_s, 0.01, 1e4, "--max-speed-m-s")
         _between(self.max_worlds, 1, 1 << 22, "--max-worlds")
+        _between(self.cpu_tail_worlds, 0, 1 << 22, "--cpu-tail-worlds")
         if self.max_combinations is not None:
             _between(self.max_combinations, 1, 1 << 31, "--max-combinations")
         _check(self.solref_timeconst_s >= 2 * self.timestep_s, "--timestep-s",
@@ -263,7 +272,7 @@ class Config:
         """Hash of every parameter that changes a result (for sweep resume)."""
         d = self.to_dict()
         # These change speed or run-to-run bits, not what the results mean.
-        same = ("backend", "max_worlds", "retire_failed", "deterministic")
+        same = ("backend", "max_worlds", "retire_failed", "deterministic", "cpu_tail_worlds")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
         d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()

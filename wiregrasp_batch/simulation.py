@@ -56,6 +56,41 @@ class BatchResult:
     notes: list = field(default_factory=list)
 
 
+@dataclass
+class LiveState:
+    """The undecided worlds of a batch handed from one backend to another mid-lift.
+
+    Attributes
+    ----------
+    worlds : (k,) int
+        Their indices in the batch.
+    step : int
+        Steps done (the time is ``step * timestep``).
+    qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
+    t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
+        Verdict state (as ``verdicts.VerdictTracker``), SI units.
+    ref_quat : (k, 4) float64
+    untrusted : (k,) bool
+        Already untrusted (a buffer overflowed) on the first backend.
+    """
+
+    worlds: np.ndarray
+    step: int
+    qpos: np.ndarray
+    qvel: np.ndarray
+    qacc_warmstart: np.ndarray
+    t_fail: np.ndarray
+    max_tilt: np.ndarray
+    max_slip: np.ndarray
+    ref_rel: np.ndarray
+    ref_z: np.ndarray
+    ref_quat: np.ndarray
+    rise: np.ndarray
+    pen_bed: np.ndarray
+    pen_wire: np.ndarray
+    untrusted: np.ndarray
+
+
 def resolve_device(backend: str) -> str:
     """Warp device for a backend: 'cuda' / 'cpu'; 'auto' picks CUDA when present."""
     import warp as wp
@@ -180,12 +215,19 @@ class WarpBatch:
                                self.ref_rel, self.ref_z, self.ref_quat, self.rise,
                                self.overflow])
 
-    def run(self, nstep: int, use_graph: bool = True) -> BatchResult:
-        """Step ``nstep`` times and reduce. One host copy at the end."""
+    def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0) -> BatchResult:
+        """Step ``nstep`` times and reduce. One host copy at the end.
+
+        ``handover_live`` > 0: after each graph of steps, stop early once at most that many
+        worlds are undecided (one host read of the verdict codes per graph); ``self.live``
+        then holds their state (:class:`LiveState`) for another backend to finish, and the
+        result is final only for the other worlds. Otherwise ``self.live`` is None.
+        """
         import warp as wp
 
         from wiregrasp_batch.kernels import lift
 
+        self.live = None
         with wp.ScopedDevice(self.device):
             t0 = time.perf_counter()
             self._steps(1)  # first step outside capture: loads (compiles) every module
@@ -205,7 +247,13 @@ class WarpBatch:
             while graph is not None and nstep - done >= chunk:
                 wp.capture_launch(graph)
                 done += chunk
-            self._steps(nstep - done)
+                if handover_live and nstep - done > chunk:
+                    code = self.code.numpy()
+                    if np.count_nonzero(code == 0) <= handover_live:
+                        self.live = self._export(np.flatnonzero(code == 0), done)
+                        break
+            if self.live is None:
+                self._steps(nstep - done)
             t_end = float(nstep * self.dt)
             wp.launch(lift.finalize, dim=self.nworld,
                       inputs=[t_end, 0.5 * float(min(self.vp.lift_speed_m_s * max(
@@ -215,11 +263,28 @@ class WarpBatch:
                       outputs=[self.code, self.t_fail, self.untrusted, self.counts])
             wp.synchronize()
             self.timings["step"] = time.perf_counter() - t0
+            self.steps_done = done if self.live is not None else nstep
             t0 = time.perf_counter()
             out = self._read()
             self.timings["read"] = time.perf_counter() - t0
         out.timings_s = dict(self.timings)
         return out
+
+    def _export(self, worlds, done: int) -> LiveState:
+        """The state of ``worlds`` after ``done`` steps, as float64 host arrays."""
+        d, info = self.d, self.info
+
+        def g(a, cols=None):
+            x = a.numpy()[worlds].astype(np.float64)
+            return x if cols is None else x[:, cols]
+
+        return LiveState(
+            worlds=worlds, step=done, qpos=g(d.qpos), qvel=g(d.qvel),
+            qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
+            max_tilt=g(self.max_tilt), max_slip=g(self.max_slip), ref_rel=g(self.ref_rel),
+            ref_z=g(self.ref_z), ref_quat=g(self.ref_quat), rise=g(self.rise),
+            pen_bed=g(self.pen_bed), pen_wire=g(self.pen_wire),
+            untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0)
 
     def _read(self) -> BatchResult:
         from wiregrasp_batch.verdicts import VERDICT_NAMES

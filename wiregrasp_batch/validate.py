@@ -115,6 +115,23 @@ def resolve_backend(backend: str) -> str:
         return "mujoco"
 
 
+def _finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):
+    """Finish a batch's undecided worlds (``live``, a simulation.LiveState handed over by the
+    GPU) on MuJoCo C and write their outcome into ``res``; counts are recounted."""
+    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.verdicts import VERDICT_NAMES
+
+    w = live.worlds
+    t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live)
+    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m",
+                 "pen_bed_m", "untrusted"):
+        getattr(res, name)[w] = getattr(t, name)
+    counts = np.bincount(res.code, minlength=4)
+    res.counts = {VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)}
+    res.timings_s["cpu_tail"] = t.timings_s["step"]
+    return res
+
+
 def _concat(results) -> BatchResult:
     if len(results) == 1:
         return results[0]
@@ -174,11 +191,16 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     sim = config.sim
     nstep = sim.nstep
     backend = resolve_backend(sim.backend)
+    tail = sim.cpu_tail_worlds if sim.backend == "auto" and backend == "cuda" else 0
+    if tail and len(poses.xy_m) <= tail:
+        backend = "mujoco"
+        notes.append(f"auto: {len(poses.xy_m)} combinations (at most --cpu-tail-worlds "
+                     f"{tail}) run on MuJoCo C, faster than a GPU at that size")
     t0 = time.perf_counter()
+    nthread = os.cpu_count() or 1
     if backend == "mujoco":
         from wiregrasp_batch.mujoco_c import run_mujoco
 
-        nthread = os.cpu_count() or 1
         device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
         results = [run_mujoco(mjm, info, poses.xy_m[s:s + sim.max_worlds],
                               poses.yaw_rad[s:s + sim.max_worlds], vp, nstep, nthread,
@@ -192,7 +214,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
         dev = resolve_device(backend)
         device = wp.get_device(dev).name if dev != "cpu" else f"Warp CPU ({platform.machine()})"
         backend = "cuda" if dev.startswith("cuda") else "cpu"
-        results = []
+        results, handed = [], False
         chunk = sim.max_worlds
         if backend == "cuda":
             chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, dev))
@@ -204,7 +226,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
                 nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
                 batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax,
                                   sim.retire_failed, sim.deterministic)
-                res = batch.run(nstep)
+                res = batch.run(nstep, handover_live=tail)
                 if not batch.overflowed():
                     break
                 if attempt < MAX_BUFFER_RETRIES:
@@ -215,8 +237,16 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
                     notes.append(f"worlds {s}..{s + len(xy) - 1}: buffers still overflowing at "
                                  f"nconmax={nconmax}, njmax={njmax}; affected worlds are marked "
                                  f"unstable")
+            if batch.live is not None:
+                res = _finish_on_cpu(res, batch.live, mjm, info, xy, yaw, vp, nstep, nthread)
+                notes.append(f"worlds {s}..{s + len(xy) - 1}: the last {len(batch.live.worlds)} "
+                             f"undecided finished on MuJoCo C from step {batch.live.step} "
+                             f"(--cpu-tail-worlds {tail})")
+                handed = True
             results.append(res)
             del batch
+        if handed:
+            backend, device = "cuda+mujoco", f"{device}, tail on MuJoCo C ({nthread} threads)"
     timings["simulate"] = time.perf_counter() - t0
     result = _concat(results)
     notes.extend(result.notes)

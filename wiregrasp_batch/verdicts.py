@@ -126,6 +126,15 @@ class VerdictTracker:
             self.code[new], self.t_fail[new] = TILT, t
             self.rise[good] = z[good] - self.ref_z[good]
 
+    def load(self, live) -> None:
+        """Continue from another backend's verdict state (a ``simulation.LiveState`` of
+        undecided worlds, in this tracker's world order)."""
+        for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "rise", "pen_bed",
+                     "pen_wire"):
+            getattr(self, name)[:] = getattr(live, name)
+        self.ref_q[:] = live.ref_quat
+        self.code[:] = NONE
+
     def decided(self):
         """(nworld,) bool: worlds whose verdict is decided (frozen from here on)."""
         return self.code != NONE
