@@ -29,9 +29,12 @@ sys.path.insert(0, os.path.join(here, ".."))
 from wiregrasp_batch.bench import _prepare, _tile  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
 
-# name -> (MjModel option changes, mujoco_warp-only option changes, SceneParams changes)
+# name -> (MjModel option changes, mujoco_warp-only option changes, SceneParams changes[,
+# contact and constraint buffer scale])
 LEVERS = {
     "defaults": ({}, {}, {}),
+    "buffers / 4": ({}, {}, {}, 0.25),
+    "buffers_x3.5": ({}, {}, {}, 3.5),  # angle_block: the buffers of sessions 1-3 (168 / 504)
     "ccd_iterations 12": ({"ccd_iterations": 12}, {}, {}),
     "hull vertices <= 32": ({}, {}, {"max_hull_vertices": 32}),
     "tolerance 1e-6": ({"tolerance": 1e-6}, {}, {}),
@@ -187,15 +190,15 @@ def main():
             del b
         n_big = max(a.sizes)
         nagree = int(round(a.agree_lift_s / config.sim.timestep_s))
-        def rate_of(lmjm, linfo, lposes, mj_over, mjw_over):
+        def rate_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs=bufs):
             """Graph-replayed world-steps/s at n_big worlds, after 300 settling steps."""
-            b = make_batch(lmjm, linfo, lposes, n_big, vp, dev, bufs, mj_over, mjw_over)
+            b = make_batch(lmjm, linfo, lposes, n_big, vp, dev, lbufs, mj_over, mjw_over)
             b._steps(300)
             return graph_rate(b, a.nstep, True)
 
-        def verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over):
+        def verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs=bufs):
             """(BatchResult, wall s) of the agreement grasps' lift, failed worlds parked."""
-            b = make_batch(lmjm, linfo, lposes, a.agree_worlds, vp, dev, bufs, mj_over,
+            b = make_batch(lmjm, linfo, lposes, a.agree_worlds, vp, dev, lbufs, mj_over,
                            mjw_over, retire=True)
             t0 = time.perf_counter()
             res = b.run(nagree)
@@ -222,15 +225,16 @@ def main():
         doc["levers"] = []
         base_code = None
         for name in names:
-            mj_over, mjw_over, scene_over = LEVERS[name]
+            mj_over, mjw_over, scene_over, *scale = LEVERS[name]
+            lbufs = tuple(max(8, int(x * scale[0])) for x in bufs) if scale else bufs
             if scene_over:
                 cfg = dataclasses.replace(
                     config, scene=dataclasses.replace(config.scene, **scene_over))
                 _, lposes, lmjm, linfo, _ = _prepare(a.part, None, cfg)
             else:
                 lposes, lmjm, linfo = poses, mjm, info
-            rate = rate_of(lmjm, linfo, lposes, mj_over, mjw_over)
-            res, wall = verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over)
+            rate = rate_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
+            res, wall = verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
             code = res.code
             if base_code is None:
                 base_code = code
@@ -238,7 +242,8 @@ def main():
                    "agree_worlds": a.agree_worlds, "agree_wall_s": wall,
                    "agreement": float(np.mean(code == base_code)),
                    "success_agreement": float(np.mean((code == 0) == (base_code == 0))),
-                   "counts": res.counts,
+                   "counts": res.counts, "nconmax_njmax": list(lbufs),
+                   "untrusted": int(np.count_nonzero(res.untrusted)),
                    "max_pen_wire_mm": float(1e3 * np.max(res.pen_wire_m))}
             print("lever:", json.dumps(row), flush=True)
             doc["levers"].append(row)

@@ -169,10 +169,15 @@ def build_scene(pieces, z_min_m, offset_m, scene: SceneParams, sim: SimParams, h
 def buffer_sizes(info: SceneInfo, sim: SimParams, scale: int = 1):
     """Contact and constraint buffers per world: (nconmax, njmax).
 
-    Up to 4 contacts per piece on the bed while resting, and a few per tip on the pieces it
-    touches; 3 constraint rows per contact (elliptic cone, condim 3). ``scale`` doubles them on
-    each rerun after an overflow.
+    One contact per piece and 16 more (the bed under a resting part and the eight wire
+    capsules), 3 constraint rows per contact (elliptic cone, condim 3). Measured on
+    angle_block (32 pieces, 64 grasps x 2 s, Warp CPU, sampled every 20 steps): at most 15
+    contacts and 45 rows in a world with failed worlds parked, 37 and 111 with every world
+    simulated to the end; mujoco_warp's contact pool is shared by the batch (nconmax x nworld
+    in all) and many kernels are launched over the whole buffer, so a tight buffer is faster
+    (4x smaller: 1.49x the world-steps/s on Warp CPU, same verdicts). ``scale`` doubles them
+    on each rerun after an overflow, which is detected and never passes as a success.
     """
-    ncon = sim.nconmax or (4 * info.npieces + 8 * 4 + 8)
+    ncon = sim.nconmax or (info.npieces + 16)
     njmax = sim.njmax or 3 * ncon
     return int(ncon * scale), int(njmax * scale)
