@@ -331,6 +331,24 @@ def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
     assert s["backend"] == "mujoco"
 
 
+def test_mujoco_c_results_do_not_depend_on_the_thread_count():
+    """Worlds are rolled out in time chunks over a thread pool, each carrying its own solver
+    warm start across chunks: 1 thread and 3 give the same bits."""
+    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.validate import verdict_params
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend="mujoco", **SHORT))  # 600 steps: two rollout chunks
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    vp = verdict_params(cfg, info)
+    a, b = (run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=k,
+                       retire=False) for k in (1, 3))
+    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
 @pytest.mark.parametrize("handover_live", [1, 3])
 def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, handover_live):
     """The GPU's tail hand-over (--cpu-tail-worlds), run here from Warp CPU: the batch stops

@@ -78,11 +78,13 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
     qa, da = 1 + info.part_qposadr, 1 + mjm.nq + info.part_dofadr
     sens = _pen_sensor_adr(mjm)
     tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
-    warm = None
+    # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
+    # step (mujoco.rollout otherwise starts every chunk cold).
+    warm = np.zeros((nw, mjm.nv))
     untrusted0 = np.zeros(nw, bool)
     if start is not None:
         tracker.load(start)
-        warm, untrusted0 = start.qacc_warmstart, np.asarray(start.untrusted, bool)
+        warm, untrusted0 = np.array(start.qacc_warmstart), np.asarray(start.untrusted, bool)
     datas = [mujoco.MjData(mjm) for _ in range(nthread)]
     timings = {"allocate": time.perf_counter() - t0}
     t0 = time.perf_counter()
@@ -101,8 +103,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
                 [mp.reshape(len(run), n, 12),
                  np.broadcast_to(quat[run].reshape(len(run), 1, 16), (len(run), n, 16))], axis=2)
             traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n,
-                                 initial_warmstart=None if warm is None else warm[run])
-            warm = None  # later chunks: each thread's data carries its own
+                                 initial_warmstart=warm[run])
+            warm[run] = _last_qacc(traj, mjm, dt, warm[run])
             pq = np.zeros((nw, n, 13))  # decided worlds' rows are ignored by the tracker
             pq[run, :, :7] = traj[:, :, qa:qa + 7]
             pq[run, :, 7:] = traj[:, :, da:da + 6]
@@ -127,6 +129,17 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
                       counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)},
                       timings_s=timings)
     return res
+
+
+def _last_qacc(traj, mjm, dt, prev):
+    """qacc of each rollout's last step, the next step's warm start: with the Euler
+    integrator and no damping qvel_next = qvel + dt qacc, so it is the last velocity change
+    over dt (the rollout returns states, not accelerations). (k, nv); ``prev`` for a
+    one-step chunk."""
+    va = 1 + mjm.nq
+    if traj.shape[1] < 2:
+        return prev
+    return (traj[:, -1, va:va + mjm.nv] - traj[:, -2, va:va + mjm.nv]) / dt
 
 
 def _pen_sensor_adr(mjm):
