@@ -105,15 +105,10 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
             traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n,
                                  initial_warmstart=warm[run])
             warm[run] = _last_qacc(traj, mjm, dt, warm[run])
-            pq = np.zeros((nw, n, 13))  # decided worlds' rows are ignored by the tracker
-            pq[run, :, :7] = traj[:, :, qa:qa + 7]
-            pq[run, :, 7:] = traj[:, :, da:da + 6]
-            pen = np.zeros((nw, n, 2))
             # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.
-            pen[run, :, 0] = -sd[:, :, sens[0]]
-            pen[run, :, 1] = -sd[:, :, sens[1:]].min(axis=2)
-            tracker.update((s0 + 1 + np.arange(n)) * dt, pq[:, :, :3], pq[:, :, 3:7],
-                           pq[:, :, 7:], pen)
+            pen = np.stack([-sd[:, :, sens[0]], -sd[:, :, sens[1:]].min(axis=2)], axis=2)
+            tracker.update((s0 + 1 + np.arange(n)) * dt, traj[:, :, qa:qa + 3],
+                           traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, worlds=run)
             state[run] = traj[:, -1]
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt

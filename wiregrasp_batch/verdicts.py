@@ -87,44 +87,82 @@ class VerdictTracker:
         self.pen_bed = np.zeros(nworld)
         self.pen_wire = np.zeros(nworld)
 
-    def update(self, times, pos, quat, vel, pen=None) -> None:
-        """Fold in a chunk: times (nstep,) s after each step; pos (nworld, nstep, 3) m;
-        quat (nworld, nstep, 4) (w, x, y, z); vel (nworld, nstep, 6) (linear, angular);
-        pen (nworld, nstep, 2) m, optional: the step's deepest part-bed and part-wire
+    def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
+        """Fold in a chunk: times (nstep,) s after each step, ascending; pos (k, nstep, 3)
+        m; quat (k, nstep, 4) (w, x, y, z); vel (k, nstep, 6) (linear, angular);
+        pen (k, nstep, 2) m, optional: the step's deepest part-bed and part-wire
         penetration (kernel ``max_penetration``: counted up to and including the step a world
-        fails in)."""
+        fails in). ``worlds`` (k,) int: the tracker's worlds these rows are (default: all,
+        k = nworld); the others are left as they are.
+
+        Vectorised over the chunk's steps (the step-by-step rules of the module docstring, the
+        same bits as applying them one step at a time): the settling steps set the reference,
+        then each world's first failing step decides it and bounds its metrics.
+        """
+        times = np.asarray(times, np.float64)
+        worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
+        k = int(np.count_nonzero(times <= self.vp.settle_s))
+        parts = [(slice(0, k), True), (slice(k, len(times)), False)]
+        for sl, settling in parts:
+            if sl.stop > sl.start:
+                self._segment(times[sl], pos[:, sl], quat[:, sl], vel[:, sl],
+                              None if pen is None else pen[:, sl], settling, worlds)
+
+    def _segment(self, times, pos, quat, vel, pen, settling: bool, worlds) -> None:
         vp = self.vp
-        for s in range(len(times)):
-            t = float(times[s])
-            live = self.code == NONE  # a decided world is frozen at its failure
-            if pen is not None:
-                self.pen_bed[live] = np.maximum(self.pen_bed[live], pen[live, s, 0])
-                self.pen_wire[live] = np.maximum(self.pen_wire[live], pen[live, s, 1])
-            with np.errstate(invalid="ignore", over="ignore"):
-                finite = (np.isfinite(pos[:, s]).all(1) & np.isfinite(quat[:, s]).all(1)
-                          & np.isfinite(vel[:, s]).all(1))
-                speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
-            ok = finite & (speed <= vp.max_speed_m_s)
-            new = live & ~ok
-            self.code[new], self.t_fail[new] = UNSTABLE, t
-            good = live & ok
-            z = np.where(good, pos[:, s, 2], 0.0)
-            rel = z - (self.wire_z0 + wire_rise(t, vp))
-            if t <= vp.settle_s:
-                self.ref_rel[good], self.ref_z[good] = rel[good], z[good]
-                self.ref_q[good] = quat[good, s]
-                continue
-            slip = np.maximum(self.ref_rel - rel - vp.slack_m, 0.0)
-            ang = tilt_angle(np.where(good[:, None], quat[:, s], self.ref_q), self.ref_q)
-            self.max_slip[good] = np.maximum(self.max_slip[good], slip[good])
-            self.max_tilt[good] = np.maximum(self.max_tilt[good], ang[good])
-            new = good & (rel - self.ref_rel > vp.fall_m)
-            self.code[new], self.t_fail[new] = UNSTABLE, t
-            new = good & (self.code == NONE) & (slip > vp.fall_m)
-            self.code[new], self.t_fail[new] = FALL, t
-            new = good & (self.code == NONE) & (ang > vp.tilt_rad)
-            self.code[new], self.t_fail[new] = TILT, t
-            self.rise[good] = z[good] - self.ref_z[good]
+        n = pos.shape[1]
+        r = np.flatnonzero(self.code[worlds] == NONE)  # decided worlds are frozen
+        if len(r) == 0:
+            return
+        w = worlds[r]
+        pos, quat, vel = pos[r], quat[r], vel[r]
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
+                      & np.isfinite(vel).all(2))
+            speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
+        ok = finite & (speed <= vp.max_speed_m_s)
+        z = np.where(ok, pos[..., 2], 0.0)
+        rel = z - (self.wire_z0[w, None] + wire_rise(times, vp)[None, :])
+        if settling:
+            fails = ~ok
+        else:
+            ref_rel, ref_q = self.ref_rel[w], self.ref_q[w]
+            slip = np.maximum(ref_rel[:, None] - rel - vp.slack_m, 0.0)
+            ang = tilt_angle(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
+            thrown = ok & (rel - ref_rel[:, None] > vp.fall_m)
+            fell = ok & (slip > vp.fall_m)
+            tilted = ok & (ang > vp.tilt_rad)
+            fails = ~ok | thrown | fell | tilted
+        failed = fails.any(axis=1)
+        first = np.where(failed, fails.argmax(axis=1), n)  # the deciding step, n if none
+        rows = np.arange(len(w))
+        fi = np.minimum(first, n - 1)
+        # the last step judged good: the failing one too, unless the state itself was bad
+        last = np.where(failed & ~ok[rows, fi], first - 1, fi)
+        upto = np.arange(n)[None, :] <= last[:, None]  # good steps up to the decision
+        if pen is not None:  # every step the world entered undecided, the failing one too
+            seen = np.arange(n)[None, :] <= fi[:, None]
+            self.pen_bed[w] = np.maximum(self.pen_bed[w], np.where(seen, pen[r, :, 0],
+                                                                    -np.inf).max(axis=1))
+            self.pen_wire[w] = np.maximum(self.pen_wire[w], np.where(seen, pen[r, :, 1],
+                                                                      -np.inf).max(axis=1))
+        has = last >= 0
+        lg = np.maximum(last, 0)
+        if settling:
+            code = np.full(len(w), UNSTABLE, np.int32)
+            self.ref_rel[w[has]] = rel[rows, lg][has]
+            self.ref_z[w[has]] = z[rows, lg][has]
+            self.ref_q[w[has]] = quat[rows, lg][has]
+        else:
+            self.max_slip[w] = np.maximum(self.max_slip[w],
+                                          np.where(upto, slip, -np.inf).max(axis=1))
+            self.max_tilt[w] = np.maximum(self.max_tilt[w],
+                                          np.where(upto, ang, -np.inf).max(axis=1))
+            self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
+            code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
+                             [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
+        self.code[w[failed]] = code[failed]
+        self.t_fail[w[failed]] = times[first[failed]]
 
     def load(self, live) -> None:
         """Continue from another backend's verdict state (a ``simulation.LiveState`` of

@@ -1,0 +1,126 @@
+"""The vectorised verdict tracker against the rules applied one step at a time (pure NumPy)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from wiregrasp_batch.verdicts import (
+    FALL,
+    NONE,
+    TILT,
+    UNSTABLE,
+    VerdictParams,
+    VerdictTracker,
+    tilt_angle,
+    wire_rise,
+)
+
+VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
+                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0)
+
+
+def stepwise(tr: VerdictTracker, times, pos, quat, vel, pen):
+    """The module docstring's rules, one step at a time (the tracker before vectorising)."""
+    vp = tr.vp
+    for s in range(len(times)):
+        t = float(times[s])
+        live = tr.code == NONE
+        tr.pen_bed[live] = np.maximum(tr.pen_bed[live], pen[live, s, 0])
+        tr.pen_wire[live] = np.maximum(tr.pen_wire[live], pen[live, s, 1])
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = (np.isfinite(pos[:, s]).all(1) & np.isfinite(quat[:, s]).all(1)
+                      & np.isfinite(vel[:, s]).all(1))
+            speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
+        ok = finite & (speed <= vp.max_speed_m_s)
+        new = live & ~ok
+        tr.code[new], tr.t_fail[new] = UNSTABLE, t
+        good = live & ok
+        z = np.where(good, pos[:, s, 2], 0.0)
+        rel = z - (tr.wire_z0 + wire_rise(t, vp))
+        if t <= vp.settle_s:
+            tr.ref_rel[good], tr.ref_z[good] = rel[good], z[good]
+            tr.ref_q[good] = quat[good, s]
+            continue
+        slip = np.maximum(tr.ref_rel - rel - vp.slack_m, 0.0)
+        ang = tilt_angle(np.where(good[:, None], quat[:, s], tr.ref_q), tr.ref_q)
+        tr.max_slip[good] = np.maximum(tr.max_slip[good], slip[good])
+        tr.max_tilt[good] = np.maximum(tr.max_tilt[good], ang[good])
+        new = good & (rel - tr.ref_rel > vp.fall_m)
+        tr.code[new], tr.t_fail[new] = UNSTABLE, t
+        new = good & (tr.code == NONE) & (slip > vp.fall_m)
+        tr.code[new], tr.t_fail[new] = FALL, t
+        new = good & (tr.code == NONE) & (ang > vp.tilt_rad)
+        tr.code[new], tr.t_fail[new] = TILT, t
+        tr.rise[good] = z[good] - tr.ref_z[good]
+
+
+def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
+    """Random mixes of following the wires, sliding, tilting, blowing up (NaN or fast, also
+    while settling), being thrown up, and noise; penetrations with a few NaN."""
+    rng = np.random.default_rng(seed)
+    t = (np.arange(nstep) + 1) * dt
+    rise = wire_rise(t, VP)
+    z0 = rng.uniform(-1e-3, 1e-3, nworld)
+    pos = np.zeros((nworld, nstep, 3))
+    pos[..., 2] = z0[:, None] + np.maximum(rise - 0.5e-3, 0)[None]
+    pos[..., :2] = rng.normal(0, 1e-4, (nworld, nstep, 2))
+    ang = np.zeros((nworld, nstep))
+    vel = rng.normal(0, 0.05, (nworld, nstep, 6))
+    for w in range(nworld):
+        kind, s0 = w % 7, int(rng.integers(1, nstep - 1))
+        if kind == 1:  # slides off
+            pos[w, s0:, 2] -= np.linspace(0, rng.uniform(0.002, 0.02), nstep - s0)
+        elif kind == 2:  # tilts
+            ang[w, s0:] = np.linspace(0, math.radians(rng.uniform(5, 25)), nstep - s0)
+        elif kind == 3:  # blows up (maybe while settling)
+            pos[w, s0:, int(rng.integers(3))] = np.nan
+        elif kind == 4:  # a speed spike
+            vel[w, s0, 0] = 1e3
+        elif kind == 5:  # thrown up
+            pos[w, s0:, 2] += np.linspace(0, 0.03, nstep - s0)
+        pos[w] += rng.normal(0, 2e-6, pos[w].shape)
+    axis = rng.normal(size=(nworld, 1, 3))
+    axis /= np.linalg.norm(axis, axis=2, keepdims=True)
+    quat = np.concatenate([np.cos(ang / 2)[..., None], np.sin(ang / 2)[..., None] * axis], 2)
+    pen = np.abs(rng.normal(0, 3e-5, (nworld, nstep, 2)))
+    pen[rng.random((nworld, nstep)) < 0.001] = np.nan
+    return t, pos, quat, vel, pen
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
+    t, pos, quat, vel, pen = trajectories(seed=seed)
+    nw = pos.shape[0]
+    ref = VerdictTracker(nw, VP, np.zeros(nw))
+    stepwise(ref, t, pos, quat, vel, pen)
+    assert set(np.unique(ref.code)) == {NONE, FALL, TILT, UNSTABLE}  # every rule fires
+    rng = np.random.default_rng(seed)
+    cuts = np.sort(rng.choice(np.arange(1, len(t)), 9, replace=False))
+    for bounds in ([0, len(t)], [0, *cuts, len(t)], [0, 99, 100, 101, len(t)]):
+        tr = VerdictTracker(nw, VP, np.zeros(nw))
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b])
+        for name in ("code", "t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "ref_q",
+                     "rise", "pen_bed", "pen_wire"):
+            assert np.array_equal(getattr(tr, name), getattr(ref, name), equal_nan=True), name
+
+
+def test_tracker_updates_only_the_worlds_it_is_given():
+    """``worlds=``: rows of a subset (as MuJoCo C rolls out only undecided worlds) give the
+    same state as the full arrays; the other worlds are untouched."""
+    t, pos, quat, vel, pen = trajectories(seed=4)
+    nw = pos.shape[0]
+    full = VerdictTracker(nw, VP, np.zeros(nw))
+    full.update(t, pos, quat, vel, pen)
+    sub = np.arange(0, nw, 3)
+    part = VerdictTracker(nw, VP, np.zeros(nw))
+    part.update(t[:200], pos[sub, :200], quat[sub, :200], vel[sub, :200], pen[sub, :200],
+                worlds=sub)
+    part.update(t[200:], pos[sub, 200:], quat[sub, 200:], vel[sub, 200:], pen[sub, 200:],
+                worlds=sub)
+    others = np.setdiff1d(np.arange(nw), sub)
+    for name in ("code", "t_fail", "max_tilt", "max_slip", "rise", "pen_wire"):
+        a, b = getattr(part, name), getattr(full, name)
+        assert np.array_equal(a[sub], b[sub], equal_nan=True), name
+        assert not np.any(a[others]), name  # never touched: still zero
