@@ -115,29 +115,40 @@ def test_tiny_contact_buffer_is_detected_and_never_passes():
     assert res.counts["success"] == 0 and res.counts["unstable"] == 3
 
 
-@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
-def test_part_sunk_deeper_into_a_wire_than_it_is_thick_is_never_a_success(backend):
-    """Wire contacts made soft (time constant 15 ms) let the part sink ~3 mm into the tips that
-    carry it level: without the penetration check it would rise with them and pass. It must be
-    untrusted, hence unstable; the grasp whose wires never touch the part stays a trusted fall."""
-    from wiregrasp_batch.mujoco_c import run_mujoco
+def box_scene(backend):
+    """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps."""
     from wiregrasp_batch.scene import build_scene
-    from wiregrasp_batch.simulation import WarpBatch
     from wiregrasp_batch.validate import verdict_params
 
     part, poses = box_part(), known_grasps()
     cfg = Config(sim=SimParams(backend=backend, **SHORT))
     pieces = [(part.vertices, part.faces.astype(np.int32))]
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    wires = np.array(info.wire_geoms)
-    mjm.geom_priority[wires] = 1  # the wire's contact parameters win
-    mjm.geom_solref[wires] = (0.015, 1.0)
-    vp = verdict_params(cfg, info)
+    return poses, cfg, mjm, info, verdict_params(cfg, info)
+
+
+def lift_with_wire_solref(backend, solref):
+    """The box's known grasps lifted with the wires' contact solref replaced (the wire's
+    parameters win the contact), on MuJoCo C or Warp CPU."""
+    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.simulation import WarpBatch
+
+    poses, cfg, mjm, info, vp = box_scene(backend)
+    wires = np.flatnonzero((mjm.geom_contype == 1) & (mjm.geom_conaffinity == 0))
+    assert sorted(wires) == sorted(info.wire_geoms) and len(wires) == 8
+    mjm.geom_priority[wires] = 1
+    mjm.geom_solref[wires] = solref
     if backend == "mujoco":
-        res = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
-    else:
-        res = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu",
-                        64, 192).run(cfg.sim.nstep)
+        return run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
+    return WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192).run(cfg.sim.nstep)
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_part_sunk_deeper_into_a_wire_than_it_is_thick_is_never_a_success(backend):
+    """Wire contacts made soft (time constant 15 ms) let the part sink ~3 mm into the tips that
+    carry it level: without the penetration check it would rise with them and pass. It must be
+    untrusted, hence unstable; the grasp whose wires never touch the part stays a trusted fall."""
+    res = lift_with_wire_solref(backend, (0.015, 1.0))
     assert res.pen_wire_m[0] > 0.8e-3 and res.rise_m[0] > 0.015  # sunk in, yet carried up
     assert res.untrusted[0] and res.code[0] == UNSTABLE and res.counts["success"] == 0
     assert res.code[2] == FALL and not res.untrusted[2]
@@ -148,25 +159,7 @@ def test_part_thrown_by_over_stiff_contacts_is_unstable(backend):
     """Wire contacts made absurdly stiff (direct stiffness 1e8 N/m per kg) inject energy: the
     part shoots up off the wires. That must be unstable, never a success; the grasp whose
     wires never touch the part stays a fall."""
-    from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.scene import build_scene
-    from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.validate import verdict_params
-
-    part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend=backend, **SHORT))
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    wires = np.flatnonzero((mjm.geom_contype == 1) & (mjm.geom_conaffinity == 0))
-    assert len(wires) == 8
-    mjm.geom_priority[wires] = 1  # the wire's contact parameters win
-    mjm.geom_solref[wires] = (-1e8, -1.0)
-    vp = verdict_params(cfg, info)
-    if backend == "mujoco":
-        res = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
-    else:
-        res = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu",
-                        64, 192).run(cfg.sim.nstep)
+    res = lift_with_wire_solref(backend, (-1e8, -1.0))  # direct stiffness and damping
     assert res.code[0] == UNSTABLE and res.code[2] == FALL
     assert res.counts["success"] == 0
 
@@ -335,14 +328,8 @@ def test_mujoco_c_results_do_not_depend_on_the_thread_count():
     """Worlds are rolled out in time chunks over a thread pool, each carrying its own solver
     warm start across chunks: 1 thread and 3 give the same bits."""
     from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.scene import build_scene
-    from wiregrasp_batch.validate import verdict_params
 
-    part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend="mujoco", **SHORT))  # 600 steps: two rollout chunks
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    vp = verdict_params(cfg, info)
+    poses, cfg, mjm, info, vp = box_scene("mujoco")  # 600 steps: two rollout chunks
     a, b = (run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=k,
                        retire=False) for k in (1, 3))
     for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m"):
@@ -355,15 +342,10 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     once at most N worlds are undecided and MuJoCo C finishes them from their state. N = 3:
     all three, two steps in; N = 1: the lifted one, after the other two failed. The answers and
     the metrics are those of the run that never hands over."""
-    from wiregrasp_batch.scene import build_scene
     from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.validate import _finish_on_cpu, verdict_params
+    from wiregrasp_batch.validate import _finish_on_cpu
 
-    part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend="cpu", **SHORT))
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    vp = verdict_params(cfg, info)
+    poses, cfg, mjm, info, vp = box_scene("cpu")
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
     res = b.run(cfg.sim.nstep, handover_live=handover_live)
     assert b.live is not None and len(b.live.worlds) <= handover_live
