@@ -99,7 +99,7 @@ def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
     cuts = np.sort(rng.choice(np.arange(1, len(t)), 9, replace=False))
     for bounds in ([0, len(t)], [0, *cuts, len(t)], [0, 99, 100, 101, len(t)]):
         tr = VerdictTracker(nw, VP, np.zeros(nw))
-        for a, b in zip(bounds[:-1], bounds[1:]):
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b])
         for name in ("code", "t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "ref_q",
                      "rise", "pen_bed", "pen_wire"):

@@ -24,6 +24,7 @@ BED_BITS = (2, 0)
 # Contact sensor parameters: data = dist only (1 << mjCONDATA_DIST), reduce = mindist, one
 # contact: the sensor reads the signed distance of the deepest matching contact, m (0 if none).
 CONTACT_SENSOR_MINDIST = [1 << 3, 1, 1]
+BED_TOUCH_M = 0.5e-3  # a piece whose lowest point is this close to the part's rests on the bed
 PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
 
 
@@ -41,6 +42,9 @@ class SceneInfo:
         Geom ids of the wires (vertical and tip of each hook).
     npieces : int
         Convex pieces of the part.
+    bed_pieces : int
+        Pieces whose lowest point is within BED_TOUCH_M of the part's: those resting on the
+        bed, up to four contacts each (sizes the contact buffers).
     tip_z_m : float
         Height of the tip axes at the start, m.
     wire_radius_m, tip_length_m : float
@@ -53,6 +57,7 @@ class SceneInfo:
     part_dofadr: int
     wire_geoms: tuple
     npieces: int
+    bed_pieces: int
     tip_z_m: float
     wire_radius_m: float
     tip_length_m: float
@@ -143,7 +148,8 @@ def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim:
     return spec, tip_z, tip_len
 
 
-def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float):
+def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float,
+                  bed_pieces: int = 0):
     """Compile the spec; returns (MjModel, SceneInfo)."""
     mjm = spec.compile()
     part = mjm.body("part").id
@@ -151,7 +157,7 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
     wires = tuple(mjm.geom(f"hook{h}_{n}").id for h in range(4) for n in ("wire", "tip"))
     info = SceneInfo(part_body=part, bed_geom=mjm.geom("bed").id,
                      part_qposadr=int(mjm.jnt_qposadr[jnt]), part_dofadr=int(mjm.jnt_dofadr[jnt]),
-                     wire_geoms=wires, npieces=npieces, tip_z_m=tip_z,
+                     wire_geoms=wires, npieces=npieces, bed_pieces=bed_pieces, tip_z_m=tip_z,
                      wire_radius_m=wire_radius_m, tip_length_m=tip_len,
                      part_mass_kg=float(mjm.body_subtreemass[part]))
     return mjm, info
@@ -161,23 +167,25 @@ def build_scene(pieces, z_min_m, offset_m, scene: SceneParams, sim: SimParams, h
                 hook_yaw=None):
     """Build and compile. Returns (MjModel, SceneInfo, MjSpec)."""
     spec, tip_z, tip_len = build_spec(pieces, z_min_m, offset_m, scene, sim, hook_xy, hook_yaw)
+    bed = sum(float(np.min(np.asarray(v)[:, 2])) <= z_min_m + BED_TOUCH_M for v, _ in pieces)
     mjm, info = compile_scene(spec, tip_z, tip_len, len(pieces),
-                              0.5 * scene.wire_diameter_mm * 1e-3)
+                              0.5 * scene.wire_diameter_mm * 1e-3, int(bed))
     return mjm, info, spec
 
 
 def buffer_sizes(info: SceneInfo, sim: SimParams, scale: int = 1):
     """Contact and constraint buffers per world: (nconmax, njmax).
 
-    One contact per piece and 16 more (the bed under a resting part and the eight wire
-    capsules), 3 constraint rows per contact (elliptic cone, condim 3). Measured on
-    angle_block (32 pieces, 64 grasps x 2 s, Warp CPU, sampled every 20 steps): at most 15
-    contacts and 45 rows in a world with failed worlds parked, 37 and 111 with every world
-    simulated to the end; mujoco_warp's contact pool is shared by the batch (nconmax x nworld
-    in all) and many kernels are launched over the whole buffer, so a tight buffer is faster
-    (4x smaller: 1.49x the world-steps/s on Warp CPU, same verdicts). ``scale`` doubles them
-    on each rerun after an overflow, which is detected and never passes as a success.
+    Four contacts per piece resting on the bed or one per piece, whichever is more, and 16
+    more for the eight wire capsules; 3 constraint rows per contact (elliptic cone, condim 3).
+    Measured on the repository's 10 parts (16 grasps x 1 s each, Warp CPU, every 10 steps):
+    at most 50 contacts in a world while resting (idler_riser, 16 pieces on the bed: buffer
+    80), and on angle_block (1 piece on the bed: buffer 48) 15 with failed worlds parked, 44
+    with every world simulated to the end. Tight buffers are faster: mujoco_warp launches many
+    kernels over the whole buffer (168 -> 48 contacts per world on angle_block: 1.58x the
+    world-steps/s on Warp CPU, same verdicts). ``scale`` doubles them on each rerun after an
+    overflow, which is detected and never passes as a success.
     """
-    ncon = sim.nconmax or (info.npieces + 16)
+    ncon = sim.nconmax or (max(4 * info.bed_pieces, info.npieces) + 16)
     njmax = sim.njmax or 3 * ncon
     return int(ncon * scale), int(njmax * scale)

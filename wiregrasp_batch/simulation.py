@@ -272,11 +272,10 @@ class WarpBatch:
 
     def _export(self, worlds, done: int) -> LiveState:
         """The state of ``worlds`` after ``done`` steps, as float64 host arrays."""
-        d, info = self.d, self.info
+        d = self.d
 
-        def g(a, cols=None):
-            x = a.numpy()[worlds].astype(np.float64)
-            return x if cols is None else x[:, cols]
+        def g(a):
+            return a.numpy()[worlds].astype(np.float64)
 
         return LiveState(
             worlds=worlds, step=done, qpos=g(d.qpos), qvel=g(d.qvel),
