@@ -90,6 +90,18 @@ def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, args, opti
     assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("args,option", [
+    (["--cpu-tail-worlds", "-1"], "--cpu-tail-worlds"),
+    (["--max-worlds", "0"], "--max-worlds"),
+    (["--timestep-s", "0.5"], "--timestep-s"),
+])
+def test_absurd_simulation_parameters_give_exit_2_and_one_line(tmp_path, capsys, args, option):
+    path = shapes.write_binary_stl(tmp_path / "square.stl", shapes.square())
+    code, _, err = run_cli(capsys, "run", path, "--out", str(tmp_path / "o"), *args)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
+
+
 def test_no_traceback_from_a_real_process(tmp_path):
     r = subprocess.run([sys.executable, "-m", "wiregrasp_batch", "plan",
                         str(tmp_path / "missing.stl"), "--out", str(tmp_path)],
