@@ -364,6 +364,23 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
         assert np.allclose(res.t_fail_s[1:], ref.t_fail_s[1:])
 
 
+def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
+    """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: with batches of
+    two worlds, each batch's last undecided world finishes on MuJoCo C (in a thread, while the
+    next batch runs); the results come back in input order with the known answers."""
+    import wiregrasp_batch.validate as validate
+
+    monkeypatch.setattr(validate, "_tail_worlds", lambda sim, backend: 1)
+    v = run("cpu", known_grasps(), max_worlds=2)
+    ref = warp_cpu.result
+    assert v.backend == "cpu+mujoco" and "tail on MuJoCo C" in v.device
+    assert sum("finished on MuJoCo C" in n for n in v.notes) == 2  # one per batch
+    assert v.result.code.tolist() == ref.code.tolist()
+    assert v.result.counts == ref.counts
+    assert abs(v.result.rise_m[0] - ref.rise_m[0]) < 0.05e-3
+    assert not v.result.untrusted.any()
+
+
 @pytest.mark.parametrize("backend", ["cpu", "mujoco"])
 def test_retiring_failed_worlds_changes_no_verdict(backend):
     """Failed worlds are parked (their part at rest far above everything) so that they cost the

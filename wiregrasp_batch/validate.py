@@ -6,11 +6,13 @@ Reads and writes no files except through the decomposition cache.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import os
 import platform
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -115,6 +117,11 @@ def resolve_backend(backend: str) -> str:
         return "mujoco"
 
 
+def _tail_worlds(sim, backend: str) -> int:
+    """Undecided worlds a batch hands to MuJoCo C (0: none): ``auto`` on a GPU only."""
+    return sim.cpu_tail_worlds if sim.backend == "auto" and backend == "cuda" else 0
+
+
 def _finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):
     """Finish a batch's undecided worlds (``live``, a simulation.LiveState handed over by the
     GPU) on MuJoCo C and write their outcome into ``res``; counts are recounted."""
@@ -191,7 +198,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     sim = config.sim
     nstep = sim.nstep
     backend = resolve_backend(sim.backend)
-    tail = sim.cpu_tail_worlds if sim.backend == "auto" and backend == "cuda" else 0
+    tail = _tail_worlds(sim, backend)
     if tail and len(poses.xy_m) <= tail:
         backend = "mujoco"
         notes.append(f"auto: {len(poses.xy_m)} combinations (at most --cpu-tail-worlds "
@@ -214,39 +221,47 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
         dev = resolve_device(backend)
         device = wp.get_device(dev).name if dev != "cpu" else f"Warp CPU ({platform.machine()})"
         backend = "cuda" if dev.startswith("cuda") else "cpu"
-        results, handed = [], False
+        results, tails = [], []
         chunk = sim.max_worlds
         if backend == "cuda":
             chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, dev))
             if chunk < min(sim.max_worlds, len(poses.xy_m)):
                 notes.append(f"device memory allows {chunk} worlds at once: batches of {chunk}")
-        for s in range(0, len(poses.xy_m), chunk):
-            xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
-            for attempt in range(MAX_BUFFER_RETRIES + 1):
-                nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
-                batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax,
-                                  sim.retire_failed, sim.deterministic)
-                res = batch.run(nstep, handover_live=tail)
-                if not batch.overflowed():
-                    break
-                if attempt < MAX_BUFFER_RETRIES:
-                    notes.append(f"worlds {s}..{s + len(xy) - 1}: contact/constraint buffer "
-                                 f"overflow at nconmax={nconmax}, njmax={njmax}; rerun with "
-                                 f"doubled buffers")
-                else:
-                    notes.append(f"worlds {s}..{s + len(xy) - 1}: buffers still overflowing at "
-                                 f"nconmax={nconmax}, njmax={njmax}; affected worlds are marked "
-                                 f"unstable")
-            if batch.live is not None:
-                res = _finish_on_cpu(res, batch.live, mjm, info, xy, yaw, vp, nstep, nthread)
-                notes.append(f"worlds {s}..{s + len(xy) - 1}: the last {len(batch.live.worlds)} "
-                             f"undecided finished on MuJoCo C from step {batch.live.step} "
-                             f"(--cpu-tail-worlds {tail})")
-                handed = True
-            results.append(res)
-            del batch
-        if handed:
-            backend, device = "cuda+mujoco", f"{device}, tail on MuJoCo C ({nthread} threads)"
+        # A batch's tail finishes on MuJoCo C in a thread (the rollout releases the GIL) while
+        # the device runs the next batch; that tail leaves one core to the thread driving it.
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            for s in range(0, len(poses.xy_m), chunk):
+                xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
+                for attempt in range(MAX_BUFFER_RETRIES + 1):
+                    nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
+                    batch = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax,
+                                      sim.retire_failed, sim.deterministic)
+                    res = batch.run(nstep, handover_live=tail)
+                    if not batch.overflowed():
+                        break
+                    if attempt < MAX_BUFFER_RETRIES:
+                        notes.append(f"worlds {s}..{s + len(xy) - 1}: contact/constraint buffer "
+                                     f"overflow at nconmax={nconmax}, njmax={njmax}; rerun with "
+                                     f"doubled buffers")
+                    else:
+                        notes.append(f"worlds {s}..{s + len(xy) - 1}: buffers still overflowing "
+                                     f"at nconmax={nconmax}, njmax={njmax}; affected worlds are "
+                                     f"marked unstable")
+                if batch.live is not None:
+                    last = s + chunk >= len(poses.xy_m)
+                    tails.append(pool.submit(_finish_on_cpu, res, batch.live, copy.copy(mjm),
+                                             info, xy, yaw, vp, nstep,
+                                             nthread if last else max(1, nthread - 1)))
+                    notes.append(f"worlds {s}..{s + len(xy) - 1}: the last "
+                                 f"{len(batch.live.worlds)} undecided finished on MuJoCo C from "
+                                 f"step {batch.live.step} (--cpu-tail-worlds {tail})")
+                results.append(res)  # completed in place by its tail, if it has one
+                del batch
+            for f in tails:
+                f.result()
+        if tails:
+            backend, device = (f"{backend}+mujoco",
+                               f"{device}, tail on MuJoCo C ({nthread} threads)")
     timings["simulate"] = time.perf_counter() - t0
     result = _concat(results)
     notes.extend(result.notes)
