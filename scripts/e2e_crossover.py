@@ -30,6 +30,8 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000])
     ap.add_argument("--lift-s", type=float, default=10.0)
     ap.add_argument("--warp", default="auto", choices=("auto", "cuda", "cpu"))
+    ap.add_argument("--tails", type=int, nargs="+", default=[256, 1024],
+                    help="--cpu-tail-worlds values to time `auto` at (on a GPU)")
     ap.add_argument("--cache-dir", default=None)
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
@@ -46,16 +48,16 @@ def main(argv=None):
             print(f"e2e_crossover: {n} > {nq} quadruples, skipped", flush=True)
             continue
         row, codes = {"n_combinations": n}, {}
-        for be in (warp, "mujoco") + (("auto",) if warp == "cuda" else ()):
-            cfg = Config(sim=SimParams(backend=be, lift_s=a.lift_s))
-            e, codes[be] = end_to_end(a.part, cfg, a.cache_dir, n, prepared)
-            row[be] = {k: e[k] for k in ("wall_s", "stages_s", "counts", "device")}
-            print("e2e_crossover:", n, be, json.dumps(row[be]), flush=True)
+        runs = [(warp, warp, 0), ("mujoco", "mujoco", 0)]
+        if warp == "cuda":
+            runs += [(f"auto_tail{k}", "auto", k) for k in a.tails]
+        for key, be, tail in runs:
+            cfg = Config(sim=SimParams(backend=be, lift_s=a.lift_s, cpu_tail_worlds=tail))
+            e, codes[key] = end_to_end(a.part, cfg, a.cache_dir, n, prepared)
+            row[key] = {k: e[k] for k in ("wall_s", "stages_s", "counts", "device", "backend")}
+            row[key]["verdicts_equal_to_warp"] = float(np.mean(codes[key] == codes[warp]))
+            print("e2e_crossover:", n, key, json.dumps(row[key]), flush=True)
         row["mujoco_speedup"] = row[warp]["wall_s"] / row["mujoco"]["wall_s"]
-        row["verdicts_equal"] = float(np.mean(codes[warp] == codes["mujoco"]))
-        if "auto" in row:
-            row["auto_speedup"] = row[warp]["wall_s"] / row["auto"]["wall_s"]
-            row["auto_verdicts_equal"] = float(np.mean(codes[warp] == codes["auto"]))
         doc["rows"].append(row)
         _save(doc, a.out, warp)
     _save(doc, a.out, warp)
@@ -67,18 +69,20 @@ def _save(doc, out, warp):
     lines = [f"{doc['part']}, {doc['lift_s']:g} s lift; CPU {doc['cpu']} ({doc['cpu_cores']} "
              f"cores)", "", f"| combinations | {warp} wall s | MuJoCo C wall s | MuJoCo C "
              "speed-up | verdicts equal | successes (warp / C) |", "|---|---|---|---|---|---|"]
-    auto = [r for r in doc["rows"] if "auto" in r]
     for r in doc["rows"]:
         lines.append(f"| {r['n_combinations']} | {r[warp]['wall_s']:.2f} | "
                      f"{r['mujoco']['wall_s']:.2f} | {r['mujoco_speedup']:.2f} | "
-                     f"{100 * r['verdicts_equal']:.1f} % | {r[warp]['counts']['success']} / "
-                     f"{r['mujoco']['counts']['success']} |")
-    if auto:
-        lines += ["", f"| combinations | auto wall s (GPU + MuJoCo C tail) | speed-up over {warp} "
-                      f"| verdicts equal to {warp} |", "|---|---|---|---|"]
-        lines += [f"| {r['n_combinations']} | {r['auto']['wall_s']:.2f} | "
-                  f"{r['auto_speedup']:.2f} | {100 * r['auto_verdicts_equal']:.1f} % |"
-                  for r in auto]
+                     f"{100 * r['mujoco']['verdicts_equal_to_warp']:.1f} % | "
+                     f"{r[warp]['counts']['success']} / {r['mujoco']['counts']['success']} |")
+    autos = sorted({k for r in doc["rows"] for k in r if k.startswith("auto_tail")})
+    if autos:
+        lines += ["", "| combinations | " + " | ".join(
+            f"auto, --cpu-tail-worlds {k[9:]}: wall s (verdicts equal to {warp})" for k in autos)
+            + " |", "|---" * (len(autos) + 1) + "|"]
+        for r in doc["rows"]:
+            lines.append(f"| {r['n_combinations']} | " + " | ".join(
+                f"{r[k]['wall_s']:.2f} ({100 * r[k]['verdicts_equal_to_warp']:.1f} %)"
+                if k in r else "-" for k in autos) + " |")
     if doc["rows"]:
         lines += ["", f"{warp} device: {doc['rows'][0][warp]['device']}"]
     with open(os.path.join(out, "e2e_crossover.md"), "w") as f:
