@@ -364,6 +364,23 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
         assert np.allclose(res.t_fail_s[1:], ref.t_fail_s[1:])
 
 
+def test_batch_stops_once_every_verdict_is_decided():
+    """Only failing grasps: with failed worlds retired the batch stops stepping once the last
+    one failed, with the verdicts, times and metrics of the run that steps to the end."""
+    from wiregrasp_batch.simulation import WarpBatch
+
+    poses, cfg, mjm, info, vp = box_scene("cpu")
+    xy, yaw = poses.xy_m[1:], poses.yaw_rad[1:]  # one-sided and outward: both fail early
+    out = {}
+    for retire in (True, False):
+        b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", 64, 192, retire=retire)
+        out[retire] = (b.run(cfg.sim.nstep), b.steps_done)
+    (a, na), (k, nk) = out[True], out[False]
+    assert nk == cfg.sim.nstep and na < cfg.sim.nstep // 2
+    assert np.all(a.code != NONE) and np.array_equal(a.code, k.code)
+    assert np.allclose(a.t_fail_s, k.t_fail_s) and np.allclose(a.max_tilt_rad, k.max_tilt_rad)
+
+
 def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
     """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: with batches of
     two worlds, each batch's last undecided world finishes on MuJoCo C (in a thread, while the

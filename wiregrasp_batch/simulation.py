@@ -221,7 +221,9 @@ class WarpBatch:
         ``handover_live`` > 0: after each graph of steps, stop early once at most that many
         worlds are undecided (one host read of the verdict codes per graph); ``self.live``
         then holds their state (:class:`LiveState`) for another backend to finish, and the
-        result is final only for the other worlds. Otherwise ``self.live`` is None.
+        result is final only for the other worlds. Otherwise ``self.live`` is None. With
+        ``retire``, stepping also ends once every verdict is decided (frozen: nothing left
+        to judge); ``self.steps_done`` says how many steps ran.
         """
         import warp as wp
 
@@ -244,16 +246,22 @@ class WarpBatch:
                 graph = cap.graph
                 self.timings["capture"] = time.perf_counter() - t0
             t0 = time.perf_counter()
+            stopped = False
             while graph is not None and nstep - done >= chunk:
                 wp.capture_launch(graph)
                 done += chunk
-                if handover_live and nstep - done > chunk:
-                    code = self.code.numpy()
-                    if np.count_nonzero(code == 0) <= handover_live:
-                        self.live = self._export(np.flatnonzero(code == 0), done)
+                if (handover_live or self.retire) and nstep - done > chunk:
+                    live = np.flatnonzero(self.code.numpy() == 0)
+                    if len(live) == 0 and self.retire:  # every verdict decided: nothing to step
+                        stopped = True
                         break
-            if self.live is None:
+                    if 0 < len(live) <= handover_live:
+                        self.live = self._export(live, done)
+                        stopped = True
+                        break
+            if not stopped:
                 self._steps(nstep - done)
+                done = nstep
             t_end = float(nstep * self.dt)
             wp.launch(lift.finalize, dim=self.nworld,
                       inputs=[t_end, 0.5 * float(min(self.vp.lift_speed_m_s * max(
@@ -263,7 +271,7 @@ class WarpBatch:
                       outputs=[self.code, self.t_fail, self.untrusted, self.counts])
             wp.synchronize()
             self.timings["step"] = time.perf_counter() - t0
-            self.steps_done = done if self.live is not None else nstep
+            self.steps_done = done
             t0 = time.perf_counter()
             out = self._read()
             self.timings["read"] = time.perf_counter() - t0
