@@ -97,24 +97,6 @@ def test_same_run_twice_gives_identical_verdicts(warp_cpu):
     assert np.allclose(again.result.max_tilt_rad, warp_cpu.result.max_tilt_rad)
 
 
-def test_tiny_contact_buffer_is_detected_and_never_passes():
-    from wiregrasp_batch.scene import build_scene
-    from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.validate import verdict_params
-
-    part = box_part()
-    poses = known_grasps()
-    cfg = Config(sim=SimParams(backend="cpu", **SHORT))
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    batch = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, verdict_params(cfg, info), "cpu",
-                      nconmax=1, njmax=3)
-    res = batch.run(cfg.sim.nstep)
-    assert batch.overflowed()
-    assert res.untrusted.all() and np.all(res.code == UNSTABLE)
-    assert res.counts["success"] == 0 and res.counts["unstable"] == 3
-
-
 def box_scene(backend):
     """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps."""
     from wiregrasp_batch.scene import build_scene
@@ -125,6 +107,17 @@ def box_scene(backend):
     pieces = [(part.vertices, part.faces.astype(np.int32))]
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
     return poses, cfg, mjm, info, verdict_params(cfg, info)
+
+
+def test_tiny_contact_buffer_is_detected_and_never_passes():
+    from wiregrasp_batch.simulation import WarpBatch
+
+    poses, cfg, mjm, info, vp = box_scene("cpu")
+    batch = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", nconmax=1, njmax=3)
+    res = batch.run(cfg.sim.nstep)
+    assert batch.overflowed()
+    assert res.untrusted.all() and np.all(res.code == UNSTABLE)
+    assert res.counts["success"] == 0 and res.counts["unstable"] == 3
 
 
 def lift_with_wire_solref(backend, solref):
@@ -404,16 +397,10 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
     batch nothing; every verdict and metric is the same as when they are simulated to the end,
     and only the failed worlds are parked."""
     from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.scene import build_scene
     from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.validate import verdict_params
     from wiregrasp_batch.verdicts import PARK_Z_M
 
-    part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend=backend, **SHORT))
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    vp = verdict_params(cfg, info)
+    poses, cfg, mjm, info, vp = box_scene(backend)
     out = {}
     for retire in (False, True):
         if backend == "mujoco":
@@ -438,16 +425,10 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
 def test_deterministic_mode_reaches_the_model_and_keeps_the_answers(warp_cpu):
     """--deterministic turns on mujoco_warp's sorted contacts and canonical rows; on the box it
     gives the known answers of the default mode (Warp CPU is deterministic either way)."""
-    from wiregrasp_batch.scene import build_scene
     from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.validate import verdict_params
 
-    part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend="cpu", deterministic=True, **SHORT))
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
-    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, verdict_params(cfg, info), "cpu", 64,
-                  192, deterministic=cfg.sim.deterministic)
+    poses, cfg, mjm, info, vp = box_scene("cpu")
+    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192, deterministic=True)
     assert b.m.opt.deterministic == 7  # mjw.DeterminismType.ALL
     res = b.run(cfg.sim.nstep)
     assert np.array_equal(res.code, warp_cpu.result.code)
