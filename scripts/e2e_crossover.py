@@ -15,11 +15,9 @@ import json
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from wiregrasp_batch.bench import _cpu_name, _prepare, end_to_end  # noqa: E402
+from wiregrasp_batch.bench import _cpu_name, _prepare, compare_end_to_end  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
 
 
@@ -47,16 +45,13 @@ def main(argv=None):
         if n > nq:
             print(f"e2e_crossover: {n} > {nq} quadruples, skipped", flush=True)
             continue
-        row, codes = {"n_combinations": n}, {}
-        runs = [(warp, warp, 0), ("mujoco", "mujoco", 0)]
+        runs = [(warp, {"backend": warp}), ("mujoco", {"backend": "mujoco"})]
         if warp == "cuda":
-            runs += [(f"auto_tail{k}", "auto", k) for k in a.tails]
-        for key, be, tail in runs:
-            cfg = Config(sim=SimParams(backend=be, lift_s=a.lift_s, cpu_tail_worlds=tail))
-            e, codes[key] = end_to_end(a.part, cfg, a.cache_dir, n, prepared)
-            row[key] = {k: e[k] for k in ("wall_s", "stages_s", "counts", "device", "backend")}
-            row[key]["verdicts_equal_to_warp"] = float(np.mean(codes[key] == codes[warp]))
-            print("e2e_crossover:", n, key, json.dumps(row[key]), flush=True)
+            runs += [(f"auto_tail{k}", {"backend": "auto", "cpu_tail_worlds": k})
+                     for k in a.tails]
+        row = {"n_combinations": n, **compare_end_to_end(
+            a.part, prepared, runs, a.lift_s, a.cache_dir, n, "verdicts_equal_to_warp",
+            lambda key, r, n=n: print("e2e_crossover:", n, key, json.dumps(r), flush=True))}
         row["mujoco_speedup"] = row[warp]["wall_s"] / row["mujoco"]["wall_s"]
         doc["rows"].append(row)
         _save(doc, a.out, warp)

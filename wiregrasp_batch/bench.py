@@ -230,27 +230,46 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     return doc
 
 
+def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations,
+                       agree_key="verdicts_equal_to_first", on_row=None):
+    """The same grasps end to end once per run, side by side; every row after the first gets
+    ``agree_key``: the share of its verdicts equal to the first run's.
+
+    ``runs``: (key, SimParams keyword arguments). ``prepared``: the part's ``_prepare`` result.
+    ``on_row(key, row)`` after each run. Returns {key: row}."""
+    rows, first = {}, None
+    for key, sim_kw in runs:
+        config = Config(sim=SimParams(lift_s=lift_s, **sim_kw))
+        rows[key], code = end_to_end(part, config, cache_dir, max_combinations, prepared)
+        if first is None:
+            first = code
+        else:
+            rows[key][agree_key] = float(np.mean(code == first))
+        if on_row is not None:
+            on_row(key, rows[key])
+    return rows
+
+
 def _end_to_end_pair(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
                      max_combinations):
     """End to end on the Warp backend (failed worlds parked), then with every world simulated
     to the end, then on MuJoCo C (all cores, decided worlds dropped from the rollout), and on a
     GPU as ``auto`` runs it: side by side in one run, with how many verdicts agree with the
-    first. ``prepared`` is the part's
-    plan and decomposition from the throughput rows (the scene is rebuilt for the lift)."""
-    codes = {}
-    runs = [("end_to_end", backend, True), ("end_to_end_keep_failed", backend, False),
-            ("end_to_end_mujoco", "mujoco", True)]
+    first. ``prepared`` is the part's plan and decomposition from the throughput rows (the
+    scene is rebuilt for the lift)."""
+    runs = [("end_to_end", {"backend": backend}),
+            ("end_to_end_keep_failed", {"backend": backend, "retire_failed": False}),
+            ("end_to_end_mujoco", {"backend": "mujoco"})]
     if backend == "cuda":  # and as `auto` runs it there: the GPU, its tail on MuJoCo C
-        runs.append(("end_to_end_auto", "auto", True))
-    for key, be, retire in runs:
-        e2e_config = Config(sim=SimParams(backend=be, lift_s=lift_s, retire_failed=retire))
-        doc[key], codes[key] = end_to_end(part, e2e_config, cache_dir, max_combinations,
-                                          prepared)
-        if key != "end_to_end":
-            doc[key]["verdicts_equal_to_end_to_end"] = float(
-                np.mean(codes[key] == codes["end_to_end"]))
-        print("bench:", key, json.dumps(doc[key]), flush=True)
+        runs.append(("end_to_end_auto", {"backend": "auto"}))
+
+    def on_row(key, row):
+        doc[key] = row
+        print("bench:", key, json.dumps(row), flush=True)
         _save(doc, out_dir)
+
+    compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations,
+                       "verdicts_equal_to_end_to_end", on_row)
 
 
 def _save(doc, out_dir):
