@@ -8,6 +8,7 @@ that decided worlds drop out of the rollout.
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 
@@ -43,15 +44,13 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     """
     import mujoco
 
-    flags = mjm.opt.disableflags
     # MuJoCo C resets a world whose accelerations blow up and carries on from the start, which
     # would hide the instability from the verdicts. With the reset off, NaN or runaway values
-    # stay in the state and the tracker marks the world unstable.
-    mjm.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    try:
-        return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start)
-    finally:
-        mjm.opt.disableflags = flags
+    # stay in the state and the tracker marks the world unstable. On a copy: the caller's model
+    # is left as it is (and may be in use by another thread).
+    mjm = copy.copy(mjm)
+    mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+    return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start)
 
 
 def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):

@@ -6,7 +6,6 @@ Reads and writes no files except through the decomposition cache.
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import os
@@ -249,7 +248,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
                                      f"marked unstable")
                 if batch.live is not None:
                     last = s + chunk >= len(poses.xy_m)
-                    tails.append(pool.submit(_finish_on_cpu, res, batch.live, copy.copy(mjm),
+                    tails.append(pool.submit(_finish_on_cpu, res, batch.live, mjm,
                                              info, xy, yaw, vp, nstep,
                                              nthread if last else max(1, nthread - 1)))
                     notes.append(f"worlds {s}..{s + len(xy) - 1}: the last "
