@@ -42,6 +42,8 @@ LEVERS = {
     "ls_iterations 10": ({"ls_iterations": 10}, {}, {}),
     "broadphase sap_tile": ({}, {"broadphase": 1}, {}),
     "no graph_conditional": ({}, {"graph_conditional": False}, {}),
+    # Newton starts from the warm start; the step skips qacc_smooth and factorising M
+    "no qacc_smooth": ({}, {"run_qacc_smooth": False}, {}),
     "solver CG": ({"solver": 1}, {}, {}),
     "cone pyramidal": ({"cone": 0}, {}, {}),
 }
