@@ -28,7 +28,7 @@ echo "crossover: $x s"
 p=$(( $(left) - ${PARTS_S:-60} ))
 echo "profile: $p s"
 [ $p -gt 20 ] && timeout $p python3 scripts/step_profile.py "$OUT/profile" \
-  --sizes ${PROFILE_SIZES:-300 16384} ${LEVERS:---repeatability --lever buffers_x3.5 --lever "no qacc_smooth" --lever "iterations 8"} 2>&1 | filter | tee "$OUT/profile.log"
+  --sizes ${PROFILE_SIZES:-300 16384} ${LEVERS:---lever "defaults (rerun)" --lever "block dims 32" --lever buffers_x3.5 --lever "no qacc_smooth" --lever "iterations 8" --repeatability} 2>&1 | filter | tee "$OUT/profile.log"
 b=$(( $(left) - 5 ))
 echo "bench, other parts: $b s"
 [ $b -gt 30 ] && timeout $b python3 -m wiregrasp_batch bench \

@@ -8,8 +8,10 @@ contacts and constraint rows per world, graph-replayed world-steps/s of the full
 time trace of mujoco_warp's step (``EventTracer``). With ``--levers``: world-steps/s at the
 largest size for each lever (solver iterations and tolerance, line search, CCD iterations,
 broadphase) and how many verdicts of a 2 s lift change against the defaults (``--lever NAME``:
-only some). With ``--repeatability``: the same grasps run twice with mujoco_warp's
-determinism off and on (``opt.deterministic``): equal verdicts, and the cost in world-steps/s.
+only some; the lever "defaults (rerun)" runs the defaults again: the run-to-run agreement a
+lever's must be read against, since GPU contact order is not deterministic). With
+``--repeatability``, after the levers: the same grasps twice with mujoco_warp's deterministic
+mode on (``opt.deterministic``): equal verdicts, and the cost in world-steps/s.
 Throughput is of the raw physics (failed worlds not parked); verdict runs park them as users do.
 Writes step_profile.json into OUT_DIR and prints one line per measurement.
 """
@@ -33,6 +35,7 @@ from wiregrasp_batch.params import Config, SimParams  # noqa: E402
 # contact and constraint buffer scale])
 LEVERS = {
     "defaults": ({}, {}, {}),
+    "defaults (rerun)": ({}, {}, {}),  # the same run again: the run-to-run agreement
     "buffers / 4": ({}, {}, {}, 0.25),
     "buffers_x3.5": ({}, {}, {}, 3.5),  # angle_block: the buffers of sessions 1-3 (168 / 504)
     "ccd_iterations 12": ({"ccd_iterations": 12}, {}, {}),
@@ -44,6 +47,10 @@ LEVERS = {
     "no graph_conditional": ({}, {"graph_conditional": False}, {}),
     # Newton starts from the warm start; the step skips qacc_smooth and factorising M
     "no qacc_smooth": ({}, {"run_qacc_smooth": False}, {}),
+    # tiled solver kernels: threads per world (mujoco_warp's defaults 128 / 64, sized for
+    # bigger systems than our 6 dofs and a few rows); block_dim.* keys set m.block_dim
+    "block dims 32": ({}, {"block_dim.update_gradient_JTDAJ_dense": 32,
+                           "block_dim.update_gradient_cholesky": 32}, {}),
     "solver CG": ({"solver": 1}, {}, {}),
     "cone pyramidal": ({"cone": 0}, {}, {}),
 }
@@ -62,7 +69,8 @@ def make_batch(mjm, info, poses, n, vp, dev, bufs, mj_over=None, mjw_over=None, 
         for k, v in saved.items():
             setattr(mjm.opt, k, v)
     for k, v in (mjw_over or {}).items():
-        setattr(b.m.opt, k, v)
+        obj, k = (b.m.block_dim, k[10:]) if k.startswith("block_dim.") else (b.m.opt, k)
+        setattr(obj, k, v)
     return b
 
 
@@ -142,7 +150,8 @@ def main():
     ap.add_argument("--levers", action="store_true", help="every lever")
     ap.add_argument("--lever", action="append", default=[], help="only these levers")
     ap.add_argument("--repeatability", action="store_true",
-                    help="the same grasps twice, per determinism setting: equal verdicts?")
+                    help="the same grasps twice with mujoco_warp's deterministic mode: equal "
+                    "verdicts, and at what rate? (after the levers)")
     ap.add_argument("--agree-worlds", type=int, default=512)
     ap.add_argument("--agree-lift-s", type=float, default=2.0)
     ap.add_argument("--backend", default="auto")
@@ -206,24 +215,7 @@ def main():
             res = b.run(nagree)
             return res, time.perf_counter() - t0
 
-        if a.repeatability:
-            doc["repeatability"] = []
-            for det in (0, 7):  # mjw.DeterminismType NONE, ALL
-                over = {"deterministic": det}
-                rate = rate_of(mjm, info, poses, None, over)
-                runs = [verdicts_of(mjm, info, poses, None, over) for _ in range(2)]
-                (r0, w0), (r1, w1) = runs
-                row = {"deterministic": det, "nworld": n_big, "world_steps_per_s": rate,
-                       "agree_worlds": a.agree_worlds, "wall_s": [w0, w1],
-                       "rerun_agreement": float(np.mean(r0.code == r1.code)),
-                       "rerun_success_agreement": float(np.mean((r0.code == 0) ==
-                                                                (r1.code == 0)))}
-                print("repeat:", json.dumps(row), flush=True)
-                doc["repeatability"].append(row)
-                save()
         names = list(LEVERS) if a.levers else ["defaults"] + a.lever if a.lever else []
-        if not names:
-            return
         doc["levers"] = []
         base_code = None
         for name in names:
@@ -250,6 +242,21 @@ def main():
             print("lever:", json.dumps(row), flush=True)
             doc["levers"].append(row)
             save()
+        if a.repeatability:
+            doc["repeatability"] = []
+            for det in (7,):  # mjw.DeterminismType.ALL (NONE: the "defaults (rerun)" lever)
+                over = {"deterministic": det}
+                rate = rate_of(mjm, info, poses, None, over)
+                runs = [verdicts_of(mjm, info, poses, None, over) for _ in range(2)]
+                (r0, w0), (r1, w1) = runs
+                row = {"deterministic": det, "nworld": n_big, "world_steps_per_s": rate,
+                       "agree_worlds": a.agree_worlds, "wall_s": [w0, w1],
+                       "rerun_agreement": float(np.mean(r0.code == r1.code)),
+                       "rerun_success_agreement": float(np.mean((r0.code == 0) ==
+                                                                (r1.code == 0)))}
+                print("repeat:", json.dumps(row), flush=True)
+                doc["repeatability"].append(row)
+                save()
 
 
 if __name__ == "__main__":
