@@ -252,16 +252,17 @@ def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations
 
 def _end_to_end_pair(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
                      max_combinations):
-    """End to end on the Warp backend (failed worlds parked), then with every world simulated
-    to the end, then on MuJoCo C (all cores, decided worlds dropped from the rollout), and on a
-    GPU as ``auto`` runs it: side by side in one run, with how many verdicts agree with the
-    first. ``prepared`` is the part's plan and decomposition from the throughput rows (the
-    scene is rebuilt for the lift)."""
-    runs = [("end_to_end", {"backend": backend}),
-            ("end_to_end_keep_failed", {"backend": backend, "retire_failed": False}),
-            ("end_to_end_mujoco", {"backend": "mujoco"})]
+    """End to end on the Warp backend (failed worlds parked), on a GPU as ``auto`` runs it, on
+    MuJoCo C (all cores, decided worlds dropped from the rollout), then on the Warp backend
+    with every world simulated to the end: side by side in one run, with how many verdicts
+    agree with the first. ``prepared`` is the part's plan and decomposition from the
+    throughput rows (the scene is rebuilt for the lift)."""
+    runs = [("end_to_end", {"backend": backend})]
     if backend == "cuda":  # and as `auto` runs it there: the GPU, its tail on MuJoCo C
         runs.append(("end_to_end_auto", {"backend": "auto"}))
+    # the slowest last, so that a run cut short keeps the others
+    runs += [("end_to_end_mujoco", {"backend": "mujoco"}),
+             ("end_to_end_keep_failed", {"backend": backend, "retire_failed": False})]
 
     def on_row(key, row):
         doc[key] = row
