@@ -10,6 +10,19 @@ EXAMPLES_DIR = os.path.join(os.path.dirname(__file__), "..", "examples")
 SCENE_PARTS_DIR = os.path.join(os.path.dirname(__file__), "..", "scenes", "parts")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _decomposition_cache(tmp_path_factory):
+    """Decompositions go to a cache of the test session's own (never the user's), shared by
+    its tests."""
+    old = os.environ.get("WIREGRASP_CACHE_DIR")
+    os.environ["WIREGRASP_CACHE_DIR"] = str(tmp_path_factory.mktemp("wgcache"))
+    yield
+    if old is None:
+        os.environ.pop("WIREGRASP_CACHE_DIR", None)
+    else:
+        os.environ["WIREGRASP_CACHE_DIR"] = old
+
+
 def pytest_addoption(parser):
     parser.addoption("--cpu", action="store_true", default=True,
                      help="run Warp code on its CPU device (the default; CI has no GPU)")

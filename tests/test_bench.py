@@ -30,6 +30,8 @@ def test_bench_tiny_on_cpu(tmp_path, capsys):
     e = doc["end_to_end"]
     assert e["n_combinations"] == 4 and e["sim_seconds"] == pytest.approx(0.3)
     assert {"simulate", "scene", "decompose"} <= set(e["stages_s"])
+    # the decomposition both ways: CoACD's own time (recorded with the cache entry) and a load
+    assert e["decompose_cold_s"] > 0 and e["decompose_cached_s"] >= 0
     k = doc["end_to_end_keep_failed"]  # the same grasps with failed worlds never parked
     assert e["retire_failed"] and not k["retire_failed"] and k["n_combinations"] == 4
     assert k["verdicts_equal_to_end_to_end"] == 1.0 and k["counts"] == e["counts"]
@@ -37,5 +39,5 @@ def test_bench_tiny_on_cpu(tmp_path, capsys):
     assert c["backend"] == "mujoco" and c["n_combinations"] == 4
     assert 0.0 <= c["verdicts_equal_to_end_to_end"] <= 1.0
     md = (out / "bench.md").read_text()
-    assert doc["cpu"] in md and "mujoco-warp" in md
+    assert doc["cpu"] in md and "mujoco-warp" in md and "CoACD cold" in md
     assert "world-steps/s" in capsys.readouterr().out

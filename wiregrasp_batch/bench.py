@@ -54,10 +54,17 @@ def _prepare(path, cache_dir, config: Config):
     raw, plan = plan_file(path, config.plan)
     t_plan = time.perf_counter() - t0
     sp = config.scene
+    dec = {}
     t0 = time.perf_counter()
     pieces, hit = decompose_cached(plan.part.vertices, plan.part.faces, sp.coacd_threshold,
-                                   sp.max_hull_vertices, sp.max_pieces, cache_dir)
+                                   sp.max_hull_vertices, sp.max_pieces, cache_dir, dec)
     t_dec = time.perf_counter() - t0
+    t_cached = t_dec
+    if not hit:  # and once more from the cache it has just written
+        t0 = time.perf_counter()
+        decompose_cached(plan.part.vertices, plan.part.faces, sp.coacd_threshold,
+                         sp.max_hull_vertices, sp.max_pieces, cache_dir)
+        t_cached = time.perf_counter() - t0
     c = plan.candidates
     poses = hook_poses(c.xy_m, c.dir_xy, plan.quadruples)
     t0 = time.perf_counter()
@@ -67,7 +74,8 @@ def _prepare(path, cache_dir, config: Config):
                                poses.yaw_rad[0] if first else None)
     t_scene = time.perf_counter() - t0
     return plan, poses, mjm, info, {"plan": t_plan, "decompose": t_dec, "decompose_cached": hit,
-                                    "scene": t_scene}
+                                    "decompose_cold": dec.get("compute_s"),
+                                    "decompose_from_cache": t_cached, "scene": t_scene}
 
 
 def _tile(poses, n):
@@ -159,6 +167,10 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
             "sim_seconds": config.sim.nstep * config.sim.timestep_s, "wall_s": wall,
             "plan_s": t["plan"], "decompose_first_s": t["decompose"],
             "decompose_first_cached": t["decompose_cached"],
+            # CoACD's wall time when the cache entry was made (this run's if it was a miss;
+            # None for entries older than the record), and a load from the cache
+            "decompose_cold_s": t.get("decompose_cold"),
+            "decompose_cached_s": t.get("decompose_from_cache"),
             "stages_s": {k: round(float(x), 4) for k, x in v.timings_s.items()},
             "n_success": int(np.count_nonzero(v.result.code == 0)), "backend": v.backend,
             "device": v.device, "n_pieces": info.npieces,
@@ -316,9 +328,13 @@ def to_markdown(doc) -> str:
         if e is None:
             continue
         agree = e.get("verdicts_equal_to_end_to_end")
+        cold = e.get("decompose_cold_s")
         lines += ["", f"End to end, {e['part']}, {how}: {e['n_combinations']} combinations x "
                       f"{e['sim_seconds']:g} s simulated on {e['device']}: {e['wall_s']:.2f} s "
-                      f"wall ({e['n_success']} successes" +
+                      f"wall for the validation, decomposition cached (+ {e['plan_s']:.2f} s "
+                      "planning; CoACD cold " + ("?" if cold is None else f"{cold:.1f}") +
+                      f" s, from the cache {e.get('decompose_cached_s') or 0:.3f} s) "
+                      f"({e['n_success']} successes" +
                       ("" if agree is None else f"; verdicts equal to the default run: "
                                                 f"{100 * agree:.1f} %") + "); stages: " +
                   ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]

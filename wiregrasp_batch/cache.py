@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import tempfile
+import time
 
 import numpy as np
 
@@ -20,26 +21,39 @@ def default_cache_dir() -> str:
     return os.path.join(base, "wiregrasp_batch")
 
 
-def load_pieces(cache_dir: str, key: str):
-    """Cached pieces for ``key``, or None. A corrupt entry is removed and treated as a miss."""
+def load_pieces(cache_dir: str, key: str, info: dict | None = None):
+    """Cached pieces for ``key``, or None. A corrupt entry is removed and treated as a miss.
+
+    ``info``, if given, receives ``compute_s``: how long the decomposition took when the entry
+    was made, s (None for entries written before it was recorded).
+    """
     path = os.path.join(cache_dir, "coacd", key + ".npz")
     if not os.path.exists(path):
         return None
     try:
         with np.load(path) as z:
             n = int(z["n"])
-            return [(z[f"v{i}"].astype(np.float64), z[f"f{i}"].astype(np.int32)) for i in range(n)]
+            pieces = [(z[f"v{i}"].astype(np.float64), z[f"f{i}"].astype(np.int32))
+                      for i in range(n)]
+            if info is not None:
+                info["compute_s"] = float(z["compute_s"]) if "compute_s" in z.files else None
+            return pieces
     except Exception as e:  # truncated by a kill, or an old format
         log.warning("dropping unreadable cache entry %s (%s)", path, e)
         os.unlink(path)
         return None
 
 
-def save_pieces(cache_dir: str, key: str, pieces) -> str:
-    """Store pieces atomically (temporary file + rename); returns the path."""
+def save_pieces(cache_dir: str, key: str, pieces, compute_s: float | None = None) -> str:
+    """Store pieces atomically (temporary file + rename); returns the path.
+
+    ``compute_s``: the decomposition's wall time, s, kept with the entry (reported by bench).
+    """
     d = os.path.join(cache_dir, "coacd")
     os.makedirs(d, exist_ok=True)
     arrays = {"n": np.array(len(pieces))}
+    if compute_s is not None:
+        arrays["compute_s"] = np.array(float(compute_s))
     for i, (v, f) in enumerate(pieces):
         arrays[f"v{i}"] = v
         arrays[f"f{i}"] = f
@@ -52,21 +66,26 @@ def save_pieces(cache_dir: str, key: str, pieces) -> str:
 
 
 def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=32,
-                     cache_dir=None):
+                     cache_dir=None, info: dict | None = None):
     """Convex pieces from the cache, or computed with CoACD and stored.
 
-    Returns (pieces, hit: bool).
+    Returns (pieces, hit: bool). ``info``, if given, receives ``compute_s``: the CoACD wall
+    time, s, of this call or, on a hit, of the call that made the entry (None if unknown).
     """
     from wiregrasp_batch.decompose import decompose_isolated, mesh_key
 
     key = mesh_key(vertices, faces, threshold, max_hull_vertices, max_pieces)
     cache_dir = cache_dir or default_cache_dir()
-    pieces = load_pieces(cache_dir, key)
+    pieces = load_pieces(cache_dir, key, info)
     if pieces is not None:
         return pieces, True
+    t0 = time.perf_counter()
     pieces = decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces)
+    compute_s = time.perf_counter() - t0
+    if info is not None:
+        info["compute_s"] = compute_s
     try:
-        save_pieces(cache_dir, key, pieces)
+        save_pieces(cache_dir, key, pieces, compute_s)
     except OSError as e:
         log.warning("could not write the decomposition cache in %s (%s)", cache_dir, e)
     return pieces, False
