@@ -73,31 +73,22 @@ def test_each_bad_input_gives_exit_2_and_one_line(tmp_path, capsys):
         assert label and not (tmp_path / "o" / "plan.json").exists()
 
 
-@pytest.mark.parametrize("args,option", [
-    (["--n-target", "-5"], "--n-target"),
-    (["--bitmap-size", "10"], "--bitmap-size"),
-    (["--wire-diameter-mm", "0"], "--wire-diameter-mm"),
-    (["--distance-factor", "7"], "--distance-factor"),
-    (["--min-interval", "100"], "--min-interval"),
-    (["--pixels-per-mm", "500"], "--pixels-per-mm"),  # part does not fit the bitmap
-    (["--units", "furlongs"], "--units"),
-    (["--n-target", "many"], "--n-target"),
+@pytest.mark.parametrize("command,args,option", [
+    ("plan", ["--n-target", "-5"], "--n-target"),
+    ("plan", ["--bitmap-size", "10"], "--bitmap-size"),
+    ("plan", ["--wire-diameter-mm", "0"], "--wire-diameter-mm"),
+    ("plan", ["--distance-factor", "7"], "--distance-factor"),
+    ("plan", ["--min-interval", "100"], "--min-interval"),
+    ("plan", ["--pixels-per-mm", "500"], "--pixels-per-mm"),  # part does not fit the bitmap
+    ("plan", ["--units", "furlongs"], "--units"),
+    ("plan", ["--n-target", "many"], "--n-target"),
+    ("run", ["--cpu-tail-worlds", "-1"], "--cpu-tail-worlds"),  # simulation parameters
+    ("run", ["--max-worlds", "0"], "--max-worlds"),
+    ("run", ["--timestep-s", "0.5"], "--timestep-s"),
 ])
-def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, args, option):
+def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, args, option):
     path = shapes.write_binary_stl(tmp_path / "square.stl", shapes.square())
-    code, _, err = run_cli(capsys, "plan", path, "--out", str(tmp_path / "o"), *args)
-    assert code == 2
-    assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
-
-
-@pytest.mark.parametrize("args,option", [
-    (["--cpu-tail-worlds", "-1"], "--cpu-tail-worlds"),
-    (["--max-worlds", "0"], "--max-worlds"),
-    (["--timestep-s", "0.5"], "--timestep-s"),
-])
-def test_absurd_simulation_parameters_give_exit_2_and_one_line(tmp_path, capsys, args, option):
-    path = shapes.write_binary_stl(tmp_path / "square.stl", shapes.square())
-    code, _, err = run_cli(capsys, "run", path, "--out", str(tmp_path / "o"), *args)
+    code, _, err = run_cli(capsys, command, path, "--out", str(tmp_path / "o"), *args)
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
 

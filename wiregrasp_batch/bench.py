@@ -237,7 +237,7 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
         _save(doc, out_dir)
         if p == parts[0] and e2e_max_combinations:
             # Right after the first part (kernels compiled): a run cut short keeps it.
-            _end_to_end_pair(doc, out_dir, p, (plan, poses, mjm, info, t), backend, lift_s,
+            _end_to_end_rows(doc, out_dir, p, (plan, poses, mjm, info, t), backend, lift_s,
                              cache_dir, e2e_max_combinations)
     return doc
 
@@ -262,7 +262,7 @@ def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations
     return rows
 
 
-def _end_to_end_pair(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
+def _end_to_end_rows(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
                      max_combinations):
     """End to end on the Warp backend (failed worlds parked), on a GPU as ``auto`` runs it, on
     MuJoCo C (all cores, decided worlds dropped from the rollout), then on the Warp backend
