@@ -47,7 +47,8 @@ def main(argv=None):
             continue
         runs = [(warp, {"backend": warp}), ("mujoco", {"backend": "mujoco"})]
         if warp == "cuda":
-            runs += [(f"auto_tail{k}", {"backend": "auto", "cpu_tail_worlds": k})
+            runs += [(f"auto_tail{k}",
+                      {"backend": "auto", "cpu_tail_worlds": k, "gpu_min_worlds": 0})
                      for k in a.tails]
         row = {"n_combinations": n, **compare_end_to_end(
             a.part, prepared, runs, a.lift_s, a.cache_dir, n, "verdicts_equal_to_warp",

@@ -47,10 +47,12 @@ LEVERS = {
     "no graph_conditional": ({}, {"graph_conditional": False}, {}),
     # Newton starts from the warm start; the step skips qacc_smooth and factorising M
     "no qacc_smooth": ({}, {"run_qacc_smooth": False}, {}),
-    # tiled solver kernels: threads per world (mujoco_warp's defaults 128 / 64, sized for
-    # bigger systems than our 6 dofs and a few rows); block_dim.* keys set m.block_dim
-    "block dims 32": ({}, {"block_dim.update_gradient_JTDAJ_dense": 32,
-                           "block_dim.update_gradient_cholesky": 32}, {}),
+    # tiled solver kernels' threads per world: WarpBatch sets 32 (SOLVE_BLOCK_DIMS, kept in
+    # session 6); this lever puts back mujoco_warp's defaults; block_dim.* keys set m.block_dim
+    "block dims 128/64": ({}, {"block_dim.update_gradient_JTDAJ_dense": 128,
+                               "block_dim.update_gradient_cholesky": 64}, {}),
+    "block dims 16": ({}, {"block_dim.update_gradient_JTDAJ_dense": 16,
+                           "block_dim.update_gradient_cholesky": 16}, {}),
     "solver CG": ({"solver": 1}, {}, {}),
     "cone pyramidal": ({"cone": 0}, {}, {}),
 }

@@ -84,6 +84,8 @@ def test_each_bad_input_gives_exit_2_and_one_line(tmp_path, capsys):
     ("plan", ["--n-target", "many"], "--n-target"),
     ("run", ["--cpu-tail-worlds", "-1"], "--cpu-tail-worlds"),  # simulation parameters
     ("run", ["--max-worlds", "0"], "--max-worlds"),
+    ("run", ["--gpu-min-worlds", "-5"], "--gpu-min-worlds"),
+    ("run", ["--solver-iterations", "0"], "--solver-iterations"),
     ("run", ["--timestep-s", "0.5"], "--timestep-s"),
 ])
 def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, args, option):

@@ -381,7 +381,7 @@ def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
     import wiregrasp_batch.validate as validate
 
     monkeypatch.setattr(validate, "_tail_worlds", lambda sim, backend: 1)
-    v = run("cpu", known_grasps(), max_worlds=2)
+    v = run("cpu", known_grasps(), max_worlds=2, gpu_min_worlds=0)
     ref = warp_cpu.result
     assert v.backend == "cpu+mujoco" and "tail on MuJoCo C" in v.device
     assert sum("finished on MuJoCo C" in n for n in v.notes) == 2  # one per batch
@@ -420,6 +420,41 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
     assert np.allclose(a.rise_m, b.rise_m)
     if backend == "cpu":
         assert np.allclose(a.pen_wire_m, b.pen_wire_m) and np.allclose(a.pen_bed_m, b.pen_bed_m)
+
+
+def test_auto_runs_small_batches_on_mujoco_c_from_the_start():
+    """`auto` on a GPU: a batch of at most 64 combinations per core (the crossover measured on
+    a 16-core H100 host) or --cpu-tail-worlds runs on MuJoCo C; larger ones start on the GPU;
+    --gpu-min-worlds 0 or --cpu-tail-worlds 0 keep them there, and explicit backends are
+    never moved."""
+    import dataclasses
+
+    from wiregrasp_batch.validate import starts_on_cpu
+
+    sim = SimParams()
+    assert starts_on_cpu(1024, sim, "cuda", 16) and not starts_on_cpu(1025, sim, "cuda", 16)
+    assert starts_on_cpu(256, sim, "cuda", 1) and not starts_on_cpu(257, sim, "cuda", 1)
+    assert not starts_on_cpu(300, dataclasses.replace(sim, gpu_min_worlds=0), "cuda", 16)
+    assert starts_on_cpu(5000, dataclasses.replace(sim, gpu_min_worlds=5000), "cuda", 2)
+    assert not starts_on_cpu(10, dataclasses.replace(sim, cpu_tail_worlds=0), "cuda", 16)
+    assert not starts_on_cpu(10, dataclasses.replace(sim, backend="cuda"), "cuda", 16)
+
+
+def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
+    """Deterministic mode needs a sort workspace that grows with worlds x constraint rows and
+    failed past 2 GiB on an H100 (16384 worlds x 144 rows); validate splits such runs into
+    batches that fit, with a note, and the answers stay the known ones."""
+    import wiregrasp_batch.validate as validate
+
+    assert validate.deterministic_max_worlds(144) < 16384
+    for njmax in (144, 576, 4000):
+        n = validate.deterministic_max_worlds(njmax)
+        assert n * njmax * validate.DET_BYTES_PER_WORLD_ROW < 2 ** 31
+    monkeypatch.setattr(validate, "DET_BYTES_PER_WORLD_ROW", 2 ** 31)  # one world a batch
+    v = run("cpu", known_grasps(), deterministic=True)
+    assert any("--deterministic: batches of 1 worlds" in n for n in v.notes)
+    assert v.result.code.tolist() == warp_cpu.result.code.tolist()
+    assert abs(v.result.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3
 
 
 def test_deterministic_mode_reaches_the_model_and_keeps_the_answers(warp_cpu):

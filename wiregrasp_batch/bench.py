@@ -270,8 +270,9 @@ def _end_to_end_rows(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
     agree with the first. ``prepared`` is the part's plan and decomposition from the
     throughput rows (the scene is rebuilt for the lift)."""
     runs = [("end_to_end", {"backend": backend})]
-    if backend == "cuda":  # and as `auto` runs it there: the GPU, its tail on MuJoCo C
-        runs.append(("end_to_end_auto", {"backend": "auto"}))
+    if backend == "cuda":  # as `auto` runs it there, and its GPU path: the tail on MuJoCo C
+        runs += [("end_to_end_auto", {"backend": "auto"}),
+                 ("end_to_end_gpu_tail", {"backend": "auto", "gpu_min_worlds": 0})]
     # the slowest last, so that a run cut short keeps the others
     runs += [("end_to_end_mujoco", {"backend": "mujoco"}),
              ("end_to_end_keep_failed", {"backend": backend, "retire_failed": False})]
@@ -323,7 +324,9 @@ def to_markdown(doc) -> str:
     for key, how in (("end_to_end", "failed worlds parked (the default)"),
                      ("end_to_end_keep_failed", "every world simulated to the end"),
                      ("end_to_end_mujoco", "MuJoCo C, decided worlds dropped"),
-                     ("end_to_end_auto", "--backend auto (GPU, then the tail on MuJoCo C)")):
+                     ("end_to_end_auto", "--backend auto (the default)"),
+                     ("end_to_end_gpu_tail", "--backend auto --gpu-min-worlds 0 (GPU, then "
+                                             "the tail on MuJoCo C)")):
         e = doc.get(key)
         if e is None:
             continue

@@ -93,6 +93,10 @@ def _add_sim_options(p):
     g.add_argument("--max-combinations", type=int, default=None,
                    help="validate a reproducible random subset of this many")
     g.add_argument("--seed", type=int, default=0, help="seed of that subset")
+    g.add_argument("--solver-iterations", type=int, default=20,
+                   help="Newton iterations per step at most (8: 1.18x faster on an H100, "
+                        "see docs/PERF_NOTES.md)")
+    g.add_argument("--ls-iterations", type=int, default=50, help="line-search iterations")
     g.add_argument("--nconmax", type=int, default=None, help="contacts per world (auto)")
     g.add_argument("--njmax", type=int, default=None, help="constraint rows per world (auto)")
     g.add_argument("--keep-failed", action="store_true",
@@ -100,6 +104,9 @@ def _add_sim_options(p):
                         "same verdicts, less work)")
     g.add_argument("--cpu-tail-worlds", type=int, default=256,
                    help="auto on a GPU: the last N undecided worlds finish on MuJoCo C (0: never)")
+    g.add_argument("--gpu-min-worlds", type=int, default=None,
+                   help="auto on a GPU: at most N combinations run on MuJoCo C from the start "
+                        "(default 64 per core)")
     g.add_argument("--deterministic", action="store_true",
                    help="GPU runs repeat bit for bit (mujoco_warp's deterministic mode; slower)")
 
@@ -117,8 +124,10 @@ def _config(a) -> Config:
                     lift_s=a.lift_s, fall_threshold_mm=a.fall_threshold_mm,
                     tilt_threshold_deg=a.tilt_threshold_deg, max_worlds=a.max_worlds,
                     max_combinations=a.max_combinations, seed=a.seed, nconmax=a.nconmax,
-                    njmax=a.njmax, retire_failed=not a.keep_failed,
-                    deterministic=a.deterministic, cpu_tail_worlds=a.cpu_tail_worlds)
+                    njmax=a.njmax, solver_iterations=a.solver_iterations,
+                    ls_iterations=a.ls_iterations, retire_failed=not a.keep_failed,
+                    deterministic=a.deterministic, cpu_tail_worlds=a.cpu_tail_worlds,
+                    gpu_min_worlds=a.gpu_min_worlds)
     return Config(plan=plan, scene=scene, sim=sim)
 
 

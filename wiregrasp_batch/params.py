@@ -198,7 +198,12 @@ class SimParams:
         worlds as for 3, a CPU's falls with them), and a batch of at most this many
         combinations runs there from the start. 0: the GPU does everything. Default from the
         H100's measured rates: a 300-world step took 1.28 ms there, which 16 cores of MuJoCo C
-        match at about 370 worlds.
+        match at about 370 worlds; measured end to end in session 6, 256 beat 1024 (3000
+        angle_block grasps: 12.0 s against 13.9 s).
+    gpu_min_worlds : int or None
+        With ``backend='auto'`` on a GPU: at most this many combinations run on MuJoCo C from
+        the start (None: 64 per core, the crossover measured on a 16-core H100 host, see
+        ``validate.starts_on_cpu``).
     """
 
     backend: str = "auto"
@@ -222,6 +227,7 @@ class SimParams:
     retire_failed: bool = True
     deterministic: bool = False
     cpu_tail_worlds: int = 256
+    gpu_min_worlds: int | None = None
 
     def __post_init__(self):
         _check(self.backend in ("auto", "cuda", "cpu", "mujoco"), "--backend",
@@ -237,6 +243,8 @@ class SimParams:
         _between(self.max_speed_m_s, 0.01, 1e4, "--max-speed-m-s")
         _between(self.max_worlds, 1, 1 << 22, "--max-worlds")
         _between(self.cpu_tail_worlds, 0, 1 << 22, "--cpu-tail-worlds")
+        if self.gpu_min_worlds is not None:
+            _between(self.gpu_min_worlds, 0, 1 << 22, "--gpu-min-worlds")
         if self.max_combinations is not None:
             _between(self.max_combinations, 1, 1 << 31, "--max-combinations")
         _check(self.solref_timeconst_s >= 2 * self.timestep_s, "--timestep-s",
@@ -272,7 +280,8 @@ class Config:
         """Hash of every parameter that changes a result (for sweep resume)."""
         d = self.to_dict()
         # These change speed or run-to-run bits, not what the results mean.
-        same = ("backend", "max_worlds", "retire_failed", "deterministic", "cpu_tail_worlds")
+        same = ("backend", "max_worlds", "retire_failed", "deterministic", "cpu_tail_worlds",
+                "gpu_min_worlds")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
         d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()

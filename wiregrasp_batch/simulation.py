@@ -121,6 +121,10 @@ def overflow_mask() -> int:
     return int(bits)
 
 
+# mujoco_warp block sizes of the solve's tiled kernels (m.block_dim), see WarpBatch.
+SOLVE_BLOCK_DIMS = {"update_gradient_JTDAJ_dense": 32, "update_gradient_cholesky": 32}
+
+
 class WarpBatch:
     """One batch of worlds on a Warp device; allocates in ``__init__``, launches in ``run``.
 
@@ -167,6 +171,13 @@ class WarpBatch:
             self.m.opt.disableflags = int(self.m.opt.disableflags) | int(mjw.DisableBit.SENSOR)
             if deterministic:
                 self.m.opt.deterministic = int(mjw.DeterminismType.ALL)
+            # The solve's tiled H = M + J'DJ and Cholesky kernels default to 128 / 64 threads a
+            # world, sized for far larger systems than one free body and a few rows: 32 measured
+            # 1.02-1.03x faster on an H100 at 16384 worlds, verdicts within the GPU's run-to-run
+            # agreement (docs/PERF_NOTES.md, session 6).
+            for name, dim in SOLVE_BLOCK_DIMS.items():
+                if hasattr(self.m.block_dim, name):
+                    setattr(self.m.block_dim, name, dim)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
             pos, quat = pos.astype(np.float32), quat.astype(np.float32)

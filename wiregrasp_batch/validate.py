@@ -121,6 +121,33 @@ def _tail_worlds(sim, backend: str) -> int:
     return sim.cpu_tail_worlds if sim.backend == "auto" and backend == "cuda" else 0
 
 
+def starts_on_cpu(n: int, sim, backend: str, ncpu: int) -> bool:
+    """Whether ``auto`` on a GPU runs all ``n`` combinations on MuJoCo C from the start: a batch
+    of at most ``--gpu-min-worlds`` (default 64 per core) or ``--cpu-tail-worlds`` grasps.
+    Measured on an H100 host with 16 cores (angle_block, 10 s lift, docs/gpu_h100_s6): 300
+    combinations take 1.75 s on MuJoCo C against 2.73 s on the GPU with the tail handed over,
+    1000 take 5.40 s against 5.15 s, 3000 take 19.1 s against 12.0 s; MuJoCo C's rate grows
+    with its cores, so the crossover is set per core. ``--cpu-tail-worlds 0`` keeps every
+    batch on the GPU."""
+    tail = _tail_worlds(sim, backend)
+    if not tail:
+        return False
+    gpu_min = sim.gpu_min_worlds if sim.gpu_min_worlds is not None else 64 * ncpu
+    return n <= max(tail, gpu_min)
+
+
+# Bytes of warp's deterministic sort-reduce workspace per world and constraint row (one
+# launch in mujoco_warp's make_constraint): 16384 worlds x 144 rows asked for 3.05e9 bytes on
+# an H100 and failed, warp arrays being capped at 2^31 bytes. Deterministic batches are sized
+# under it, with a quarter to spare.
+DET_BYTES_PER_WORLD_ROW = 1293
+
+
+def deterministic_max_worlds(njmax: int) -> int:
+    """Most worlds of one deterministic-mode batch whose buffers are ``njmax`` rows a world."""
+    return max(1, (2 ** 31 - 1) * 3 // 4 // (DET_BYTES_PER_WORLD_ROW * njmax))
+
+
 def _finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):
     """Finish a batch's undecided worlds (``live``, a simulation.LiveState handed over by the
     GPU) on MuJoCo C and write their outcome into ``res``; counts are recounted."""
@@ -198,12 +225,12 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     nstep = sim.nstep
     backend = resolve_backend(sim.backend)
     tail = _tail_worlds(sim, backend)
-    if tail and len(poses.xy_m) <= tail:
-        backend = "mujoco"
-        notes.append(f"auto: {len(poses.xy_m)} combinations (at most --cpu-tail-worlds "
-                     f"{tail}) run on MuJoCo C, faster than a GPU at that size")
-    t0 = time.perf_counter()
     nthread = os.cpu_count() or 1
+    if starts_on_cpu(len(poses.xy_m), sim, backend, nthread):
+        backend = "mujoco"
+        notes.append(f"auto: {len(poses.xy_m)} combinations run on MuJoCo C ({nthread} cores), "
+                     f"faster than a GPU at that size (--gpu-min-worlds)")
+    t0 = time.perf_counter()
     if backend == "mujoco":
         from wiregrasp_batch.mujoco_c import run_mujoco
 
@@ -226,6 +253,12 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
             chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, dev))
             if chunk < min(sim.max_worlds, len(poses.xy_m)):
                 notes.append(f"device memory allows {chunk} worlds at once: batches of {chunk}")
+        if sim.deterministic:
+            det = deterministic_max_worlds(buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)[1])
+            if det < min(chunk, len(poses.xy_m)):
+                notes.append(f"--deterministic: batches of {det} worlds (its sort workspace "
+                             f"must stay under 2 GiB)")
+            chunk = min(chunk, det)
         # A batch's tail finishes on MuJoCo C in a thread (the rollout releases the GIL) while
         # the device runs the next batch; that tail leaves one core to the thread driving it.
         with ThreadPoolExecutor(max_workers=1) as pool:
