@@ -93,9 +93,9 @@ def _add_sim_options(p):
     g.add_argument("--max-combinations", type=int, default=None,
                    help="validate a reproducible random subset of this many")
     g.add_argument("--seed", type=int, default=0, help="seed of that subset")
-    g.add_argument("--solver-iterations", type=int, default=20,
-                   help="Newton iterations per step at most (8: 1.18x faster on an H100, "
-                        "see docs/PERF_NOTES.md)")
+    g.add_argument("--solver-iterations", type=int, default=8,
+                   help="Newton iterations per step at most (20 before session 6; 8 ran 1.18x "
+                        "faster on an H100, same successes: docs/PERF_NOTES.md)")
     g.add_argument("--ls-iterations", type=int, default=50, help="line-search iterations")
     g.add_argument("--nconmax", type=int, default=None, help="contacts per world (auto)")
     g.add_argument("--njmax", type=int, default=None, help="constraint rows per world (auto)")

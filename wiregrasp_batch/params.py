@@ -180,7 +180,12 @@ class SimParams:
         equations, so a rising hook lags into the part by about 2 v timeconst dampratio^2:
         0.036 mm at 0.1 m/s with these defaults (measured), under 10 % of the wire diameter.
     solver_iterations, ls_iterations : int
-        Newton solver and line-search iterations.
+        Newton solver and line-search iterations at most per step. 8 (was 20 until session
+        6): on a GPU the solver loop runs until the batch's slowest world converges, and the
+        cap ran 1.18x faster on an H100 at 16384 worlds; on MuJoCo C (200 grasps x 10 s each of
+        octagonal_pocket, diff_carrier, plate_holes) it flipped none of 452 success verdicts,
+        96-100 % of all verdicts were equal, and the successes' tilt and slip moved by medians
+        under 0.005 degree / 0.001 mm (docs/PERF_NOTES.md, session 6).
     nconmax, njmax : int or None
         Contact and constraint buffers per world; None sizes them from the scene (and an
         overflow reruns the batch with doubled buffers).
@@ -220,7 +225,7 @@ class SimParams:
     seed: int = 0
     solref_timeconst_s: float = 0.002
     solref_dampratio: float = 0.3
-    solver_iterations: int = 20
+    solver_iterations: int = 8
     ls_iterations: int = 50
     nconmax: int | None = None
     njmax: int | None = None

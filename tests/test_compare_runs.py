@@ -1,0 +1,36 @@
+"""scripts/compare_runs.py: the agreement of two `run` outputs, on hand-made results."""
+
+import csv
+import importlib.util
+import os
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+spec = importlib.util.spec_from_file_location(
+    "compare_runs", os.path.join(HERE, "..", "scripts", "compare_runs.py"))
+compare_runs = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(compare_runs)
+
+
+def write(run_dir, rows):
+    os.makedirs(run_dir)
+    with open(os.path.join(run_dir, "combinations.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, ["indices", "verdict", *compare_runs.METRICS])
+        w.writeheader()
+        for ind, verdict, tilt, slip in rows:
+            w.writerow({"indices": ind, "verdict": verdict, "max_tilt_deg": tilt,
+                        "max_slip_mm": slip, "max_penetration_mm": 0.06})
+
+
+def test_agreement_flips_and_metric_moves(tmp_path):
+    """Four shared combinations: one success stays (its tilt moves 0.5 degree), one success
+    becomes a tilt, a fall stays; a combination only one run has is not counted."""
+    write(tmp_path / "a", [("0 1 2 3", "success", 2.0, 1.0), ("0 1 2 4", "success", 3.0, 1.0),
+                           ("0 1 2 5", "fall", 1.0, 9.0), ("0 1 2 6", "tilt", 12.0, 1.0),
+                           ("0 1 2 7", "fall", 0.0, 9.0)])
+    write(tmp_path / "b", [("0 1 2 3", "success", 2.5, 1.0), ("0 1 2 4", "tilt", 11.0, 1.0),
+                           ("0 1 2 5", "fall", 1.0, 9.0), ("0 1 2 6", "tilt", 12.0, 1.0)])
+    r = compare_runs.compare(compare_runs.load(tmp_path / "a"), compare_runs.load(tmp_path / "b"))
+    assert r["n"] == 4 and r["verdicts_equal"] == 0.75
+    assert r["success_flips"] == 1 and r["successes_in_both"] == 1
+    assert abs(r["max_tilt_deg_abs_diff"]["max"] - 0.5) < 1e-9
+    assert r["max_slip_mm_abs_diff"]["max"] == 0.0
