@@ -87,10 +87,13 @@ def test_each_bad_input_gives_exit_2_and_one_line(tmp_path, capsys):
     ("run", ["--gpu-min-worlds", "-5"], "--gpu-min-worlds"),
     ("run", ["--solver-iterations", "0"], "--solver-iterations"),
     ("run", ["--timestep-s", "0.5"], "--timestep-s"),
+    ("bench", ["--sizes", "0"], "--sizes"),
+    ("bench", ["--nstep", "1"], "--nstep"),
 ])
 def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, args, option):
     path = shapes.write_binary_stl(tmp_path / "square.stl", shapes.square())
-    code, _, err = run_cli(capsys, command, path, "--out", str(tmp_path / "o"), *args)
+    part = ["--parts", path] if command == "bench" else [path]
+    code, _, err = run_cli(capsys, command, *part, "--out", str(tmp_path / "o"), *args)
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
 

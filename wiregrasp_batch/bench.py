@@ -102,6 +102,14 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
 
         dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
         nconmax, njmax = buffer_sizes(info, config.sim)
+        if dev != "cpu":  # sizes past the memory budget are left out, with a line
+            from wiregrasp_batch.validate import worlds_in_memory_budget
+
+            cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
+            for n in [n for n in sizes if n > cap]:
+                print(f"bench: {n} worlds do not fit the device memory budget ({cap}), skipped",
+                      flush=True)
+            sizes = [n for n in sizes if n <= cap]
         warm = WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, nconmax, njmax)
         t0 = time.perf_counter()
         warm.run(min(nstep, 2 * 100 + 1))
@@ -195,13 +203,19 @@ def planning_rate(paths, params: PlanParams):
     return rows
 
 
+# Default nworld sizes: on a GPU up to where the targets were reached on an H100 (10x MuJoCo C
+# at 32768 worlds) and past it, as memory allows; on a CPU what finishes in minutes.
+GPU_SIZES = (256, 1024, 4096, 8192, 16384, 32768, 65536)
+CPU_SIZES = (16, 64, 256)
+
+
 def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
               backend="auto", e2e_max_combinations=300) -> dict:
     os.makedirs(out_dir, exist_ok=True)
     config = Config(sim=SimParams(backend=backend))
     doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
            "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
-           "lift_steps": config.sim.nstep, "sizes": list(sizes), "parts": []}
+           "lift_steps": config.sim.nstep, "parts": []}
     try:
         import warp as wp
 
@@ -212,6 +226,9 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
         backend = "cpu" if dev == "cpu" else "cuda"  # the Warp side of every comparison
     except Exception:  # noqa: BLE001 - report what is there
         doc["gpu"] = None
+    if sizes is None:
+        sizes = GPU_SIZES if doc["gpu"] else CPU_SIZES
+    doc["sizes"] = list(sizes)
     doc["planning"] = planning_rate(parts, config.plan)
     _save(doc, out_dir)
     for p in parts:

@@ -180,7 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--parts", nargs="+", default=None,
                     help="STL files (default: the example part)")
     be.add_argument("--out", default="bench_out")
-    be.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 4096, 16384])
+    be.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="nworld sizes (default: 256 to 65536 on a GPU, as memory allows; "
+                         "16 64 256 on a CPU)")
     be.add_argument("--nstep", type=int, default=1001, help="Warp steps per size")
     be.add_argument("--mujoco-nstep", type=int, default=200, help="MuJoCo C steps per size")
     be.add_argument("--lift-s", type=float, default=10.0, help="end-to-end simulated seconds")
@@ -386,6 +388,13 @@ def cmd_bench(a) -> int:
     for p in parts:
         if not os.path.isfile(p):
             raise InputError(p, "no such file")
+    for option, values, lo, hi in (("--sizes", a.sizes or [1], 1, 1 << 22),
+                                   ("--nstep", [a.nstep], 2, 10 ** 7),
+                                   ("--mujoco-nstep", [a.mujoco_nstep], 1, 10 ** 7),
+                                   ("--e2e-combinations", [a.e2e_combinations], 0, 1 << 22)):
+        bad = [v for v in values if not lo <= v <= hi]
+        if bad:
+            raise ParamError(f"{option} must be between {lo} and {hi}, got {bad[0]}")
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
                     a.backend, a.e2e_combinations)
     from wiregrasp_batch.bench import to_markdown
