@@ -1,4 +1,4 @@
-"""scripts/compare_runs.py: the agreement of two `run` outputs, on hand-made results."""
+"""The diagnostic scripts: compare_runs.py on hand-made results, trace_grasp.py on a box."""
 
 import csv
 import importlib.util
@@ -34,3 +34,25 @@ def test_agreement_flips_and_metric_moves(tmp_path):
     assert r["success_flips"] == 1 and r["successes_in_both"] == 1
     assert abs(r["max_tilt_deg_abs_diff"]["max"] - 0.5) < 1e-9
     assert r["max_slip_mm_abs_diff"]["max"] == 0.0
+
+
+def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
+    """scripts/trace_grasp.py on a box: the verdict line, then one line per printed step with
+    the part's rise against the wires' and its contacts (the bed while it rests)."""
+    import pytest
+
+    pytest.importorskip("mujoco")
+    import shapes
+
+    spec = importlib.util.spec_from_file_location(
+        "trace_grasp", os.path.join(HERE, "..", "scripts", "trace_grasp.py"))
+    trace = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(trace)
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    trace.main([str(stl), "--indices", "0", "20", "40", "60", "--lift-s", "0.3", "--every",
+                "100", "--", "--settle-s", "0.05"])
+    lines = capsys.readouterr().out.splitlines()
+    assert sum(ln.startswith("verdict ") for ln in lines) == 1
+    steps = [ln for ln in lines if ln.startswith("t ")]
+    assert len(steps) == 6  # 600 steps, every 100th
+    assert "bed-" in steps[0] and "wire rise" in steps[0]
