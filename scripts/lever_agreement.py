@@ -29,7 +29,7 @@ from wiregrasp_batch.quadruples import select_subset  # noqa: E402
 LEVERS = {
     "defaults": ({}, {}),
     "tolerance 1e-6": ({"tolerance": 1e-6}, {}),
-    "iterations 8": ({"iterations": 8}, {}),
+    "iterations 20": ({"iterations": 20}, {}),  # the default until session 6 (now 8)
     "ls_iterations 10": ({"ls_iterations": 10}, {}),
     "ccd_iterations 12": ({"ccd_iterations": 12}, {}),
     "hull vertices <= 32": ({}, {"max_hull_vertices": 32}),

@@ -41,7 +41,6 @@ LEVERS = {
     "ccd_iterations 12": ({"ccd_iterations": 12}, {}, {}),
     "hull vertices <= 32": ({}, {}, {"max_hull_vertices": 32}),
     "tolerance 1e-6": ({"tolerance": 1e-6}, {}, {}),
-    "iterations 8": ({"iterations": 8}, {}, {}),  # the default since session 6
     "iterations 20": ({"iterations": 20}, {}, {}),  # the default until session 6
     "iterations 12": ({"iterations": 12}, {}, {}),
     "ls_iterations 10": ({"ls_iterations": 10}, {}, {}),

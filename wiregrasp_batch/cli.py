@@ -94,8 +94,8 @@ def _add_sim_options(p):
                    help="validate a reproducible random subset of this many")
     g.add_argument("--seed", type=int, default=0, help="seed of that subset")
     g.add_argument("--solver-iterations", type=int, default=8,
-                   help="Newton iterations per step at most (20 before session 6; 8 ran 1.18x "
-                        "faster on an H100, same successes: docs/PERF_NOTES.md)")
+                   help="Newton iterations per step at most (docs/PERF_NOTES.md: 8 against "
+                        "20, speed and verdicts)")
     g.add_argument("--ls-iterations", type=int, default=50, help="line-search iterations")
     g.add_argument("--nconmax", type=int, default=None, help="contacts per world (auto)")
     g.add_argument("--njmax", type=int, default=None, help="constraint rows per world (auto)")
@@ -388,13 +388,13 @@ def cmd_bench(a) -> int:
     for p in parts:
         if not os.path.isfile(p):
             raise InputError(p, "no such file")
-    for option, values, lo, hi in (("--sizes", a.sizes or [1], 1, 1 << 22),
-                                   ("--nstep", [a.nstep], 2, 10 ** 7),
-                                   ("--mujoco-nstep", [a.mujoco_nstep], 1, 10 ** 7),
-                                   ("--e2e-combinations", [a.e2e_combinations], 0, 1 << 22)):
-        bad = [v for v in values if not lo <= v <= hi]
-        if bad:
-            raise ParamError(f"{option} must be between {lo} and {hi}, got {bad[0]}")
+    from wiregrasp_batch.params import _between
+
+    for n in a.sizes or ():
+        _between(n, 1, 1 << 22, "--sizes")
+    _between(a.nstep, 2, 10 ** 7, "--nstep")
+    _between(a.mujoco_nstep, 1, 10 ** 7, "--mujoco-nstep")
+    _between(a.e2e_combinations, 0, 1 << 22, "--e2e-combinations")
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
                     a.backend, a.e2e_combinations)
     from wiregrasp_batch.bench import to_markdown
