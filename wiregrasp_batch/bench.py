@@ -281,15 +281,17 @@ def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations
 
 def _end_to_end_rows(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
                      max_combinations):
-    """End to end on the Warp backend (failed worlds parked), on a GPU as ``auto`` runs it, on
-    MuJoCo C (all cores, decided worlds dropped from the rollout), then on the Warp backend
-    with every world simulated to the end: side by side in one run, with how many verdicts
-    agree with the first. ``prepared`` is the part's plan and decomposition from the
-    throughput rows (the scene is rebuilt for the lift)."""
+    """End to end on the Warp backend (failed worlds parked), on a GPU as ``auto`` runs it and
+    in deterministic mode, on MuJoCo C (all cores, decided worlds dropped from the rollout),
+    then on the Warp backend with every world simulated to the end: side by side in one run,
+    with how many verdicts agree with the first. ``prepared`` is the part's plan and
+    decomposition from the throughput rows (the scene is rebuilt for the lift)."""
     runs = [("end_to_end", {"backend": backend})]
     if backend == "cuda":  # as `auto` runs it there, and its GPU path: the tail on MuJoCo C
         runs += [("end_to_end_auto", {"backend": "auto"}),
-                 ("end_to_end_gpu_tail", {"backend": "auto", "gpu_min_worlds": 0})]
+                 ("end_to_end_gpu_tail", {"backend": "auto", "gpu_min_worlds": 0}),
+                 # the price of reproducible GPU verdicts (on a CPU they are anyway)
+                 ("end_to_end_deterministic", {"backend": backend, "deterministic": True})]
     # the slowest last, so that a run cut short keeps the others
     runs += [("end_to_end_mujoco", {"backend": "mujoco"}),
              ("end_to_end_keep_failed", {"backend": backend, "retire_failed": False})]
@@ -343,7 +345,8 @@ def to_markdown(doc) -> str:
                      ("end_to_end_mujoco", "MuJoCo C, decided worlds dropped"),
                      ("end_to_end_auto", "--backend auto (the default)"),
                      ("end_to_end_gpu_tail", "--backend auto --gpu-min-worlds 0 (GPU, then "
-                                             "the tail on MuJoCo C)")):
+                                             "the tail on MuJoCo C)"),
+                     ("end_to_end_deterministic", "--deterministic, failed worlds parked")):
         e = doc.get(key)
         if e is None:
             continue
