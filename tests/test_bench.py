@@ -39,5 +39,6 @@ def test_bench_tiny_on_cpu(tmp_path, capsys):
     assert c["backend"] == "mujoco" and c["n_combinations"] == 4
     assert 0.0 <= c["verdicts_equal_to_end_to_end"] <= 1.0
     md = (out / "bench.md").read_text()
-    assert doc["cpu"] in md and "mujoco-warp" in md and "CoACD cold" in md
+    assert doc["cpu"] in md and "mujoco-warp" in md
+    assert f"CoACD {e['decompose_cold_s']:.1f} s when the cache entry was made" in md
     assert "world-steps/s" in capsys.readouterr().out

@@ -355,9 +355,11 @@ def to_markdown(doc) -> str:
         lines += ["", f"End to end, {e['part']}, {how}: {e['n_combinations']} combinations x "
                       f"{e['sim_seconds']:g} s simulated on {e['device']}: {e['wall_s']:.2f} s "
                       f"wall for the validation, decomposition cached (+ {e['plan_s']:.2f} s "
-                      "planning; CoACD cold " + ("?" if cold is None else f"{cold:.1f}") +
-                      f" s, from the cache {e.get('decompose_cached_s') or 0:.3f} s) "
-                      f"({e['n_success']} successes" +
+                      "planning; CoACD " + ("not timed when the cache entry was made"
+                                            if cold is None else f"{cold:.1f} s when the cache "
+                                            "entry was made") +
+                      f", from the cache {e.get('decompose_cached_s') or 0:.3f} s) "
+                      f"({e['n_success']} success{'' if e['n_success'] == 1 else 'es'}" +
                       ("" if agree is None else f"; verdicts equal to the default run: "
                                                 f"{100 * agree:.1f} %") + "); stages: " +
                   ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
