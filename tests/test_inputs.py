@@ -89,6 +89,7 @@ def test_each_bad_input_gives_exit_2_and_one_line(tmp_path, capsys):
     ("run", ["--timestep-s", "0.5"], "--timestep-s"),
     ("bench", ["--sizes", "0"], "--sizes"),
     ("bench", ["--nstep", "1"], "--nstep"),
+    ("bench", ["--lift-s", "0.2"], "--lift-s"),  # refused before any row is measured
 ])
 def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, args, option):
     path = shapes.write_binary_stl(tmp_path / "square.stl", shapes.square())
@@ -96,6 +97,7 @@ def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, a
     code, _, err = run_cli(capsys, command, *part, "--out", str(tmp_path / "o"), *args)
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "bench.json").exists()
 
 
 def test_no_traceback_from_a_real_process(tmp_path):
