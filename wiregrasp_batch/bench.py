@@ -211,6 +211,10 @@ CPU_SIZES = (16, 64, 256)
 
 def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
               backend="auto", e2e_max_combinations=300) -> dict:
+    if e2e_max_combinations:  # before the throughput rows, not minutes later at the end to end
+        from wiregrasp_batch.validate import check_lift_is_judgeable
+
+        check_lift_is_judgeable(Config(sim=SimParams(lift_s=lift_s)))
     os.makedirs(out_dir, exist_ok=True)
     config = Config(sim=SimParams(backend=backend))
     doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),

@@ -395,10 +395,6 @@ def cmd_bench(a) -> int:
     _between(a.nstep, 2, 10 ** 7, "--nstep")
     _between(a.mujoco_nstep, 1, 10 ** 7, "--mujoco-nstep")
     _between(a.e2e_combinations, 0, 1 << 22, "--e2e-combinations")
-    if a.e2e_combinations:  # before the throughput rows, not minutes later at the end to end
-        from wiregrasp_batch.validate import check_lift_is_judgeable
-
-        check_lift_is_judgeable(Config(sim=SimParams(lift_s=a.lift_s)))
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
                     a.backend, a.e2e_combinations)
     from wiregrasp_batch.bench import to_markdown
