@@ -5,7 +5,8 @@
 # STAGES picks what runs (default all four, in this order): a machine taken back mid-call
 # returns nothing, so on a warm machine the stages can go in separate calls, e.g.
 # STAGES="bench" then STAGES="crossover profile parts" (installed packages and compiled kernels
-# stay on the machine between calls).
+# stay on the machine between calls). E2E=0 leaves the end to end out of the bench, so that the
+# throughput table comes back from a shorter call (E2E sets its quadruples, default 300).
 source .gpuB/install.sh || exit 1
 export PYTHONPATH=/tmp/site:. WIREGRASP_CACHE_DIR=$PWD/.wgcache PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
@@ -27,7 +28,7 @@ echo "bench: $b s"
 # the other parts come last, into bench_parts/.
 on bench && [ $b -gt 30 ] && timeout $b python3 -m wiregrasp_batch bench --parts ${PART:-examples/angle_block.stl} \
   --out "$OUT/bench" --sizes ${SIZES:-8192 16384 32768 65536} --nstep 1001 --mujoco-nstep 200 \
-  --e2e-combinations 300 2>&1 | filter | tee "$OUT/bench.log"
+  --e2e-combinations ${E2E:-300} 2>&1 | filter | tee "$OUT/bench.log"
 # The end to end on the GPU and on MuJoCo C (16 cores) at growing sizes: where auto's
 # crossover lies.
 x=$(( $(left) - $(hold crossover) ))
