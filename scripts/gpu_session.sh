@@ -37,8 +37,10 @@ on crossover && [ $x -gt 30 ] && timeout $x python3 scripts/e2e_crossover.py "$O
   --sizes ${XSIZES:-1000 3000} 2>&1 | filter | tee "$OUT/crossover.log"
 p=$(( $(left) - $(hold profile) ))
 echo "profile: $p s"
+# "block dims 16" is left out: on the H100 of session 18 it failed to build warp's tile
+# Cholesky (libmathdx potrf LTO); LEVERS='--lever "block dims 16"' still runs it
 on profile && [ $p -gt 20 ] && timeout $p python3 scripts/step_profile.py "$OUT/profile" \
-  --sizes ${PROFILE_SIZES:-300 16384} ${LEVERS:---lever "defaults (rerun)" --lever "iterations 20" --lever "iterations 12" --lever "block dims 16" --lever "block dims 128/64"} 2>&1 | filter | tee "$OUT/profile.log"
+  --sizes ${PROFILE_SIZES:-300 16384} ${LEVERS:---lever "defaults (rerun)" --lever "iterations 20" --lever "iterations 12" --lever "block dims 128/64"} 2>&1 | filter | tee "$OUT/profile.log"
 b=$(( $(left) - 5 ))
 echo "bench, other parts: $b s"
 on parts && [ $b -gt 30 ] && timeout $b python3 -m wiregrasp_batch bench \

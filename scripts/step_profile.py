@@ -230,8 +230,19 @@ def main():
                 _, lposes, lmjm, linfo, _ = _prepare(a.part, None, cfg)
             else:
                 lposes, lmjm, linfo = poses, mjm, info
-            rate = rate_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
-            res, wall = verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
+            try:
+                rate = rate_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
+                res, wall = verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
+            except Exception as e:  # noqa: BLE001 - one lever failing must not end the rest
+                # session 18, H100: "block dims 16" fails to build warp's tile Cholesky
+                # (libmathdx potrf LTO); record it and go on to the next lever
+                lines = [x.strip() for x in str(e).splitlines() if x.strip()] or [""]
+                msg = (lines[0] if len(lines) == 1 else f"{lines[0]} ... {lines[-1]}")[:400]
+                row = {"lever": name, "nworld": n_big, "error": f"{type(e).__name__}: {msg}"}
+                print("lever:", json.dumps(row), flush=True)
+                doc["levers"].append(row)
+                save()
+                continue
             code = res.code
             if base_code is None:
                 base_code = code
