@@ -230,29 +230,25 @@ def main():
                 _, lposes, lmjm, linfo, _ = _prepare(a.part, None, cfg)
             else:
                 lposes, lmjm, linfo = poses, mjm, info
+            row = {"lever": name, "nworld": n_big}
             try:
                 rate = rate_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
                 res, wall = verdicts_of(lmjm, linfo, lposes, mj_over, mjw_over, lbufs)
             except Exception as e:  # noqa: BLE001 - one lever failing must not end the rest
                 # session 18, H100: "block dims 16" fails to build warp's tile Cholesky
-                # (libmathdx potrf LTO); record it and go on to the next lever
-                lines = [x.strip() for x in str(e).splitlines() if x.strip()] or [""]
-                msg = (lines[0] if len(lines) == 1 else f"{lines[0]} ... {lines[-1]}")[:400]
-                row = {"lever": name, "nworld": n_big, "error": f"{type(e).__name__}: {msg}"}
-                print("lever:", json.dumps(row), flush=True)
-                doc["levers"].append(row)
-                save()
-                continue
-            code = res.code
-            if base_code is None:
-                base_code = code
-            row = {"lever": name, "nworld": n_big, "world_steps_per_s": rate,
-                   "agree_worlds": a.agree_worlds, "agree_wall_s": wall,
-                   "agreement": float(np.mean(code == base_code)),
-                   "success_agreement": float(np.mean((code == 0) == (base_code == 0))),
-                   "counts": res.counts, "nconmax_njmax": list(lbufs),
-                   "untrusted": int(np.count_nonzero(res.untrusted)),
-                   "max_pen_wire_mm": float(1e3 * np.max(res.pen_wire_m))}
+                # (libmathdx potrf LTO); the row says so and the next lever runs
+                row["error"] = f"{type(e).__name__}: {e}"
+            else:
+                code = res.code
+                if base_code is None:
+                    base_code = code
+                row.update({
+                    "world_steps_per_s": rate, "agree_worlds": a.agree_worlds,
+                    "agree_wall_s": wall, "agreement": float(np.mean(code == base_code)),
+                    "success_agreement": float(np.mean((code == 0) == (base_code == 0))),
+                    "counts": res.counts, "nconmax_njmax": list(lbufs),
+                    "untrusted": int(np.count_nonzero(res.untrusted)),
+                    "max_pen_wire_mm": float(1e3 * np.max(res.pen_wire_m))})
             print("lever:", json.dumps(row), flush=True)
             doc["levers"].append(row)
             save()
