@@ -24,10 +24,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from wiregrasp_batch.loading import read_stl  # noqa: E402
 from wiregrasp_batch.params import PlanParams  # noqa: E402
-from wiregrasp_batch.planning import plan_part  # noqa: E402
-from wiregrasp_batch.quadruples import find_quadruples  # noqa: E402
+from wiregrasp_batch.planning.loading import read_stl  # noqa: E402
+from wiregrasp_batch.planning.plan import plan_part  # noqa: E402
+from wiregrasp_batch.planning.quadruples import find_quadruples  # noqa: E402
 
 cv2.setNumThreads(1)
 

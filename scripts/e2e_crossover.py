@@ -33,7 +33,7 @@ def main(argv=None):
     ap.add_argument("--cache-dir", default=None)
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
-    from wiregrasp_batch.simulation import resolve_device
+    from wiregrasp_batch.physics.warp_batch import resolve_device
 
     warp = "cuda" if resolve_device(a.warp).startswith("cuda") else "cpu"
     base = Config(sim=SimParams(backend=warp, lift_s=a.lift_s))

@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.join(here, "..", "tests"))
 from test_physics import OFFSET, box_part, known_grasps  # noqa: E402
 
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
-from wiregrasp_batch.validate import validate_grasps  # noqa: E402
+from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
 
 
 def main():

@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.join(here, "..", "tests"))
 import shapes  # noqa: E402
 
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
-from wiregrasp_batch.sweep import prepare_part, validate_prepared  # noqa: E402
+from wiregrasp_batch.sweep.driver import prepare_part, validate_prepared  # noqa: E402
 
 
 def rss_mb() -> float:

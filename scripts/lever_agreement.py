@@ -21,9 +21,9 @@ here = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(here, ".."))
 
 from wiregrasp_batch.bench import _prepare  # noqa: E402
-from wiregrasp_batch.hooks import HookPoses  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
-from wiregrasp_batch.quadruples import select_subset  # noqa: E402
+from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
+from wiregrasp_batch.planning.quadruples import select_subset  # noqa: E402
 
 # name -> (MjModel option changes, SceneParams changes)
 LEVERS = {
@@ -50,8 +50,8 @@ def main():
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
 
-    from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.validate import verdict_params
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.validate import verdict_params
 
     base = Config(sim=SimParams(backend="mujoco", lift_s=a.lift_s))
     rows, base_code = [], None

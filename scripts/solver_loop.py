@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.join(here, ".."))
 
 from wiregrasp_batch.bench import _prepare  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
-from wiregrasp_batch.quadruples import select_subset  # noqa: E402
+from wiregrasp_batch.planning.quadruples import select_subset  # noqa: E402
 
 
 def main():
@@ -41,9 +41,9 @@ def main():
 
     import warp as wp
 
-    from wiregrasp_batch.scene import buffer_sizes
-    from wiregrasp_batch.simulation import WarpBatch, resolve_device
-    from wiregrasp_batch.validate import verdict_params
+    from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
 
     config = Config(sim=SimParams(backend=a.backend, lift_s=a.lift_s))
     dev = resolve_device(a.backend)

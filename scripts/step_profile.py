@@ -61,7 +61,7 @@ LEVERS = {
 
 def make_batch(mjm, info, poses, n, vp, dev, bufs, mj_over=None, mjw_over=None, retire=False):
     """A WarpBatch of n tiled grasps; by default failed worlds are not parked (raw physics)."""
-    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     saved = {k: getattr(mjm.opt, k) for k in (mj_over or {})}
     for k, v in (mj_over or {}).items():
@@ -163,9 +163,9 @@ def main():
 
     import warp as wp
 
-    from wiregrasp_batch.scene import buffer_sizes
-    from wiregrasp_batch.simulation import resolve_device
-    from wiregrasp_batch.validate import verdict_params
+    from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.warp_batch import resolve_device
 
     config = Config(sim=SimParams(backend=a.backend))
     dev = resolve_device(a.backend)

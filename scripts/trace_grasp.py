@@ -36,9 +36,9 @@ def main(argv=None):
     import mujoco
 
     from wiregrasp_batch.cli import _config, _plan, build_parser
-    from wiregrasp_batch.hooks import hook_poses, mocap_pose
-    from wiregrasp_batch.validate import validate_grasps, verdict_params
-    from wiregrasp_batch.verdicts import VERDICT_NAMES, wire_rise
+    from wiregrasp_batch.physics.validate import validate_grasps, verdict_params
+    from wiregrasp_batch.physics.verdicts import VERDICT_NAMES, wire_rise
+    from wiregrasp_batch.planning.hooks import hook_poses, mocap_pose
 
     ra = build_parser().parse_args(["run", a.part, "--out", os.devnull, "--backend", "mujoco",
                                     "--lift-s", str(a.lift_s), *extra])

@@ -6,8 +6,8 @@ import os
 import numpy as np
 import shapes
 
-from wiregrasp_batch.cache import decompose_cached, load_pieces, save_pieces
-from wiregrasp_batch.decompose import mesh_key
+from wiregrasp_batch.physics.cache import decompose_cached, load_pieces, save_pieces
+from wiregrasp_batch.physics.decompose import mesh_key
 
 
 def _cube():

@@ -10,7 +10,7 @@ import pytest
 import shapes
 
 from wiregrasp_batch.cli import main
-from wiregrasp_batch.part import detect_units
+from wiregrasp_batch.planning.part import detect_units
 
 
 def run_cli(capsys, *args):
@@ -146,8 +146,8 @@ def test_plan_json_and_figure(tmp_path, capsys):
     # tips reaching offset + 3 mm = 4.5 mm from the wire axis.
     import trimesh
 
-    from wiregrasp_batch.hooks import hook_geometry
     from wiregrasp_batch.params import SceneParams
+    from wiregrasp_batch.planning.hooks import hook_geometry
 
     g = hook_geometry(SceneParams(), 1.5e-3, 0.0)
     assert g.tip_z_m == pytest.approx(-0.9e-3) and g.tip_length_m == pytest.approx(4.5e-3)

@@ -12,11 +12,9 @@ wp = pytest.importorskip("warp")
 pytest.importorskip("mujoco_warp")
 
 from wiregrasp_batch.cli import main  # noqa: E402
-from wiregrasp_batch.hooks import HookPoses  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
-from wiregrasp_batch.part import make_part  # noqa: E402
-from wiregrasp_batch.validate import validate_grasps  # noqa: E402
-from wiregrasp_batch.verdicts import (  # noqa: E402
+from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
+from wiregrasp_batch.physics.verdicts import (  # noqa: E402
     FALL,
     NONE,
     TILT,
@@ -25,6 +23,8 @@ from wiregrasp_batch.verdicts import (  # noqa: E402
     VerdictTracker,
     final_verdicts,
 )
+from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
+from wiregrasp_batch.planning.part import make_part  # noqa: E402
 
 OFFSET = 1.5e-3
 H = 0.020 + OFFSET
@@ -99,8 +99,8 @@ def test_same_run_twice_gives_identical_verdicts(warp_cpu):
 
 def box_scene(backend):
     """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps."""
-    from wiregrasp_batch.scene import build_scene
-    from wiregrasp_batch.validate import verdict_params
+    from wiregrasp_batch.physics.scene import build_scene
+    from wiregrasp_batch.physics.validate import verdict_params
 
     part, poses = box_part(), known_grasps()
     cfg = Config(sim=SimParams(backend=backend, **SHORT))
@@ -110,7 +110,7 @@ def box_scene(backend):
 
 
 def test_tiny_contact_buffer_is_detected_and_never_passes():
-    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene("cpu")
     batch = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", nconmax=1, njmax=3)
@@ -123,8 +123,8 @@ def test_tiny_contact_buffer_is_detected_and_never_passes():
 def lift_with_wire_solref(backend, solref):
     """The box's known grasps lifted with the wires' contact solref replaced (the wire's
     parameters win the contact), on MuJoCo C or Warp CPU."""
-    from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene(backend)
     wires = np.flatnonzero((mjm.geom_contype == 1) & (mjm.geom_conaffinity == 0))
@@ -320,7 +320,7 @@ def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
 def test_mujoco_c_results_do_not_depend_on_the_thread_count():
     """Worlds are rolled out in time chunks over a thread pool, each carrying its own solver
     warm start across chunks: 1 thread and 3 give the same bits."""
-    from wiregrasp_batch.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
 
     poses, cfg, mjm, info, vp = box_scene("mujoco")  # 600 steps: two rollout chunks
     a, b = (run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=k,
@@ -335,8 +335,8 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     once at most N worlds are undecided and MuJoCo C finishes them from their state. N = 3:
     all three, two steps in; N = 1: the lifted one, after the other two failed. The answers and
     the metrics are those of the run that never hands over."""
-    from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.validate import _finish_on_cpu
+    from wiregrasp_batch.physics.validate import _finish_on_cpu
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene("cpu")
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
@@ -360,7 +360,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
 def test_batch_stops_once_every_verdict_is_decided():
     """Only failing grasps: with failed worlds retired the batch stops stepping once the last
     one failed, with the verdicts, times and metrics of the run that steps to the end."""
-    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene("cpu")
     xy, yaw = poses.xy_m[1:], poses.yaw_rad[1:]  # one-sided and outward: both fail early
@@ -378,7 +378,7 @@ def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
     """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: with batches of
     two worlds, each batch's last undecided world finishes on MuJoCo C (in a thread, while the
     next batch runs); the results come back in input order with the known answers."""
-    import wiregrasp_batch.validate as validate
+    import wiregrasp_batch.physics.validate as validate
 
     monkeypatch.setattr(validate, "_tail_worlds", lambda sim, backend: 1)
     v = run("cpu", known_grasps(), max_worlds=2, gpu_min_worlds=0)
@@ -396,9 +396,9 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
     """Failed worlds are parked (their part at rest far above everything) so that they cost the
     batch nothing; every verdict and metric is the same as when they are simulated to the end,
     and only the failed worlds are parked."""
-    from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.simulation import WarpBatch
-    from wiregrasp_batch.verdicts import PARK_Z_M
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.verdicts import PARK_Z_M
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene(backend)
     out = {}
@@ -429,7 +429,7 @@ def test_auto_runs_small_batches_on_mujoco_c_from_the_start():
     never moved."""
     import dataclasses
 
-    from wiregrasp_batch.validate import starts_on_cpu
+    from wiregrasp_batch.physics.validate import starts_on_cpu
 
     sim = SimParams()
     assert starts_on_cpu(1024, sim, "cuda", 16) and not starts_on_cpu(1025, sim, "cuda", 16)
@@ -444,7 +444,7 @@ def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
     """Deterministic mode needs a sort workspace that grows with worlds x constraint rows and
     failed past 2 GiB on an H100 (16384 worlds x 144 rows); validate splits such runs into
     batches that fit, with a note, and the answers stay the known ones."""
-    import wiregrasp_batch.validate as validate
+    import wiregrasp_batch.physics.validate as validate
 
     assert validate.deterministic_max_worlds(144) < 16384
     for njmax in (144, 576, 4000):
@@ -460,7 +460,7 @@ def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
 def test_deterministic_mode_reaches_the_model_and_keeps_the_answers(warp_cpu):
     """--deterministic turns on mujoco_warp's sorted contacts and canonical rows; on the box it
     gives the known answers of the default mode (Warp CPU is deterministic either way)."""
-    from wiregrasp_batch.simulation import WarpBatch
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene("cpu")
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192, deterministic=True)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import shapes
 
-from wiregrasp_batch.contour import CONCAVE, CONVEX, FLAT, signed_area
 from wiregrasp_batch.params import PlanParams
-from wiregrasp_batch.planning import plan_part
-from wiregrasp_batch.quadruples import find_quadruples
+from wiregrasp_batch.planning.contour import CONCAVE, CONVEX, FLAT, signed_area
+from wiregrasp_batch.planning.plan import plan_part
+from wiregrasp_batch.planning.quadruples import find_quadruples
 
 MM = 1e-3
 PARAMS = PlanParams(units="mm", bitmap_size_px=1000)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from wiregrasp_batch.verdicts import (
+from wiregrasp_batch.physics.verdicts import (
     FALL,
     NONE,
     TILT,

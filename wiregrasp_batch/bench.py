@@ -45,10 +45,10 @@ def _versions() -> dict:
 
 
 def _prepare(path, cache_dir, config: Config):
-    from wiregrasp_batch.cache import decompose_cached
-    from wiregrasp_batch.hooks import hook_poses
-    from wiregrasp_batch.planning import plan_file
-    from wiregrasp_batch.scene import build_scene
+    from wiregrasp_batch.physics.cache import decompose_cached
+    from wiregrasp_batch.physics.scene import build_scene
+    from wiregrasp_batch.planning.hooks import hook_poses
+    from wiregrasp_batch.planning.plan import plan_file
 
     t0 = time.perf_counter()
     raw, plan = plan_file(path, config.plan)
@@ -89,7 +89,7 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
 
     ``on_row(row)`` is called after each size, so a run cut short keeps what it measured.
     """
-    from wiregrasp_batch.validate import verdict_params
+    from wiregrasp_batch.physics.validate import verdict_params
 
     vp = verdict_params(config, info)
     rows = []
@@ -97,13 +97,13 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
     if "warp" in backends:
         import warp as wp
 
-        from wiregrasp_batch.scene import buffer_sizes
-        from wiregrasp_batch.simulation import WarpBatch, resolve_device
+        from wiregrasp_batch.physics.scene import buffer_sizes
+        from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
 
         dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
         nconmax, njmax = buffer_sizes(info, config.sim)
         if dev != "cpu":  # sizes past the memory budget are left out, with a line
-            from wiregrasp_batch.validate import worlds_in_memory_budget
+            from wiregrasp_batch.physics.validate import worlds_in_memory_budget
 
             cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
             for n in [n for n in sizes if n > cap]:
@@ -136,7 +136,7 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
                         "array_bytes_per_world": b.array_bytes() / n})
             del b
         if "mujoco" in backends:
-            from wiregrasp_batch.mujoco_c import run_mujoco
+            from wiregrasp_batch.physics.mujoco_c import run_mujoco
 
             nm = min(n, 4096)
             t0 = time.perf_counter()
@@ -160,11 +160,11 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
 
     ``prepared``: the part's ``_prepare`` result when the caller has it (not planned again).
     Returns (row, verdict codes)."""
-    from wiregrasp_batch.validate import validate_grasps
+    from wiregrasp_batch.physics.validate import validate_grasps
 
     plan, poses, _, info, t = prepared or _prepare(path, cache_dir, config)
-    from wiregrasp_batch.hooks import HookPoses
-    from wiregrasp_batch.quadruples import select_subset
+    from wiregrasp_batch.planning.hooks import HookPoses
+    from wiregrasp_batch.planning.quadruples import select_subset
 
     sel = select_subset(len(poses.xy_m), max_combinations or None, 0)
     poses = HookPoses(poses.xy_m[sel], poses.yaw_rad[sel])
@@ -188,7 +188,7 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
 def planning_rate(paths, params: PlanParams):
     from math import comb
 
-    from wiregrasp_batch.planning import plan_file
+    from wiregrasp_batch.planning.plan import plan_file
 
     rows = []
     for p in paths:
@@ -212,7 +212,7 @@ CPU_SIZES = (16, 64, 256)
 def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
               backend="auto", e2e_max_combinations=300) -> dict:
     if e2e_max_combinations:  # before the throughput rows, not minutes later at the end to end
-        from wiregrasp_batch.validate import check_lift_is_judgeable
+        from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
         check_lift_is_judgeable(Config(sim=SimParams(lift_s=lift_s)))
     os.makedirs(out_dir, exist_ok=True)
@@ -223,7 +223,7 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     try:
         import warp as wp
 
-        from wiregrasp_batch.simulation import resolve_device
+        from wiregrasp_batch.physics.warp_batch import resolve_device
 
         dev = resolve_device(backend if backend != "mujoco" else "auto")
         doc["gpu"] = wp.get_device(dev).name if dev != "cpu" else None

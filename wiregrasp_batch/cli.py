@@ -11,7 +11,6 @@ import os
 import sys
 import time
 
-from wiregrasp_batch.decompose import DecompositionError
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
 from wiregrasp_batch.params import (
     DILATIONS,
@@ -22,6 +21,7 @@ from wiregrasp_batch.params import (
     SceneParams,
     SimParams,
 )
+from wiregrasp_batch.physics.decompose import DecompositionError
 
 log = logging.getLogger("wiregrasp_batch")
 
@@ -225,7 +225,7 @@ class _OneLineWarnings(logging.Handler):
 
 
 def _plan(a, config):
-    from wiregrasp_batch.planning import plan_file
+    from wiregrasp_batch.planning.plan import plan_file
 
     raw, plan = plan_file(a.part, config.plan)
     part = plan.part
@@ -240,7 +240,7 @@ def _plan(a, config):
 
 
 def cmd_plan(a) -> int:
-    from wiregrasp_batch.results import export_grasp, write_plan
+    from wiregrasp_batch.reporting.results import export_grasp, write_plan
 
     config = Config(plan=_plan_params(a))
     t0 = time.perf_counter()
@@ -294,8 +294,8 @@ def _print_summary(name, summary):
 
 def _validate_and_write(a, config, part, offset_m, poses, n_candidates, t_start, indices=None,
                         sha256=None, n_valid=None):
-    from wiregrasp_batch.results import validation_summary, write_validation
-    from wiregrasp_batch.validate import validate_grasps
+    from wiregrasp_batch.physics.validate import validate_grasps
+    from wiregrasp_batch.reporting.results import validation_summary, write_validation
 
     if len(poses.xy_m) == 0:
         raise InputError(a.part, "no valid quadruple to validate")
@@ -310,15 +310,15 @@ def _validate_and_write(a, config, part, offset_m, poses, n_candidates, t_start,
 
 
 def cmd_run(a) -> int:
-    from wiregrasp_batch.hooks import hook_poses
-    from wiregrasp_batch.results import write_plan
+    from wiregrasp_batch.planning.hooks import hook_poses
+    from wiregrasp_batch.reporting.results import write_plan
 
     config = _config(a)
     t0 = time.perf_counter()
     raw, plan = _plan(a, config)
     plan.timings_s["total"] = time.perf_counter() - t0
     write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
-    from wiregrasp_batch.quadruples import select_subset
+    from wiregrasp_batch.planning.quadruples import select_subset
 
     sel = select_subset(len(plan.quadruples), config.sim.max_combinations, config.sim.seed)
     quads = plan.quadruples[sel]
@@ -365,9 +365,9 @@ def read_grasps(path):
 
 
 def cmd_validate(a) -> int:
-    from wiregrasp_batch.hooks import poses_from_placements
-    from wiregrasp_batch.loading import read_stl
-    from wiregrasp_batch.part import make_part
+    from wiregrasp_batch.planning.hooks import poses_from_placements
+    from wiregrasp_batch.planning.loading import read_stl
+    from wiregrasp_batch.planning.part import make_part
 
     config = _config(a)
     placements = read_grasps(a.grasps)
@@ -405,12 +405,12 @@ def cmd_bench(a) -> int:
 
 
 def cmd_sweep(a) -> int:
-    from wiregrasp_batch.sweep import run_sweep
+    from wiregrasp_batch.sweep.driver import run_sweep
 
     config = _config(a)
     if a.workers is not None and not 1 <= a.workers <= 256:
         raise ParamError(f"--workers must be between 1 and 256, got {a.workers}")
-    from wiregrasp_batch.validate import check_lift_is_judgeable
+    from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
     check_lift_is_judgeable(config)
     try:
@@ -438,7 +438,7 @@ def cmd_sweep(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from wiregrasp_batch.report import write_report
+    from wiregrasp_batch.reporting.report import write_report
 
     if not os.path.exists(os.path.join(a.out, "results.sqlite")):
         raise InputError(a.out, "no results.sqlite here (run a sweep into it first)")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.params import Config
-from wiregrasp_batch.store import Store, now
+from wiregrasp_batch.sweep.store import Store, now
 
 log = logging.getLogger(__name__)
 
@@ -77,15 +77,15 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
     """Plan and decompose one part (runs in a worker). Never raises: errors come back as
     ``{"error": message}``."""
     try:
-        from wiregrasp_batch.cache import decompose_cached
-        from wiregrasp_batch.hooks import hook_poses
-        from wiregrasp_batch.planning import plan_file
-        from wiregrasp_batch.results import write_plan
+        from wiregrasp_batch.physics.cache import decompose_cached
+        from wiregrasp_batch.planning.hooks import hook_poses
+        from wiregrasp_batch.planning.plan import plan_file
+        from wiregrasp_batch.reporting.results import write_plan
 
         t0 = time.perf_counter()
         raw, plan = plan_file(path, config.plan)
         write_plan(out_dir, plan, path, raw.sha256, config.to_dict())
-        from wiregrasp_batch.quadruples import select_subset
+        from wiregrasp_batch.planning.quadruples import select_subset
 
         s = config.sim
         quads = plan.quadruples[select_subset(len(plan.quadruples), s.max_combinations, s.seed)]
@@ -111,8 +111,12 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
 def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha256: str,
                       params_hash: str, started_at: str):
     """Validate a prepared part; returns (parts row, combination rows). May raise."""
-    from wiregrasp_batch.results import validation_rows, validation_summary, write_validation
-    from wiregrasp_batch.validate import validate_grasps
+    from wiregrasp_batch.physics.validate import validate_grasps
+    from wiregrasp_batch.reporting.results import (
+        validation_rows,
+        validation_summary,
+        write_validation,
+    )
 
     t0 = time.perf_counter()
     val = validate_grasps(prep["part"], prep["offset_m"], prep["poses"], config,

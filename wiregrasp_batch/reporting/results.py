@@ -8,7 +8,7 @@ import tempfile
 
 import numpy as np
 
-from wiregrasp_batch.contour import KIND_NAMES
+from wiregrasp_batch.planning.contour import KIND_NAMES
 
 
 def write_json_atomic(path, obj) -> None:
@@ -64,7 +64,7 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
 
 def write_plan(out_dir, plan, part_path, sha256, config_dict) -> dict:
     """Write plan.json and candidates.png into ``out_dir``; returns the JSON document."""
-    from wiregrasp_batch.figures import candidates_figure
+    from wiregrasp_batch.reporting.figures import candidates_figure
 
     doc = plan_to_dict(plan, part_path, sha256, config_dict)
     write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
@@ -79,7 +79,7 @@ def export_grasp(out_dir, plan, k: int, scene_params) -> list:
     """
     import trimesh
 
-    from wiregrasp_batch.hooks import hook_geometry, hook_meshes, hook_poses
+    from wiregrasp_batch.planning.hooks import hook_geometry, hook_meshes, hook_poses
 
     poses = hook_poses(plan.candidates.xy_m, plan.candidates.dir_xy, plan.quadruples[k:k + 1])
     g = hook_geometry(scene_params, plan.offset_m, float(plan.part.bounds_m[0, 2]))
@@ -102,7 +102,7 @@ def _fmt(x, scale=1.0, nd=6):
 
 def validation_rows(val, indices=None) -> list:
     """One dict per grasp, in input order (the ``combinations`` of results.json)."""
-    from wiregrasp_batch.verdicts import NONE, VERDICT_NAMES
+    from wiregrasp_batch.physics.verdicts import NONE, VERDICT_NAMES
 
     r, p = val.result, val.poses
     rows = []
@@ -175,7 +175,7 @@ def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=Non
     """results.json, combinations.csv, scene.xml (best grasp) and best_grasp.png."""
     import csv
 
-    from wiregrasp_batch.figures import grasp_figure
+    from wiregrasp_batch.reporting.figures import grasp_figure
 
     rows = validation_rows(val, indices)
     doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
@@ -204,7 +204,7 @@ def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=Non
 
 def write_scene_xml(path, val, k: int) -> None:
     """MJCF of grasp k (opens with ``python -m mujoco.viewer --mjcf scene.xml``)."""
-    from wiregrasp_batch.hooks import yaw_quat
+    from wiregrasp_batch.planning.hooks import yaw_quat
 
     spec = val.spec
     for h in range(4):

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wiregrasp_batch.hooks import hook_geometry, yaw_quat
 from wiregrasp_batch.params import SceneParams, SimParams
+from wiregrasp_batch.planning.hooks import hook_geometry, yaw_quat
 
 PART_BITS = (1, 3)
 WIRE_BITS = (1, 0)

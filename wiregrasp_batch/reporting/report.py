@@ -9,7 +9,7 @@ import os
 import shutil
 import sqlite3
 
-from wiregrasp_batch.store import PART_COLUMNS
+from wiregrasp_batch.sweep.store import PART_COLUMNS
 
 _CSS = """body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}
 td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}td.l,th.l{text-align:left}

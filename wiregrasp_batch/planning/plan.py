@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wiregrasp_batch import contour, quadruples, silhouette
 from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.params import PlanParams
-from wiregrasp_batch.part import Part, make_part
+from wiregrasp_batch.planning import contour, quadruples, silhouette
+from wiregrasp_batch.planning.part import Part, make_part
 
 log = logging.getLogger(__name__)
 
@@ -144,7 +144,7 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
 
 def plan_file(path: str, params: PlanParams):
     """Read an STL file and plan it. Returns (RawMesh, Plan)."""
-    from wiregrasp_batch.loading import read_stl
+    from wiregrasp_batch.planning.loading import read_stl
 
     t0 = time.perf_counter()
     raw = read_stl(path)

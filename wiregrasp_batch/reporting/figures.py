@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiregrasp_batch.contour import CONCAVE, CONVEX, FLAT
+from wiregrasp_batch.planning.contour import CONCAVE, CONVEX, FLAT
 
 # BGR, as OpenCV draws: the paper's colours (green convex, red concave, blue flat).
 _COLOURS = {CONVEX: (40, 160, 40), CONCAVE: (40, 40, 220), FLAT: (200, 90, 20)}
@@ -76,7 +76,7 @@ def grasp_figure(val, k: int, size_px: int = 900) -> np.ndarray:
     import cv2
     import mujoco
 
-    from wiregrasp_batch.verdicts import VERDICT_NAMES
+    from wiregrasp_batch.physics.verdicts import VERDICT_NAMES
 
     mjm, info = val.mjm, val.info
     verts = []

@@ -14,16 +14,16 @@ import time
 
 import numpy as np
 
-from wiregrasp_batch.hooks import mocap_pose
-from wiregrasp_batch.scene import PEN_SENSORS
-from wiregrasp_batch.simulation import BatchResult
-from wiregrasp_batch.verdicts import (
+from wiregrasp_batch.physics.scene import PEN_SENSORS
+from wiregrasp_batch.physics.verdicts import (
     VERDICT_NAMES,
     VerdictParams,
     VerdictTracker,
     final_verdicts,
     wire_rise,
 )
+from wiregrasp_batch.physics.warp_batch import BatchResult
+from wiregrasp_batch.planning.hooks import mocap_pose
 
 _TIME_CHUNK = 500
 
@@ -32,8 +32,8 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
                nthread: int | None = None, retire: bool = True, start=None) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
-    Parameters as :class:`~wiregrasp_batch.simulation.WarpBatch`; ``nthread`` defaults to all
-    cores. With ``retire``, a world whose verdict is decided is no longer rolled out from the
+    Parameters as :class:`~wiregrasp_batch.physics.warp_batch.WarpBatch`; ``nthread`` defaults
+    to all cores. With ``retire``, a world whose verdict is decided is no longer rolled out from the
     next time chunk on (the Warp backends park its part instead, every step): the verdicts are
     frozen at the failure either way. Penetration is read from the scene's contact sensors
     (``scene.PEN_SENSORS``); a world whose part went deeper into a wire than the wire is thick

@@ -122,8 +122,8 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
         np.savez(src, v=np.asarray(vertices, np.float64), f=np.asarray(faces, np.int64))
         for preprocess, seed in _ATTEMPTS:
             dst = os.path.join(tmp, f"out_{seed}.npz")
-            cmd = [sys.executable, "-m", "wiregrasp_batch.decompose", src, dst, repr(threshold),
-                   str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
+            cmd = [sys.executable, "-m", "wiregrasp_batch.physics.decompose", src, dst,
+                   repr(threshold), str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
             try:
                 r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
             except subprocess.TimeoutExpired:

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wiregrasp_batch.hooks import HookPoses
 from wiregrasp_batch.params import Config
-from wiregrasp_batch.simulation import BatchResult
-from wiregrasp_batch.verdicts import VerdictParams
+from wiregrasp_batch.physics.verdicts import VerdictParams
+from wiregrasp_batch.physics.warp_batch import BatchResult
+from wiregrasp_batch.planning.hooks import HookPoses
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def worlds_in_memory_budget(mjm, info, sim, device: str, probe: int = 64) -> int
     import mujoco_warp as mjw
     import warp as wp
 
-    from wiregrasp_batch.scene import buffer_sizes
+    from wiregrasp_batch.physics.scene import buffer_sizes
 
     nconmax, njmax = buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)
     dev = wp.get_device(device)
@@ -109,7 +109,7 @@ def resolve_backend(backend: str) -> str:
     if backend != "auto":
         return backend
     try:
-        from wiregrasp_batch.simulation import resolve_device
+        from wiregrasp_batch.physics.warp_batch import resolve_device
 
         return "cuda" if resolve_device("auto").startswith("cuda") else "mujoco"
     except ImportError:  # no warp installed: MuJoCo C needs none
@@ -151,8 +151,8 @@ def deterministic_max_worlds(njmax: int) -> int:
 def _finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):
     """Finish a batch's undecided worlds (``live``, a simulation.LiveState handed over by the
     GPU) on MuJoCo C and write their outcome into ``res``; counts are recounted."""
-    from wiregrasp_batch.mujoco_c import run_mujoco
-    from wiregrasp_batch.verdicts import VERDICT_NAMES
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.verdicts import VERDICT_NAMES
 
     w = live.worlds
     t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live)
@@ -202,8 +202,8 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     pieces : list, optional
         Precomputed convex pieces (else decomposed, through the cache).
     """
-    from wiregrasp_batch.cache import decompose_cached
-    from wiregrasp_batch.scene import buffer_sizes, build_scene
+    from wiregrasp_batch.physics.cache import decompose_cached
+    from wiregrasp_batch.physics.scene import buffer_sizes, build_scene
 
     check_lift_is_judgeable(config)
     timings, notes = {}, []
@@ -232,7 +232,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
                      f"faster than a GPU at that size (--gpu-min-worlds)")
     t0 = time.perf_counter()
     if backend == "mujoco":
-        from wiregrasp_batch.mujoco_c import run_mujoco
+        from wiregrasp_batch.physics.mujoco_c import run_mujoco
 
         device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
         results = [run_mujoco(mjm, info, poses.xy_m[s:s + sim.max_worlds],
@@ -242,7 +242,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
     else:
         import warp as wp
 
-        from wiregrasp_batch.simulation import WarpBatch, resolve_device
+        from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
 
         dev = resolve_device(backend)
         device = wp.get_device(dev).name if dev != "cpu" else f"Warp CPU ({platform.machine()})"

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wiregrasp_batch.verdicts import VerdictParams
+from wiregrasp_batch.physics.verdicts import VerdictParams
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +155,7 @@ class WarpBatch:
         import mujoco_warp as mjw
         import warp as wp
 
-        from wiregrasp_batch.hooks import mocap_pose
+        from wiregrasp_batch.planning.hooks import mocap_pose
 
         t0 = time.perf_counter()
         self.device = device
@@ -305,7 +305,7 @@ class WarpBatch:
             untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0)
 
     def _read(self) -> BatchResult:
-        from wiregrasp_batch.verdicts import VERDICT_NAMES
+        from wiregrasp_batch.physics.verdicts import VERDICT_NAMES
 
         counts = self.counts.numpy()
         nacon, naconmax = int(self.d.nacon.numpy()[0]), int(self.d.naconmax)

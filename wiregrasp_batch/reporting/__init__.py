@@ -1,0 +1,1 @@
+"""Reporting: result files, pictures, exported grasps and the HTML report of a sweep."""

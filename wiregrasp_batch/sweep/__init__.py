@@ -1,0 +1,1 @@
+"""Sweeps over many STL files: the driver, its workers and the SQLite store."""
