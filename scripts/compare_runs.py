@@ -4,7 +4,7 @@ how many verdicts are equal, which successes flip, and how far the successes' me
     python scripts/compare_runs.py RUN_A RUN_B [--json OUT.json]
 
 RUN_A and RUN_B are `run --out` folders (their combinations.csv). Prints one line; with --json
-also writes the numbers. Used for the solver-iterations check of docs/PERF_NOTES.md (session 6):
+also writes the numbers. For example, the solver-iterations check of docs/performance.md:
 
     for it in 20 8; do python -m wiregrasp_batch run scenes/parts/trimesh__octagonal_pocket.stl \
         --out /tmp/it$it --max-combinations 200 --backend mujoco --solver-iterations $it; done

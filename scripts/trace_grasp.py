@@ -35,20 +35,23 @@ def main(argv=None):
 
     import mujoco
 
-    from wiregrasp_batch.cli import _config, _plan, build_parser
-    from wiregrasp_batch.physics.validate import validate_grasps, verdict_params
-    from wiregrasp_batch.physics.verdicts import VERDICT_NAMES, wire_rise
-    from wiregrasp_batch.planning.hooks import hook_poses, mocap_pose
+    import wiregrasp_batch as wg
+    from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.verdicts import wire_rise
+    from wiregrasp_batch.planning.hooks import mocap_pose
 
     ra = build_parser().parse_args(["run", a.part, "--out", os.devnull, "--backend", "mujoco",
                                     "--lift-s", str(a.lift_s), *extra])
-    config = _config(ra)
-    _, plan = _plan(ra, config)
+    config = config_from_args(ra)
+    _, plan = wg.plan(a.part, config)
     c = plan.candidates
-    poses = hook_poses(c.xy_m, c.dir_xy, np.array([a.indices]))
-    v = validate_grasps(plan.part, plan.offset_m, poses, config)
+    placements = (c.xy_m[np.array([a.indices])], c.dir_xy[np.array([a.indices])])
+    prep = wg.prepare(a.part, config, placements=placements)
+    v = wg.validate(prep, config)
+    poses = v.poses
     r = v.result
-    print(f"verdict {VERDICT_NAMES[int(r.code[0])]} at {r.t_fail_s[0]:.4f} s; hooks (mm): "
+    print(f"verdict {wg.Verdict(int(r.code[0])).label} at {r.t_fail_s[0]:.4f} s; hooks (mm): "
           f"{np.round(poses.xy_m[0] * 1e3, 1).tolist()}")
     mjm, info = v.mjm, v.info
     vp = verdict_params(config, info)

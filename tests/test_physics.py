@@ -335,7 +335,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     once at most N worlds are undecided and MuJoCo C finishes them from their state. N = 3:
     all three, two steps in; N = 1: the lifted one, after the other two failed. The answers and
     the metrics are those of the run that never hands over."""
-    from wiregrasp_batch.physics.validate import _finish_on_cpu
+    from wiregrasp_batch.physics.backends import finish_on_cpu
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses, cfg, mjm, info, vp = box_scene("cpu")
@@ -345,7 +345,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     assert 1 < b.live.step < cfg.sim.nstep // 2
     if handover_live == 1:
         assert b.live.worlds.tolist() == [0]
-    res = _finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
+    res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
                          cfg.sim.nstep, 2)
     ref = warp_cpu.result
     assert res.code.tolist() == ref.code.tolist() == [NONE, res.code[1], FALL]
@@ -378,9 +378,9 @@ def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
     """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: with batches of
     two worlds, each batch's last undecided world finishes on MuJoCo C (in a thread, while the
     next batch runs); the results come back in input order with the known answers."""
-    import wiregrasp_batch.physics.validate as validate
+    from wiregrasp_batch.physics import backends
 
-    monkeypatch.setattr(validate, "_tail_worlds", lambda sim, backend: 1)
+    monkeypatch.setattr(backends, "tail_worlds", lambda sim, backend: 1)
     v = run("cpu", known_grasps(), max_worlds=2, gpu_min_worlds=0)
     ref = warp_cpu.result
     assert v.backend == "cpu+mujoco" and "tail on MuJoCo C" in v.device
@@ -429,7 +429,7 @@ def test_auto_runs_small_batches_on_mujoco_c_from_the_start():
     never moved."""
     import dataclasses
 
-    from wiregrasp_batch.physics.validate import starts_on_cpu
+    from wiregrasp_batch.physics.backends import starts_on_cpu
 
     sim = SimParams()
     assert starts_on_cpu(1024, sim, "cuda", 16) and not starts_on_cpu(1025, sim, "cuda", 16)
@@ -444,13 +444,13 @@ def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
     """Deterministic mode needs a sort workspace that grows with worlds x constraint rows and
     failed past 2 GiB on an H100 (16384 worlds x 144 rows); validate splits such runs into
     batches that fit, with a note, and the answers stay the known ones."""
-    import wiregrasp_batch.physics.validate as validate
+    from wiregrasp_batch.physics import backends
 
-    assert validate.deterministic_max_worlds(144) < 16384
+    assert backends.deterministic_max_worlds(144) < 16384
     for njmax in (144, 576, 4000):
-        n = validate.deterministic_max_worlds(njmax)
-        assert n * njmax * validate.DET_BYTES_PER_WORLD_ROW < 2 ** 31
-    monkeypatch.setattr(validate, "DET_BYTES_PER_WORLD_ROW", 2 ** 31)  # one world a batch
+        n = backends.deterministic_max_worlds(njmax)
+        assert n * njmax * backends.DET_BYTES_PER_WORLD_ROW < 2 ** 31
+    monkeypatch.setattr(backends, "DET_BYTES_PER_WORLD_ROW", 2 ** 31)  # one world a batch
     v = run("cpu", known_grasps(), deterministic=True)
     assert any("--deterministic: batches of 1 worlds" in n for n in v.notes)
     assert v.result.code.tolist() == warp_cpu.result.code.tolist()

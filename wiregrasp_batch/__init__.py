@@ -1,7 +1,26 @@
 """wiregrasp_batch: find and prove grasps for four-wire grippers.
 
 Planning (silhouette -> offset contour -> candidate points -> quadruples) is pure NumPy/OpenCV;
-validation steps every quadruple at once in one batched mujoco_warp world.
+validation steps every quadruple at once in one batched mujoco_warp world (or MuJoCo C).
+
+The public API::
+
+    import wiregrasp_batch as wg
+
+    config = wg.Config(plan=wg.PlanParams(orientation="flat"), sim=wg.SimParams(lift_s=2))
+    raw, plan = wg.plan("part.stl", config)          # planning only
+    prepared = wg.prepare("part.stl", config)        # plan + hook poses + convex pieces
+    validation = wg.validate(prepared, config)       # the batched lift
+    validation.result.counts                         # {'success': ..., 'fall': ..., ...}
 """
 
+from wiregrasp_batch.errors import InputError, ParamError, SimulationError
+from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams
+from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
+from wiregrasp_batch.pipeline import Prepared, plan, prepare, validate
+
 __version__ = "0.1.0"
+
+__all__ = ["Config", "InputError", "ParamError", "PlanParams", "Prepared", "SceneParams",
+           "SimParams", "SimulationError", "Verdict", "count_verdicts", "plan", "prepare",
+           "validate"]

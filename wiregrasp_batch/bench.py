@@ -5,6 +5,7 @@ here, never asserted in tests.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -44,38 +45,61 @@ def _versions() -> dict:
     return out
 
 
-def _prepare(path, cache_dir, config: Config):
-    from wiregrasp_batch.physics.cache import decompose_cached
-    from wiregrasp_batch.physics.scene import build_scene
-    from wiregrasp_batch.planning.hooks import hook_poses
-    from wiregrasp_batch.planning.plan import plan_file
+def prepare_part(path, cache_dir, config: Config):
+    """A bench part: every valid quadruple prepared (pipeline.prepare), its scene, and the
+    decomposition timed cold (CoACD's time when the cache entry was made) and from the cache.
 
-    t0 = time.perf_counter()
-    raw, plan = plan_file(path, config.plan)
-    t_plan = time.perf_counter() - t0
-    sp = config.scene
-    dec = {}
-    t0 = time.perf_counter()
-    pieces, hit = decompose_cached(plan.part.vertices, plan.part.faces, sp.coacd_threshold,
-                                   sp.max_hull_vertices, sp.max_pieces, cache_dir, dec)
-    t_dec = time.perf_counter() - t0
-    t_cached = t_dec
-    if not hit:  # and once more from the cache it has just written
-        t0 = time.perf_counter()
-        decompose_cached(plan.part.vertices, plan.part.faces, sp.coacd_threshold,
-                         sp.max_hull_vertices, sp.max_pieces, cache_dir)
+    Returns (Prepared, MjModel, SceneInfo, timings dict)."""
+    import dataclasses
+
+    from wiregrasp_batch.physics.cache import decompose_part
+    from wiregrasp_batch.physics.validate import build_part_scene
+    from wiregrasp_batch.pipeline import prepare
+
+    every = dataclasses.replace(config, sim=dataclasses.replace(config.sim,
+                                                                max_combinations=None))
+    prep = prepare(path, every, cache_dir=cache_dir)
+    t_cached = prep.timings_s.get("decompose", 0.0)
+    if prep.pieces is not None and not prep.decomposition_cached:
+        t0 = time.perf_counter()  # once more, from the cache it has just written
+        decompose_part(prep.part, config.scene, cache_dir)
         t_cached = time.perf_counter() - t0
-    c = plan.candidates
-    poses = hook_poses(c.xy_m, c.dir_xy, plan.quadruples)
     t0 = time.perf_counter()
-    first = len(poses.xy_m) > 0  # the scene shows the first grasp, if there is one
-    mjm, info, _ = build_scene(pieces, float(plan.part.bounds_m[0, 2]), plan.offset_m, sp,
-                               config.sim, poses.xy_m[0] if first else None,
-                               poses.yaw_rad[0] if first else None)
+    mjm, info = None, None
+    if prep.pieces is not None:
+        mjm, info, _ = build_part_scene(prep.part, prep.pieces, prep.offset_m, prep.poses,
+                                        config)
     t_scene = time.perf_counter() - t0
-    return plan, poses, mjm, info, {"plan": t_plan, "decompose": t_dec, "decompose_cached": hit,
-                                    "decompose_cold": dec.get("compute_s"),
-                                    "decompose_from_cache": t_cached, "scene": t_scene}
+    return prep, mjm, info, {"plan": prep.timings_s["plan"],
+                             "decompose": prep.timings_s.get("decompose", 0.0),
+                             "decompose_cached": prep.decomposition_cached,
+                             "decompose_cold": prep.decompose_cold_s,
+                             "decompose_from_cache": t_cached, "scene": t_scene}
+
+
+def device_array_bytes(batch) -> int:
+    """Bytes of every device array a WarpBatch holds (mujoco_warp Data and its own), counted
+    from the arrays themselves: exact, unlike free-memory differences, which move in the
+    allocator's pool granularity."""
+    import warp as wp
+
+    seen, total = set(), 0
+
+    def add(obj):
+        nonlocal total
+        if isinstance(obj, wp.array):
+            if id(obj) not in seen:
+                seen.add(id(obj))
+                total += int(obj.capacity or 0)
+        elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+            for f in dataclasses.fields(obj):
+                add(getattr(obj, f.name, None))
+
+    add(batch.d)
+    for v in vars(batch).values():
+        if isinstance(v, wp.array):
+            add(v)
+    return total
 
 
 def _tile(poses, n):
@@ -103,7 +127,7 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
         dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
         nconmax, njmax = buffer_sizes(info, config.sim)
         if dev != "cpu":  # sizes past the memory budget are left out, with a line
-            from wiregrasp_batch.physics.validate import worlds_in_memory_budget
+            from wiregrasp_batch.physics.backends import worlds_in_memory_budget
 
             cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
             for n in [n for n in sizes if n > cap]:
@@ -133,7 +157,7 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
                         "warp_success": int(res.counts["success"]),
                         "device_bytes_per_world": (None if free0 is None
                                                    else (free0 - free1) / n),
-                        "array_bytes_per_world": b.array_bytes() / n})
+                        "array_bytes_per_world": device_array_bytes(b) / n})
             del b
         if "mujoco" in backends:
             from wiregrasp_batch.physics.mujoco_c import run_mujoco
@@ -158,20 +182,16 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
 def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None):
     """A part's validation (all valid quadruples, or a seeded subset) split by stage.
 
-    ``prepared``: the part's ``_prepare`` result when the caller has it (not planned again).
-    Returns (row, verdict codes)."""
-    from wiregrasp_batch.physics.validate import validate_grasps
+    ``prepared``: the part's :func:`prepare_part` result when the caller has it (not planned
+    again). Returns (row, verdict codes)."""
+    from wiregrasp_batch.pipeline import validate
 
-    plan, poses, _, info, t = prepared or _prepare(path, cache_dir, config)
-    from wiregrasp_batch.planning.hooks import HookPoses
-    from wiregrasp_batch.planning.quadruples import select_subset
-
-    sel = select_subset(len(poses.xy_m), max_combinations or None, 0)
-    poses = HookPoses(poses.xy_m[sel], poses.yaw_rad[sel])
+    prep, _, info, t = prepared or prepare_part(path, cache_dir, config)
+    prep = prep.subset(max_combinations or None, 0)
     t0 = time.perf_counter()
-    v = validate_grasps(plan.part, plan.offset_m, poses, config, cache_dir)
+    v = validate(prep, config, cache_dir)
     wall = time.perf_counter() - t0
-    return {"part": os.path.basename(path), "n_combinations": len(poses.xy_m),
+    return {"part": os.path.basename(path), "n_combinations": prep.n_grasps,
             "sim_seconds": config.sim.nstep * config.sim.timestep_s, "wall_s": wall,
             "plan_s": t["plan"], "decompose_first_s": t["decompose"],
             "decompose_first_cached": t["decompose_cached"],
@@ -180,7 +200,7 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
             "decompose_cold_s": t.get("decompose_cold"),
             "decompose_cached_s": t.get("decompose_from_cache"),
             "stages_s": {k: round(float(x), 4) for k, x in v.timings_s.items()},
-            "n_success": int(np.count_nonzero(v.result.code == 0)), "backend": v.backend,
+            "n_success": v.result.counts["success"], "backend": v.backend,
             "device": v.device, "n_pieces": info.npieces,
             "retire_failed": config.sim.retire_failed, "counts": v.result.counts}, v.result.code
 
@@ -236,8 +256,9 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
     doc["planning"] = planning_rate(parts, config.plan)
     _save(doc, out_dir)
     for p in parts:
-        plan, poses, mjm, info, t = _prepare(p, cache_dir, config)
-        if len(poses.xy_m) == 0:
+        prep, mjm, info, t = prepare_part(p, cache_dir, config)
+        poses = prep.poses
+        if prep.n_grasps == 0:
             print(f"bench: {os.path.basename(p)}: no valid quadruple, skipped"
                   + (" (and no end to end, which runs on the first part)" if p == parts[0]
                      else ""), flush=True)
@@ -258,7 +279,7 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
         _save(doc, out_dir)
         if p == parts[0] and e2e_max_combinations:
             # Right after the first part (kernels compiled): a run cut short keeps it.
-            _end_to_end_rows(doc, out_dir, p, (plan, poses, mjm, info, t), backend, lift_s,
+            _end_to_end_rows(doc, out_dir, p, (prep, mjm, info, t), backend, lift_s,
                              cache_dir, e2e_max_combinations)
     return doc
 
@@ -268,8 +289,8 @@ def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations
     """The same grasps end to end once per run, side by side; every row after the first gets
     ``agree_key``: the share of its verdicts equal to the first run's.
 
-    ``runs``: (key, SimParams keyword arguments). ``prepared``: the part's ``_prepare`` result.
-    ``on_row(key, row)`` after each run. Returns {key: row}."""
+    ``runs``: (key, SimParams keyword arguments). ``prepared``: the part's
+    :func:`prepare_part` result. ``on_row(key, row)`` after each run. Returns {key: row}."""
     rows, first = {}, None
     for key, sim_kw in runs:
         config = Config(sim=SimParams(lift_s=lift_s, **sim_kw))

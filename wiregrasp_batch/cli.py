@@ -111,7 +111,8 @@ def _add_sim_options(p):
                    help="GPU runs repeat bit for bit (mujoco_warp's deterministic mode; slower)")
 
 
-def _config(a) -> Config:
+def config_from_args(a) -> Config:
+    """The Config of parsed ``run``/``validate``/``sweep`` arguments."""
     plan = _plan_params(a) if hasattr(a, "n_target") else PlanParams(
         units=a.units, orientation=a.orientation, wire_diameter_mm=a.wire_diameter_mm,
         clearance_mm=a.clearance_mm)
@@ -224,10 +225,8 @@ class _OneLineWarnings(logging.Handler):
         sys.stderr.write(f"warning: {self.path}: {record.getMessage()}\n")
 
 
-def _plan(a, config):
-    from wiregrasp_batch.planning.plan import plan_file
-
-    raw, plan = plan_file(a.part, config.plan)
+def _report_plan(config, plan) -> None:
+    """Print the units chosen by ``--units auto``; warn about a mesh that is not watertight."""
     part = plan.part
     if config.plan.units == "auto":
         ext = (part.bounds_m[1] - part.bounds_m[0]) / part.scale_to_m
@@ -236,15 +235,16 @@ def _plan(a, config):
     if not part.watertight:
         log.warning("mesh is not watertight: centroid from the silhouette's area, not the "
                     "centre of mass")
-    return raw, plan
 
 
 def cmd_plan(a) -> int:
+    from wiregrasp_batch.pipeline import plan as plan_part_file
     from wiregrasp_batch.reporting.results import export_grasp, write_plan
 
     config = Config(plan=_plan_params(a))
     t0 = time.perf_counter()
-    raw, plan = _plan(a, config)
+    raw, plan = plan_part_file(a.part, config)
+    _report_plan(config, plan)
     n_quads = len(plan.quadruples)
     for k in a.export_grasp:
         if not 0 <= k < n_quads:
@@ -292,17 +292,16 @@ def _print_summary(name, summary):
         print(f"  note: {n}")
 
 
-def _validate_and_write(a, config, part, offset_m, poses, n_candidates, t_start, indices=None,
-                        sha256=None, n_valid=None):
-    from wiregrasp_batch.physics.validate import validate_grasps
+def _validate_and_write(a, config, prep, t_start):
+    from wiregrasp_batch.pipeline import validate
     from wiregrasp_batch.reporting.results import validation_summary, write_validation
 
-    if len(poses.xy_m) == 0:
+    if prep.n_grasps == 0:
         raise InputError(a.part, "no valid quadruple to validate")
-    val = validate_grasps(part, offset_m, poses, config, cache_dir=a.cache_dir)
-    summary = validation_summary(val, n_candidates, time.perf_counter() - t_start, config.sim,
-                                 n_valid)
-    write_validation(a.out, val, summary, config.to_dict(), indices, a.part, sha256)
+    val = validate(prep, config, cache_dir=a.cache_dir)
+    summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
+                                 config.sim, prep.n_valid)
+    write_validation(a.out, val, summary, config.to_dict(), prep.indices, a.part, prep.sha256)
     _print_summary(os.path.basename(a.part), summary)
     print(f"wrote {os.path.join(a.out, 'results.json')}, combinations.csv, scene.xml, "
           f"best_grasp.png")
@@ -310,22 +309,18 @@ def _validate_and_write(a, config, part, offset_m, poses, n_candidates, t_start,
 
 
 def cmd_run(a) -> int:
-    from wiregrasp_batch.planning.hooks import hook_poses
+    from wiregrasp_batch.pipeline import prepare
     from wiregrasp_batch.reporting.results import write_plan
 
-    config = _config(a)
+    config = config_from_args(a)
     t0 = time.perf_counter()
-    raw, plan = _plan(a, config)
-    plan.timings_s["total"] = time.perf_counter() - t0
-    write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
-    from wiregrasp_batch.planning.quadruples import select_subset
 
-    sel = select_subset(len(plan.quadruples), config.sim.max_combinations, config.sim.seed)
-    quads = plan.quadruples[sel]
-    c = plan.candidates
-    poses = hook_poses(c.xy_m, c.dir_xy, quads)
-    _validate_and_write(a, config, plan.part, plan.offset_m, poses, int(c.usable.sum()), t0,
-                        indices=quads, sha256=raw.sha256, n_valid=len(plan.quadruples))
+    def on_plan(raw, plan):
+        _report_plan(config, plan)
+        write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
+
+    prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan)
+    _validate_and_write(a, config, prep, t0)
     return 0
 
 
@@ -365,18 +360,13 @@ def read_grasps(path):
 
 
 def cmd_validate(a) -> int:
-    from wiregrasp_batch.planning.hooks import poses_from_placements
-    from wiregrasp_batch.planning.loading import read_stl
-    from wiregrasp_batch.planning.part import make_part
+    from wiregrasp_batch.pipeline import prepare
 
-    config = _config(a)
+    config = config_from_args(a)
     placements = read_grasps(a.grasps)
     t0 = time.perf_counter()
-    raw = read_stl(a.part)
-    part = make_part(raw.triangles, a.units, a.orientation)
-    poses = poses_from_placements(placements)
-    _validate_and_write(a, config, part, config.plan.offset_m, poses, None, t0,
-                        sha256=raw.sha256)
+    prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir)
+    _validate_and_write(a, config, prep, t0)
     return 0
 
 
@@ -407,7 +397,7 @@ def cmd_bench(a) -> int:
 def cmd_sweep(a) -> int:
     from wiregrasp_batch.sweep.driver import run_sweep
 
-    config = _config(a)
+    config = config_from_args(a)
     if a.workers is not None and not 1 <= a.workers <= 256:
         raise ParamError(f"--workers must be between 1 and 256, got {a.workers}")
     from wiregrasp_batch.physics.validate import check_lift_is_judgeable

@@ -7,12 +7,15 @@ the host reads the results once per batch. ``verdicts.verdicts_reference`` is th
 
 import warp as wp
 
-NONE = wp.constant(0)
-FALL = wp.constant(1)
-TILT = wp.constant(2)
-UNSTABLE = wp.constant(3)
-PARK_Z_M = wp.constant(100.0)  # height a failed world's part is parked at, m (keep in step with
-# verdicts.PARK_Z_M): far above every hook and the bed, so it touches nothing
+from wiregrasp_batch.physics import verdicts
+
+# Verdict codes and the parking height, from the one definition in physics/verdicts.py.
+NONE = wp.constant(int(verdicts.Verdict.SUCCESS))
+FALL = wp.constant(int(verdicts.Verdict.FALL))
+TILT = wp.constant(int(verdicts.Verdict.TILT))
+UNSTABLE = wp.constant(int(verdicts.Verdict.UNSTABLE))
+# Height a failed world's part is parked at, m: far above every hook and the bed.
+PARK_Z_M = wp.constant(float(verdicts.PARK_Z_M))
 
 
 @wp.func
@@ -181,18 +184,6 @@ def max_penetration(
         wp.atomic_max(pen_bed_out, worldid, depth)
     else:
         wp.atomic_max(pen_wire_out, worldid, depth)
-
-
-@wp.kernel
-def count_verdicts(
-    # State in:
-    code_in: wp.array(dtype=int),
-    # Out:
-    counts_out: wp.array(dtype=int),
-):
-    """counts_out[code] += 1 for every world (the batch summary, reduced on the device)."""
-    worldid = wp.tid()
-    wp.atomic_add(counts_out, code_in[worldid], 1)
 
 
 @wp.kernel

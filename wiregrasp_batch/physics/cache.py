@@ -89,3 +89,19 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
     except OSError as e:
         log.warning("could not write the decomposition cache in %s (%s)", cache_dir, e)
     return pieces, False
+
+
+def decompose_part(part, scene, cache_dir=None, info: dict | None = None):
+    """A part's convex pieces at the scene's CoACD settings, through the cache.
+
+    Parameters
+    ----------
+    part : planning.part.Part
+        The metric part (its ``vertices``, m, and ``faces``).
+    scene : params.SceneParams
+        ``coacd_threshold``, ``max_hull_vertices`` and ``max_pieces`` are used.
+
+    Returns (pieces, hit) as :func:`decompose_cached`.
+    """
+    return decompose_cached(part.vertices, part.faces, scene.coacd_threshold,
+                            scene.max_hull_vertices, scene.max_pieces, cache_dir, info)

@@ -15,14 +15,14 @@ import time
 import numpy as np
 
 from wiregrasp_batch.physics.scene import PEN_SENSORS
+from wiregrasp_batch.physics.types import BatchResult
 from wiregrasp_batch.physics.verdicts import (
-    VERDICT_NAMES,
     VerdictParams,
     VerdictTracker,
+    count_verdicts,
     final_verdicts,
     wire_rise,
 )
-from wiregrasp_batch.physics.warp_batch import BatchResult
 from wiregrasp_batch.planning.hooks import mocap_pose
 
 _TIME_CHUNK = 500
@@ -39,7 +39,7 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     (``scene.PEN_SENSORS``); a world whose part went deeper into a wire than the wire is thick
     is untrusted, hence unstable, as on the Warp backends.
 
-    ``start``: a ``simulation.LiveState`` of these worlds (same order) handed over mid-lift by
+    ``start``: a ``types.LiveState`` of these worlds (same order) handed over mid-lift by
     another backend: the rollout continues from its step, physical and verdict state.
     """
     import mujoco
@@ -115,12 +115,11 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
     untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m) | untrusted0
     code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp,
                                   untrusted)
-    counts = np.bincount(code, minlength=4)
     res = BatchResult(code=code, t_fail_s=t_fail, max_tilt_rad=tracker.max_tilt,
                       max_slip_m=tracker.max_slip, rise_m=tracker.rise,
                       pen_wire_m=tracker.pen_wire, pen_bed_m=tracker.pen_bed,
                       untrusted=untrusted,
-                      counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)},
+                      counts=count_verdicts(code),
                       timings_s=timings)
     return res
 

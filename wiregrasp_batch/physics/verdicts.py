@@ -25,13 +25,48 @@ when nothing failed and the part rose by at least half the hooks' rise.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
 
-NONE, FALL, TILT, UNSTABLE = 0, 1, 2, 3
-VERDICT_NAMES = {NONE: "success", FALL: "fall", TILT: "tilt", UNSTABLE: "unstable"}
+
+class Verdict(enum.IntEnum):
+    """A grasp's verdict code, the same in the Warp kernels (``kernels.lift`` derives its
+    constants from this class), the NumPy twin and the MuJoCo C backend."""
+
+    SUCCESS = 0
+    """No failure. While the lift runs: not decided yet; after the final rules, a success."""
+    FALL = 1
+    """The part dropped below the wires by more than the fall threshold, or never rose."""
+    TILT = 2
+    """The part turned from its settled orientation by more than the tilt threshold."""
+    UNSTABLE = 3
+    """The simulation is not trustworthy for this world: NaN/Inf, runaway speed, part thrown
+    above the wires, a contact or constraint buffer overflow, or penetration deeper than the
+    wire is thick."""
+
+    @property
+    def label(self) -> str:
+        """The verdict's name in results files and summaries ('success', 'fall', ...)."""
+        return self.name.lower()
+
+
+# The kernels' names for the codes: NONE reads "no failure (yet)".
+NONE, FALL, TILT, UNSTABLE = Verdict.SUCCESS, Verdict.FALL, Verdict.TILT, Verdict.UNSTABLE
 PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (kernels.lift too)
+
+
+def count_verdicts(code) -> dict:
+    """Verdict label -> number of worlds with that code, every verdict present (0 if none).
+
+    Parameters
+    ----------
+    code : (n,) int
+        Verdict codes.
+    """
+    counts = np.bincount(np.asarray(code, np.int64), minlength=len(Verdict))
+    return {v.label: int(counts[v]) for v in Verdict}
 
 
 @dataclass(frozen=True)
@@ -165,7 +200,7 @@ class VerdictTracker:
         self.t_fail[w[failed]] = times[first[failed]]
 
     def load(self, live) -> None:
-        """Continue from another backend's verdict state (a ``simulation.LiveState`` of
+        """Continue from another backend's verdict state (a ``types.LiveState`` of
         undecided worlds, in this tracker's world order)."""
         for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "rise", "pen_bed",
                      "pen_wire"):

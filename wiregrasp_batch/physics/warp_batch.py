@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from wiregrasp_batch.physics.types import BatchResult, LiveState
 from wiregrasp_batch.physics.verdicts import VerdictParams
 
 log = logging.getLogger(__name__)
@@ -22,73 +22,6 @@ log = logging.getLogger(__name__)
 # ~1.5 MB per world per part with 100-step graphs, flat with 2-step graphs, which also ran 3x
 # faster end to end): keep CPU graphs short.
 _GRAPH_CHUNK = {"cuda": 100, "cpu": 2}
-
-
-@dataclass
-class BatchResult:
-    """Per-world outcome of one batch (any backend).
-
-    Attributes
-    ----------
-    code : (n,) int32
-        Final verdict codes (verdicts.NONE/FALL/TILT/UNSTABLE).
-    t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
-        Failure time (s), largest tilt (rad) and slip (m) up to the failure (or the end), and
-        the part's rise at the last judged step (m).
-    pen_wire_m, pen_bed_m : (n,) float64 or None
-        Deepest part-wire and part-bed penetration, m (None where not measured).
-    untrusted : (n,) bool
-        Worlds whose simulation could not be trusted (overflow, deep penetration).
-    counts : dict
-        Verdict name -> count, reduced on the device.
-    """
-
-    code: np.ndarray
-    t_fail_s: np.ndarray
-    max_tilt_rad: np.ndarray
-    max_slip_m: np.ndarray
-    rise_m: np.ndarray
-    pen_wire_m: np.ndarray | None
-    pen_bed_m: np.ndarray | None
-    untrusted: np.ndarray
-    counts: dict
-    timings_s: dict = field(default_factory=dict)
-    notes: list = field(default_factory=list)
-
-
-@dataclass
-class LiveState:
-    """The undecided worlds of a batch handed from one backend to another mid-lift.
-
-    Attributes
-    ----------
-    worlds : (k,) int
-        Their indices in the batch.
-    step : int
-        Steps done (the time is ``step * timestep``).
-    qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
-    t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
-        Verdict state (as ``verdicts.VerdictTracker``), SI units.
-    ref_quat : (k, 4) float64
-    untrusted : (k,) bool
-        Already untrusted (a buffer overflowed) on the first backend.
-    """
-
-    worlds: np.ndarray
-    step: int
-    qpos: np.ndarray
-    qvel: np.ndarray
-    qacc_warmstart: np.ndarray
-    t_fail: np.ndarray
-    max_tilt: np.ndarray
-    max_slip: np.ndarray
-    ref_rel: np.ndarray
-    ref_z: np.ndarray
-    ref_quat: np.ndarray
-    rise: np.ndarray
-    pen_bed: np.ndarray
-    pen_wire: np.ndarray
-    untrusted: np.ndarray
 
 
 def resolve_device(backend: str) -> str:
@@ -121,8 +54,56 @@ def overflow_mask() -> int:
     return int(bits)
 
 
-# mujoco_warp block sizes of the solve's tiled kernels (m.block_dim), see WarpBatch.
+# mujoco_warp block sizes of the solve's tiled kernels (m.block_dim). They default to 128 / 64
+# threads a world, sized for far larger systems than one free body and a few rows: 32 measured
+# 1.02-1.03x faster on an H100 at 16384 worlds, verdicts within the GPU's run-to-run agreement
+# (docs/performance.md).
 SOLVE_BLOCK_DIMS = {"update_gradient_JTDAJ_dense": 32, "update_gradient_cholesky": 32}
+
+
+def device_model(mjm, deterministic: bool = False):
+    """The scene's mujoco_warp Model on the current Warp device, tuned for the lift.
+
+    Overflow warnings are off (the bits are set in ``d.overflow`` anyway and read by the
+    verdicts; the per-world device printf would only flood the log and slow every step), the
+    scene's contact sensors are off (they serve MuJoCo C; here the contacts are read directly),
+    and the solve's block sizes are :data:`SOLVE_BLOCK_DIMS`. ``deterministic`` turns on
+    mujoco_warp's deterministic mode (sorted contacts, canonical constraint rows, ordered
+    atomics).
+    """
+    import mujoco_warp as mjw
+
+    m = mjw.put_model(mjm)
+    m.opt.warn_overflow = 0
+    m.opt.disableflags = int(m.opt.disableflags) | int(mjw.DisableBit.SENSOR)
+    if deterministic:
+        m.opt.deterministic = int(mjw.DeterminismType.ALL)
+    for name, dim in SOLVE_BLOCK_DIMS.items():
+        if hasattr(m.block_dim, name):
+            setattr(m.block_dim, name, dim)
+    return m
+
+
+def early_stop(code, retire: bool, handover_live: int) -> str | None:
+    """What a batch does after a graph of steps, from its verdict codes on the host.
+
+    Returns 'done' (every verdict decided, and decided worlds are retired: nothing is left to
+    step), 'handover' (at most ``handover_live`` worlds undecided: another backend finishes
+    them) or None (keep stepping).
+
+    Parameters
+    ----------
+    code : (nworld,) int
+        Current verdict codes (``Verdict.SUCCESS``: not decided yet).
+    """
+    from wiregrasp_batch.physics.verdicts import Verdict
+
+    live = int(np.count_nonzero(np.asarray(code) == Verdict.SUCCESS))
+    if live == 0 and retire:
+        return "done"
+    if 0 < live <= handover_live:
+        return "handover"
+    return None
 
 
 class WarpBatch:
@@ -145,9 +126,17 @@ class WarpBatch:
         Park the part of every world whose verdict is decided (kernel ``park_failed``), so that
         failed worlds stop costing collision and solver work; verdicts are the same either way.
     deterministic : bool
-        mujoco_warp's deterministic mode (sorted contacts, canonical constraint rows, ordered
-        atomics): a rerun on a GPU repeats every bit. Off by default: on a GPU the default
-        contact order comes from atomics and varies run to run.
+        mujoco_warp's deterministic mode: a rerun on a GPU repeats every bit. Off by default:
+        on a GPU the default contact order comes from atomics and varies run to run.
+
+    Attributes
+    ----------
+    live : LiveState or None
+        After ``run`` with a hand-over: the undecided worlds' state, for another backend.
+    steps_done : int
+        Steps ``run`` simulated (fewer than asked when it stopped early).
+    timings : dict
+        Seconds per phase: allocate, first_step, capture, step, read.
     """
 
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
@@ -155,6 +144,7 @@ class WarpBatch:
         import mujoco_warp as mjw
         import warp as wp
 
+        from wiregrasp_batch.physics.verdicts import Verdict
         from wiregrasp_batch.planning.hooks import mocap_pose
 
         t0 = time.perf_counter()
@@ -162,22 +152,10 @@ class WarpBatch:
         self.info, self.vp, self.retire = info, vp, retire
         self.nworld = nw = len(hook_xy)
         self.dt = float(mjm.opt.timestep)
+        self.live = None
+        self.steps_done = 0
         with wp.ScopedDevice(device):
-            self.m = mjw.put_model(mjm)
-            # Overflow bits are set in d.overflow whatever this says, and finalize() reads them;
-            # the per-world device printf would only flood the log and slow every step.
-            self.m.opt.warn_overflow = 0
-            # The scene's contact sensors serve MuJoCo C; here the contacts are read directly.
-            self.m.opt.disableflags = int(self.m.opt.disableflags) | int(mjw.DisableBit.SENSOR)
-            if deterministic:
-                self.m.opt.deterministic = int(mjw.DeterminismType.ALL)
-            # The solve's tiled H = M + J'DJ and Cholesky kernels default to 128 / 64 threads a
-            # world, sized for far larger systems than one free body and a few rows: 32 measured
-            # 1.02-1.03x faster on an H100 at 16384 worlds, verdicts within the GPU's run-to-run
-            # agreement (docs/PERF_NOTES.md, session 6).
-            for name, dim in SOLVE_BLOCK_DIMS.items():
-                if hasattr(self.m.block_dim, name):
-                    setattr(self.m.block_dim, name, dim)
+            self.m = device_model(mjm, deterministic)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
             pos, quat = pos.astype(np.float32), quat.astype(np.float32)
@@ -194,7 +172,7 @@ class WarpBatch:
             self.pen_bed, self.pen_wire = z(), z()
             self.untrusted = z(int)
             self.overflow = z(int)  # d.overflow bits up to each world's failure
-            self.counts = wp.zeros(4, dtype=int)
+            self.counts = wp.zeros(len(Verdict), dtype=int)
         self.timings = {"allocate": time.perf_counter() - t0}
 
     def _steps(self, n: int) -> None:
@@ -232,54 +210,26 @@ class WarpBatch:
         ``handover_live`` > 0: after each graph of steps, stop early once at most that many
         worlds are undecided (one host read of the verdict codes per graph); ``self.live``
         then holds their state (:class:`LiveState`) for another backend to finish, and the
-        result is final only for the other worlds. Otherwise ``self.live`` is None. With
-        ``retire``, stepping also ends once every verdict is decided (frozen: nothing left
-        to judge); ``self.steps_done`` says how many steps ran.
+        result is final only for the other worlds. With ``retire``, stepping also ends once
+        every verdict is decided (frozen: nothing left to judge). ``self.steps_done`` says how
+        many steps ran.
         """
         import warp as wp
 
-        from wiregrasp_batch.kernels import lift
-
-        self.live = None
         with wp.ScopedDevice(self.device):
             t0 = time.perf_counter()
             self._steps(1)  # first step outside capture: loads (compiles) every module
             wp.synchronize()
             self.timings["first_step"] = time.perf_counter() - t0
-            done = 1
             chunk = min(_GRAPH_CHUNK["cpu" if self.device == "cpu" else "cuda"],
                         max(nstep - 1, 1))
-            graph = None
-            if use_graph and nstep - done >= chunk:
-                t0 = time.perf_counter()
-                with wp.ScopedCapture() as cap:
-                    self._steps(chunk)
-                graph = cap.graph
-                self.timings["capture"] = time.perf_counter() - t0
+            graph = self._capture(chunk) if use_graph and nstep - 1 >= chunk else None
             t0 = time.perf_counter()
-            stopped = False
-            while graph is not None and nstep - done >= chunk:
-                wp.capture_launch(graph)
-                done += chunk
-                if (handover_live or self.retire) and nstep - done > chunk:
-                    live = np.flatnonzero(self.code.numpy() == 0)
-                    if len(live) == 0 and self.retire:  # every verdict decided: nothing to step
-                        stopped = True
-                        break
-                    if 0 < len(live) <= handover_live:
-                        self.live = self._export(live, done)
-                        stopped = True
-                        break
+            done, stopped = self._replay(graph, chunk, nstep, handover_live)
             if not stopped:
                 self._steps(nstep - done)
                 done = nstep
-            t_end = float(nstep * self.dt)
-            wp.launch(lift.finalize, dim=self.nworld,
-                      inputs=[t_end, 0.5 * float(min(self.vp.lift_speed_m_s * max(
-                          t_end - self.vp.settle_s, 0.0), self.vp.lift_height_m)),
-                              2.0 * self.info.wire_radius_m, overflow_mask(), self.overflow,
-                              self.pen_wire, self.rise],
-                      outputs=[self.code, self.t_fail, self.untrusted, self.counts])
+            self._finalize(nstep)
             wp.synchronize()
             self.timings["step"] = time.perf_counter() - t0
             self.steps_done = done
@@ -288,6 +238,52 @@ class WarpBatch:
             self.timings["read"] = time.perf_counter() - t0
         out.timings_s = dict(self.timings)
         return out
+
+    def _capture(self, chunk: int):
+        """A CUDA (or CPU) graph of ``chunk`` steps."""
+        import warp as wp
+
+        t0 = time.perf_counter()
+        with wp.ScopedCapture() as cap:
+            self._steps(chunk)
+        self.timings["capture"] = time.perf_counter() - t0
+        return cap.graph
+
+    def _replay(self, graph, chunk: int, nstep: int, handover_live: int):
+        """Replay ``graph`` while whole graphs fit in ``nstep``, checking :func:`early_stop`
+        between graphs; sets ``self.live`` on a hand-over.
+
+        Returns (steps done, whether it stopped early)."""
+        import warp as wp
+
+        from wiregrasp_batch.physics.verdicts import Verdict
+
+        done = 1
+        while graph is not None and nstep - done >= chunk:
+            wp.capture_launch(graph)
+            done += chunk
+            if not (handover_live or self.retire) or nstep - done <= chunk:
+                continue
+            code = self.code.numpy()
+            what = early_stop(code, self.retire, handover_live)
+            if what == "handover":
+                self.live = self._export(np.flatnonzero(code == Verdict.SUCCESS), done)
+            if what is not None:
+                return done, True
+        return done, False
+
+    def _finalize(self, nstep: int) -> None:
+        """Final verdicts at the lift's end (kernel ``finalize``), counted on the device."""
+        import warp as wp
+
+        from wiregrasp_batch.kernels import lift
+        from wiregrasp_batch.physics.verdicts import min_rise_m
+
+        t_end = float(nstep * self.dt)
+        wp.launch(lift.finalize, dim=self.nworld,
+                  inputs=[t_end, min_rise_m(t_end, self.vp), 2.0 * self.info.wire_radius_m,
+                          overflow_mask(), self.overflow, self.pen_wire, self.rise],
+                  outputs=[self.code, self.t_fail, self.untrusted, self.counts])
 
     def _export(self, worlds, done: int) -> LiveState:
         """The state of ``worlds`` after ``done`` steps, as float64 host arrays."""
@@ -305,9 +301,8 @@ class WarpBatch:
             untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0)
 
     def _read(self) -> BatchResult:
-        from wiregrasp_batch.physics.verdicts import VERDICT_NAMES
+        from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
 
-        counts = self.counts.numpy()
         nacon, naconmax = int(self.d.nacon.numpy()[0]), int(self.d.naconmax)
         untrusted = self.untrusted.numpy().astype(bool)
         notes = []
@@ -315,8 +310,9 @@ class WarpBatch:
             untrusted[:] = True
             notes.append(f"contact pool overflow: {nacon} contacts for {naconmax} slots")
         code = self.code.numpy()
-        code[untrusted] = 3
-        counts = np.bincount(code, minlength=4) if untrusted.any() else counts
+        code[untrusted] = Verdict.UNSTABLE
+        counts = (count_verdicts(code) if untrusted.any() else
+                  {v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)})
         return BatchResult(
             code=code, t_fail_s=self.t_fail.numpy().astype(np.float64),
             max_tilt_rad=self.max_tilt.numpy().astype(np.float64),
@@ -324,33 +320,7 @@ class WarpBatch:
             rise_m=self.rise.numpy().astype(np.float64),
             pen_wire_m=self.pen_wire.numpy().astype(np.float64),
             pen_bed_m=self.pen_bed.numpy().astype(np.float64), untrusted=untrusted,
-            counts={VERDICT_NAMES[k]: int(v) for k, v in enumerate(counts)}, notes=notes)
-
-    def array_bytes(self) -> int:
-        """Bytes of every device array this batch holds (mujoco_warp Data and ours), counted
-        from the arrays themselves: exact, unlike free-memory differences, which move in the
-        allocator's pool granularity."""
-        import dataclasses
-
-        import warp as wp
-
-        seen, total = set(), 0
-
-        def add(obj):
-            nonlocal total
-            if isinstance(obj, wp.array):
-                if id(obj) not in seen:
-                    seen.add(id(obj))
-                    total += int(obj.capacity or 0)
-            elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-                for f in dataclasses.fields(obj):
-                    add(getattr(obj, f.name, None))
-
-        add(self.d)
-        for v in vars(self).values():
-            if isinstance(v, wp.array):
-                add(v)
-        return total
+            counts=counts, notes=notes)
 
     def overflowed(self) -> bool:
         """Whether any world dropped contacts or constraints before its verdict was decided,

@@ -76,7 +76,7 @@ def grasp_figure(val, k: int, size_px: int = 900) -> np.ndarray:
     import cv2
     import mujoco
 
-    from wiregrasp_batch.physics.verdicts import VERDICT_NAMES
+    from wiregrasp_batch.physics.verdicts import Verdict
 
     mjm, info = val.mjm, val.info
     verts = []
@@ -133,7 +133,7 @@ def grasp_figure(val, k: int, size_px: int = 900) -> np.ndarray:
 
     img = np.hstack([panel(0, 1, top), panel(0, 2, side)])
     r = val.result
-    title = (f"grasp {k}: {VERDICT_NAMES[int(r.code[k])]}, max tilt "
+    title = (f"grasp {k}: {Verdict(int(r.code[k])).label}, max tilt "
              f"{np.degrees(r.max_tilt_rad[k]):.2f} deg, max slip {1e3 * r.max_slip_m[k]:.3f} mm"
              f"  (left: top view, right: side view XZ)")
     band = np.full((30, img.shape[1], 3), 255, np.uint8)

@@ -102,7 +102,7 @@ def _fmt(x, scale=1.0, nd=6):
 
 def validation_rows(val, indices=None) -> list:
     """One dict per grasp, in input order (the ``combinations`` of results.json)."""
-    from wiregrasp_batch.physics.verdicts import NONE, VERDICT_NAMES
+    from wiregrasp_batch.physics.verdicts import Verdict
 
     r, p = val.result, val.poses
     rows = []
@@ -113,8 +113,8 @@ def validation_rows(val, indices=None) -> list:
         rows.append({
             "indices": None if indices is None else [int(i) for i in indices[k]],
             "hooks": hooks,
-            "verdict": VERDICT_NAMES[code],
-            "t_fail_s": None if code == NONE else _fmt(r.t_fail_s[k]),
+            "verdict": Verdict(code).label,
+            "t_fail_s": None if code == Verdict.SUCCESS else _fmt(r.t_fail_s[k]),
             "max_tilt_deg": _fmt(np.degrees(r.max_tilt_rad[k])),
             "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
             "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
@@ -125,10 +125,12 @@ def validation_rows(val, indices=None) -> list:
 
 def best_grasp(val) -> int:
     """Index of the grasp to show: a success with the least tilt + slip, else the least slip."""
+    from wiregrasp_batch.physics.verdicts import Verdict
+
     r = val.result
     score = np.degrees(r.max_tilt_rad) + 1e3 * r.max_slip_m
     score = np.where(np.isfinite(score), score, np.inf)
-    ok = r.code == 0
+    ok = r.code == Verdict.SUCCESS
     if ok.any():
         return int(np.flatnonzero(ok)[np.argmin(score[ok])])
     return int(np.argmin(score))

@@ -74,31 +74,23 @@ class Job:
 
 
 def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
-    """Plan and decompose one part (runs in a worker). Never raises: errors come back as
-    ``{"error": message}``."""
+    """Plan (writing plan.json) and decompose one part (runs in a worker). Never raises:
+    returns ``{"error": None, "prepared": Prepared}`` or ``{"error": message}``."""
     try:
-        from wiregrasp_batch.physics.cache import decompose_cached
-        from wiregrasp_batch.planning.hooks import hook_poses
-        from wiregrasp_batch.planning.plan import plan_file
+        import dataclasses
+
+        from wiregrasp_batch.pipeline import prepare
         from wiregrasp_batch.reporting.results import write_plan
 
-        t0 = time.perf_counter()
-        raw, plan = plan_file(path, config.plan)
-        write_plan(out_dir, plan, path, raw.sha256, config.to_dict())
-        from wiregrasp_batch.planning.quadruples import select_subset
+        def on_plan(raw, plan):
+            write_plan(out_dir, plan, path, raw.sha256, config.to_dict())
 
-        s = config.sim
-        quads = plan.quadruples[select_subset(len(plan.quadruples), s.max_combinations, s.seed)]
-        if len(quads) == 0:
+        t0 = time.perf_counter()
+        prep = prepare(path, config, cache_dir=cache_dir, on_plan=on_plan)
+        if prep.n_grasps == 0:
             return {"error": "no valid quadruple to validate", "plan_s": time.perf_counter() - t0}
-        c = plan.candidates
-        poses = hook_poses(c.xy_m, c.dir_xy, quads)
-        sp = config.scene
-        pieces, hit = decompose_cached(plan.part.vertices, plan.part.faces, sp.coacd_threshold,
-                                       sp.max_hull_vertices, sp.max_pieces, cache_dir)
-        return {"error": None, "part": plan.part, "offset_m": plan.offset_m, "quads": quads,
-                "poses": poses, "pieces": pieces, "n_candidates": int(c.usable.sum()),
-                "n_valid": len(plan.quadruples), "decomposition_cached": hit,
+        # the plan's bitmaps stay in the worker: the driver needs only what it validates
+        return {"error": None, "prepared": dataclasses.replace(prep, plan=None),
                 "prepare_s": time.perf_counter() - t0}
     except Exception as e:  # isolation: every failure becomes this part's error row
         from wiregrasp_batch.errors import InputError
@@ -111,7 +103,9 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
 def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha256: str,
                       params_hash: str, started_at: str):
     """Validate a prepared part; returns (parts row, combination rows). May raise."""
-    from wiregrasp_batch.physics.validate import validate_grasps
+    import json
+
+    from wiregrasp_batch.pipeline import validate
     from wiregrasp_batch.reporting.results import (
         validation_rows,
         validation_summary,
@@ -119,15 +113,11 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
     )
 
     t0 = time.perf_counter()
-    val = validate_grasps(prep["part"], prep["offset_m"], prep["poses"], config,
-                          pieces=prep["pieces"])
-    val.decomposition_cached = prep["decomposition_cached"]
+    p = prep["prepared"]
+    val = validate(p, config)
     wall = time.perf_counter() - t0 + prep.get("prepare_s", 0.0)
-    summary = validation_summary(val, prep["n_candidates"], wall, config.sim,
-                                 prep["n_valid"])
-    write_validation(out_dir, val, summary, config.to_dict(), prep["quads"], path, sha256)
-    import json
-
+    summary = validation_summary(val, p.n_candidates, wall, config.sim, p.n_valid)
+    write_validation(out_dir, val, summary, config.to_dict(), p.indices, path, sha256)
     row = {"sha256": sha256, "params_hash": params_hash, "path": path, "status": "done",
            "error": None, "n_candidates": summary["n_candidates"],
            "n_combinations": summary["n_combinations"], "n_success": summary["n_success"],
@@ -136,7 +126,7 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
            "backend": summary["backend"], "device": summary["device"], "wall_s": wall,
            "started_at": started_at, "finished_at": now(), "out_dir": out_dir,
            "summary_json": json.dumps(summary)}
-    return row, validation_rows(val, prep["quads"])
+    return row, validation_rows(val, p.indices)
 
 
 def error_row(job: Job, params_hash: str, message: str) -> dict:

@@ -1,0 +1,164 @@
+"""Which backend runs a validation, in batches of what size, and the hand-over between them.
+
+Each decision is a small function of its own: the backend ``auto`` picks, whether a small run
+goes to MuJoCo C from the start, how many worlds fit the device memory and deterministic mode's
+workspace, one Warp batch with its overflow reruns, and a batch's tail finished on MuJoCo C.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wiregrasp_batch.physics.types import BatchResult
+
+MAX_BUFFER_RETRIES = 2  # reruns of an overflowing batch, each with doubled buffers
+MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
+# Bytes of warp's deterministic sort-reduce workspace per world and constraint row (one
+# launch in mujoco_warp's make_constraint): 16384 worlds x 144 rows asked for 3.05e9 bytes on
+# an H100 and failed, warp arrays being capped at 2^31 bytes. Deterministic batches are sized
+# under it, with a quarter to spare.
+DET_BYTES_PER_WORLD_ROW = 1293
+
+
+def resolve_backend(backend: str) -> str:
+    """'auto' -> 'cuda' where a CUDA device is present, else 'mujoco' (MuJoCo C on all cores:
+    2-4x Warp CPU's speed on the same cores, measured by ``bench``); others unchanged."""
+    if backend != "auto":
+        return backend
+    try:
+        from wiregrasp_batch.physics.warp_batch import resolve_device
+
+        return "cuda" if resolve_device("auto").startswith("cuda") else "mujoco"
+    except ImportError:  # no warp installed: MuJoCo C needs none
+        return "mujoco"
+
+
+def tail_worlds(sim, backend: str) -> int:
+    """Undecided worlds a batch hands to MuJoCo C (0: none): ``auto`` on a GPU only."""
+    return sim.cpu_tail_worlds if sim.backend == "auto" and backend == "cuda" else 0
+
+
+def starts_on_cpu(n: int, sim, backend: str, ncpu: int) -> bool:
+    """Whether ``auto`` on a GPU runs all ``n`` combinations on MuJoCo C from the start: a batch
+    of at most ``--gpu-min-worlds`` (default 64 per core) or ``--cpu-tail-worlds`` grasps.
+    Measured on an H100 host with 16 cores (angle_block, 10 s lift, docs/performance.md): 300
+    combinations take 1.75 s on MuJoCo C against 2.73 s on the GPU with the tail handed over,
+    1000 take 5.40 s against 5.15 s, 3000 take 19.1 s against 12.0 s; MuJoCo C's rate grows
+    with its cores, so the crossover is set per core. ``--cpu-tail-worlds 0`` keeps every
+    batch on the GPU."""
+    tail = tail_worlds(sim, backend)
+    if not tail:
+        return False
+    gpu_min = sim.gpu_min_worlds if sim.gpu_min_worlds is not None else 64 * ncpu
+    return n <= max(tail, gpu_min)
+
+
+def worlds_in_memory_budget(mjm, info, sim, device: str, probe: int = 64) -> int:
+    """Most worlds whose Data (with buffers doubled twice for overflow reruns) fit in
+    MEMORY_BUDGET of the free device memory, measured by allocating ``probe`` worlds."""
+    import mujoco_warp as mjw
+    import warp as wp
+
+    from wiregrasp_batch.physics.scene import buffer_sizes
+
+    nconmax, njmax = buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)
+    dev = wp.get_device(device)
+    with wp.ScopedDevice(device):
+        wp.synchronize()
+        free0 = dev.free_memory
+        d = mjw.make_data(mjm, nworld=probe, nconmax=nconmax, njmax=njmax)
+        wp.synchronize()
+        per_world = max((free0 - dev.free_memory) / probe, 1.0)
+        del d
+    return max(1, int(MEMORY_BUDGET * free0 / per_world))
+
+
+def deterministic_max_worlds(njmax: int) -> int:
+    """Most worlds of one deterministic-mode batch whose buffers are ``njmax`` rows a world."""
+    return max(1, (2 ** 31 - 1) * 3 // 4 // (DET_BYTES_PER_WORLD_ROW * njmax))
+
+
+def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
+    """Worlds per Warp batch for ``n`` grasps: ``--max-worlds``, capped by the device memory
+    budget on a GPU and by deterministic mode's workspace; each cap that bites adds a note."""
+    from wiregrasp_batch.physics.scene import buffer_sizes
+
+    chunk = sim.max_worlds
+    if device != "cpu":
+        chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, device))
+        if chunk < min(sim.max_worlds, n):
+            notes.append(f"device memory allows {chunk} worlds at once: batches of {chunk}")
+    if sim.deterministic:
+        det = deterministic_max_worlds(buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)[1])
+        if det < min(chunk, n):
+            notes.append(f"--deterministic: batches of {det} worlds (its sort workspace must "
+                         f"stay under 2 GiB)")
+        chunk = min(chunk, det)
+    return chunk
+
+
+def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
+                   notes: list):
+    """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
+    (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
+
+    ``first`` is the batch's first world in the whole run (for the notes). Returns
+    (BatchResult, LiveState or None: the undecided worlds handed over)."""
+    from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    span = f"worlds {first}..{first + len(xy) - 1}"
+    for attempt in range(MAX_BUFFER_RETRIES + 1):
+        nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
+        batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
+                          sim.deterministic)
+        res = batch.run(sim.nstep, handover_live=handover_live)
+        if not batch.overflowed():
+            break
+        if attempt < MAX_BUFFER_RETRIES:
+            notes.append(f"{span}: contact/constraint buffer overflow at nconmax={nconmax}, "
+                         f"njmax={njmax}; rerun with doubled buffers")
+        else:
+            notes.append(f"{span}: buffers still overflowing at nconmax={nconmax}, "
+                         f"njmax={njmax}; affected worlds are marked unstable")
+    return res, batch.live
+
+
+def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):
+    """Finish a batch's undecided worlds (``live``, a LiveState handed over by the GPU) on
+    MuJoCo C and write their outcome into ``res``; counts are recounted."""
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.verdicts import count_verdicts
+
+    w = live.worlds
+    t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live)
+    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m",
+                 "pen_bed_m", "untrusted"):
+        getattr(res, name)[w] = getattr(t, name)
+    res.counts = count_verdicts(res.code)
+    res.timings_s["cpu_tail"] = t.timings_s["step"]
+    return res
+
+
+def concat_results(results) -> BatchResult:
+    """Batches' results in order as one; counts and timings summed."""
+    if len(results) == 1:
+        return results[0]
+
+    def cat(name):
+        vals = [getattr(r, name) for r in results]
+        return None if any(v is None for v in vals) else np.concatenate(vals)
+
+    def add(dicts, zero):
+        out = {}
+        for d in dicts:
+            for k, v in d.items():
+                out[k] = out.get(k, zero) + v
+        return out
+
+    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"), max_tilt_rad=cat("max_tilt_rad"),
+                       max_slip_m=cat("max_slip_m"), rise_m=cat("rise_m"),
+                       pen_wire_m=cat("pen_wire_m"), pen_bed_m=cat("pen_bed_m"),
+                       untrusted=cat("untrusted"), counts=add((r.counts for r in results), 0),
+                       timings_s=add((r.timings_s for r in results), 0.0),
+                       notes=[n for r in results for n in r.notes])

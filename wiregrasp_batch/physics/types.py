@@ -1,0 +1,74 @@
+"""Result types shared by the simulation backends (Warp and MuJoCo C). Pure data."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class BatchResult:
+    """Per-world outcome of one batch (any backend).
+
+    Attributes
+    ----------
+    code : (n,) int32
+        Final verdict codes (verdicts.NONE/FALL/TILT/UNSTABLE).
+    t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
+        Failure time (s), largest tilt (rad) and slip (m) up to the failure (or the end), and
+        the part's rise at the last judged step (m).
+    pen_wire_m, pen_bed_m : (n,) float64 or None
+        Deepest part-wire and part-bed penetration, m (None where not measured).
+    untrusted : (n,) bool
+        Worlds whose simulation could not be trusted (overflow, deep penetration).
+    counts : dict
+        Verdict name -> count, reduced on the device.
+    """
+
+    code: np.ndarray
+    t_fail_s: np.ndarray
+    max_tilt_rad: np.ndarray
+    max_slip_m: np.ndarray
+    rise_m: np.ndarray
+    pen_wire_m: np.ndarray | None
+    pen_bed_m: np.ndarray | None
+    untrusted: np.ndarray
+    counts: dict
+    timings_s: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+@dataclass
+class LiveState:
+    """The undecided worlds of a batch handed from one backend to another mid-lift.
+
+    Attributes
+    ----------
+    worlds : (k,) int
+        Their indices in the batch.
+    step : int
+        Steps done (the time is ``step * timestep``).
+    qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
+    t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
+        Verdict state (as ``verdicts.VerdictTracker``), SI units.
+    ref_quat : (k, 4) float64
+    untrusted : (k,) bool
+        Already untrusted (a buffer overflowed) on the first backend.
+    """
+
+    worlds: np.ndarray
+    step: int
+    qpos: np.ndarray
+    qvel: np.ndarray
+    qacc_warmstart: np.ndarray
+    t_fail: np.ndarray
+    max_tilt: np.ndarray
+    max_slip: np.ndarray
+    ref_rel: np.ndarray
+    ref_z: np.ndarray
+    ref_quat: np.ndarray
+    rise: np.ndarray
+    pen_bed: np.ndarray
+    pen_wire: np.ndarray
+    untrusted: np.ndarray
