@@ -146,10 +146,10 @@ def test_plan_json_and_figure(tmp_path, capsys):
     # tips reaching offset + 3 mm = 4.5 mm from the wire axis.
     import trimesh
 
-    from wiregrasp_batch.params import SceneParams
+    from wiregrasp_batch.params import PlanParams, SceneParams
     from wiregrasp_batch.planning.hooks import hook_geometry
 
-    g = hook_geometry(SceneParams(), 1.5e-3, 0.0)
+    g = hook_geometry(PlanParams(), SceneParams(), 0.0)
     assert g.tip_z_m == pytest.approx(-0.9e-3) and g.tip_length_m == pytest.approx(4.5e-3)
     merged = trimesh.load(tmp_path / "o" / "grasp_0.stl")
     assert merged.bounds[0, 2] == pytest.approx(g.tip_z_m - g.wire_radius_m, abs=1e-5)

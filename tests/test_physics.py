@@ -47,7 +47,7 @@ def known_grasps():
 
 def run(backend, poses, **sim):
     cfg = Config(sim=SimParams(backend=backend, **{**SHORT, **sim}))
-    return validate_grasps(box_part(), OFFSET, poses, cfg)
+    return validate_grasps(box_part(), poses, cfg)
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +105,7 @@ def box_scene(backend):
     part, poses = box_part(), known_grasps()
     cfg = Config(sim=SimParams(backend=backend, **SHORT))
     pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), OFFSET, cfg.scene, cfg.sim)
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
     return poses, cfg, mjm, info, verdict_params(cfg, info)
 
 

@@ -67,8 +67,7 @@ def prepare_part(path, cache_dir, config: Config):
     t0 = time.perf_counter()
     mjm, info = None, None
     if prep.pieces is not None:
-        mjm, info, _ = build_part_scene(prep.part, prep.pieces, prep.offset_m, prep.poses,
-                                        config)
+        mjm, info, _ = build_part_scene(prep.part, prep.pieces, prep.poses, config)
     t_scene = time.perf_counter() - t0
     return prep, mjm, info, {"plan": prep.timings_s["plan"],
                              "decompose": prep.timings_s.get("decompose", 0.0),

@@ -6,21 +6,14 @@ Bad input or bad parameters print one line, ``error: <file>: <what is wrong>``, 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
 import time
 
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
-from wiregrasp_batch.params import (
-    DILATIONS,
-    ORIENTATIONS,
-    UNITS,
-    Config,
-    PlanParams,
-    SceneParams,
-    SimParams,
-)
+from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, flag_of
 from wiregrasp_batch.physics.decompose import DecompositionError
 
 log = logging.getLogger("wiregrasp_batch")
@@ -34,108 +27,57 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def _add_plan_options(p):
-    g = p.add_argument_group("planning")
-    g.add_argument("--units", choices=UNITS, default="auto",
-                   help="unit of the STL coordinates (default auto: decided from the extents)")
-    g.add_argument("--orientation", choices=ORIENTATIONS, default="as-is",
-                   help="as printed, or resting flat on its largest stable face")
-    g.add_argument("--bitmap-size", type=int, default=2500, help="bitmap width = height, px")
-    g.add_argument("--pixels-per-mm", type=float, default=None,
-                   help="bitmap scale (default: part plus offset fills ~80%% of the bitmap)")
-    g.add_argument("--wire-diameter-mm", type=float, default=0.8)
-    g.add_argument("--clearance-mm", type=float, default=1.1,
-                   help="gap between wire and part; offset = wire radius + clearance")
-    g.add_argument("--dilation", choices=DILATIONS, default="exact",
-                   help="exact Euclidean offset, or the paper's iterative 3x3 dilation")
-    g.add_argument("--n-target", type=int, default=80, help="contour resampled to n+1 points")
-    g.add_argument("--convex-angle-deg", type=float, default=10.0)
-    g.add_argument("--min-interval", type=int, default=2, help="min cyclic index gap")
-    g.add_argument("--distance-factor", type=float, default=0.03,
-                   help="max polygon-centroid distance / XY bounding-box diagonal")
+_TYPES = {"int": int, "float": float, "str": str, "bool": bool}
 
 
-def _plan_params(a) -> PlanParams:
-    return PlanParams(units=a.units, orientation=a.orientation, bitmap_size_px=a.bitmap_size,
-                      pixels_per_mm=a.pixels_per_mm, wire_diameter_mm=a.wire_diameter_mm,
-                      clearance_mm=a.clearance_mm, dilation=a.dilation, n_target=a.n_target,
-                      convex_angle_deg=a.convex_angle_deg, min_interval=a.min_interval,
-                      distance_factor=a.distance_factor)
+def add_param_options(parser, cls, title: str, given_grasps: bool = False) -> None:
+    """Add one option per field of the parameter dataclass ``cls`` (flag, type, choices, help
+    and default from the field and its :func:`params.option` metadata). ``given_grasps``: only
+    the fields that ``validate`` (given placements, no planning) uses."""
+    g = parser.add_argument_group(title)
+    for f in dataclasses.fields(cls):
+        md = f.metadata
+        if given_grasps and not md.get("validate", True):
+            continue
+        kind = _TYPES[str(f.type).split("|")[0].strip()]
+        help_text = md["help"]
+        if kind is bool:
+            action = "store_false" if f.default else "store_true"
+            g.add_argument(flag_of(cls, f.name), dest=f.name, action=action, help=help_text)
+            continue
+        if f.default is not None:
+            help_text += f" (default: {f.default})"
+        flag = flag_of(cls, f.name)
+        g.add_argument(flag, dest=f.name, type=kind, default=f.default, choices=md.get("choices"),
+                       metavar=None if md.get("choices") else flag[2:].upper().replace("-", "_"),
+                       help=help_text)
 
 
-def _add_sim_options(p):
-    g = p.add_argument_group("physics scene")
-    g.add_argument("--coacd-threshold", type=float, default=0.05, help="CoACD concavity")
-    g.add_argument("--max-hull-vertices", type=int, default=64, help="per convex piece")
-    g.add_argument("--max-pieces", type=int, default=32, help="cap on convex pieces")
-    g.add_argument("--density-kg-m3", type=float, default=4500.0,
-                   help="part density (green binder-jet steel)")
-    g.add_argument("--friction", type=float, default=0.8,
-                   help="sliding friction of part, wires and bed")
-    g.add_argument("--tip-length-mm", type=float, default=None,
-                   help="bent tip length (default: offset + 3 mm, reaching 3 mm under the part)")
-    g.add_argument("--tip-gap-mm", type=float, default=0.5,
-                   help="gap between tip top and part bottom at the start")
-    g.add_argument("--cache-dir", default=None,
-                   help="decomposition cache (default $WIREGRASP_CACHE_DIR or "
-                        "~/.cache/wiregrasp_batch)")
-    g = p.add_argument_group("lift and verdicts")
-    g.add_argument("--backend", choices=("auto", "cuda", "cpu", "mujoco"), default="auto",
-                   help="auto: CUDA if present else Warp CPU; mujoco: MuJoCo C rollout")
-    g.add_argument("--timestep-s", type=float, default=0.0005)
-    g.add_argument("--settle-s", type=float, default=0.1, help="rest before the lift starts")
-    g.add_argument("--lift-speed-mm-s", type=float, default=100.0)
-    g.add_argument("--lift-height-mm", type=float, default=800.0)
-    g.add_argument("--lift-s", type=float, default=10.0, help="simulated seconds in all")
-    g.add_argument("--fall-threshold-mm", type=float, default=5.0)
-    g.add_argument("--tilt-threshold-deg", type=float, default=10.0)
-    g.add_argument("--max-worlds", type=int, default=16384, help="worlds stepped at once")
-    g.add_argument("--max-combinations", type=int, default=None,
-                   help="validate a reproducible random subset of this many")
-    g.add_argument("--seed", type=int, default=0, help="seed of that subset")
-    g.add_argument("--solver-iterations", type=int, default=8,
-                   help="Newton iterations per step at most (docs/PERF_NOTES.md: 8 against "
-                        "20, speed and verdicts)")
-    g.add_argument("--ls-iterations", type=int, default=50, help="line-search iterations")
-    g.add_argument("--nconmax", type=int, default=None, help="contacts per world (auto)")
-    g.add_argument("--njmax", type=int, default=None, help="constraint rows per world (auto)")
-    g.add_argument("--keep-failed", action="store_true",
-                   help="simulate failed grasps to the end (default: park them at the failure; "
-                        "same verdicts, less work)")
-    g.add_argument("--cpu-tail-worlds", type=int, default=256,
-                   help="auto on a GPU: the last N undecided worlds finish on MuJoCo C (0: never)")
-    g.add_argument("--gpu-min-worlds", type=int, default=None,
-                   help="auto on a GPU: at most N combinations run on MuJoCo C from the start "
-                        "(default 64 per core)")
-    g.add_argument("--deterministic", action="store_true",
-                   help="GPU runs repeat bit for bit (mujoco_warp's deterministic mode; slower)")
+def params_from_args(cls, a):
+    """An instance of ``cls`` from the parsed options (fields without an option: defaults)."""
+    return cls(**{f.name: getattr(a, f.name) for f in dataclasses.fields(cls)
+                  if hasattr(a, f.name)})
 
 
 def config_from_args(a) -> Config:
-    """The Config of parsed ``run``/``validate``/``sweep`` arguments."""
-    plan = _plan_params(a) if hasattr(a, "n_target") else PlanParams(
-        units=a.units, orientation=a.orientation, wire_diameter_mm=a.wire_diameter_mm,
-        clearance_mm=a.clearance_mm)
-    scene = SceneParams(coacd_threshold=a.coacd_threshold, max_hull_vertices=a.max_hull_vertices,
-                        max_pieces=a.max_pieces, density_kg_m3=a.density_kg_m3,
-                        friction=a.friction, wire_diameter_mm=a.wire_diameter_mm,
-                        tip_length_mm=a.tip_length_mm, tip_gap_mm=a.tip_gap_mm)
-    sim = SimParams(backend=a.backend, timestep_s=a.timestep_s, settle_s=a.settle_s,
-                    lift_speed_mm_s=a.lift_speed_mm_s, lift_height_mm=a.lift_height_mm,
-                    lift_s=a.lift_s, fall_threshold_mm=a.fall_threshold_mm,
-                    tilt_threshold_deg=a.tilt_threshold_deg, max_worlds=a.max_worlds,
-                    max_combinations=a.max_combinations, seed=a.seed, nconmax=a.nconmax,
-                    njmax=a.njmax, solver_iterations=a.solver_iterations,
-                    ls_iterations=a.ls_iterations, retire_failed=not a.keep_failed,
-                    deterministic=a.deterministic, cpu_tail_worlds=a.cpu_tail_worlds,
-                    gpu_min_worlds=a.gpu_min_worlds)
-    return Config(plan=plan, scene=scene, sim=sim)
+    """The Config of parsed ``plan``/``run``/``validate``/``sweep`` options."""
+    return Config(plan=params_from_args(PlanParams, a), scene=params_from_args(SceneParams, a),
+                  sim=params_from_args(SimParams, a))
+
+
+def _add_physics_options(p, given_grasps: bool = False) -> None:
+    add_param_options(p, SceneParams, "physics scene")
+    p.add_argument("--cache-dir", default=None,
+                   help="decomposition cache (default $WIREGRASP_CACHE_DIR or "
+                        "~/.cache/wiregrasp_batch)")
+    add_param_options(p, SimParams, "lift and verdicts")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="wiregrasp_batch",
                 description="Find and prove grasps for four-wire grippers from STL files.")
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    p.add_argument("--verbose", action="store_true", help="also print the library's info lines")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     pl = sub.add_parser("plan", help="candidate points and every valid quadruple of a part",
@@ -146,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--export-grasp", type=int, action="append", default=[], metavar="K",
                     help="also write quadruple K merged with its hooks as GLB and STL "
                          "(repeatable)")
-    _add_plan_options(pl)
+    add_param_options(pl, PlanParams, "planning")
     pl.set_defaults(func=cmd_plan)
 
     rn = sub.add_parser("run", help="plan a part, then validate every quadruple in physics",
@@ -155,8 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "combinations.csv, scene.xml and best_grasp.png.")
     rn.add_argument("part", help="STL file (binary or ASCII)")
     rn.add_argument("--out", required=True, help="output folder")
-    _add_plan_options(rn)
-    _add_sim_options(rn)
+    add_param_options(rn, PlanParams, "planning")
+    _add_physics_options(rn)
     rn.set_defaults(func=cmd_run)
 
     va = sub.add_parser("validate", help="validate given hook placements on a part",
@@ -166,11 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("part", help="STL file")
     va.add_argument("--grasps", required=True, help="GRASPS.json")
     va.add_argument("--out", required=True, help="output folder")
-    va.add_argument("--units", choices=UNITS, default="auto")
-    va.add_argument("--orientation", choices=ORIENTATIONS, default="as-is")
-    va.add_argument("--wire-diameter-mm", type=float, default=0.8)
-    va.add_argument("--clearance-mm", type=float, default=1.1)
-    _add_sim_options(va)
+    add_param_options(va, PlanParams, "part and wire", given_grasps=True)
+    _add_physics_options(va)
     va.set_defaults(func=cmd_validate)
 
     be = sub.add_parser("bench", help="throughput benchmark: Warp vs MuJoCo C, end to end",
@@ -179,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "end-to-end validation and planning. Writes bench.json and "
                                     "bench.md.")
     be.add_argument("--parts", nargs="+", default=None,
-                    help="STL files (default: the example part)")
+                    help="STL files (default: angle_block, shipped with the package)")
     be.add_argument("--out", default="bench_out")
     be.add_argument("--sizes", type=int, nargs="+", default=None,
                     help="nworld sizes (default: 256 to 65536 on a GPU, as memory allows; "
@@ -205,8 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--ray", default=None, metavar="auto|ADDRESS",
                     help="run each part as a Ray task (one GPU each where GPUs exist)")
     sw.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
-    _add_plan_options(sw)
-    _add_sim_options(sw)
+    add_param_options(sw, PlanParams, "planning")
+    _add_physics_options(sw)
     sw.set_defaults(func=cmd_sweep)
 
     rp = sub.add_parser("report", help="HTML report and CSVs of a sweep",
@@ -216,13 +155,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-class _OneLineWarnings(logging.Handler):
-    def __init__(self, path):
-        super().__init__(logging.WARNING)
+class _OneLineLog(logging.Handler):
+    """The library's log records as one line each on stderr: ``warning: <file>: <message>``."""
+
+    def __init__(self, path, level):
+        super().__init__(level)
         self.path = path
 
     def emit(self, record):
-        sys.stderr.write(f"warning: {self.path}: {record.getMessage()}\n")
+        sys.stderr.write(f"{record.levelname.lower()}: {self.path}: {record.getMessage()}\n")
 
 
 def _report_plan(config, plan) -> None:
@@ -241,7 +182,7 @@ def cmd_plan(a) -> int:
     from wiregrasp_batch.pipeline import plan as plan_part_file
     from wiregrasp_batch.reporting.results import export_grasp, write_plan
 
-    config = Config(plan=_plan_params(a))
+    config = Config(plan=params_from_args(PlanParams, a))
     t0 = time.perf_counter()
     raw, plan = plan_part_file(a.part, config)
     _report_plan(config, plan)
@@ -370,21 +311,35 @@ def cmd_validate(a) -> int:
     return 0
 
 
+def default_bench_part() -> str:
+    """The benchmark's default part, angle_block: installed with the package as
+    ``wiregrasp_batch.scenes``, or in ``scenes/`` beside the package in a source checkout."""
+    from importlib.resources import files
+
+    name = os.path.join("parts", "trimesh__angle_block.STL")
+    try:
+        return str(files("wiregrasp_batch.scenes") / name)
+    except ModuleNotFoundError:  # running from a source checkout
+        return os.path.join(os.path.dirname(os.path.dirname(__file__)), "scenes", name)
+
+
+def _in_range(value, lo, hi, flag) -> None:
+    if not lo <= value <= hi:
+        raise ParamError(f"{flag} must be between {lo} and {hi}, got {value}")
+
+
 def cmd_bench(a) -> int:
     from wiregrasp_batch.bench import run_bench
 
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    parts = a.parts or [os.path.join(here, "examples", "angle_block.stl")]
+    parts = a.parts or [default_bench_part()]
     for p in parts:
         if not os.path.isfile(p):
             raise InputError(p, "no such file")
-    from wiregrasp_batch.params import _between
-
     for n in a.sizes or ():
-        _between(n, 1, 1 << 22, "--sizes")
-    _between(a.nstep, 2, 10 ** 7, "--nstep")
-    _between(a.mujoco_nstep, 1, 10 ** 7, "--mujoco-nstep")
-    _between(a.e2e_combinations, 0, 1 << 22, "--e2e-combinations")
+        _in_range(n, 1, 1 << 22, "--sizes")
+    _in_range(a.nstep, 2, 10 ** 7, "--nstep")
+    _in_range(a.mujoco_nstep, 1, 10 ** 7, "--mujoco-nstep")
+    _in_range(a.e2e_combinations, 0, 1 << 22, "--e2e-combinations")
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
                     a.backend, a.e2e_combinations)
     from wiregrasp_batch.bench import to_markdown
@@ -441,9 +396,10 @@ def main(argv=None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     path = (getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch")
-    handler = _OneLineWarnings(path)
+    level = logging.INFO if a.verbose else logging.WARNING
+    handler = _OneLineLog(path, level)
     log.addHandler(handler)
-    log.setLevel(logging.INFO if getattr(a, "verbose", False) else logging.WARNING)
+    log.setLevel(level)
     log.propagate = False
     try:
         return a.func(a)

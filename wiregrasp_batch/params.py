@@ -1,7 +1,9 @@
 """Frozen parameter dataclasses, one per stage, composed into one :class:`Config`.
 
-Every field carries its unit in its name; ``__post_init__`` rejects absurd values with a
-:class:`~wiregrasp_batch.errors.ParamError` whose message names the CLI option.
+Every field carries its unit in its name, and its command-line option, help text and choices in
+its metadata (:func:`option`): the CLI is generated from these classes, so a default, a help
+text and the option an error message names all come from here. ``__post_init__`` rejects
+absurd values with a :class:`~wiregrasp_batch.errors.ParamError` naming the option.
 """
 
 from __future__ import annotations
@@ -18,13 +20,54 @@ ORIENTATIONS = ("as-is", "flat")
 DILATIONS = ("exact", "iterative")
 
 
-def _check(cond, option, msg):
+BACKENDS = ("auto", "cuda", "cpu", "mujoco")
+
+
+def option(default, help: str, *, flag: str | None = None, choices=None,
+           invert: str | None = None, validate: bool = True):
+    """A dataclass field with its command-line option.
+
+    Parameters
+    ----------
+    default
+        The default value (immutable).
+    help : str
+        Help text (the default is appended by the CLI).
+    flag : str, optional
+        The option's name; default ``--`` + the field name with dashes.
+    choices : tuple, optional
+        Allowed values.
+    invert : str, optional
+        For a bool field that defaults to True: the flag that sets it False (e.g.
+        ``--keep-failed`` for ``retire_failed``).
+    validate : bool
+        Whether ``validate`` (given placements, no planning) offers the option too.
+    """
+    return field(default=default, metadata={"help": help, "flag": flag, "choices": choices,
+                                            "invert": invert, "validate": validate})
+
+
+def flag_of(cls, name: str) -> str:
+    """The command-line option of field ``name`` of a parameter dataclass."""
+    f = cls.__dataclass_fields__[name]
+    md = f.metadata
+    return md.get("invert") or md.get("flag") or "--" + name.replace("_", "-")
+
+
+def _check(obj, name: str, cond: bool, msg: str) -> None:
     if not cond:
-        raise ParamError(f"{option} {msg}")
+        raise ParamError(f"{flag_of(type(obj), name)} {msg}")
 
 
-def _between(value, lo, hi, option):
-    _check(lo <= value <= hi, option, f"must be between {lo} and {hi}, got {value}")
+def _between(obj, name: str, lo, hi) -> None:
+    value = getattr(obj, name)
+    _check(obj, name, value is not None and lo <= value <= hi,
+           f"must be between {lo} and {hi}, got {value}")
+
+
+def _one_of(obj, name: str) -> None:
+    choices = type(obj).__dataclass_fields__[name].metadata["choices"]
+    _check(obj, name, getattr(obj, name) in choices, f"must be one of {', '.join(choices)}")
 
 
 @dataclass(frozen=True)
@@ -42,7 +85,7 @@ class PlanParams:
     pixels_per_mm : float or None
         Bitmap scale s; None chooses it so the part plus offset fills ~80 % of the bitmap.
     wire_diameter_mm : float
-        Diameter of the gripper wires, mm.
+        Diameter of the gripper wires, mm (the outline offset and the simulated wires).
     clearance_mm : float
         Gap between the wire surface and the part outline, mm. Offset = radius + clearance.
     dilation : str
@@ -57,34 +100,47 @@ class PlanParams:
         Polygon-centroid distance threshold as a fraction of the part's XY bounding-box diagonal.
     """
 
-    units: str = "auto"
-    orientation: str = "as-is"
-    bitmap_size_px: int = 2500
-    pixels_per_mm: float | None = None
-    wire_diameter_mm: float = 0.8
-    clearance_mm: float = 1.1
-    dilation: str = "exact"
-    n_target: int = 80
-    convex_angle_deg: float = 10.0
-    min_interval: int = 2
-    distance_factor: float = 0.03
+    units: str = option("auto", "unit of the STL coordinates (auto: decided from the extents, "
+                                "and printed)", choices=UNITS)
+    orientation: str = option("as-is", "as printed, or resting flat on its largest stable "
+                                       "hull face", choices=ORIENTATIONS)
+    bitmap_size_px: int = option(2500, "silhouette bitmap width = height, px",
+                                 flag="--bitmap-size", validate=False)
+    pixels_per_mm: float | None = option(None, "bitmap scale, px/mm (default: the part plus "
+                                               "offset fills ~80%% of the bitmap)",
+                                         validate=False)
+    wire_diameter_mm: float = option(0.8, "gripper wire diameter, mm")
+    clearance_mm: float = option(1.1, "gap between wire surface and part, mm; outline offset "
+                                      "= wire radius + clearance")
+    dilation: str = option("exact", "exact Euclidean offset, or the paper's repeated 3x3 "
+                                    "dilation", choices=DILATIONS, validate=False)
+    n_target: int = option(80, "the contour is resampled to n+1 evenly spaced points",
+                           validate=False)
+    convex_angle_deg: float = option(10.0, "turning-angle threshold between flat and "
+                                           "concave/convex, degrees", validate=False)
+    min_interval: int = option(2, "smallest cyclic index gap between two points of a "
+                                  "quadruple", validate=False)
+    distance_factor: float = option(0.03, "largest polygon-centroid distance, as a fraction "
+                                          "of the XY bounding-box diagonal", validate=False)
 
     def __post_init__(self):
-        _check(self.units in UNITS, "--units", f"must be one of {', '.join(UNITS)}")
-        _check(self.orientation in ORIENTATIONS, "--orientation",
-               f"must be one of {', '.join(ORIENTATIONS)}")
-        _check(self.dilation in DILATIONS, "--dilation", f"must be one of {', '.join(DILATIONS)}")
-        _between(self.bitmap_size_px, 64, 20000, "--bitmap-size")
+        for name in ("units", "orientation", "dilation"):
+            _one_of(self, name)
+        _between(self, "bitmap_size_px", 64, 20000)
         if self.pixels_per_mm is not None:
-            _check(0.01 <= self.pixels_per_mm <= 1000, "--pixels-per-mm",
-                   f"must be between 0.01 and 1000, got {self.pixels_per_mm}")
-        _between(self.wire_diameter_mm, 0.05, 20.0, "--wire-diameter-mm")
-        _between(self.clearance_mm, 0.0, 50.0, "--clearance-mm")
-        _between(self.n_target, 7, 2000, "--n-target")
-        _between(self.convex_angle_deg, 0.0, 90.0, "--convex-angle-deg")
-        _between(self.min_interval, 1, (self.n_target + 1) // 4, "--min-interval")
-        _check(0.0 < self.distance_factor <= 1.0, "--distance-factor",
+            _between(self, "pixels_per_mm", 0.01, 1000)
+        _between(self, "wire_diameter_mm", 0.05, 20.0)
+        _between(self, "clearance_mm", 0.0, 50.0)
+        _between(self, "n_target", 7, 2000)
+        _between(self, "convex_angle_deg", 0.0, 90.0)
+        _between(self, "min_interval", 1, (self.n_target + 1) // 4)
+        _check(self, "distance_factor", 0.0 < self.distance_factor <= 1.0,
                f"must be in (0, 1], got {self.distance_factor}")
+
+    @property
+    def wire_radius_m(self) -> float:
+        """Radius of the gripper wires, m."""
+        return 0.5e-3 * self.wire_diameter_mm
 
     @property
     def offset_m(self) -> float:
@@ -94,7 +150,7 @@ class PlanParams:
 
 @dataclass(frozen=True)
 class SceneParams:
-    """Parameters of the physics scene (issue 3).
+    """Parameters of the physics scene (the wire itself is ``PlanParams.wire_diameter_mm``).
 
     Attributes
     ----------
@@ -110,8 +166,6 @@ class SceneParams:
         Sliding friction coefficient of part, wires and bed (steel wire on a green binder-jet
         part: rough, powder-coated; 0.8 is a middle value, the tips carry the part from below so
         verdicts depend little on it).
-    wire_diameter_mm : float
-        Wire diameter, mm.
     tip_length_mm : float or None
         Length of the bent tip, mm; None: long enough to reach under the part from the offset
         contour (offset + 3 mm).
@@ -121,33 +175,33 @@ class SceneParams:
         Length of the vertical wire segment, mm.
     """
 
-    coacd_threshold: float = 0.05
-    max_hull_vertices: int = 64
-    max_pieces: int = 32
-    density_kg_m3: float = 4500.0
-    friction: float = 0.8
-    wire_diameter_mm: float = 0.8
-    tip_length_mm: float | None = None
-    tip_gap_mm: float = 0.5
-    wire_length_mm: float = 40.0
+    coacd_threshold: float = option(0.05, "CoACD concavity threshold (smaller: more pieces)")
+    max_hull_vertices: int = option(64, "most vertices of one convex piece")
+    max_pieces: int = option(32, "most convex pieces (CoACD merges beyond it)")
+    density_kg_m3: float = option(4500.0, "part density, kg/m^3 (green binder-jet steel)")
+    friction: float = option(0.8, "sliding friction of part, wires and bed")
+    tip_length_mm: float | None = option(None, "bent tip length, mm (default: offset + 3 mm, "
+                                               "reaching 3 mm under the part)")
+    tip_gap_mm: float = option(0.5, "gap between the tip's top and the part's bottom at the "
+                                    "start, mm")
+    wire_length_mm: float = option(40.0, "length of the vertical wire segment, mm")
 
     def __post_init__(self):
-        _check(0.01 <= self.coacd_threshold <= 1.0, "--coacd-threshold",
+        _check(self, "coacd_threshold", 0.01 <= self.coacd_threshold <= 1.0,
                f"must be between 0.01 and 1, got {self.coacd_threshold}")
-        _between(self.max_hull_vertices, 4, 256, "--max-hull-vertices")
-        _between(self.max_pieces, 1, 512, "--max-pieces")
-        _between(self.density_kg_m3, 10.0, 30000.0, "--density-kg-m3")
-        _between(self.friction, 0.0, 5.0, "--friction")
-        _between(self.wire_diameter_mm, 0.05, 20.0, "--wire-diameter-mm")
+        _between(self, "max_hull_vertices", 4, 256)
+        _between(self, "max_pieces", 1, 512)
+        _between(self, "density_kg_m3", 10.0, 30000.0)
+        _between(self, "friction", 0.0, 5.0)
         if self.tip_length_mm is not None:
-            _between(self.tip_length_mm, 0.1, 200.0, "--tip-length-mm")
-        _between(self.tip_gap_mm, 0.0, 20.0, "--tip-gap-mm")
-        _between(self.wire_length_mm, 1.0, 2000.0, "--wire-length-mm")
+            _between(self, "tip_length_mm", 0.1, 200.0)
+        _between(self, "tip_gap_mm", 0.0, 20.0)
+        _between(self, "wire_length_mm", 1.0, 2000.0)
 
 
 @dataclass(frozen=True)
 class SimParams:
-    """Parameters of the lift simulation and of the verdicts (issue 3).
+    """Parameters of the lift simulation and of the verdicts.
 
     Attributes
     ----------
@@ -180,12 +234,11 @@ class SimParams:
         equations, so a rising hook lags into the part by about 2 v timeconst dampratio^2:
         0.036 mm at 0.1 m/s with these defaults (measured), under 10 % of the wire diameter.
     solver_iterations, ls_iterations : int
-        Newton solver and line-search iterations at most per step. 8 (was 20 until session
-        6): on a GPU the solver loop runs until the batch's slowest world converges, and the
-        cap ran 1.18x faster on an H100 at 16384 worlds; on MuJoCo C (200 grasps x 10 s each of
-        octagonal_pocket, diff_carrier, plate_holes) it flipped none of 452 success verdicts,
-        96-100 % of all verdicts were equal, and the successes' tilt and slip moved by medians
-        under 0.005 degree / 0.001 mm (docs/PERF_NOTES.md, session 6).
+        Newton solver and line-search iterations at most per step. 8: on a GPU the solver
+        loop runs until the batch's slowest world converges, and the cap ran 1.18x faster than
+        20 on an H100 at 16384 worlds; on MuJoCo C (200 grasps x 10 s each of
+        octagonal_pocket, diff_carrier, plate_holes) it flipped none of 452 success verdicts
+        against 20 (docs/performance.md).
     nconmax, njmax : int or None
         Contact and constraint buffers per world; None sizes them from the scene (and an
         overflow reruns the batch with doubled buffers).
@@ -200,63 +253,71 @@ class SimParams:
     cpu_tail_worlds : int
         With ``backend='auto'`` on a GPU: once at most this many worlds of a batch are still
         undecided, they finish on MuJoCo C on all cores (a GPU step costs about as much for 300
-        worlds as for 3, a CPU's falls with them), and a batch of at most this many
-        combinations runs there from the start. 0: the GPU does everything. Default from the
-        H100's measured rates: a 300-world step took 1.28 ms there, which 16 cores of MuJoCo C
-        match at about 370 worlds; measured end to end in session 6, 256 beat 1024 (3000
-        angle_block grasps: 12.0 s against 13.9 s).
+        worlds as for 3, a CPU's falls with them). 0: the GPU does everything. 256 beat 1024
+        end to end on an H100 host (3000 angle_block grasps: 12.0 s against 13.9 s).
     gpu_min_worlds : int or None
         With ``backend='auto'`` on a GPU: at most this many combinations run on MuJoCo C from
         the start (None: 64 per core, the crossover measured on a 16-core H100 host, see
-        ``validate.starts_on_cpu``).
+        ``backends.starts_on_cpu``).
     """
 
-    backend: str = "auto"
-    timestep_s: float = 0.0005
-    settle_s: float = 0.1
-    lift_speed_mm_s: float = 100.0
-    lift_height_mm: float = 800.0
-    lift_s: float = 10.0
-    fall_threshold_mm: float = 5.0
-    tilt_threshold_deg: float = 10.0
-    max_speed_m_s: float = 20.0
-    max_worlds: int = 16384
-    max_combinations: int | None = None
-    seed: int = 0
-    solref_timeconst_s: float = 0.002
-    solref_dampratio: float = 0.3
-    solver_iterations: int = 8
-    ls_iterations: int = 50
-    nconmax: int | None = None
-    njmax: int | None = None
-    retire_failed: bool = True
-    deterministic: bool = False
-    cpu_tail_worlds: int = 256
-    gpu_min_worlds: int | None = None
+    backend: str = option("auto", "auto: CUDA if present, else MuJoCo C on all cores; cuda; "
+                                  "cpu: mujoco_warp on Warp's CPU device; mujoco: MuJoCo C",
+                          choices=BACKENDS)
+    timestep_s: float = option(0.0005, "physics timestep, s")
+    settle_s: float = option(0.1, "rest before the hooks start rising, s")
+    lift_speed_mm_s: float = option(100.0, "hook rise speed, mm/s")
+    lift_height_mm: float = option(800.0, "total hook rise, mm; then the hooks hold")
+    lift_s: float = option(10.0, "simulated seconds in all (settle + rise + hold)")
+    fall_threshold_mm: float = option(5.0, "drop of the part relative to the wires that "
+                                           "counts as a fall, mm")
+    tilt_threshold_deg: float = option(10.0, "rotation from the settled orientation that "
+                                             "counts as a tilt, degrees")
+    max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s")
+    max_worlds: int = option(16384, "most worlds stepped at once")
+    max_combinations: int | None = option(None, "validate a reproducible random subset of "
+                                                "this many quadruples (default: all)")
+    seed: int = option(0, "seed of that subset")
+    solref_timeconst_s: float = option(0.002, "contact time constant (MuJoCo solref), s")
+    solref_dampratio: float = option(0.3, "contact damping ratio (MuJoCo solref)")
+    solver_iterations: int = option(8, "Newton iterations per step at most")
+    ls_iterations: int = option(50, "line-search iterations per Newton iteration at most")
+    nconmax: int | None = option(None, "contacts per world (default: sized from the scene)")
+    njmax: int | None = option(None, "constraint rows per world (default: sized from the "
+                                     "scene)")
+    retire_failed: bool = option(True, "simulate failed grasps to the end (default: park them "
+                                       "at the failure; same verdicts, less work)",
+                                 invert="--keep-failed")
+    deterministic: bool = option(False, "GPU runs repeat bit for bit (mujoco_warp's "
+                                        "deterministic mode; slower)")
+    cpu_tail_worlds: int = option(256, "auto on a GPU: a batch's last N undecided worlds "
+                                       "finish on MuJoCo C (0: never)")
+    gpu_min_worlds: int | None = option(None, "auto on a GPU: at most N quadruples run on "
+                                              "MuJoCo C from the start (default: 64 per core)")
 
     def __post_init__(self):
-        _check(self.backend in ("auto", "cuda", "cpu", "mujoco"), "--backend",
-               "must be one of auto, cuda, cpu, mujoco")
-        _between(self.timestep_s, 1e-5, 0.02, "--timestep-s")
-        _between(self.settle_s, 0.0, 10.0, "--settle-s")
-        _between(self.lift_speed_mm_s, 0.1, 10000.0, "--lift-speed-mm-s")
-        _between(self.lift_height_mm, 0.1, 10000.0, "--lift-height-mm")
-        _between(self.lift_s, 0.01, 1000.0, "--lift-s")
-        _check(self.lift_s > self.settle_s, "--lift-s", "must be longer than --settle-s")
-        _between(self.fall_threshold_mm, 0.01, 1000.0, "--fall-threshold-mm")
-        _between(self.tilt_threshold_deg, 0.01, 180.0, "--tilt-threshold-deg")
-        _between(self.max_speed_m_s, 0.01, 1e4, "--max-speed-m-s")
-        _between(self.max_worlds, 1, 1 << 22, "--max-worlds")
-        _between(self.cpu_tail_worlds, 0, 1 << 22, "--cpu-tail-worlds")
+        _one_of(self, "backend")
+        _between(self, "timestep_s", 1e-5, 0.02)
+        _between(self, "settle_s", 0.0, 10.0)
+        _between(self, "lift_speed_mm_s", 0.1, 10000.0)
+        _between(self, "lift_height_mm", 0.1, 10000.0)
+        _between(self, "lift_s", 0.01, 1000.0)
+        _check(self, "lift_s", self.lift_s > self.settle_s,
+               f"must be longer than {flag_of(SimParams, 'settle_s')}")
+        _between(self, "fall_threshold_mm", 0.01, 1000.0)
+        _between(self, "tilt_threshold_deg", 0.01, 180.0)
+        _between(self, "max_speed_m_s", 0.01, 1e4)
+        _between(self, "max_worlds", 1, 1 << 22)
+        _between(self, "cpu_tail_worlds", 0, 1 << 22)
         if self.gpu_min_worlds is not None:
-            _between(self.gpu_min_worlds, 0, 1 << 22, "--gpu-min-worlds")
+            _between(self, "gpu_min_worlds", 0, 1 << 22)
         if self.max_combinations is not None:
-            _between(self.max_combinations, 1, 1 << 31, "--max-combinations")
-        _check(self.solref_timeconst_s >= 2 * self.timestep_s, "--timestep-s",
+            _between(self, "max_combinations", 1, 1 << 31)
+        _check(self, "timestep_s", self.solref_timeconst_s >= 2 * self.timestep_s,
                f"must be at most half the contact time constant ({self.solref_timeconst_s} s)")
-        _between(self.solref_dampratio, 0.05, 2.0, "--solref-dampratio")
-        _between(self.solver_iterations, 1, 1000, "--solver-iterations")
-        _between(self.ls_iterations, 1, 1000, "--ls-iterations")
+        _between(self, "solref_dampratio", 0.05, 2.0)
+        _between(self, "solver_iterations", 1, 1000)
+        _between(self, "ls_iterations", 1, 1000)
 
     @property
     def nstep(self) -> int:

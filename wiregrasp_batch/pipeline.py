@@ -30,8 +30,6 @@ class Prepared:
         Hex digest of its bytes.
     part : planning.part.Part
         The metric part.
-    offset_m : float
-        Outline offset, m (for the default tip length).
     poses : HookPoses
         The k grasps to validate.
     indices : (k, 4) int or None
@@ -55,7 +53,6 @@ class Prepared:
     path: str
     sha256: str
     part: object
-    offset_m: float
     poses: HookPoses
     indices: np.ndarray | None = None
     plan: object = None
@@ -134,7 +131,7 @@ def _planned(path, config: Config, on_plan) -> Prepared:
     if on_plan is not None:
         on_plan(raw, p)
     c = p.candidates
-    everything = Prepared(path=path, sha256=raw.sha256, part=p.part, offset_m=p.offset_m,
+    everything = Prepared(path=path, sha256=raw.sha256, part=p.part,
                           poses=hook_poses(c.xy_m, c.dir_xy, p.quadruples),
                           indices=p.quadruples, plan=p, n_valid=len(p.quadruples),
                           n_candidates=int(c.usable.sum()))
@@ -148,7 +145,7 @@ def _given(path, config: Config, placements) -> Prepared:
 
     raw = read_stl(path)
     part = make_part(raw.triangles, config.plan.units, config.plan.orientation)
-    return Prepared(path=path, sha256=raw.sha256, part=part, offset_m=config.plan.offset_m,
+    return Prepared(path=path, sha256=raw.sha256, part=part,
                     poses=poses_from_placements(placements))
 
 
@@ -157,8 +154,7 @@ def validate(prepared: Prepared, config: Config, cache_dir=None):
     ``Validation``."""
     from wiregrasp_batch.physics.validate import validate_grasps
 
-    v = validate_grasps(prepared.part, prepared.offset_m, prepared.poses, config, cache_dir,
-                        prepared.pieces)
+    v = validate_grasps(prepared.part, prepared.poses, config, cache_dir, prepared.pieces)
     if prepared.pieces is not None:
         v.decomposition_cached = prepared.decomposition_cached
     return v

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wiregrasp_batch.params import SceneParams, SimParams
+from wiregrasp_batch.params import PlanParams, SceneParams, SimParams
 from wiregrasp_batch.planning.hooks import hook_geometry, yaw_quat
 
 PART_BITS = (1, 3)
@@ -64,7 +64,7 @@ class SceneInfo:
     part_mass_kg: float
 
 
-def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim: SimParams,
+def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim: SimParams,
                hook_xy=None, hook_yaw=None):
     """Build the MjSpec of one lift.
 
@@ -74,8 +74,8 @@ def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim:
         Convex pieces of the part in the part frame, m.
     z_min_m : float
         Lowest point of the part, m (the bed's surface).
-    offset_m : float
-        Outline offset of the plan (for the default tip length), m.
+    plan : PlanParams
+        The wire diameter and the outline offset (for the default tip length).
     hook_xy : (4, 2) float, optional
         Nominal hook positions baked into the model (scene.xml); per-world poses override them.
     hook_yaw : (4,) float, optional
@@ -96,7 +96,7 @@ def build_spec(pieces, z_min_m: float, offset_m: float, scene: SceneParams, sim:
     # No springs or dampers in this scene: skipping passive forces also saves kernel compiles.
     o.disableflags |= mujoco.mjtDisableBit.mjDSBL_SPRING | mujoco.mjtDisableBit.mjDSBL_DAMPER
 
-    geo = hook_geometry(scene, offset_m, z_min_m)
+    geo = hook_geometry(plan, scene, z_min_m)
     r, tip_len, tip_z = geo.wire_radius_m, geo.tip_length_m, geo.tip_z_m
     solref = [sim.solref_timeconst_s, sim.solref_dampratio]
     solimp = [0.99, 0.999, 0.0005, 0.5, 2.0]
@@ -163,13 +163,13 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
     return mjm, info
 
 
-def build_scene(pieces, z_min_m, offset_m, scene: SceneParams, sim: SimParams, hook_xy=None,
+def build_scene(pieces, z_min_m, plan: PlanParams, scene: SceneParams, sim: SimParams, hook_xy=None,
                 hook_yaw=None):
     """Build and compile. Returns (MjModel, SceneInfo, MjSpec)."""
-    spec, tip_z, tip_len = build_spec(pieces, z_min_m, offset_m, scene, sim, hook_xy, hook_yaw)
+    spec, tip_z, tip_len = build_spec(pieces, z_min_m, plan, scene, sim, hook_xy, hook_yaw)
     bed = sum(float(np.min(np.asarray(v)[:, 2])) <= z_min_m + BED_TOUCH_M for v, _ in pieces)
     mjm, info = compile_scene(spec, tip_z, tip_len, len(pieces),
-                              0.5 * scene.wire_diameter_mm * 1e-3, int(bed))
+                              plan.wire_radius_m, int(bed))
     return mjm, info, spec
 
 

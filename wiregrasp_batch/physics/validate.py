@@ -81,27 +81,27 @@ def check_lift_is_judgeable(config: Config) -> None:
                          f"(twice fall threshold + tip gap) is needed to judge a grasp")
 
 
-def build_part_scene(part, pieces, offset_m: float, poses: HookPoses, config: Config):
+def build_part_scene(part, pieces, poses: HookPoses, config: Config):
     """The part's scene with its hooks at the first grasp (if any). Returns (MjModel,
     SceneInfo, MjSpec)."""
     from wiregrasp_batch.physics.scene import build_scene
 
     first = len(poses.xy_m) > 0
-    return build_scene(pieces, float(part.bounds_m[0, 2]), offset_m, config.scene, config.sim,
+    return build_scene(pieces, float(part.bounds_m[0, 2]), config.plan, config.scene, config.sim,
                        poses.xy_m[0] if first else None, poses.yaw_rad[0] if first else None)
 
 
-def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cache_dir=None,
+def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
                     pieces=None) -> Validation:
     """Validate every grasp of ``poses`` on ``part`` with the configured backend.
 
     Parameters
     ----------
     part : planning.part.Part
-    offset_m : float
-        Outline offset of the plan, m (for the default tip length).
     poses : HookPoses
         k grasps of four hooks.
+    config : Config
+        Its ``plan`` gives the wire and the outline offset (the default tip length).
     pieces : list, optional
         Precomputed convex pieces (else decomposed, through the cache).
     """
@@ -115,7 +115,7 @@ def validate_grasps(part, offset_m: float, poses: HookPoses, config: Config, cac
         pieces, hit = decompose_part(part, config.scene, cache_dir)
     timings["decompose"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    mjm, info, spec = build_part_scene(part, pieces, offset_m, poses, config)
+    mjm, info, spec = build_part_scene(part, pieces, poses, config)
     timings["scene"] = time.perf_counter() - t0
     vp = verdict_params(config, info)
     nthread = os.cpu_count() or 1

@@ -90,15 +90,16 @@ class HookGeometry:
     tip_z_m: float
 
 
-def hook_geometry(scene_params, offset_m: float, z_min_m: float) -> HookGeometry:
+def hook_geometry(plan_params, scene_params, z_min_m: float) -> HookGeometry:
     """The hooks' geometry, shared by the physics scene and the exported meshes.
 
-    The default tip reaches 3 mm under the part from the offset contour; its top starts
-    ``tip_gap_mm`` below the part's lowest point ``z_min_m``.
+    The wire is ``plan_params.wire_diameter_mm`` thick (the same wire the outline was offset
+    for). The default tip reaches 3 mm under the part from the offset contour; its top starts
+    ``scene_params.tip_gap_mm`` below the part's lowest point ``z_min_m``.
     """
-    r = 0.5 * scene_params.wire_diameter_mm * 1e-3
+    r = plan_params.wire_radius_m
     tip = (scene_params.tip_length_mm * 1e-3 if scene_params.tip_length_mm is not None
-           else offset_m + 3e-3)
+           else plan_params.offset_m + 3e-3)
     return HookGeometry(r, tip, z_min_m - scene_params.tip_gap_mm * 1e-3 - r)
 
 

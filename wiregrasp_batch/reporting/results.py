@@ -82,7 +82,7 @@ def export_grasp(out_dir, plan, k: int, scene_params) -> list:
     from wiregrasp_batch.planning.hooks import hook_geometry, hook_meshes, hook_poses
 
     poses = hook_poses(plan.candidates.xy_m, plan.candidates.dir_xy, plan.quadruples[k:k + 1])
-    g = hook_geometry(scene_params, plan.offset_m, float(plan.part.bounds_m[0, 2]))
+    g = hook_geometry(plan.params, scene_params, float(plan.part.bounds_m[0, 2]))
     hooks = hook_meshes(poses, 0, g.wire_radius_m, scene_params.wire_length_mm * 1e-3,
                         g.tip_length_m, g.tip_z_m)
     part = plan.part.trimesh()
