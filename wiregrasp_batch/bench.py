@@ -106,67 +106,80 @@ def _tile(poses, n):
     return poses.xy_m[k], poses.yaw_rad[k]
 
 
+def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
+    """The Warp device, its buffers, the sizes that fit its memory budget, and the compile time
+    of a small warm-up batch. Returns (device, (nconmax, njmax), sizes, compile s)."""
+    from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
+
+    dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
+    bufs = buffer_sizes(info, config.sim)
+    if dev != "cpu":  # sizes past the memory budget are left out, with a line
+        from wiregrasp_batch.physics.backends import worlds_in_memory_budget
+
+        cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
+        for n in [n for n in sizes if n > cap]:
+            print(f"bench: {n} worlds do not fit the device memory budget ({cap}), skipped",
+                  flush=True)
+        sizes = [n for n in sizes if n <= cap]
+    warm = WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, *bufs)
+    t0 = time.perf_counter()
+    warm.run(min(nstep, 2 * 100 + 1))
+    return dev, bufs, sizes, time.perf_counter() - t0
+
+
+def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
+    """Raw physics on Warp: every world simulated to the end (failed worlds are not parked)."""
+    import warp as wp
+
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    n = len(xy)
+    free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
+    b = WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
+    free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
+    res = b.run(nstep)
+    t = res.timings_s
+    return {"warp_device": dev, "warp_step_s": t["step"], "warp_capture_s": t.get("capture", 0.0),
+            "warp_first_step_s": t["first_step"],
+            "warp_world_steps_per_s": n * (nstep - 1) / t["step"],
+            "warp_overflow": bool(b.overflowed()), "warp_success": int(res.counts["success"]),
+            "device_bytes_per_world": None if free0 is None else (free0 - free1) / n,
+            "array_bytes_per_world": device_array_bytes(b) / n}
+
+
+def _mujoco_row(mjm, info, xy, yaw, vp, mujoco_nstep: int) -> dict:
+    """Raw physics on MuJoCo C, all cores, on at most 4096 of the same worlds."""
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+
+    nm = min(len(xy), 4096)
+    t0 = time.perf_counter()
+    run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep, retire=False)
+    dt = time.perf_counter() - t0
+    return {"mujoco_nworld": nm, "mujoco_nstep": mujoco_nstep, "mujoco_s": dt,
+            "mujoco_world_steps_per_s": nm * mujoco_nstep / dt}
+
+
 def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_nstep: int,
                    backends=("warp", "mujoco"), on_row=None):
     """World-steps/s per nworld for the Warp backend and MuJoCo C on the same worlds.
 
     ``on_row(row)`` is called after each size, so a run cut short keeps what it measured.
+    Returns (rows, compile s of the Warp warm-up or None).
     """
     from wiregrasp_batch.physics.validate import verdict_params
 
     vp = verdict_params(config, info)
-    rows = []
-    dev = None
+    rows, t_compile = [], None
     if "warp" in backends:
-        import warp as wp
-
-        from wiregrasp_batch.physics.scene import buffer_sizes
-        from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
-
-        dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
-        nconmax, njmax = buffer_sizes(info, config.sim)
-        if dev != "cpu":  # sizes past the memory budget are left out, with a line
-            from wiregrasp_batch.physics.backends import worlds_in_memory_budget
-
-            cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
-            for n in [n for n in sizes if n > cap]:
-                print(f"bench: {n} worlds do not fit the device memory budget ({cap}), skipped",
-                      flush=True)
-            sizes = [n for n in sizes if n <= cap]
-        warm = WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, nconmax, njmax)
-        t0 = time.perf_counter()
-        warm.run(min(nstep, 2 * 100 + 1))
-        t_compile = time.perf_counter() - t0
-        del warm
+        dev, bufs, sizes, t_compile = _warp_setup(mjm, info, poses, config, sizes, nstep, vp)
     for n in sizes:
         row = {"nworld": int(n)}
         xy, yaw = _tile(poses, n)
         if "warp" in backends:
-            free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
-            # Raw physics: every world simulated to the end (failed worlds are not parked).
-            b = WarpBatch(mjm, info, xy, yaw, vp, dev, nconmax, njmax, retire=False)
-            free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
-            res = b.run(nstep)
-            t = res.timings_s
-            row.update({"warp_device": dev, "warp_step_s": t["step"],
-                        "warp_capture_s": t.get("capture", 0.0),
-                        "warp_first_step_s": t["first_step"],
-                        "warp_world_steps_per_s": n * (nstep - 1) / t["step"],
-                        "warp_overflow": bool(b.overflowed()),
-                        "warp_success": int(res.counts["success"]),
-                        "device_bytes_per_world": (None if free0 is None
-                                                   else (free0 - free1) / n),
-                        "array_bytes_per_world": device_array_bytes(b) / n})
-            del b
+            row.update(_warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep))
         if "mujoco" in backends:
-            from wiregrasp_batch.physics.mujoco_c import run_mujoco
-
-            nm = min(n, 4096)
-            t0 = time.perf_counter()
-            run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep, retire=False)
-            dt = time.perf_counter() - t0
-            row.update({"mujoco_nworld": nm, "mujoco_nstep": mujoco_nstep, "mujoco_s": dt,
-                        "mujoco_world_steps_per_s": nm * mujoco_nstep / dt})
+            row.update(_mujoco_row(mjm, info, xy, yaw, vp, mujoco_nstep))
         for k in ("warp", "mujoco"):  # whole lifts at the default length
             if f"{k}_world_steps_per_s" in row:
                 row[f"{k}_combinations_per_s"] = row[f"{k}_world_steps_per_s"] / config.sim.nstep
@@ -175,7 +188,7 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
         rows.append(row)
         if on_row is not None:
             on_row(row)
-    return rows, (t_compile if "warp" in backends else None)
+    return rows, t_compile
 
 
 def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None):
