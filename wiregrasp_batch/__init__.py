@@ -12,15 +12,17 @@ The public API::
     prepared = wg.prepare("part.stl", config)        # plan + hook poses + convex pieces
     validation = wg.validate(prepared, config)       # the batched lift
     validation.result.counts                         # {'success': ..., 'fall': ..., ...}
+    ranking = wg.rank(prepared, validation, config)  # perturbed trials of the successes
+    ranking.scores.p_lower[ranking.scores.order]     # success probabilities' lower bounds
 """
 
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
-from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams
+from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
 from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
-from wiregrasp_batch.pipeline import Prepared, plan, prepare, validate
+from wiregrasp_batch.pipeline import Prepared, Ranking, plan, prepare, rank, validate
 
 __version__ = "0.1.0"
 
-__all__ = ["Config", "InputError", "ParamError", "PlanParams", "Prepared", "SceneParams",
-           "SimParams", "SimulationError", "Verdict", "count_verdicts", "plan", "prepare",
-           "validate"]
+__all__ = ["Config", "InputError", "ParamError", "PlanParams", "Prepared", "Ranking",
+           "SceneParams", "SimParams", "SimulationError", "TrialParams", "Verdict",
+           "count_verdicts", "plan", "prepare", "rank", "validate"]

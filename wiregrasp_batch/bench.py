@@ -1,6 +1,6 @@
 """``bench``: simulation throughput (Warp vs MuJoCo C on the same worlds), end-to-end split,
-planning rate and device memory per world. Writes bench.json and bench.md. Speed is measured
-here, never asserted in tests.
+the ranking's trials on both, planning rate and device memory per world. Writes bench.json and
+bench.md. Speed is measured here, never asserted in tests.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from wiregrasp_batch.params import Config, PlanParams, SimParams
+from wiregrasp_batch.params import Config, PlanParams, SimParams, TrialParams
 
 
 def _cpu_name() -> str:
@@ -242,8 +242,11 @@ CPU_SIZES = (16, 64, 256)
 
 
 def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
-              backend="auto", e2e_max_combinations=300) -> dict:
-    if e2e_max_combinations:  # before the throughput rows, not minutes later at the end to end
+              backend="auto", e2e_max_combinations=300, ranking=None) -> dict:
+    """Every row of the benchmark, saved after each measurement. ``ranking``: (rank_top,
+    trials, nominal combinations) of the ranking row on the first part (None or rank_top 0:
+    no ranking row)."""
+    if e2e_max_combinations or (ranking and ranking[0]):  # now, not minutes later
         from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
         check_lift_is_judgeable(Config(sim=SimParams(lift_s=lift_s)))
@@ -293,7 +296,52 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
             # Right after the first part (kernels compiled): a run cut short keeps it.
             _end_to_end_rows(doc, out_dir, p, (prep, mjm, info, t), backend, lift_s,
                              cache_dir, e2e_max_combinations)
+        if p == parts[0] and ranking and ranking[0]:
+            doc["ranking"] = ranking_row(p, (prep, mjm, info, t), backend, lift_s, cache_dir,
+                                         *ranking)
+            print("bench: ranking", json.dumps(doc["ranking"]), flush=True)
+            _save(doc, out_dir)
     return doc
+
+
+def ranking_row(part, prepared, backend, lift_s, cache_dir, rank_top: int, trials: int,
+                combinations: int | None) -> dict:
+    """The ranking of a part's best nominal successes, timed on the Warp backend and on MuJoCo C
+    side by side (on a GPU also as ``auto`` runs it: the tail on MuJoCo C).
+
+    ``combinations`` quadruples (a seeded subset; None or 0: all) are validated once on the
+    Warp backend; of its successes, the ``rank_top`` with the largest nominal margin get
+    ``trials`` trials each, one ``pipeline.rank`` per backend, after that nominal validation
+    (kernels loaded). Returns the row: seconds, backends, ratio, agreement of the trials'
+    verdicts and of the best grasp."""
+    from wiregrasp_batch.pipeline import rank, validate
+
+    prep = prepared[0].subset(combinations or None, 0)
+    tp = TrialParams(trials=trials, rank_top=rank_top)
+    config = Config(sim=SimParams(lift_s=lift_s, backend=backend), trials=tp)
+    t0 = time.perf_counter()
+    nominal = validate(prep, config, cache_dir)
+    row = {"part": os.path.basename(part), "n_nominal": prep.n_grasps,
+           "nominal_s": time.perf_counter() - t0, "nominal_backend": nominal.backend,
+           "n_nominal_success": int(nominal.result.counts["success"]), "trials": trials,
+           "rank_top": rank_top, "sim_seconds": config.sim.nstep * config.sim.timestep_s}
+    runs = [("warp", backend)] + ([("auto", "auto")] if backend == "cuda" else [])
+    codes = {}
+    for key, be in runs + [("mujoco", "mujoco")]:
+        cfg = dataclasses.replace(config, sim=dataclasses.replace(config.sim, backend=be))
+        rk = rank(prep, nominal, cfg, cache_dir)
+        sc = rk.scores
+        row["n_ranked"] = len(sc)
+        row[f"{key}_s"] = rk.wall_s
+        row[f"{key}_backend"] = None if rk.validation is None else rk.validation.backend
+        row[f"{key}_n_robust"] = int(np.count_nonzero(sc.p_lower >= 0.9))
+        row[f"{key}_best"] = int(sc.grasp[sc.order[0]]) if len(sc) else None
+        codes[key] = None if rk.validation is None else rk.validation.result.code
+    row["n_trials"] = row["n_ranked"] * trials
+    row["ratio"] = row["mujoco_s"] / row["warp_s"] if row["warp_s"] > 0 else None
+    if codes["warp"] is not None:
+        row["trial_verdicts_equal"] = float(np.mean(codes["warp"] == codes["mujoco"]))
+    return row
 
 
 def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations,
@@ -400,6 +448,17 @@ def to_markdown(doc) -> str:
                       ("" if agree is None else f"; verdicts equal to the default run: "
                                                 f"{100 * agree:.1f} %") + "); stages: " +
                   ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
+    r = doc.get("ranking")
+    if r is not None:
+        lines += ["", f"Ranking, {r['part']}: the {r['n_ranked']} best of {r['n_nominal_success']} "
+                      f"nominal successes (of {r['n_nominal']} validated on "
+                      f"{r['nominal_backend']} in {r['nominal_s']:.2f} s) x {r['trials']} trials "
+                      f"= {r['n_trials']} lifts of {r['sim_seconds']:g} s: "
+                      + ", ".join(f"{r[k + '_backend']} {r[k + '_s']:.2f} s" for k in
+                                  ("warp", "auto", "mujoco") if k + "_s" in r)
+                      + ("" if r["ratio"] is None else f"; MuJoCo C / Warp {r['ratio']:.2f}")
+                      + ("" if "trial_verdicts_equal" not in r else
+                         f"; trial verdicts equal {100 * r['trial_verdicts_equal']:.1f} %")]
     lines += ["", "| part | plan s | quadruples s | quadruples | combos/s |",
               "|---|---|---|---|---|"]
     for r in doc["planning"]:

@@ -13,7 +13,14 @@ import sys
 import time
 
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
-from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, flag_of
+from wiregrasp_batch.params import (
+    Config,
+    PlanParams,
+    SceneParams,
+    SimParams,
+    TrialParams,
+    flag_of,
+)
 from wiregrasp_batch.physics.decompose import DecompositionError
 
 log = logging.getLogger("wiregrasp_batch")
@@ -62,7 +69,7 @@ def params_from_args(cls, a):
 def config_from_args(a) -> Config:
     """The Config of parsed ``plan``/``run``/``validate``/``sweep`` options."""
     return Config(plan=params_from_args(PlanParams, a), scene=params_from_args(SceneParams, a),
-                  sim=params_from_args(SimParams, a))
+                  sim=params_from_args(SimParams, a), trials=params_from_args(TrialParams, a))
 
 
 def _add_physics_options(p, given_grasps: bool = False) -> None:
@@ -71,6 +78,18 @@ def _add_physics_options(p, given_grasps: bool = False) -> None:
                    help="decomposition cache (default $WIREGRASP_CACHE_DIR or "
                         "~/.cache/wiregrasp_batch)")
     add_param_options(p, SimParams, "lift and verdicts")
+    add_param_options(p, TrialParams, "ranking: perturbed trials of the grasps", given_grasps)
+
+
+def _export_arg(value: str):
+    """--export-grasp's value: a quadruple index, or 'best'."""
+    if value == "best":
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a quadruple index or 'best', got {value!r}"
+                                         ) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -85,9 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "valid quadruples. Writes plan.json and candidates.png.")
     pl.add_argument("part", help="STL file (binary or ASCII)")
     pl.add_argument("--out", required=True, help="output folder")
-    pl.add_argument("--export-grasp", type=int, action="append", default=[], metavar="K",
-                    help="also write quadruple K merged with its hooks as GLB and STL "
-                         "(repeatable)")
+    pl.add_argument("--export-grasp", type=_export_arg, action="append", default=[],
+                    metavar="K", help="also write quadruple K merged with its hooks as GLB and "
+                                      "STL (repeatable); the best grasp comes from the trials' "
+                                      "ranking, which plan does not run: use run PART "
+                                      "--export-grasp best")
     add_param_options(pl, PlanParams, "planning")
     pl.set_defaults(func=cmd_plan)
 
@@ -97,6 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "combinations.csv, scene.xml and best_grasp.png.")
     rn.add_argument("part", help="STL file (binary or ASCII)")
     rn.add_argument("--out", required=True, help="output folder")
+    rn.add_argument("--export-grasp", type=_export_arg, action="append", default=[],
+                    metavar="K|best", help="also write quadruple K of the plan, or the best "
+                                           "grasp (top-ranked; without a ranking the best "
+                                           "nominal success), merged with its hooks as GLB and "
+                                           "STL (repeatable)")
     add_param_options(rn, PlanParams, "planning")
     _add_physics_options(rn)
     rn.set_defaults(func=cmd_run)
@@ -128,6 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--lift-s", type=float, default=10.0, help="end-to-end simulated seconds")
     be.add_argument("--e2e-combinations", type=int, default=300,
                     help="quadruples of the first part's end to end (0: no end to end)")
+    be.add_argument("--rank-top", type=int, default=0,
+                    help="a ranking row on the first part: rank its N best nominal successes "
+                         "on Warp and on MuJoCo C, side by side (default 0: none)")
+    be.add_argument("--trials", type=int, default=8, help="trials per ranked grasp")
+    be.add_argument("--rank-combinations", type=int, default=None,
+                    help="quadruples validated nominally to find those successes (a seeded "
+                         "subset; default 4 x --rank-top, 0: all)")
     be.add_argument("--backend", choices=("auto", "cuda", "cpu"), default="auto")
     be.add_argument("--cache-dir", default=None)
     be.set_defaults(func=cmd_bench)
@@ -183,15 +216,15 @@ def cmd_plan(a) -> int:
     from wiregrasp_batch.reporting.results import export_grasp, write_plan
 
     config = Config(plan=params_from_args(PlanParams, a))
+    if "best" in a.export_grasp:
+        raise InputError(a.part, "--export-grasp best: the best grasp comes from the trials' "
+                                 "ranking, which plan does not run (run PART --export-grasp "
+                                 "best ranks and exports it)")
     t0 = time.perf_counter()
     raw, plan = plan_part_file(a.part, config)
     _report_plan(config, plan)
     n_quads = len(plan.quadruples)
-    for k in a.export_grasp:
-        if not 0 <= k < n_quads:
-            raise InputError(a.part, f"--export-grasp {k}: the plan has {n_quads} quadruples "
-                                     f"(valid: 0..{n_quads - 1})" if n_quads else
-                             f"--export-grasp {k}: the plan has no quadruples")
+    _check_exports(a.part, a.export_grasp, n_quads)
     plan.timings_s["total"] = time.perf_counter() - t0
     write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
     for k in a.export_grasp:
@@ -203,6 +236,43 @@ def cmd_plan(a) -> int:
           f"{plan.timings_s['total']:.2f} s")
     print(f"wrote {os.path.join(a.out, 'plan.json')} and candidates.png")
     return 0
+
+
+def _check_exports(part, exports, n_quads: int) -> None:
+    """Every quadruple index of --export-grasp exists in the plan (InputError if not)."""
+    for k in exports:
+        if k != "best" and not 0 <= k < n_quads:
+            raise InputError(part, f"--export-grasp {k}: the plan has {n_quads} quadruples "
+                                   f"(valid: 0..{n_quads - 1})" if n_quads else
+                             f"--export-grasp {k}: the plan has no quadruples")
+
+
+def _robust_row(r):
+    """The summary's row of robust successes (``r``: summary['ranking'])."""
+    from wiregrasp_batch.physics.ranking import trials_for_robust
+
+    text = f"{r['n_robust']} of {r['n_ranked']} ranked, {r['trials']} trials each"
+    if r["best_possible_p_lower"] < r["robust_p_lower"]:
+        text += (f" (the bound is at most {r['best_possible_p_lower']:.2f} with "
+                 f"{r['trials']} trials: --trials {trials_for_robust(r['robust_p_lower'])} "
+                 f"can reach it)")
+    return (f"robust successes (lower bound >= {r['robust_p_lower']:g})", text)
+
+
+def _print_ranking(summary, ranking, n_show: int = 3) -> None:
+    """The ranking's time and its best grasps, under the summary."""
+    r = summary["ranking"]
+    if r is None:
+        return
+    print(f"  ranking: {r['n_ranked']} grasps x {r['trials']} trials in "
+          f"{r['wall_seconds']:.1f} s" + (f" on {r['backend']}" if r["backend"] else ""))
+    for e in ranking[:n_show]:
+        print(f"    {e['rank']}. grasp {e['index']}: {e['successes']}/{e['trials']} "
+              f"succeeded, p {e['success_probability']:.2f} (95 % interval "
+              f"{e['p_lower']:.2f}-{e['p_upper']:.2f}), margin "
+              + ("-" if e["margin"] is None else f"{e['margin']:.2f}"))
+    for n in r["notes"]:
+        print(f"  note (trials): {n}")
 
 
 def _print_summary(name, summary):
@@ -218,6 +288,8 @@ def _print_summary(name, summary):
             ("number of success combinations", summary["n_success"]),
             ("success rate", "-" if summary["success_rate"] is None
              else f"{100 * summary['success_rate']:.1f} %")]
+    if summary.get("ranking"):
+        rows.append(_robust_row(summary["ranking"]))
     width = max(len(r[0]) for r in rows)
     print(f"{name}  ({summary['backend']} on {summary['device']}, "
           f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
@@ -233,20 +305,38 @@ def _print_summary(name, summary):
         print(f"  note: {n}")
 
 
-def _validate_and_write(a, config, prep, t_start):
-    from wiregrasp_batch.pipeline import validate
+def _validate_and_write(a, config, prep, t_start, every: bool = False):
+    """Validate, rank (every grasp with ``every``, else the nominal successes), write and
+    print. Returns (Validation, summary, Ranking or None)."""
+    from wiregrasp_batch.pipeline import rank, validate
     from wiregrasp_batch.reporting.results import validation_summary, write_validation
 
     if prep.n_grasps == 0:
         raise InputError(a.part, "no valid quadruple to validate")
     val = validate(prep, config, cache_dir=a.cache_dir)
+    ranking = rank(prep, val, config, cache_dir=a.cache_dir, every=every)
     summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
-                                 config.sim, prep.n_valid)
-    write_validation(a.out, val, summary, config.to_dict(), prep.indices, a.part, prep.sha256)
+                                 config.sim, prep.n_valid, ranking)
+    doc = write_validation(a.out, val, summary, config.to_dict(), prep.indices, a.part,
+                           prep.sha256, ranking, config.trials.ranking_size)
     _print_summary(os.path.basename(a.part), summary)
+    _print_ranking(summary, doc["ranking"] or [])
     print(f"wrote {os.path.join(a.out, 'results.json')}, combinations.csv, scene.xml, "
           f"best_grasp.png")
-    return val, summary
+    return val, summary, ranking
+
+
+def _export_run(a, config, prep, val, ranking) -> None:
+    """run's --export-grasp: quadruples of the plan by index, and the grasp shown ('best')."""
+    from wiregrasp_batch.reporting.results import export_grasp, export_poses, shown_grasp
+
+    for k in a.export_grasp:
+        if k == "best":
+            paths = export_poses(a.out, prep.part, config.plan, config.scene, prep.poses,
+                                 shown_grasp(val, ranking), "best")
+        else:
+            paths = export_grasp(a.out, prep.plan, k, config.scene)
+        print(f"wrote {paths[0]} and {os.path.basename(paths[1])}")
 
 
 def cmd_run(a) -> int:
@@ -258,10 +348,12 @@ def cmd_run(a) -> int:
 
     def on_plan(raw, plan):
         _report_plan(config, plan)
+        _check_exports(a.part, a.export_grasp, len(plan.quadruples))
         write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
 
     prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan)
-    _validate_and_write(a, config, prep, t0)
+    val, _, ranking = _validate_and_write(a, config, prep, t0)
+    _export_run(a, config, prep, val, ranking)
     return 0
 
 
@@ -307,7 +399,7 @@ def cmd_validate(a) -> int:
     placements = read_grasps(a.grasps)
     t0 = time.perf_counter()
     prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir)
-    _validate_and_write(a, config, prep, t0)
+    _validate_and_write(a, config, prep, t0, every=True)
     return 0
 
 
@@ -340,8 +432,12 @@ def cmd_bench(a) -> int:
     _in_range(a.nstep, 2, 10 ** 7, "--nstep")
     _in_range(a.mujoco_nstep, 1, 10 ** 7, "--mujoco-nstep")
     _in_range(a.e2e_combinations, 0, 1 << 22, "--e2e-combinations")
+    _in_range(a.rank_top, 0, 1 << 22, "--rank-top")
+    _in_range(a.trials, 1, 4096, "--trials")
+    rank_n = 4 * a.rank_top if a.rank_combinations is None else a.rank_combinations
+    _in_range(rank_n, 0, 1 << 22, "--rank-combinations")
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
-                    a.backend, a.e2e_combinations)
+                    a.backend, a.e2e_combinations, (a.rank_top, a.trials, rank_n))
     from wiregrasp_batch.bench import to_markdown
 
     print(to_markdown(doc))

@@ -325,10 +325,101 @@ class SimParams:
         return max(1, int(round(self.lift_s / self.timestep_s)))
 
 
+@dataclass(frozen=True)
+class TrialParams:
+    """The ranking: perturbed trials of the grasps and the error ranges they draw from.
+
+    Each trial lifts a grasp once more under errors a real cell has; a grasp's success
+    probability is its share of successful trials. Trial ``k`` draws the same errors for every
+    grasp (common random numbers, seeded by ``trial_seed`` and ``k``), so grasps are compared
+    under the same conditions, and a grasp's trials do not depend on which others are ranked.
+    With every range at zero (sigmas and spreads 0, the friction and tip-gap ranges a single
+    value equal to ``--friction`` and ``--tip-gap-mm``) each trial is the nominal lift.
+
+    Attributes
+    ----------
+    trials : int
+        Trials K per ranked grasp; 0 turns the ranking off.
+    rank_top : int
+        ``run``: rank at most this many nominal successes, those with the largest nominal
+        margin (``validate`` ranks every given grasp).
+    ranking_size : int
+        Grasps listed in results.json's ``ranking``.
+    trial_seed : int
+        Seed of the trials' draws.
+    The defaults are estimates of a cell's errors, not measurements of one:
+
+    hook_error_mm : float
+        Standard deviation of each hook's position error, per axis in the plane, mm. 0.3: a
+        3-sigma error (0.9 mm) stays inside the 1.1 mm clearance the plan leaves between wire
+        and part, the largest error the planned geometry is meant to absorb.
+    tip_yaw_error_deg : float
+        Standard deviation of each bent tip's direction error, degrees. 3: a tip bent in a
+        simple jig points within about +-10 degrees (3 sigma); at the default 4.5 mm tip it
+        moves the tip's end sideways by 0.24 mm per sigma.
+    part_yaw_error_deg : float
+        Standard deviation of the part's yaw in the bed, degrees, applied as a rotation of the
+        four hooks about the part's centre of mass. 1: the part lies where the build put it,
+        give or take depowdering; 1 degree moves a point 50 mm from the centre by 0.9 mm.
+    tip_gap_min_mm, tip_gap_max_mm : float
+        Each tip's start gap under the part is uniform in this range, mm (whatever
+        ``--tip-gap-mm``, the nominal). 0.2-1.0: the nominal 0.5 mm with loose powder lying a
+        few tenths of a mm uneven. The verdicts judge the drop against the nominal gap: a tip
+        that starts lower shows its extra gap as drop, as the cell would see it.
+    friction_min, friction_max : float
+        Part-wire sliding friction, uniform in this range (whatever ``--friction``). 0.5-1.0:
+        dry steel on steel is about 0.5-0.8, a binder-coated green surface is rougher; the
+        part-bed friction stays ``--friction``.
+    density_error : float
+        The part's density is scaled by a factor uniform in 1 +- this (mass and inertia
+        together). 0.15: green binder-jet parts are about 50-60 % dense, varying with powder
+        packing and binder saturation.
+    com_shift : float
+        The centre of mass moves by a shift uniform in +- this fraction of the part's bounding
+        box, per axis (uneven density; the inertia about it is kept). 0.02: a density gradient
+        of a few per cent across the part, as powder packs denser at the bottom.
+    """
+
+    trials: int = option(16, "perturbed trials per ranked grasp (0: no ranking)")
+    rank_top: int = option(1000, "run: rank at most N nominal successes, those with the "
+                                 "largest nominal margin", validate=False)
+    ranking_size: int = option(20, "grasps listed in results.json's ranking")
+    trial_seed: int = option(0, "seed of the trials' draws")
+    hook_error_mm: float = option(0.3, "hook position error per axis, standard "
+                                       "deviation, mm")
+    tip_yaw_error_deg: float = option(3.0, "bent-tip direction error, standard "
+                                           "deviation, degrees")
+    part_yaw_error_deg: float = option(1.0, "yaw of the part in the bed, standard "
+                                            "deviation, degrees")
+    tip_gap_min_mm: float = option(0.2, "least tip start gap under the part, mm")
+    tip_gap_max_mm: float = option(1.0, "largest tip start gap under the part, mm")
+    friction_min: float = option(0.5, "least part-wire friction")
+    friction_max: float = option(1.0, "largest part-wire friction")
+    density_error: float = option(0.15, "part density uniform in 1 +- this, as a "
+                                        "fraction")
+    com_shift: float = option(0.02, "centre-of-mass shift per axis, uniform in +- "
+                                    "this fraction of the bounding box")
+
+    def __post_init__(self):
+        _between(self, "trials", 0, 4096)
+        _between(self, "rank_top", 1, 1 << 22)
+        _between(self, "ranking_size", 0, 1 << 22)
+        _between(self, "hook_error_mm", 0.0, 10.0)
+        _between(self, "tip_yaw_error_deg", 0.0, 45.0)
+        _between(self, "part_yaw_error_deg", 0.0, 45.0)
+        _between(self, "tip_gap_min_mm", 0.0, 20.0)
+        _between(self, "tip_gap_max_mm", self.tip_gap_min_mm, 20.0)
+        _between(self, "friction_min", 0.0, 5.0)
+        _between(self, "friction_max", self.friction_min, 5.0)
+        _between(self, "density_error", 0.0, 0.9)
+        _between(self, "com_shift", 0.0, 0.5)
+
+
 # Bumped when the meaning of stored results changes, so that a sweep recomputes them.
 # 2: a world is frozen at its first failure (metrics, penetration and overflow up to it).
 # 3: the mujoco backend measures penetration (contact sensors); deep penetration -> unstable.
-RESULTS_VERSION = 3
+# 4: combinations carry their trials' success probability and rank.
+RESULTS_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -338,6 +429,7 @@ class Config:
     plan: PlanParams = field(default_factory=PlanParams)
     scene: SceneParams = field(default_factory=SceneParams)
     sim: SimParams = field(default_factory=SimParams)
+    trials: TrialParams = field(default_factory=TrialParams)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -349,6 +441,7 @@ class Config:
         same = ("backend", "max_worlds", "retire_failed", "deterministic", "cpu_tail_worlds",
                 "gpu_min_worlds")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
+        d["trials"].pop("ranking_size")  # how many results.json lists, not what they are
         d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]

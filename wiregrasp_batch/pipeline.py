@@ -2,8 +2,9 @@
 
 ``prepare`` reads and plans a part (or takes given placements), picks the grasps to validate,
 computes their hook poses and the part's convex pieces; ``validate`` builds the scene and runs
-the lift. ``run``, ``validate``, ``sweep`` and ``bench`` all go through these two functions.
-Reads the STL (and the decomposition cache); writes nothing else.
+the lift; ``rank`` runs perturbed trials of the grasps to rank and scores them. ``run``,
+``validate``, ``sweep`` and ``bench`` all go through these functions. Reads the STL (and the
+decomposition cache); writes nothing else.
 """
 
 from __future__ import annotations
@@ -158,3 +159,74 @@ def validate(prepared: Prepared, config: Config, cache_dir=None):
     if prepared.pieces is not None:
         v.decomposition_cached = prepared.decomposition_cached
     return v
+
+
+@dataclass
+class Ranking:
+    """The trials of the ranked grasps and their scores.
+
+    Attributes
+    ----------
+    scores : physics.ranking.GraspScores
+        Per ranked grasp (``scores.grasp``: its index among the validated grasps), with the
+        ranking ``scores.order``.
+    trials : int
+        Trials K per grasp.
+    validation : physics.validate.Validation or None
+        The lift of every trial (G * K worlds, grasp-major: world ``g * K + k``), None when
+        there was no grasp to rank.
+    wall_s : float
+        Seconds the trials took (drawing, lifting and scoring).
+    """
+
+    scores: object
+    trials: int
+    validation: object
+    wall_s: float
+
+
+def rank(prepared: Prepared, nominal, config: Config, cache_dir=None,
+         every: bool = False) -> Ranking | None:
+    """Run ``config.trials.trials`` perturbed trials of the grasps to rank and score them.
+
+    The grasps to rank: with ``every``, all of ``prepared``'s (``validate``, failing ones
+    included); else its nominal successes, at most ``--rank-top`` of them, largest nominal
+    margin first. Every trial of every grasp is one world of one validation.
+
+    Parameters
+    ----------
+    prepared : Prepared
+    nominal : physics.validate.Validation
+        The nominal validation of ``prepared``'s grasps.
+    config : Config
+
+    Returns None when the ranking is off (``--trials 0``).
+    """
+    from wiregrasp_batch.physics import ranking, trials
+    from wiregrasp_batch.physics.validate import validate_grasps
+
+    tp, sim = config.trials, config.sim
+    if tp.trials == 0:
+        return None
+    t0 = time.perf_counter()
+    fall_m, tilt = sim.fall_threshold_mm * 1e-3, np.radians(sim.tilt_threshold_deg)
+    r = nominal.result
+    grasps = (np.arange(len(r.code)) if every else
+              ranking.nominal_candidates(r.code, r.max_tilt_rad, r.max_slip_m, fall_m, tilt,
+                                         tp.rank_top))
+    k = tp.trials
+    v = None
+    code = tilt_rad = slip_m = np.zeros((0, k))
+    if len(grasps):
+        bounds = prepared.part.bounds_m
+        draws = trials.draw_trials(tp, k, bounds[1] - bounds[0])
+        centre = nominal.mjm.body_ipos[nominal.info.part_body][:2]
+        poses = HookPoses(prepared.poses.xy_m[grasps], prepared.poses.yaw_rad[grasps])
+        v = validate_grasps(prepared.part, trials.trial_poses(poses, draws, centre), config,
+                            cache_dir, prepared.pieces,
+                            trials.trial_variation(draws, len(grasps),
+                                                   config.scene.tip_gap_mm * 1e-3))
+        code, tilt_rad, slip_m = (a.reshape(-1, k) for a in (
+            v.result.code, v.result.max_tilt_rad, v.result.max_slip_m))
+    scores = ranking.score_trials(grasps, code, tilt_rad, slip_m, fall_m, tilt)
+    return Ranking(scores=scores, trials=k, validation=v, wall_s=time.perf_counter() - t0)

@@ -98,11 +98,12 @@ def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
 
 
 def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
-                   notes: list):
+                   notes: list, variation=None):
     """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
     (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
 
-    ``first`` is the batch's first world in the whole run (for the notes). Returns
+    ``first`` is the batch's first world in the whole run (for the notes); ``variation`` the
+    batch's per-world physics (``variations.WorldVariation``, trials) or None. Returns
     (BatchResult, LiveState or None: the undecided worlds handed over)."""
     from wiregrasp_batch.physics.scene import buffer_sizes
     from wiregrasp_batch.physics.warp_batch import WarpBatch
@@ -111,7 +112,7 @@ def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int,
     for attempt in range(MAX_BUFFER_RETRIES + 1):
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
         batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
-                          sim.deterministic)
+                          sim.deterministic, variation)
         res = batch.run(sim.nstep, handover_live=handover_live)
         if not batch.overflowed():
             break
@@ -124,14 +125,17 @@ def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int,
     return res, batch.live
 
 
-def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):
+def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread,
+                  variation=None):
     """Finish a batch's undecided worlds (``live``, a LiveState handed over by the GPU) on
-    MuJoCo C and write their outcome into ``res``; counts are recounted."""
+    MuJoCo C and write their outcome into ``res``; counts are recounted. ``variation``: the
+    batch's per-world physics, or None."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
     from wiregrasp_batch.physics.verdicts import count_verdicts
 
     w = live.worlds
-    t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live)
+    t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live,
+                   None if variation is None else variation.take(w))
     for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m",
                  "pen_bed_m", "untrusted"):
         getattr(res, name)[w] = getattr(t, name)

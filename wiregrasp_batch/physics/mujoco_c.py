@@ -29,7 +29,8 @@ _TIME_CHUNK = 500
 
 
 def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
-               nthread: int | None = None, retire: bool = True, start=None) -> BatchResult:
+               nthread: int | None = None, retire: bool = True, start=None,
+               variation=None) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.physics.warp_batch.WarpBatch`; ``nthread`` defaults
@@ -41,6 +42,8 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
 
     ``start``: a ``types.LiveState`` of these worlds (same order) handed over mid-lift by
     another backend: the rollout continues from its step, physical and verdict state.
+    ``variation``: each world's ``variations.WorldVariation`` (trials): the rollout gets one
+    model per world, copies of ``mjm`` shared by the worlds of equal variation.
     """
     import mujoco
 
@@ -50,12 +53,14 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     # is left as it is (and may be in use by another thread).
     mjm = copy.copy(mjm)
     mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start)
+    return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, variation)
 
 
-def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
+def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, variation):
     import mujoco
     from mujoco import rollout
+
+    from wiregrasp_batch.physics.variations import host_models, tip_z
 
     t0 = time.perf_counter()
     nw = len(hook_xy)
@@ -63,7 +68,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
     dt = float(mjm.opt.timestep)
     full = mujoco.mjtState.mjSTATE_FULLPHYSICS
     spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
-    pos0, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
+    pos0, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
+    models, which = (None, None) if variation is None else host_models(mjm, info, variation)
     d0 = mujoco.MjData(mjm)
     state = np.empty((nw, mujoco.mj_stateSize(mjm, full)))
     step0 = 0 if start is None else int(start.step)
@@ -101,7 +107,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
             ctrl = np.concatenate(
                 [mp.reshape(len(run), n, 12),
                  np.broadcast_to(quat[run].reshape(len(run), 1, 16), (len(run), n, 16))], axis=2)
-            traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n,
+            traj, sd = r.rollout(mjm if models is None else [models[i] for i in which[run]],
+                                 datas, state[run], ctrl, control_spec=spec, nstep=n,
                                  initial_warmstart=warm[run])
             warm[run] = _last_qacc(traj, mjm, dt, warm[run])
             # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.

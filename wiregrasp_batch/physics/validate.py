@@ -92,7 +92,7 @@ def build_part_scene(part, pieces, poses: HookPoses, config: Config):
 
 
 def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
-                    pieces=None) -> Validation:
+                    pieces=None, variation=None) -> Validation:
     """Validate every grasp of ``poses`` on ``part`` with the configured backend.
 
     Parameters
@@ -104,6 +104,8 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         Its ``plan`` gives the wire and the outline offset (the default tip length).
     pieces : list, optional
         Precomputed convex pieces (else decomposed, through the cache).
+    variation : variations.WorldVariation, optional
+        Each grasp's own friction, density, centre of mass and tip heights (the trials).
     """
     from wiregrasp_batch.physics.cache import decompose_part
 
@@ -126,7 +128,8 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
                      f"faster than a GPU at that size (--gpu-min-worlds)")
     t0 = time.perf_counter()
     run = _run_mujoco if backend == "mujoco" else _run_warp
-    result, backend, device = run(mjm, info, poses, vp, config.sim, backend, nthread, notes)
+    result, backend, device = run(mjm, info, poses, vp, config.sim, backend, nthread, notes,
+                                  variation)
     timings["simulate"] = time.perf_counter() - t0
     notes.extend(result.notes)
     for k, v in result.timings_s.items():
@@ -136,18 +139,25 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
                       decomposition_cached=hit)
 
 
-def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes):
+def _part(variation, rows):
+    """The variation of some worlds, or None without one."""
+    return None if variation is None else variation.take(rows)
+
+
+def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes, variation=None):
     """Every grasp on MuJoCo C, ``--max-worlds`` at a time. Returns (result, backend, device)."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
 
     device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
     n, step = len(poses.xy_m), sim.max_worlds
     results = [run_mujoco(mjm, info, poses.xy_m[s:s + step], poses.yaw_rad[s:s + step], vp,
-                          sim.nstep, nthread, sim.retire_failed) for s in range(0, n, step)]
+                          sim.nstep, nthread, sim.retire_failed,
+                          variation=_part(variation, slice(s, s + step)))
+               for s in range(0, n, step)]
     return backends.concat_results(results), "mujoco", device
 
 
-def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
+def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, variation=None):
     """Every grasp on a Warp device in batches; with ``auto`` on a GPU each batch's last
     undecided worlds finish on MuJoCo C in a thread (the rollout releases the GIL) while the
     device runs the next batch. Returns (result, backend, device)."""
@@ -165,12 +175,14 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
     with ThreadPoolExecutor(max_workers=1) as pool:
         for s in range(0, n, chunk):
             xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
-            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes)
+            var = _part(variation, slice(s, s + chunk))
+            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes,
+                                                var)
             if live is not None:
                 # the last batch's tail has every core; earlier ones leave one to the driver
                 threads = nthread if s + chunk >= n else max(1, nthread - 1)
                 tails.append(pool.submit(backends.finish_on_cpu, res, live, mjm, info, xy, yaw,
-                                         vp, sim.nstep, threads))
+                                         vp, sim.nstep, threads, var))
                 notes.append(f"worlds {s}..{s + len(xy) - 1}: the last {len(live.worlds)} "
                              f"undecided finished on MuJoCo C from step {live.step} "
                              f"(--cpu-tail-worlds {tail})")

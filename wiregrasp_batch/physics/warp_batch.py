@@ -128,6 +128,8 @@ class WarpBatch:
     deterministic : bool
         mujoco_warp's deterministic mode: a rerun on a GPU repeats every bit. Off by default:
         on a GPU the default contact order comes from atomics and varies run to run.
+    variation : variations.WorldVariation, optional
+        Each world's friction, density, centre of mass and tip start heights (trials).
 
     Attributes
     ----------
@@ -140,10 +142,12 @@ class WarpBatch:
     """
 
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
-                 nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False):
+                 nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False,
+                 variation=None):
         import mujoco_warp as mjw
         import warp as wp
 
+        from wiregrasp_batch.physics.variations import put_variation, tip_z
         from wiregrasp_batch.physics.verdicts import Verdict
         from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -156,8 +160,10 @@ class WarpBatch:
         self.steps_done = 0
         with wp.ScopedDevice(device):
             self.m = device_model(mjm, deterministic)
+            if variation is not None:
+                put_variation(self.m, mjm, info, variation)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
-            pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
+            pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
             pos, quat = pos.astype(np.float32), quat.astype(np.float32)
             self.d.mocap_pos.assign(pos)
             self.d.mocap_quat.assign(quat)

@@ -66,8 +66,9 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
     return np.vstack([band, body])
 
 
-def grasp_figure(val, k: int, size_px: int = 900) -> np.ndarray:
-    """Top and side views of grasp k: part pieces, wires and bent tips, with its verdict.
+def grasp_figure(val, k: int, size_px: int = 900, note: str | None = None) -> np.ndarray:
+    """Top and side views of grasp k: part pieces, wires and bent tips, with its verdict (and
+    ``note``, e.g. its trials, on a second title line).
 
     Returns
     -------
@@ -136,6 +137,9 @@ def grasp_figure(val, k: int, size_px: int = 900) -> np.ndarray:
     title = (f"grasp {k}: {Verdict(int(r.code[k])).label}, max tilt "
              f"{np.degrees(r.max_tilt_rad[k]):.2f} deg, max slip {1e3 * r.max_slip_m[k]:.3f} mm"
              f"  (left: top view, right: side view XZ)")
-    band = np.full((30, img.shape[1], 3), 255, np.uint8)
-    cv2.putText(band, title, (8, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    lines = [title] if note is None else [title, note]
+    band = np.full((8 + 22 * len(lines), img.shape[1], 3), 255, np.uint8)
+    for i, line in enumerate(lines):
+        cv2.putText(band, line, (8, 21 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
+                    cv2.LINE_AA)
     return np.vstack([band, img])

@@ -28,6 +28,23 @@ done();})();
 </script>"""
 
 
+def best_grasps(conn, sha256: str, params_hash: str, n: int = 3) -> list:
+    """A part's ``n`` top-ranked combinations: dicts of idx, indices, successes, trials,
+    success_probability, p_lower, p_upper (empty when it was not ranked)."""
+    cols = ("idx", "indices", "successes", "trials", "success_probability", "p_lower", "p_upper")
+    cur = conn.execute(f"SELECT {', '.join(cols)} FROM combinations WHERE part_sha256=? AND "
+                       f"params_hash=? AND rank IS NOT NULL ORDER BY rank LIMIT ?",
+                       (sha256, params_hash, n))
+    return [dict(zip(cols, r, strict=True)) for r in cur]
+
+
+def _best_cell(best) -> str:
+    """The report's cell of a part's best grasps: one line each."""
+    return "<br>".join(
+        f"#{b['idx']}: {b['successes']}/{b['trials']}, p {b['success_probability']:.2f} "
+        f"({b['p_lower']:.2f}-{b['p_upper']:.2f})" for b in best)
+
+
 def write_report(out: str) -> dict:
     """Write OUT/report/index.html, parts.csv and combinations.csv; returns counts."""
     db = os.path.join(out, "results.sqlite")
@@ -54,6 +71,8 @@ def write_report(out: str) -> dict:
         for r in cur:
             w.writerow(r)
             n_comb += 1
+    best = {(p["sha256"], p["params_hash"]): best_grasps(conn, p["sha256"], p["params_hash"])
+            for p in parts}
     conn.close()
 
     rows = []
@@ -76,6 +95,7 @@ def write_report(out: str) -> dict:
                                       ""),
                  (p["n_combinations"] if p["n_combinations"] is not None else "", ""),
                  (rate, ""), (modes, "l"),
+                 (_best_cell(best[(p["sha256"], p["params_hash"])]), "l"),
                  ("" if p["wall_s"] is None else f"{p['wall_s']:.1f}", ""),
                  (html.escape(p["error"] or ""), "l"), (" ".join(links), "l")]
         tds = "".join(f'<td class="{c}">{v}</td>' if c else f"<td>{v}</td>" for v, c in cells)
@@ -87,7 +107,8 @@ def write_report(out: str) -> dict:
 <p>{len(parts)} parts: {n_done} done, {len(parts) - n_done} failed; {n_comb} combinations.
 <a href="parts.csv">parts.csv</a>, <a href="combinations.csv">combinations.csv</a></p>
 <table><thead><tr><th class="l">part</th><th class="l">status</th><th>candidates</th>
-<th>combinations</th><th>success rate</th><th class="l">failure modes</th><th>time s</th>
+<th>combinations</th><th>success rate</th><th class="l">failure modes</th>
+<th class="l">best grasps: trials succeeded, p (95 % interval)</th><th>time s</th>
 <th class="l">error</th><th class="l">pictures</th></tr></thead><tbody>
 {chr(10).join(rows)}
 </tbody></table>

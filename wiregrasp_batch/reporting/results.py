@@ -73,24 +73,33 @@ def write_plan(out_dir, plan, part_path, sha256, config_dict) -> dict:
 
 
 def export_grasp(out_dir, plan, k: int, scene_params) -> list:
-    """Write the part merged with the four hooks of quadruple ``k`` as GLB and STL.
+    """Write the part merged with the four hooks of quadruple ``k`` as GLB and STL
+    (``grasp_K.glb``, ``grasp_K.stl``).
 
     Returns the paths written.
     """
-    import trimesh
-
-    from wiregrasp_batch.planning.hooks import hook_geometry, hook_meshes, hook_poses
+    from wiregrasp_batch.planning.hooks import hook_poses
 
     poses = hook_poses(plan.candidates.xy_m, plan.candidates.dir_xy, plan.quadruples[k:k + 1])
-    g = hook_geometry(plan.params, scene_params, float(plan.part.bounds_m[0, 2]))
-    hooks = hook_meshes(poses, 0, g.wire_radius_m, scene_params.wire_length_mm * 1e-3,
-                        g.tip_length_m, g.tip_z_m)
-    part = plan.part.trimesh()
+    return export_poses(out_dir, plan.part, plan.params, scene_params, poses, 0, str(k))
+
+
+def export_poses(out_dir, part, plan_params, scene_params, poses, g: int, name: str) -> list:
+    """Write ``part`` merged with the four hooks of grasp ``g`` of ``poses`` as
+    ``grasp_NAME.glb`` and ``grasp_NAME.stl``. Returns the paths written."""
+    import trimesh
+
+    from wiregrasp_batch.planning.hooks import hook_geometry, hook_meshes
+
+    geo = hook_geometry(plan_params, scene_params, float(part.bounds_m[0, 2]))
+    hooks = hook_meshes(poses, g, geo.wire_radius_m, scene_params.wire_length_mm * 1e-3,
+                        geo.tip_length_m, geo.tip_z_m)
+    part = part.trimesh()
     part.visual.face_colors = [170, 170, 180, 255]
     for h in hooks:
         h.visual.face_colors = [200, 60, 40, 255]
     scene = trimesh.Scene([part, *hooks])
-    paths = [os.path.join(out_dir, f"grasp_{k}.glb"), os.path.join(out_dir, f"grasp_{k}.stl")]
+    paths = [os.path.join(out_dir, f"grasp_{name}.{ext}") for ext in ("glb", "stl")]
     scene.export(paths[0])
     trimesh.util.concatenate([part, *hooks]).export(paths[1])
     return paths
@@ -100,11 +109,33 @@ def _fmt(x, scale=1.0, nd=6):
     return None if x is None or not np.isfinite(x) else round(float(x) * scale, nd)
 
 
-def validation_rows(val, indices=None) -> list:
-    """One dict per grasp, in input order (the ``combinations`` of results.json)."""
+# The trial scores of a combination (None where it was not ranked), in results.json,
+# combinations.csv and the sweep's store.
+TRIAL_COLUMNS = ("trials", "successes", "success_probability", "p_lower", "p_upper", "rank")
+
+
+def trial_scores(n: int, ranking) -> list:
+    """Per validated grasp, a dict of :data:`TRIAL_COLUMNS` (``rank``: 1 = best), None values
+    for grasps not ranked (and for all without a ranking)."""
+    out = [dict.fromkeys(TRIAL_COLUMNS) for _ in range(n)]
+    if ranking is None:
+        return out
+    sc = ranking.scores
+    for pos, row in enumerate(sc.order):
+        out[int(sc.grasp[row])] = {
+            "trials": int(sc.trials[row]), "successes": int(sc.successes[row]),
+            "success_probability": _fmt(sc.p[row]), "p_lower": _fmt(sc.p_lower[row]),
+            "p_upper": _fmt(sc.p_upper[row]), "rank": pos + 1}
+    return out
+
+
+def validation_rows(val, indices=None, ranking=None) -> list:
+    """One dict per grasp, in input order (the ``combinations`` of results.json), with its
+    trial scores where ``ranking`` (``pipeline.Ranking``) ranked it."""
     from wiregrasp_batch.physics.verdicts import Verdict
 
     r, p = val.result, val.poses
+    scores = trial_scores(len(r.code), ranking)
     rows = []
     for k in range(len(r.code)):
         hooks = [{"x_m": float(p.xy_m[k, h, 0]), "y_m": float(p.xy_m[k, h, 1]),
@@ -119,8 +150,50 @@ def validation_rows(val, indices=None) -> list:
             "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
             "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
             "trusted": not bool(r.untrusted[k]),
+            **scores[k],
         })
     return rows
+
+
+def ranking_entries(ranking, rows, size: int) -> list:
+    """The ``ranking`` of results.json: the ``size`` best ranked grasps, best first, each with
+    its index, candidate indices, nominal verdict, trial scores and margins."""
+    sc = ranking.scores
+    out = []
+    for row in sc.order[:size]:
+        g = int(sc.grasp[row])
+        out.append({"index": g, "indices": rows[g]["indices"],
+                    "nominal_verdict": rows[g]["verdict"],
+                    **{c: rows[g][c] for c in TRIAL_COLUMNS},
+                    "margin": _fmt(sc.margin[row]),
+                    "worst_slip_mm": _fmt(sc.worst_slip_m[row], 1e3),
+                    "worst_tilt_deg": _fmt(np.degrees(sc.worst_tilt_rad[row]))})
+    return out
+
+
+def shown_grasp(val, ranking) -> int:
+    """The grasp best_grasp.png, scene.xml and ``--export-grasp best`` show: the top-ranked
+    one, else (no ranking, or nothing ranked) :func:`best_grasp`."""
+    if ranking is not None and len(ranking.scores):
+        return int(ranking.scores.grasp[ranking.scores.order[0]])
+    return best_grasp(val)
+
+
+def ranking_summary(ranking) -> dict | None:
+    """The summary's ``ranking``: trials, grasps ranked, robust ones, time and backend."""
+    from wiregrasp_batch.physics.ranking import ROBUST_P_LOWER, robust_count, wilson_interval
+
+    if ranking is None:
+        return None
+    v, k = ranking.validation, ranking.trials
+    return {"trials": k, "n_ranked": len(ranking.scores),
+            "n_robust": robust_count(ranking.scores), "robust_p_lower": ROBUST_P_LOWER,
+            # the highest lower bound K trials can give (all succeed)
+            "best_possible_p_lower": _fmt(wilson_interval([k], [k])[0][0]),
+            "wall_seconds": round(ranking.wall_s, 4),
+            "backend": None if v is None else v.backend,
+            "device": None if v is None else v.device,
+            "notes": [] if v is None else list(v.notes)}
 
 
 def best_grasp(val) -> int:
@@ -137,10 +210,11 @@ def best_grasp(val) -> int:
 
 
 def validation_summary(val, n_candidates: int, wall_s: float, sim,
-                       n_valid: int | None = None) -> dict:
+                       n_valid: int | None = None, ranking=None) -> dict:
     """Table III-style summary. ``n_combinations`` counts the grasps validated;
     ``n_valid_combinations`` all valid quadruples of the plan (None for given grasps), more
-    than ``n_combinations`` when a seeded subset was validated."""
+    than ``n_combinations`` when a seeded subset was validated; ``ranking`` (None when off)
+    the trials (:func:`ranking_summary`)."""
     r = val.result
     n = len(r.code)
     counts = {k: int(np.count_nonzero(r.code == c)) for c, k in enumerate(
@@ -169,39 +243,58 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
         "decomposition_cached": val.decomposition_cached,
         "notes": list(val.notes),
         "timings_s": {k: round(float(v), 4) for k, v in val.timings_s.items()},
+        "ranking": ranking_summary(ranking),
     }
 
 
 def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=None,
-                     part_path=None, sha256=None) -> dict:
-    """results.json, combinations.csv, scene.xml (best grasp) and best_grasp.png."""
-    import csv
+                     part_path=None, sha256=None, ranking=None, ranking_size: int = 20) -> dict:
+    """results.json, combinations.csv, scene.xml and best_grasp.png (the top-ranked grasp, or
+    the best nominal one without a ranking); results.json's ``ranking`` lists the
+    ``ranking_size`` best ranked grasps."""
+    rows = validation_rows(val, indices, ranking)
+    doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
+           "summary": summary, "params": config_dict, "combinations": rows,
+           "ranking": None if ranking is None else ranking_entries(ranking, rows, ranking_size)}
+    _write_csv(out_dir, rows)
+    if len(rows):
+        best = shown_grasp(val, ranking)
+        doc["best"] = best
+        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best)
+        write_image(os.path.join(out_dir, "best_grasp.png"), _best_figure(val, best, rows))
+    write_json_atomic(os.path.join(out_dir, "results.json"), doc)
+    return doc
 
+
+def _best_figure(val, k: int, rows):
     from wiregrasp_batch.reporting.figures import grasp_figure
 
-    rows = validation_rows(val, indices)
-    doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
-           "summary": summary, "params": config_dict, "combinations": rows}
+    r = rows[k]
+    note = None if r["rank"] is None else (
+        f"rank {r['rank']}: {r['successes']}/{r['trials']} trials succeeded, p = "
+        f"{r['success_probability']:.2f} (95 % interval {r['p_lower']:.2f}-{r['p_upper']:.2f})")
+    return grasp_figure(val, k, note=note)
+
+
+def _write_csv(out_dir, rows) -> None:
+    """combinations.csv: one row per grasp (written through a temporary file)."""
+    import csv
+
     os.makedirs(out_dir, exist_ok=True)
     tmp = os.path.join(out_dir, ".combinations.csv.tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["index", "indices", "verdict", "t_fail_s", "max_tilt_deg", "max_slip_mm",
                     "max_penetration_mm", "trusted"] +
-                   [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")])
+                   [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
+                   list(TRIAL_COLUMNS))
         for k, row in enumerate(rows):
             w.writerow([k, "" if row["indices"] is None else " ".join(map(str, row["indices"])),
                         row["verdict"], row["t_fail_s"], row["max_tilt_deg"], row["max_slip_mm"],
                         row["max_penetration_mm"], row["trusted"]] +
-                       [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")])
+                       [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
+                       ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
     os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
-    if len(rows):
-        best = best_grasp(val)
-        doc["best"] = best
-        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best)
-        write_image(os.path.join(out_dir, "best_grasp.png"), grasp_figure(val, best))
-    write_json_atomic(os.path.join(out_dir, "results.json"), doc)
-    return doc
 
 
 def write_scene_xml(path, val, k: int) -> None:

@@ -102,10 +102,10 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
 
 def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha256: str,
                       params_hash: str, started_at: str):
-    """Validate a prepared part; returns (parts row, combination rows). May raise."""
+    """Validate and rank a prepared part; returns (parts row, combination rows). May raise."""
     import json
 
-    from wiregrasp_batch.pipeline import validate
+    from wiregrasp_batch.pipeline import rank, validate
     from wiregrasp_batch.reporting.results import (
         validation_rows,
         validation_summary,
@@ -115,9 +115,11 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
     t0 = time.perf_counter()
     p = prep["prepared"]
     val = validate(p, config)
+    ranking = rank(p, val, config)
     wall = time.perf_counter() - t0 + prep.get("prepare_s", 0.0)
-    summary = validation_summary(val, p.n_candidates, wall, config.sim, p.n_valid)
-    write_validation(out_dir, val, summary, config.to_dict(), p.indices, path, sha256)
+    summary = validation_summary(val, p.n_candidates, wall, config.sim, p.n_valid, ranking)
+    write_validation(out_dir, val, summary, config.to_dict(), p.indices, path, sha256, ranking,
+                     config.trials.ranking_size)
     row = {"sha256": sha256, "params_hash": params_hash, "path": path, "status": "done",
            "error": None, "n_candidates": summary["n_candidates"],
            "n_combinations": summary["n_combinations"], "n_success": summary["n_success"],
@@ -126,7 +128,7 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
            "backend": summary["backend"], "device": summary["device"], "wall_s": wall,
            "started_at": started_at, "finished_at": now(), "out_dir": out_dir,
            "summary_json": json.dumps(summary)}
-    return row, validation_rows(val, p.indices)
+    return row, validation_rows(val, p.indices, ranking)
 
 
 def error_row(job: Job, params_hash: str, message: str) -> dict:

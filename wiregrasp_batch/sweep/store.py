@@ -8,7 +8,7 @@ part_paths
     Every path seen with that content (duplicates are computed once).
 combinations
     One row per validated combination of a done part: verdict, failure time, max tilt and
-    slip, the four hook poses.
+    slip, the four hook poses, and its trials' scores (NULL where it was not ranked).
 """
 
 from __future__ import annotations
@@ -60,6 +60,12 @@ CREATE TABLE IF NOT EXISTS combinations (
 );
 """
 
+# Each combination's trial scores (reporting.results.TRIAL_COLUMNS; rank 1 = the part's best),
+# the last columns of ``combinations``: added to a store made before they existed.
+TRIAL_COLUMNS = (("trials", "INTEGER"), ("successes", "INTEGER"),
+                 ("success_probability", "REAL"), ("p_lower", "REAL"), ("p_upper", "REAL"),
+                 ("rank", "INTEGER"))
+
 PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidates",
                 "n_combinations", "n_success", "n_fall", "n_tilt", "n_unstable", "success_rate",
                 "backend", "device", "wall_s", "started_at", "finished_at", "out_dir",
@@ -82,6 +88,10 @@ class Store:
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA synchronous=NORMAL")
         self.conn.executescript(SCHEMA)
+        have = {r[1] for r in self.conn.execute("PRAGMA table_info(combinations)")}
+        for name, kind in TRIAL_COLUMNS:
+            if name not in have:
+                self.conn.execute(f"ALTER TABLE combinations ADD COLUMN {name} {kind}")
 
     def close(self) -> None:
         self.conn.close()
@@ -106,12 +116,14 @@ class Store:
             c.execute(f"INSERT INTO parts ({', '.join(PART_COLUMNS)}) VALUES "
                       f"({', '.join('?' * len(PART_COLUMNS))})", values)
             c.executemany(
-                "INSERT INTO combinations VALUES (" + ", ".join("?" * 22) + ")",
+                "INSERT INTO combinations VALUES ("
+                + ", ".join("?" * (22 + len(TRIAL_COLUMNS))) + ")",
                 [(row["sha256"], row["params_hash"], k,
                   None if r["indices"] is None else json.dumps(r["indices"]), r["verdict"],
                   r["t_fail_s"], r["max_tilt_deg"], r["max_slip_mm"], r["max_penetration_mm"],
                   int(r["trusted"]))
                  + tuple(r["hooks"][h][k2] for h in range(4) for k2 in ("x_m", "y_m", "yaw_rad"))
+                 + tuple(r.get(name) for name, _ in TRIAL_COLUMNS)
                  for k, r in enumerate(combinations)])
             c.execute("COMMIT")
         except BaseException:
