@@ -130,6 +130,22 @@ def test_scores_count_successes_and_take_margins_over_the_successes():
     assert np.isnan(s.margin[1]) and s.grasp[s.order].tolist() == [7, 9]
 
 
+def test_trial_parameters_key_the_sweep_but_the_listing_length_does_not():
+    base = Config().params_hash()
+    assert Config(trials=TrialParams(ranking_size=5)).params_hash() == base
+    assert Config(trials=TrialParams(trials=8)).params_hash() != base
+    assert Config(trials=TrialParams(friction_min=0.6)).params_hash() != base
+
+
+def test_bad_ranges_name_their_option():
+    from wiregrasp_batch.errors import ParamError
+
+    with pytest.raises(ParamError, match="--friction-max"):
+        TrialParams(friction_min=0.9, friction_max=0.6)
+    with pytest.raises(ParamError, match="--trials"):
+        TrialParams(trials=-1)
+
+
 # --- trials in physics (MuJoCo C) ----------------------------------------------------------
 
 def test_ranges_at_zero_reproduce_the_nominal_verdicts_exactly():

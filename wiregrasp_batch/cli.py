@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("--grasps", required=True, help="GRASPS.json")
     va.add_argument("--out", required=True, help="output folder")
     add_param_options(va, PlanParams, "part and wire", given_grasps=True)
-    _add_physics_options(va)
+    _add_physics_options(va, given_grasps=True)
     va.set_defaults(func=cmd_validate)
 
     be = sub.add_parser("bench", help="throughput benchmark: Warp vs MuJoCo C, end to end",
@@ -157,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--rank-top", type=int, default=0,
                     help="a ranking row on the first part: rank its N best nominal successes "
                          "on Warp and on MuJoCo C, side by side (default 0: none)")
-    be.add_argument("--trials", type=int, default=8, help="trials per ranked grasp")
+    be.add_argument("--trials", type=int, default=8, help="trials per ranked grasp (default 8)")
     be.add_argument("--rank-combinations", type=int, default=None,
                     help="quadruples validated nominally to find those successes (a seeded "
                          "subset; default 4 x --rank-top, 0: all)")
