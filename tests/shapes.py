@@ -86,6 +86,68 @@ def ring(r_out=20.0, r_in=12.0, height=6.0, n=256):
     return np.asarray(tris)
 
 
+def _fan_prism(outline, height):
+    """Closed prism (n, 3, 3) over a CCW outline that is star-shaped from the origin (fan
+    triangulation: no ear clipping of many vertices)."""
+    p = np.asarray(outline, dtype=np.float64)
+    tris = []
+    for i in range(len(p)):
+        a, b = p[i], p[(i + 1) % len(p)]
+        tris += [[[0, 0, height], [*a, height], [*b, height]], [[0, 0, 0], [*b, 0], [*a, 0]],
+                 [[*a, 0], [*b, 0], [*b, height]], [[*a, 0], [*b, height], [*a, height]]]
+    return np.asarray(tris)
+
+
+def gear_outline(teeth=24, r_tip=19.5, depth=3.4, tip_frac=0.35, root_frac=0.55,
+                 toothed=1.0, arc_points=64):
+    """CCW outline of a spur gear with trapezoidal teeth (mm): per tooth, root - tip - tip -
+    root, spanning ``root_frac`` of the pitch at the root circle and ``tip_frac`` at the tip.
+    ``toothed`` < 1: teeth on that fraction of the turn only, the rest a smooth arc of the tip
+    radius (``arc_points`` vertices)."""
+    r_root = r_tip - depth
+    pitch = 2 * np.pi / teeth
+    n_teeth = int(round(teeth * toothed))
+    pts = []
+    for k in range(n_teeth):
+        a = (k + 0.5) * pitch
+        hr, ht = 0.5 * root_frac * pitch, 0.5 * tip_frac * pitch
+        pts += [(r_root, a - hr), (r_tip, a - ht), (r_tip, a + ht), (r_root, a + hr)]
+    if n_teeth < teeth:
+        for t in np.linspace(n_teeth * pitch, 2 * np.pi, arc_points, endpoint=False):
+            pts.append((r_tip, t))
+    return np.array([[r * np.cos(t), r * np.sin(t)] for r, t in pts])
+
+
+def gear(teeth=24, r_tip=19.5, depth=3.4, height=8.0, **kw):
+    """Spur gear prism (mm), see :func:`gear_outline`; tooth depth = ``depth``."""
+    return _fan_prism(gear_outline(teeth, r_tip, depth, **kw), height)
+
+
+def gear_pieces(teeth=24, r_tip=19.5, depth=3.4, height=8.0, **kw):
+    """The gear's exact convex decomposition, metres: the prism over its root polygon and one
+    prism per tooth. List of (vertices (k, 3), faces (j, 3))."""
+    import trimesh
+
+    p = gear_outline(teeth, r_tip, depth, **kw) * 1e-3
+    rings = [p[0::4], p[3::4]]
+    core = np.array([x for pair in zip(*rings, strict=True) for x in pair])
+    polys = [core] + [p[4 * k:4 * k + 4] for k in range(teeth)]
+    out = []
+    for poly in polys:
+        v = np.array([[*q, z] for z in (0.0, height * 1e-3) for q in poly])
+        hull = trimesh.convex.convex_hull(v)
+        out.append((np.asarray(hull.vertices), np.asarray(hull.faces, np.int32)))
+    return out
+
+
+def box(center=(0.0, 0.0), size=(20.0, 20.0, 10.0)):
+    """Closed box (12, 3, 3) standing on z = 0 at ``center`` (x, y), mm."""
+    cx, cy = center
+    hx, hy = size[0] / 2, size[1] / 2
+    return _prism([[cx - hx, cy - hy], [cx + hx, cy - hy], [cx + hx, cy + hy],
+                   [cx - hx, cy + hy]], size[2])
+
+
 def write_binary_stl(path, triangles):
     tris = np.asarray(triangles, dtype=np.float32).reshape(-1, 3, 3)
     rec = np.zeros(len(tris), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])

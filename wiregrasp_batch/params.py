@@ -18,6 +18,11 @@ from wiregrasp_batch.errors import ParamError
 UNITS = ("auto", "mm", "m", "in")
 ORIENTATIONS = ("as-is", "flat")
 DILATIONS = ("exact", "iterative")
+BODIES = ("split", "merged")
+
+TIP_REACH_MM = 3.0
+"""How far the default bent tip reaches under the part beyond the offset contour, mm: the
+default tip length is the outline offset + this (4.5 mm at the defaults)."""
 
 
 BACKENDS = ("auto", "cuda", "cpu", "mujoco")
@@ -98,6 +103,16 @@ class PlanParams:
         Minimum cyclic index gap between two points of a quadruple.
     distance_factor : float
         Polygon-centroid distance threshold as a fraction of the part's XY bounding-box diagonal.
+    bodies : str
+        'split': every disconnected body of the file is a part of its own (planned and
+        validated alone); 'merged': the whole file is one part. A file of one body is one part
+        either way.
+    feature_scale_mm : float or None
+        Outline features (teeth, notches, bumps) narrower than this are ignored when the
+        points are classified, mm: a point convex only because of such a feature is not convex
+        (``contour.classify_at_scale``). None: the default bent tip's length, offset +
+        ``TIP_REACH_MM`` (4.5 mm at the defaults), the span the tip bridges. 0: the paper's
+        classification exactly.
     """
 
     units: str = option("auto", "unit of the STL coordinates (auto: decided from the extents, "
@@ -122,9 +137,17 @@ class PlanParams:
                                   "quadruple", validate=False)
     distance_factor: float = option(0.03, "largest polygon-centroid distance, as a fraction "
                                           "of the XY bounding-box diagonal", validate=False)
+    bodies: str = option("split", "split: every disconnected body of the file is a part of "
+                                  "its own, with its own outputs; merged: the whole file is one "
+                                  "part", choices=BODIES, validate=False)
+    feature_scale_mm: float | None = option(None, "outline features (teeth, notches) narrower "
+                                                  "than this are ignored when classifying "
+                                                  "points, mm (default: the bent tip's length, "
+                                                  "offset + 3 mm; 0: the paper's rule)",
+                                            validate=False)
 
     def __post_init__(self):
-        for name in ("units", "orientation", "dilation"):
+        for name in ("units", "orientation", "dilation", "bodies"):
             _one_of(self, name)
         _between(self, "bitmap_size_px", 64, 20000)
         if self.pixels_per_mm is not None:
@@ -136,6 +159,15 @@ class PlanParams:
         _between(self, "min_interval", 1, (self.n_target + 1) // 4)
         _check(self, "distance_factor", 0.0 < self.distance_factor <= 1.0,
                f"must be in (0, 1], got {self.distance_factor}")
+        if self.feature_scale_mm is not None:
+            _between(self, "feature_scale_mm", 0.0, 1000.0)
+
+    @property
+    def feature_scale_m(self) -> float:
+        """Length below which outline features are ignored when classifying, m (0: never)."""
+        if self.feature_scale_mm is None:
+            return self.offset_m + TIP_REACH_MM * 1e-3
+        return self.feature_scale_mm * 1e-3
 
     @property
     def wire_radius_m(self) -> float:

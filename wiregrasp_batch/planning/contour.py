@@ -3,6 +3,12 @@
 Paper III.C-E. Every contour returned here runs clockwise in the part frame (x right, y up), so
 the turning angle of equations 8-9 is negative at convex corners whatever order OpenCV traced
 the pixels in, and the inward normal is the tangent rotated 90 degrees clockwise.
+
+The paper classifies the turning angle between neighbouring samples only. On an outline whose
+features (gear teeth, notches, knurls) are about as long as the sample spacing, the angles
+alternate sharply and every point is convex or next to a convex one, though the bent tip,
+longer than the features, would bridge them. ``classify_at_scale`` lets such points go: see its
+docstring for the rule.
 """
 
 from __future__ import annotations
@@ -131,6 +137,92 @@ def inward_directions(points) -> np.ndarray:
     return n / np.where(norm > 0, norm, 1.0)
 
 
+def smoothed_samples(contour_xy, n_points: int, sigma_m: float) -> np.ndarray:
+    """The closed contour smoothed along its arc length, at the arc-length positions of
+    ``resample_closed(contour_xy, n_points)``.
+
+    Parameters
+    ----------
+    contour_xy : (m, 2) float
+        Closed contour, m (the dense pixel contour).
+    n_points : int
+        Number of samples.
+    sigma_m : float
+        Standard deviation of the Gaussian smoothing along the arc, m; capped at perimeter /
+        (4 pi), where the outline's own round shape would start to shrink away.
+
+    Returns
+    -------
+    (n_points, 2) float64
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    p = np.asarray(contour_xy, dtype=np.float64)
+    m = max(len(p), n_points)
+    dense = resample_closed(p, m)
+    total = float(np.linalg.norm(np.diff(np.vstack([dense, dense[:1]]), axis=0), axis=1).sum())
+    sigma = min(sigma_m, total / (4 * np.pi)) / (total / m)
+    smooth = gaussian_filter1d(dense, sigma, axis=0, mode="wrap") if sigma > 0 else dense
+    pos = np.arange(n_points) * (m / n_points)
+    i0 = np.floor(pos).astype(np.int64)
+    f = (pos - i0)[:, None]
+    return smooth[i0 % m] * (1 - f) + smooth[(i0 + 1) % m] * f
+
+
+def classify_at_scale(contour_xy, turn_deg, convex_angle_deg: float, feature_scale_m: float):
+    """Curvature classes with outline features narrower than ``feature_scale_m`` ignored.
+
+    A point keeps the paper's class (:func:`classify` of ``turn_deg``) unless all of these hold:
+    it is convex there; the outline turns concave (turning angle above the threshold) at a
+    sample within ``feature_scale_m`` of it along the contour, so the convexity is one side of
+    a bump that turns back (a tooth, a notch); and it is not convex on the outline smoothed
+    along its arc by a Gaussian of standard deviation ``feature_scale_m``, which averages out
+    features narrower than that (a ripple of period 2 x the scale keeps 0.7 % of its
+    amplitude). Such a point takes its class on the smoothed outline. A point convex on the
+    smoothed outline too (a real corner), or with no concave turn near it, stays convex, so
+    outlines without small features (square, L, disc, ring) keep every class. A scale of 0,
+    or below the sample spacing, gives the paper's classes exactly.
+
+    Parameters
+    ----------
+    contour_xy : (m, 2) float
+        The dense clockwise contour the samples were taken from, m.
+    turn_deg : (n,) float
+        Turning angles of its n samples (``resample_closed(contour_xy, n)``), degrees.
+    convex_angle_deg : float
+        Threshold of equations 8-9, degrees.
+    feature_scale_m : float
+        Width below which features are ignored, m.
+
+    Returns
+    -------
+    kind : (n,) int8
+        CONCAVE, FLAT or CONVEX.
+    below_scale : (n,) bool
+        Points convex at the sampling scale that the feature scale let go.
+    """
+    t = np.asarray(turn_deg, dtype=np.float64)
+    n = len(t)
+    kind = classify(t, convex_angle_deg)
+    below = np.zeros(n, bool)
+    if feature_scale_m <= 0:
+        return kind, below
+    c = make_clockwise(contour_xy)
+    perimeter = float(np.linalg.norm(np.diff(np.vstack([c, c[:1]]), axis=0), axis=1).sum())
+    w = min(int(np.floor(feature_scale_m / (perimeter / n) + 1e-9)), n // 2)
+    if w == 0:  # the scale is below the sample spacing: the sampler cannot see such features
+        return kind, below
+    concave = t > convex_angle_deg
+    near_concave = np.zeros(n, bool)
+    for d in range(-w, w + 1):
+        near_concave |= np.roll(concave, d)
+    smooth = smoothed_samples(c, n, feature_scale_m)
+    kind_smooth = classify(turning_angles_deg(smooth), convex_angle_deg)
+    below = (kind == CONVEX) & (kind_smooth != CONVEX) & near_concave
+    kind[below] = kind_smooth[below]
+    return kind, below
+
+
 @dataclass(frozen=True)
 class Candidates:
     """Candidate grasp points on the offset contour, part frame.
@@ -145,12 +237,16 @@ class Candidates:
         Unit inward approach directions.
     turn_deg : (n,) float64
         Signed turning angles, degrees (negative = convex).
+    below_scale : (n,) bool
+        Points convex at the sampling scale that are not convex once features narrower than
+        the feature scale are ignored (:func:`classify_at_scale`); all False at scale 0.
     """
 
     xy_m: np.ndarray
     kind: np.ndarray
     dir_xy: np.ndarray
     turn_deg: np.ndarray
+    below_scale: np.ndarray
 
     @property
     def usable(self) -> np.ndarray:
@@ -161,9 +257,14 @@ class Candidates:
         return {name: int(np.count_nonzero(self.kind == k)) for k, name in enumerate(KIND_NAMES)}
 
 
-def make_candidates(contour_xy_m, n_points: int, convex_angle_deg: float) -> Candidates:
-    """Resample a closed contour (part frame, any orientation) and classify it."""
-    pts = resample_closed(make_clockwise(contour_xy_m), n_points)
+def make_candidates(contour_xy_m, n_points: int, convex_angle_deg: float,
+                    feature_scale_m: float = 0.0) -> Candidates:
+    """Resample a closed contour (part frame, any orientation) and classify it, ignoring
+    features narrower than ``feature_scale_m`` (0: the paper's classes). Positions and
+    directions are those of the contour itself."""
+    c = make_clockwise(contour_xy_m)
+    pts = resample_closed(c, n_points)
     turn = turning_angles_deg(pts)
-    return Candidates(xy_m=pts, kind=classify(turn, convex_angle_deg),
-                      dir_xy=inward_directions(pts), turn_deg=turn)
+    kind, below = classify_at_scale(c, turn, convex_angle_deg, feature_scale_m)
+    return Candidates(xy_m=pts, kind=kind, dir_xy=inward_directions(pts), turn_deg=turn,
+                      below_scale=below)

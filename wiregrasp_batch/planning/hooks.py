@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wiregrasp_batch.params import TIP_REACH_MM
+
 
 @dataclass(frozen=True)
 class HookPoses:
@@ -99,7 +101,7 @@ def hook_geometry(plan_params, scene_params, z_min_m: float) -> HookGeometry:
     """
     r = plan_params.wire_radius_m
     tip = (scene_params.tip_length_mm * 1e-3 if scene_params.tip_length_mm is not None
-           else plan_params.offset_m + 3e-3)
+           else plan_params.offset_m + TIP_REACH_MM * 1e-3)
     return HookGeometry(r, tip, z_min_m - scene_params.tip_gap_mm * 1e-3 - r)
 
 

@@ -45,6 +45,9 @@ class Plan:
         Polygon-centroid distance threshold, m.
     quadruples : (k, 4) int32
         Valid quadruples of candidate indices.
+    params : PlanParams
+    no_grasp : quadruples.NoGrasp or None
+        Why there is no valid quadruple (None when there is one).
     timings_s : dict
         Seconds spent in each stage.
     """
@@ -60,6 +63,7 @@ class Plan:
     max_distance_m: float
     quadruples: np.ndarray
     params: PlanParams
+    no_grasp: quadruples.NoGrasp | None = None
     timings_s: dict = field(default_factory=dict)
 
     @property
@@ -120,7 +124,8 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
     t0 = time.perf_counter()
     outline_px = contour.outer_contour_px(off)
     outline_m = contour.make_clockwise(frame.to_world(outline_px))
-    cands = contour.make_candidates(outline_m, params.n_target + 1, params.convex_angle_deg)
+    cands = contour.make_candidates(outline_m, params.n_target + 1, params.convex_angle_deg,
+                                    params.feature_scale_m)
     timings["contour"] = time.perf_counter() - t0
 
     com = part.center_of_mass_xy()
@@ -135,11 +140,15 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
     t0 = time.perf_counter()
     quads = quadruples.find_quadruples(cands.xy_m, cands.usable, centroid, max_dist,
                                        params.min_interval)
+    no_grasp = None
+    if len(quads) == 0:
+        no_grasp = quadruples.explain_no_quadruple(cands.xy_m, cands.usable, centroid, outline_m,
+                                                   max_dist, params.min_interval)
     timings["quadruples"] = time.perf_counter() - t0
     return Plan(part=part, frame=frame, silhouette_px=sil, offset_px=off, contour_xy_m=outline_m,
                 candidates=cands, centroid_m=np.asarray(centroid, np.float64),
                 centroid_source=source, max_distance_m=max_dist, quadruples=quads,
-                params=params, timings_s=timings)
+                params=params, no_grasp=no_grasp, timings_s=timings)
 
 
 def plan_file(path: str, params: PlanParams):

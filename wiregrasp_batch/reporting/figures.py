@@ -43,24 +43,35 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
     pts = to_img(cand.xy_m)
     arrow = 0.04 * max(w, h)
     dirs = cand.dir_xy * [1.0, -1.0]  # y up in the part frame, rows down in the image
-    for p, d, k in zip(pts, dirs, cand.kind, strict=True):
+    for p, d, k, below in zip(pts, dirs, cand.kind, cand.below_scale, strict=True):
         colour = _COLOURS[int(k)]
         p_i = tuple(int(round(v)) for v in p)
         if k != CONVEX:
             q = tuple(int(round(v)) for v in p + arrow * d)
             cv2.arrowedLine(img, p_i, q, colour, 1, cv2.LINE_AA, tipLength=0.3)
         cv2.circle(img, p_i, 3, colour, -1, cv2.LINE_AA)
+        if below:  # convex at the sampling scale only: ringed in the convex colour
+            cv2.circle(img, p_i, 6, _COLOURS[CONVEX], 1, cv2.LINE_AA)
     c = tuple(int(round(v)) for v in to_img(plan.centroid_m[None])[0])
     cv2.drawMarker(img, c, (0, 0, 0), cv2.MARKER_CROSS, 12, 1)
 
     counts = cand.counts()
-    title = (f"{len(cand.xy_m)} points: {counts['concave']} concave (red), {counts['flat']} flat "
-             f"(blue), {counts['convex']} convex (green); {len(plan.quadruples)} quadruples")
+    lines = [f"{len(cand.xy_m)} points: {counts['concave']} concave (red), {counts['flat']} flat "
+             f"(blue), {counts['convex']} convex (green); {len(plan.quadruples)} quadruples"]
+    n_below = int(np.count_nonzero(cand.below_scale))
+    if n_below:
+        lines.append(f"{n_below} ringed: convex only at features narrower than "
+                     f"{plan.params.feature_scale_m * 1e3:g} mm (--feature-scale-mm)")
+    if plan.no_grasp is not None:
+        lines.append(f"no grasp: {plan.no_grasp.message}")
     scale = max(0.4, min(0.6, w / 1400))
-    (tw, th), _ = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-    band = np.full((th + 16, max(w, tw + 16), 3), 255, np.uint8)
-    cv2.putText(band, title, (8, th + 8), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1,
-                cv2.LINE_AA)
+    sizes = [cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0] for t in lines]
+    th = max(s[1] for s in sizes) + 8
+    band = np.full((th * len(lines) + 8, max(w, max(s[0] for s in sizes) + 16), 3), 255,
+                   np.uint8)
+    for i, t in enumerate(lines):
+        cv2.putText(band, t, (8, th * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1,
+                    cv2.LINE_AA)
     body = np.full((h, band.shape[1], 3), 255, np.uint8)
     body[:, :w] = img
     return np.vstack([band, body])

@@ -40,6 +40,7 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
     cands = [{"x_m": float(p[0]), "y_m": float(p[1]), "kind": KIND_NAMES[int(k)],
               "dir": [float(d[0]), float(d[1])], "turn_deg": float(t)}
              for p, k, d, t in zip(c.xy_m, c.kind, c.dir_xy, c.turn_deg, strict=True)]
+    ng = plan.no_grasp
     return {
         "part": os.path.abspath(part_path),
         "sha256": sha256,
@@ -51,11 +52,17 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
         "centroid_m": [float(plan.centroid_m[0]), float(plan.centroid_m[1])],
         "centroid_source": plan.centroid_source,
         "distance_threshold_m": plan.max_distance_m,
+        "feature_scale_m": plan.params.feature_scale_m,
         "bitmap": {"width_px": plan.frame.width_px, "height_px": plan.frame.height_px,
                    "pixels_per_mm": plan.frame.scale_px_per_m / 1e3,
                    "center_m": list(plan.frame.center_m)},
         "params": config_dict,
         "counts": c.counts(),
+        # candidates convex at the sampling scale only, let go at the feature scale
+        "below_feature_scale": np.flatnonzero(c.below_scale).tolist(),
+        "n_quadruples": int(len(plan.quadruples)),
+        "no_grasp_reason": None if ng is None else ng.message,
+        "no_grasp_rule": None if ng is None else ng.rule,
         "candidates": cands,
         "quadruples": np.asarray(plan.quadruples).tolist(),
         "timings_s": {k: round(float(v), 6) for k, v in plan.timings_s.items()},
