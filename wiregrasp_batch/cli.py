@@ -82,9 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", help="candidate points and every valid quadruple of a part",
                         description="Plan grasps: silhouette, offset contour, candidate points, "
-                                    "valid quadruples. Writes plan.json and candidates.png.")
+                                    "valid quadruples. Writes plan.json and candidates.png; "
+                                    "a file of several bodies gets a folder per body.")
     pl.add_argument("part", help="STL file (binary or ASCII)")
-    pl.add_argument("--out", required=True, help="output folder")
+    pl.add_argument("--out", required=True, help="output folder (with several bodies: "
+                                                   "OUT/bodies.json and OUT/body_K/)")
     pl.add_argument("--export-grasp", type=int, action="append", default=[], metavar="K",
                     help="also write quadruple K merged with its hooks as GLB and STL "
                          "(repeatable)")
@@ -96,7 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "simulation. Writes plan.json, candidates.png, results.json, "
                                     "combinations.csv, scene.xml and best_grasp.png.")
     rn.add_argument("part", help="STL file (binary or ASCII)")
-    rn.add_argument("--out", required=True, help="output folder")
+    rn.add_argument("--out", required=True, help="output folder (with several bodies: "
+                                                   "OUT/bodies.json and OUT/body_K/)")
+    rn.add_argument("--quiet", action="store_true",
+                    help="no progress display (there is none either when stderr is not a "
+                         "terminal)")
     add_param_options(rn, PlanParams, "planning")
     _add_physics_options(rn)
     rn.set_defaults(func=cmd_run)
@@ -108,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("part", help="STL file")
     va.add_argument("--grasps", required=True, help="GRASPS.json")
     va.add_argument("--out", required=True, help="output folder")
+    va.add_argument("--quiet", action="store_true", help="no progress display")
     add_param_options(va, PlanParams, "part and wire", given_grasps=True)
     _add_physics_options(va)
     va.set_defaults(func=cmd_validate)
@@ -166,46 +173,137 @@ class _OneLineLog(logging.Handler):
         sys.stderr.write(f"{record.levelname.lower()}: {self.path}: {record.getMessage()}\n")
 
 
-def _report_plan(config, plan) -> None:
-    """Print the units chosen by ``--units auto``; warn about a mesh that is not watertight."""
-    part = plan.part
-    if config.plan.units == "auto":
-        ext = (part.bounds_m[1] - part.bounds_m[0]) / part.scale_to_m
-        print(f"units: auto -> {part.units} (extents {ext[0]:.4g} x {ext[1]:.4g} x "
-              f"{ext[2]:.4g} in file units)")
-    if not part.watertight:
-        log.warning("mesh is not watertight: centroid from the silhouette's area, not the "
-                    "centre of mass")
+def _report_units(config, bodies) -> None:
+    """Print the units chosen by ``--units auto`` (from the whole file's extents)."""
+    if config.plan.units != "auto":
+        return
+    import numpy as np
+
+    from wiregrasp_batch.planning.part import detect_units
+
+    pts = np.concatenate([b.triangles.reshape(-1, 3) for b in bodies])
+    ext = np.ptp(pts, axis=0)
+    unit = bodies[0].units if bodies[0].units != "auto" else detect_units(ext)
+    print(f"units: auto -> {unit} (extents {ext[0]:.4g} x {ext[1]:.4g} x {ext[2]:.4g} in file "
+          f"units)")
 
 
-def cmd_plan(a) -> int:
-    from wiregrasp_batch.pipeline import plan as plan_part_file
-    from wiregrasp_batch.reporting.results import export_grasp, write_plan
+def _report_plan(plan, body) -> None:
+    """Warn about a mesh that is not watertight."""
+    if not plan.part.watertight:
+        what = f"{body.name}: mesh" if body.index is not None else "mesh"
+        log.warning("%s is not watertight: centroid from the silhouette's area, not the "
+                    "centre of mass", what)
 
-    config = Config(plan=params_from_args(PlanParams, a))
-    t0 = time.perf_counter()
-    raw, plan = plan_part_file(a.part, config)
-    _report_plan(config, plan)
+
+def _out_dir(a, body) -> str:
+    """A part's output folder: OUT itself for the whole file, OUT/body_K for a body."""
+    return a.out if body.index is None else os.path.join(a.out, body.name)
+
+
+def _label(a, body) -> str:
+    name = os.path.basename(a.part)
+    return name if body.index is None else f"{name} {body.name}"
+
+
+def _plan_line(a, body, plan) -> str:
+    c = plan.candidates.counts()
+    line = (f"{_label(a, body)}: {len(plan.candidates.xy_m)} points ({c['concave']} concave, "
+            f"{c['flat']} flat, {c['convex']} convex), {len(plan.quadruples)} valid quadruples, "
+            f"centroid from {plan.centroid_source.replace('_', ' ')}, "
+            f"{plan.timings_s['total']:.2f} s")
+    if plan.no_grasp is not None:
+        line += f"\n  no grasp: {plan.no_grasp.message}"
+    return line
+
+
+def _body_row(body, plan, bodies) -> dict:
+    """bodies.json's row of one body (validation counts are added by ``run``)."""
+    first = next(b.index for b in bodies if b.sha256 == body.sha256)
+    lo = body.triangles.reshape(-1, 3).min(axis=0) * plan.part.scale_to_m
+    hi = body.triangles.reshape(-1, 3).max(axis=0) * plan.part.scale_to_m
+    return {"index": body.index, "dir": body.name, "sha256": body.sha256,
+            "copy_of": None if first == body.index else first,
+            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells,
+            "bounds_m": [lo.tolist(), hi.tolist()],
+            "n_candidates": int(plan.candidates.usable.sum()),
+            "n_quadruples": int(len(plan.quadruples)),
+            "no_grasp_reason": None if plan.no_grasp is None else plan.no_grasp.message}
+
+
+def _export_grasps(a, config, body, plan) -> None:
+    """``--export-grasp K``: the whole file must have quadruple K; a body without it is
+    noted and skipped."""
+    from wiregrasp_batch.reporting.results import export_grasp
+
     n_quads = len(plan.quadruples)
     for k in a.export_grasp:
-        if not 0 <= k < n_quads:
+        if 0 <= k < n_quads:
+            export_grasp(_out_dir(a, body), plan, k, config.scene)
+        elif body.index is not None:
+            print(f"  note: {body.name} has {n_quads} quadruples: no grasp_{k}")
+
+
+def _check_exports(a, body, plan) -> None:
+    n_quads = len(plan.quadruples)
+    for k in a.export_grasp:
+        if body.index is None and not 0 <= k < n_quads:
             raise InputError(a.part, f"--export-grasp {k}: the plan has {n_quads} quadruples "
                                      f"(valid: 0..{n_quads - 1})" if n_quads else
                              f"--export-grasp {k}: the plan has no quadruples")
-    plan.timings_s["total"] = time.perf_counter() - t0
-    write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
-    for k in a.export_grasp:
-        export_grasp(a.out, plan, k, config.scene)
-    c = plan.candidates.counts()
-    print(f"{os.path.basename(a.part)}: {len(plan.candidates.xy_m)} points ({c['concave']} "
-          f"concave, {c['flat']} flat, {c['convex']} convex), {n_quads} valid quadruples, "
-          f"centroid from {plan.centroid_source.replace('_', ' ')}, "
-          f"{plan.timings_s['total']:.2f} s")
-    print(f"wrote {os.path.join(a.out, 'plan.json')} and candidates.png")
+
+
+def _finish_bodies(a, config, bodies, rows) -> None:
+    """With several bodies: OUT/bodies.json and one printed line per body."""
+    from wiregrasp_batch.reporting.results import write_bodies
+
+    if len(bodies) < 2:
+        return
+    write_bodies(a.out, a.part, bodies[0].file_sha256, rows, config.to_dict())
+    print(f"{os.path.basename(a.part)}: {len(bodies)} bodies")
+    for r in rows:
+        copy = "" if r["copy_of"] is None else f" (copy of body_{r['copy_of']})"
+        what = (f"{r['n_quadruples']} valid quadruples" if r["no_grasp_reason"] is None
+                else f"no grasp: {r['no_grasp_reason']}")
+        if r.get("n_combinations"):
+            rate = r["success_rate"]
+            what += (f", {r['n_combinations']} validated, {r['n_success']} success "
+                     f"({100 * (rate or 0):.1f} %)")
+        print(f"  {r['dir']}{copy}: {what}")
+    print(f"wrote {os.path.join(a.out, 'bodies.json')} and a folder per body")
+
+
+def cmd_plan(a) -> int:
+    from wiregrasp_batch.pipeline import plan_body, split_bodies
+    from wiregrasp_batch.reporting.results import write_plan
+
+    config = Config(plan=params_from_args(PlanParams, a))
+    bodies = split_bodies(a.part, config)
+    _report_units(config, bodies)
+    rows = []
+    for body in bodies:
+        t0 = time.perf_counter()
+        plan = plan_body(body, config)
+        _report_plan(plan, body)
+        _check_exports(a, body, plan)
+        plan.timings_s["total"] = time.perf_counter() - t0 + body.read_s
+        out = _out_dir(a, body)
+        write_plan(out, plan, a.part, body.file_sha256, config.to_dict(), body)
+        _export_grasps(a, config, body, plan)
+        print(_plan_line(a, body, plan))
+        print(f"wrote {os.path.join(out, 'plan.json')} and candidates.png")
+        rows.append(_body_row(body, plan, bodies))
+    _finish_bodies(a, config, bodies, rows)
     return 0
 
 
 def _print_summary(name, summary):
+    if summary.get("no_grasp_reason"):
+        print(f"{name}  (no valid quadruple: nothing to validate)")
+        print(f"  number of valid candidate points  {summary['n_candidates']}")
+        print("  number of valid combinations      0")
+        print(f"  no grasp: {summary['no_grasp_reason']}")
+        return
     rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
              else summary["n_candidates"]),
             ("number of valid combinations", summary["n_combinations"]
@@ -233,35 +331,68 @@ def _print_summary(name, summary):
         print(f"  note: {n}")
 
 
-def _validate_and_write(a, config, prep, t_start):
+def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=True):
+    """Validate ``prep`` and write its results into ``out`` (default ``--out``); a part
+    without grasps gets an empty result with its reason. Returns the summary."""
     from wiregrasp_batch.pipeline import validate
-    from wiregrasp_batch.reporting.results import validation_summary, write_validation
+    from wiregrasp_batch.reporting.results import (
+        no_grasp_summary,
+        validation_summary,
+        write_validation,
+    )
 
+    out = out or a.out
+    body = prep.body
+    sha = prep.sha256 if body is None else body.file_sha256
+    label = os.path.basename(a.part) if body is None else _label(a, body)
+    val = None
     if prep.n_grasps == 0:
-        raise InputError(a.part, "no valid quadruple to validate")
-    val = validate(prep, config, cache_dir=a.cache_dir)
-    summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
-                                 config.sim, prep.n_valid)
-    write_validation(a.out, val, summary, config.to_dict(), prep.indices, a.part, prep.sha256)
-    _print_summary(os.path.basename(a.part), summary)
-    print(f"wrote {os.path.join(a.out, 'results.json')}, combinations.csv, scene.xml, "
-          f"best_grasp.png")
-    return val, summary
+        summary = no_grasp_summary(prep.n_candidates, time.perf_counter() - t_start,
+                                   config.sim, prep.plan.no_grasp.message)
+    else:
+        val = validate(prep, config, cache_dir=a.cache_dir, progress=progress)
+        summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
+                                     config.sim, prep.n_valid)
+    write_validation(out, val, summary, config.to_dict(), prep.indices, a.part, sha, body)
+    if show:
+        _print_summary(label, summary)
+        print(f"wrote {os.path.join(out, 'results.json')}, combinations.csv"
+              + (", scene.xml, best_grasp.png" if val is not None else ""))
+    return summary
 
 
 def cmd_run(a) -> int:
-    from wiregrasp_batch.pipeline import prepare
+    from wiregrasp_batch.display import ProgressDisplay
+    from wiregrasp_batch.physics.validate import check_lift_is_judgeable
+    from wiregrasp_batch.pipeline import prepare, split_bodies
     from wiregrasp_batch.reporting.results import write_plan
 
     config = config_from_args(a)
-    t0 = time.perf_counter()
+    check_lift_is_judgeable(config)
+    display = ProgressDisplay(a.quiet)
+    bodies = split_bodies(a.part, config)
+    _report_units(config, bodies)
+    rows = []
+    try:
+        for body in bodies:
+            t0 = time.perf_counter()
+            out = _out_dir(a, body)
+            display.prefix = "" if body.index is None else f"{body.name}: "
 
-    def on_plan(raw, plan):
-        _report_plan(config, plan)
-        write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
+            def on_plan(b, plan, out=out):
+                _report_plan(plan, b)
+                write_plan(out, plan, a.part, b.file_sha256, config.to_dict(), b)
 
-    prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan)
-    _validate_and_write(a, config, prep, t0)
+            prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan, body=body,
+                           progress=display)
+            summary = _validate_and_write(a, config, prep, t0, out, display,
+                                          show=len(bodies) == 1)
+            rows.append({**_body_row(body, prep.plan, bodies),
+                         **{k: summary[k] for k in ("n_combinations", "n_success",
+                                                    "success_rate")}})
+    finally:
+        display.close()
+    _finish_bodies(a, config, bodies, rows)
     return 0
 
 
@@ -301,13 +432,19 @@ def read_grasps(path):
 
 
 def cmd_validate(a) -> int:
+    from wiregrasp_batch.display import ProgressDisplay
     from wiregrasp_batch.pipeline import prepare
 
     config = config_from_args(a)
     placements = read_grasps(a.grasps)
     t0 = time.perf_counter()
-    prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir)
-    _validate_and_write(a, config, prep, t0)
+    display = ProgressDisplay(a.quiet)
+    try:
+        prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir,
+                       progress=display)
+        _validate_and_write(a, config, prep, t0, progress=display)
+    finally:
+        display.close()
     return 0
 
 

@@ -98,11 +98,12 @@ def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
 
 
 def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
-                   notes: list):
+                   notes: list, on_steps=None):
     """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
     (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
 
-    ``first`` is the batch's first world in the whole run (for the notes). Returns
+    ``first`` is the batch's first world in the whole run (for the notes); ``on_steps``, if
+    given, is told (steps done, worlds decided) as the batch goes (``WarpBatch.run``). Returns
     (BatchResult, LiveState or None: the undecided worlds handed over)."""
     from wiregrasp_batch.physics.scene import buffer_sizes
     from wiregrasp_batch.physics.warp_batch import WarpBatch
@@ -112,7 +113,7 @@ def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int,
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
         batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
                           sim.deterministic)
-        res = batch.run(sim.nstep, handover_live=handover_live)
+        res = batch.run(sim.nstep, handover_live=handover_live, on_steps=on_steps)
         if not batch.overflowed():
             break
         if attempt < MAX_BUFFER_RETRIES:

@@ -29,7 +29,8 @@ _TIME_CHUNK = 500
 
 
 def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
-               nthread: int | None = None, retire: bool = True, start=None) -> BatchResult:
+               nthread: int | None = None, retire: bool = True, start=None,
+               on_steps=None) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.physics.warp_batch.WarpBatch`; ``nthread`` defaults
@@ -41,6 +42,7 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
 
     ``start``: a ``types.LiveState`` of these worlds (same order) handed over mid-lift by
     another backend: the rollout continues from its step, physical and verdict state.
+    ``on_steps(steps done, worlds decided)``, if given, is called after each time chunk.
     """
     import mujoco
 
@@ -50,10 +52,10 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     # is left as it is (and may be in use by another thread).
     mjm = copy.copy(mjm)
     mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start)
+    return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_steps)
 
 
-def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
+def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_steps=None):
     import mujoco
     from mujoco import rollout
 
@@ -109,6 +111,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
             tracker.update((s0 + 1 + np.arange(n)) * dt, traj[:, :, qa:qa + 3],
                            traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, worlds=run)
             state[run] = traj[:, -1]
+            if on_steps is not None:
+                on_steps(s0 + n, int(np.count_nonzero(tracker.decided())))
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
     # Penetration deeper than the wire is thick (NaN included), or an earlier backend's overflow

@@ -20,6 +20,7 @@ from wiregrasp_batch.physics import backends
 from wiregrasp_batch.physics.types import BatchResult
 from wiregrasp_batch.physics.verdicts import VerdictParams
 from wiregrasp_batch.planning.hooks import HookPoses
+from wiregrasp_batch.progress import emit
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +92,36 @@ def build_part_scene(part, pieces, poses: HookPoses, config: Config):
                        poses.xy_m[0] if first else None, poses.yaw_rad[0] if first else None)
 
 
+class _Report:
+    """Turns the backends' reports (worlds decided after so many steps of a batch) into the
+    'compile' and 'validate' events of ``wiregrasp_batch.progress``."""
+
+    def __init__(self, progress, n: int, nstep: int):
+        self.progress, self.n, self.nstep = progress, n, nstep
+        self.compiled = False
+
+    def compile_done(self) -> None:
+        if not self.compiled:
+            self.compiled = True
+            emit(self.progress, "compile", 1, 1)
+            emit(self.progress, "validate", 0, self.n, fraction=0.0)
+
+    def batch(self, first: int, size: int):
+        """A ``(steps done, worlds decided)`` callback for the batch of ``size`` worlds from
+        world ``first`` (earlier batches counted as decided); None without ``progress``."""
+        if self.progress is None:
+            return None
+
+        def on_steps(steps: int, decided: int) -> None:
+            self.compile_done()
+            emit(self.progress, "validate", first + decided, self.n,
+                 fraction=(first + size * min(steps, self.nstep) / self.nstep) / self.n)
+
+        return on_steps
+
+
 def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
-                    pieces=None) -> Validation:
+                    pieces=None, progress=None) -> Validation:
     """Validate every grasp of ``poses`` on ``part`` with the configured backend.
 
     Parameters
@@ -104,6 +133,9 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         Its ``plan`` gives the wire and the outline offset (the default tip length).
     pieces : list, optional
         Precomputed convex pieces (else decomposed, through the cache).
+    progress : callable(ProgressEvent), optional
+        Told of the compile (MuJoCo model; on Warp the first step, which loads the kernels)
+        and of the grasps decided (``wiregrasp_batch.progress``).
     """
     from wiregrasp_batch.physics.cache import decompose_part
 
@@ -115,6 +147,8 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         pieces, hit = decompose_part(part, config.scene, cache_dir)
     timings["decompose"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    report = _Report(progress, len(poses.xy_m), config.sim.nstep)
+    emit(progress, "compile", 0, 1)
     mjm, info, spec = build_part_scene(part, pieces, poses, config)
     timings["scene"] = time.perf_counter() - t0
     vp = verdict_params(config, info)
@@ -125,8 +159,13 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         notes.append(f"auto: {len(poses.xy_m)} combinations run on MuJoCo C ({nthread} cores), "
                      f"faster than a GPU at that size (--gpu-min-worlds)")
     t0 = time.perf_counter()
+    if backend == "mujoco":  # nothing more to compile
+        report.compile_done()
     run = _run_mujoco if backend == "mujoco" else _run_warp
-    result, backend, device = run(mjm, info, poses, vp, config.sim, backend, nthread, notes)
+    result, backend, device = run(mjm, info, poses, vp, config.sim, backend, nthread, notes,
+                                  report)
+    report.compile_done()
+    emit(progress, "validate", len(poses.xy_m), len(poses.xy_m), fraction=1.0)
     timings["simulate"] = time.perf_counter() - t0
     notes.extend(result.notes)
     for k, v in result.timings_s.items():
@@ -136,18 +175,20 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
                       decomposition_cached=hit)
 
 
-def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes):
+def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes, report):
     """Every grasp on MuJoCo C, ``--max-worlds`` at a time. Returns (result, backend, device)."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
 
     device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
     n, step = len(poses.xy_m), sim.max_worlds
     results = [run_mujoco(mjm, info, poses.xy_m[s:s + step], poses.yaw_rad[s:s + step], vp,
-                          sim.nstep, nthread, sim.retire_failed) for s in range(0, n, step)]
+                          sim.nstep, nthread, sim.retire_failed,
+                          on_steps=report.batch(s, len(poses.xy_m[s:s + step])))
+               for s in range(0, n, step)]
     return backends.concat_results(results), "mujoco", device
 
 
-def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
+def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report):
     """Every grasp on a Warp device in batches; with ``auto`` on a GPU each batch's last
     undecided worlds finish on MuJoCo C in a thread (the rollout releases the GIL) while the
     device runs the next batch. Returns (result, backend, device)."""
@@ -165,7 +206,8 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
     with ThreadPoolExecutor(max_workers=1) as pool:
         for s in range(0, n, chunk):
             xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
-            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes)
+            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes,
+                                                report.batch(s, len(xy)))
             if live is not None:
                 # the last batch's tail has every core; earlier ones leave one to the driver
                 threads = nthread if s + chunk >= n else max(1, nthread - 1)

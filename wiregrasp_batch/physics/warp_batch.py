@@ -204,7 +204,8 @@ class WarpBatch:
                                self.ref_rel, self.ref_z, self.ref_quat, self.rise,
                                self.overflow])
 
-    def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0) -> BatchResult:
+    def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0,
+            on_steps=None) -> BatchResult:
         """Step ``nstep`` times and reduce. One host copy at the end.
 
         ``handover_live`` > 0: after each graph of steps, stop early once at most that many
@@ -212,7 +213,9 @@ class WarpBatch:
         then holds their state (:class:`LiveState`) for another backend to finish, and the
         result is final only for the other worlds. With ``retire``, stepping also ends once
         every verdict is decided (frozen: nothing left to judge). ``self.steps_done`` says how
-        many steps ran.
+        many steps ran. ``on_steps(steps done, worlds decided)``, if given, is called after the
+        first step (which loads the kernels) and after each graph whose verdict codes are read
+        anyway (with ``retire`` or a hand-over): no host read of its own.
         """
         import warp as wp
 
@@ -221,11 +224,13 @@ class WarpBatch:
             self._steps(1)  # first step outside capture: loads (compiles) every module
             wp.synchronize()
             self.timings["first_step"] = time.perf_counter() - t0
+            if on_steps is not None:
+                on_steps(1, 0)
             chunk = min(_GRAPH_CHUNK["cpu" if self.device == "cpu" else "cuda"],
                         max(nstep - 1, 1))
             graph = self._capture(chunk) if use_graph and nstep - 1 >= chunk else None
             t0 = time.perf_counter()
-            done, stopped = self._replay(graph, chunk, nstep, handover_live)
+            done, stopped = self._replay(graph, chunk, nstep, handover_live, on_steps)
             if not stopped:
                 self._steps(nstep - done)
                 done = nstep
@@ -249,7 +254,7 @@ class WarpBatch:
         self.timings["capture"] = time.perf_counter() - t0
         return cap.graph
 
-    def _replay(self, graph, chunk: int, nstep: int, handover_live: int):
+    def _replay(self, graph, chunk: int, nstep: int, handover_live: int, on_steps=None):
         """Replay ``graph`` while whole graphs fit in ``nstep``, checking :func:`early_stop`
         between graphs; sets ``self.live`` on a hand-over.
 
@@ -265,6 +270,8 @@ class WarpBatch:
             if not (handover_live or self.retire) or nstep - done <= chunk:
                 continue
             code = self.code.numpy()
+            if on_steps is not None:
+                on_steps(done, int(np.count_nonzero(code != Verdict.SUCCESS)))
             what = early_stop(code, self.retire, handover_live)
             if what == "handover":
                 self.live = self._export(np.flatnonzero(code == Verdict.SUCCESS), done)

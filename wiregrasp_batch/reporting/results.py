@@ -34,8 +34,17 @@ def write_image(path, img) -> None:
         raise OSError(f"could not write {path}")
 
 
-def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
-    """The plan.json document (coordinates in the part's own frame, metres)."""
+def body_to_dict(body) -> dict | None:
+    """plan.json's ``body``: which body of the file was planned (None for the whole file)."""
+    if body is None or body.index is None:
+        return None
+    return {"index": body.index, "count": body.count, "sha256": body.sha256,
+            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells}
+
+
+def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None) -> dict:
+    """The plan.json document (coordinates in the part's own frame, metres). ``sha256`` is the
+    file's; ``body`` (a ``pipeline.Body``) says which body of it this is."""
     c = plan.candidates
     cands = [{"x_m": float(p[0]), "y_m": float(p[1]), "kind": KIND_NAMES[int(k)],
               "dir": [float(d[0]), float(d[1])], "turn_deg": float(t)}
@@ -44,6 +53,7 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
     return {
         "part": os.path.abspath(part_path),
         "sha256": sha256,
+        "body": body_to_dict(body),
         "units": plan.part.units,
         "scale_to_m": plan.part.scale_to_m,
         "orientation_transform": plan.part.transform.tolist(),
@@ -69,11 +79,11 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
     }
 
 
-def write_plan(out_dir, plan, part_path, sha256, config_dict) -> dict:
+def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None) -> dict:
     """Write plan.json and candidates.png into ``out_dir``; returns the JSON document."""
     from wiregrasp_batch.reporting.figures import candidates_figure
 
-    doc = plan_to_dict(plan, part_path, sha256, config_dict)
+    doc = plan_to_dict(plan, part_path, sha256, config_dict, body)
     write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
     write_json_atomic(os.path.join(out_dir, "plan.json"), doc)
     return doc
@@ -176,19 +186,39 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
         "decomposition_cached": val.decomposition_cached,
         "notes": list(val.notes),
         "timings_s": {k: round(float(v), 4) for k, v in val.timings_s.items()},
+        "no_grasp_reason": None,
+    }
+
+
+def no_grasp_summary(n_candidates, wall_s: float, sim, reason: str) -> dict:
+    """The summary of a part without a valid quadruple: a finished result with no combination,
+    the keys of :func:`validation_summary` and the reason (plan.json's ``no_grasp_reason``)."""
+    return {
+        "n_candidates": None if n_candidates is None else int(n_candidates),
+        "n_combinations": 0, "n_valid_combinations": 0,
+        "n_fall": 0, "n_tilt": 0, "n_unstable": 0, "n_success": 0, "success_rate": None,
+        "backend": None, "device": None, "timestep_s": sim.timestep_s,
+        "sim_seconds": sim.nstep * sim.timestep_s, "wall_seconds": round(wall_s, 4),
+        "max_rest_penetration_mm": None, "max_bed_penetration_mm": None,
+        "penetration_limit_mm": None, "n_untrusted": 0, "n_pieces": None, "part_mass_kg": None,
+        "decomposition_cached": None, "notes": [], "timings_s": {},
+        "no_grasp_reason": reason,
     }
 
 
 def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=None,
-                     part_path=None, sha256=None) -> dict:
-    """results.json, combinations.csv, scene.xml (best grasp) and best_grasp.png."""
+                     part_path=None, sha256=None, body=None) -> dict:
+    """results.json, combinations.csv, scene.xml (best grasp) and best_grasp.png. ``val``
+    None: a part without grasps (``no_grasp_summary``), results.json and an empty
+    combinations.csv only."""
     import csv
 
     from wiregrasp_batch.reporting.figures import grasp_figure
 
-    rows = validation_rows(val, indices)
+    rows = [] if val is None else validation_rows(val, indices)
     doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
-           "summary": summary, "params": config_dict, "combinations": rows}
+           "body": body_to_dict(body), "summary": summary, "params": config_dict,
+           "combinations": rows}
     os.makedirs(out_dir, exist_ok=True)
     tmp = os.path.join(out_dir, ".combinations.csv.tmp")
     with open(tmp, "w", newline="") as f:
@@ -208,6 +238,17 @@ def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=Non
         write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best)
         write_image(os.path.join(out_dir, "best_grasp.png"), grasp_figure(val, best))
     write_json_atomic(os.path.join(out_dir, "results.json"), doc)
+    return doc
+
+
+def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_dict: dict) -> dict:
+    """OUT/bodies.json: the file's bodies, one row each (sub-folder, own mesh hash, which
+    earlier body it is an exact copy of, plan and validation counts, why it has no grasp)."""
+    from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
+
+    doc = {"part": os.path.abspath(part_path), "sha256": file_sha256, "n_bodies": len(rows),
+           "min_body_fraction": MIN_BODY_FRACTION, "params": config_dict, "bodies": rows}
+    write_json_atomic(os.path.join(out_dir, "bodies.json"), doc)
     return doc
 
 

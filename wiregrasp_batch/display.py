@@ -1,0 +1,107 @@
+"""The command line's progress display: ``ProgressEvent``s drawn as tqdm bars on stderr.
+
+Only the CLI creates one. It draws nothing when stderr is not a terminal or with ``--quiet``,
+so logs and pipes get the printed results alone. One bar per stage (decomposition, compile,
+validation with grasps decided, a sweep's parts); a stage without steps of its own (CoACD, a
+kernel compile) shows its running time, refreshed by a timer thread.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+_TITLES = {"decompose": "convex decomposition (CoACD)", "compile": "compiling the model",
+           "validate": "validating", "part": "parts"}
+_REFRESH_S = 0.5
+
+
+class ProgressDisplay:
+    """A ``progress`` callback that draws on ``stream`` (default stderr).
+
+    Parameters
+    ----------
+    quiet : bool
+        Draw nothing.
+    stream : file, optional
+        Where to draw; nothing is drawn unless it is a terminal.
+    """
+
+    def __init__(self, quiet: bool = False, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        self.enabled = not quiet and bool(isatty and isatty())
+        self.prefix = ""
+        self._bar = None
+        self._stage = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+
+    def __call__(self, ev) -> None:
+        if not self.enabled:
+            return
+        with self._lock:
+            if ev.stage != self._stage or self._bar is None:
+                self._open(ev)
+            self._update(ev)
+            if ev.total is not None and ev.done >= ev.total and ev.stage != "validate":
+                self._close()
+
+    def _open(self, ev) -> None:
+        from tqdm import tqdm
+
+        self._close()
+        self._stage = ev.stage
+        desc = self.prefix + _TITLES.get(ev.stage, ev.stage)
+        if ev.stage == "validate":
+            fmt = ("{desc}: {percentage:3.0f}%|{bar}| {postfix} [{elapsed}<{remaining}, "
+                   "{rate_fmt}]")
+            self._bar = tqdm(total=ev.total, desc=desc, unit="grasp", file=self.stream,
+                             bar_format=fmt, leave=True, dynamic_ncols=True)
+        elif ev.stage == "part":
+            self._bar = tqdm(total=ev.total, desc=desc, unit="part", file=self.stream,
+                             leave=True, dynamic_ncols=True)
+        else:  # one long call: show how long it has run
+            self._bar = tqdm(total=None, desc=desc, file=self.stream, leave=True,
+                             bar_format="{desc}: {elapsed} {postfix}")
+            self._start_timer()
+
+    def _update(self, ev) -> None:
+        bar = self._bar
+        if ev.stage == "validate":
+            work = ev.fraction if ev.fraction is not None else ev.done / max(ev.total or 1, 1)
+            bar.n = min(int(round(work * (ev.total or 0))), ev.total or 0)
+            bar.set_postfix_str(f"{ev.done}/{ev.total} decided", refresh=False)
+            bar.refresh()
+            if ev.total is not None and ev.done >= ev.total:
+                self._close()
+        elif ev.stage == "part":
+            bar.n = ev.done
+            if ev.label:
+                bar.set_postfix_str(ev.label, refresh=False)
+            bar.refresh()
+        elif ev.label:
+            bar.set_postfix_str(ev.label)
+
+    def _start_timer(self) -> None:
+        stop = self._stop = threading.Event()  # each timer its own flag
+        bar = self._bar
+
+        def tick():
+            while not stop.wait(_REFRESH_S):
+                with self._lock:
+                    if not stop.is_set():
+                        bar.refresh()
+
+        threading.Thread(target=tick, daemon=True).start()
+
+    def _close(self) -> None:
+        self._stop.set()  # the timer, waiting for the lock held here, then stops
+        if self._bar is not None:
+            self._bar.close()
+        self._bar, self._stage = None, None
+
+    def close(self) -> None:
+        """Close the open bar, if any."""
+        with self._lock:
+            self._close()
