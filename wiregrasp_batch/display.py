@@ -16,6 +16,12 @@ _TITLES = {"decompose": "convex decomposition (CoACD)", "compile": "compiling th
 _REFRESH_S = 0.5
 
 
+def _validate_format(decided: int, total) -> str:
+    """The validation bar: the share of the simulated work, the grasps decided, time, rate."""
+    return ("{desc}: {percentage:3.0f}%|{bar}| " + f"{decided}/{total} decided"
+            + " [{elapsed}<{remaining}, {rate_fmt}]")
+
+
 class ProgressDisplay:
     """A ``progress`` callback that draws on ``stream`` (default stderr).
 
@@ -54,10 +60,9 @@ class ProgressDisplay:
         self._stage = ev.stage
         desc = self.prefix + _TITLES.get(ev.stage, ev.stage)
         if ev.stage == "validate":
-            fmt = ("{desc}: {percentage:3.0f}%|{bar}| {postfix} [{elapsed}<{remaining}, "
-                   "{rate_fmt}]")
-            self._bar = tqdm(total=ev.total, desc=desc, unit="grasp", file=self.stream,
-                             bar_format=fmt, leave=True, dynamic_ncols=True)
+            self._bar = tqdm(total=ev.total, desc=desc, unit=" grasps", file=self.stream,
+                             bar_format=_validate_format(0, ev.total), leave=True,
+                             dynamic_ncols=True)
         elif ev.stage == "part":
             self._bar = tqdm(total=ev.total, desc=desc, unit="part", file=self.stream,
                              leave=True, dynamic_ncols=True)
@@ -71,7 +76,7 @@ class ProgressDisplay:
         if ev.stage == "validate":
             work = ev.fraction if ev.fraction is not None else ev.done / max(ev.total or 1, 1)
             bar.n = min(int(round(work * (ev.total or 0))), ev.total or 0)
-            bar.set_postfix_str(f"{ev.done}/{ev.total} decided", refresh=False)
+            bar.bar_format = _validate_format(ev.done, ev.total)
             bar.refresh()
             if ev.total is not None and ev.done >= ev.total:
                 self._close()
