@@ -147,3 +147,41 @@ def test_run_five_boxes_validates_every_body_on_its_own(tmp_path, capsys):
         assert res["summary"]["part_mass_kg"] == pytest.approx(4500 * np.prod(size) * 1e-9,
                                                                rel=1e-3)
     assert printed.count("validated") == 5
+
+
+def test_sweep_has_a_row_per_distinct_body_and_finishes_parts_without_grasps(tmp_path, capsys):
+    """five.stl (three identical boxes and two others), two.stl (two identical boxes of yet
+    another size) and a gear at the paper's rule (no grasp): five rows, the copies computed
+    once, the gear done with its reason; a rerun skips them all."""
+    pytest.importorskip("mujoco")
+    import sqlite3
+
+    src = tmp_path / "in"
+    src.mkdir()
+    shapes.write_binary_stl(src / "five.stl", five_boxes())
+    shapes.write_binary_stl(src / "two.stl", two_boxes())
+    shapes.write_binary_stl(src / "gear.stl", shapes.gear())
+    out = tmp_path / "out"
+    args = ["sweep", src, "--out", out, "--backend", "mujoco", "--lift-s", "0.3", "--settle-s",
+            "0.05", "--max-combinations", "4", "--workers", "1", "--feature-scale-mm", "0"]
+    code, printed, _ = run_cli(capsys, *args)
+    assert code == 0
+    with sqlite3.connect(out / "results.sqlite") as c:
+        rows = c.execute("SELECT path, body, status, n_combinations, no_grasp_reason, sha256 "
+                         "FROM parts ORDER BY path, body").fetchall()
+        n_comb = c.execute("SELECT COUNT(*) FROM combinations").fetchone()[0]
+        paths = c.execute("SELECT COUNT(*) FROM part_paths").fetchone()[0]
+    got = [(os.path.basename(p), b, s, n) for p, b, s, n, _, _ in rows]
+    assert got == [("five.stl", "body_0", "done", 4), ("five.stl", "body_3", "done", 4),
+                   ("five.stl", "body_4", "done", 4), ("gear.stl", None, "done", 0),
+                   ("two.stl", "body_0", "done", 4)]
+    assert rows[3][4].startswith("every point is convex") and n_comb == 16 and paths == 5
+    tris = five_boxes()
+    split = find_bodies(tris)
+    assert rows[0][5] == body_hash(tris[split.bodies[0]])
+    assert "(x3: identical bodies computed once)" in printed
+    assert "no grasp: every point is convex" in printed
+    assert json.loads((out / "parts" / os.listdir(out / "parts")[0] / "results.json")
+                      .read_text())["summary"]
+    code, printed, _ = run_cli(capsys, *args)
+    assert code == 0 and "0 done, 0 failed, 5 skipped" in printed

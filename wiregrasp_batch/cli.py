@@ -150,7 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="CPU workers planning/decomposing ahead (default: cores - 1)")
     sw.add_argument("--ray", default=None, metavar="auto|ADDRESS",
                     help="run each part as a Ray task (one GPU each where GPUs exist)")
-    sw.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
+    sw.add_argument("--quiet", action="store_true",
+                    help="no progress display (none either when stderr is not a terminal; "
+                         "--verbose logs a line per part)")
     add_param_options(sw, PlanParams, "planning")
     _add_physics_options(sw)
     sw.set_defaults(func=cmd_sweep)
@@ -486,7 +488,19 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def _sweep_line(r, w) -> str:
+    name = os.path.basename(r["path"]) + (f" {r['body']}" if r.get("body") else "")
+    copies = f"  (x{r['copies']}: identical bodies computed once)" if r.get("copies", 1) > 1 else ""
+    if r["status"] != "done":
+        return f"  {name:<{w}}  ERROR  {r['error']}"
+    if r.get("no_grasp_reason"):
+        return f"  {name:<{w}}  done   no grasp: {r['no_grasp_reason']}{copies}"
+    return (f"  {name:<{w}}  done   {r['n_combinations']:>7} combinations  "
+            f"{100 * (r['success_rate'] or 0):5.1f} % success  {r['wall_s']:7.1f} s{copies}")
+
+
 def cmd_sweep(a) -> int:
+    from wiregrasp_batch.display import ProgressDisplay
     from wiregrasp_batch.sweep.driver import run_sweep
 
     config = config_from_args(a)
@@ -495,11 +509,14 @@ def cmd_sweep(a) -> int:
     from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
     check_lift_is_judgeable(config)
+    display = ProgressDisplay(a.quiet)
     try:
-        res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.quiet,
-                        a.ray)
+        res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.ray,
+                        progress=display)
     except FileNotFoundError as e:
         raise InputError(str(e), "no such file or folder") from None
+    finally:
+        display.close()
     if res["files"] == 0:
         raise InputError(" ".join(a.inputs), "no STL files found")
     rows = res["rows"]
@@ -508,14 +525,10 @@ def cmd_sweep(a) -> int:
           + (f", {res['skipped_errors']} of them failed earlier: --retry-errors retries them)"
              if res["skipped_errors"] else ")"))
     if rows:
-        w = max(len(os.path.basename(r["path"])) for r in rows)
+        w = max(len(os.path.basename(r["path"]) + (f" {r['body']}" if r.get("body") else ""))
+                for r in rows)
         for r in rows:
-            name = os.path.basename(r["path"])
-            if r["status"] == "done":
-                print(f"  {name:<{w}}  done   {r['n_combinations']:>7} combinations  "
-                      f"{100 * (r['success_rate'] or 0):5.1f} % success  {r['wall_s']:7.1f} s")
-            else:
-                print(f"  {name:<{w}}  ERROR  {r['error']}")
+            print(_sweep_line(r, w))
     return 1 if res["failed"] or res["skipped_errors"] else 0
 
 

@@ -360,7 +360,8 @@ class SimParams:
 # Bumped when the meaning of stored results changes, so that a sweep recomputes them.
 # 2: a world is frozen at its first failure (metrics, penetration and overflow up to it).
 # 3: the mujoco backend measures penetration (contact sensors); deep penetration -> unstable.
-RESULTS_VERSION = 3
+# 4: one row per body of a file; a part without a valid quadruple is done (0 combinations).
+RESULTS_VERSION = 4
 
 
 @dataclass(frozen=True)

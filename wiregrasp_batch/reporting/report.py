@@ -71,13 +71,16 @@ def write_report(out: str) -> dict:
             modes = f"fall {p['n_fall']}, tilt {p['n_tilt']}, unstable {p['n_unstable']}"
         rate = "" if p["success_rate"] is None else f"{100 * p['success_rate']:.1f} %"
         cls = ' class="error"' if p["status"] == "error" else ""
-        cells = [(html.escape(os.path.basename(p["path"])), "l"),
+        name = os.path.basename(p["path"]) + (f" {p['body']}" if p.get("body") else "")
+        note = p["error"] or (f"no grasp: {p['no_grasp_reason']}" if p.get("no_grasp_reason")
+                              else "")
+        cells = [(html.escape(name), "l"),
                  (p["status"], "l"), (p["n_candidates"] if p["n_candidates"] is not None else "",
                                       ""),
                  (p["n_combinations"] if p["n_combinations"] is not None else "", ""),
                  (rate, ""), (modes, "l"),
                  ("" if p["wall_s"] is None else f"{p['wall_s']:.1f}", ""),
-                 (html.escape(p["error"] or ""), "l"), (" ".join(links), "l")]
+                 (html.escape(note), "l"), (" ".join(links), "l")]
         tds = "".join(f'<td class="{c}">{v}</td>' if c else f"<td>{v}</td>" for v, c in cells)
         rows.append(f'<tr{cls} data-part="{html.escape(os.path.basename(p["path"]))}">{tds}</tr>')
     n_done = sum(p["status"] == "done" for p in parts)
@@ -88,7 +91,7 @@ def write_report(out: str) -> dict:
 <a href="parts.csv">parts.csv</a>, <a href="combinations.csv">combinations.csv</a></p>
 <table><thead><tr><th class="l">part</th><th class="l">status</th><th>candidates</th>
 <th>combinations</th><th>success rate</th><th class="l">failure modes</th><th>time s</th>
-<th class="l">error</th><th class="l">pictures</th></tr></thead><tbody>
+<th class="l">error or no grasp</th><th class="l">pictures</th></tr></thead><tbody>
 {chr(10).join(rows)}
 </tbody></table>
 {_SCRIPT}

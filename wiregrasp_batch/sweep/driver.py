@@ -4,7 +4,10 @@ The driver process alone writes SQLite (``store.py``), one transaction per part.
 (local processes, or Ray tasks) plan and decompose the next parts while the driver validates
 the current one on the GPU (or Warp's CPU device). A failure in one part becomes that part's
 error row; the sweep goes on. Rerunning the same command skips parts already done with the same
-parameters (content sha256 + params hash).
+parameters (content sha256 + params hash). A file of several bodies gives one part per body,
+keyed by the body's own mesh hash, so identical copies (in one file or many) are computed once;
+a part without a valid quadruple is done, with no combination and the reason in its row.
+Progress goes to an optional ``progress`` callback ('part' events), never to the terminal.
 """
 
 from __future__ import annotations
@@ -15,14 +18,12 @@ import hashlib
 import logging
 import multiprocessing
 import os
-import sys
 import time
 import traceback
 from dataclasses import dataclass
 
-import numpy as np
-
 from wiregrasp_batch.params import Config
+from wiregrasp_batch.progress import emit
 from wiregrasp_batch.sweep.store import Store, now
 
 log = logging.getLogger(__name__)
@@ -59,8 +60,10 @@ def file_sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def part_dir(out: str, sha256: str, path: str) -> str:
+def part_dir(out: str, sha256: str, path: str, body: int | None = None) -> str:
     stem = os.path.splitext(os.path.basename(path))[0][:40]
+    if body is not None:
+        stem += f"_body_{body}"
     return os.path.join(out, "parts", f"{stem}-{sha256[:10]}")
 
 
@@ -71,27 +74,44 @@ class Job:
     out_dir: str
     started_at: str = ""
     crashes: int = 0
+    body: int | None = None  # the body of the file (None: the whole file)
+    copies: int = 1  # bodies with this mesh hash found in the sweep's files
 
 
-def prepare_part(path: str, config: Config, cache_dir, out_dir: str) -> dict:
-    """Plan (writing plan.json) and decompose one part (runs in a worker). Never raises:
-    returns ``{"error": None, "prepared": Prepared}`` or ``{"error": message}``."""
+def _body_of(path: str, config: Config, body: int | None, sha256: str):
+    """The part a job plans: the whole file, or body ``body`` of it (checked against its
+    hash, in case the file changed since the driver split it)."""
+    from wiregrasp_batch.pipeline import split_bodies
+
+    bodies = split_bodies(path, config)
+    if body is None:
+        return bodies[0] if len(bodies) == 1 else None
+    if body >= len(bodies) or bodies[body].sha256 != sha256:
+        raise ValueError("the file changed while the sweep ran")
+    return bodies[body]
+
+
+def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body: int | None = None,
+                 sha256: str | None = None) -> dict:
+    """Plan (writing plan.json) and decompose one part, the whole file or body ``body`` of it
+    (runs in a worker). Never raises: returns ``{"error": None, "prepared": Prepared}`` or
+    ``{"error": message}``."""
     try:
         import dataclasses
 
         from wiregrasp_batch.pipeline import prepare
         from wiregrasp_batch.reporting.results import write_plan
 
-        def on_plan(raw, plan):
-            write_plan(out_dir, plan, path, raw.sha256, config.to_dict())
+        def on_plan(b, plan):
+            write_plan(out_dir, plan, path, b.file_sha256, config.to_dict(), b)
 
         t0 = time.perf_counter()
-        prep = prepare(path, config, cache_dir=cache_dir, on_plan=on_plan)
-        if prep.n_grasps == 0:
-            return {"error": "no valid quadruple to validate", "plan_s": time.perf_counter() - t0}
+        part = None if body is None else _body_of(path, config, body, sha256)
+        prep = prepare(path, config, cache_dir=cache_dir, on_plan=on_plan, body=part)
         # the plan's bitmaps stay in the worker: the driver needs only what it validates
+        no_grasp = None if prep.plan.no_grasp is None else prep.plan.no_grasp.message
         return {"error": None, "prepared": dataclasses.replace(prep, plan=None),
-                "prepare_s": time.perf_counter() - t0}
+                "no_grasp_reason": no_grasp, "prepare_s": time.perf_counter() - t0}
     except Exception as e:  # isolation: every failure becomes this part's error row
         from wiregrasp_batch.errors import InputError
 
@@ -107,6 +127,7 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
 
     from wiregrasp_batch.pipeline import validate
     from wiregrasp_batch.reporting.results import (
+        no_grasp_summary,
         validation_rows,
         validation_summary,
         write_validation,
@@ -114,11 +135,18 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
 
     t0 = time.perf_counter()
     p = prep["prepared"]
-    val = validate(p, config)
+    val = None if p.n_grasps == 0 else validate(p, config)
     wall = time.perf_counter() - t0 + prep.get("prepare_s", 0.0)
-    summary = validation_summary(val, p.n_candidates, wall, config.sim, p.n_valid)
-    write_validation(out_dir, val, summary, config.to_dict(), p.indices, path, sha256)
+    if val is None:  # no valid quadruple: a finished part with none to validate
+        summary = no_grasp_summary(p.n_candidates, wall, config.sim, prep["no_grasp_reason"])
+    else:
+        summary = validation_summary(val, p.n_candidates, wall, config.sim, p.n_valid)
+    body = p.body
+    file_sha = sha256 if body is None else body.file_sha256
+    write_validation(out_dir, val, summary, config.to_dict(), p.indices, path, file_sha, body)
     row = {"sha256": sha256, "params_hash": params_hash, "path": path, "status": "done",
+           "body": body.name if body is not None and body.index is not None else None,
+           "no_grasp_reason": summary["no_grasp_reason"],
            "error": None, "n_candidates": summary["n_candidates"],
            "n_combinations": summary["n_combinations"], "n_success": summary["n_success"],
            "n_fall": summary["n_fall"], "n_tilt": summary["n_tilt"],
@@ -126,19 +154,21 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
            "backend": summary["backend"], "device": summary["device"], "wall_s": wall,
            "started_at": started_at, "finished_at": now(), "out_dir": out_dir,
            "summary_json": json.dumps(summary)}
-    return row, validation_rows(val, p.indices)
+    return row, [] if val is None else validation_rows(val, p.indices)
 
 
 def error_row(job: Job, params_hash: str, message: str) -> dict:
     return {"sha256": job.sha256, "params_hash": params_hash, "path": job.path,
+            "body": None if job.body is None else f"body_{job.body}",
             "status": "error", "error": message, "started_at": job.started_at or now(),
             "finished_at": now(), "out_dir": job.out_dir}
 
 
-def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_hash, started_at):
+def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_hash, started_at,
+                    body=None):
     """Prepare + validate one part in one task (the Ray path). Never raises."""
-    job = Job(path, sha256, out_dir, started_at)
-    prep = prepare_part(path, config, cache_dir, out_dir)
+    job = Job(path, sha256, out_dir, started_at, body=body)
+    prep = prepare_part(path, config, cache_dir, out_dir, body, sha256)
     if prep["error"]:
         return error_row(job, params_hash, prep["error"]), []
     try:
@@ -147,51 +177,38 @@ def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_has
         return error_row(job, params_hash, f"{type(e).__name__}: {e}"), []
 
 
-class Progress:
-    """One status line on a terminal (or a log line per part with ``quiet``)."""
+def _file_parts(path: str, sha: str, config: Config, store: Store, params_hash: str) -> list:
+    """(sha256, body index or None) of each part of a file: the whole file when it is done
+    already (one body), is one body, or cannot be split (its error then comes from the
+    worker)."""
+    if config.plan.bodies == "merged" or store.status(sha, params_hash) == "done":
+        return [(sha, None)]
+    from wiregrasp_batch.pipeline import split_bodies
 
-    def __init__(self, total: int, quiet: bool, stream=None):
-        self.total, self.quiet = total, quiet
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty() and not quiet
-        self.done = self.failed = self.combos = 0
-        self.t0 = time.perf_counter()
+    try:
+        bodies = split_bodies(path, config)
+    except Exception:  # a bad file: the worker makes its error row
+        return [(sha, None)]
+    return [(b.sha256, b.index) for b in bodies]
 
-    def part(self, row: dict) -> None:
-        if row["status"] == "done":
-            self.done += 1
-            self.combos += row.get("n_combinations") or 0
-        else:
-            self.failed += 1
-        name = os.path.basename(row["path"])
-        if self.quiet or not self.tty:
-            what = (f"{row['n_combinations']} combinations, {row['n_success']} success"
-                    if row["status"] == "done" else f"error: {row['error']}")
-            self.stream.write(f"[{self.done + self.failed}/{self.total}] {name}: {what}\n")
-        self.line()
 
-    def line(self) -> None:
-        if not self.tty:
-            return
-        el = time.perf_counter() - self.t0
-        n = self.done + self.failed
-        left = self.total - n
-        rate = self.combos / el if el > 0 else 0.0
-        eta = el / n * left if n else float("nan")
-        eta_s = "?" if not np.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-        self.stream.write(f"\rparts done {self.done}, failed {self.failed}, remaining {left} | "
-                          f"{rate:.1f} combinations/s | ETA {eta_s}   ")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
+def _status_line(row: dict, done: int, total: int) -> str:
+    name = os.path.basename(row["path"]) + (f" {row['body']}" if row.get("body") else "")
+    if row["status"] != "done":
+        return f"[{done}/{total}] {name}: error: {row['error']}"
+    if row.get("no_grasp_reason"):
+        return f"[{done}/{total}] {name}: no grasp: {row['no_grasp_reason']}"
+    return (f"[{done}/{total}] {name}: {row['n_combinations']} combinations, "
+            f"{row['n_success']} success")
 
 
 def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | None = None,
-              retry_errors: bool = False, quiet: bool = False, ray_address: str | None = None,
-              stream=None) -> dict:
-    """Run a sweep; returns {'done': n, 'failed': n, 'skipped': n, 'rows': [...]}."""
+              retry_errors: bool = False, ray_address: str | None = None,
+              progress=None) -> dict:
+    """Run a sweep; returns {'done': n, 'failed': n, 'skipped': n, 'rows': [...]}.
+
+    ``progress``: told after each part ('part' events of ``wiregrasp_batch.progress``); each
+    part's outcome is also logged at INFO level."""
     os.makedirs(out, exist_ok=True)
     files = find_stl_files(inputs)
     store = Store(os.path.join(out, "results.sqlite"))
@@ -199,37 +216,41 @@ def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | N
     jobs, seen, skipped, skipped_errors = [], {}, 0, 0
     for path in files:
         try:
-            sha = file_sha256(path)
+            file_sha = file_sha256(path)
         except OSError as e:
             sha = hashlib.sha256(path.encode()).hexdigest()
             store.write_part(error_row(Job(path, sha, ""), params_hash,
                                        f"cannot read file ({e.strerror})"))
             continue
-        store.add_path(sha, path)
-        if sha in seen:  # same content: computed once
-            continue
-        seen[sha] = path
-        status = store.status(sha, params_hash)
-        if status == "done" or (status == "error" and not retry_errors):
-            skipped += 1
-            skipped_errors += status == "error"
-            continue
-        jobs.append(Job(path, sha, part_dir(out, sha, path)))
-    progress = Progress(len(jobs), quiet, stream)
+        for sha, body in _file_parts(path, file_sha, config, store, params_hash):
+            store.add_path(sha, path)
+            if sha in seen:  # same content: computed once
+                seen[sha].copies += 1
+                continue
+            status = store.status(sha, params_hash)
+            if status == "done" or (status == "error" and not retry_errors):
+                seen[sha] = Job(path, sha, "")
+                skipped += 1
+                skipped_errors += status == "error"
+                continue
+            seen[sha] = Job(path, sha, part_dir(out, sha, path, body), body=body)
+            jobs.append(seen[sha])
     rows = []
 
     def record(row, combos=()):
         store.write_part(row, combos)
+        row["copies"] = seen[row["sha256"]].copies if row["sha256"] in seen else 1
         rows.append(row)
-        progress.part(row)
+        log.info("%s", _status_line(row, len(rows), len(jobs)))
+        emit(progress, "part", len(rows), len(jobs), label=os.path.basename(row["path"]))
 
+    emit(progress, "part", 0, len(jobs))
     try:
         if ray_address is not None:
             _run_ray(jobs, config, cache_dir, params_hash, ray_address, record)
         else:
             _run_local(jobs, config, cache_dir, params_hash, workers, record)
     finally:
-        progress.close()
         store.close()
     return {"done": sum(r["status"] == "done" for r in rows),
             "failed": sum(r["status"] == "error" for r in rows), "skipped": skipped,
@@ -250,7 +271,7 @@ def _run_local(jobs, config, cache_dir, params_hash, workers, record):
                 job = pending.pop(0)
                 job.started_at = job.started_at or now()
                 inflight[pool.submit(prepare_part, job.path, config, cache_dir,
-                                     job.out_dir)] = job
+                                     job.out_dir, job.body, job.sha256)] = job
             done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
             broken = False
             for fut in done:
@@ -311,7 +332,7 @@ def _run_ray(jobs, config, cache_dir, params_hash, address, record):
     for job in jobs:
         job.started_at = now()
         refs[task.options(**opts).remote(job.path, job.sha256, job.out_dir, config, cache_dir,
-                                         params_hash, job.started_at)] = job
+                                         params_hash, job.started_at, job.body)] = job
     while refs:
         ready, _ = ray.wait(list(refs), num_returns=1)
         for ref in ready:

@@ -3,7 +3,10 @@
 Tables
 ------
 parts
-    One row per (content sha256, params_hash): status 'done' | 'error', counts, timing.
+    One row per (content sha256, params_hash): status 'done' | 'error', counts, timing. A body
+    of a file of several bodies has its own row, keyed by its own mesh hash, with ``body``
+    naming it ('body_K'; NULL for a whole file); ``no_grasp_reason`` says why a done part has
+    no combination.
 part_paths
     Every path seen with that content (duplicates are computed once).
 combinations
@@ -37,6 +40,8 @@ CREATE TABLE IF NOT EXISTS parts (
   finished_at TEXT,
   out_dir TEXT,
   summary_json TEXT,
+  body TEXT,
+  no_grasp_reason TEXT,
   PRIMARY KEY (sha256, params_hash)
 );
 CREATE TABLE IF NOT EXISTS part_paths (
@@ -63,7 +68,9 @@ CREATE TABLE IF NOT EXISTS combinations (
 PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidates",
                 "n_combinations", "n_success", "n_fall", "n_tilt", "n_unstable", "success_rate",
                 "backend", "device", "wall_s", "started_at", "finished_at", "out_dir",
-                "summary_json")
+                "summary_json", "body", "no_grasp_reason")
+# Columns added after the first layout, added to an older store when it is opened.
+ADDED_COLUMNS = ("body", "no_grasp_reason")
 
 
 def now() -> str:
@@ -82,6 +89,10 @@ class Store:
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA synchronous=NORMAL")
         self.conn.executescript(SCHEMA)
+        have = {r[1] for r in self.conn.execute("PRAGMA table_info(parts)")}
+        for col in ADDED_COLUMNS:
+            if col not in have:
+                self.conn.execute(f"ALTER TABLE parts ADD COLUMN {col} TEXT")
 
     def close(self) -> None:
         self.conn.close()
