@@ -8,19 +8,31 @@ The public API::
     import wiregrasp_batch as wg
 
     config = wg.Config(plan=wg.PlanParams(orientation="flat"), sim=wg.SimParams(lift_s=2))
-    raw, plan = wg.plan("part.stl", config)          # planning only
+    raw, plan = wg.plan("part.stl", config)          # planning only, the whole file
     prepared = wg.prepare("part.stl", config)        # plan + hook poses + convex pieces
     validation = wg.validate(prepared, config)       # the batched lift
     validation.result.counts                         # {'success': ..., 'fall': ..., ...}
+
+    for body in wg.split_bodies("plate.stl", config):    # a file of several bodies
+        prepared = wg.prepare("plate.stl", config, body=body, progress=print)
 """
 
 from wiregrasp_batch.errors import InputError, ParamError, SimulationError
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams
 from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
-from wiregrasp_batch.pipeline import Prepared, plan, prepare, validate
+from wiregrasp_batch.pipeline import (
+    Body,
+    Prepared,
+    plan,
+    plan_body,
+    prepare,
+    split_bodies,
+    validate,
+)
+from wiregrasp_batch.progress import ProgressEvent
 
 __version__ = "0.1.0"
 
-__all__ = ["Config", "InputError", "ParamError", "PlanParams", "Prepared", "SceneParams",
-           "SimParams", "SimulationError", "Verdict", "count_verdicts", "plan", "prepare",
-           "validate"]
+__all__ = ["Body", "Config", "InputError", "ParamError", "PlanParams", "Prepared",
+           "ProgressEvent", "SceneParams", "SimParams", "SimulationError", "Verdict",
+           "count_verdicts", "plan", "plan_body", "prepare", "split_bodies", "validate"]
