@@ -1,3 +1,4 @@
+import hashlib
 import os
 import sys
 
@@ -5,9 +6,10 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-PARTS_DIR = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "parts")
-EXAMPLES_DIR = os.path.join(os.path.dirname(__file__), "..", "examples")
-SCENE_PARTS_DIR = os.path.join(os.path.dirname(__file__), "..", "scenes", "parts")
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+# The real parts inside this repository: the benchmark's (shipped as package data) and the
+# example, which is the benchmark's angle_block again (counted once).
+REAL_PART_DIRS = (os.path.join(ROOT, "scenes", "parts"), os.path.join(ROOT, "examples"))
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -23,18 +25,19 @@ def _decomposition_cache(tmp_path_factory):
         os.environ["WIREGRASP_CACHE_DIR"] = old
 
 
-def pytest_addoption(parser):
-    parser.addoption("--cpu", action="store_true", default=True,
-                     help="run Warp code on its CPU device (the default; CI has no GPU)")
-
-
 @pytest.fixture
 def real_parts():
-    """Paths of the real STL parts: ../shared/parts when beside this checkout, else the copies
-    in scenes/parts and examples/ (all of them but the broken-mesh one)."""
-    if os.path.isdir(PARTS_DIR):
-        dirs = [PARTS_DIR]
-    else:
-        dirs = [SCENE_PARTS_DIR, EXAMPLES_DIR]
-    return sorted(os.path.join(d, f) for d in dirs for f in os.listdir(d)
-                  if f.lower().endswith(".stl"))
+    """Paths of the distinct real STL parts in scenes/parts and examples/ (a file whose bytes
+    an earlier one has is left out), sorted by folder and name."""
+    paths, seen = [], set()
+    for d in REAL_PART_DIRS:
+        for name in sorted(os.listdir(d)):
+            path = os.path.join(d, name)
+            if not name.lower().endswith(".stl"):
+                continue
+            with open(path, "rb") as f:
+                digest = hashlib.sha256(f.read()).hexdigest()
+            if digest not in seen:
+                seen.add(digest)
+                paths.append(path)
+    return paths

@@ -1,4 +1,5 @@
-"""Bad input gets exit 2 and one line naming the file; unit detection; real parts."""
+"""Bad input gets exit 2 and one line ``error: <file>: <message>``; unit detection; real
+parts."""
 
 import json
 import os
@@ -8,96 +9,109 @@ import sys
 import numpy as np
 import pytest
 import shapes
+from helpers import assert_error_line, run_cli
 
-from wiregrasp_batch.cli import main
 from wiregrasp_batch.planning.part import detect_units
 
-
-def run_cli(capsys, *args):
-    try:
-        code = main(list(args))
-    except SystemExit as e:  # argparse usage errors
-        code = e.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_error_line(code, err, name):
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: ") and name in lines[0]
-    assert "Traceback" not in err
+NOT_STL = "not an STL file (neither a binary STL nor ASCII 'solid ... facet')"
 
 
 def _bad_files(tmp_path):
+    """label -> (path, the message its error line must give)."""
     good = shapes.square()
     files = {}
-    files["missing"] = str(tmp_path / "nothere.stl")
+    files["missing"] = (str(tmp_path / "nothere.stl"), "no such file")
     folder = tmp_path / "folder.stl"
     folder.mkdir()
-    files["folder"] = str(folder)
+    files["folder"] = (str(folder), "is a folder, not an STL file")
     (tmp_path / "empty.stl").write_bytes(b"")
-    files["empty"] = str(tmp_path / "empty.stl")
+    files["empty"] = (str(tmp_path / "empty.stl"), "file is empty")
     (tmp_path / "random.stl").write_bytes(np.random.default_rng(0).bytes(5000))
-    files["random"] = str(tmp_path / "random.stl")
+    files["random"] = (str(tmp_path / "random.stl"), NOT_STL)
     full = shapes.write_binary_stl(tmp_path / "full.stl", good)
     data = open(full, "rb").read()
     (tmp_path / "truncated.stl").write_bytes(data[: len(data) // 2])
-    files["truncated"] = str(tmp_path / "truncated.stl")
+    files["truncated"] = (str(tmp_path / "truncated.stl"),
+                          f"truncated binary STL: header says {len(good)} triangles "
+                          f"({len(data)} bytes), file has {len(data) // 2} bytes")
     absurd = bytearray(data)
     absurd[80:84] = (4_000_000_000).to_bytes(4, "little")
     (tmp_path / "absurd.stl").write_bytes(bytes(absurd))
-    files["absurd count"] = str(tmp_path / "absurd.stl")
+    files["absurd count"] = (str(tmp_path / "absurd.stl"), "absurd triangle count 4000000000 in "
+                                                           "the binary header (limit 20000000)")
     nan = good.copy()
     nan[3, 1, 2] = np.nan
-    files["nan"] = shapes.write_binary_stl(tmp_path / "nan.stl", nan)
+    non_finite = f"1 of {len(good)} triangles have NaN or infinite coordinates"
+    files["nan"] = (shapes.write_binary_stl(tmp_path / "nan.stl", nan), non_finite)
     inf = good.copy()
     inf[0, 0, 0] = np.inf
-    files["inf ascii"] = shapes.write_ascii_stl(tmp_path / "inf.stl", inf)
+    files["inf ascii"] = (shapes.write_ascii_stl(tmp_path / "inf.stl", inf), non_finite)
     degenerate = np.repeat(good[:, :1], 3, axis=1)  # every triangle collapsed to a point
-    files["degenerate"] = shapes.write_binary_stl(tmp_path / "degenerate.stl", degenerate)
+    files["degenerate"] = (shapes.write_binary_stl(tmp_path / "degenerate.stl", degenerate),
+                           f"all {len(good)} triangles are degenerate (zero area)")
     sheet = np.array([[[0, 0, 0], [10, 0, 0], [10, 0, 10]], [[0, 0, 0], [10, 0, 10], [0, 0, 10]]])
-    files["no projected area"] = shapes.write_binary_stl(tmp_path / "sheet.stl", sheet)
+    files["no projected area"] = (shapes.write_binary_stl(tmp_path / "sheet.stl", sheet),
+                                  "the part's projection onto XY has no area")
     (tmp_path / "text.stl").write_text("hello, this is not a mesh\n")
-    files["text"] = str(tmp_path / "text.stl")
+    files["text"] = (str(tmp_path / "text.stl"), NOT_STL)
     (tmp_path / "nofacets.stl").write_text("solid x\nendsolid x\n")
-    files["ascii without facets"] = str(tmp_path / "nofacets.stl")
+    files["ascii without facets"] = (str(tmp_path / "nofacets.stl"), NOT_STL)
     return files
 
 
 def test_each_bad_input_gives_exit_2_and_one_line(tmp_path, capsys):
-    for label, path in _bad_files(tmp_path).items():
-        code, _, err = run_cli(capsys, "plan", path, "--out", str(tmp_path / "o"))
-        assert_one_error_line(code, err, os.path.basename(path))
-        assert label and not (tmp_path / "o" / "plan.json").exists()
+    for label, (path, message) in _bad_files(tmp_path).items():
+        code, _, err = run_cli(capsys, "plan", path, "--out", tmp_path / "o")
+        assert code == 2, label
+        assert_error_line(code, err, path, message)
+        assert not (tmp_path / "o").exists(), label  # nothing written
 
 
-@pytest.mark.parametrize("command,args,option", [
-    ("plan", ["--n-target", "-5"], "--n-target"),
-    ("plan", ["--bitmap-size", "10"], "--bitmap-size"),
-    ("plan", ["--wire-diameter-mm", "0"], "--wire-diameter-mm"),
-    ("plan", ["--distance-factor", "7"], "--distance-factor"),
-    ("plan", ["--min-interval", "100"], "--min-interval"),
-    ("plan", ["--pixels-per-mm", "500"], "--pixels-per-mm"),  # part does not fit the bitmap
-    ("plan", ["--units", "furlongs"], "--units"),
-    ("plan", ["--n-target", "many"], "--n-target"),
-    ("run", ["--cpu-tail-worlds", "-1"], "--cpu-tail-worlds"),  # simulation parameters
-    ("run", ["--max-worlds", "0"], "--max-worlds"),
-    ("run", ["--gpu-min-worlds", "-5"], "--gpu-min-worlds"),
-    ("run", ["--solver-iterations", "0"], "--solver-iterations"),
-    ("run", ["--timestep-s", "0.5"], "--timestep-s"),
-    ("bench", ["--sizes", "0"], "--sizes"),
-    ("bench", ["--nstep", "1"], "--nstep"),
-    ("bench", ["--lift-s", "0.2"], "--lift-s"),  # refused before any row is measured
-])
-def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, args, option):
+# (command, options, what the line names, its message); "part": the STL, "out": --out (bench
+# has no part), "prog": argparse's usage errors, which name the command.
+BAD_PARAMETERS = [
+    ("plan", ["--n-target", "-5"], "part", "--n-target must be between 7 and 2000, got -5"),
+    ("plan", ["--bitmap-size", "10"], "part", "--bitmap-size must be between 64 and 20000, "
+                                              "got 10"),
+    ("plan", ["--wire-diameter-mm", "0"], "part", "--wire-diameter-mm must be between 0.05 and "
+                                                  "20.0, got 0.0"),
+    ("plan", ["--distance-factor", "7"], "part", "--distance-factor must be in (0, 1], got 7.0"),
+    ("plan", ["--min-interval", "100"], "part", "--min-interval must be between 1 and 20, "
+                                                "got 100"),
+    ("plan", ["--pixels-per-mm", "500"], "part",  # the part does not fit the bitmap
+     "part plus offset does not fit a 2500-pixel bitmap at 500 px/mm; use --pixels-per-mm "
+     "<= 58 or a larger --bitmap-size"),
+    ("plan", ["--units", "furlongs"], "prog", "argument --units: invalid choice: 'furlongs' "
+                                              "(choose from 'auto', 'mm', 'm', 'in')"),
+    ("plan", ["--n-target", "many"], "prog", "argument --n-target: invalid int value: 'many'"),
+    ("run", ["--cpu-tail-worlds", "-1"], "part",  # simulation parameters
+     "--cpu-tail-worlds must be between 0 and 4194304, got -1"),
+    ("run", ["--max-worlds", "0"], "part", "--max-worlds must be between 1 and 4194304, got 0"),
+    ("run", ["--gpu-min-worlds", "-5"], "part", "--gpu-min-worlds must be between 0 and "
+                                                "4194304, got -5"),
+    ("run", ["--solver-iterations", "0"], "part", "--solver-iterations must be between 1 and "
+                                                  "1000, got 0"),
+    ("run", ["--timestep-s", "0.5"], "part", "--timestep-s must be between 1e-05 and 0.02, "
+                                             "got 0.5"),
+    ("bench", ["--sizes", "0"], "out", "--sizes must be between 1 and 4194304, got 0"),
+    ("bench", ["--nstep", "1"], "out", "--nstep must be between 2 and 10000000, got 1"),
+    ("bench", ["--lift-s", "0.2"], "out",  # refused before any row is measured
+     "--lift-s the hooks rise only 10 mm; at least 11 mm (twice fall threshold + tip gap) is "
+     "needed to judge a grasp"),
+]
+
+
+@pytest.mark.parametrize("command,args,names,message", BAD_PARAMETERS,
+                         ids=[f"{c} {a[0]}" for c, a, _, _ in BAD_PARAMETERS])
+def test_absurd_parameters_give_exit_2_and_one_line(tmp_path, capsys, command, args, names,
+                                                    message):
     path = shapes.write_binary_stl(tmp_path / "square.stl", shapes.square())
     part = ["--parts", path] if command == "bench" else [path]
-    code, _, err = run_cli(capsys, command, *part, "--out", str(tmp_path / "o"), *args)
-    assert code == 2
-    assert len(err.strip().splitlines()) == 1 and option in err and "Traceback" not in err
-    assert not (tmp_path / "o" / "bench.json").exists()
+    out = tmp_path / "o"
+    code, _, err = run_cli(capsys, command, *part, "--out", out, *args)
+    where = {"part": path, "out": out, "prog": f"wiregrasp_batch {command}"}[names]
+    assert_error_line(code, err, where, message)
+    assert not out.exists()  # nothing written
 
 
 def test_no_traceback_from_a_real_process(tmp_path):
@@ -114,52 +128,11 @@ def test_non_watertight_mesh_is_accepted_with_a_warning(tmp_path, capsys):
     path = shapes.write_binary_stl(tmp_path / "open.stl", open_box)
     code, out, err = run_cli(capsys, "plan", path, "--out", str(tmp_path / "o"))
     assert code == 0
-    assert "warning:" in err and "watertight" in err
+    assert err == (f"warning: {path}: mesh is not watertight: centroid from the silhouette's "
+                   "area, not the centre of mass\n")
     doc = json.load(open(tmp_path / "o" / "plan.json"))
     assert doc["centroid_source"] == "silhouette_area"
     assert np.allclose(doc["centroid_m"], 0.0, atol=2e-4)
-
-
-def test_plan_json_and_figure(tmp_path, capsys):
-    path = shapes.write_ascii_stl(tmp_path / "l.stl", shapes.l_shape())
-    code, out, _ = run_cli(capsys, "plan", path, "--out", str(tmp_path / "o"), "--units", "mm",
-                           "--export-grasp", "0")
-    assert code == 0
-    doc = json.load(open(tmp_path / "o" / "plan.json"))
-    for key in ("part", "sha256", "units", "scale_to_m", "offset_m", "centroid_m", "params",
-                "candidates", "quadruples", "timings_s"):
-        assert key in doc
-    assert doc["units"] == "mm" and doc["scale_to_m"] == 1e-3
-    assert abs(doc["offset_m"] - 1.5e-3) < 1e-12
-    assert len(doc["candidates"]) == 81
-    c = doc["candidates"][0]
-    assert set(c) == {"x_m", "y_m", "kind", "dir", "turn_deg"}
-    # Part frame, not re-centred: the L spans 0..40 mm.
-    xs = [c["x_m"] for c in doc["candidates"]]
-    assert min(xs) == pytest.approx(-1.5e-3, abs=1e-4) and max(xs) == pytest.approx(41.5e-3,
-                                                                                  abs=1e-4)
-    assert doc["params"]["plan"]["n_target"] == 80
-    assert all(len(q) == 4 for q in doc["quadruples"]) and doc["quadruples"]
-    for f in ("candidates.png", "grasp_0.glb", "grasp_0.stl"):
-        assert os.path.getsize(tmp_path / "o" / f) > 1000
-    # The exported hooks have the simulated geometry: tip axis 0.5 mm + 0.4 mm under the part,
-    # tips reaching offset + 3 mm = 4.5 mm from the wire axis.
-    import trimesh
-
-    from wiregrasp_batch.params import PlanParams, SceneParams
-    from wiregrasp_batch.planning.hooks import hook_geometry
-
-    g = hook_geometry(PlanParams(), SceneParams(), 0.0)
-    assert g.tip_z_m == pytest.approx(-0.9e-3) and g.tip_length_m == pytest.approx(4.5e-3)
-    merged = trimesh.load(tmp_path / "o" / "grasp_0.stl")
-    assert merged.bounds[0, 2] == pytest.approx(g.tip_z_m - g.wire_radius_m, abs=1e-5)
-
-
-def test_export_grasp_out_of_range(tmp_path, capsys):
-    path = shapes.write_binary_stl(tmp_path / "sq.stl", shapes.square())
-    code, _, err = run_cli(capsys, "plan", path, "--out", str(tmp_path / "o"),
-                           "--export-grasp", "999999")
-    assert_one_error_line(code, err, "sq.stl")
 
 
 @pytest.mark.parametrize("size,unit", [(45.7, "mm"), (304.8, "mm"), (11.4, "mm"), (0.041, "m"),
@@ -192,7 +165,7 @@ def test_flat_orientation_rests_on_largest_face(tmp_path, capsys):
     assert np.allclose(span, 0.043, atol=3e-4)  # 40 x 40 footprint + 2 x 1.5 mm offset
 
 
-EXPECTED_UNITS = {"trimesh__angle_block.STL": "in", "angle_block.stl": "in",
+EXPECTED_UNITS = {"trimesh__angle_block.STL": "in",
                   "trimesh__plate_holes.STL": "mm",
                   "trimesh__octagonal_pocket.stl": "m",
                   "pybullet__quadruped_microtaur_fr12_h101.stl": "m",
@@ -201,6 +174,7 @@ EXPECTED_UNITS = {"trimesh__angle_block.STL": "in", "angle_block.stl": "in",
 
 def test_real_parts_smoke(real_parts, tmp_path, capsys):
     assert len(real_parts) >= 10
+    assert set(EXPECTED_UNITS) <= {os.path.basename(p) for p in real_parts}
     for path in real_parts:
         name = os.path.basename(path)
         out = tmp_path / name
@@ -208,7 +182,7 @@ def test_real_parts_smoke(real_parts, tmp_path, capsys):
         assert code == 0, err
         doc = json.load(open(out / "plan.json"))
         assert len(doc["candidates"]) == 81
-        if name in EXPECTED_UNITS:
+        if name in EXPECTED_UNITS:  # all of them are there (above)
             assert doc["units"] == EXPECTED_UNITS[name]
         usable = {i for i, c in enumerate(doc["candidates"]) if c["kind"] != "convex"}
         assert all(set(q) <= usable for q in doc["quadruples"])

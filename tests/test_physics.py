@@ -1,48 +1,19 @@
-"""Physics validation on a 40 x 40 x 10 mm box whose answers are known (CPU fallback)."""
+"""Physics validation on a 40 x 40 x 10 mm box whose answers are known (Warp's CPU device and
+MuJoCo C): verdicts, penetration, agreement of the backends, buffers, hand-over, parking."""
 
-import json
 import math
 
 import numpy as np
 import pytest
-import shapes
+from helpers import SHORT, box_part, box_scene, known_grasps
 
 pytest.importorskip("mujoco")
 wp = pytest.importorskip("warp")
 pytest.importorskip("mujoco_warp")
 
-from wiregrasp_batch.cli import main  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
 from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
-from wiregrasp_batch.physics.verdicts import (  # noqa: E402
-    FALL,
-    NONE,
-    TILT,
-    UNSTABLE,
-    VerdictParams,
-    VerdictTracker,
-    final_verdicts,
-)
-from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
-from wiregrasp_batch.planning.part import make_part  # noqa: E402
-
-OFFSET = 1.5e-3
-H = 0.020 + OFFSET
-SHORT = dict(lift_s=0.3, settle_s=0.05)  # 25 mm of lift: enough to tell the verdicts apart
-
-
-def box_part():
-    return make_part(shapes.square(40.0, 10.0), "mm", "as-is")
-
-
-def known_grasps():
-    """[inward at the side midpoints, all four on one side, tips pointing outward]."""
-    mid = np.array([[H, 0], [-H, 0], [0, H], [0, -H]])
-    inward = np.array([np.pi, 0.0, -np.pi / 2, np.pi / 2])
-    one_side = np.array([[-H, y] for y in (-0.015, -0.005, 0.005, 0.015)])
-    xy = np.stack([mid, one_side, mid])
-    yaw = np.stack([inward, np.zeros(4), inward + np.pi])
-    return HookPoses(xy_m=xy, yaw_rad=yaw)
+from wiregrasp_batch.physics.verdicts import FALL, NONE, TILT, UNSTABLE  # noqa: E402
 
 
 def run(backend, poses, **sim):
@@ -97,18 +68,6 @@ def test_same_run_twice_gives_identical_verdicts(warp_cpu):
     assert np.allclose(again.result.max_tilt_rad, warp_cpu.result.max_tilt_rad)
 
 
-def box_scene(backend):
-    """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps."""
-    from wiregrasp_batch.physics.scene import build_scene
-    from wiregrasp_batch.physics.validate import verdict_params
-
-    part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend=backend, **SHORT))
-    pieces = [(part.vertices, part.faces.astype(np.int32))]
-    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
-    return poses, cfg, mjm, info, verdict_params(cfg, info)
-
-
 def test_tiny_contact_buffer_is_detected_and_never_passes():
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
@@ -161,160 +120,6 @@ def test_overflow_reruns_with_larger_buffers():
     v = run("cpu", known_grasps(), nconmax=4, njmax=12)
     assert any("overflow" in n for n in v.notes)
     assert v.result.code[0] == NONE and not v.result.untrusted.any()
-
-
-# ---- kernels against the NumPy reference, on synthetic trajectories ----
-
-VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
-                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0)
-
-
-def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
-    """Part trajectories: follows the wires, slips, tilts, blows up, never lifted, noisy,
-    thrown up off the wires."""
-    rng = np.random.default_rng(seed)
-    t = (np.arange(nstep) + 1) * dt
-    rise = np.clip(VP.lift_speed_m_s * (t - VP.settle_s), 0, VP.lift_height_m)
-    pos = np.zeros((nworld, nstep, 3))
-    quat = np.zeros((nworld, nstep, 4))
-    quat[..., 0] = 1
-    vel = np.zeros((nworld, nstep, 6))
-    for w in range(nworld):
-        pos[w, :, 2] = 0.005 + np.maximum(rise - 0.5e-3, 0)
-    pos[1, 250:, 2] -= np.linspace(0, 0.01, nstep - 250)  # slides down 10 mm
-    ang = np.linspace(0, math.radians(20), nstep)  # tilts 20 degrees about x
-    quat[2, :, 0], quat[2, :, 1] = np.cos(ang / 2), np.sin(ang / 2)
-    pos[3, 300:, 2] = np.nan  # blows up
-    vel[3, 200, 0] = 1e3
-    pos[4, :, 2] = 0.005  # never lifted
-    pos[5] += rng.normal(0, 1e-5, pos[5].shape)
-    pos[6, 250:, 2] += np.linspace(0, 0.03, nstep - 250)  # flies 30 mm up, slower than 20 m/s
-    return t, pos, quat, vel
-
-
-def test_verdict_kernel_matches_numpy_reference():
-    from wiregrasp_batch.kernels import lift
-
-    t, pos, quat, vel = synthetic()
-    nworld, nstep = pos.shape[:2]
-    wire_z0 = np.zeros(nworld)
-    ref = VerdictTracker(nworld, VP, wire_z0)
-    ref.update(t, pos, quat, vel)
-    with wp.ScopedDevice("cpu"):
-        z = lambda dtype=float: wp.zeros(nworld, dtype=dtype)  # noqa: E731
-        code, t_fail, mtilt, mslip, rrel, rz, rise = z(int), z(), z(), z(), z(), z(), z()
-        rq = wp.array(np.tile([1, 0, 0, 0], (nworld, 1)).astype(np.float32), dtype=wp.vec4)
-        qpos = wp.zeros((nworld, 7), dtype=float)
-        qvel = wp.zeros((nworld, 6), dtype=float)
-        time = wp.zeros(nworld, dtype=float)
-        wz0 = wp.array(wire_z0.astype(np.float32), dtype=float)
-        d_overflow, overflow = z(int), z(int)
-        for s in range(nstep):
-            qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
-            qvel.assign(vel[:, s].astype(np.float32))
-            time.assign(np.full(nworld, t[s], np.float32))
-            # world 4 overflows from the start; world 1 only at the last step, after its fall
-            d_overflow.assign(np.array([0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0], np.int32))
-            wp.launch(lift.verdict_step, dim=nworld,
-                      inputs=[0, 0, VP.settle_s, VP.lift_speed_m_s, VP.lift_height_m, VP.slack_m,
-                              VP.fall_m, VP.tilt_rad, VP.max_speed_m_s, time, qpos, qvel, wz0,
-                              d_overflow],
-                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow])
-        counts = wp.zeros(4, dtype=int)
-        untrusted = z(int)
-        t_end = float(t[-1])
-        min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
-        pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3, 0], np.float32), dtype=float)  # world 5 deep
-        k_code_pre = code.numpy().copy()
-        # overflow bits and metrics are frozen at the failure: world 1's late overflow is not
-        # seen, world 2's tilt stops at the step that crossed 10 degrees (of its 20)
-        assert overflow.numpy().tolist() == [0, 0, 0, 0, 8, 0, 0]
-        step_deg = 20.0 / (nstep - 1)
-        assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
-        wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
-                                                       rise], outputs=[code, t_fail, untrusted,
-                                                                       counts])
-    assert np.array_equal(k_code_pre, ref.code)
-    assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
-    assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
-    assert np.allclose(mslip.numpy(), ref.max_slip, atol=2e-6)
-    assert np.allclose(rise.numpy(), ref.rise, atol=2e-6)
-    fail = ref.code != NONE
-    assert np.allclose(t_fail.numpy()[fail], ref.t_fail[fail], atol=1e-6)
-    ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
-                                 untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
-    assert np.array_equal(code.numpy(), ref_code)
-    assert code.numpy().tolist() == [NONE, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE,
-                                     UNSTABLE]
-    assert counts.numpy().tolist() == np.bincount(ref_code, minlength=4).tolist()
-
-
-def test_not_lifted_is_a_fall_in_the_reference():
-    t, pos, quat, vel = synthetic()
-    ref = VerdictTracker(len(pos), VP, np.zeros(len(pos)))
-    # World 4 stays on the bed: its slip passes the threshold once the hooks are 5.5 mm up.
-    ref.update(t, pos, quat, vel)
-    assert ref.code[4] == FALL
-
-
-def test_validate_command_with_grasps_json(tmp_path, capsys):
-    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
-    g = known_grasps()
-    grasps = [[{"x_m": float(g.xy_m[k, h, 0]), "y_m": float(g.xy_m[k, h, 1]),
-                "dir": [math.cos(g.yaw_rad[k, h]), math.sin(g.yaw_rad[k, h])]} for h in range(4)]
-              for k in range(3)]
-    gj = tmp_path / "grasps.json"
-    gj.write_text(json.dumps(grasps))
-    out = tmp_path / "out"
-    code = main(["validate", stl, "--grasps", str(gj), "--out", str(out), "--backend", "mujoco",
-                 "--lift-s", "0.3", "--settle-s", "0.05", "--cache-dir", str(tmp_path / "c")])
-    assert code == 0
-    doc = json.load(open(out / "results.json"))
-    verdicts = [c["verdict"] for c in doc["combinations"]]
-    assert verdicts[0] == "success" and verdicts[1] != "success" and verdicts[2] == "fall"
-    s = doc["summary"]
-    assert s["n_combinations"] == 3 and s["n_success"] == 1 and s["backend"] == "mujoco"
-    assert (out / "scene.xml").exists() and (out / "combinations.csv").exists()
-    import mujoco
-
-    mujoco.MjModel.from_xml_path(str(out / "scene.xml"))  # the exported scene opens
-    assert "success" in capsys.readouterr().out
-
-
-def test_bad_grasps_json_is_one_line(tmp_path, capsys):
-    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
-    gj = tmp_path / "g.json"
-    gj.write_text('[[{"x_m": 0}]]')
-    code = main(["validate", stl, "--grasps", str(gj), "--out", str(tmp_path / "o")])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "g.json" in err[0]
-
-
-def test_lift_too_short_to_judge_is_rejected(tmp_path, capsys):
-    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
-    code = main(["run", stl, "--out", str(tmp_path / "o"), "--lift-s", "0.12",
-                 "--backend", "mujoco"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "--lift-s" in err[0]
-
-
-def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
-    """`run` end to end (default backend, short lift): plans a box, validates a seeded subset,
-    writes results whose summary says how many of the valid quadruples were validated. The
-    default backend is CUDA where there is a GPU, else MuJoCo C on all cores."""
-    stl = tmp_path / "box.stl"
-    shapes.write_binary_stl(stl, shapes.square(40.0, 10.0))
-    out = tmp_path / "o"
-    code = main(["run", str(stl), "--out", str(out), "--lift-s", "0.3",
-                 "--settle-s", "0.05", "--max-combinations", "3"])
-    printed = capsys.readouterr().out
-    assert code == 0
-    s = json.loads((out / "results.json").read_text())["summary"]
-    assert s["n_combinations"] == 3 and s["n_valid_combinations"] > 3
-    assert f"{s['n_valid_combinations']} (3 validated" in printed
-    assert s["n_success"] + s["n_fall"] + s["n_tilt"] + s["n_unstable"] == 3
-    # auto: MuJoCo C without a GPU, and with one for a batch this small (--cpu-tail-worlds)
-    assert s["backend"] == "mujoco"
 
 
 def test_mujoco_c_results_do_not_depend_on_the_thread_count():

@@ -42,13 +42,13 @@ def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     import pytest
 
     pytest.importorskip("mujoco")
-    import shapes
+    from helpers import write_box
 
     spec = importlib.util.spec_from_file_location(
         "trace_grasp", os.path.join(HERE, "..", "scripts", "trace_grasp.py"))
     trace = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(trace)
-    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    stl = write_box(tmp_path)
     trace.main([str(stl), "--indices", "0", "20", "40", "60", "--lift-s", "0.3", "--every",
                 "100", "--", "--settle-s", "0.05"])
     lines = capsys.readouterr().out.splitlines()

@@ -10,6 +10,7 @@ import time
 
 import pytest
 import shapes
+from helpers import assert_error_line, run_cli
 
 from wiregrasp_batch.cli import main
 
@@ -51,7 +52,7 @@ def test_broken_file_duplicates_resume_and_params(tmp_path, capsys):
                                                            "broken.stl"]
     assert [s for p, s in status.items() if p.endswith("broken.stl")] == ["error"]
     err = rows(db, "SELECT error FROM parts WHERE status='error'")[0][0]
-    assert "not an STL" in err or "STL" in err
+    assert err == "not an STL file (neither a binary STL nor ASCII 'solid ... facet')"
     # The duplicate is recorded once, under both paths.
     assert rows(db, "SELECT COUNT(*) FROM part_paths")[0][0] == 5
     assert rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 12
@@ -131,9 +132,8 @@ def test_ray_path_gives_the_same_rows_as_the_local_path(tmp_path, capsys):
 
 def test_no_stl_found_is_usage_error(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
-    code = main(["sweep", str(tmp_path / "empty"), "--out", str(tmp_path / "o"), *FAST])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "no STL files" in err[0]
+    code, _, err = run_cli(capsys, "sweep", tmp_path / "empty", "--out", tmp_path / "o", *FAST)
+    assert_error_line(code, err, tmp_path / "empty", "no STL files found")
 
 
 def _chromium():

@@ -1,4 +1,5 @@
-"""The vectorised verdict tracker against the rules applied one step at a time (pure NumPy)."""
+"""The verdict rules: the vectorised NumPy tracker against the rules applied one step at a time,
+and the Warp kernels (on Warp's CPU device) against the tracker."""
 
 import math
 
@@ -12,6 +13,7 @@ from wiregrasp_batch.physics.verdicts import (
     UNSTABLE,
     VerdictParams,
     VerdictTracker,
+    final_verdicts,
     tilt_angle,
     wire_rise,
 )
@@ -124,3 +126,94 @@ def test_tracker_updates_only_the_worlds_it_is_given():
         a, b = getattr(part, name), getattr(full, name)
         assert np.array_equal(a[sub], b[sub], equal_nan=True), name
         assert not np.any(a[others]), name  # never touched: still zero
+
+
+# ---- the Warp kernels against the NumPy tracker, on synthetic trajectories ----
+
+def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
+    """Part trajectories: follows the wires, slips, tilts, blows up, never lifted, noisy,
+    thrown up off the wires."""
+    rng = np.random.default_rng(seed)
+    t = (np.arange(nstep) + 1) * dt
+    rise = np.clip(VP.lift_speed_m_s * (t - VP.settle_s), 0, VP.lift_height_m)
+    pos = np.zeros((nworld, nstep, 3))
+    quat = np.zeros((nworld, nstep, 4))
+    quat[..., 0] = 1
+    vel = np.zeros((nworld, nstep, 6))
+    for w in range(nworld):
+        pos[w, :, 2] = 0.005 + np.maximum(rise - 0.5e-3, 0)
+    pos[1, 250:, 2] -= np.linspace(0, 0.01, nstep - 250)  # slides down 10 mm
+    ang = np.linspace(0, math.radians(20), nstep)  # tilts 20 degrees about x
+    quat[2, :, 0], quat[2, :, 1] = np.cos(ang / 2), np.sin(ang / 2)
+    pos[3, 300:, 2] = np.nan  # blows up
+    vel[3, 200, 0] = 1e3
+    pos[4, :, 2] = 0.005  # never lifted
+    pos[5] += rng.normal(0, 1e-5, pos[5].shape)
+    pos[6, 250:, 2] += np.linspace(0, 0.03, nstep - 250)  # flies 30 mm up, slower than 20 m/s
+    return t, pos, quat, vel
+
+
+def test_verdict_kernel_matches_numpy_reference():
+    wp = pytest.importorskip("warp")
+    from wiregrasp_batch.kernels import lift
+
+    t, pos, quat, vel = synthetic()
+    nworld, nstep = pos.shape[:2]
+    wire_z0 = np.zeros(nworld)
+    ref = VerdictTracker(nworld, VP, wire_z0)
+    ref.update(t, pos, quat, vel)
+    with wp.ScopedDevice("cpu"):
+        z = lambda dtype=float: wp.zeros(nworld, dtype=dtype)  # noqa: E731
+        code, t_fail, mtilt, mslip, rrel, rz, rise = z(int), z(), z(), z(), z(), z(), z()
+        rq = wp.array(np.tile([1, 0, 0, 0], (nworld, 1)).astype(np.float32), dtype=wp.vec4)
+        qpos = wp.zeros((nworld, 7), dtype=float)
+        qvel = wp.zeros((nworld, 6), dtype=float)
+        time = wp.zeros(nworld, dtype=float)
+        wz0 = wp.array(wire_z0.astype(np.float32), dtype=float)
+        d_overflow, overflow = z(int), z(int)
+        for s in range(nstep):
+            qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
+            qvel.assign(vel[:, s].astype(np.float32))
+            time.assign(np.full(nworld, t[s], np.float32))
+            # world 4 overflows from the start; world 1 only at the last step, after its fall
+            d_overflow.assign(np.array([0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0], np.int32))
+            wp.launch(lift.verdict_step, dim=nworld,
+                      inputs=[0, 0, VP.settle_s, VP.lift_speed_m_s, VP.lift_height_m, VP.slack_m,
+                              VP.fall_m, VP.tilt_rad, VP.max_speed_m_s, time, qpos, qvel, wz0,
+                              d_overflow],
+                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow])
+        counts = wp.zeros(4, dtype=int)
+        untrusted = z(int)
+        t_end = float(t[-1])
+        min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
+        pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3, 0], np.float32), dtype=float)  # world 5 deep
+        k_code_pre = code.numpy().copy()
+        # overflow bits and metrics are frozen at the failure: world 1's late overflow is not
+        # seen, world 2's tilt stops at the step that crossed 10 degrees (of its 20)
+        assert overflow.numpy().tolist() == [0, 0, 0, 0, 8, 0, 0]
+        step_deg = 20.0 / (nstep - 1)
+        assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
+        wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
+                                                       rise], outputs=[code, t_fail, untrusted,
+                                                                       counts])
+    assert np.array_equal(k_code_pre, ref.code)
+    assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
+    assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
+    assert np.allclose(mslip.numpy(), ref.max_slip, atol=2e-6)
+    assert np.allclose(rise.numpy(), ref.rise, atol=2e-6)
+    fail = ref.code != NONE
+    assert np.allclose(t_fail.numpy()[fail], ref.t_fail[fail], atol=1e-6)
+    ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
+                                 untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
+    assert np.array_equal(code.numpy(), ref_code)
+    assert code.numpy().tolist() == [NONE, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE,
+                                     UNSTABLE]
+    assert counts.numpy().tolist() == np.bincount(ref_code, minlength=4).tolist()
+
+
+def test_not_lifted_is_a_fall_in_the_reference():
+    t, pos, quat, vel = synthetic()
+    ref = VerdictTracker(len(pos), VP, np.zeros(len(pos)))
+    # World 4 stays on the bed: its slip passes the threshold once the hooks are 5.5 mm up.
+    ref.update(t, pos, quat, vel)
+    assert ref.code[4] == FALL

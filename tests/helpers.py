@@ -1,0 +1,87 @@
+"""What several test files share: the command line run in this process and its one error
+line, and the 40 x 40 x 10 mm box whose physics answers are known (its part, its three known
+grasps, its scene)."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapes
+
+# The box: outline offset = wire radius 0.4 mm + clearance 1.1 mm; hooks on the offset sides.
+OFFSET = 1.5e-3
+H = 0.020 + OFFSET
+SHORT = dict(lift_s=0.3, settle_s=0.05)  # 25 mm of lift: enough to tell the verdicts apart
+SHORT_ARGS = ["--lift-s", "0.3", "--settle-s", "0.05"]  # the same on the command line
+
+
+def run_cli(capsys, *args):
+    """``cli.main(args)`` in this process. Returns (exit code, stdout, stderr)."""
+    from wiregrasp_batch.cli import main
+
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as e:  # argparse: --help, usage errors
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_error_line(code, err, path, message=None):
+    """Exit status 2 and stderr exactly one line ``error: <path>: <message>``, no traceback.
+    ``message``: the whole message (None: any non-empty one). Returns the message."""
+    assert code == 2, err
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    head = f"error: {path}: "
+    assert lines[0].startswith(head), lines[0]
+    said = lines[0][len(head):]
+    assert said.strip() and "Traceback" not in err
+    if message is not None:
+        assert said == message
+    return said
+
+
+def write_box(folder, name="box.stl"):
+    """The box as a binary STL (mm) in ``folder``. Returns its path (str)."""
+    return shapes.write_binary_stl(folder / name, shapes.square(40.0, 10.0))
+
+
+def box_part():
+    """The box as a metric part, as printed."""
+    from wiregrasp_batch.planning.part import make_part
+
+    return make_part(shapes.square(40.0, 10.0), "mm", "as-is")
+
+
+def known_grasps():
+    """[inward at the side midpoints, all four on one side, tips pointing outward]: a success,
+    a fall or tilt, a fall (the part is never picked up). HookPoses of 3 grasps."""
+    from wiregrasp_batch.planning.hooks import HookPoses
+
+    mid = np.array([[H, 0], [-H, 0], [0, H], [0, -H]])
+    inward = np.array([np.pi, 0.0, -np.pi / 2, np.pi / 2])
+    one_side = np.array([[-H, y] for y in (-0.015, -0.005, 0.005, 0.015)])
+    xy = np.stack([mid, one_side, mid])
+    yaw = np.stack([inward, np.zeros(4), inward + np.pi])
+    return HookPoses(xy_m=xy, yaw_rad=yaw)
+
+
+def known_placements():
+    """The known grasps as given placements: (positions (3, 4, 2) m, unit directions (3, 4, 2))
+    in the part frame, as GRASPS.json holds them."""
+    g = known_grasps()
+    return g.xy_m, np.stack([np.cos(g.yaw_rad), np.sin(g.yaw_rad)], axis=-1)
+
+
+def box_scene(backend):
+    """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps, the
+    box being its own single convex piece, with a short lift on ``backend``."""
+    from wiregrasp_batch.params import Config, SimParams
+    from wiregrasp_batch.physics.scene import build_scene
+    from wiregrasp_batch.physics.validate import verdict_params
+
+    part, poses = box_part(), known_grasps()
+    cfg = Config(sim=SimParams(backend=backend, **SHORT))
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
+    return poses, cfg, mjm, info, verdict_params(cfg, info)
