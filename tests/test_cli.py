@@ -1,14 +1,25 @@
-"""The command line: each command's outputs on small parts."""
+"""The command line: each command's outputs on small parts, the options generated from the
+parameter dataclasses (one per field, defaults shown, errors naming real options), and what
+``pip install .`` must carry for the commands to work (every subpackage, the bench's part)."""
 
+import argparse
+import dataclasses
 import json
 import os
 import re
+import subprocess
+import sys
 
 import pytest
 import shapes
 from helpers import SHORT_ARGS, assert_error_line, known_placements, run_cli, write_box
 
-from wiregrasp_batch.params import PlanParams, SceneParams
+from wiregrasp_batch.cli import build_parser, config_from_args, default_bench_part
+from wiregrasp_batch.errors import ParamError
+from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, flag_of
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+PARAMS = (PlanParams, SceneParams, SimParams)
 
 # ---- plan, run, validate on small parts ----
 
@@ -117,3 +128,262 @@ def test_run_command_on_a_box_reports_the_subset(tmp_path, capsys):
     assert s["n_success"] + s["n_fall"] + s["n_tilt"] + s["n_unstable"] == 3
     # auto: MuJoCo C without a GPU, and with one for a batch this small (--cpu-tail-worlds)
     assert s["backend"] == "mujoco"
+
+
+def test_bench_help_in_a_process():
+    """``python -m wiregrasp_batch bench --help`` works and names its options and its default
+    part."""
+    r = subprocess.run([sys.executable, "-m", "wiregrasp_batch", "bench", "--help"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stderr == ""
+    for option in ("--parts", "--sizes", "--nstep", "--mujoco-nstep", "--lift-s",
+                   "--e2e-combinations", "--backend", "--out"):
+        assert option in r.stdout
+    assert "default: angle_block, shipped with the package" in " ".join(r.stdout.split())
+
+
+# ---- the options generated from the parameter dataclasses ----
+
+
+def _command(name):
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
+
+
+def _options(name):
+    """Option string -> argparse action of command ``name``."""
+    return {s: a for a in _command(name)._actions for s in a.option_strings}
+
+
+def _offered(command, cls):
+    """The fields of ``cls`` that ``command`` has an option for."""
+    if command == "plan" and cls is not PlanParams:
+        return []
+    fields = dataclasses.fields(cls)
+    if command == "validate" and cls is PlanParams:  # given placements: no planning options
+        return [f for f in fields if f.metadata["validate"]]
+    return list(fields)
+
+
+def _kind(f):
+    return str(f.type).split("|")[0].strip()
+
+
+COMMANDS = ("plan", "run", "validate", "sweep")
+
+
+@pytest.mark.parametrize("cls", PARAMS)
+def test_every_parameter_is_an_option_of_run_with_its_default_in_the_help(cls):
+    options = _options("run")
+    text = " ".join(_command("run").format_help().split())
+    for f in dataclasses.fields(cls):
+        flag = flag_of(cls, f.name)
+        assert flag in options, flag
+        action = options[flag]
+        assert action.dest == f.name
+        help_text = " ".join(action.help.replace("%%", "%").split())
+        assert help_text in text, flag  # rendered in run --help
+        if _kind(f) == "bool":  # a flag: giving it sets the other value
+            assert action.default is f.default and action.const is (not f.default), flag
+        elif f.default is None:  # the help says in words what None does
+            assert action.default is None and "(default: " in help_text, flag
+        else:
+            assert action.default == f.default and f"(default: {f.default})" in help_text, flag
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_no_option_gives_the_dataclass_defaults(command):
+    if command == "validate":
+        argv = ["validate", "p.stl", "--grasps", "g.json", "--out", "o"]
+    elif command == "sweep":
+        argv = ["sweep", "parts/", "--out", "o"]
+    else:
+        argv = [command, "p.stl", "--out", "o"]
+    a = build_parser().parse_args(argv)
+    assert config_from_args(a) == Config()
+    for cls in PARAMS:
+        assert {f.name for f in _offered(command, cls)} <= set(vars(a)), cls.__name__
+
+
+def _valid_other_value(f):
+    """A value of field ``f`` other than its default that every range check accepts."""
+    if f.metadata["choices"]:
+        return next(c for c in f.metadata["choices"] if c != f.default)
+    if f.default is None:
+        return 1
+    return f.default * 2 if f.default else 1
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_each_option_sets_its_own_field_only(command):
+    base = ["parts/", "--out", "o"] if command == "sweep" else ["p.stl", "--out", "o"]
+    if command == "validate":
+        base += ["--grasps", "g.json"]
+    for cls in PARAMS:
+        section = {PlanParams: "plan", SceneParams: "scene", SimParams: "sim"}[cls]
+        for f in _offered(command, cls):
+            flag = flag_of(cls, f.name)
+            if _kind(f) == "bool":
+                args, want = [flag], not f.default
+            else:
+                want = _valid_other_value(f)
+                args = [flag, str(want)]
+            config = config_from_args(build_parser().parse_args([command, *base, *args]))
+            params = getattr(config, section)
+            assert getattr(params, f.name) == want, flag
+            assert params == dataclasses.replace(cls(), **{f.name: want}), flag
+            others = {"plan", "scene", "sim"} - {section}
+            assert all(getattr(config, s) == getattr(Config(), s) for s in others), flag
+
+
+def _out_of_range(cls, f):
+    """(value, ParamError message) for each absurd value of field ``f`` that ``cls`` refuses
+    (a choice it does not have; a huge negative and a huge positive number)."""
+    if f.metadata["choices"]:
+        bad = ["bogus"]
+    elif _kind(f) == "int":
+        bad = [-10 ** 12, 10 ** 12]
+    else:
+        bad = [-1e12, 1e12]
+    said = []
+    for value in bad:
+        try:
+            cls(**{f.name: value})
+        except ParamError as e:
+            said.append((value, str(e)))
+    return said
+
+
+@pytest.mark.parametrize("cls", PARAMS)
+def test_every_numeric_parameter_rejects_absurd_values_naming_its_own_option(cls):
+    """An absurd value of any field is refused by the dataclass with an error that starts with
+    that field's option; every option the message names exists on ``run``."""
+    options = _options("run")
+    for f in dataclasses.fields(cls):
+        if _kind(f) == "bool":
+            continue
+        said = _out_of_range(cls, f)
+        assert said, f.name
+        for _, message in said:
+            assert message.startswith(flag_of(cls, f.name) + " "), message
+            assert set(re.findall(r"--[a-z][a-z0-9-]*", message)) <= set(options), message
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_parameter_errors_on_the_command_line_are_one_line_naming_an_option_it_has(
+        tmp_path, capsys, command):
+    """Every offered field, given absurdly on ``command``: exit 2 and the one line
+    ``error: <part (sweep: --out)>: <the dataclass's message>``, and every option it names is
+    one of the command's; nothing is written. Cross-field checks too."""
+    stl = write_box(tmp_path)
+    out = tmp_path / "o"
+    head = [command, tmp_path if command == "sweep" else stl, "--out", out]
+    if command == "validate":
+        head += ["--grasps", tmp_path / "g.json"]
+    where = out if command == "sweep" else stl
+    options = _options(command)
+    cases = []
+    for cls in PARAMS:
+        for f in _offered(command, cls):
+            if _kind(f) == "bool" or f.metadata["choices"]:
+                continue  # a flag has no range; argparse refuses a choice it does not know
+            cases += [([flag_of(cls, f.name), str(v)], m) for v, m in _out_of_range(cls, f)]
+    cross = [(["--n-target", "20", "--min-interval", "6"], PlanParams(n_target=20),
+              "min_interval", 6),
+             (["--lift-s", "4", "--settle-s", "5"], SimParams(lift_s=4), "settle_s", 5),
+             (["--timestep-s", "0.002"], SimParams(), "timestep_s", 0.002)]  # > contact's 1/2
+    for args, base, name, value in cross:
+        if not all(a in options for a in args if a.startswith("--")):
+            continue  # not offered on this command
+        with pytest.raises(ParamError) as e:
+            dataclasses.replace(base, **{name: value})
+        cases.append((args, str(e.value)))
+    assert len(cases) > 10
+    for args, message in cases:
+        code, _, err = run_cli(capsys, *head, *args)
+        assert_error_line(code, err, where, message)
+        assert set(re.findall(r"--[a-z][a-z0-9-]*", message)) <= set(options), message
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_a_choice_it_does_not_know_is_a_usage_error_naming_the_option(tmp_path, capsys,
+                                                                      command):
+    head = [command, "parts/" if command == "sweep" else "p.stl", "--out", tmp_path / "o"]
+    if command == "validate":
+        head += ["--grasps", "g.json"]
+    for cls in PARAMS:
+        for f in _offered(command, cls):
+            if f.metadata["choices"]:
+                flag = flag_of(cls, f.name)
+                code, _, err = run_cli(capsys, *head, flag, "bogus")
+                choices = ", ".join(repr(c) for c in f.metadata["choices"])
+                assert_error_line(code, err, f"wiregrasp_batch {command}",
+                                  f"argument {flag}: invalid choice: 'bogus' (choose from "
+                                  f"{choices})")
+
+
+def test_options_named_in_the_package_exist():
+    """Every ``--option`` the package's messages, help texts and docstrings name is an option
+    of the command line (the MuJoCo viewer's ``--mjcf`` apart)."""
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    known = {s for p in (parser, *sub.choices.values()) for a in p._actions
+             for s in a.option_strings}
+    missing = []
+    for folder, _, files in os.walk(os.path.join(ROOT, "wiregrasp_batch")):
+        for name in files:
+            if name.endswith(".py"):
+                path = os.path.join(folder, name)
+                for n, line in enumerate(open(path).read().splitlines(), 1):
+                    for option in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", line):
+                        if option not in known | {"--mjcf"}:
+                            missing.append(f"{os.path.relpath(path, ROOT)}:{n}: {option}")
+    assert not missing
+
+
+# ---- what an install must carry ----
+
+
+def _pyproject():
+    tomllib = pytest.importorskip("tomllib")
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        return tomllib.load(f)["tool"]["setuptools"]
+
+
+def test_every_subpackage_is_installed():
+    """Each folder of wiregrasp_batch/ with Python modules is a package listed in
+    pyproject.toml's [tool.setuptools] packages (else ``pip install .`` leaves it out), and
+    each listed package exists."""
+    st = _pyproject()
+    found = set()
+    for folder, dirs, files in os.walk(os.path.join(ROOT, "wiregrasp_batch")):
+        dirs[:] = [d for d in dirs if d != "__pycache__"]
+        if any(n.endswith(".py") for n in files):
+            rel = os.path.relpath(folder, ROOT)
+            assert "__init__.py" in files, f"{rel} has modules but no __init__.py"
+            found.add(rel.replace(os.sep, "."))
+    listed = set(st["packages"])
+    assert found <= listed, sorted(found - listed)
+    for package in listed:
+        folder = st.get("package-dir", {}).get(package, package.replace(".", os.sep))
+        assert os.path.isfile(os.path.join(ROOT, folder, "__init__.py")), package
+
+
+def test_bench_default_part_is_shipped_package_data():
+    """``bench`` without ``--parts`` measures angle_block: cli.default_bench_part() is an
+    existing file, the example's bytes, inside the package data pyproject.toml installs."""
+    import fnmatch
+
+    path = default_bench_part()
+    assert os.path.isfile(path)
+    with open(path, "rb") as f, open(os.path.join(ROOT, "examples", "angle_block.stl"), "rb") as g:
+        assert f.read() == g.read()
+    st = _pyproject()
+    package = "wiregrasp_batch.scenes"
+    assert package in st["packages"]
+    folder = os.path.join(ROOT, st["package-dir"][package])
+    rel = os.path.relpath(os.path.join(folder, "parts", os.path.basename(path)), folder)
+    assert os.path.isfile(os.path.join(folder, rel))
+    assert any(fnmatch.fnmatch(rel, pattern) for pattern in st["package-data"][package]), rel

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import SHORT, box_part, box_scene, known_grasps
+from helpers import SHORT, box_part, box_scene, known_grasps, known_placements, write_box
 
 pytest.importorskip("mujoco")
 wp = pytest.importorskip("warp")
@@ -273,3 +273,35 @@ def test_deterministic_mode_reaches_the_model_and_keeps_the_answers(warp_cpu):
     res = b.run(cfg.sim.nstep)
     assert np.array_equal(res.code, warp_cpu.result.code)
     assert abs(res.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3
+
+
+def test_public_api_plans_prepares_and_validates_the_box(tmp_path, mujoco_c):
+    """What a script does with ``import wiregrasp_batch as wg``: plan, prepare (a seeded subset
+    of the plan's quadruples, or given placements) and validate. The known grasps given as
+    placements get the answers of ``validate_grasps`` on the same backend."""
+    import wiregrasp_batch as wg
+
+    assert all(hasattr(wg, name) for name in wg.__all__)
+    stl = write_box(tmp_path)
+    config = wg.Config(plan=wg.PlanParams(units="mm", bitmap_size_px=1000),
+                       sim=wg.SimParams(backend="mujoco", max_combinations=3, **SHORT))
+    raw, plan = wg.plan(stl, config)
+    assert len(plan.candidates.xy_m) == 81 and len(plan.quadruples) > 3
+    prepared = wg.prepare(stl, config)
+    assert isinstance(prepared, wg.Prepared) and prepared.sha256 == raw.sha256
+    assert prepared.n_grasps == 3 and prepared.n_valid == len(plan.quadruples)
+    assert {tuple(q) for q in prepared.indices} <= {tuple(q) for q in plan.quadruples}
+    assert prepared.pieces  # decomposed
+    again = wg.prepare(stl, config, decompose=False)  # the same seeded subset, no pieces
+    assert np.array_equal(again.indices, prepared.indices) and again.pieces is None
+    v = wg.validate(prepared, config)
+    assert v.backend == "mujoco" and len(v.result.code) == 3
+    assert v.result.counts == wg.count_verdicts(v.result.code)
+
+    given = wg.prepare(stl, config, placements=known_placements())
+    assert given.n_grasps == 3 and given.indices is None and given.plan is None
+    g = wg.validate(given, config)
+    ref = mujoco_c.result
+    assert g.result.code.tolist() == ref.code.tolist()
+    assert g.result.code[0] == wg.Verdict.SUCCESS and g.result.code[2] == wg.Verdict.FALL
+    assert np.allclose(g.result.rise_m, ref.rise_m, atol=1e-9)

@@ -313,6 +313,11 @@ class SimParams:
             _between(self, "gpu_min_worlds", 0, 1 << 22)
         if self.max_combinations is not None:
             _between(self, "max_combinations", 1, 1 << 31)
+        _between(self, "seed", 0, (1 << 32) - 1)
+        for name in ("nconmax", "njmax"):
+            if getattr(self, name) is not None:
+                _between(self, name, 1, 1 << 20)
+        _between(self, "solref_timeconst_s", 2e-5, 1.0)
         _check(self, "timestep_s", self.solref_timeconst_s >= 2 * self.timestep_s,
                f"must be at most half the contact time constant ({self.solref_timeconst_s} s)")
         _between(self, "solref_dampratio", 0.05, 2.0)
