@@ -101,9 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", help="candidate points and every valid quadruple of a part",
                         description="Plan grasps: silhouette, offset contour, candidate points, "
-                                    "valid quadruples. Writes plan.json and candidates.png.")
+                                    "valid quadruples. Writes plan.json and candidates.png; "
+                                    "a file of several bodies gets a folder per body.")
     pl.add_argument("part", help="STL file (binary or ASCII)")
-    pl.add_argument("--out", required=True, help="output folder")
+    pl.add_argument("--out", required=True, help="output folder (with several bodies: "
+                                                   "OUT/bodies.json and OUT/body_K/)")
     pl.add_argument("--export-grasp", type=_export_arg, action="append", default=[],
                     metavar="K", help="also write quadruple K merged with its hooks as GLB and "
                                       "STL (repeatable); the best grasp comes from the trials' "
@@ -117,7 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "simulation. Writes plan.json, candidates.png, results.json, "
                                     "combinations.csv, scene.xml and best_grasp.png.")
     rn.add_argument("part", help="STL file (binary or ASCII)")
-    rn.add_argument("--out", required=True, help="output folder")
+    rn.add_argument("--out", required=True, help="output folder (with several bodies: "
+                                                   "OUT/bodies.json and OUT/body_K/)")
+    rn.add_argument("--quiet", action="store_true",
+                    help="no progress display (there is none either when stderr is not a "
+                         "terminal)")
     rn.add_argument("--export-grasp", type=_export_arg, action="append", default=[],
                     metavar="K|best", help="also write quadruple K of the plan, or the best "
                                            "grasp (top-ranked; without a ranking the best "
@@ -134,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("part", help="STL file")
     va.add_argument("--grasps", required=True, help="GRASPS.json")
     va.add_argument("--out", required=True, help="output folder")
+    va.add_argument("--quiet", action="store_true", help="no progress display")
     add_param_options(va, PlanParams, "part and wire", given_grasps=True)
     _add_physics_options(va, given_grasps=True)
     va.set_defaults(func=cmd_validate)
@@ -176,7 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="CPU workers planning/decomposing ahead (default: cores - 1)")
     sw.add_argument("--ray", default=None, metavar="auto|ADDRESS",
                     help="run each part as a Ray task (one GPU each where GPUs exist)")
-    sw.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
+    sw.add_argument("--quiet", action="store_true",
+                    help="no progress display (none either when stderr is not a terminal; "
+                         "--verbose logs a line per part)")
     add_param_options(sw, PlanParams, "planning")
     _add_physics_options(sw)
     sw.set_defaults(func=cmd_sweep)
@@ -199,52 +208,132 @@ class _OneLineLog(logging.Handler):
         sys.stderr.write(f"{record.levelname.lower()}: {self.path}: {record.getMessage()}\n")
 
 
-def _report_plan(config, plan) -> None:
-    """Print the units chosen by ``--units auto``; warn about a mesh that is not watertight."""
-    part = plan.part
-    if config.plan.units == "auto":
-        ext = (part.bounds_m[1] - part.bounds_m[0]) / part.scale_to_m
-        print(f"units: auto -> {part.units} (extents {ext[0]:.4g} x {ext[1]:.4g} x "
-              f"{ext[2]:.4g} in file units)")
-    if not part.watertight:
-        log.warning("mesh is not watertight: centroid from the silhouette's area, not the "
-                    "centre of mass")
+def _report_units(config, bodies) -> None:
+    """Print the units chosen by ``--units auto`` (from the whole file's extents)."""
+    if config.plan.units != "auto":
+        return
+    import numpy as np
+
+    from wiregrasp_batch.planning.part import detect_units
+
+    pts = np.concatenate([b.triangles.reshape(-1, 3) for b in bodies])
+    ext = np.ptp(pts, axis=0)
+    unit = bodies[0].units if bodies[0].units != "auto" else detect_units(ext)
+    print(f"units: auto -> {unit} (extents {ext[0]:.4g} x {ext[1]:.4g} x {ext[2]:.4g} in file "
+          f"units)")
+
+
+def _report_plan(plan, body) -> None:
+    """Warn about a mesh that is not watertight."""
+    if not plan.part.watertight:
+        what = f"{body.name}: mesh" if body.index is not None else "mesh"
+        log.warning("%s is not watertight: centroid from the silhouette's area, not the "
+                    "centre of mass", what)
+
+
+def _out_dir(a, body) -> str:
+    """A part's output folder: OUT itself for the whole file, OUT/body_K for a body."""
+    return a.out if body.index is None else os.path.join(a.out, body.name)
+
+
+def _label(a, body) -> str:
+    name = os.path.basename(a.part)
+    return name if body.index is None else f"{name} {body.name}"
+
+
+def _plan_line(a, body, plan) -> str:
+    c = plan.candidates.counts()
+    line = (f"{_label(a, body)}: {len(plan.candidates.xy_m)} points ({c['concave']} concave, "
+            f"{c['flat']} flat, {c['convex']} convex), {len(plan.quadruples)} valid quadruples, "
+            f"centroid from {plan.centroid_source.replace('_', ' ')}, "
+            f"{plan.timings_s['total']:.2f} s")
+    if plan.no_grasp is not None:
+        line += f"\n  no grasp: {plan.no_grasp.message}"
+    return line
+
+
+def _body_row(body, plan, bodies) -> dict:
+    """bodies.json's row of one body (validation counts are added by ``run``)."""
+    first = next(b.index for b in bodies if b.sha256 == body.sha256)
+    lo = body.triangles.reshape(-1, 3).min(axis=0) * plan.part.scale_to_m
+    hi = body.triangles.reshape(-1, 3).max(axis=0) * plan.part.scale_to_m
+    return {"index": body.index, "dir": body.name, "sha256": body.sha256,
+            "copy_of": None if first == body.index else first,
+            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells,
+            "bounds_m": [lo.tolist(), hi.tolist()],
+            "n_candidates": int(plan.candidates.usable.sum()),
+            "n_quadruples": int(len(plan.quadruples)),
+            "no_grasp_reason": None if plan.no_grasp is None else plan.no_grasp.message}
+
+
+def _export_grasps(a, config, body, plan) -> None:
+    """``--export-grasp K``: the whole file must have quadruple K; a body without it is
+    noted and skipped."""
+    from wiregrasp_batch.reporting.results import export_grasp
+
+    n_quads = len(plan.quadruples)
+    for k in a.export_grasp:
+        if 0 <= k < n_quads:
+            export_grasp(_out_dir(a, body), plan, k, config.scene)
+        elif body.index is not None:
+            print(f"  note: {body.name} has {n_quads} quadruples: no grasp_{k}")
+
+
+def _check_exports(a, body, plan) -> None:
+    n_quads = len(plan.quadruples)
+    for k in a.export_grasp:
+        if k != "best" and body.index is None and not 0 <= k < n_quads:
+            raise InputError(a.part, f"--export-grasp {k}: the plan has {n_quads} quadruples "
+                                     f"(valid: 0..{n_quads - 1})" if n_quads else
+                             f"--export-grasp {k}: the plan has no quadruples")
+
+
+def _finish_bodies(a, config, bodies, rows) -> None:
+    """With several bodies: OUT/bodies.json and one printed line per body."""
+    from wiregrasp_batch.reporting.results import write_bodies
+
+    if len(bodies) < 2:
+        return
+    write_bodies(a.out, a.part, bodies[0].file_sha256, rows, config.to_dict())
+    print(f"{os.path.basename(a.part)}: {len(bodies)} bodies")
+    for r in rows:
+        copy = "" if r["copy_of"] is None else f" (copy of body_{r['copy_of']})"
+        what = (f"{r['n_quadruples']} valid quadruples" if r["no_grasp_reason"] is None
+                else f"no grasp: {r['no_grasp_reason']}")
+        if r.get("n_combinations"):
+            rate = r["success_rate"]
+            what += (f", {r['n_combinations']} validated, {r['n_success']} success "
+                     f"({100 * (rate or 0):.1f} %)")
+        print(f"  {r['dir']}{copy}: {what}")
+    print(f"wrote {os.path.join(a.out, 'bodies.json')} and a folder per body")
 
 
 def cmd_plan(a) -> int:
-    from wiregrasp_batch.pipeline import plan as plan_part_file
-    from wiregrasp_batch.reporting.results import export_grasp, write_plan
+    from wiregrasp_batch.pipeline import plan_body, split_bodies
+    from wiregrasp_batch.reporting.results import write_plan
 
     config = Config(plan=params_from_args(PlanParams, a))
     if "best" in a.export_grasp:
         raise InputError(a.part, "--export-grasp best: the best grasp comes from the trials' "
                                  "ranking, which plan does not run (run PART --export-grasp "
                                  "best ranks and exports it)")
-    t0 = time.perf_counter()
-    raw, plan = plan_part_file(a.part, config)
-    _report_plan(config, plan)
-    n_quads = len(plan.quadruples)
-    _check_exports(a.part, a.export_grasp, n_quads)
-    plan.timings_s["total"] = time.perf_counter() - t0
-    write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
-    for k in a.export_grasp:
-        export_grasp(a.out, plan, k, config.scene)
-    c = plan.candidates.counts()
-    print(f"{os.path.basename(a.part)}: {len(plan.candidates.xy_m)} points ({c['concave']} "
-          f"concave, {c['flat']} flat, {c['convex']} convex), {n_quads} valid quadruples, "
-          f"centroid from {plan.centroid_source.replace('_', ' ')}, "
-          f"{plan.timings_s['total']:.2f} s")
-    print(f"wrote {os.path.join(a.out, 'plan.json')} and candidates.png")
+    bodies = split_bodies(a.part, config)
+    _report_units(config, bodies)
+    rows = []
+    for body in bodies:
+        t0 = time.perf_counter()
+        plan = plan_body(body, config)
+        _report_plan(plan, body)
+        _check_exports(a, body, plan)
+        plan.timings_s["total"] = time.perf_counter() - t0 + body.read_s
+        out = _out_dir(a, body)
+        write_plan(out, plan, a.part, body.file_sha256, config.to_dict(), body)
+        _export_grasps(a, config, body, plan)
+        print(_plan_line(a, body, plan))
+        print(f"wrote {os.path.join(out, 'plan.json')} and candidates.png")
+        rows.append(_body_row(body, plan, bodies))
+    _finish_bodies(a, config, bodies, rows)
     return 0
-
-
-def _check_exports(part, exports, n_quads: int) -> None:
-    """Every quadruple index of --export-grasp exists in the plan (InputError if not)."""
-    for k in exports:
-        if k != "best" and not 0 <= k < n_quads:
-            raise InputError(part, f"--export-grasp {k}: the plan has {n_quads} quadruples "
-                                   f"(valid: 0..{n_quads - 1})" if n_quads else
-                             f"--export-grasp {k}: the plan has no quadruples")
 
 
 def _robust_row(r):
@@ -261,7 +350,7 @@ def _robust_row(r):
 
 def _print_ranking(summary, ranking, n_show: int = 3) -> None:
     """The ranking's time and its best grasps, under the summary."""
-    r = summary["ranking"]
+    r = summary.get("ranking")
     if r is None:
         return
     print(f"  ranking: {r['n_ranked']} grasps x {r['trials']} trials in "
@@ -276,6 +365,12 @@ def _print_ranking(summary, ranking, n_show: int = 3) -> None:
 
 
 def _print_summary(name, summary):
+    if summary.get("no_grasp_reason"):
+        print(f"{name}  (no valid quadruple: nothing to validate)")
+        print(f"  number of valid candidate points  {summary['n_candidates']}")
+        print("  number of valid combinations      0")
+        print(f"  no grasp: {summary['no_grasp_reason']}")
+        return
     rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
              else summary["n_candidates"]),
             ("number of valid combinations", summary["n_combinations"]
@@ -305,55 +400,94 @@ def _print_summary(name, summary):
         print(f"  note: {n}")
 
 
-def _validate_and_write(a, config, prep, t_start, every: bool = False):
-    """Validate, rank (every grasp with ``every``, else the nominal successes), write and
-    print. Returns (Validation, summary, Ranking or None)."""
+def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=True,
+                        every: bool = False):
+    """Validate ``prep``, rank it (every grasp with ``every``, else its nominal successes) and
+    write its results into ``out`` (default ``--out``); a part without grasps gets an empty
+    result with its reason. Returns (summary, Validation or None, Ranking or None)."""
     from wiregrasp_batch.pipeline import rank, validate
-    from wiregrasp_batch.reporting.results import validation_summary, write_validation
+    from wiregrasp_batch.reporting.results import (
+        no_grasp_summary,
+        validation_summary,
+        write_validation,
+    )
 
+    out = out or a.out
+    body = prep.body
+    sha = prep.sha256 if body is None else body.file_sha256
+    label = os.path.basename(a.part) if body is None else _label(a, body)
+    val = ranking = None
     if prep.n_grasps == 0:
-        raise InputError(a.part, "no valid quadruple to validate")
-    val = validate(prep, config, cache_dir=a.cache_dir)
-    ranking = rank(prep, val, config, cache_dir=a.cache_dir, every=every)
-    summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
-                                 config.sim, prep.n_valid, ranking)
-    doc = write_validation(a.out, val, summary, config.to_dict(), prep.indices, a.part,
-                           prep.sha256, ranking, config.trials.ranking_size)
-    _print_summary(os.path.basename(a.part), summary)
-    _print_ranking(summary, doc["ranking"] or [])
-    print(f"wrote {os.path.join(a.out, 'results.json')}, combinations.csv, scene.xml, "
-          f"best_grasp.png")
-    return val, summary, ranking
+        summary = no_grasp_summary(prep.n_candidates, time.perf_counter() - t_start,
+                                   config.sim, prep.plan.no_grasp.message)
+    else:
+        val = validate(prep, config, cache_dir=a.cache_dir, progress=progress)
+        ranking = rank(prep, val, config, cache_dir=a.cache_dir, every=every,
+                       progress=progress)
+        summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
+                                     config.sim, prep.n_valid, ranking)
+    doc = write_validation(out, val, summary, config.to_dict(), prep.indices, a.part, sha, body,
+                           ranking, config.trials.ranking_size)
+    if show:
+        _print_summary(label, summary)
+        _print_ranking(summary, doc["ranking"] or [])
+        print(f"wrote {os.path.join(out, 'results.json')}, combinations.csv"
+              + (", scene.xml, best_grasp.png" if val is not None else ""))
+    return summary, val, ranking
 
 
-def _export_run(a, config, prep, val, ranking) -> None:
-    """run's --export-grasp: quadruples of the plan by index, and the grasp shown ('best')."""
+def _export_run(a, config, prep, val, ranking, out) -> None:
+    """run's --export-grasp into ``out``: quadruples of the plan by index, and the grasp shown
+    ('best': the top-ranked one); a part or body without it is noted."""
     from wiregrasp_batch.reporting.results import export_grasp, export_poses, shown_grasp
 
+    n_quads = len(prep.plan.quadruples)
     for k in a.export_grasp:
-        if k == "best":
-            paths = export_poses(a.out, prep.part, config.plan, config.scene, prep.poses,
+        if k == "best" and val is not None:
+            paths = export_poses(out, prep.part, config.plan, config.scene, prep.poses,
                                  shown_grasp(val, ranking), "best")
+        elif k != "best" and 0 <= k < n_quads:
+            paths = export_grasp(out, prep.plan, k, config.scene)
         else:
-            paths = export_grasp(a.out, prep.plan, k, config.scene)
+            print(f"  note: no grasp to export as grasp_{k} ({n_quads} quadruples)")
+            continue
         print(f"wrote {paths[0]} and {os.path.basename(paths[1])}")
 
 
 def cmd_run(a) -> int:
-    from wiregrasp_batch.pipeline import prepare
+    from wiregrasp_batch.display import ProgressDisplay
+    from wiregrasp_batch.physics.validate import check_lift_is_judgeable
+    from wiregrasp_batch.pipeline import prepare, split_bodies
     from wiregrasp_batch.reporting.results import write_plan
 
     config = config_from_args(a)
-    t0 = time.perf_counter()
+    check_lift_is_judgeable(config)
+    display = ProgressDisplay(a.quiet)
+    bodies = split_bodies(a.part, config)
+    _report_units(config, bodies)
+    rows = []
+    try:
+        for body in bodies:
+            t0 = time.perf_counter()
+            out = _out_dir(a, body)
+            display.prefix = "" if body.index is None else f"{body.name}: "
 
-    def on_plan(raw, plan):
-        _report_plan(config, plan)
-        _check_exports(a.part, a.export_grasp, len(plan.quadruples))
-        write_plan(a.out, plan, a.part, raw.sha256, config.to_dict())
+            def on_plan(b, plan, out=out):
+                _report_plan(plan, b)
+                _check_exports(a, b, plan)
+                write_plan(out, plan, a.part, b.file_sha256, config.to_dict(), b)
 
-    prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan)
-    val, _, ranking = _validate_and_write(a, config, prep, t0)
-    _export_run(a, config, prep, val, ranking)
+            prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan, body=body,
+                           progress=display)
+            summary, val, ranking = _validate_and_write(a, config, prep, t0, out, display,
+                                                        show=len(bodies) == 1)
+            _export_run(a, config, prep, val, ranking, out)
+            rows.append({**_body_row(body, prep.plan, bodies),
+                         **{k: summary[k] for k in ("n_combinations", "n_success",
+                                                    "success_rate")}})
+    finally:
+        display.close()
+    _finish_bodies(a, config, bodies, rows)
     return 0
 
 
@@ -393,13 +527,19 @@ def read_grasps(path):
 
 
 def cmd_validate(a) -> int:
+    from wiregrasp_batch.display import ProgressDisplay
     from wiregrasp_batch.pipeline import prepare
 
     config = config_from_args(a)
     placements = read_grasps(a.grasps)
     t0 = time.perf_counter()
-    prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir)
-    _validate_and_write(a, config, prep, t0, every=True)
+    display = ProgressDisplay(a.quiet)
+    try:
+        prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir,
+                       progress=display)
+        _validate_and_write(a, config, prep, t0, progress=display, every=True)
+    finally:
+        display.close()
     return 0
 
 
@@ -445,7 +585,19 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def _sweep_line(r, w) -> str:
+    name = os.path.basename(r["path"]) + (f" {r['body']}" if r.get("body") else "")
+    copies = f"  (x{r['copies']}: identical bodies computed once)" if r.get("copies", 1) > 1 else ""
+    if r["status"] != "done":
+        return f"  {name:<{w}}  ERROR  {r['error']}"
+    if r.get("no_grasp_reason"):
+        return f"  {name:<{w}}  done   no grasp: {r['no_grasp_reason']}{copies}"
+    return (f"  {name:<{w}}  done   {r['n_combinations']:>7} combinations  "
+            f"{100 * (r['success_rate'] or 0):5.1f} % success  {r['wall_s']:7.1f} s{copies}")
+
+
 def cmd_sweep(a) -> int:
+    from wiregrasp_batch.display import ProgressDisplay
     from wiregrasp_batch.sweep.driver import run_sweep
 
     config = config_from_args(a)
@@ -454,11 +606,14 @@ def cmd_sweep(a) -> int:
     from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
     check_lift_is_judgeable(config)
+    display = ProgressDisplay(a.quiet)
     try:
-        res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.quiet,
-                        a.ray)
+        res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.ray,
+                        progress=display)
     except FileNotFoundError as e:
         raise InputError(str(e), "no such file or folder") from None
+    finally:
+        display.close()
     if res["files"] == 0:
         raise InputError(" ".join(a.inputs), "no STL files found")
     rows = res["rows"]
@@ -467,14 +622,10 @@ def cmd_sweep(a) -> int:
           + (f", {res['skipped_errors']} of them failed earlier: --retry-errors retries them)"
              if res["skipped_errors"] else ")"))
     if rows:
-        w = max(len(os.path.basename(r["path"])) for r in rows)
+        w = max(len(os.path.basename(r["path"]) + (f" {r['body']}" if r.get("body") else ""))
+                for r in rows)
         for r in rows:
-            name = os.path.basename(r["path"])
-            if r["status"] == "done":
-                print(f"  {name:<{w}}  done   {r['n_combinations']:>7} combinations  "
-                      f"{100 * (r['success_rate'] or 0):5.1f} % success  {r['wall_s']:7.1f} s")
-            else:
-                print(f"  {name:<{w}}  ERROR  {r['error']}")
+            print(_sweep_line(r, w))
     return 1 if res["failed"] or res["skipped_errors"] else 0
 
 

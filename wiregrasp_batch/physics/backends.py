@@ -98,12 +98,14 @@ def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
 
 
 def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
-                   notes: list, variation=None):
+                   notes: list, on_steps=None, variation=None):
     """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
     (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
 
-    ``first`` is the batch's first world in the whole run (for the notes); ``variation`` the
-    batch's per-world physics (``variations.WorldVariation``, trials) or None. Returns
+    ``first`` is the batch's first world in the whole run (for the notes); ``on_steps``, if
+    given, is told (steps done, worlds decided) as the batch goes (``WarpBatch.run``);
+    ``variation`` the batch's per-world physics (``variations.WorldVariation``, trials) or
+    None. Returns
     (BatchResult, LiveState or None: the undecided worlds handed over)."""
     from wiregrasp_batch.physics.scene import buffer_sizes
     from wiregrasp_batch.physics.warp_batch import WarpBatch
@@ -113,7 +115,7 @@ def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int,
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
         batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
                           sim.deterministic, variation)
-        res = batch.run(sim.nstep, handover_live=handover_live)
+        res = batch.run(sim.nstep, handover_live=handover_live, on_steps=on_steps)
         if not batch.overflowed():
             break
         if attempt < MAX_BUFFER_RETRIES:
@@ -135,7 +137,7 @@ def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread
 
     w = live.worlds
     t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live,
-                   None if variation is None else variation.take(w))
+                   variation=None if variation is None else variation.take(w))
     for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m",
                  "pen_bed_m", "untrusted"):
         getattr(res, name)[w] = getattr(t, name)

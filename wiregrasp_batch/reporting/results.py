@@ -34,15 +34,26 @@ def write_image(path, img) -> None:
         raise OSError(f"could not write {path}")
 
 
-def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
-    """The plan.json document (coordinates in the part's own frame, metres)."""
+def body_to_dict(body) -> dict | None:
+    """plan.json's ``body``: which body of the file was planned (None for the whole file)."""
+    if body is None or body.index is None:
+        return None
+    return {"index": body.index, "count": body.count, "sha256": body.sha256,
+            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells}
+
+
+def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None) -> dict:
+    """The plan.json document (coordinates in the part's own frame, metres). ``sha256`` is the
+    file's; ``body`` (a ``pipeline.Body``) says which body of it this is."""
     c = plan.candidates
     cands = [{"x_m": float(p[0]), "y_m": float(p[1]), "kind": KIND_NAMES[int(k)],
               "dir": [float(d[0]), float(d[1])], "turn_deg": float(t)}
              for p, k, d, t in zip(c.xy_m, c.kind, c.dir_xy, c.turn_deg, strict=True)]
+    ng = plan.no_grasp
     return {
         "part": os.path.abspath(part_path),
         "sha256": sha256,
+        "body": body_to_dict(body),
         "units": plan.part.units,
         "scale_to_m": plan.part.scale_to_m,
         "orientation_transform": plan.part.transform.tolist(),
@@ -51,22 +62,28 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict) -> dict:
         "centroid_m": [float(plan.centroid_m[0]), float(plan.centroid_m[1])],
         "centroid_source": plan.centroid_source,
         "distance_threshold_m": plan.max_distance_m,
+        "feature_scale_m": plan.params.feature_scale_m,
         "bitmap": {"width_px": plan.frame.width_px, "height_px": plan.frame.height_px,
                    "pixels_per_mm": plan.frame.scale_px_per_m / 1e3,
                    "center_m": list(plan.frame.center_m)},
         "params": config_dict,
         "counts": c.counts(),
+        # candidates convex at the sampling scale only, let go at the feature scale
+        "below_feature_scale": np.flatnonzero(c.below_scale).tolist(),
+        "n_quadruples": int(len(plan.quadruples)),
+        "no_grasp_reason": None if ng is None else ng.message,
+        "no_grasp_rule": None if ng is None else ng.rule,
         "candidates": cands,
         "quadruples": np.asarray(plan.quadruples).tolist(),
         "timings_s": {k: round(float(v), 6) for k, v in plan.timings_s.items()},
     }
 
 
-def write_plan(out_dir, plan, part_path, sha256, config_dict) -> dict:
+def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None) -> dict:
     """Write plan.json and candidates.png into ``out_dir``; returns the JSON document."""
     from wiregrasp_batch.reporting.figures import candidates_figure
 
-    doc = plan_to_dict(plan, part_path, sha256, config_dict)
+    doc = plan_to_dict(plan, part_path, sha256, config_dict, body)
     write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
     write_json_atomic(os.path.join(out_dir, "plan.json"), doc)
     return doc
@@ -244,17 +261,37 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
         "notes": list(val.notes),
         "timings_s": {k: round(float(v), 4) for k, v in val.timings_s.items()},
         "ranking": ranking_summary(ranking),
+        "no_grasp_reason": None,
+    }
+
+
+def no_grasp_summary(n_candidates, wall_s: float, sim, reason: str) -> dict:
+    """The summary of a part without a valid quadruple: a finished result with no combination,
+    the keys of :func:`validation_summary` and the reason (plan.json's ``no_grasp_reason``)."""
+    return {
+        "n_candidates": None if n_candidates is None else int(n_candidates),
+        "n_combinations": 0, "n_valid_combinations": 0,
+        "n_fall": 0, "n_tilt": 0, "n_unstable": 0, "n_success": 0, "success_rate": None,
+        "backend": None, "device": None, "timestep_s": sim.timestep_s,
+        "sim_seconds": sim.nstep * sim.timestep_s, "wall_seconds": round(wall_s, 4),
+        "max_rest_penetration_mm": None, "max_bed_penetration_mm": None,
+        "penetration_limit_mm": None, "n_untrusted": 0, "n_pieces": None, "part_mass_kg": None,
+        "decomposition_cached": None, "notes": [], "timings_s": {},
+        "no_grasp_reason": reason, "ranking": None,
     }
 
 
 def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=None,
-                     part_path=None, sha256=None, ranking=None, ranking_size: int = 20) -> dict:
+                     part_path=None, sha256=None, body=None, ranking=None,
+                     ranking_size: int = 20) -> dict:
     """results.json, combinations.csv, scene.xml and best_grasp.png (the top-ranked grasp, or
     the best nominal one without a ranking); results.json's ``ranking`` lists the
-    ``ranking_size`` best ranked grasps."""
-    rows = validation_rows(val, indices, ranking)
+    ``ranking_size`` best ranked grasps. ``val`` None: a part without grasps
+    (``no_grasp_summary``), results.json and an empty combinations.csv only."""
+    rows = [] if val is None else validation_rows(val, indices, ranking)
     doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
-           "summary": summary, "params": config_dict, "combinations": rows,
+           "body": body_to_dict(body), "summary": summary, "params": config_dict,
+           "combinations": rows,
            "ranking": None if ranking is None else ranking_entries(ranking, rows, ranking_size)}
     _write_csv(out_dir, rows)
     if len(rows):
@@ -295,6 +332,17 @@ def _write_csv(out_dir, rows) -> None:
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
     os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
+
+
+def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_dict: dict) -> dict:
+    """OUT/bodies.json: the file's bodies, one row each (sub-folder, own mesh hash, which
+    earlier body it is an exact copy of, plan and validation counts, why it has no grasp)."""
+    from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
+
+    doc = {"part": os.path.abspath(part_path), "sha256": file_sha256, "n_bodies": len(rows),
+           "min_body_fraction": MIN_BODY_FRACTION, "params": config_dict, "bodies": rows}
+    write_json_atomic(os.path.join(out_dir, "bodies.json"), doc)
+    return doc
 
 
 def write_scene_xml(path, val, k: int) -> None:
