@@ -194,6 +194,7 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
 
 def test_verdict_kernel_matches_numpy_reference():
     from wiregrasp_batch.kernels import lift
+    from wiregrasp_batch.physics.warp_batch import verdict_inputs
 
     t, pos, quat, vel = synthetic()
     nworld, nstep = pos.shape[:2]
@@ -209,6 +210,9 @@ def test_verdict_kernel_matches_numpy_reference():
         time = wp.zeros(nworld, dtype=float)
         wz0 = wp.array(wire_z0.astype(np.float32), dtype=float)
         d_overflow, overflow = z(int), z(int)
+        steady, t_dec, win_n = z(int), z(), wp.full(nworld, -1, dtype=int)
+        win_pos = wp.zeros(nworld, dtype=wp.vec3)
+        win_q, win_max = wp.zeros(nworld, dtype=wp.vec4), wp.zeros(nworld, dtype=wp.vec4)
         for s in range(nstep):
             qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
             qvel.assign(vel[:, s].astype(np.float32))
@@ -216,10 +220,9 @@ def test_verdict_kernel_matches_numpy_reference():
             # world 4 overflows from the start; world 1 only at the last step, after its fall
             d_overflow.assign(np.array([0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0], np.int32))
             wp.launch(lift.verdict_step, dim=nworld,
-                      inputs=[0, 0, VP.settle_s, VP.lift_speed_m_s, VP.lift_height_m, VP.slack_m,
-                              VP.fall_m, VP.tilt_rad, VP.max_speed_m_s, time, qpos, qvel, wz0,
-                              d_overflow],
-                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow])
+                      inputs=[0, 0, *verdict_inputs(VP, nstep), time, qpos, qvel, wz0, d_overflow],
+                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow, steady,
+                               t_dec, win_n, win_pos, win_q, win_max, z(int)])
         counts = wp.zeros(4, dtype=int)
         untrusted = z(int)
         t_end = float(t[-1])
@@ -232,8 +235,8 @@ def test_verdict_kernel_matches_numpy_reference():
         step_deg = 20.0 / (nstep - 1)
         assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
         wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
-                                                       rise], outputs=[code, t_fail, untrusted,
-                                                                       counts])
+                                                       rise, steady],
+                  outputs=[code, t_fail, t_dec, untrusted, counts])
     assert np.array_equal(k_code_pre, ref.code)
     assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
     assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
@@ -342,7 +345,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
     res = b.run(cfg.sim.nstep, handover_live=handover_live)
     assert b.live is not None and len(b.live.worlds) <= handover_live
-    assert 1 < b.live.step < cfg.sim.nstep // 2
+    assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep // 2))  # each world's
     if handover_live == 1:
         assert b.live.worlds.tolist() == [0]
     res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,

@@ -259,6 +259,25 @@ class SimParams:
         With ``backend='auto'`` on a GPU: at most this many combinations run on MuJoCo C from
         the start (None: 64 per core, the crossover measured on a 16-core H100 host, see
         ``backends.starts_on_cpu``).
+    early_success : bool
+        Decide a grasp a success as soon as it is proven steady (``physics/verdicts.py``: picked
+        up, then steady over a window by the four tolerances below, and the window's drift
+        extrapolated over the rest of the lift reaches no threshold); its world stops there,
+        and its max tilt and slip are those up to the decision. False (``--full-lift``):
+        every grasp that does not fail is simulated for the whole lift.
+    steady_window_s : float
+        Length of that window, s.
+    steady_drift_mm, steady_rotation_deg : float
+        Largest change over the window of the part's height relative to the wires (mm) and of
+        its orientation (degrees).
+    steady_speed_mm_s, steady_spin_deg_s : float
+        Largest speed relative to the hooks (mm/s) and angular speed (degrees/s) at any step of
+        the window.
+    settle_once : bool
+        Settle the part in one world and start every world from that state
+        (``physics/settle.py``; every world settles on its own if the part moved more than
+        half the tip gap while settling). False (``--settle-each-world``): every world
+        settles on its own.
     """
 
     backend: str = option("auto", "auto: CUDA if present, else MuJoCo C on all cores; cuda; "
@@ -294,6 +313,22 @@ class SimParams:
                                        "finish on MuJoCo C (0: never)")
     gpu_min_worlds: int | None = option(None, "auto on a GPU: at most N quadruples run on "
                                               "MuJoCo C from the start (default: 64 per core)")
+    early_success: bool = option(True, "simulate every grasp for the whole lift (default: a "
+                                       "grasp proven steady is decided a success there)",
+                                 invert="--full-lift")
+    steady_window_s: float = option(0.25, "early success: a picked-up part must stay steady "
+                                          "over this window, s")
+    steady_drift_mm: float = option(0.01, "early success: largest change of the part's height "
+                                          "relative to the wires over the window, mm")
+    steady_rotation_deg: float = option(0.01, "early success: largest rotation over the "
+                                              "window, degrees")
+    steady_speed_mm_s: float = option(10.0, "early success: largest speed relative to the "
+                                           "hooks in the window, mm/s")
+    steady_spin_deg_s: float = option(1.0, "early success: largest angular speed in the "
+                                           "window, degrees/s")
+    settle_once: bool = option(True, "every world settles on its own (default: one world "
+                                     "settles, every world starts from its state)",
+                               invert="--settle-each-world")
 
     def __post_init__(self):
         _one_of(self, "backend")
@@ -318,17 +353,33 @@ class SimParams:
         _between(self, "solref_dampratio", 0.05, 2.0)
         _between(self, "solver_iterations", 1, 1000)
         _between(self, "ls_iterations", 1, 1000)
+        _between(self, "steady_window_s", 0.001, 100.0)
+        _check(self, "steady_window_s", self.steady_window_s >= 2 * self.timestep_s,
+               f"must be at least two timesteps ({2 * self.timestep_s} s)")
+        _between(self, "steady_drift_mm", 0.0, 100.0)
+        _between(self, "steady_rotation_deg", 0.0, 90.0)
+        _between(self, "steady_speed_mm_s", 0.0, 1e4)
+        _between(self, "steady_spin_deg_s", 0.0, 1e5)
 
     @property
     def nstep(self) -> int:
         """Number of physics steps of one lift."""
         return max(1, int(round(self.lift_s / self.timestep_s)))
 
+    @property
+    def steady_steps(self) -> int:
+        """Steps of the early success rule's window (0: the rule is off)."""
+        if not self.early_success:
+            return 0
+        return max(2, int(round(self.steady_window_s / self.timestep_s)))
+
 
 # Bumped when the meaning of stored results changes, so that a sweep recomputes them.
 # 2: a world is frozen at its first failure (metrics, penetration and overflow up to it).
 # 3: the mujoco backend measures penetration (contact sensors); deep penetration -> unstable.
-RESULTS_VERSION = 3
+# 4: early success (a grasp proven steady is decided then: metrics up to the decision), and
+#    t_decided_s per combination.
+RESULTS_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -347,7 +398,7 @@ class Config:
         d = self.to_dict()
         # These change speed or run-to-run bits, not what the results mean.
         same = ("backend", "max_worlds", "retire_failed", "deterministic", "cpu_tail_worlds",
-                "gpu_min_worlds")
+                "gpu_min_worlds", "settle_once")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
         d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()

@@ -16,11 +16,36 @@ TILT = wp.constant(int(verdicts.Verdict.TILT))
 UNSTABLE = wp.constant(int(verdicts.Verdict.UNSTABLE))
 # Height a failed world's part is parked at, m: far above every hook and the bed.
 PARK_Z_M = wp.constant(float(verdicts.PARK_Z_M))
+# A world's finish state besides its failure code: still running, decided a success by the
+# early success rule, or at the end of its lift undecided (the final rules judge it).
+RUNNING = wp.constant(0)
+STEADY = wp.constant(1)
+ENDED = wp.constant(2)
 
 
 @wp.func
 def _rise(t: float, settle_s: float, speed: float, height: float) -> float:
     return wp.clamp(speed * (t - settle_s), 0.0, height)
+
+
+@wp.func
+def _hook_speed(t: float, settle_s: float, speed: float, height: float) -> float:
+    """The hooks' speed at time t: the lift speed while they rise, else 0 (verdicts.wire_speed)."""
+    r = speed * (t - settle_s)
+    if r > 0.0 and r < height:
+        return speed
+    return 0.0
+
+
+@wp.func
+def _angle(q: wp.vec4, q_ref: wp.vec4) -> float:
+    """Angle of R(q) R(q_ref)^T, rad: 2 atan2(|vector part|, |scalar part|) of q q_ref^-1
+    (verdicts.tilt_angle; accurate for small angles in float32)."""
+    w = wp.dot(q, q_ref)
+    v = wp.vec3(q[1], q[2], q[3])
+    v_ref = wp.vec3(q_ref[1], q_ref[2], q_ref[3])
+    u = q_ref[0] * v - q[0] * v_ref - wp.cross(v, v_ref)
+    return 2.0 * wp.atan2(wp.length(u), wp.abs(w))
 
 
 @wp.kernel
@@ -49,31 +74,31 @@ def park_failed(
     dofadr: int,
     # State in:
     code_in: wp.array(dtype=int),
+    finish_in: wp.array(dtype=int),
     # Data out:
     qpos_out: wp.array2d(dtype=float),
     qvel_out: wp.array2d(dtype=float),
 ):
-    """Retire a world whose verdict is decided: its part is parked at rest at PARK_Z_M.
+    """Retire a world whose verdict is decided (failed, proven steady by the early success
+    rule, or at the end of its lift): its part is parked at rest at PARK_Z_M.
 
-    Its verdict and metrics are frozen at the failure (``verdict_step`` returns early), so
+    Its verdict and metrics are frozen at the decision (``verdict_step`` returns early), so
     nothing it does from here on is read; parked, it has no contacts and no constraint rows,
     so it costs the batch's collision and solver loops (which run to the slowest world)
     nothing. Launched before each ``mjw.step``.
     """
     worldid = wp.tid()
-    if code_in[worldid] == NONE:
+    if code_in[worldid] == NONE and finish_in[worldid] == RUNNING:
         return
     qpos_out[worldid, qposadr + 2] = PARK_Z_M
     for i in range(6):
         qvel_out[worldid, dofadr + i] = 0.0
 
 
-@wp.kernel
-def verdict_step(
-    # Model:
+@wp.func
+def _judge(
     qposadr: int,
     dofadr: int,
-    # Params:
     settle_s: float,
     speed_m_s: float,
     height_m: float,
@@ -81,13 +106,20 @@ def verdict_step(
     fall_m: float,
     tilt_rad: float,
     max_speed_m_s: float,
-    # Data in:
+    t_end_s: float,
+    steady_steps: int,
+    steady_window_s: float,
+    steady_tol: wp.vec4,
+    timestep_s: float,
+    stop_step: int,
+    jump_step: int,
+    count: int,
+    worldid: int,
     time_in: wp.array(dtype=float),
     qpos_in: wp.array2d(dtype=float),
     qvel_in: wp.array2d(dtype=float),
     wire_z0_in: wp.array(dtype=float),
     overflow_in: wp.array(dtype=int),
-    # State in/out:
     code_out: wp.array(dtype=int),
     t_fail_out: wp.array(dtype=float),
     max_tilt_out: wp.array(dtype=float),
@@ -97,15 +129,16 @@ def verdict_step(
     ref_quat_out: wp.array(dtype=wp.vec4),
     rise_out: wp.array(dtype=float),
     overflow_out: wp.array(dtype=int),
+    finish_out: wp.array(dtype=int),
+    t_decided_out: wp.array(dtype=float),
+    win_n_out: wp.array(dtype=int),
+    win_pos_out: wp.array(dtype=wp.vec3),
+    win_quat_out: wp.array(dtype=wp.vec4),
+    win_max_out: wp.array(dtype=wp.vec4),
+    step_out: wp.array(dtype=int),
 ):
-    """Update one world's verdict from the state after a step (see verdicts.py for the rules).
-
-    A world whose verdict is decided is frozen: its metrics and its overflow bits are those up
-    to the failure, whatever it does afterwards (parked or not).
-    """
-    worldid = wp.tid()
-    if code_out[worldid] != NONE:
-        return
+    """One step of ``verdict_step`` for an undecided world (its step count ``count``): the
+    failure rules, then the early success rule's window (arguments as the kernel's)."""
     overflow_out[worldid] = overflow_out[worldid] | overflow_in[worldid]
     t = time_in[worldid]
     x = wp.vec3(qpos_in[worldid, qposadr], qpos_in[worldid, qposadr + 1],
@@ -138,21 +171,147 @@ def verdict_step(
         ref_quat_out[worldid] = q
         return
     slip = wp.max(ref_rel_out[worldid] - rel - slack_m, 0.0)
-    w = wp.dot(q, ref_quat_out[worldid])
-    trace = 4.0 * w * w - 1.0
-    ang = wp.acos(wp.clamp(0.5 * (trace - 1.0), -1.0, 1.0))
+    ang = _angle(q, ref_quat_out[worldid])
     max_slip_out[worldid] = wp.max(max_slip_out[worldid], slip)
     max_tilt_out[worldid] = wp.max(max_tilt_out[worldid], ang)
-    if rel - ref_rel_out[worldid] > fall_m:  # thrown above the wires: not physical
+    up = rel - ref_rel_out[worldid]
+    failed = True
+    if up > fall_m:  # thrown above the wires: not physical
         code_out[worldid] = UNSTABLE
-        t_fail_out[worldid] = t
     elif slip > fall_m:
         code_out[worldid] = FALL
-        t_fail_out[worldid] = t
     elif ang > tilt_rad:
         code_out[worldid] = TILT
+    else:
+        failed = False
+    if failed:
         t_fail_out[worldid] = t
-    rise_out[worldid] = x[2] - ref_z_out[worldid]
+    rise = x[2] - ref_z_out[worldid]
+    rise_out[worldid] = rise
+    if failed or steady_steps <= 0:
+        return
+    # The early success rule: windows of steady_steps steps from the first picked-up step.
+    spin = wp.length(wp.vec3(qvel_in[worldid, dofadr + 3], qvel_in[worldid, dofadr + 4],
+                             qvel_in[worldid, dofadr + 5]))
+    vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, speed_m_s, height_m)))
+    lifted = rise >= fall_m + slack_m
+    prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
+    n = win_n_out[worldid]
+    if n >= 0:
+        n += 1
+        m = win_max_out[worldid]
+        m = wp.vec4(wp.max(m[0], wp.length(prel - win_pos_out[worldid])),
+                    wp.max(m[1], _angle(q, win_quat_out[worldid])), wp.max(m[2], vrel),
+                    wp.max(m[3], spin))
+        win_max_out[worldid] = m
+        win_n_out[worldid] = n
+        quiet = (m[0] <= steady_tol[0] and m[1] <= steady_tol[1] and m[2] <= steady_tol[2]
+                 and m[3] <= steady_tol[3])
+        if not quiet:
+            n = -1  # out of tolerance: start again from here
+        elif n >= steady_steps:  # a whole window within tolerance
+            rem = t_end_s - t
+            rate = m[0] / steady_window_s
+            if (slip + rate * rem < fall_m and up + rate * rem < fall_m
+                    and ang + m[1] / steady_window_s * rem < tilt_rad):
+                if stop_step == 0 or count - steady_steps >= stop_step:
+                    finish_out[worldid] = STEADY
+                    t_decided_out[worldid] = t
+                    return
+                if count < jump_step:  # jump over the steady rise, to shortly before the stop
+                    by = jump_step - count
+                    t1 = t + float(by) * timestep_s
+                    qpos_in[worldid, qposadr + 2] = x[2] + (
+                        _rise(t1, settle_s, speed_m_s, height_m)
+                        - _rise(t, settle_s, speed_m_s, height_m))
+                    time_in[worldid] = t1
+                    step_out[worldid] = jump_step
+                    win_n_out[worldid] = -1
+                    return
+            n = -1  # whole but not proving: start again from here
+        if n < 0:
+            win_n_out[worldid] = -1
+    # a window that would straddle the stop could neither decide nor jump (verdicts.may_open)
+    may_open = stop_step == 0 or count >= stop_step or count + steady_steps < jump_step
+    if n < 0 and lifted and may_open:
+        win_n_out[worldid] = 0
+        win_pos_out[worldid] = prel
+        win_quat_out[worldid] = q
+        win_max_out[worldid] = wp.vec4(0.0, 0.0, vrel, spin)
+
+
+@wp.kernel
+def verdict_step(
+    # Model:
+    qposadr: int,
+    dofadr: int,
+    # Params:
+    settle_s: float,
+    speed_m_s: float,
+    height_m: float,
+    slack_m: float,
+    fall_m: float,
+    tilt_rad: float,
+    max_speed_m_s: float,
+    # Params of the early success rule (verdicts.py; steady_steps 0: off):
+    t_end_s: float,
+    steady_steps: int,
+    steady_window_s: float,
+    steady_tol: wp.vec4,
+    timestep_s: float,
+    stop_step: int,
+    jump_step: int,
+    nstep: int,
+    # Data in (time and part height out too, where a world jumps):
+    time_in: wp.array(dtype=float),
+    qpos_in: wp.array2d(dtype=float),
+    qvel_in: wp.array2d(dtype=float),
+    wire_z0_in: wp.array(dtype=float),
+    overflow_in: wp.array(dtype=int),
+    # State in/out:
+    code_out: wp.array(dtype=int),
+    t_fail_out: wp.array(dtype=float),
+    max_tilt_out: wp.array(dtype=float),
+    max_slip_out: wp.array(dtype=float),
+    ref_rel_out: wp.array(dtype=float),
+    ref_z_out: wp.array(dtype=float),
+    ref_quat_out: wp.array(dtype=wp.vec4),
+    rise_out: wp.array(dtype=float),
+    overflow_out: wp.array(dtype=int),
+    finish_out: wp.array(dtype=int),
+    t_decided_out: wp.array(dtype=float),
+    win_n_out: wp.array(dtype=int),
+    win_pos_out: wp.array(dtype=wp.vec3),
+    win_quat_out: wp.array(dtype=wp.vec4),
+    win_max_out: wp.array(dtype=wp.vec4),
+    step_out: wp.array(dtype=int),
+):
+    """Update one world's verdict from the state after a step (see verdicts.py for the rules).
+
+    A world whose verdict is decided (a failure, or ``finish_out`` STEADY: an early success, or
+    ENDED: its ``nstep`` steps done) is frozen: its metrics and its overflow bits are those up
+    to the decision, whatever it does afterwards (parked or not). ``steady_tol``: the early
+    success rule's tolerances (height change m, rotation rad, speed relative to the hooks m/s,
+    angular speed rad/s); the window state ``win_*`` is ``VerdictTracker``'s, ``step_out``
+    each world's steps done.
+
+    A window proven steady while the hooks' stop lies ahead makes the world jump over its
+    steady rise to ``jump_step`` (verdicts.jump_state): its time and its part's height advance
+    in place, ahead of the next step.
+    """
+    worldid = wp.tid()
+    count = step_out[worldid] + 1
+    step_out[worldid] = count
+    if code_out[worldid] != NONE or finish_out[worldid] != RUNNING:
+        return
+    _judge(qposadr, dofadr, settle_s, speed_m_s, height_m, slack_m, fall_m, tilt_rad,
+           max_speed_m_s, t_end_s, steady_steps, steady_window_s, steady_tol, timestep_s,
+           stop_step, jump_step, count, worldid, time_in, qpos_in, qvel_in, wire_z0_in,
+           overflow_in, code_out, t_fail_out, max_tilt_out, max_slip_out, ref_rel_out,
+           ref_z_out, ref_quat_out, rise_out, overflow_out, finish_out, t_decided_out,
+           win_n_out, win_pos_out, win_quat_out, win_max_out, step_out)
+    if count >= nstep and code_out[worldid] == NONE and finish_out[worldid] == RUNNING:
+        finish_out[worldid] = ENDED
 
 
 @wp.kernel
@@ -165,6 +324,7 @@ def max_penetration(
     geom_in: wp.array(dtype=wp.vec2i),
     worldid_in: wp.array(dtype=int),
     code_in: wp.array(dtype=int),
+    finish_in: wp.array(dtype=int),
     # Data out:
     pen_bed_out: wp.array(dtype=float),
     pen_wire_out: wp.array(dtype=float),
@@ -176,7 +336,7 @@ def max_penetration(
     if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
         return
     worldid = worldid_in[conid]
-    if code_in[worldid] != NONE:
+    if code_in[worldid] != NONE or finish_in[worldid] != RUNNING:
         return
     depth = -dist_in[conid]
     g = geom_in[conid]
@@ -197,19 +357,27 @@ def finalize(
     overflow_in: wp.array(dtype=int),
     pen_wire_in: wp.array(dtype=float),
     rise_in: wp.array(dtype=float),
+    finish_in: wp.array(dtype=int),
     # State in/out:
     code_out: wp.array(dtype=int),
     t_fail_out: wp.array(dtype=float),
+    t_decided_out: wp.array(dtype=float),
     untrusted_out: wp.array(dtype=int),
     counts_out: wp.array(dtype=int),
 ):
-    """Final verdict per world, then counts_out[verdict] += 1.
+    """Final verdict per world, then counts_out[verdict] += 1 (verdicts.final_verdicts).
 
     Untrusted (buffer overflow, or penetration deeper than the wire is thick) -> unstable;
-    never failed but did not rise with the hooks -> fall.
+    never failed, not proven steady and did not rise with the hooks -> fall. ``t_decided_out``
+    becomes when the verdict was decided (verdicts.decision_times): the failure, the early
+    success, or the lift's end.
     """
     worldid = wp.tid()
     c = code_out[worldid]
+    steady = finish_in[worldid] == STEADY
+    t_stop = t_end_s
+    if steady:
+        t_stop = t_decided_out[worldid]
     untrusted = 0
     if (overflow_in[worldid] & overflow_mask) != 0:
         untrusted = 1
@@ -217,11 +385,14 @@ def finalize(
         untrusted = 1
     if untrusted == 1:
         if c == NONE:
-            t_fail_out[worldid] = t_end_s
+            t_fail_out[worldid] = t_stop
         c = UNSTABLE
-    elif c == NONE and not (rise_in[worldid] >= min_rise_m):
+    elif c == NONE and not steady and not (rise_in[worldid] >= min_rise_m):
         c = FALL
         t_fail_out[worldid] = t_end_s
+    if c != NONE:
+        t_stop = t_fail_out[worldid]
     code_out[worldid] = c
+    t_decided_out[worldid] = t_stop
     untrusted_out[worldid] = untrusted
     wp.atomic_add(counts_out, c, 1)

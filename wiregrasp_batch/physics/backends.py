@@ -132,8 +132,8 @@ def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread
 
     w = live.worlds
     t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live)
-    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m",
-                 "pen_bed_m", "untrusted"):
+    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
+                 "pen_wire_m", "pen_bed_m", "untrusted"):
         getattr(res, name)[w] = getattr(t, name)
     res.counts = count_verdicts(res.code)
     res.timings_s["cpu_tail"] = t.timings_s["step"]
@@ -156,7 +156,8 @@ def concat_results(results) -> BatchResult:
                 out[k] = out.get(k, zero) + v
         return out
 
-    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"), max_tilt_rad=cat("max_tilt_rad"),
+    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"),
+                       t_decided_s=cat("t_decided_s"), max_tilt_rad=cat("max_tilt_rad"),
                        max_slip_m=cat("max_slip_m"), rise_m=cat("rise_m"),
                        pen_wire_m=cat("pen_wire_m"), pen_bed_m=cat("pen_bed_m"),
                        untrusted=cat("untrusted"), counts=add((r.counts for r in results), 0),

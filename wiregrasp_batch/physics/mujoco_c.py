@@ -3,7 +3,8 @@
 The reference in tests and the baseline in benchmarks. Hook poses per step are given as mocap
 controls; verdicts come from the NumPy twin of the Warp kernels (``verdicts.py``), penetration
 from contact sensors. Rolled out in time chunks so memory stays bounded for long lifts, and so
-that decided worlds drop out of the rollout.
+that decided worlds (failed, or proven steady by the early success rule) drop out of the
+rollout. ``settle_mujoco`` settles one world, whose state every world can start from.
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ from wiregrasp_batch.physics.verdicts import (
     VerdictParams,
     VerdictTracker,
     count_verdicts,
+    decision_times,
     final_verdicts,
+    jump_state,
     wire_rise,
 )
 from wiregrasp_batch.planning.hooks import mocap_pose
@@ -29,31 +32,111 @@ _TIME_CHUNK = 500
 
 
 def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
-               nthread: int | None = None, retire: bool = True, start=None) -> BatchResult:
+               nthread: int | None = None, retire: bool = True, start=None,
+               on_chunk=None) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.physics.warp_batch.WarpBatch`; ``nthread`` defaults
-    to all cores. With ``retire``, a world whose verdict is decided is no longer rolled out from the
-    next time chunk on (the Warp backends park its part instead, every step): the verdicts are
-    frozen at the failure either way. Penetration is read from the scene's contact sensors
-    (``scene.PEN_SENSORS``); a world whose part went deeper into a wire than the wire is thick
-    is untrusted, hence unstable, as on the Warp backends.
+    to all cores. With ``retire``, a world whose verdict is decided (failed, or proven a success
+    by the early success rule) is no longer rolled out from the next time chunk on (the Warp
+    backends park its part instead, every step): the verdicts are frozen at the decision either
+    way. Penetration is read from the scene's contact sensors (``scene.PEN_SENSORS``); a world
+    whose part went deeper into a wire than the wire is thick is untrusted, hence unstable, as
+    on the Warp backends.
 
-    ``start``: a ``types.LiveState`` of these worlds (same order) handed over mid-lift by
-    another backend: the rollout continues from its step, physical and verdict state.
+    ``start``: a ``types.LiveState`` of these worlds (same order), each at its own step: the
+    settled state of :func:`settle_mujoco` (settling once for every world), or the undecided
+    worlds of another backend handed over mid-lift; the rollout continues from each world's
+    step, physical and verdict state. ``on_chunk`` (diagnostics): called with the arguments
+    of every ``VerdictTracker.update`` (times, pos, quat, vel, pen, worlds), before it.
+    """
+    return _run(_no_autoreset(mjm), info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start,
+                on_chunk)
+
+
+def _no_autoreset(mjm):
+    """A copy of the model with MuJoCo's auto-reset off.
+
+    MuJoCo C resets a world whose accelerations blow up and carries on from the start, which
+    would hide the instability from the verdicts. With the reset off, NaN or runaway values
+    stay in the state and the tracker marks the world unstable. On a copy: the caller's model
+    is left as it is (and may be in use by another thread).
     """
     import mujoco
 
-    # MuJoCo C resets a world whose accelerations blow up and carries on from the start, which
-    # would hide the instability from the verdicts. With the reset off, NaN or runaway values
-    # stay in the state and the tracker marks the world unstable. On a copy: the caller's model
-    # is left as it is (and may be in use by another thread).
     mjm = copy.copy(mjm)
     mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    return _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start)
+    return mjm
 
 
-def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
+def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int):
+    """Settle one world (hooks ``hook_xy`` (4, 2), ``hook_yaw`` (4,)) for ``nsettle`` steps,
+    one ``mj_step`` at a time, so that its solver warm start is MuJoCo's own (what a rollout
+    carries from step to step).
+
+    Returns (LiveState of the one world at step ``nsettle``, its verdict code: ``NONE``, or
+    ``UNSTABLE`` if it blew up while settling, with its failure time).
+    """
+    import mujoco
+
+    from wiregrasp_batch.physics.types import LiveState
+
+    mjm = _no_autoreset(mjm)
+    dt = float(mjm.opt.timestep)
+    pos0, quat = mocap_pose(np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], info.tip_z_m)
+    d = mujoco.MjData(mjm)
+    d.mocap_pos[:], d.mocap_quat[:] = pos0[0], quat[0]
+    qa, da = info.part_qposadr, info.part_dofadr
+    sens = _pen_sensor_adr(mjm)
+    qpos = np.empty((1, nsettle, 7))
+    qvel = np.empty((1, nsettle, 6))
+    pen = np.empty((1, nsettle, 2))
+    for s in range(nsettle):  # the hooks hold still while settling
+        mujoco.mj_step(mjm, d)
+        qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
+        pen[0, s] = -d.sensordata[sens[0]], -d.sensordata[sens[1:]].min()
+    tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
+    if nsettle:
+        tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen)
+    live = LiveState(
+        worlds=np.zeros(1, np.int64), step=np.full(1, nsettle), qpos=d.qpos[None].copy(),
+        qvel=d.qvel[None].copy(), qacc_warmstart=d.qacc_warmstart[None].copy(),
+        t_fail=tracker.t_fail, max_tilt=tracker.max_tilt, max_slip=tracker.max_slip,
+        ref_rel=tracker.ref_rel, ref_z=tracker.ref_z, ref_quat=tracker.ref_q,
+        rise=tracker.rise, pen_bed=tracker.pen_bed, pen_wire=tracker.pen_wire,
+        untrusted=np.zeros(1, bool), win_n=tracker.win_n, win_pos=tracker.win_pos,
+        win_quat=tracker.win_q, win_max=tracker.win_max)
+    return live, int(tracker.code[0]), float(tracker.t_fail[0])
+
+
+def _initial_states(mjm, pos0, quat, dt, start):
+    """Each world's FULLPHYSICS state to roll out from: the model's initial state with its
+    hooks, or ``start``'s positions and velocities at its step."""
+    import mujoco
+
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    d0 = mujoco.MjData(mjm)
+    nw = len(pos0)
+    state = np.empty((nw, mujoco.mj_stateSize(mjm, full)))
+    for w in range(nw):
+        d0.mocap_pos[:] = pos0[w]  # the hooks' poses of each step come in as controls
+        d0.mocap_quat[:] = quat[w]
+        if start is not None:
+            d0.time = int(start.step[w]) * dt
+            d0.qpos[:], d0.qvel[:] = start.qpos[w], start.qvel[w]
+        mujoco.mj_getState(mjm, d0, state[w], full)
+    return state
+
+
+def _chunk_steps(step, nstep: int) -> int:
+    """Steps of the next rollout for worlds at ``step`` (k,): up to the next multiple of
+    ``_TIME_CHUNK`` (so that worlds that started together, settled once or not, cut their
+    rollouts at the same steps) and no further than the lift's end of any of them."""
+    step = np.asarray(step)
+    return int(np.min(np.minimum(_TIME_CHUNK - step % _TIME_CHUNK, nstep - step)))
+
+
+def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chunk):
     import mujoco
     from mujoco import rollout
 
@@ -61,19 +144,10 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
     nw = len(hook_xy)
     nthread = nthread or os.cpu_count() or 1
     dt = float(mjm.opt.timestep)
-    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
     spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
     pos0, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
-    d0 = mujoco.MjData(mjm)
-    state = np.empty((nw, mujoco.mj_stateSize(mjm, full)))
-    step0 = 0 if start is None else int(start.step)
-    for w in range(nw):
-        d0.mocap_pos[:] = pos0[w]  # the hooks' poses of each step come in as controls
-        d0.mocap_quat[:] = quat[w]
-        if start is not None:
-            d0.time = step0 * dt
-            d0.qpos[:], d0.qvel[:] = start.qpos[w], start.qvel[w]
-        mujoco.mj_getState(mjm, d0, state[w], full)
+    state = _initial_states(mjm, pos0, quat, dt, start)
+    step = np.zeros(nw, np.int64) if start is None else np.asarray(start.step, np.int64).copy()
     qa, da = 1 + info.part_qposadr, 1 + mjm.nq + info.part_dofadr
     sens = _pen_sensor_adr(mjm)
     tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
@@ -88,40 +162,63 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start):
     timings = {"allocate": time.perf_counter() - t0}
     t0 = time.perf_counter()
     with rollout.Rollout(nthread=nthread) as r:
-        for s0 in range(step0, nstep, _TIME_CHUNK):
-            n = min(_TIME_CHUNK, nstep - s0)
+        while True:
             # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
-            run = np.flatnonzero(~tracker.decided()) if retire else np.arange(nw)
+            run = np.flatnonzero((step < nstep) & (~tracker.decided() if retire else True))
             if len(run) == 0:
                 break
-            t_start = (s0 + np.arange(n)) * dt
-            z = pos0[run, None, :, 2] + wire_rise(t_start, vp)[None, :, None]
+            n = _chunk_steps(step[run], nstep)
+            t_start = (step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
             mp = np.broadcast_to(pos0[run, None], (len(run), n, 4, 3)).copy()
-            mp[..., 2] = z
+            mp[..., 2] = pos0[run, None, :, 2] + wire_rise(t_start, vp)[..., None]
             ctrl = np.concatenate(
                 [mp.reshape(len(run), n, 12),
                  np.broadcast_to(quat[run].reshape(len(run), 1, 16), (len(run), n, 16))], axis=2)
             traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n,
                                  initial_warmstart=warm[run])
-            warm[run] = _last_qacc(traj, mjm, dt, warm[run])
+            before = warm[run]
+            warm[run] = _last_qacc(traj, mjm, dt, before)
             # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.
             pen = np.stack([-sd[:, :, sens[0]], -sd[:, :, sens[1:]].min(axis=2)], axis=2)
-            tracker.update((s0 + 1 + np.arange(n)) * dt, traj[:, :, qa:qa + 3],
-                           traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, worlds=run)
+            chunk = (t_start + dt, traj[:, :, qa:qa + 3], traj[:, :, qa + 3:qa + 7],
+                     traj[:, :, da:da + 6], pen)
+            if on_chunk is not None:
+                on_chunk(*chunk, run)
+            tracker.update(*chunk, worlds=run)
             state[run] = traj[:, -1]
+            step[run] += n
+            _apply_jumps(tracker, run, traj, state, step, warm, before, n, qa, mjm, vp)
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
     # Penetration deeper than the wire is thick (NaN included), or an earlier backend's overflow
     untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m) | untrusted0
     code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp,
-                                  untrusted)
-    res = BatchResult(code=code, t_fail_s=t_fail, max_tilt_rad=tracker.max_tilt,
-                      max_slip_m=tracker.max_slip, rise_m=tracker.rise,
-                      pen_wire_m=tracker.pen_wire, pen_bed_m=tracker.pen_bed,
-                      untrusted=untrusted,
-                      counts=count_verdicts(code),
-                      timings_s=timings)
-    return res
+                                  untrusted, tracker.steady, tracker.t_decided)
+    return BatchResult(code=code, t_fail_s=t_fail,
+                       t_decided_s=decision_times(code, t_fail, t_end, tracker.steady,
+                                                  tracker.t_decided),
+                       max_tilt_rad=tracker.max_tilt, max_slip_m=tracker.max_slip,
+                       rise_m=tracker.rise, pen_wire_m=tracker.pen_wire,
+                       pen_bed_m=tracker.pen_bed, untrusted=untrusted,
+                       counts=count_verdicts(code), timings_s=timings)
+
+
+def _apply_jumps(tracker, run, traj, state, step, warm, before, n, qa, mjm, vp):
+    """Worlds that jumped over their steady rise in the last chunk (``tracker.jump_at``):
+    continue each from its state at the jumping step, its time advanced and its part raised
+    with the wires (``verdicts.jump_state``), its warm start that step's (``before``: the
+    chunk's initial warm starts, rows of ``run``)."""
+    rows = np.flatnonzero(tracker.jump_at[run] >= 0)
+    dt = vp.timestep_s
+    for k in rows:
+        w, j = run[k], int(tracker.jump_at[run[k]])
+        st = traj[k, j].copy()  # FULLPHYSICS: time, qpos, qvel, ...
+        at = int(step[w]) - n + j + 1  # the world's step count after the jumping step
+        st[qa + 2], _ = jump_state(st[qa + 2], at * dt, int(tracker.jump_by[w]), vp)
+        step[w] = at + int(tracker.jump_by[w])
+        st[0] = step[w] * dt
+        state[w] = st
+        warm[w] = _last_qacc(traj[k:k + 1, :j + 1], mjm, dt, before[k:k + 1])[0]
 
 
 def _last_qacc(traj, mjm, dt, prev):

@@ -16,8 +16,11 @@ class BatchResult:
     code : (n,) int32
         Final verdict codes (verdicts.NONE/FALL/TILT/UNSTABLE).
     t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
-        Failure time (s), largest tilt (rad) and slip (m) up to the failure (or the end), and
-        the part's rise at the last judged step (m).
+        Failure time (s), largest tilt (rad) and slip (m) up to the decision (a failure, an
+        early success, or the end), and the part's rise at the last judged step (m).
+    t_decided_s : (n,) float64
+        When the verdict was decided, s: the failure, the early success (steady state
+        proven), or the end of the lift.
     pen_wire_m, pen_bed_m : (n,) float64 or None
         Deepest part-wire and part-bed penetration, m (None where not measured).
     untrusted : (n,) bool
@@ -28,6 +31,7 @@ class BatchResult:
 
     code: np.ndarray
     t_fail_s: np.ndarray
+    t_decided_s: np.ndarray
     max_tilt_rad: np.ndarray
     max_slip_m: np.ndarray
     rise_m: np.ndarray
@@ -46,15 +50,19 @@ class LiveState:
     Attributes
     ----------
     worlds : (k,) int
-        Their indices in the batch.
-    step : int
-        Steps done (the time is ``step * timestep``).
+        Their indices in the batch (the grasps they run).
+    step : (k,) int
+        Steps of its lift each world has done (its time is ``step * timestep``).
     qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
     t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
         Verdict state (as ``verdicts.VerdictTracker``), SI units.
     ref_quat : (k, 4) float64
     untrusted : (k,) bool
         Already untrusted (a buffer overflowed) on the first backend.
+    win_n : (k,) int
+    win_pos : (k, 3) float64
+    win_quat, win_max : (k, 4) float64
+        The early success rule's window (as ``verdicts.VerdictTracker``).
     """
 
     worlds: np.ndarray
@@ -72,3 +80,15 @@ class LiveState:
     pen_bed: np.ndarray
     pen_wire: np.ndarray
     untrusted: np.ndarray
+    win_n: np.ndarray
+    win_pos: np.ndarray
+    win_quat: np.ndarray
+    win_max: np.ndarray
+
+    def take(self, rows) -> LiveState:
+        """The state of some of these worlds (rows: indices into this state)."""
+        import dataclasses
+
+        rows = np.asarray(rows)
+        return LiveState(**{f.name: np.asarray(getattr(self, f.name))[rows]
+                            for f in dataclasses.fields(self)})

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.physics import backends
 from wiregrasp_batch.physics.types import BatchResult
-from wiregrasp_batch.physics.verdicts import VerdictParams
+from wiregrasp_batch.physics.verdicts import VerdictParams, stop_steps
 from wiregrasp_batch.planning.hooks import HookPoses
 
 log = logging.getLogger(__name__)
@@ -61,12 +61,21 @@ class Validation:
 def verdict_params(config: Config, info) -> VerdictParams:
     """The verdict thresholds of a run, SI units."""
     s = config.sim
+    stop, jump = stop_steps(s.settle_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3,
+                            s.timestep_s, s.nstep, s.steady_steps)
     return VerdictParams(settle_s=s.settle_s, lift_speed_m_s=s.lift_speed_mm_s * 1e-3,
                          lift_height_m=s.lift_height_mm * 1e-3,
                          slack_m=config.scene.tip_gap_mm * 1e-3,
                          fall_m=s.fall_threshold_mm * 1e-3,
                          tilt_rad=math.radians(s.tilt_threshold_deg),
-                         max_speed_m_s=s.max_speed_m_s)
+                         max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
+                         steady_steps=s.steady_steps,
+                         steady_window_s=s.steady_steps * s.timestep_s,
+                         steady_drift_m=s.steady_drift_mm * 1e-3,
+                         steady_rot_rad=math.radians(s.steady_rotation_deg),
+                         steady_speed_m_s=s.steady_speed_mm_s * 1e-3,
+                         steady_spin_rad_s=math.radians(s.steady_spin_deg_s),
+                         timestep_s=s.timestep_s, stop_step=stop, jump_step=jump)
 
 
 def check_lift_is_judgeable(config: Config) -> None:

@@ -7,7 +7,7 @@ Per world and step, after the part has settled (t > settle_s):
   gap between tip and part (``slack_m``). The paper's per-step rule bounds the per-step change
   of ``rel``; summing those changes since pick-up gives this cumulative rule, which also catches
   a slow slide that never exceeds the per-step threshold, and a part the wires never picked up.
-* **tilt**: the angle of R_current R_ref^T, from its trace, exceeds the threshold; R_ref is the
+* **tilt**: the angle of R_current R_ref^T (``tilt_angle``) exceeds the threshold; R_ref is the
   settled orientation.
 * **unstable**: NaN/Inf in the state, a speed above ``max_speed_m_s``, or the part thrown up:
   ``rel`` more than ``fall_m`` *above* its settled value. Hooks rising at a steady speed can
@@ -21,6 +21,32 @@ failure, whatever the part does afterwards. So the backends may retire a failed 
 part, see kernel ``park_failed``) without changing any verdict, and a grasp that plainly fell
 is reported as a fall even if the tumbling part later upsets the simulation. A world succeeds
 when nothing failed and the part rose by at least half the hooks' rise.
+
+**Early success** (``VerdictParams.steady_steps`` > 0): a world is also decided, as a success,
+once it is proven steady. It must have been picked up: the part rose above its settled height by
+more than the fall threshold plus the tip gap (a part left on the bed is a fall by then). From
+the first such step a window of ``steady_steps`` steps opens, its first state the window's
+sample. Over the window the part's position relative to the hooks (its x, y and its height
+relative to the wires, ``rel``) and its orientation must stay within ``steady_drift_m`` and
+``steady_rot_rad`` of the sample, and its speed relative to the hooks (``steady_speed_m_s``)
+and its angular speed (``steady_spin_rad_s``) below theirs at every step; a window that leaves
+a tolerance starts again at that step, with the state there as its sample (if the part is still
+picked up), so a window proves the ``steady_steps`` steps after the last disturbance. At the
+window's last step the drift seen over it, extrapolated at its rate over the rest of the lift
+(to ``t_end_s``), must not reach the fall, thrown-up or tilt threshold; then the world is
+decided there (``steady``, at ``t_decided``), else the next window starts at that step.
+
+A part carried steadily while the wires rise a window's height is off the bed (every point of it
+rose by that height), and in the hooks' frame a lift at constant speed is a hold, so from then
+on nothing changes but the height, until the hooks stop at the top (``stop_step``): there the
+part, moving up at the lift speed, leaves the tips and lands back on them, a jolt that can tip a
+marginal grasp over. So a window proven steady while a stop lies ahead does not decide: the world
+**jumps** over the steady rise instead, to ``jump_step`` (shortly before the stop): its time
+advances and its part rises with the wires by the hooks' rise in between, its velocities and
+everything relative to the hooks unchanged, and it is simulated through the stop until a window
+in the hold proves it steady (no window opens that would straddle the stop). A decided success
+is frozen like a failure: its metrics are those up to the decision, and the final rules count
+it a success without the half-rise.
 """
 
 from __future__ import annotations
@@ -55,6 +81,17 @@ class Verdict(enum.IntEnum):
 # The kernels' names for the codes: NONE reads "no failure (yet)".
 NONE, FALL, TILT, UNSTABLE = Verdict.SUCCESS, Verdict.FALL, Verdict.TILT, Verdict.UNSTABLE
 PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (kernels.lift too)
+JUMP_LEAD_S = 0.01  # a world jumping over its steady rise lands this long before the stop, s
+
+
+def stop_steps(settle_s, lift_speed_m_s, lift_height_m, timestep_s, nstep, steady_steps):
+    """(stop_step, jump_step) of ``VerdictParams``: the first step count at whose end the
+    hooks are at the top, and that less the jump's lead (``JUMP_LEAD_S``, at least one step);
+    (0, 0) if the hooks stop no earlier than the lift's end or the rule is off."""
+    stop = int(np.ceil((settle_s + lift_height_m / lift_speed_m_s) / timestep_s - 1e-9))
+    if steady_steps <= 0 or stop >= nstep:
+        return 0, 0
+    return stop, stop - max(1, int(round(JUMP_LEAD_S / timestep_s)))
 
 
 def count_verdicts(code) -> dict:
@@ -80,6 +117,37 @@ class VerdictParams:
     fall_m: float
     tilt_rad: float
     max_speed_m_s: float
+    t_end_s: float = 0.0
+    """End of the lift, s (for the early success rule's extrapolation)."""
+    steady_steps: int = 0
+    """Steps of the early success rule's window; 0 turns the rule off."""
+    steady_window_s: float = 0.0
+    """The window's length, s (``steady_steps`` x timestep)."""
+    steady_drift_m: float = 0.0
+    """Largest change of the position relative to the hooks over the window, m."""
+    steady_rot_rad: float = 0.0
+    """Largest rotation over the window, rad."""
+    steady_speed_m_s: float = 0.0
+    """Largest speed relative to the hooks in the window, m/s."""
+    steady_spin_rad_s: float = 0.0
+    """Largest angular speed in the window, rad/s."""
+    timestep_s: float = 0.0
+    """The physics timestep, s (step counts from times)."""
+    stop_step: int = 0
+    """The first step at whose end the hooks have stopped at the top, if that comes before
+    the lift's end; 0: no stop ahead in the lift."""
+    jump_step: int = 0
+    """The step a world proven steady before the stop jumps to (``stop_step`` less a lead)."""
+
+    @property
+    def early(self) -> bool:
+        """Whether the early success rule is on."""
+        return self.steady_steps > 0
+
+    @property
+    def pickup_m(self) -> float:
+        """Rise above the settled height from which a part counts as picked up, m."""
+        return self.fall_m + self.slack_m
 
 
 def wire_rise(t, vp: VerdictParams):
@@ -87,14 +155,40 @@ def wire_rise(t, vp: VerdictParams):
     return np.clip(vp.lift_speed_m_s * (np.asarray(t) - vp.settle_s), 0.0, vp.lift_height_m)
 
 
-def tilt_angle(q, q_ref):
-    """Angle (rad) of R(q) R(q_ref)^T from its trace; q, q_ref (..., 4) unit quats (w, x, y, z).
+def may_open(count, vp: VerdictParams):
+    """Whether a window may start at step count ``count``: one that would straddle the hooks'
+    stop (ending after ``jump_step``, starting before ``stop_step``) could neither decide nor
+    jump."""
+    c = np.asarray(count)
+    return (vp.stop_step == 0) | (c >= vp.stop_step) | (c + vp.steady_steps < vp.jump_step)
 
-    trace(R_rel) = 4 w_rel^2 - 1 with w_rel = <q, q_ref>, so angle = acos((trace - 1) / 2).
+
+def jump_state(qpos_z, t_s, by: int, vp: VerdictParams):
+    """A world's part height (m) and time (s) after jumping ``by`` steps over its steady
+    rise from height ``qpos_z`` at time ``t_s``: the part rises with the wires."""
+    t1 = t_s + by * vp.timestep_s
+    return qpos_z + float(wire_rise(t1, vp) - wire_rise(t_s, vp)), t1
+
+
+def wire_speed(t, vp: VerdictParams):
+    """Hook speed at time t (s), m/s: the lift speed while the hooks rise, else 0."""
+    rise = vp.lift_speed_m_s * (np.asarray(t) - vp.settle_s)
+    return np.where((rise > 0.0) & (rise < vp.lift_height_m), vp.lift_speed_m_s, 0.0)
+
+
+def tilt_angle(q, q_ref):
+    """Angle (rad) of R(q) R(q_ref)^T; q, q_ref (..., 4) unit quats (w, x, y, z).
+
+    The relative rotation q q_ref^-1 has scalar part w = <q, q_ref> and vector part
+    u = w_ref v - w v_ref - v x v_ref, and angle = 2 atan2(|u|, |w|): accurate for small
+    angles too (an arccos of the trace loses them below ~0.02 degree in float32, where the
+    early success rule's rotation tolerance lies).
     """
-    w = np.sum(np.asarray(q) * np.asarray(q_ref), axis=-1)
-    tr = 4.0 * w * w - 1.0
-    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+    q, q_ref = np.asarray(q, np.float64), np.asarray(q_ref, np.float64)
+    w = np.sum(q * q_ref, axis=-1)
+    u = (q_ref[..., :1] * q[..., 1:] - q[..., :1] * q_ref[..., 1:]
+         - np.cross(q[..., 1:], q_ref[..., 1:]))
+    return 2.0 * np.arctan2(np.linalg.norm(u, axis=-1), np.abs(w))
 
 
 class VerdictTracker:
@@ -106,7 +200,33 @@ class VerdictTracker:
     vp : VerdictParams
     wire_z0 : (nworld,) float
         Mean wire height at the start, m.
+
+    Attributes
+    ----------
+    code : (nworld,) int32
+        Failure code (``NONE``: no failure so far).
+    steady : (nworld,) bool
+        Decided a success by the early success rule (frozen from then on).
+    t_fail, t_decided : (nworld,) float
+        Time of the failure, of the early success decision, s.
+    win_n : (nworld,) int
+        Steps of the early success rule's open window since its sample (-1: no window open).
+    win_pos, win_q : (nworld, 3), (nworld, 4) float
+        The window's sample: position relative to the hooks (x, y, height relative to the
+        wires; m) and orientation.
+    win_max : (nworld, 4) float
+        Largest change of that position (m), rotation (rad), speed relative to the hooks (m/s)
+        and angular speed (rad/s) in the window so far.
+    jump_at, jump_by : (nworld,) int
+        After ``update``: the chunk step (index along its step axis) at which a world jumped
+        over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
+        world are not judged, and the backend continues it from its state at that step, moved
+        by :func:`jump_state`.
     """
+
+    STATE = ("code", "t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "ref_q", "rise",
+             "pen_bed", "pen_wire", "steady", "t_decided", "win_n", "win_pos", "win_q",
+             "win_max")
 
     def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
         self.vp = vp
@@ -121,43 +241,59 @@ class VerdictTracker:
         self.rise = np.zeros(nworld)
         self.pen_bed = np.zeros(nworld)
         self.pen_wire = np.zeros(nworld)
+        self.steady = np.zeros(nworld, bool)
+        self.t_decided = np.zeros(nworld)
+        self.win_n = np.full(nworld, -1, np.int64)
+        self.win_pos = np.zeros((nworld, 3))
+        self.win_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
+        self.win_max = np.zeros((nworld, 4))
+        self.jump_at = np.full(nworld, -1, np.int64)
+        self.jump_by = np.zeros(nworld, np.int64)
 
     def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
-        """Fold in a chunk: times (nstep,) s after each step, ascending; pos (k, nstep, 3)
-        m; quat (k, nstep, 4) (w, x, y, z); vel (k, nstep, 6) (linear, angular);
-        pen (k, nstep, 2) m, optional: the step's deepest part-bed and part-wire
-        penetration (kernel ``max_penetration``: counted up to and including the step a world
-        fails in). ``worlds`` (k,) int: the tracker's worlds these rows are (default: all,
-        k = nworld); the others are left as they are.
+        """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
+        world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
+        (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m, optional: the step's deepest
+        part-bed and part-wire penetration (kernel ``max_penetration``: counted up to and
+        including the step a world is decided in). ``worlds`` (k,) int: the tracker's worlds
+        these rows are (default: all, k = nworld); the others are left as they are.
 
         Vectorised over the chunk's steps (the step-by-step rules of the module docstring, the
         same bits as applying them one step at a time): the settling steps set the reference,
-        then each world's first failing step decides it and bounds its metrics.
+        then each world's first failing step decides it and bounds its metrics. The early
+        success rule's window runs step by step, vectorised over the worlds.
         """
-        times = np.asarray(times, np.float64)
+        pos = np.asarray(pos)
+        k, n = pos.shape[:2]
+        times = np.broadcast_to(np.asarray(times, np.float64), (k, n))
         worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
-        k = int(np.count_nonzero(times <= self.vp.settle_s))
-        parts = [(slice(0, k), True), (slice(k, len(times)), False)]
-        for sl, settling in parts:
-            if sl.stop > sl.start:
-                self._segment(times[sl], pos[:, sl], quat[:, sl], vel[:, sl],
-                              None if pen is None else pen[:, sl], settling, worlds)
+        self.jump_at[worlds] = -1
+        nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
+        for ks in np.unique(nset):  # worlds whose settling ends at the same step of the chunk
+            g = np.flatnonzero(nset == ks)
+            for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
+                if sl.stop > sl.start:
+                    self._segment(times[g, sl], pos[g, sl], quat[g, sl], vel[g, sl],
+                                  None if pen is None else pen[g, sl], settling, worlds[g],
+                                  sl.start)
 
-    def _segment(self, times, pos, quat, vel, pen, settling: bool, worlds) -> None:
+    def _segment(self, times, pos, quat, vel, pen, settling: bool, worlds, offset) -> None:
         vp = self.vp
         n = pos.shape[1]
-        r = np.flatnonzero(self.code[worlds] == NONE)  # decided worlds are frozen
+        r = np.flatnonzero((self.code[worlds] == NONE) & ~self.steady[worlds]  # not frozen
+                           & (self.jump_at[worlds] < 0))  # nor jumped earlier in the chunk
         if len(r) == 0:
             return
         w = worlds[r]
-        pos, quat, vel = pos[r], quat[r], vel[r]
+        times, pos, quat, vel = times[r], pos[r], quat[r], vel[r]
         with np.errstate(invalid="ignore", over="ignore"):
             finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
                       & np.isfinite(vel).all(2))
             speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
         ok = finite & (speed <= vp.max_speed_m_s)
         z = np.where(ok, pos[..., 2], 0.0)
-        rel = z - (self.wire_z0[w, None] + wire_rise(times, vp)[None, :])
+        rel = z - (self.wire_z0[w, None] + wire_rise(times, vp))
+        rows = np.arange(len(w))
         if settling:
             fails = ~ok
         else:
@@ -169,17 +305,30 @@ class VerdictTracker:
             tilted = ok & (ang > vp.tilt_rad)
             fails = ~ok | thrown | fell | tilted
         failed = fails.any(axis=1)
-        first = np.where(failed, fails.argmax(axis=1), n)  # the deciding step, n if none
-        rows = np.arange(len(w))
-        fi = np.minimum(first, n - 1)
-        # the last step judged good: the failing one too, unless the state itself was bad
-        last = np.where(failed & ~ok[rows, fi], first - 1, fi)
+        first = np.where(failed, fails.argmax(axis=1), n)  # the failing step, n if none
+        # the steps the early success rule decides, or jumps at (n if none)
+        dec = jmp = np.full(len(w), n)
+        if not settling and vp.early:
+            prel = np.concatenate([np.where(ok[..., None], pos[..., :2], 0.0), rel[..., None]],
+                                  axis=2)  # position relative to the hooks
+            dec, jmp, by = self._windows(w, times, z, rel, prel, quat, vel, ok, slip, ang,
+                                         first)
+            jumped = jmp < n
+            self.jump_at[w[jumped]] = jmp[jumped] + offset
+            self.jump_by[w[jumped]] = by[jumped]
+        steady = dec < first
+        failed &= ~steady
+        stop = np.minimum(np.minimum(first, dec), jmp)  # the deciding step, n if none
+        fi = np.minimum(stop, n - 1)
+        # the last step judged good: the deciding one too, unless the state itself was bad
+        last = np.where(failed & ~ok[rows, fi], stop - 1, fi)
         upto = np.arange(n)[None, :] <= last[:, None]  # good steps up to the decision
-        if pen is not None:  # every step the world entered undecided, the failing one too
+        if pen is not None:  # every step the world entered undecided, the deciding one too
             seen = np.arange(n)[None, :] <= fi[:, None]
-            self.pen_bed[w] = np.maximum(self.pen_bed[w], np.where(seen, pen[r, :, 0],
+            pen = pen[r]
+            self.pen_bed[w] = np.maximum(self.pen_bed[w], np.where(seen, pen[..., 0],
                                                                     -np.inf).max(axis=1))
-            self.pen_wire[w] = np.maximum(self.pen_wire[w], np.where(seen, pen[r, :, 1],
+            self.pen_wire[w] = np.maximum(self.pen_wire[w], np.where(seen, pen[..., 1],
                                                                       -np.inf).max(axis=1))
         has = last >= 0
         lg = np.maximum(last, 0)
@@ -197,7 +346,69 @@ class VerdictTracker:
             code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
                              [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
         self.code[w[failed]] = code[failed]
-        self.t_fail[w[failed]] = times[first[failed]]
+        self.t_fail[w[failed]] = times[rows[failed], first[failed]]
+        self.steady[w[steady]] = True
+        self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
+
+    def _windows(self, w, times, z, rel, prel, quat, vel, ok, slip, ang, first):
+        """The early success rule's windows over a chunk, one step at a time (vectorised over
+        the worlds ``w``; a world's steps from its failing step ``first`` on are not seen).
+        Updates the window state; returns per world the deciding step and the jumping step
+        (n if none) and the steps jumped."""
+        vp = self.vp
+        k, n = z.shape
+        count = np.rint(times / vp.timestep_s).astype(np.int64)  # steps done after each step
+        by = np.zeros(k, np.int64)
+        jmp = np.full(k, n)
+        lifted = ok & (z - self.ref_z[w, None] >= vp.pickup_m)
+        hook_v = np.zeros(vel.shape[:2] + (3,))
+        hook_v[..., 2] = wire_speed(times, vp)
+        good = ok[..., None]
+        vrel = np.linalg.norm(np.where(good, vel[..., :3] - hook_v, 0.0), axis=2)
+        spin = np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2)
+        wn, wpos = self.win_n[w].copy(), self.win_pos[w].copy()
+        wq, wmax = self.win_q[w].copy(), self.win_max[w].copy()
+        tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
+                        vp.steady_spin_rad_s])
+        ref_rel = self.ref_rel[w]
+        dec = np.full(k, n)
+        if not (wn >= 0).any() and not lifted.any():
+            return dec, jmp, by  # no window open, none to open
+        # with no window open, nothing happens before the first step a part is picked up
+        j0 = 0 if (wn >= 0).any() else int(np.argmax(lifted.any(axis=0)))
+        for j in range(j0, n):
+            a = (j < first) & (dec == n) & (jmp == n)
+            if not a.any():
+                break
+            opn = a & (wn >= 0)
+            wn[opn] += 1
+            dev = np.stack([np.linalg.norm(prel[:, j] - wpos, axis=1),
+                            tilt_angle(quat[:, j], wq), vrel[:, j], spin[:, j]], axis=1)
+            wmax[opn] = np.maximum(wmax[opn], dev[opn])
+            quiet = (wmax <= tol).all(axis=1)
+            ev = opn & quiet & (wn >= vp.steady_steps)  # a whole window within tolerance
+            rate = wmax[:, :2] / vp.steady_window_s  # drift per second: position, rotation
+            rem = vp.t_end_s - times[:, j]
+            with np.errstate(invalid="ignore"):
+                proven = ((slip[:, j] + rate[:, 0] * rem < vp.fall_m)
+                          & (rel[:, j] - ref_rel + rate[:, 0] * rem < vp.fall_m)
+                          & (ang[:, j] + rate[:, 1] * rem < vp.tilt_rad))
+            c = count[:, j]
+            # decide unless the hooks' stop lies ahead of the window (or within it)
+            done = ev & proven & ((vp.stop_step == 0) | (c - vp.steady_steps >= vp.stop_step))
+            leap = ev & proven & ~done & (c < vp.jump_step)  # jump over the steady rise
+            dec[done] = j
+            jmp[leap] = j
+            by[leap] = vp.jump_step - c[leap]
+            # a window out of tolerance, or whole but not proving, starts again from here
+            wn[(opn & ~quiet) | (ev & ~done) | leap] = -1
+            start = a & ~leap & ~done & (wn < 0) & lifted[:, j] & may_open(c, vp)
+            wn[start] = 0
+            wpos[start], wq[start] = prel[start, j], quat[start, j]
+            wmax[start] = np.stack([np.zeros(k), np.zeros(k), vrel[:, j], spin[:, j]],
+                                   axis=1)[start]
+        self.win_n[w], self.win_pos[w], self.win_q[w], self.win_max[w] = wn, wpos, wq, wmax
+        return dec, jmp, by
 
     def load(self, live) -> None:
         """Continue from another backend's verdict state (a ``types.LiveState`` of
@@ -205,19 +416,27 @@ class VerdictTracker:
         for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "rise", "pen_bed",
                      "pen_wire"):
             getattr(self, name)[:] = getattr(live, name)
+        self.win_pos[:] = live.win_pos
         self.ref_q[:] = live.ref_quat
+        self.win_n[:] = live.win_n
+        self.win_q[:] = live.win_quat
+        self.win_max[:] = live.win_max
         self.code[:] = NONE
+        self.steady[:] = False
 
     def decided(self):
-        """(nworld,) bool: worlds whose verdict is decided (frozen from here on)."""
-        return self.code != NONE
+        """(nworld,) bool: worlds whose verdict is decided (frozen from here on): failed, or
+        proven a success by the early success rule."""
+        return (self.code != NONE) | self.steady
 
 
-def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None):
+def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None,
+                   steady=None, t_decided=None):
     """Final verdicts (the twin of kernel ``finalize``).
 
     An untrusted world (overflow, deep penetration) is unstable whatever it did; a world that
-    never failed but did not rise by half the hooks' rise is a fall at ``t_end_s``.
+    never failed, was not proven steady (``steady``, decided at ``t_decided``) and did not
+    rise by half the hooks' rise is a fall at ``t_end_s``.
 
     Returns (code, t_fail) copies.
     """
@@ -225,13 +444,27 @@ def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=N
     t_fail = np.asarray(t_fail, np.float64).copy()
     rise = np.asarray(rise_m)
     bad = np.zeros(code.shape, bool) if untrusted is None else np.asarray(untrusted, bool)
-    t_fail[bad & (code == NONE)] = t_end_s
+    steady = np.zeros(code.shape, bool) if steady is None else np.asarray(steady, bool)
+    t_stop = np.full(code.shape, float(t_end_s))
+    if t_decided is not None:
+        t_stop = np.where(steady, t_decided, t_stop)
+    t_fail[bad & (code == NONE)] = t_stop[bad & (code == NONE)]
     code[bad] = UNSTABLE
     with np.errstate(invalid="ignore"):
-        not_lifted = ~bad & (code == NONE) & ~(rise >= min_rise_m(t_end_s, vp))
+        not_lifted = ~bad & ~steady & (code == NONE) & ~(rise >= min_rise_m(t_end_s, vp))
     code[not_lifted] = FALL
     t_fail[not_lifted] = t_end_s
     return code, t_fail
+
+
+def decision_times(code, t_fail, t_end_s, steady=None, t_decided=None):
+    """When each world's final verdict was decided, s: its failure (``t_fail`` of a final
+    failure code), its early success (``t_decided`` where ``steady``), else the lift's end."""
+    code = np.asarray(code)
+    t = np.full(code.shape, float(t_end_s))
+    if steady is not None:
+        t = np.where(np.asarray(steady, bool), t_decided, t)
+    return np.where(code != NONE, t_fail, t)
 
 
 def min_rise_m(t_end_s, vp: VerdictParams) -> float:

@@ -61,6 +61,19 @@ def overflow_mask() -> int:
 SOLVE_BLOCK_DIMS = {"update_gradient_JTDAJ_dense": 32, "update_gradient_cholesky": 32}
 
 
+def verdict_inputs(vp: VerdictParams, nstep: int) -> list:
+    """The Params arguments of kernel ``verdict_step`` (after the Model ones), in order, for a
+    lift of ``nstep`` steps."""
+    import warp as wp
+
+    tol = wp.vec4(vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
+                  vp.steady_spin_rad_s)
+    return [vp.settle_s, vp.lift_speed_m_s, vp.lift_height_m, vp.slack_m, vp.fall_m,
+            vp.tilt_rad, vp.max_speed_m_s, vp.t_end_s, vp.steady_steps,
+            max(vp.steady_window_s, 1e-9), tol, vp.timestep_s, vp.stop_step, vp.jump_step,
+            nstep]
+
+
 def device_model(mjm, deterministic: bool = False):
     """The scene's mujoco_warp Model on the current Warp device, tuned for the lift.
 
@@ -84,7 +97,7 @@ def device_model(mjm, deterministic: bool = False):
     return m
 
 
-def early_stop(code, retire: bool, handover_live: int) -> str | None:
+def early_stop(code, retire: bool, handover_live: int, finish=None) -> str | None:
     """What a batch does after a graph of steps, from its verdict codes on the host.
 
     Returns 'done' (every verdict decided, and decided worlds are retired: nothing is left to
@@ -94,16 +107,25 @@ def early_stop(code, retire: bool, handover_live: int) -> str | None:
     Parameters
     ----------
     code : (nworld,) int
-        Current verdict codes (``Verdict.SUCCESS``: not decided yet).
+        Current verdict codes (``Verdict.SUCCESS``: no failure yet).
+    finish : (nworld,) int, optional
+        Nonzero where the early success rule decided a success or the world's lift ended
+        (kernel ``verdict_step``).
     """
-    from wiregrasp_batch.physics.verdicts import Verdict
-
-    live = int(np.count_nonzero(np.asarray(code) == Verdict.SUCCESS))
+    live = int(np.count_nonzero(undecided(code, finish)))
     if live == 0 and retire:
         return "done"
     if 0 < live <= handover_live:
         return "handover"
     return None
+
+
+def undecided(code, finish=None):
+    """(nworld,) bool: worlds neither failed, nor proven a success, nor at their lift's end."""
+    from wiregrasp_batch.physics.verdicts import Verdict
+
+    out = np.asarray(code) == Verdict.SUCCESS
+    return out if finish is None else out & (np.asarray(finish) == 0)
 
 
 class WarpBatch:
@@ -171,11 +193,22 @@ class WarpBatch:
                                      dtype=wp.vec4)
             self.pen_bed, self.pen_wire = z(), z()
             self.untrusted = z(int)
-            self.overflow = z(int)  # d.overflow bits up to each world's failure
+            self.overflow = z(int)  # d.overflow bits up to each world's decision
+            # finish state (kernels.lift RUNNING, STEADY: an early success, ENDED) and the
+            # decision time, and the early success rule's window (VerdictTracker)
+            self.finish, self.t_decided = z(int), z()
+            self.win_n = wp.full(nw, -1, dtype=int)
+            self.win_pos = wp.zeros(nw, dtype=wp.vec3)
+            self.win_quat = wp.array(np.tile([1, 0, 0, 0], (nw, 1)).astype(np.float32),
+                                     dtype=wp.vec4)
+            self.win_max = wp.zeros(nw, dtype=wp.vec4)
+            self.step = z(int)  # steps of its lift each world has done
             self.counts = wp.zeros(len(Verdict), dtype=int)
         self.timings = {"allocate": time.perf_counter() - t0}
 
-    def _steps(self, n: int) -> None:
+    def _steps(self, n: int, nstep: int) -> None:
+        """``n`` steps of a lift of ``nstep`` steps: hook motion, parking, mjw.step, the
+        penetration and verdict kernels."""
         import mujoco_warp as mjw
         import warp as wp
 
@@ -188,21 +221,21 @@ class WarpBatch:
                               self.hook_z0], outputs=[d.mocap_pos])
             if self.retire:
                 wp.launch(lift.park_failed, dim=self.nworld,
-                          inputs=[info.part_qposadr, info.part_dofadr, self.code],
+                          inputs=[info.part_qposadr, info.part_dofadr, self.code, self.finish],
                           outputs=[d.qpos, d.qvel])
             mjw.step(m, d)
             wp.launch(lift.max_penetration, dim=d.naconmax,
                       inputs=[info.bed_geom, d.nacon, d.contact.dist, d.contact.geom,
-                              d.contact.worldid, self.code],
+                              d.contact.worldid, self.code, self.finish],
                       outputs=[self.pen_bed, self.pen_wire])
             wp.launch(lift.verdict_step, dim=self.nworld,
-                      inputs=[info.part_qposadr, info.part_dofadr, vp.settle_s, vp.lift_speed_m_s,
-                              vp.lift_height_m, vp.slack_m, vp.fall_m, vp.tilt_rad,
-                              vp.max_speed_m_s, d.time, d.qpos, d.qvel, self.wire_z0,
-                              d.overflow],
+                      inputs=[info.part_qposadr, info.part_dofadr,
+                              *verdict_inputs(vp, nstep), d.time,
+                              d.qpos, d.qvel, self.wire_z0, d.overflow],
                       outputs=[self.code, self.t_fail, self.max_tilt, self.max_slip,
                                self.ref_rel, self.ref_z, self.ref_quat, self.rise,
-                               self.overflow])
+                               self.overflow, self.finish, self.t_decided, self.win_n,
+                               self.win_pos, self.win_quat, self.win_max, self.step])
 
     def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0) -> BatchResult:
         """Step ``nstep`` times and reduce. One host copy at the end.
@@ -218,16 +251,16 @@ class WarpBatch:
 
         with wp.ScopedDevice(self.device):
             t0 = time.perf_counter()
-            self._steps(1)  # first step outside capture: loads (compiles) every module
+            self._steps(1, nstep)  # first step outside capture: loads (compiles) every module
             wp.synchronize()
             self.timings["first_step"] = time.perf_counter() - t0
             chunk = min(_GRAPH_CHUNK["cpu" if self.device == "cpu" else "cuda"],
                         max(nstep - 1, 1))
-            graph = self._capture(chunk) if use_graph and nstep - 1 >= chunk else None
+            graph = self._capture(chunk, nstep) if use_graph and nstep - 1 >= chunk else None
             t0 = time.perf_counter()
             done, stopped = self._replay(graph, chunk, nstep, handover_live)
             if not stopped:
-                self._steps(nstep - done)
+                self._steps(nstep - done, nstep)
                 done = nstep
             self._finalize(nstep)
             wp.synchronize()
@@ -239,13 +272,13 @@ class WarpBatch:
         out.timings_s = dict(self.timings)
         return out
 
-    def _capture(self, chunk: int):
+    def _capture(self, chunk: int, nstep: int):
         """A CUDA (or CPU) graph of ``chunk`` steps."""
         import warp as wp
 
         t0 = time.perf_counter()
         with wp.ScopedCapture() as cap:
-            self._steps(chunk)
+            self._steps(chunk, nstep)
         self.timings["capture"] = time.perf_counter() - t0
         return cap.graph
 
@@ -256,7 +289,6 @@ class WarpBatch:
         Returns (steps done, whether it stopped early)."""
         import warp as wp
 
-        from wiregrasp_batch.physics.verdicts import Verdict
 
         done = 1
         while graph is not None and nstep - done >= chunk:
@@ -264,10 +296,10 @@ class WarpBatch:
             done += chunk
             if not (handover_live or self.retire) or nstep - done <= chunk:
                 continue
-            code = self.code.numpy()
-            what = early_stop(code, self.retire, handover_live)
+            code, finish = self.code.numpy(), self.finish.numpy()
+            what = early_stop(code, self.retire, handover_live, finish)
             if what == "handover":
-                self.live = self._export(np.flatnonzero(code == Verdict.SUCCESS), done)
+                self.live = self._export(np.flatnonzero(undecided(code, finish)), done)
             if what is not None:
                 return done, True
         return done, False
@@ -282,8 +314,9 @@ class WarpBatch:
         t_end = float(nstep * self.dt)
         wp.launch(lift.finalize, dim=self.nworld,
                   inputs=[t_end, min_rise_m(t_end, self.vp), 2.0 * self.info.wire_radius_m,
-                          overflow_mask(), self.overflow, self.pen_wire, self.rise],
-                  outputs=[self.code, self.t_fail, self.untrusted, self.counts])
+                          overflow_mask(), self.overflow, self.pen_wire, self.rise, self.finish],
+                  outputs=[self.code, self.t_fail, self.t_decided, self.untrusted,
+                           self.counts])
 
     def _export(self, worlds, done: int) -> LiveState:
         """The state of ``worlds`` after ``done`` steps, as float64 host arrays."""
@@ -293,12 +326,15 @@ class WarpBatch:
             return a.numpy()[worlds].astype(np.float64)
 
         return LiveState(
-            worlds=worlds, step=done, qpos=g(d.qpos), qvel=g(d.qvel),
+            worlds=worlds, step=self.step.numpy()[worlds].astype(np.int64), qpos=g(d.qpos),
+            qvel=g(d.qvel),
             qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
             max_tilt=g(self.max_tilt), max_slip=g(self.max_slip), ref_rel=g(self.ref_rel),
             ref_z=g(self.ref_z), ref_quat=g(self.ref_quat), rise=g(self.rise),
             pen_bed=g(self.pen_bed), pen_wire=g(self.pen_wire),
-            untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0)
+            untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0,
+            win_n=self.win_n.numpy()[worlds].astype(np.int64), win_pos=g(self.win_pos),
+            win_quat=g(self.win_quat), win_max=g(self.win_max))
 
     def _read(self) -> BatchResult:
         from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
@@ -315,6 +351,7 @@ class WarpBatch:
                   {v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)})
         return BatchResult(
             code=code, t_fail_s=self.t_fail.numpy().astype(np.float64),
+            t_decided_s=self.t_decided.numpy().astype(np.float64),
             max_tilt_rad=self.max_tilt.numpy().astype(np.float64),
             max_slip_m=self.max_slip.numpy().astype(np.float64),
             rise_m=self.rise.numpy().astype(np.float64),

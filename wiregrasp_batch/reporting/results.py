@@ -115,6 +115,7 @@ def validation_rows(val, indices=None) -> list:
             "hooks": hooks,
             "verdict": Verdict(code).label,
             "t_fail_s": None if code == Verdict.SUCCESS else _fmt(r.t_fail_s[k]),
+            "t_decided_s": _fmt(r.t_decided_s[k]),
             "max_tilt_deg": _fmt(np.degrees(r.max_tilt_rad[k])),
             "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
             "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
@@ -186,13 +187,13 @@ def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=Non
     tmp = os.path.join(out_dir, ".combinations.csv.tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["index", "indices", "verdict", "t_fail_s", "max_tilt_deg", "max_slip_mm",
-                    "max_penetration_mm", "trusted"] +
+        w.writerow(["index", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
+                    "max_slip_mm", "max_penetration_mm", "trusted"] +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")])
         for k, row in enumerate(rows):
             w.writerow([k, "" if row["indices"] is None else " ".join(map(str, row["indices"])),
-                        row["verdict"], row["t_fail_s"], row["max_tilt_deg"], row["max_slip_mm"],
-                        row["max_penetration_mm"], row["trusted"]] +
+                        row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
+                        row["max_slip_mm"], row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")])
     os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
     if len(rows):

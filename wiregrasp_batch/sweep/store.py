@@ -7,8 +7,10 @@ parts
 part_paths
     Every path seen with that content (duplicates are computed once).
 combinations
-    One row per validated combination of a done part: verdict, failure time, max tilt and
-    slip, the four hook poses.
+    One row per validated combination of a done part: verdict, failure time, when the verdict
+    was decided (``t_decided_s``: the failure, the early success, or the lift's end), max tilt
+    and slip, the four hook poses. A store made before ``t_decided_s`` existed gains the column
+    when opened.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ CREATE TABLE IF NOT EXISTS combinations (
   indices TEXT,
   verdict TEXT NOT NULL,
   t_fail_s REAL,
+  t_decided_s REAL,
   max_tilt_deg REAL,
   max_slip_mm REAL,
   max_penetration_mm REAL,
@@ -60,6 +63,10 @@ CREATE TABLE IF NOT EXISTS combinations (
 );
 """
 
+HOOK_COLUMNS = tuple(f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad"))
+COMBINATION_COLUMNS = ("part_sha256", "params_hash", "idx", "indices", "verdict", "t_fail_s",
+                       "t_decided_s", "max_tilt_deg", "max_slip_mm", "max_penetration_mm",
+                       "trusted") + HOOK_COLUMNS
 PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidates",
                 "n_combinations", "n_success", "n_fall", "n_tilt", "n_unstable", "success_rate",
                 "backend", "device", "wall_s", "started_at", "finished_at", "out_dir",
@@ -82,6 +89,9 @@ class Store:
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA synchronous=NORMAL")
         self.conn.executescript(SCHEMA)
+        have = {r[1] for r in self.conn.execute("PRAGMA table_info(combinations)")}
+        if "t_decided_s" not in have:  # a store from before the column existed
+            self.conn.execute("ALTER TABLE combinations ADD COLUMN t_decided_s REAL")
 
     def close(self) -> None:
         self.conn.close()
@@ -106,11 +116,12 @@ class Store:
             c.execute(f"INSERT INTO parts ({', '.join(PART_COLUMNS)}) VALUES "
                       f"({', '.join('?' * len(PART_COLUMNS))})", values)
             c.executemany(
-                "INSERT INTO combinations VALUES (" + ", ".join("?" * 22) + ")",
+                f"INSERT INTO combinations ({', '.join(COMBINATION_COLUMNS)}) VALUES "
+                f"({', '.join('?' * len(COMBINATION_COLUMNS))})",
                 [(row["sha256"], row["params_hash"], k,
                   None if r["indices"] is None else json.dumps(r["indices"]), r["verdict"],
-                  r["t_fail_s"], r["max_tilt_deg"], r["max_slip_mm"], r["max_penetration_mm"],
-                  int(r["trusted"]))
+                  r["t_fail_s"], r.get("t_decided_s"), r["max_tilt_deg"], r["max_slip_mm"],
+                  r["max_penetration_mm"], int(r["trusted"]))
                  + tuple(r["hooks"][h][k2] for h in range(4) for k2 in ("x_m", "y_m", "yaw_rad"))
                  for k, r in enumerate(combinations)])
             c.execute("COMMIT")

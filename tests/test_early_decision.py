@@ -1,0 +1,346 @@
+"""The early success rule (a grasp proven steady is decided then), settling once per part and
+the world pool: NumPy twin against the kernel, both backends against the full lift on the box."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from wiregrasp_batch.physics.verdicts import (
+    FALL,
+    NONE,
+    TILT,
+    VerdictParams,
+    VerdictTracker,
+    jump_state,
+    wire_rise,
+    wire_speed,
+)
+
+DT = 0.0005
+# Synthetic lifts: 0.3 s, settling 0.05 s, windows of 0.05 s (100 steps); the hooks' stop lies
+# beyond the end unless a test moves it.
+VPE = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
+                    fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, t_end_s=0.3,
+                    steady_steps=100, steady_window_s=100 * DT, steady_drift_m=1e-5,
+                    steady_rot_rad=math.radians(0.01), steady_speed_m_s=1e-3,
+                    steady_spin_rad_s=math.radians(1.0), timestep_s=DT)
+KINDS = ("steady", "sinks 1 mm/s", "turns 1 deg/s", "jitters 5 mm/s", "slides 1 mm/s sideways",
+         "spins", "near the tilt limit, turning 0.1 deg/s", "left on the bed", "noisy steady")
+
+
+def lifts(nstep=600, vp=VPE, seed=0):
+    """One world per KINDS entry: times (n,), pos (k, n, 3), quat (k, n, 4), vel (k, n, 6)."""
+    rng = np.random.default_rng(seed)
+    t = (np.arange(nstep) + 1) * DT
+    k = len(KINDS)
+    carried = np.maximum(wire_rise(t, vp) - vp.slack_m, 0.0)
+    after = np.maximum(t - (vp.settle_s + vp.slack_m / vp.lift_speed_m_s), 0.0)  # on the tips
+    pos = np.zeros((k, nstep, 3))
+    pos[..., 2] = 0.01 + carried
+    vel = np.zeros((k, nstep, 6))
+    vel[..., 2] = np.where(carried > 0, wire_speed(t, vp), 0.0)
+    ang = np.zeros((k, nstep))
+    pos[1, :, 2] -= 1e-3 * after
+    ang[2] = math.radians(1.0) * after
+    vel[3, :, 0] = 5e-3 * np.sin(2 * np.pi * 40 * t)
+    pos[4, :, 0] += 1e-3 * after
+    vel[5, :, 3] = np.where(after > 0, math.radians(5.0), 0.0)
+    ang[6] = np.where(after > 0, math.radians(9.985) + math.radians(0.1) * after, 0.0)
+    pos[7, :, 2] = 0.01
+    vel[7, :, 2] = 0.0
+    pos[8] += rng.normal(0, 1e-7, pos[8].shape)
+    quat = np.zeros((k, nstep, 4))
+    quat[..., 0], quat[..., 1] = np.cos(ang / 2), np.sin(ang / 2)
+    return t, pos, quat, vel
+
+
+def track(vp, t, pos, quat, vel, bounds=None):
+    tr = VerdictTracker(len(pos), vp, np.zeros(len(pos)))
+    bounds = bounds or [0, len(t)]
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b])
+    return tr
+
+
+def test_only_a_steady_lift_is_decided_and_in_any_chunking():
+    """The steady and the noisy-steady lifts are decided at the end of their first window
+    (picked up once 5.5 mm up: 0.11 s, + 0.05 s); sinking, turning, jittering, sliding,
+    spinning, creeping towards the tilt limit and never lifted are not. Chunked anyhow, the
+    tracker holds the same bits (its window runs step by step)."""
+    t, pos, quat, vel = lifts()
+    ref = track(VPE, t, pos, quat, vel)
+    assert ref.steady.tolist() == [True] + [False] * 7 + [True]
+    picked = VPE.settle_s + (VPE.pickup_m + VPE.slack_m) / VPE.lift_speed_m_s  # on the tips
+    assert np.allclose(ref.t_decided[[0, 8]], picked + VPE.steady_window_s, atol=2 * DT)
+    assert ref.code[7] == FALL and ref.code[6] == TILT  # left on the bed; crossed 10 degrees
+    assert np.all(ref.code[[1, 2, 3, 4, 5]] == NONE)  # never proven, never failed: run on
+    rng = np.random.default_rng(1)
+    for bounds in ([0, 1, 250, 251, 600], [0, *np.sort(rng.choice(599, 7, replace=False) + 1),
+                                            600]):
+        tr = track(VPE, t, pos, quat, vel, bounds)
+        for name in VerdictTracker.STATE:
+            assert np.array_equal(getattr(tr, name), getattr(ref, name)), name
+
+
+def test_a_decided_world_is_frozen():
+    """After its decision a steady world's tilt, slip and rise stop being updated: a tilt that
+    begins later is not seen (a failure would be, without the rule)."""
+    t, pos, quat, vel = lifts()
+    late = t > 0.2
+    quat[0, late, 0] = np.cos(math.radians(20) / 2)
+    quat[0, late, 1] = np.sin(math.radians(20) / 2)
+    early = track(VPE, t, pos, quat, vel)
+    full = track(dataclasses.replace(VPE, steady_steps=0), t, pos, quat, vel)
+    assert early.steady[0] and early.code[0] == NONE and early.max_tilt[0] < 1e-6
+    assert full.code[0] == TILT
+
+
+def test_a_steady_world_before_the_stop_jumps_to_it():
+    """With the hooks' stop ahead (here at 0.25 s), a window proven steady makes the world
+    jump to shortly before the stop instead of deciding; the tracker reports the step and the
+    jump, and jump_state raises the part with the wires."""
+    stop = int(round((0.05 + 0.02 / 0.1) / DT))
+    vp = dataclasses.replace(VPE, lift_height_m=0.02, stop_step=stop, jump_step=stop - 20)
+    t, pos, quat, vel = lifts(vp=vp)
+    tr = track(vp, t, pos, quat, vel)
+    j = int(tr.jump_at[0])
+    assert j >= 0 and not tr.steady[0]
+    assert j + 1 + tr.jump_by[0] == stop - 20  # lands on jump_step (counts are steps done)
+    z, t1 = jump_state(pos[0, j, 2], t[j], int(tr.jump_by[0]), vp)
+    assert t1 == pytest.approx((stop - 20) * DT)
+    assert z - pos[0, j, 2] == pytest.approx(0.1 * tr.jump_by[0] * DT)
+
+
+def kernel_run(vp, t, pos, quat, vel):
+    """kernels.lift.verdict_step over the trajectories on Warp's CPU device. Returns the
+    arrays as NumPy and the time / height / step of each world after its step."""
+    wp = pytest.importorskip("warp")
+    pytest.importorskip("mujoco_warp")
+    from wiregrasp_batch.kernels import lift
+    from wiregrasp_batch.physics.warp_batch import verdict_inputs
+
+    k, n = pos.shape[:2]
+    with wp.ScopedDevice("cpu"):
+        z = lambda dtype=float: wp.zeros(k, dtype=dtype)  # noqa: E731
+        st = {name: z() for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z",
+                                     "rise", "t_dec")}
+        code, overflow, d_overflow, finish, step = z(int), z(int), z(int), z(int), z(int)
+        ref_q = wp.array(np.tile([1, 0, 0, 0], (k, 1)).astype(np.float32), dtype=wp.vec4)
+        win_n, win_pos = wp.full(k, -1, dtype=int), wp.zeros(k, dtype=wp.vec3)
+        win_q, win_max = wp.zeros(k, dtype=wp.vec4), wp.zeros(k, dtype=wp.vec4)
+        qpos, qvel, time = wp.zeros((k, 7), dtype=float), wp.zeros((k, 6), dtype=float), z()
+        wz0 = z()
+        after = []
+        for s in range(n):
+            qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
+            qvel.assign(vel[:, s].astype(np.float32))
+            time.assign(np.full(k, t[s], np.float32))
+            wp.launch(lift.verdict_step, dim=k,
+                      inputs=[0, 0, *verdict_inputs(vp, n), time, qpos, qvel, wz0, d_overflow],
+                      outputs=[code, st["t_fail"], st["max_tilt"], st["max_slip"],
+                               st["ref_rel"], st["ref_z"], ref_q, st["rise"], overflow, finish,
+                               st["t_dec"], win_n, win_pos, win_q, win_max, step])
+            after.append((time.numpy().copy(), qpos.numpy()[:, 2].copy(), step.numpy().copy()))
+    out = {name: a.numpy() for name, a in st.items()}
+    out.update(code=code.numpy(), finish=finish.numpy(), step=step.numpy())
+    return out, after
+
+
+def test_kernel_decides_as_the_numpy_twin():
+    """verdict_step (float32) against VerdictTracker (float64) on the synthetic lifts: the
+    same worlds decided, at the same step, the same failures, close metrics; undecided worlds
+    are marked at the end of their lift (ENDED)."""
+    t, pos, quat, vel = lifts()
+    ref = track(VPE, t, pos, quat, vel)
+    k, _ = kernel_run(VPE, t, pos, quat, vel)
+    from wiregrasp_batch.kernels import lift
+
+    assert np.array_equal(k["code"], ref.code)
+    assert ((k["finish"] == int(lift.STEADY)) == ref.steady).all()
+    ended = (ref.code == NONE) & ~ref.steady
+    assert ((k["finish"] == int(lift.ENDED)) == ended).all()
+    assert np.allclose(k["t_dec"][ref.steady], ref.t_decided[ref.steady], atol=1e-6)
+    fail = ref.code != NONE  # world 6 crosses 10 degrees at 5e-5 degree a step: one step apart
+    assert np.allclose(k["t_fail"][fail], ref.t_fail[fail], atol=DT + 1e-6)
+    assert np.allclose(k["max_tilt"], ref.max_tilt, atol=1e-4)
+    assert np.allclose(k["max_slip"], ref.max_slip, atol=2e-6)
+    same = np.arange(len(KINDS)) != 6  # a step apart, its rise 0.05 mm
+    assert np.allclose(k["rise"][same], ref.rise[same], atol=2e-6)
+
+
+def test_kernel_jumps_as_the_numpy_twin():
+    """The jump in the kernel: at the step the twin reports, the world's time, its part's
+    height and its step count move to just before the stop, by jump_state."""
+    stop = int(round((0.05 + 0.02 / 0.1) / DT))
+    vp = dataclasses.replace(VPE, lift_height_m=0.02, stop_step=stop, jump_step=stop - 20)
+    t, pos, quat, vel = lifts(vp=vp)
+    ref = track(vp, t, pos, quat, vel)
+    _, after = kernel_run(vp, t, pos, quat, vel)
+    for w in np.flatnonzero(ref.jump_at >= 0):
+        j = int(ref.jump_at[w])
+        time, z, step = after[j]
+        z1, t1 = jump_state(pos[w, j, 2], t[j], int(ref.jump_by[w]), vp)
+        assert step[w] == stop - 20
+        assert time[w] == pytest.approx(t1, abs=1e-6) and z[w] == pytest.approx(z1, abs=1e-6)
+
+
+# ---- the box of tests/test_physics.py on both backends ----
+
+BOX_LIFT = dict(lift_s=1.0, settle_s=0.05, lift_height_mm=40.0)  # the hooks stop at 0.45 s
+
+
+def box_run(backend, poses=None, **sim):
+    from test_physics import box_part, known_grasps
+
+    from wiregrasp_batch.params import Config, SimParams
+    from wiregrasp_batch.physics.validate import validate_grasps
+
+    cfg = Config(sim=SimParams(backend=backend, **{**BOX_LIFT, **sim}))
+    return validate_grasps(box_part(), poses or known_grasps(), cfg).result
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_early_rule_keeps_the_box_verdicts(backend):
+    """The box's known grasps: lifted level, all on one side, tips outward. With the early
+    rule the lifted one is proven steady before the stop, jumps to it, is simulated through it
+    and decided in the hold; verdicts are those of the full lift, the failures' times too, and
+    its tilt and slip (up to the decision) are no more than the full lift's."""
+    if backend == "cpu":
+        pytest.importorskip("mujoco_warp")
+    early, full = box_run(backend), box_run(backend, early_success=False)
+    assert early.code.tolist() == full.code.tolist() == [NONE, early.code[1], FALL]
+    assert early.code[1] != NONE
+    stop = 0.05 + 0.04 / 0.1
+    assert stop + 0.25 < early.t_decided_s[0] < 1.0 - 0.1  # after a window in the hold
+    assert full.t_decided_s[0] == pytest.approx(1.0)
+    assert np.allclose(early.t_decided_s[1:], early.t_fail_s[1:])
+    assert np.allclose(early.t_fail_s[1:], full.t_fail_s[1:], atol=1e-3)
+    assert early.max_tilt_rad[0] <= full.max_tilt_rad[0] + 1e-6
+    assert early.max_slip_m[0] <= full.max_slip_m[0] + 1e-7
+    assert early.rise_m[0] > 0.035  # carried to the top
+    assert not early.untrusted.any()
+
+
+def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
+    """The rig tilted by 0.0202 rad (gravity's horizontal part along y) and the tips nearly
+    frictionless (0.02; the bed grips, 1.0): the box, held by two hooks on each of its x sides,
+    slides along y, at about 1 mm/s at first (far under the speed tolerance), and tips off the
+    tips' ends after 2.5 s. Its position drifts out of tolerance, so the early
+    rule leaves it running, and it tilts as in the full lift."""
+    from test_physics import H, box_part
+
+    from wiregrasp_batch.params import Config, SimParams
+    from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.scene import build_scene
+    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.planning.hooks import HookPoses
+
+    poses = HookPoses(xy_m=np.array([[[-H, -0.01], [-H, 0.01], [H, -0.01], [H, 0.01]]]),
+                      yaw_rad=np.array([[0.0, 0.0, np.pi, np.pi]]))
+    part = box_part()
+    out, chunks = {}, []
+    for early in (True, False):
+        cfg = Config(sim=SimParams(backend="mujoco", lift_s=3.5, settle_s=0.05,
+                                   early_success=early))
+        mjm, info, _ = build_scene([(part.vertices, part.faces.astype(np.int32))],
+                                   float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
+        mjm.opt.gravity[:] = (0.0, 9.81 * math.sin(0.0202), -9.81 * math.cos(0.0202))
+        mjm.geom_friction[:, 0] = 0.02
+        mjm.geom_friction[info.bed_geom, 0] = 1.0
+        vp = verdict_params(cfg, info)
+        out[early] = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep,
+                                nthread=1, on_chunk=lambda *a: chunks.append(a))
+    vel = np.asarray(chunks[0][3])[0]  # the first rollout: to 0.25 s, picked up at 0.11 s
+    assert np.linalg.norm(vel[-1, :3] - [0, 0, 0.1]) < 2e-3 < vp.steady_speed_m_s
+    assert out[True].code[0] == out[False].code[0] == TILT
+    assert out[True].t_fail_s[0] == pytest.approx(out[False].t_fail_s[0])
+    assert out[True].t_fail_s[0] > 2.5
+
+
+def test_run_records_when_each_verdict_was_decided(tmp_path):
+    """`run` writes t_decided_s per combination (results.json and combinations.csv): with
+    the early rule the successes' come before the lift's end, with --full-lift at it; the
+    verdicts are the same."""
+    import csv
+    import json
+
+    import shapes
+
+    from wiregrasp_batch.cli import main
+
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    docs = {}
+    for flag in ([], ["--full-lift"]):
+        out = tmp_path / ("full" if flag else "early")
+        assert main(["run", str(stl), "--out", str(out), "--backend", "mujoco", "--lift-s", "1",
+                     "--settle-s", "0.05", "--lift-height-mm", "40", "--max-combinations", "4",
+                     *flag]) == 0
+        docs[bool(flag)] = json.loads((out / "results.json").read_text())
+        with open(out / "combinations.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        assert [float(r["t_decided_s"]) for r in rows] == [
+            c["t_decided_s"] for c in docs[bool(flag)]["combinations"]]
+    early, full = (docs[k]["combinations"] for k in (False, True))
+    assert [c["verdict"] for c in early] == [c["verdict"] for c in full]
+    for e, f in zip(early, full, strict=True):
+        if e["verdict"] == "success":
+            assert e["t_decided_s"] < 0.95 and f["t_decided_s"] == 1.0
+        else:
+            assert e["t_decided_s"] == e["t_fail_s"]
+    assert any(c["verdict"] == "success" for c in early)
+
+
+def test_a_store_from_before_gains_the_decision_time(tmp_path):
+    """A results.sqlite whose combinations table has no t_decided_s column gets it when
+    opened; rows written then keep it."""
+    import sqlite3
+
+    from wiregrasp_batch.sweep.store import SCHEMA, Store
+
+    path = str(tmp_path / "results.sqlite")
+    old = SCHEMA.replace("  t_decided_s REAL,\n", "")
+    conn = sqlite3.connect(path)
+    conn.executescript(old)
+    conn.close()
+    st = Store(path)
+    hooks = [{"x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.0}] * 4
+    row = {"sha256": "a" * 64, "params_hash": "p", "path": "x.stl", "status": "done"}
+    st.write_part(row, [{"indices": [0, 1, 2, 3], "verdict": "success", "t_fail_s": None,
+                         "t_decided_s": 0.71, "max_tilt_deg": 0.1, "max_slip_mm": 0.0,
+                         "max_penetration_mm": 0.06, "trusted": True, "hooks": hooks}])
+    got = st.conn.execute("SELECT verdict, t_decided_s FROM combinations").fetchall()
+    st.close()
+    assert got == [("success", 0.71)]
+
+
+def test_steady_drift_script_on_the_box(tmp_path, capsys):
+    """scripts/steady_drift.py against a --full-lift run of the box: its lifted grasps are
+    proven at every tolerance multiple, and no failure is called a success."""
+    import importlib.util
+    import json
+    import os
+
+    import shapes
+
+    from wiregrasp_batch.cli import main
+
+    stl = shapes.write_binary_stl(tmp_path / "box.stl", shapes.square(40.0, 10.0))
+    opts = ["--lift-s", "0.6", "--settle-s", "0.05", "--max-combinations", "4"]
+    assert main(["run", str(stl), "--out", str(tmp_path / "ref"), "--backend", "mujoco",
+                 "--full-lift", *opts]) == 0
+    here = os.path.dirname(os.path.abspath(__file__))
+    spec = importlib.util.spec_from_file_location(
+        "steady_drift", os.path.join(here, "..", "scripts", "steady_drift.py"))
+    sd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sd)
+    capsys.readouterr()
+    sd.main([str(stl), "--reference", str(tmp_path / "ref"), "--success-s", "0.6",
+             "--json", str(tmp_path / "d.json"), "--", *opts])
+    doc = json.loads((tmp_path / "d.json").read_text())
+    assert doc["n_grasps"] == 4
+    for m in doc["multiples"]:
+        assert m["successes_proven"] == doc["n_success_full_lift"] > 0
+        assert m["failures_called_success"] == 0
+    assert json.loads(capsys.readouterr().out)["n_grasps"] == 4
