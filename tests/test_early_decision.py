@@ -344,3 +344,56 @@ def test_steady_drift_script_on_the_box(tmp_path, capsys):
         assert m["successes_proven"] == doc["n_success_full_lift"] > 0
         assert m["failures_called_success"] == 0
     assert json.loads(capsys.readouterr().out)["n_grasps"] == 4
+
+
+# ---- settling once ----
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_settling_once_gives_the_bits_of_settling_each_world(backend):
+    """The box rests still on the bed while settling, its hooks clear of it: every world
+    started from one settled world gives the same bits as every world settling on its own."""
+    if backend == "cpu":
+        pytest.importorskip("mujoco_warp")
+    once, each = box_run(backend), box_run(backend, settle_once=False)
+    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
+                 "pen_wire_m", "pen_bed_m", "untrusted"):
+        assert np.array_equal(getattr(once, name), getattr(each, name)), name
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_a_part_that_moves_while_settling_settles_in_every_world(backend):
+    """The settled state stands for every world only if the part moved less than half the tip
+    gap while settling. The box at rest: one world's state, its references those of every
+    world. The rig tilted by 0.05 rad on a slippery bed (friction 0.02): the box slides while
+    settling, so every world settles on its own, with a note."""
+    if backend == "cpu":
+        pytest.importorskip("mujoco_warp")
+    from test_physics import box_scene
+
+    from wiregrasp_batch.physics import backends
+
+    poses, cfg, mjm, info, vp = box_scene(backend)
+    device = None if backend == "mujoco" else "cpu"
+    notes = []
+    live = backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes)
+    assert live is not None and not notes
+    assert live.step.tolist() == [int(round(cfg.sim.settle_s / cfg.sim.timestep_s))]
+    assert abs(live.qpos[0, 2]) < 1e-6 and abs(live.ref_z[0] - live.qpos[0, 2]) < 1e-6
+    mjm.opt.gravity[:] = (9.81 * math.sin(0.05), 0.0, -9.81 * math.cos(0.05))
+    mjm.geom_friction[:, 0] = 0.02
+    assert backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes) is None
+    assert len(notes) == 1 and "every world settles on its own" in notes[0]
+
+
+def test_settle_helpers():
+    """The settle's step count follows the tracker's rule (time after the step <= settle_s);
+    the displacement bound adds the rotation's chord at the part's radius."""
+    from wiregrasp_batch.physics.settle import displacement_bound_m, settle_steps
+
+    assert settle_steps(0.1, 0.0005) == 200 and settle_steps(0.05, 0.0005) == 100
+    assert settle_steps(0.0, 0.0005) == 0
+    q0 = np.array([0, 0, 0, 1.0, 0, 0, 0])
+    a = math.radians(1.0)
+    q = np.array([0.001, 0, 0, math.cos(a / 2), math.sin(a / 2), 0, 0])
+    assert displacement_bound_m(q, q0, 0.05) == pytest.approx(0.001 + 2 * math.sin(a / 2) * 0.05)

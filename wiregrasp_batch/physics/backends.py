@@ -97,21 +97,75 @@ def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
     return chunk
 
 
+def settled_start(live, code: int, mjm, info, tip_gap_m: float, notes: list):
+    """``live`` (one world's state at the end of settling, ``code`` its verdict) if every
+    world may start from it, else None with a note (then every world settles on its own): the
+    settling world failed or overflowed its buffers, or its part moved more than half the tip
+    gap (``settle.settled_start_holds``: a hook might have touched it somewhere)."""
+    from wiregrasp_batch.physics.settle import (
+        displacement_bound_m,
+        part_radius_m,
+        settled_start_holds,
+    )
+    from wiregrasp_batch.physics.verdicts import NONE
+
+    if code != NONE or bool(live.untrusted[0]):
+        notes.append("settling once: the settling world failed or overflowed its buffers; "
+                     "every world settles on its own")
+        return None
+    geoms = mjm.geom_bodyid == info.part_body
+    qa = info.part_qposadr
+    moved = displacement_bound_m(live.qpos[0, qa:qa + 7], mjm.qpos0[qa:qa + 7],
+                                 part_radius_m(mjm.geom_pos[geoms], mjm.geom_rbound[geoms]))
+    if not settled_start_holds(moved, tip_gap_m):
+        notes.append(f"settling once: the part moved up to {moved * 1e3:.3g} mm while settling, "
+                     f"over half the {tip_gap_m * 1e3:g} mm tip gap: every world settles on "
+                     f"its own")
+        return None
+    return live
+
+
+def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, notes: list):
+    """With ``--settle-once`` (the default) and two grasps or more: one world settled on the
+    backend that lifts them (MuJoCo C, or the Warp ``device``), as a one-world LiveState every
+    world starts from; None where each world settles on its own (:func:`settled_start`)."""
+    from wiregrasp_batch.physics.settle import settle_steps
+
+    if not sim.settle_once or len(poses.xy_m) < 2:
+        return None
+    nsettle = settle_steps(vp.settle_s, sim.timestep_s)
+    xy, yaw = poses.xy_m[0], poses.yaw_rad[0]
+    if backend == "mujoco":
+        from wiregrasp_batch.physics.mujoco_c import settle_mujoco
+
+        live, code, _ = settle_mujoco(mjm, info, xy, yaw, vp, nsettle)
+    else:
+        from wiregrasp_batch.physics.scene import buffer_sizes
+        from wiregrasp_batch.physics.warp_batch import settle_warp
+
+        live, code, _ = settle_warp(mjm, info, xy, yaw, vp, device, *buffer_sizes(info, sim),
+                                    nsettle, sim.nstep, sim.deterministic)
+    return settled_start(live, code, mjm, info, vp.slack_m, notes)
+
+
 def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
-                   notes: list):
+                   notes: list, settled=None):
     """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
     (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
 
-    ``first`` is the batch's first world in the whole run (for the notes). Returns
+    ``first`` is the batch's first world in the whole run (for the notes); ``settled``: the
+    one-world state every world starts from (:func:`settle_once`), or None. Returns
     (BatchResult, LiveState or None: the undecided worlds handed over)."""
     from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.settle import broadcast
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     span = f"worlds {first}..{first + len(xy) - 1}"
+    start = None if settled is None else broadcast(settled, len(xy))
     for attempt in range(MAX_BUFFER_RETRIES + 1):
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
         batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
-                          sim.deterministic)
+                          sim.deterministic, start)
         res = batch.run(sim.nstep, handover_live=handover_live)
         if not batch.overflowed():
             break

@@ -99,7 +99,8 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     if nsettle:
         tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen)
     live = LiveState(
-        worlds=np.zeros(1, np.int64), step=np.full(1, nsettle), qpos=d.qpos[None].copy(),
+        worlds=np.zeros(1, np.int64), step=np.full(1, nsettle), time=np.full(1, d.time),
+        qpos=d.qpos[None].copy(),
         qvel=d.qvel[None].copy(), qacc_warmstart=d.qacc_warmstart[None].copy(),
         t_fail=tracker.t_fail, max_tilt=tracker.max_tilt, max_slip=tracker.max_slip,
         ref_rel=tracker.ref_rel, ref_z=tracker.ref_z, ref_quat=tracker.ref_q,

@@ -52,7 +52,10 @@ class LiveState:
     worlds : (k,) int
         Their indices in the batch (the grasps they run).
     step : (k,) int
-        Steps of its lift each world has done (its time is ``step * timestep``).
+        Steps of its lift each world has done.
+    time : (k,) float64
+        Each world's time, s (``step * timestep`` up to the backend's rounding: MuJoCo C and
+        Warp add the timestep step by step).
     qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
     t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
         Verdict state (as ``verdicts.VerdictTracker``), SI units.
@@ -66,7 +69,8 @@ class LiveState:
     """
 
     worlds: np.ndarray
-    step: int
+    step: np.ndarray
+    time: np.ndarray
     qpos: np.ndarray
     qvel: np.ndarray
     qacc_warmstart: np.ndarray

@@ -148,11 +148,17 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
 def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes):
     """Every grasp on MuJoCo C, ``--max-worlds`` at a time. Returns (result, backend, device)."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.settle import broadcast
 
     device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
     n, step = len(poses.xy_m), sim.max_worlds
-    results = [run_mujoco(mjm, info, poses.xy_m[s:s + step], poses.yaw_rad[s:s + step], vp,
-                          sim.nstep, nthread, sim.retire_failed) for s in range(0, n, step)]
+    settled = backends.settle_once(mjm, info, poses, vp, sim, "mujoco", None, notes)
+    results = []
+    for s in range(0, n, step):
+        xy, yaw = poses.xy_m[s:s + step], poses.yaw_rad[s:s + step]
+        start = None if settled is None else broadcast(settled, len(xy))
+        results.append(run_mujoco(mjm, info, xy, yaw, vp, sim.nstep, nthread, sim.retire_failed,
+                                  start))
     return backends.concat_results(results), "mujoco", device
 
 
@@ -170,11 +176,13 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
     tail = backends.tail_worlds(sim, backend)
     n = len(poses.xy_m)
     chunk = backends.warp_batch_size(mjm, info, sim, dev, n, notes)
+    settled = backends.settle_once(mjm, info, poses, vp, sim, backend, dev, notes)
     results, tails = [], []
     with ThreadPoolExecutor(max_workers=1) as pool:
         for s in range(0, n, chunk):
             xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
-            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes)
+            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes,
+                                                settled)
             if live is not None:
                 # the last batch's tail has every core; earlier ones leave one to the driver
                 threads = nthread if s + chunk >= n else max(1, nthread - 1)

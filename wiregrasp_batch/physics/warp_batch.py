@@ -162,7 +162,8 @@ class WarpBatch:
     """
 
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
-                 nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False):
+                 nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False,
+                 start: LiveState | None = None):
         import mujoco_warp as mjw
         import warp as wp
 
@@ -204,7 +205,48 @@ class WarpBatch:
             self.win_max = wp.zeros(nw, dtype=wp.vec4)
             self.step = z(int)  # steps of its lift each world has done
             self.counts = wp.zeros(len(Verdict), dtype=int)
+            if start is not None:
+                self._load(start)
         self.timings = {"allocate": time.perf_counter() - t0}
+
+    def _load(self, start: LiveState) -> None:
+        """Start every world from ``start`` (one row per world): its physical state, time, step
+        count and verdict state (settling once, ``settle_warp``)."""
+        import warp as wp
+
+        d = self.d
+
+        def put(a, x):
+            a.assign(np.ascontiguousarray(x, dtype=np.float32))
+
+        put(d.qpos, start.qpos)
+        put(d.qvel, start.qvel)
+        put(d.qacc_warmstart, start.qacc_warmstart)
+        put(d.time, start.time)
+        for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "rise", "pen_bed",
+                     "pen_wire", "win_pos", "win_quat", "win_max", "ref_quat"):
+            put(getattr(self, name), getattr(start, name))
+        self.step.assign(np.asarray(start.step, np.int32))
+        self.win_n.assign(np.asarray(start.win_n, np.int32))
+        self.overflow.assign(np.where(start.untrusted, overflow_mask(), 0).astype(np.int32))
+        wp.synchronize()
+
+    def advance(self, n: int, nstep: int) -> None:
+        """``n`` steps of a lift of ``nstep`` steps (the settle of ``settle_warp``): on a GPU
+        launched one by one (capturing a graph would cost more than the steps), on Warp's CPU
+        device as a replayed graph of two steps (eager launches cost it far more)."""
+        import warp as wp
+
+        with wp.ScopedDevice(self.device):
+            self._steps(min(n, 1), nstep)  # loads (compiles) every module
+            done = min(n, 1)
+            if self.device == "cpu" and n - done >= 2:
+                graph = self._capture(2, nstep)  # recorded, not run
+                while n - done >= 2:
+                    wp.capture_launch(graph)
+                    done += 2
+            self._steps(n - done, nstep)
+            wp.synchronize()
 
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: hook motion, parking, mjw.step, the
@@ -299,7 +341,7 @@ class WarpBatch:
             code, finish = self.code.numpy(), self.finish.numpy()
             what = early_stop(code, self.retire, handover_live, finish)
             if what == "handover":
-                self.live = self._export(np.flatnonzero(undecided(code, finish)), done)
+                self.live = self._export(np.flatnonzero(undecided(code, finish)))
             if what is not None:
                 return done, True
         return done, False
@@ -318,15 +360,16 @@ class WarpBatch:
                   outputs=[self.code, self.t_fail, self.t_decided, self.untrusted,
                            self.counts])
 
-    def _export(self, worlds, done: int) -> LiveState:
-        """The state of ``worlds`` after ``done`` steps, as float64 host arrays."""
+    def _export(self, worlds) -> LiveState:
+        """The state of ``worlds`` (indices), as float64 host arrays."""
         d = self.d
 
         def g(a):
             return a.numpy()[worlds].astype(np.float64)
 
         return LiveState(
-            worlds=worlds, step=self.step.numpy()[worlds].astype(np.int64), qpos=g(d.qpos),
+            worlds=worlds, step=self.step.numpy()[worlds].astype(np.int64), time=g(d.time),
+            qpos=g(d.qpos),
             qvel=g(d.qvel),
             qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
             max_tilt=g(self.max_tilt), max_slip=g(self.max_slip), ref_rel=g(self.ref_rel),
@@ -364,3 +407,18 @@ class WarpBatch:
         or the shared contact pool overflowed at the last step (one host read)."""
         return bool((self.overflow.numpy() & overflow_mask()).any()
                     or int(self.d.nacon.numpy()[0]) > int(self.d.naconmax))
+
+
+def settle_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str, nconmax: int,
+                njmax: int, nsettle: int, nstep: int, deterministic: bool = False):
+    """Settle one world (hooks ``hook_xy`` (4, 2), ``hook_yaw`` (4,)) on the device for
+    ``nsettle`` steps of a lift of ``nstep``.
+
+    Returns (LiveState of the one world at step ``nsettle``, its verdict code: ``NONE``, or
+    ``UNSTABLE`` if it blew up while settling, with its failure time)."""
+    b = WarpBatch(mjm, info, np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], vp, device,
+                  nconmax, njmax, deterministic=deterministic)
+    b.advance(nsettle, nstep)
+    live = b._export(np.zeros(1, np.int64))
+    live.untrusted[:] = b.overflowed()
+    return live, int(b.code.numpy()[0]), float(b.t_fail.numpy()[0])
