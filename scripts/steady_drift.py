@@ -102,39 +102,55 @@ def replay(chunks, vp, nworld, wire_z0):
     return t_jump, np.where(tr.steady, tr.t_decided, np.nan)
 
 
+def series(chunks, w):
+    """Grasp ``w``'s recorded steps: times (n,), pos (n, 3), quat (n, 4), vel (n, 6), float64;
+    None if it was not recorded."""
+    parts = [(c, np.flatnonzero(c[5] == w)) for c in chunks]
+    parts = [(c, r[0]) for c, r in parts if len(r)]
+    if not parts:
+        return None
+    t = np.concatenate([np.broadcast_to(c[0], c[1].shape[:2])[r] for c, r in parts])
+    return (t.astype(np.float64),) + tuple(
+        np.concatenate([c[i][r] for c, r in parts]).astype(np.float64) for i in (1, 2, 3))
+
+
+def tumbling(chunks, vp, w):
+    """Grasp ``w``'s tumbling windows: end times (m,) s and statistics (m, 4) SI (largest
+    change of the position relative to the hooks and of the orientation over the window,
+    largest speed relative to the hooks and angular speed in it)."""
+    from wiregrasp_batch.physics.verdicts import tilt_angle, wire_rise, wire_speed
+
+    got = series(chunks, w)
+    if got is None:
+        return np.zeros(0), np.zeros((0, 4))
+    t, pos, quat, vel = got
+    prel = pos.copy()
+    prel[:, 2] -= wire_rise(t, vp)
+    vrel = vel[:, :3].copy()
+    vrel[:, 2] -= wire_speed(t, vp)
+    n = vp.steady_steps
+    ends, stats = [], []
+    for a in range(0, len(t) - n, n):
+        s = slice(a, a + n + 1)
+        ends.append(t[a + n])
+        stats.append([np.linalg.norm(prel[s] - prel[a], axis=1).max(),
+                      tilt_angle(quat[s], quat[a]).max(),
+                      np.linalg.norm(vrel[s], axis=1).max(),
+                      np.linalg.norm(vel[s, 3:], axis=1).max()])
+    return np.array(ends), np.array(stats).reshape(-1, 4)
+
+
 def closest(chunks, tol_si, vp, failures):
     """Per failure: the least over the tumbling windows of its recording of the largest
     statistic-to-tolerance ratio, and that window's statistics (in the options' units)."""
-    from wiregrasp_batch.physics.verdicts import tilt_angle, wire_rise, wire_speed
-
     out = []
-    n = vp.steady_steps
     for w in failures:
-        parts = [(c, np.flatnonzero(c[5] == w)) for c in chunks]
-        parts = [(c, r[0]) for c, r in parts if len(r)]
-        if not parts:
-            continue
-        t = np.concatenate([np.broadcast_to(c[0], c[1].shape[:2])[r] for c, r in parts])
-        pos = np.concatenate([c[1][r] for c, r in parts]).astype(np.float64)
-        quat = np.concatenate([c[2][r] for c, r in parts]).astype(np.float64)
-        vel = np.concatenate([c[3][r] for c, r in parts]).astype(np.float64)
-        prel = pos.copy()
-        prel[:, 2] -= wire_rise(t, vp)
-        vrel = vel[:, :3].copy()
-        vrel[:, 2] -= wire_speed(t, vp)
-        best = None
-        for a in range(0, len(t) - n, n):
-            s = slice(a, a + n + 1)
-            st = np.array([np.linalg.norm(prel[s] - prel[a], axis=1).max(),
-                           tilt_angle(quat[s], quat[a]).max(),
-                           np.linalg.norm(vrel[s], axis=1).max(),
-                           np.linalg.norm(vel[s, 3:], axis=1).max()])
-            r = float((st / tol_si).max())
-            if best is None or r < best[0]:
-                best = (r, float(t[a + n]), st)
-        if best is not None:
-            out.append({"grasp": int(w), "least_ratio": best[0], "at_s": best[1],
-                        "stats": dict(zip(STATS, (best[2] * SCALE).tolist(), strict=True))})
+        ends, st = tumbling(chunks, vp, w)
+        if len(ends):
+            r = (st / tol_si).max(axis=1)
+            k = int(np.argmin(r))
+            out.append({"grasp": int(w), "least_ratio": float(r[k]), "at_s": float(ends[k]),
+                        "stats": dict(zip(STATS, (st[k] * SCALE).tolist(), strict=True))})
     return sorted(out, key=lambda c: c["least_ratio"])
 
 
@@ -174,34 +190,13 @@ def summarise(chunks, vp, tol_si, success, t_fail, wire_z0):
 
 def floor_after(chunks, vp, success, t0=1.0):
     """Spread of the window statistics over the successes' tumbling windows after ``t0`` s."""
-    from wiregrasp_batch.physics.verdicts import tilt_angle, wire_rise, wire_speed
-
-    rows = []
-    n = vp.steady_steps
-    for c in chunks:
-        times, pos, quat, vel, _, worlds = c
-        keep = success[worlds]
-        if not keep.any():
-            continue
-        t = np.broadcast_to(times, pos.shape[:2])[keep].astype(np.float64)
-        p = pos[keep].astype(np.float64)
-        p[..., 2] -= wire_rise(t, vp)
-        v = vel[keep].astype(np.float64)
-        v[..., 2] -= wire_speed(t, vp)
-        q = quat[keep].astype(np.float64)
-        for a in range(0, t.shape[1] - n, n):
-            late = t[:, a] > t0
-            if not late.any():
-                continue
-            s = slice(a, a + n + 1)
-            rows.append(np.stack([
-                np.linalg.norm(p[late, s] - p[late, a:a + 1], axis=2).max(axis=1),
-                tilt_angle(q[late, s], q[late, a:a + 1]).max(axis=1),
-                np.linalg.norm(v[late, s, :3], axis=2).max(axis=1),
-                np.linalg.norm(v[late, s, 3:], axis=2).max(axis=1)], axis=1))
-    if not rows:
+    st = [tumbling(chunks, vp, w) for w in np.flatnonzero(success)]
+    st = [s[e > t0] for e, s in st if len(e)]
+    if not st:
         return None
-    st = np.concatenate(rows) * SCALE
+    st = np.concatenate(st) * SCALE
+    if not len(st):
+        return None
     return {s: {"median": float(np.median(st[:, i])), "p99": float(np.percentile(st[:, i], 99)),
                 "max": float(st[:, i].max())} for i, s in enumerate(STATS)}
 

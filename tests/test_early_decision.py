@@ -252,8 +252,10 @@ def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
         vp = verdict_params(cfg, info)
         out[early] = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep,
                                 nthread=1, on_chunk=lambda *a: chunks.append(a))
-    vel = np.asarray(chunks[0][3])[0]  # the first rollout: to 0.25 s, picked up at 0.11 s
-    assert np.linalg.norm(vel[-1, :3] - [0, 0, 0.1]) < 2e-3 < vp.steady_speed_m_s
+    times = np.concatenate([np.broadcast_to(c[0], c[1].shape[:2])[0] for c in chunks])
+    vel = np.concatenate([np.asarray(c[3])[0] for c in chunks])
+    s = int(np.argmax(times >= 0.25))  # picked up at 0.11 s
+    assert np.linalg.norm(vel[s, :3] - [0, 0, 0.1]) < 2e-3 < vp.steady_speed_m_s
     assert out[True].code[0] == out[False].code[0] == TILT
     assert out[True].t_fail_s[0] == pytest.approx(out[False].t_fail_s[0])
     assert out[True].t_fail_s[0] > 2.5
@@ -397,3 +399,108 @@ def test_settle_helpers():
     a = math.radians(1.0)
     q = np.array([0.001, 0, 0, math.cos(a / 2), math.sin(a / 2), 0, 0])
     assert displacement_bound_m(q, q0, 0.05) == pytest.approx(0.001 + 2 * math.sin(a / 2) * 0.05)
+
+
+# ---- the world pool ----
+
+
+def box_grasps(n=24, seed=0):
+    """``n`` grasps of the box with a mix of verdicts: one hook on each side at a random place
+    along it (lifted level), or two sides left bare (tips over), and the three known grasps."""
+    from test_physics import H, known_grasps
+
+    from wiregrasp_batch.planning.hooks import HookPoses
+
+    rng = np.random.default_rng(seed)
+    inward = np.array([np.pi, 0.0, -np.pi / 2, np.pi / 2])
+    xy, yaw = [], []
+    for k in range(n):
+        a = rng.uniform(-0.012, 0.012, 4)
+        sides = [[H, a[0]], [-H, a[1]], [a[2], H], [a[3], -H]]
+        if k % 3 == 2:  # all four hooks on two adjacent sides
+            sides = [[H, a[0]], [H, -a[0] / 2], [a[2], H], [-a[2] / 2, H]]
+            xy.append(sides)
+            yaw.append(inward[[0, 0, 2, 2]])
+            continue
+        xy.append(sides)
+        yaw.append(inward)
+    g = known_grasps()
+    return HookPoses(xy_m=np.concatenate([np.array(xy), g.xy_m]),
+                     yaw_rad=np.concatenate([np.array(yaw), g.yaw_rad]))
+
+
+def test_pool_size_and_order_do_not_change_the_verdicts():
+    """27 grasps of the box through a pool of 4 worlds (each world running one grasp after
+    another, refilled on the device) give the bits of a pool of one world per grasp, and so do
+    the grasps in reverse order: on Warp's CPU device a world's grasp depends on nothing but
+    itself and the settled start."""
+    pytest.importorskip("mujoco_warp")
+    from test_physics import box_part
+
+    from wiregrasp_batch.params import Config, SimParams
+    from wiregrasp_batch.physics import backends
+    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    poses = box_grasps()
+    cfg = Config(sim=SimParams(backend="cpu", lift_s=0.6, settle_s=0.05))
+    part = box_part()
+    mjm, info, _ = build_part_scene(part, [(part.vertices, part.faces.astype(np.int32))], poses,
+                                    cfg)
+    vp = verdict_params(cfg, info)
+    settled = backends.settle_once(mjm, info, poses, vp, cfg.sim, "cpu", "cpu", [])
+    assert settled is not None
+    n = len(poses.xy_m)
+    out = {}
+    for nworld, order in ((n, np.arange(n)), (4, np.arange(n)), (4, np.arange(n)[::-1])):
+        b = WarpBatch(mjm, info, poses.xy_m[order], poses.yaw_rad[order], vp, "cpu", 64, 192,
+                      start=settled, nworld=nworld)
+        res = b.run(cfg.sim.nstep)
+        assert b.nworld == nworld and not b.overflowed()
+        back = np.argsort(order)
+        out[(nworld, order[0])] = {k: np.asarray(getattr(res, k))[back] for k in (
+            "code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
+            "pen_wire_m", "pen_bed_m", "untrusted")}
+        assert sum(res.counts.values()) == n
+    ref = out[(n, 0)]
+    assert {NONE, FALL} <= set(ref["code"].tolist()) and len(set(ref["code"].tolist())) >= 3
+    assert (ref["t_decided_s"][ref["code"] == NONE] < 0.5).all()  # the early rule decided them
+    for key in ((4, 0), (4, n - 1)):
+        for name, a in ref.items():
+            assert np.array_equal(out[key][name], a), (key, name)
+
+
+def test_a_pool_reruns_only_the_grasps_whose_buffers_overflowed():
+    """Contact buffers of 4 a world are too few for the box's grasps, of 8 for most. The
+    grasps that overflowed, and only they, run again in a pool with doubled buffers (twice at
+    most); their answers are then those of ample buffers, none untrusted.
+    With buffers of 1 they stay overflowing through both reruns and end unstable, never a
+    success."""
+    pytest.importorskip("mujoco_warp")
+    from test_physics import box_part
+
+    from wiregrasp_batch.params import Config, SimParams
+    from wiregrasp_batch.physics import backends
+    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+
+    poses = box_grasps(n=6)
+    part = box_part()
+    out = {}
+    for ncon in (None, 4, 1):
+        cfg = Config(sim=SimParams(backend="cpu", lift_s=0.3, settle_s=0.05, nconmax=ncon))
+        mjm, info, _ = build_part_scene(part, [(part.vertices, part.faces.astype(np.int32))],
+                                        poses, cfg)
+        vp = verdict_params(cfg, info)
+        notes = []
+        res, live = backends.run_warp_pool(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu",
+                                           cfg.sim, 4, 0, notes)
+        assert live is None
+        out[ncon] = (res, notes)
+    ample, (four, notes4), (one, notes1) = out[None][0], out[4], out[1]
+    reruns = [int(n.split()[0]) for n in notes4]  # grasps run again, at 4 then 8 contacts
+    assert out[None][1] == [] and len(reruns) == 2
+    assert all("rerun with doubled buffers" in n for n in notes4)
+    assert reruns[0] > reruns[1] > 0  # those that fit 8 contacts were not run a third time
+    assert four.code.tolist() == ample.code.tolist() and not four.untrusted.any()
+    assert len(notes1) == 3 and "marked unstable" in notes1[-1]
+    assert one.untrusted.all() and (one.code == 3).all() and one.counts["success"] == 0

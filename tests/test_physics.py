@@ -213,6 +213,7 @@ def test_verdict_kernel_matches_numpy_reference():
         steady, t_dec, win_n = z(int), z(), wp.full(nworld, -1, dtype=int)
         win_pos = wp.zeros(nworld, dtype=wp.vec3)
         win_q, win_max = wp.zeros(nworld, dtype=wp.vec4), wp.zeros(nworld, dtype=wp.vec4)
+        step = z(int)
         for s in range(nstep):
             qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
             qvel.assign(vel[:, s].astype(np.float32))
@@ -222,7 +223,7 @@ def test_verdict_kernel_matches_numpy_reference():
             wp.launch(lift.verdict_step, dim=nworld,
                       inputs=[0, 0, *verdict_inputs(VP, nstep), time, qpos, qvel, wz0, d_overflow],
                       outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow, steady,
-                               t_dec, win_n, win_pos, win_q, win_max, z(int)])
+                               t_dec, win_n, win_pos, win_q, win_max, step])
         counts = wp.zeros(4, dtype=int)
         untrusted = z(int)
         t_end = float(t[-1])
@@ -234,9 +235,14 @@ def test_verdict_kernel_matches_numpy_reference():
         assert overflow.numpy().tolist() == [0, 0, 0, 0, 8, 0, 0]
         step_deg = 20.0 / (nstep - 1)
         assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
-        wp.launch(lift.finalize, dim=nworld, inputs=[t_end, min_rise, 0.8e-3, 8, overflow, pen,
-                                                       rise, steady],
-                  outputs=[code, t_fail, t_dec, untrusted, counts])
+        # each world's grasp collected (world w runs grasp w): final verdicts per grasp
+        slot, res = wp.array(np.arange(nworld, dtype=np.int32)), [z(int), z(), z(), z(), z(),
+                                                                  z(), z(), z(), untrusted, z(int)]
+        wp.launch(lift.collect, dim=nworld,
+                  inputs=[nworld, nstep, 1, 0, t_end, min_rise, 0.8e-3, 8, code, steady, step,
+                          t_fail, t_dec, mtilt, mslip, rise, z(), pen, overflow],
+                  outputs=[slot, z(int), *res, counts, wp.zeros(2, dtype=int)])
+        code = res[0]
     assert np.array_equal(k_code_pre, ref.code)
     assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
     assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
@@ -378,16 +384,16 @@ def test_batch_stops_once_every_verdict_is_decided():
 
 
 def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
-    """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: with batches of
-    two worlds, each batch's last undecided world finishes on MuJoCo C (in a thread, while the
-    next batch runs); the results come back in input order with the known answers."""
+    """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: the three
+    grasps stream through a pool of two worlds, and once the queue is empty its last running
+    grasp finishes on MuJoCo C; the results come back in input order with the known answers."""
     from wiregrasp_batch.physics import backends
 
     monkeypatch.setattr(backends, "tail_worlds", lambda sim, backend: 1)
     v = run("cpu", known_grasps(), max_worlds=2, gpu_min_worlds=0)
     ref = warp_cpu.result
     assert v.backend == "cpu+mujoco" and "tail on MuJoCo C" in v.device
-    assert sum("finished on MuJoCo C" in n for n in v.notes) == 2  # one per batch
+    assert sum("finished on MuJoCo C" in n for n in v.notes) == 1  # one pool, one tail
     assert v.result.code.tolist() == ref.code.tolist()
     assert v.result.counts == ref.counts
     assert abs(v.result.rise_m[0] - ref.rise_m[0]) < 0.05e-3
@@ -455,7 +461,7 @@ def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
         assert n * njmax * backends.DET_BYTES_PER_WORLD_ROW < 2 ** 31
     monkeypatch.setattr(backends, "DET_BYTES_PER_WORLD_ROW", 2 ** 31)  # one world a batch
     v = run("cpu", known_grasps(), deterministic=True)
-    assert any("--deterministic: batches of 1 worlds" in n for n in v.notes)
+    assert any("--deterministic: a pool of 1 worlds" in n for n in v.notes)
     assert v.result.code.tolist() == warp_cpu.result.code.tolist()
     assert abs(v.result.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3
 

@@ -224,7 +224,8 @@ class SimParams:
     max_speed_m_s : float
         Any body speed above this marks the world unstable (runaway), m/s.
     max_worlds : int
-        Most worlds stepped at once (chunks of the combinations), before the memory budget.
+        Most worlds stepped at once, before the memory budget: the Warp pool's size (the
+        grasps stream through it), MuJoCo C's batch.
     max_combinations : int or None
         Validate a reproducible random subset of this many combinations (None: all).
     seed : int
@@ -251,10 +252,11 @@ class SimParams:
         bits (by default the GPU's contact order varies run to run). Warp CPU and MuJoCo C are
         deterministic either way.
     cpu_tail_worlds : int
-        With ``backend='auto'`` on a GPU: once at most this many worlds of a batch are still
-        undecided, they finish on MuJoCo C on all cores (a GPU step costs about as much for 300
-        worlds as for 3, a CPU's falls with them). 0: the GPU does everything. 256 beat 1024
-        end to end on an H100 host (3000 angle_block grasps: 12.0 s against 13.9 s).
+        With ``backend='auto'`` on a GPU: once the pool's queue is empty and at most this many
+        grasps are still running, they finish on MuJoCo C on all cores (a GPU step costs about
+        as much for 300 worlds as for 3, a CPU's falls with them). 0: the GPU does everything.
+        256 beat 1024 end to end on an H100 host (3000 angle_block grasps: 12.0 s against
+        13.9 s, batch by batch before the pool).
     gpu_min_worlds : int or None
         With ``backend='auto'`` on a GPU: at most this many combinations run on MuJoCo C from
         the start (None: 64 per core, the crossover measured on a 16-core H100 host, see
@@ -293,7 +295,7 @@ class SimParams:
     tilt_threshold_deg: float = option(10.0, "rotation from the settled orientation that "
                                              "counts as a tilt, degrees")
     max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s")
-    max_worlds: int = option(16384, "most worlds stepped at once")
+    max_worlds: int = option(16384, "most worlds stepped at once (the Warp pool's size)")
     max_combinations: int | None = option(None, "validate a reproducible random subset of "
                                                 "this many quadruples (default: all)")
     seed: int = option(0, "seed of that subset")
@@ -309,7 +311,7 @@ class SimParams:
                                  invert="--keep-failed")
     deterministic: bool = option(False, "GPU runs repeat bit for bit (mujoco_warp's "
                                         "deterministic mode; slower)")
-    cpu_tail_worlds: int = option(256, "auto on a GPU: a batch's last N undecided worlds "
+    cpu_tail_worlds: int = option(256, "auto on a GPU: the pool's last N running grasps "
                                        "finish on MuJoCo C (0: never)")
     gpu_min_worlds: int | None = option(None, "auto on a GPU: at most N quadruples run on "
                                               "MuJoCo C from the start (default: 64 per core)")

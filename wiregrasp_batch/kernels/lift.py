@@ -1,8 +1,9 @@
-"""Warp kernels of one batched lift: hook motion, per-step verdicts, penetration, counts.
+"""Warp kernels of one batched lift: hook motion, per-step verdicts, penetration, and the
+world pool (each world's grasp collected when it is over, the next one of the queue started).
 
 Every kernel runs over worlds (or contacts) on the device, inside the captured step graph;
-the host reads the results once per batch. ``verdicts.verdicts_reference`` is the NumPy twin of
-``verdict_step`` that the tests compare against.
+the host reads the queue's progress once per graph and the results once per pool.
+``verdicts.VerdictTracker`` is the NumPy twin of ``verdict_step`` that the tests compare against.
 """
 
 import warp as wp
@@ -346,53 +347,196 @@ def max_penetration(
         wp.atomic_max(pen_wire_out, worldid, depth)
 
 
+@wp.func
+def _final(c: int, steady: bool, untrusted: bool, t_fail: float, t_decided: float,
+           rise: float, t_end_s: float, min_rise_m: float):
+    """A world's final verdict, failure time and decision time (verdicts.final_verdicts and
+    verdicts.decision_times): untrusted -> unstable; never failed, not proven steady and not
+    risen with the hooks -> fall at the lift's end."""
+    code = c
+    t_f = t_fail
+    t_stop = t_end_s
+    if steady:
+        t_stop = t_decided
+    if untrusted:
+        if code == NONE:
+            t_f = t_stop
+        code = UNSTABLE
+    elif code == NONE and not steady and not (rise >= min_rise_m):
+        code = FALL
+        t_f = t_end_s
+    if code != NONE:
+        t_stop = t_f
+    return code, t_f, t_stop
+
+
 @wp.kernel
-def finalize(
+def collect(
     # Params:
+    ngrasp: int,
+    nstep: int,
+    retire: int,
+    flush: int,
     t_end_s: float,
     min_rise_m: float,
     max_pen_m: float,
     overflow_mask: int,
-    # Data in:
-    overflow_in: wp.array(dtype=int),
-    pen_wire_in: wp.array(dtype=float),
-    rise_in: wp.array(dtype=float),
+    # World state in:
+    code_in: wp.array(dtype=int),
     finish_in: wp.array(dtype=int),
-    # State in/out:
-    code_out: wp.array(dtype=int),
-    t_fail_out: wp.array(dtype=float),
-    t_decided_out: wp.array(dtype=float),
-    untrusted_out: wp.array(dtype=int),
+    step_in: wp.array(dtype=int),
+    t_fail_in: wp.array(dtype=float),
+    t_decided_in: wp.array(dtype=float),
+    max_tilt_in: wp.array(dtype=float),
+    max_slip_in: wp.array(dtype=float),
+    rise_in: wp.array(dtype=float),
+    pen_bed_in: wp.array(dtype=float),
+    pen_wire_in: wp.array(dtype=float),
+    overflow_in: wp.array(dtype=int),
+    # World state in/out:
+    slot_out: wp.array(dtype=int),
+    reset_out: wp.array(dtype=int),
+    # Results out (per grasp) and the queue's progress:
+    res_code_out: wp.array(dtype=int),
+    res_t_fail_out: wp.array(dtype=float),
+    res_t_decided_out: wp.array(dtype=float),
+    res_max_tilt_out: wp.array(dtype=float),
+    res_max_slip_out: wp.array(dtype=float),
+    res_rise_out: wp.array(dtype=float),
+    res_pen_bed_out: wp.array(dtype=float),
+    res_pen_wire_out: wp.array(dtype=float),
+    res_untrusted_out: wp.array(dtype=int),
+    res_overflow_out: wp.array(dtype=int),
     counts_out: wp.array(dtype=int),
+    progress_out: wp.array(dtype=int),
 ):
-    """Final verdict per world, then counts_out[verdict] += 1 (verdicts.final_verdicts).
+    """Collect every world whose grasp is over: its final verdict (``_final``) and metrics go to
+    the grasp's slot (``slot_out``: the grasp a world runs, -1 when idle), counts_out[verdict]
+    += 1, and the world takes the next grasp of the queue (``reset_out`` = 1: kernel ``reset``
+    starts it) or goes idle.
 
-    Untrusted (buffer overflow, or penetration deeper than the wire is thick) -> unstable;
-    never failed, not proven steady and did not rise with the hooks -> fall. ``t_decided_out``
-    becomes when the verdict was decided (verdicts.decision_times): the failure, the early
-    success, or the lift's end.
+    A grasp is over when its world is decided (failed, or proven steady) and ``retire`` (or
+    ``flush``: the pool stops), or when its ``nstep`` steps are done. ``progress_out``:
+    [grasps handed out (may count past ``ngrasp``), grasps collected], the host's one read per
+    graph of steps.
     """
     worldid = wp.tid()
-    c = code_out[worldid]
-    steady = finish_in[worldid] == STEADY
-    t_stop = t_end_s
-    if steady:
-        t_stop = t_decided_out[worldid]
-    untrusted = 0
-    if (overflow_in[worldid] & overflow_mask) != 0:
-        untrusted = 1
-    if not (pen_wire_in[worldid] <= max_pen_m):
-        untrusted = 1
-    if untrusted == 1:
-        if c == NONE:
-            t_fail_out[worldid] = t_stop
-        c = UNSTABLE
-    elif c == NONE and not steady and not (rise_in[worldid] >= min_rise_m):
-        c = FALL
-        t_fail_out[worldid] = t_end_s
-    if c != NONE:
-        t_stop = t_fail_out[worldid]
-    code_out[worldid] = c
-    t_decided_out[worldid] = t_stop
-    untrusted_out[worldid] = untrusted
+    g = slot_out[worldid]
+    if g < 0:
+        return
+    decided = code_in[worldid] != NONE or finish_in[worldid] != RUNNING
+    if not (step_in[worldid] >= nstep or (decided and (retire != 0 or flush != 0))):
+        return
+    untrusted = (overflow_in[worldid] & overflow_mask) != 0 or not (
+        pen_wire_in[worldid] <= max_pen_m)
+    c, t_fail, t_dec = _final(code_in[worldid], finish_in[worldid] == STEADY, untrusted,
+                              t_fail_in[worldid], t_decided_in[worldid], rise_in[worldid],
+                              t_end_s, min_rise_m)
+    res_code_out[g] = c
+    res_t_fail_out[g] = t_fail
+    res_t_decided_out[g] = t_dec
+    res_max_tilt_out[g] = max_tilt_in[worldid]
+    res_max_slip_out[g] = max_slip_in[worldid]
+    res_rise_out[g] = rise_in[worldid]
+    res_pen_bed_out[g] = pen_bed_in[worldid]
+    res_pen_wire_out[g] = pen_wire_in[worldid]
+    res_untrusted_out[g] = int(untrusted)
+    res_overflow_out[g] = overflow_in[worldid]
     wp.atomic_add(counts_out, c, 1)
+    k = wp.atomic_add(progress_out, 0, 1)
+    if k < ngrasp:
+        slot_out[worldid] = k
+        reset_out[worldid] = 1
+    else:
+        slot_out[worldid] = -1
+    wp.atomic_add(progress_out, 1, 1)
+
+
+@wp.kernel
+def reset(
+    # Model:
+    nq: int,
+    nv: int,
+    # Start (the same for every grasp: the settled state, or the model's initial state):
+    start_time: float,
+    start_step: int,
+    start_ref_rel: float,
+    start_ref_z: float,
+    start_ref_quat: wp.vec4,
+    start_pen_bed: float,
+    start_pen_wire: float,
+    start_overflow: int,
+    start_qpos_in: wp.array(dtype=float),
+    start_qvel_in: wp.array(dtype=float),
+    start_warmstart_in: wp.array(dtype=float),
+    # Queue in (per grasp):
+    queue_pos_in: wp.array2d(dtype=wp.vec3),
+    queue_quat_in: wp.array2d(dtype=wp.quat),
+    # World state in/out:
+    slot_in: wp.array(dtype=int),
+    reset_out: wp.array(dtype=int),
+    code_out: wp.array(dtype=int),
+    finish_out: wp.array(dtype=int),
+    step_out: wp.array(dtype=int),
+    t_fail_out: wp.array(dtype=float),
+    t_decided_out: wp.array(dtype=float),
+    max_tilt_out: wp.array(dtype=float),
+    max_slip_out: wp.array(dtype=float),
+    ref_rel_out: wp.array(dtype=float),
+    ref_z_out: wp.array(dtype=float),
+    ref_quat_out: wp.array(dtype=wp.vec4),
+    rise_out: wp.array(dtype=float),
+    pen_bed_out: wp.array(dtype=float),
+    pen_wire_out: wp.array(dtype=float),
+    overflow_out: wp.array(dtype=int),
+    win_n_out: wp.array(dtype=int),
+    hook_z0_out: wp.array2d(dtype=float),
+    wire_z0_out: wp.array(dtype=float),
+    # Data out:
+    qpos_out: wp.array2d(dtype=float),
+    qvel_out: wp.array2d(dtype=float),
+    qacc_warmstart_out: wp.array2d(dtype=float),
+    time_out: wp.array(dtype=float),
+    mocap_pos_out: wp.array2d(dtype=wp.vec3),
+    mocap_quat_out: wp.array2d(dtype=wp.quat),
+    d_overflow_out: wp.array(dtype=int),
+):
+    """Start the grasp ``slot_in`` in every world marked by ``collect`` (``reset_out``): the
+    part at the start state (positions, velocities, solver warm start, time, step count and
+    verdict references: those of the settled world, or of the model's initial state), the
+    grasp's hook poses, its verdict state cleared (mujoco_warp's sticky overflow bits too),
+    its early success window closed."""
+    worldid = wp.tid()
+    if reset_out[worldid] == 0:
+        return
+    reset_out[worldid] = 0
+    g = slot_in[worldid]
+    for i in range(nq):
+        qpos_out[worldid, i] = start_qpos_in[i]
+    for i in range(nv):
+        qvel_out[worldid, i] = start_qvel_in[i]
+        qacc_warmstart_out[worldid, i] = start_warmstart_in[i]
+    time_out[worldid] = start_time
+    for h in range(4):
+        p = queue_pos_in[g, h]
+        mocap_pos_out[worldid, h] = p
+        mocap_quat_out[worldid, h] = queue_quat_in[g, h]
+        hook_z0_out[worldid, h] = p[2]
+    wire_z0_out[worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
+                                   + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])
+    d_overflow_out[worldid] = 0
+    code_out[worldid] = NONE
+    finish_out[worldid] = RUNNING
+    step_out[worldid] = start_step
+    t_fail_out[worldid] = 0.0
+    t_decided_out[worldid] = 0.0
+    max_tilt_out[worldid] = 0.0
+    max_slip_out[worldid] = 0.0
+    ref_rel_out[worldid] = start_ref_rel
+    ref_z_out[worldid] = start_ref_z
+    ref_quat_out[worldid] = start_ref_quat
+    rise_out[worldid] = 0.0
+    pen_bed_out[worldid] = start_pen_bed
+    pen_wire_out[worldid] = start_pen_wire
+    overflow_out[worldid] = start_overflow
+    win_n_out[worldid] = -1

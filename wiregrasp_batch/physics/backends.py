@@ -1,8 +1,9 @@
-"""Which backend runs a validation, in batches of what size, and the hand-over between them.
+"""Which backend runs a validation, in a pool of how many worlds, and the hand-over between them.
 
 Each decision is a small function of its own: the backend ``auto`` picks, whether a small run
 goes to MuJoCo C from the start, how many worlds fit the device memory and deterministic mode's
-workspace, one Warp batch with its overflow reruns, and a batch's tail finished on MuJoCo C.
+workspace, settling once, the Warp pool with its overflow reruns, and the pool's tail finished
+on MuJoCo C.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def deterministic_max_worlds(njmax: int) -> int:
     return max(1, (2 ** 31 - 1) * 3 // 4 // (DET_BYTES_PER_WORLD_ROW * njmax))
 
 
-def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
-    """Worlds per Warp batch for ``n`` grasps: ``--max-worlds``, capped by the device memory
+def warp_pool_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
+    """Worlds of the Warp pool for ``n`` grasps: ``--max-worlds``, capped by the device memory
     budget on a GPU and by deterministic mode's workspace; each cap that bites adds a note."""
     from wiregrasp_batch.physics.scene import buffer_sizes
 
@@ -87,11 +88,11 @@ def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
     if device != "cpu":
         chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, device))
         if chunk < min(sim.max_worlds, n):
-            notes.append(f"device memory allows {chunk} worlds at once: batches of {chunk}")
+            notes.append(f"device memory allows {chunk} worlds at once: a pool of {chunk}")
     if sim.deterministic:
         det = deterministic_max_worlds(buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)[1])
         if det < min(chunk, n):
-            notes.append(f"--deterministic: batches of {det} worlds (its sort workspace must "
+            notes.append(f"--deterministic: a pool of {det} worlds (its sort workspace must "
                          f"stay under 2 GiB)")
         chunk = min(chunk, det)
     return chunk
@@ -148,34 +149,59 @@ def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, not
     return settled_start(live, code, mjm, info, vp.slack_m, notes)
 
 
-def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
-                   notes: list, settled=None):
-    """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
-    (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
+def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handover_live: int,
+                  notes: list, settled=None):
+    """Every grasp through one Warp pool of ``nworld`` worlds (``warp_batch.WarpBatch``); the
+    grasps whose contact or constraint buffers overflowed are run again in a pool with doubled
+    buffers (``MAX_BUFFER_RETRIES`` times at most; then they stay untrusted, hence unstable).
 
-    ``first`` is the batch's first world in the whole run (for the notes); ``settled``: the
-    one-world state every world starts from (:func:`settle_once`), or None. Returns
-    (BatchResult, LiveState or None: the undecided worlds handed over)."""
+    ``settled``: the one-world state every grasp starts from (:func:`settle_once`), or None.
+    ``handover_live`` > 0: the first pool stops once at most that many grasps are running and
+    the queue is empty. Returns (BatchResult of every grasp, LiveState or None: the running
+    grasps handed over, to finish with :func:`finish_on_cpu`)."""
     from wiregrasp_batch.physics.scene import buffer_sizes
-    from wiregrasp_batch.physics.settle import broadcast
+    from wiregrasp_batch.physics.verdicts import count_verdicts
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    span = f"worlds {first}..{first + len(xy) - 1}"
-    start = None if settled is None else broadcast(settled, len(xy))
+    todo, res, live = np.arange(len(xy)), None, None
     for attempt in range(MAX_BUFFER_RETRIES + 1):
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
-        batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
-                          sim.deterministic, start)
-        res = batch.run(sim.nstep, handover_live=handover_live)
-        if not batch.overflowed():
-            break
-        if attempt < MAX_BUFFER_RETRIES:
-            notes.append(f"{span}: contact/constraint buffer overflow at nconmax={nconmax}, "
-                         f"njmax={njmax}; rerun with doubled buffers")
+        pool = WarpBatch(mjm, info, xy[todo], yaw[todo], vp, device, nconmax, njmax,
+                         sim.retire_failed, sim.deterministic, settled, nworld)
+        got = pool.run(sim.nstep, handover_live=handover_live if attempt == 0 else 0)
+        bad = pool.overflowed_grasps()
+        if attempt == 0:
+            res, live = got, pool.live
+            live, bad = _keep_trusted(live, bad)
         else:
-            notes.append(f"{span}: buffers still overflowing at nconmax={nconmax}, "
-                         f"njmax={njmax}; affected worlds are marked unstable")
-    return res, batch.live
+            _write_rows(res, todo, got)
+        if not len(bad):
+            break
+        what = ("rerun with doubled buffers" if attempt < MAX_BUFFER_RETRIES else
+                "their grasps are marked unstable")
+        notes.append(f"{len(bad)} grasps' contact/constraint buffers overflowed at "
+                     f"nconmax={nconmax}, njmax={njmax}; {what}")
+        todo = todo[bad]
+    res.counts = count_verdicts(res.code)
+    return res, live
+
+
+def _keep_trusted(live, bad):
+    """A first pool's hand-over without its overflowed grasps, which join ``bad`` (indices
+    into the pool's grasps) to run again. Returns (LiveState or None, bad)."""
+    if live is None or not live.untrusted.any():
+        return live, bad
+    bad = np.union1d(bad, live.worlds[live.untrusted])
+    keep = np.flatnonzero(~live.untrusted)
+    return (live.take(keep) if len(keep) else None), bad
+
+
+def _write_rows(res: BatchResult, rows, got: BatchResult) -> None:
+    """Write a rerun's results (``got``, one per grasp of ``rows``) into ``res``."""
+    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
+                 "pen_wire_m", "pen_bed_m", "untrusted"):
+        getattr(res, name)[rows] = getattr(got, name)
+    res.notes.extend(got.notes)
 
 
 def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread):

@@ -28,7 +28,11 @@ from wiregrasp_batch.physics.verdicts import (
 )
 from wiregrasp_batch.planning.hooks import mocap_pose
 
-_TIME_CHUNK = 500
+# Steps of one rollout at most: a decided world steps on to the end of its rollout, wasted, so
+# short ones (50 ms) suit the early success rule; long ones would save little call overhead.
+_TIME_CHUNK = 100
+# Distinct rollout phases (step counts modulo _TIME_CHUNK) rolled out apart; more roll together.
+_MAX_PHASES = 4
 
 
 def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
@@ -129,12 +133,64 @@ def _initial_states(mjm, pos0, quat, dt, start):
     return state
 
 
-def _chunk_steps(step, nstep: int) -> int:
-    """Steps of the next rollout for worlds at ``step`` (k,): up to the next multiple of
-    ``_TIME_CHUNK`` (so that worlds that started together, settled once or not, cut their
-    rollouts at the same steps) and no further than the lift's end of any of them."""
+def _groups(step, nstep: int):
+    """The next rollouts for worlds at ``step`` (k,): (rows, steps) each. A world's rollouts end
+    at multiples of ``_TIME_CHUNK`` of its own steps (and at its lift's end), wherever it
+    started or jumped to, so that its warm start is carried across the same steps in every run
+    (``_last_qacc`` rounds it); worlds at the same phase roll out together. With more than
+    ``_MAX_PHASES`` phases (a hand-over's worlds, each at its own step) all roll out together,
+    up to the first of their ends."""
     step = np.asarray(step)
-    return int(np.min(np.minimum(_TIME_CHUNK - step % _TIME_CHUNK, nstep - step)))
+    phase = step % _TIME_CHUNK
+    ends = np.minimum(_TIME_CHUNK - phase, nstep - step)
+    phases = np.unique(phase)
+    if len(phases) > _MAX_PHASES:
+        return [(np.arange(len(step)), int(ends.min()))]
+    return [(rows, int(ends[rows].min())) for rows in (np.flatnonzero(phase == p)
+                                                       for p in phases)]
+
+
+class _Ctx:
+    """What every rollout of ``_run`` reads and updates: the model, the hooks' start poses
+    (k, 4, 3) and quaternions (k, 4, 4), the tracker and each world's FULLPHYSICS state, step
+    count and warm start."""
+
+    def __init__(self, mjm, info, vp, pos0, quat, tracker, state, step, warm, datas, on_chunk):
+        self.mjm, self.info, self.vp, self.pos0, self.quat = mjm, info, vp, pos0, quat
+        self.tracker, self.state, self.step, self.warm = tracker, state, step, warm
+        self.datas, self.on_chunk = datas, on_chunk
+        self.qa = 1 + info.part_qposadr
+        self.da = 1 + mjm.nq + info.part_dofadr
+        self.sens = _pen_sensor_adr(mjm)
+
+
+def _roll(r, c: _Ctx, run, n: int) -> None:
+    """Roll worlds ``run`` out for ``n`` steps (their hooks' poses as mocap controls), judge
+    them and carry their state, warm start and jumps over."""
+    import mujoco
+
+    dt, k = float(c.mjm.opt.timestep), len(run)
+    t_start = (c.step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
+    mp = np.broadcast_to(c.pos0[run, None], (k, n, 4, 3)).copy()
+    mp[..., 2] = c.pos0[run, None, :, 2] + wire_rise(t_start, c.vp)[..., None]
+    ctrl = np.concatenate([mp.reshape(k, n, 12),
+                           np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, n, 16))], axis=2)
+    spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
+    traj, sd = r.rollout(c.mjm, c.datas, c.state[run], ctrl, control_spec=spec, nstep=n,
+                         initial_warmstart=c.warm[run])
+    before = c.warm[run]
+    c.warm[run] = _last_qacc(traj, c.mjm, dt, before)
+    # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.
+    pen = np.stack([-sd[:, :, c.sens[0]], -sd[:, :, c.sens[1:]].min(axis=2)], axis=2)
+    qa, da = c.qa, c.da
+    chunk = (t_start + dt, traj[:, :, qa:qa + 3], traj[:, :, qa + 3:qa + 7],
+             traj[:, :, da:da + 6], pen)
+    if c.on_chunk is not None:
+        c.on_chunk(*chunk, run)
+    c.tracker.update(*chunk, worlds=run)
+    c.state[run] = traj[:, -1]
+    c.step[run] += n
+    _apply_jumps(c.tracker, run, traj, c.state, c.step, c.warm, before, n, qa, c.mjm, c.vp)
 
 
 def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chunk):
@@ -145,12 +201,9 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     nw = len(hook_xy)
     nthread = nthread or os.cpu_count() or 1
     dt = float(mjm.opt.timestep)
-    spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
     pos0, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
     state = _initial_states(mjm, pos0, quat, dt, start)
     step = np.zeros(nw, np.int64) if start is None else np.asarray(start.step, np.int64).copy()
-    qa, da = 1 + info.part_qposadr, 1 + mjm.nq + info.part_dofadr
-    sens = _pen_sensor_adr(mjm)
     tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
     # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
     # step (mujoco.rollout otherwise starts every chunk cold).
@@ -162,33 +215,15 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     datas = [mujoco.MjData(mjm) for _ in range(nthread)]
     timings = {"allocate": time.perf_counter() - t0}
     t0 = time.perf_counter()
+    ctx = _Ctx(mjm, info, vp, pos0, quat, tracker, state, step, warm, datas, on_chunk)
     with rollout.Rollout(nthread=nthread) as r:
         while True:
             # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
             run = np.flatnonzero((step < nstep) & (~tracker.decided() if retire else True))
             if len(run) == 0:
                 break
-            n = _chunk_steps(step[run], nstep)
-            t_start = (step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
-            mp = np.broadcast_to(pos0[run, None], (len(run), n, 4, 3)).copy()
-            mp[..., 2] = pos0[run, None, :, 2] + wire_rise(t_start, vp)[..., None]
-            ctrl = np.concatenate(
-                [mp.reshape(len(run), n, 12),
-                 np.broadcast_to(quat[run].reshape(len(run), 1, 16), (len(run), n, 16))], axis=2)
-            traj, sd = r.rollout(mjm, datas, state[run], ctrl, control_spec=spec, nstep=n,
-                                 initial_warmstart=warm[run])
-            before = warm[run]
-            warm[run] = _last_qacc(traj, mjm, dt, before)
-            # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.
-            pen = np.stack([-sd[:, :, sens[0]], -sd[:, :, sens[1:]].min(axis=2)], axis=2)
-            chunk = (t_start + dt, traj[:, :, qa:qa + 3], traj[:, :, qa + 3:qa + 7],
-                     traj[:, :, da:da + 6], pen)
-            if on_chunk is not None:
-                on_chunk(*chunk, run)
-            tracker.update(*chunk, worlds=run)
-            state[run] = traj[:, -1]
-            step[run] += n
-            _apply_jumps(tracker, run, traj, state, step, warm, before, n, qa, mjm, vp)
+            for rows, n in _groups(step[run], nstep):
+                _roll(r, ctx, run[rows], n)
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
     # Penetration deeper than the wire is thick (NaN included), or an earlier backend's overflow
@@ -210,7 +245,7 @@ def _apply_jumps(tracker, run, traj, state, step, warm, before, n, qa, mjm, vp):
     with the wires (``verdicts.jump_state``), its warm start that step's (``before``: the
     chunk's initial warm starts, rows of ``run``)."""
     rows = np.flatnonzero(tracker.jump_at[run] >= 0)
-    dt = vp.timestep_s
+    dt = float(mjm.opt.timestep)
     for k in rows:
         w, j = run[k], int(tracker.jump_at[run[k]])
         st = traj[k, j].copy()  # FULLPHYSICS: time, qpos, qvel, ...

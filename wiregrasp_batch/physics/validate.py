@@ -12,7 +12,6 @@ import math
 import os
 import platform
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from wiregrasp_batch.params import Config
@@ -163,9 +162,9 @@ def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes):
 
 
 def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
-    """Every grasp on a Warp device in batches; with ``auto`` on a GPU each batch's last
-    undecided worlds finish on MuJoCo C in a thread (the rollout releases the GIL) while the
-    device runs the next batch. Returns (result, backend, device)."""
+    """Every grasp through one pool of worlds on a Warp device; with ``auto`` on a GPU the
+    pool's last running grasps finish on MuJoCo C on all cores. Returns (result, backend,
+    device)."""
     import warp as wp
 
     from wiregrasp_batch.physics.warp_batch import resolve_device
@@ -175,25 +174,14 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes):
     backend = "cuda" if dev.startswith("cuda") else "cpu"
     tail = backends.tail_worlds(sim, backend)
     n = len(poses.xy_m)
-    chunk = backends.warp_batch_size(mjm, info, sim, dev, n, notes)
+    nworld = backends.warp_pool_size(mjm, info, sim, dev, n, notes)
     settled = backends.settle_once(mjm, info, poses, vp, sim, backend, dev, notes)
-    results, tails = [], []
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        for s in range(0, n, chunk):
-            xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
-            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes,
-                                                settled)
-            if live is not None:
-                # the last batch's tail has every core; earlier ones leave one to the driver
-                threads = nthread if s + chunk >= n else max(1, nthread - 1)
-                tails.append(pool.submit(backends.finish_on_cpu, res, live, mjm, info, xy, yaw,
-                                         vp, sim.nstep, threads))
-                notes.append(f"worlds {s}..{s + len(xy) - 1}: the last {len(live.worlds)} "
-                             f"undecided finished on MuJoCo C from step {live.step} "
-                             f"(--cpu-tail-worlds {tail})")
-            results.append(res)  # completed in place by its tail, if it has one
-        for f in tails:
-            f.result()
-    if tails:
-        backend, device = f"{backend}+mujoco", f"{device}, tail on MuJoCo C ({nthread} threads)"
-    return backends.concat_results(results), backend, device
+    res, live = backends.run_warp_pool(mjm, info, poses.xy_m, poses.yaw_rad, vp, dev, sim,
+                                       nworld, tail, notes, settled)
+    if live is None:
+        return res, backend, device
+    backends.finish_on_cpu(res, live, mjm, info, poses.xy_m, poses.yaw_rad, vp, sim.nstep,
+                           nthread)
+    notes.append(f"the last {len(live.worlds)} running grasps finished on MuJoCo C "
+                 f"(--cpu-tail-worlds {tail})")
+    return res, f"{backend}+mujoco", f"{device}, tail on MuJoCo C ({nthread} threads)"

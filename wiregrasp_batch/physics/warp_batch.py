@@ -1,8 +1,9 @@
-"""Batched lift simulation: one mujoco_warp world per combination, stepped together.
+"""Batched lift simulation: a pool of mujoco_warp worlds fed by a queue of grasps.
 
-The only module (with ``kernels/``) that imports warp. Arrays are allocated once per batch, the
-step loop (hook motion, ``mjw.step``, verdict and penetration kernels) is captured in a graph of
-``chunk`` steps and replayed with no host sync; the host copies results once per batch.
+The only module (with ``kernels/``) that imports warp. Arrays are allocated once per pool, the
+step loop (hook motion, ``mjw.step``, the verdict and penetration kernels, collecting the grasps
+that are over and starting the next ones) is captured in a graph of ``chunk`` steps and replayed
+with one host read of the queue's progress per graph; the host copies results once per pool.
 """
 
 from __future__ import annotations
@@ -97,73 +98,79 @@ def device_model(mjm, deterministic: bool = False):
     return m
 
 
-def early_stop(code, retire: bool, handover_live: int, finish=None) -> str | None:
-    """What a batch does after a graph of steps, from its verdict codes on the host.
+def pool_stop(progress, ngrasp: int, handover_live: int) -> str | None:
+    """What a pool does after a graph of steps, from its queue's progress read on the host.
 
-    Returns 'done' (every verdict decided, and decided worlds are retired: nothing is left to
-    step), 'handover' (at most ``handover_live`` worlds undecided: another backend finishes
-    them) or None (keep stepping).
+    Returns 'done' (every grasp collected), 'handover' (the queue is empty and at most
+    ``handover_live`` grasps are still running: another backend finishes them) or None (keep
+    stepping).
 
     Parameters
     ----------
-    code : (nworld,) int
-        Current verdict codes (``Verdict.SUCCESS``: no failure yet).
-    finish : (nworld,) int, optional
-        Nonzero where the early success rule decided a success or the world's lift ended
-        (kernel ``verdict_step``).
+    progress : (2,) int
+        Grasps handed out (may count past ``ngrasp``) and grasps collected (kernel
+        ``collect``).
     """
-    live = int(np.count_nonzero(undecided(code, finish)))
-    if live == 0 and retire:
+    handed, collected = min(int(progress[0]), ngrasp), int(progress[1])
+    if collected >= ngrasp:
         return "done"
-    if 0 < live <= handover_live:
+    if handed >= ngrasp and 0 < handed - collected <= handover_live:
         return "handover"
     return None
 
 
-def undecided(code, finish=None):
-    """(nworld,) bool: worlds neither failed, nor proven a success, nor at their lift's end."""
-    from wiregrasp_batch.physics.verdicts import Verdict
-
-    out = np.asarray(code) == Verdict.SUCCESS
-    return out if finish is None else out & (np.asarray(finish) == 0)
-
-
 class WarpBatch:
-    """One batch of worlds on a Warp device; allocates in ``__init__``, launches in ``run``.
+    """A pool of worlds on a Warp device fed by a queue of grasps; allocates in ``__init__``,
+    launches in ``run``.
+
+    Each world runs one grasp at a time. When a grasp is over (failed, proven steady, or at the
+    end of its lift), kernel ``collect`` writes its final verdict and metrics to the grasp's
+    slot and hands the world the next grasp of the queue (an atomic counter), and kernel
+    ``reset`` starts it from the start state: all on the device, inside the captured graph of
+    steps; the host reads the queue's progress once per graph. A world's grasp depends on
+    nothing but the grasp and the start state, so verdicts do not depend on the pool's size or
+    on which world runs which grasp. With as many worlds as grasps this is one batch.
 
     Parameters
     ----------
     mjm : mujoco.MjModel
     info : scene.SceneInfo
-    hook_xy : (nworld, 4, 2) float
-        Hook positions per world, m.
-    hook_yaw : (nworld, 4) float
-        Hook yaws per world, rad.
+    hook_xy : (ngrasp, 4, 2) float
+        Hook positions per grasp, m.
+    hook_yaw : (ngrasp, 4) float
+        Hook yaws per grasp, rad.
     vp : VerdictParams
     device : str
         'cpu' or 'cuda:N'.
     nconmax, njmax : int
         Contact and constraint buffers per world.
     retire : bool
-        Park the part of every world whose verdict is decided (kernel ``park_failed``), so that
-        failed worlds stop costing collision and solver work; verdicts are the same either way.
+        A decided grasp is over (its world takes the next grasp, or is parked: kernel
+        ``park_failed``) rather than simulated to the end of its lift; verdicts are the same
+        either way.
     deterministic : bool
         mujoco_warp's deterministic mode: a rerun on a GPU repeats every bit. Off by default:
         on a GPU the default contact order comes from atomics and varies run to run.
+    start : LiveState, optional
+        One world's state every grasp starts from (``settle_warp``: the settled part, its step
+        count, time and verdict references); default the model's initial state at step 0.
+    nworld : int, optional
+        Worlds of the pool (default: one per grasp).
 
     Attributes
     ----------
     live : LiveState or None
-        After ``run`` with a hand-over: the undecided worlds' state, for another backend.
+        After ``run`` with a hand-over: the running grasps' state (``worlds``: their grasp
+        indices), for another backend.
     steps_done : int
-        Steps ``run`` simulated (fewer than asked when it stopped early).
+        Steps ``run`` simulated.
     timings : dict
         Seconds per phase: allocate, first_step, capture, step, read.
     """
 
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
                  nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False,
-                 start: LiveState | None = None):
+                 start: LiveState | None = None, nworld: int | None = None):
         import mujoco_warp as mjw
         import warp as wp
 
@@ -173,63 +180,99 @@ class WarpBatch:
         t0 = time.perf_counter()
         self.device = device
         self.info, self.vp, self.retire = info, vp, retire
-        self.nworld = nw = len(hook_xy)
+        self.ngrasp = ng = len(hook_xy)
+        self.nworld = nw = max(1, min(nworld or ng, ng))
         self.dt = float(mjm.opt.timestep)
+        self.nq, self.nv = int(mjm.nq), int(mjm.nv)
         self.live = None
         self.steps_done = 0
         with wp.ScopedDevice(device):
             self.m = device_model(mjm, deterministic)
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, info.tip_z_m)
-            pos, quat = pos.astype(np.float32), quat.astype(np.float32)
-            self.d.mocap_pos.assign(pos)
-            self.d.mocap_quat.assign(quat)
-            self.hook_z0 = wp.array(pos[:, :, 2], dtype=float)
-            self.wire_z0 = wp.array(pos[:, :, 2].mean(axis=1), dtype=float)
-            z = lambda dtype=float: wp.zeros(nw, dtype=dtype)  # noqa: E731
-            self.code, self.t_fail = z(int), z()
+            self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
+            self.queue_quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
+            z = lambda n=nw, dtype=float: wp.zeros(n, dtype=dtype)  # noqa: E731
+            # per world: the grasp it runs (-1: idle), whether to start it, its hooks' start
+            self.slot, self.reset_flag = wp.array(np.arange(nw, dtype=np.int32)), z(dtype=int)
+            self.reset_flag.fill_(1)
+            self.hook_z0, self.wire_z0 = wp.zeros((nw, 4), dtype=float), z()
+            # per world: the verdict state (VerdictTracker's)
+            self.code, self.t_fail = z(dtype=int), z()
             self.max_tilt, self.max_slip, self.ref_rel, self.ref_z, self.rise = (
                 z(), z(), z(), z(), z())
-            self.ref_quat = wp.array(np.tile([1, 0, 0, 0], (nw, 1)).astype(np.float32),
-                                     dtype=wp.vec4)
+            self.ref_quat = wp.zeros(nw, dtype=wp.vec4)
             self.pen_bed, self.pen_wire = z(), z()
-            self.untrusted = z(int)
-            self.overflow = z(int)  # d.overflow bits up to each world's decision
+            self.overflow = z(dtype=int)  # d.overflow bits up to each world's decision
             # finish state (kernels.lift RUNNING, STEADY: an early success, ENDED) and the
-            # decision time, and the early success rule's window (VerdictTracker)
-            self.finish, self.t_decided = z(int), z()
+            # decision time, and the early success rule's window
+            self.finish, self.t_decided = z(dtype=int), z()
             self.win_n = wp.full(nw, -1, dtype=int)
             self.win_pos = wp.zeros(nw, dtype=wp.vec3)
-            self.win_quat = wp.array(np.tile([1, 0, 0, 0], (nw, 1)).astype(np.float32),
-                                     dtype=wp.vec4)
+            self.win_quat = wp.zeros(nw, dtype=wp.vec4)
             self.win_max = wp.zeros(nw, dtype=wp.vec4)
-            self.step = z(int)  # steps of its lift each world has done
+            self.step = z(dtype=int)  # steps of its lift each world has done
+            # per grasp: the results; the queue's progress [handed out, collected]; counts
+            self.res = {name: z(ng, dtype) for name, dtype in RESULT_ARRAYS}
+            self.progress = wp.array(np.array([nw, 0], np.int32))
             self.counts = wp.zeros(len(Verdict), dtype=int)
-            if start is not None:
-                self._load(start)
+            self.start = self._start_state(mjm, start)
+            self._launch_reset()
         self.timings = {"allocate": time.perf_counter() - t0}
 
-    def _load(self, start: LiveState) -> None:
-        """Start every world from ``start`` (one row per world): its physical state, time, step
-        count and verdict state (settling once, ``settle_warp``)."""
+    def _start_state(self, mjm, start):
+        """The device arrays and values every grasp starts from (kernel ``reset``)."""
         import warp as wp
 
-        d = self.d
+        if start is None:
+            qpos, qvel, warm = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv)
+            values = dict(time=0.0, step=0, ref_rel=0.0, ref_z=0.0, ref_quat=(1, 0, 0, 0),
+                          pen_bed=0.0, pen_wire=0.0, overflow=0)
+        else:
+            qpos, qvel, warm = start.qpos[0], start.qvel[0], start.qacc_warmstart[0]
+            values = dict(time=float(start.time[0]), step=int(start.step[0]),
+                          ref_rel=float(start.ref_rel[0]), ref_z=float(start.ref_z[0]),
+                          ref_quat=tuple(float(x) for x in start.ref_quat[0]),
+                          pen_bed=float(start.pen_bed[0]), pen_wire=float(start.pen_wire[0]),
+                          overflow=overflow_mask() if start.untrusted[0] else 0)
+        arrays = [wp.array(np.asarray(x, np.float32), dtype=float) for x in (qpos, qvel, warm)]
+        return values, arrays
 
-        def put(a, x):
-            a.assign(np.ascontiguousarray(x, dtype=np.float32))
+    def _launch_reset(self) -> None:
+        """Kernel ``reset`` over the pool: starts the grasps ``collect`` handed out."""
+        import warp as wp
 
-        put(d.qpos, start.qpos)
-        put(d.qvel, start.qvel)
-        put(d.qacc_warmstart, start.qacc_warmstart)
-        put(d.time, start.time)
-        for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "rise", "pen_bed",
-                     "pen_wire", "win_pos", "win_quat", "win_max", "ref_quat"):
-            put(getattr(self, name), getattr(start, name))
-        self.step.assign(np.asarray(start.step, np.int32))
-        self.win_n.assign(np.asarray(start.win_n, np.int32))
-        self.overflow.assign(np.where(start.untrusted, overflow_mask(), 0).astype(np.int32))
-        wp.synchronize()
+        from wiregrasp_batch.kernels import lift
+
+        (v, (qpos, qvel, warm)), d = self.start, self.d
+        wp.launch(lift.reset, dim=self.nworld,
+                  inputs=[self.nq, self.nv, v["time"], v["step"], v["ref_rel"], v["ref_z"],
+                          wp.vec4(*v["ref_quat"]), v["pen_bed"], v["pen_wire"], v["overflow"],
+                          qpos, qvel, warm, self.queue_pos, self.queue_quat, self.slot],
+                  outputs=[self.reset_flag, self.code, self.finish, self.step, self.t_fail,
+                           self.t_decided, self.max_tilt, self.max_slip, self.ref_rel,
+                           self.ref_z, self.ref_quat, self.rise, self.pen_bed, self.pen_wire,
+                           self.overflow, self.win_n, self.hook_z0, self.wire_z0, d.qpos,
+                           d.qvel, d.qacc_warmstart, d.time, d.mocap_pos, d.mocap_quat,
+                           d.overflow])
+
+    def _launch_collect(self, nstep: int, flush: bool = False) -> None:
+        """Kernel ``collect`` over the pool, for a lift of ``nstep`` steps."""
+        import warp as wp
+
+        from wiregrasp_batch.kernels import lift
+        from wiregrasp_batch.physics.verdicts import min_rise_m
+
+        t_end = float(nstep * self.dt)
+        r = self.res
+        wp.launch(lift.collect, dim=self.nworld,
+                  inputs=[self.ngrasp, nstep, int(self.retire), int(flush), t_end,
+                          min_rise_m(t_end, self.vp), 2.0 * self.info.wire_radius_m,
+                          overflow_mask(), self.code, self.finish, self.step, self.t_fail,
+                          self.t_decided, self.max_tilt, self.max_slip, self.rise, self.pen_bed,
+                          self.pen_wire, self.overflow],
+                  outputs=[self.slot, self.reset_flag] + [r[name] for name, _ in RESULT_ARRAYS]
+                  + [self.counts, self.progress])
 
     def advance(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps (the settle of ``settle_warp``): on a GPU
@@ -250,7 +293,7 @@ class WarpBatch:
 
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: hook motion, parking, mjw.step, the
-        penetration and verdict kernels."""
+        penetration and verdict kernels, then the pool's collect and reset."""
         import mujoco_warp as mjw
         import warp as wp
 
@@ -272,22 +315,22 @@ class WarpBatch:
                       outputs=[self.pen_bed, self.pen_wire])
             wp.launch(lift.verdict_step, dim=self.nworld,
                       inputs=[info.part_qposadr, info.part_dofadr,
-                              *verdict_inputs(vp, nstep), d.time,
-                              d.qpos, d.qvel, self.wire_z0, d.overflow],
+                              *verdict_inputs(vp, nstep), d.time, d.qpos, d.qvel, self.wire_z0,
+                              d.overflow],
                       outputs=[self.code, self.t_fail, self.max_tilt, self.max_slip,
                                self.ref_rel, self.ref_z, self.ref_quat, self.rise,
                                self.overflow, self.finish, self.t_decided, self.win_n,
                                self.win_pos, self.win_quat, self.win_max, self.step])
+            self._launch_collect(nstep)
+            self._launch_reset()
 
     def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0) -> BatchResult:
-        """Step ``nstep`` times and reduce. One host copy at the end.
+        """Run every grasp's lift of ``nstep`` steps through the pool; one host read of the
+        queue's progress per graph of steps (:func:`pool_stop`), one copy of the results.
 
-        ``handover_live`` > 0: after each graph of steps, stop early once at most that many
-        worlds are undecided (one host read of the verdict codes per graph); ``self.live``
-        then holds their state (:class:`LiveState`) for another backend to finish, and the
-        result is final only for the other worlds. With ``retire``, stepping also ends once
-        every verdict is decided (frozen: nothing left to judge). ``self.steps_done`` says how
-        many steps ran.
+        ``handover_live`` > 0: once the queue is empty and at most that many grasps are still
+        running, stop; ``self.live`` then holds their state (:class:`LiveState`) for another
+        backend to finish, and the result is final only for the other grasps.
         """
         import warp as wp
 
@@ -300,11 +343,12 @@ class WarpBatch:
                         max(nstep - 1, 1))
             graph = self._capture(chunk, nstep) if use_graph and nstep - 1 >= chunk else None
             t0 = time.perf_counter()
-            done, stopped = self._replay(graph, chunk, nstep, handover_live)
-            if not stopped:
-                self._steps(nstep - done, nstep)
-                done = nstep
-            self._finalize(nstep)
+            done, what = self._replay(graph, chunk, nstep, handover_live)
+            if what == "handover":
+                live = np.flatnonzero(undecided_worlds(self.slot.numpy(), self.code.numpy(),
+                                                       self.finish.numpy()))
+                self.live = self._export(live)
+                self._launch_collect(nstep, flush=True)  # decided grasps still stepping
             wp.synchronize()
             self.timings["step"] = time.perf_counter() - t0
             self.steps_done = done
@@ -325,53 +369,44 @@ class WarpBatch:
         return cap.graph
 
     def _replay(self, graph, chunk: int, nstep: int, handover_live: int):
-        """Replay ``graph`` while whole graphs fit in ``nstep``, checking :func:`early_stop`
-        between graphs; sets ``self.live`` on a hand-over.
-
-        Returns (steps done, whether it stopped early)."""
+        """Replay ``graph`` (or ``chunk`` steps without one) until :func:`pool_stop` says
+        stop. With one world per grasp every lift ends by step ``nstep``: the last steps up to
+        it run one by one, so that exactly ``nstep`` are simulated. Returns (steps done, what
+        stopped it)."""
         import warp as wp
 
-
-        done = 1
-        while graph is not None and nstep - done >= chunk:
-            wp.capture_launch(graph)
-            done += chunk
-            if not (handover_live or self.retire) or nstep - done <= chunk:
-                continue
-            code, finish = self.code.numpy(), self.finish.numpy()
-            what = early_stop(code, self.retire, handover_live, finish)
-            if what == "handover":
-                self.live = self._export(np.flatnonzero(undecided(code, finish)))
-            if what is not None:
-                return done, True
-        return done, False
-
-    def _finalize(self, nstep: int) -> None:
-        """Final verdicts at the lift's end (kernel ``finalize``), counted on the device."""
-        import warp as wp
-
-        from wiregrasp_batch.kernels import lift
-        from wiregrasp_batch.physics.verdicts import min_rise_m
-
-        t_end = float(nstep * self.dt)
-        wp.launch(lift.finalize, dim=self.nworld,
-                  inputs=[t_end, min_rise_m(t_end, self.vp), 2.0 * self.info.wire_radius_m,
-                          overflow_mask(), self.overflow, self.pen_wire, self.rise, self.finish],
-                  outputs=[self.code, self.t_fail, self.t_decided, self.untrusted,
-                           self.counts])
+        horizon = nstep if self.nworld == self.ngrasp else None
+        rounds = -(-self.ngrasp // self.nworld)  # each world's lifts end within nstep steps
+        limit = (rounds + 1) * nstep
+        done, what = 1, None
+        while what is None:
+            if horizon is not None and horizon - done < chunk:
+                self._steps(horizon - done, nstep)
+                done = horizon
+            else:
+                if graph is not None:
+                    wp.capture_launch(graph)
+                else:
+                    self._steps(chunk, nstep)
+                done += chunk
+            what = pool_stop(self.progress.numpy(), self.ngrasp, handover_live)
+            if what is None and done >= limit:
+                raise RuntimeError(f"the world pool did not finish its {self.ngrasp} grasps in "
+                                   f"{done} steps")
+        return done, what
 
     def _export(self, worlds) -> LiveState:
-        """The state of ``worlds`` (indices), as float64 host arrays."""
+        """The state of pool ``worlds`` (indices), as float64 host arrays; ``worlds`` of the
+        LiveState are the grasps they run."""
         d = self.d
 
         def g(a):
             return a.numpy()[worlds].astype(np.float64)
 
         return LiveState(
-            worlds=worlds, step=self.step.numpy()[worlds].astype(np.int64), time=g(d.time),
-            qpos=g(d.qpos),
-            qvel=g(d.qvel),
-            qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
+            worlds=self.slot.numpy()[worlds].astype(np.int64),
+            step=self.step.numpy()[worlds].astype(np.int64), time=g(d.time), qpos=g(d.qpos),
+            qvel=g(d.qvel), qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
             max_tilt=g(self.max_tilt), max_slip=g(self.max_slip), ref_rel=g(self.ref_rel),
             ref_z=g(self.ref_z), ref_quat=g(self.ref_quat), rise=g(self.rise),
             pen_bed=g(self.pen_bed), pen_wire=g(self.pen_wire),
@@ -380,33 +415,47 @@ class WarpBatch:
             win_quat=g(self.win_quat), win_max=g(self.win_max))
 
     def _read(self) -> BatchResult:
-        from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
+        from wiregrasp_batch.physics.verdicts import Verdict
 
+        r = {name: a.numpy() for name, a in self.res.items()}
         nacon, naconmax = int(self.d.nacon.numpy()[0]), int(self.d.naconmax)
-        untrusted = self.untrusted.numpy().astype(bool)
         notes = []
-        if nacon > naconmax:  # the shared contact pool itself overflowed
-            untrusted[:] = True
+        if nacon > naconmax:  # every world running then got the overflow bit: untrusted
             notes.append(f"contact pool overflow: {nacon} contacts for {naconmax} slots")
-        code = self.code.numpy()
-        code[untrusted] = Verdict.UNSTABLE
-        counts = (count_verdicts(code) if untrusted.any() else
-                  {v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)})
+        f64 = lambda name: r[name].astype(np.float64)  # noqa: E731
         return BatchResult(
-            code=code, t_fail_s=self.t_fail.numpy().astype(np.float64),
-            t_decided_s=self.t_decided.numpy().astype(np.float64),
-            max_tilt_rad=self.max_tilt.numpy().astype(np.float64),
-            max_slip_m=self.max_slip.numpy().astype(np.float64),
-            rise_m=self.rise.numpy().astype(np.float64),
-            pen_wire_m=self.pen_wire.numpy().astype(np.float64),
-            pen_bed_m=self.pen_bed.numpy().astype(np.float64), untrusted=untrusted,
-            counts=counts, notes=notes)
+            code=r["code"].astype(np.int32), t_fail_s=f64("t_fail"),
+            t_decided_s=f64("t_decided"), max_tilt_rad=f64("max_tilt"),
+            max_slip_m=f64("max_slip"), rise_m=f64("rise"), pen_wire_m=f64("pen_wire"),
+            pen_bed_m=f64("pen_bed"), untrusted=r["untrusted"].astype(bool),
+            counts={v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)},
+            notes=notes)
+
+    def overflowed_grasps(self):
+        """(k,) int: the collected grasps whose contacts or constraint rows overflowed before
+        their decision (one host read)."""
+        return np.flatnonzero(self.res["overflow"].numpy() & overflow_mask())
 
     def overflowed(self) -> bool:
-        """Whether any world dropped contacts or constraints before its verdict was decided,
-        or the shared contact pool overflowed at the last step (one host read)."""
-        return bool((self.overflow.numpy() & overflow_mask()).any()
-                    or int(self.d.nacon.numpy()[0]) > int(self.d.naconmax))
+        """Whether any grasp, collected or handed over, dropped contacts or constraints before
+        its decision."""
+        return bool(len(self.overflowed_grasps())
+                    or (self.live is not None and self.live.untrusted.any()))
+
+
+# The per-grasp result arrays of a pool (kernel ``collect``), name and dtype.
+RESULT_ARRAYS = (("code", int), ("t_fail", float), ("t_decided", float), ("max_tilt", float),
+                 ("max_slip", float), ("rise", float), ("pen_bed", float), ("pen_wire", float),
+                 ("untrusted", int), ("overflow", int))
+
+
+def undecided_worlds(slot, code, finish):
+    """(nworld,) bool: pool worlds running a grasp that is neither failed, nor proven a
+    success, nor at its lift's end."""
+    from wiregrasp_batch.physics.verdicts import Verdict
+
+    return (np.asarray(slot) >= 0) & (np.asarray(code) == Verdict.SUCCESS) & (
+        np.asarray(finish) == 0)
 
 
 def settle_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str, nconmax: int,
@@ -420,5 +469,5 @@ def settle_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str, nc
                   nconmax, njmax, deterministic=deterministic)
     b.advance(nsettle, nstep)
     live = b._export(np.zeros(1, np.int64))
-    live.untrusted[:] = b.overflowed()
+    live.untrusted[:] = bool(b.overflow.numpy()[0] & overflow_mask())
     return live, int(b.code.numpy()[0]), float(b.t_fail.numpy()[0])
