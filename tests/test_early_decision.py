@@ -504,3 +504,35 @@ def test_a_pool_reruns_only_the_grasps_whose_buffers_overflowed():
     assert four.code.tolist() == ample.code.tolist() and not four.untrusted.any()
     assert len(notes1) == 3 and "marked unstable" in notes1[-1]
     assert one.untrusted.all() and (one.code == 3).all() and one.counts["success"] == 0
+
+
+# ---- the GPU script, run small on the CPU ----
+
+
+def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path):
+    """scripts/gpu_bench.sh --tiny --backend cpu: the correctness check (the box's known
+    grasps on Warp CPU equal MuJoCo C's, full lift and early rule) and the bench rows of the
+    early rule, --full-lift and MuJoCo C with the same rules, side by side with their grasps/s
+    and agreement."""
+    import json
+    import os
+    import subprocess
+
+    pytest.importorskip("mujoco_warp")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "OUT": str(tmp_path)}
+    p = subprocess.run(["bash", "scripts/gpu_bench.sh", "--tiny", "--backend", "cpu"], cwd=root,
+                       env=env, capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stderr[-2000:]
+    check = json.loads((tmp_path / "check.json").read_text())
+    assert check["ok"] and set(check["lifts"]) == {"full lift", "early rule"}
+    assert check["lifts"]["early rule"]["t_decided_s"][0] < 0.9  # decided before the end
+    doc = json.loads((tmp_path / "bench" / "bench.json").read_text())
+    rules = doc["parts"][0]["end_to_end_rules"]
+    assert set(rules) == {"early", "mujoco", "full_lift"}
+    assert rules["early"]["n_combinations"] == rules["full_lift"]["n_combinations"] == 6
+    assert rules["mujoco"]["n_combinations"] == 3 and rules["mujoco"]["backend"] == "mujoco"
+    assert rules["full_lift"]["verdicts_equal_to_early"] == 1.0
+    assert rules["full_lift"]["early_successes_failing"] == 0
+    assert all(r["grasps_per_s"] > 0 for r in rules.values())
+    assert "--full-lift" in (tmp_path / "bench" / "bench.md").read_text()

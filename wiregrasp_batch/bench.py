@@ -205,6 +205,8 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
     wall = time.perf_counter() - t0
     return {"part": os.path.basename(path), "n_combinations": prep.n_grasps,
             "sim_seconds": config.sim.nstep * config.sim.timestep_s, "wall_s": wall,
+            "grasps_per_s": prep.n_grasps / wall if wall > 0 else None,
+            "early_success": config.sim.early_success,
             "plan_s": t["plan"], "decompose_first_s": t["decompose"],
             "decompose_first_cached": t["decompose_cached"],
             # CoACD's wall time when the cache entry was made (this run's if it was a miss;
@@ -241,13 +243,56 @@ GPU_SIZES = (256, 1024, 4096, 8192, 16384, 32768, 65536)
 CPU_SIZES = (16, 64, 256)
 
 
+def rule_rows(part, prepared, backend: str, lift_s, cache_dir, n_combinations,
+              mujoco_combinations, on_row=None) -> dict:
+    """End to end with the early success rule and with ``--full-lift`` side by side on
+    ``backend`` (``auto``: as ``run`` runs it), on the same grasps (every valid quadruple of the
+    part, or a seeded subset of ``n_combinations``), and where ``mujoco_combinations`` (a
+    seeded subset of those grasps; 0: none) also on MuJoCo C with the early rule: grasps/s of
+    each, the verdicts the full lift and MuJoCo C share with the early rule's, and how many
+    early successes fail in the full lift.
+
+    ``prepared``: the part's :func:`prepare_part` result. ``on_row(key, row)`` after each run
+    (the slowest, the full lift, last). Returns {"early": row, "mujoco": row, "full_lift": row}
+    (each present if run)."""
+    from wiregrasp_batch.planning.quadruples import select_subset
+
+    prep, mjm, info, t = prepared
+    prep = prep.subset(n_combinations or None, 0)
+    prepared = (prep, mjm, info, t)
+    rows, codes = {}, {}
+    runs = [("early", {"backend": backend}, None)]
+    if mujoco_combinations:
+        runs.append(("mujoco", {"backend": "mujoco"}, mujoco_combinations))
+    runs.append(("full_lift", {"backend": backend, "early_success": False}, None))
+    for key, sim_kw, k in runs:
+        config = Config(sim=SimParams(lift_s=lift_s, **sim_kw))
+        rows[key], codes[key] = end_to_end(part, config, cache_dir, k, prepared)
+        if key != "early":
+            sel = select_subset(prep.n_grasps, k, 0)
+            early = codes["early"][sel]
+            rows[key]["verdicts_equal_to_early"] = float(np.mean(codes[key] == early))
+            rows[key]["early_successes_failing"] = int(np.count_nonzero(
+                (early == 0) & (codes[key] != 0)))
+            rows[key]["early_grasps_per_s_over_this"] = (
+                rows["early"]["grasps_per_s"] / rows[key]["grasps_per_s"])
+        if on_row is not None:
+            on_row(key, rows[key])
+    return rows
+
+
 def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
-              backend="auto", e2e_max_combinations=300) -> dict:
+              backend="auto", e2e_max_combinations=300, rule_combinations=None,
+              mujoco_combinations=2048) -> dict:
+    """Every measurement of ``bench`` into ``out_dir`` (bench.json, bench.md rewritten after
+    each). ``rule_combinations``: grasps of every part's :func:`rule_rows` (None: every valid
+    quadruple on a GPU, 256 on a CPU; 0: none)."""
     if e2e_max_combinations:  # before the throughput rows, not minutes later at the end to end
         from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
         check_lift_is_judgeable(Config(sim=SimParams(lift_s=lift_s)))
     os.makedirs(out_dir, exist_ok=True)
+    asked = backend  # the rules rows run as `run` would with it
     config = Config(sim=SimParams(backend=backend))
     doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
            "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
@@ -293,7 +338,29 @@ def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None
             # Right after the first part (kernels compiled): a run cut short keeps it.
             _end_to_end_rows(doc, out_dir, p, (prep, mjm, info, t), backend, lift_s,
                              cache_dir, e2e_max_combinations)
+        _part_rule_rows(doc, out_dir, entry, p, (prep, mjm, info, t), asked, lift_s,
+                        cache_dir, rule_combinations, mujoco_combinations)
     return doc
+
+
+def _part_rule_rows(doc, out_dir, entry, part, prepared, backend, lift_s, cache_dir,
+                    rule_combinations, mujoco_combinations) -> None:
+    """A part's :func:`rule_rows` into ``entry["end_to_end_rules"]``, saved after each row."""
+    n = rule_combinations if rule_combinations is not None else (None if doc["gpu"] else 256)
+    if n == 0:
+        return
+    entry["end_to_end_rules"] = {}
+
+    def on_row(key, row):
+        entry["end_to_end_rules"][key] = row
+        print("bench:", entry["part"], "rules", key, json.dumps(row), flush=True)
+        _save(doc, out_dir)
+
+    # where the rows run on Warp, also MuJoCo C with the same rules (without a GPU `auto` is
+    # MuJoCo C already)
+    on_mujoco = backend == "mujoco" or (backend == "auto" and not doc["gpu"])
+    rule_rows(part, prepared, backend, lift_s, cache_dir, n,
+              0 if on_mujoco else mujoco_combinations, on_row)
 
 
 def compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations,
@@ -340,6 +407,34 @@ def _end_to_end_rows(doc, out_dir, part, prepared, backend, lift_s, cache_dir,
 
     compare_end_to_end(part, prepared, runs, lift_s, cache_dir, max_combinations,
                        "verdicts_equal_to_end_to_end", on_row)
+
+
+_RULE_HOWS = (("early", "early success rule (the default)"),
+              ("mujoco", "MuJoCo C, early success rule"),
+              ("full_lift", "--full-lift"))
+
+
+def _rules_markdown(doc) -> list:
+    """bench.md's table of every part's ``end_to_end_rules`` rows (empty if none)."""
+    rows = [(p["part"], how, p["end_to_end_rules"][key]) for p in doc["parts"]
+            for key, how in _RULE_HOWS if key in p.get("end_to_end_rules", {})]
+    if not rows:
+        return []
+    lines = ["", "End to end with and without the early success rule, decomposition cached, "
+                 "kernels compiled (verdicts and early successes failing: against the early "
+                 "rule's, on the same grasps):", "",
+             "| part | how | backend | grasps | sim s | wall s | grasps/s | successes | "
+             "verdicts equal | early successes failing | early rule's grasps/s over this |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for part, how, r in rows:
+        eq = r.get("verdicts_equal_to_early")
+        ratio = r.get("early_grasps_per_s_over_this")
+        lines.append(f"| {part} | {how} | {r['backend']} | {r['n_combinations']} | "
+                     f"{r['sim_seconds']:g} | {r['wall_s']:.2f} | {r['grasps_per_s']:.3g} | "
+                     f"{r['n_success']} | {'' if eq is None else f'{100 * eq:.2f} %'} | "
+                     f"{r.get('early_successes_failing', '')} | "
+                     f"{'' if ratio is None else f'{ratio:.2f}'} |")
+    return lines
 
 
 def _save(doc, out_dir):
@@ -396,10 +491,12 @@ def to_markdown(doc) -> str:
                                             if cold is None else f"{cold:.1f} s when the cache "
                                             "entry was made") +
                       f", from the cache {e.get('decompose_cached_s') or 0:.3f} s) "
-                      f"({e['n_success']} success{'' if e['n_success'] == 1 else 'es'}" +
+                      f"({e.get('grasps_per_s') or 0:.3g} grasps/s; "
+                      f"{e['n_success']} success{'' if e['n_success'] == 1 else 'es'}" +
                       ("" if agree is None else f"; verdicts equal to the default run: "
                                                 f"{100 * agree:.1f} %") + "); stages: " +
                   ", ".join(f"{k} {x:.2f}" for k, x in e["stages_s"].items())]
+    lines += _rules_markdown(doc)
     lines += ["", "| part | plan s | quadruples s | quadruples | combos/s |",
               "|---|---|---|---|---|"]
     for r in doc["planning"]:

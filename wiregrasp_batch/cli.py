@@ -128,7 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--lift-s", type=float, default=10.0, help="end-to-end simulated seconds")
     be.add_argument("--e2e-combinations", type=int, default=300,
                     help="quadruples of the first part's end to end (0: no end to end)")
-    be.add_argument("--backend", choices=("auto", "cuda", "cpu"), default="auto")
+    be.add_argument("--rule-combinations", type=int, default=None,
+                    help="grasps of every part's end to end with and without the early success "
+                         "rule (--full-lift) side by side (default: every valid quadruple on a "
+                         "GPU, 256 on a CPU; 0: none)")
+    be.add_argument("--mujoco-combinations", type=int, default=2048,
+                    help="on a GPU, of those grasps the seeded subset also run on MuJoCo C with "
+                         "the early rule (0: none)")
+    be.add_argument("--backend", choices=("auto", "cuda", "cpu", "mujoco"), default="auto",
+                    help="the Warp side of the throughput and end-to-end rows (auto: CUDA "
+                         "where present, else Warp CPU; mujoco: Warp CPU there, MuJoCo C for "
+                         "the rules rows); the rules rows run as `run --backend` would")
     be.add_argument("--cache-dir", default=None)
     be.set_defaults(func=cmd_bench)
 
@@ -215,13 +225,18 @@ def _print_summary(name, summary):
             ("number of cases falling", summary["n_fall"]),
             ("number of cases tilting", summary["n_tilt"]),
             ("number of cases unstable", summary["n_unstable"]),
-            ("number of success combinations", summary["n_success"]),
+            ("number of success combinations", summary["n_success"]
+             if not summary.get("early_success") else
+             f"{summary['n_success']} ({summary['n_success_decided_early']} proven steady "
+             f"before the lift's end)"),
             ("success rate", "-" if summary["success_rate"] is None
              else f"{100 * summary['success_rate']:.1f} %")]
     width = max(len(r[0]) for r in rows)
+    rate = summary.get("grasps_per_s")
     print(f"{name}  ({summary['backend']} on {summary['device']}, "
           f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
-          f"{summary['wall_seconds']:.1f} s wall)")
+          f"{summary['wall_seconds']:.1f} s wall"
+          + ("" if rate is None else f", {rate:.3g} grasps/s") + ")")
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
     pen = summary["max_rest_penetration_mm"]
@@ -340,8 +355,11 @@ def cmd_bench(a) -> int:
     _in_range(a.nstep, 2, 10 ** 7, "--nstep")
     _in_range(a.mujoco_nstep, 1, 10 ** 7, "--mujoco-nstep")
     _in_range(a.e2e_combinations, 0, 1 << 22, "--e2e-combinations")
+    if a.rule_combinations is not None:
+        _in_range(a.rule_combinations, 0, 1 << 31, "--rule-combinations")
+    _in_range(a.mujoco_combinations, 0, 1 << 31, "--mujoco-combinations")
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
-                    a.backend, a.e2e_combinations)
+                    a.backend, a.e2e_combinations, a.rule_combinations, a.mujoco_combinations)
     from wiregrasp_batch.bench import to_markdown
 
     print(to_markdown(doc))

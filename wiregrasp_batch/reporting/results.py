@@ -160,6 +160,13 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
         "backend": val.backend, "device": val.device,
         "timestep_s": sim.timestep_s, "sim_seconds": sim.nstep * sim.timestep_s,
         "wall_seconds": round(wall_s, 4),
+        # grasps validated per second: of the whole run, and of the lift simulation alone
+        "grasps_per_s": round(n / wall_s, 3) if wall_s > 0 else None,
+        "sim_grasps_per_s": (round(n / val.timings_s["simulate"], 3)
+                             if val.timings_s.get("simulate") else None),
+        "early_success": bool(sim.early_success),
+        "n_success_decided_early": int(np.count_nonzero(
+            (r.code == 0) & (r.t_decided_s < sim.nstep * sim.timestep_s - 0.5 * sim.timestep_s))),
         "max_rest_penetration_mm": pen_rest,
         "max_bed_penetration_mm": (None if r.pen_bed_m is None else
                                    _fmt(np.max(r.pen_bed_m) if n else np.nan, 1e3)),
