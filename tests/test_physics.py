@@ -147,7 +147,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
     res = b.run(cfg.sim.nstep, handover_live=handover_live)
     assert b.live is not None and len(b.live.worlds) <= handover_live
-    assert 1 < b.live.step < cfg.sim.nstep // 2
+    assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep // 2))  # each world's
     if handover_live == 1:
         assert b.live.worlds.tolist() == [0]
     res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
@@ -180,16 +180,16 @@ def test_batch_stops_once_every_verdict_is_decided():
 
 
 def test_validate_finishes_each_batch_tail_on_mujoco_c(warp_cpu, monkeypatch):
-    """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: with batches of
-    two worlds, each batch's last undecided world finishes on MuJoCo C (in a thread, while the
-    next batch runs); the results come back in input order with the known answers."""
+    """validate's hand-over (what `auto` does on a GPU), run here on Warp CPU: the three
+    grasps stream through a pool of two worlds, and once the queue is empty its last running
+    grasp finishes on MuJoCo C; the results come back in input order with the known answers."""
     from wiregrasp_batch.physics import backends
 
     monkeypatch.setattr(backends, "tail_worlds", lambda sim, backend: 1)
     v = run("cpu", known_grasps(), max_worlds=2, gpu_min_worlds=0)
     ref = warp_cpu.result
     assert v.backend == "cpu+mujoco" and "tail on MuJoCo C" in v.device
-    assert sum("finished on MuJoCo C" in n for n in v.notes) == 2  # one per batch
+    assert sum("finished on MuJoCo C" in n for n in v.notes) == 1  # one pool, one tail
     assert v.result.code.tolist() == ref.code.tolist()
     assert v.result.counts == ref.counts
     assert abs(v.result.rise_m[0] - ref.rise_m[0]) < 0.05e-3
@@ -257,7 +257,7 @@ def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
         assert n * njmax * backends.DET_BYTES_PER_WORLD_ROW < 2 ** 31
     monkeypatch.setattr(backends, "DET_BYTES_PER_WORLD_ROW", 2 ** 31)  # one world a batch
     v = run("cpu", known_grasps(), deterministic=True)
-    assert any("--deterministic: batches of 1 worlds" in n for n in v.notes)
+    assert any("--deterministic: a pool of 1 worlds" in n for n in v.notes)
     assert v.result.code.tolist() == warp_cpu.result.code.tolist()
     assert abs(v.result.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3
 

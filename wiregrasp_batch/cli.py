@@ -168,7 +168,17 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--rank-combinations", type=int, default=None,
                     help="quadruples validated nominally to find those successes (a seeded "
                          "subset; default 4 x --rank-top, 0: all)")
-    be.add_argument("--backend", choices=("auto", "cuda", "cpu"), default="auto")
+    be.add_argument("--rule-combinations", type=int, default=None,
+                    help="grasps of every part's end to end with and without the early success "
+                         "rule (--full-lift) side by side (default: every valid quadruple on a "
+                         "GPU, 256 on a CPU; 0: none)")
+    be.add_argument("--mujoco-combinations", type=int, default=2048,
+                    help="on a GPU, of those grasps the seeded subset also run on MuJoCo C with "
+                         "the early rule (0: none)")
+    be.add_argument("--backend", choices=("auto", "cuda", "cpu", "mujoco"), default="auto",
+                    help="the Warp side of the throughput and end-to-end rows (auto: CUDA "
+                         "where present, else Warp CPU; mujoco: Warp CPU there, MuJoCo C for "
+                         "the rules rows); the rules rows run as `run --backend` would")
     be.add_argument("--cache-dir", default=None)
     be.set_defaults(func=cmd_bench)
 
@@ -380,15 +390,20 @@ def _print_summary(name, summary):
             ("number of cases falling", summary["n_fall"]),
             ("number of cases tilting", summary["n_tilt"]),
             ("number of cases unstable", summary["n_unstable"]),
-            ("number of success combinations", summary["n_success"]),
+            ("number of success combinations", summary["n_success"]
+             if not summary.get("early_success") else
+             f"{summary['n_success']} ({summary['n_success_decided_early']} proven steady "
+             f"before the lift's end)"),
             ("success rate", "-" if summary["success_rate"] is None
              else f"{100 * summary['success_rate']:.1f} %")]
     if summary.get("ranking"):
         rows.append(_robust_row(summary["ranking"]))
     width = max(len(r[0]) for r in rows)
+    rate = summary.get("grasps_per_s")
     print(f"{name}  ({summary['backend']} on {summary['device']}, "
           f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
-          f"{summary['wall_seconds']:.1f} s wall)")
+          f"{summary['wall_seconds']:.1f} s wall"
+          + ("" if rate is None else f", {rate:.3g} grasps/s") + ")")
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
     pen = summary["max_rest_penetration_mm"]
@@ -576,8 +591,12 @@ def cmd_bench(a) -> int:
     _in_range(a.trials, 1, 4096, "--trials")
     rank_n = 4 * a.rank_top if a.rank_combinations is None else a.rank_combinations
     _in_range(rank_n, 0, 1 << 22, "--rank-combinations")
+    if a.rule_combinations is not None:
+        _in_range(a.rule_combinations, 0, 1 << 31, "--rule-combinations")
+    _in_range(a.mujoco_combinations, 0, 1 << 31, "--mujoco-combinations")
     doc = run_bench(parts, a.out, a.sizes, a.nstep, a.mujoco_nstep, a.lift_s, a.cache_dir,
-                    a.backend, a.e2e_combinations, (a.rank_top, a.trials, rank_n))
+                    a.backend, a.e2e_combinations, (a.rank_top, a.trials, rank_n),
+                    a.rule_combinations, a.mujoco_combinations)
     from wiregrasp_batch.bench import to_markdown
 
     print(to_markdown(doc))

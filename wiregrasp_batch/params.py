@@ -256,7 +256,8 @@ class SimParams:
     max_speed_m_s : float
         Any body speed above this marks the world unstable (runaway), m/s.
     max_worlds : int
-        Most worlds stepped at once (chunks of the combinations), before the memory budget.
+        Most worlds stepped at once, before the memory budget: the Warp pool's size (the
+        grasps stream through it), MuJoCo C's batch.
     max_combinations : int or None
         Validate a reproducible random subset of this many combinations (None: all).
     seed : int
@@ -283,14 +284,34 @@ class SimParams:
         bits (by default the GPU's contact order varies run to run). Warp CPU and MuJoCo C are
         deterministic either way.
     cpu_tail_worlds : int
-        With ``backend='auto'`` on a GPU: once at most this many worlds of a batch are still
-        undecided, they finish on MuJoCo C on all cores (a GPU step costs about as much for 300
-        worlds as for 3, a CPU's falls with them). 0: the GPU does everything. 256 beat 1024
-        end to end on an H100 host (3000 angle_block grasps: 12.0 s against 13.9 s).
+        With ``backend='auto'`` on a GPU: once the pool's queue is empty and at most this many
+        grasps are still running, they finish on MuJoCo C on all cores (a GPU step costs about
+        as much for 300 worlds as for 3, a CPU's falls with them). 0: the GPU does everything.
+        256 beat 1024 end to end on an H100 host (3000 angle_block grasps: 12.0 s against
+        13.9 s, batch by batch before the pool).
     gpu_min_worlds : int or None
         With ``backend='auto'`` on a GPU: at most this many combinations run on MuJoCo C from
         the start (None: 64 per core, the crossover measured on a 16-core H100 host, see
         ``backends.starts_on_cpu``).
+    early_success : bool
+        Decide a grasp a success as soon as it is proven steady (``physics/verdicts.py``: picked
+        up, then steady over a window by the four tolerances below, and the window's drift
+        extrapolated over the rest of the lift reaches no threshold); its world stops there,
+        and its max tilt and slip are those up to the decision. False (``--full-lift``):
+        every grasp that does not fail is simulated for the whole lift.
+    steady_window_s : float
+        Length of that window, s.
+    steady_drift_mm, steady_rotation_deg : float
+        Largest change over the window of the part's height relative to the wires (mm) and of
+        its orientation (degrees).
+    steady_speed_mm_s, steady_spin_deg_s : float
+        Largest speed relative to the hooks (mm/s) and angular speed (degrees/s) at any step of
+        the window.
+    settle_once : bool
+        Settle the part in one world and start every world from that state
+        (``physics/settle.py``; every world settles on its own if the part moved more than
+        half the tip gap while settling). False (``--settle-each-world``): every world
+        settles on its own.
     """
 
     backend: str = option("auto", "auto: CUDA if present, else MuJoCo C on all cores; cuda; "
@@ -306,7 +327,7 @@ class SimParams:
     tilt_threshold_deg: float = option(10.0, "rotation from the settled orientation that "
                                              "counts as a tilt, degrees")
     max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s")
-    max_worlds: int = option(16384, "most worlds stepped at once")
+    max_worlds: int = option(16384, "most worlds stepped at once (the Warp pool's size)")
     max_combinations: int | None = option(None, "validate a reproducible random subset of "
                                                 "this many quadruples (default: all)")
     seed: int = option(0, "seed of that subset")
@@ -322,10 +343,26 @@ class SimParams:
                                  invert="--keep-failed")
     deterministic: bool = option(False, "GPU runs repeat bit for bit (mujoco_warp's "
                                         "deterministic mode; slower)")
-    cpu_tail_worlds: int = option(256, "auto on a GPU: a batch's last N undecided worlds "
+    cpu_tail_worlds: int = option(256, "auto on a GPU: the pool's last N running grasps "
                                        "finish on MuJoCo C (0: never)")
     gpu_min_worlds: int | None = option(None, "auto on a GPU: at most N quadruples run on "
                                               "MuJoCo C from the start (default: 64 per core)")
+    early_success: bool = option(True, "simulate every grasp for the whole lift (default: a "
+                                       "grasp proven steady is decided a success there)",
+                                 invert="--full-lift")
+    steady_window_s: float = option(0.25, "early success: a picked-up part must stay steady "
+                                          "over this window, s")
+    steady_drift_mm: float = option(0.01, "early success: largest change of the part's height "
+                                          "relative to the wires over the window, mm")
+    steady_rotation_deg: float = option(0.01, "early success: largest rotation over the "
+                                              "window, degrees")
+    steady_speed_mm_s: float = option(10.0, "early success: largest speed relative to the "
+                                           "hooks in the window, mm/s")
+    steady_spin_deg_s: float = option(1.0, "early success: largest angular speed in the "
+                                           "window, degrees/s")
+    settle_once: bool = option(True, "every world settles on its own (default: one world "
+                                     "settles, every world starts from its state)",
+                               invert="--settle-each-world")
 
     def __post_init__(self):
         _one_of(self, "backend")
@@ -355,11 +392,25 @@ class SimParams:
         _between(self, "solref_dampratio", 0.05, 2.0)
         _between(self, "solver_iterations", 1, 1000)
         _between(self, "ls_iterations", 1, 1000)
+        _between(self, "steady_window_s", 0.001, 100.0)
+        _check(self, "steady_window_s", self.steady_window_s >= 2 * self.timestep_s,
+               f"must be at least two timesteps ({2 * self.timestep_s} s)")
+        _between(self, "steady_drift_mm", 0.0, 100.0)
+        _between(self, "steady_rotation_deg", 0.0, 90.0)
+        _between(self, "steady_speed_mm_s", 0.0, 1e4)
+        _between(self, "steady_spin_deg_s", 0.0, 1e5)
 
     @property
     def nstep(self) -> int:
         """Number of physics steps of one lift."""
         return max(1, int(round(self.lift_s / self.timestep_s)))
+
+    @property
+    def steady_steps(self) -> int:
+        """Steps of the early success rule's window (0: the rule is off)."""
+        if not self.early_success:
+            return 0
+        return max(2, int(round(self.steady_window_s / self.timestep_s)))
 
 
 @dataclass(frozen=True)
@@ -457,7 +508,9 @@ class TrialParams:
 # 3: the mujoco backend measures penetration (contact sensors); deep penetration -> unstable.
 # 4: one row per body of a file; a part without a valid quadruple is done (0 combinations).
 # 5: combinations carry their trials' success probability and rank.
-RESULTS_VERSION = 5
+# 6: early success (a grasp proven steady is decided then: metrics up to the decision), and
+#    t_decided_s per combination.
+RESULTS_VERSION = 6
 
 
 @dataclass(frozen=True)
@@ -477,7 +530,7 @@ class Config:
         d = self.to_dict()
         # These change speed or run-to-run bits, not what the results mean.
         same = ("backend", "max_worlds", "retire_failed", "deterministic", "cpu_tail_worlds",
-                "gpu_min_worlds")
+                "gpu_min_worlds", "settle_once")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
         d["trials"].pop("ranking_size")  # how many results.json lists, not what they are
         d["results_version"] = RESULTS_VERSION

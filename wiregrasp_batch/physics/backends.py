@@ -1,8 +1,9 @@
-"""Which backend runs a validation, in batches of what size, and the hand-over between them.
+"""Which backend runs a validation, in a pool of how many worlds, and the hand-over between them.
 
 Each decision is a small function of its own: the backend ``auto`` picks, whether a small run
 goes to MuJoCo C from the start, how many worlds fit the device memory and deterministic mode's
-workspace, one Warp batch with its overflow reruns, and a batch's tail finished on MuJoCo C.
+workspace, settling once, the Warp pool with its overflow reruns, and the pool's tail finished
+on MuJoCo C.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def deterministic_max_worlds(njmax: int) -> int:
     return max(1, (2 ** 31 - 1) * 3 // 4 // (DET_BYTES_PER_WORLD_ROW * njmax))
 
 
-def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
-    """Worlds per Warp batch for ``n`` grasps: ``--max-worlds``, capped by the device memory
+def warp_pool_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
+    """Worlds of the Warp pool for ``n`` grasps: ``--max-worlds``, capped by the device memory
     budget on a GPU and by deterministic mode's workspace; each cap that bites adds a note."""
     from wiregrasp_batch.physics.scene import buffer_sizes
 
@@ -87,59 +88,140 @@ def warp_batch_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
     if device != "cpu":
         chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, device))
         if chunk < min(sim.max_worlds, n):
-            notes.append(f"device memory allows {chunk} worlds at once: batches of {chunk}")
+            notes.append(f"device memory allows {chunk} worlds at once: a pool of {chunk}")
     if sim.deterministic:
         det = deterministic_max_worlds(buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)[1])
         if det < min(chunk, n):
-            notes.append(f"--deterministic: batches of {det} worlds (its sort workspace must "
+            notes.append(f"--deterministic: a pool of {det} worlds (its sort workspace must "
                          f"stay under 2 GiB)")
         chunk = min(chunk, det)
     return chunk
 
 
-def run_warp_batch(mjm, info, xy, yaw, vp, device: str, sim, handover_live: int, first: int,
-                   notes: list, on_steps=None, variation=None):
-    """One Warp batch, rerun with doubled contact and constraint buffers while they overflow
-    (``MAX_BUFFER_RETRIES`` times at most; then the affected worlds are unstable).
+def settled_start(live, code: int, mjm, info, tip_gap_m: float, notes: list):
+    """``live`` (one world's state at the end of settling, ``code`` its verdict) if every
+    world may start from it, else None with a note (then every world settles on its own): the
+    settling world failed or overflowed its buffers, or its part moved more than half the tip
+    gap (``settle.settled_start_holds``: a hook might have touched it somewhere)."""
+    from wiregrasp_batch.physics.settle import (
+        displacement_bound_m,
+        part_radius_m,
+        settled_start_holds,
+    )
+    from wiregrasp_batch.physics.verdicts import NONE
 
-    ``first`` is the batch's first world in the whole run (for the notes); ``on_steps``, if
-    given, is told (steps done, worlds decided) as the batch goes (``WarpBatch.run``);
-    ``variation`` the batch's per-world physics (``variations.WorldVariation``, trials) or
-    None. Returns
-    (BatchResult, LiveState or None: the undecided worlds handed over)."""
+    if code != NONE or bool(live.untrusted[0]):
+        notes.append("settling once: the settling world failed or overflowed its buffers; "
+                     "every world settles on its own")
+        return None
+    geoms = mjm.geom_bodyid == info.part_body
+    qa = info.part_qposadr
+    moved = displacement_bound_m(live.qpos[0, qa:qa + 7], mjm.qpos0[qa:qa + 7],
+                                 part_radius_m(mjm.geom_pos[geoms], mjm.geom_rbound[geoms]))
+    if not settled_start_holds(moved, tip_gap_m):
+        notes.append(f"settling once: the part moved up to {moved * 1e3:.3g} mm while settling, "
+                     f"over half the {tip_gap_m * 1e3:g} mm tip gap: every world settles on "
+                     f"its own")
+        return None
+    return live
+
+
+def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, notes: list):
+    """With ``--settle-once`` (the default) and two grasps or more: one world settled on the
+    backend that lifts them (MuJoCo C, or the Warp ``device``), as a one-world LiveState every
+    world starts from; None where each world settles on its own (:func:`settled_start`)."""
+    from wiregrasp_batch.physics.settle import settle_steps
+
+    if not sim.settle_once or len(poses.xy_m) < 2:
+        return None
+    nsettle = settle_steps(vp.settle_s, sim.timestep_s)
+    xy, yaw = poses.xy_m[0], poses.yaw_rad[0]
+    if backend == "mujoco":
+        from wiregrasp_batch.physics.mujoco_c import settle_mujoco
+
+        live, code, _ = settle_mujoco(mjm, info, xy, yaw, vp, nsettle)
+    else:
+        from wiregrasp_batch.physics.scene import buffer_sizes
+        from wiregrasp_batch.physics.warp_batch import settle_warp
+
+        live, code, _ = settle_warp(mjm, info, xy, yaw, vp, device, *buffer_sizes(info, sim),
+                                    nsettle, sim.nstep, sim.deterministic)
+    return settled_start(live, code, mjm, info, vp.slack_m, notes)
+
+
+def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handover_live: int,
+                  notes: list, settled=None, on_steps=None, variation=None):
+    """Every grasp through one Warp pool of ``nworld`` worlds (``warp_batch.WarpBatch``); the
+    grasps whose contact or constraint buffers overflowed are run again in a pool with doubled
+    buffers (``MAX_BUFFER_RETRIES`` times at most; then they stay untrusted, hence unstable).
+
+    ``settled``: the one-world state every grasp starts from (:func:`settle_once`), or None.
+    ``handover_live`` > 0: the first pool stops once at most that many grasps are running and
+    the queue is empty. ``on_steps(steps done, grasps collected)`` is told the first pool's
+    progress (``WarpBatch.run``). ``variation``: each grasp's physics (trials; then one world
+    per grasp, and no shared settled state). Returns (BatchResult of every grasp, LiveState or
+    None: the running grasps handed over, to finish with :func:`finish_on_cpu`)."""
     from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.verdicts import count_verdicts
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    span = f"worlds {first}..{first + len(xy) - 1}"
+    todo, res, live = np.arange(len(xy)), None, None
     for attempt in range(MAX_BUFFER_RETRIES + 1):
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
-        batch = WarpBatch(mjm, info, xy, yaw, vp, device, nconmax, njmax, sim.retire_failed,
-                          sim.deterministic, variation)
-        res = batch.run(sim.nstep, handover_live=handover_live, on_steps=on_steps)
-        if not batch.overflowed():
-            break
-        if attempt < MAX_BUFFER_RETRIES:
-            notes.append(f"{span}: contact/constraint buffer overflow at nconmax={nconmax}, "
-                         f"njmax={njmax}; rerun with doubled buffers")
+        var = None if variation is None else variation.take(todo)
+        pool = WarpBatch(mjm, info, xy[todo], yaw[todo], vp, device, nconmax, njmax,
+                         sim.retire_failed, sim.deterministic, settled,
+                         nworld if var is None else len(todo), var)
+        got = pool.run(sim.nstep, handover_live=handover_live if attempt == 0 else 0,
+                       on_steps=on_steps if attempt == 0 else None)
+        bad = pool.overflowed_grasps()
+        if attempt == 0:
+            res, live = got, pool.live
+            live, bad = _keep_trusted(live, bad)
         else:
-            notes.append(f"{span}: buffers still overflowing at nconmax={nconmax}, "
-                         f"njmax={njmax}; affected worlds are marked unstable")
-    return res, batch.live
+            _write_rows(res, todo, got)
+        if not len(bad):
+            break
+        what = ("rerun with doubled buffers" if attempt < MAX_BUFFER_RETRIES else
+                "their grasps are marked unstable")
+        notes.append(f"{len(bad)} grasps' contact/constraint buffers overflowed at "
+                     f"nconmax={nconmax}, njmax={njmax}; {what}")
+        todo = todo[bad]
+    res.counts = count_verdicts(res.code)
+    return res, live
+
+
+def _keep_trusted(live, bad):
+    """A first pool's hand-over without its overflowed grasps, which join ``bad`` (indices
+    into the pool's grasps) to run again. Returns (LiveState or None, bad)."""
+    if live is None or not live.untrusted.any():
+        return live, bad
+    bad = np.union1d(bad, live.worlds[live.untrusted])
+    keep = np.flatnonzero(~live.untrusted)
+    return (live.take(keep) if len(keep) else None), bad
+
+
+def _write_rows(res: BatchResult, rows, got: BatchResult) -> None:
+    """Write a rerun's results (``got``, one per grasp of ``rows``) into ``res``."""
+    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
+                 "pen_wire_m", "pen_bed_m", "untrusted"):
+        getattr(res, name)[rows] = getattr(got, name)
+    res.notes.extend(got.notes)
 
 
 def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread,
                   variation=None):
     """Finish a batch's undecided worlds (``live``, a LiveState handed over by the GPU) on
-    MuJoCo C and write their outcome into ``res``; counts are recounted. ``variation``: the
-    batch's per-world physics, or None."""
+    MuJoCo C and write their outcome into ``res``; counts are recounted. ``variation``: every
+    grasp's physics (trials), or None."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
     from wiregrasp_batch.physics.verdicts import count_verdicts
 
     w = live.worlds
     t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live,
                    variation=None if variation is None else variation.take(w))
-    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m",
-                 "pen_bed_m", "untrusted"):
+    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
+                 "pen_wire_m", "pen_bed_m", "untrusted"):
         getattr(res, name)[w] = getattr(t, name)
     res.counts = count_verdicts(res.code)
     res.timings_s["cpu_tail"] = t.timings_s["step"]
@@ -162,7 +244,8 @@ def concat_results(results) -> BatchResult:
                 out[k] = out.get(k, zero) + v
         return out
 
-    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"), max_tilt_rad=cat("max_tilt_rad"),
+    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"),
+                       t_decided_s=cat("t_decided_s"), max_tilt_rad=cat("max_tilt_rad"),
                        max_slip_m=cat("max_slip_m"), rise_m=cat("rise_m"),
                        pen_wire_m=cat("pen_wire_m"), pen_bed_m=cat("pen_bed_m"),
                        untrusted=cat("untrusted"), counts=add((r.counts for r in results), 0),

@@ -12,13 +12,12 @@ import math
 import os
 import platform
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.physics import backends
 from wiregrasp_batch.physics.types import BatchResult
-from wiregrasp_batch.physics.verdicts import VerdictParams
+from wiregrasp_batch.physics.verdicts import VerdictParams, stop_steps
 from wiregrasp_batch.planning.hooks import HookPoses
 from wiregrasp_batch.progress import emit
 
@@ -62,12 +61,21 @@ class Validation:
 def verdict_params(config: Config, info) -> VerdictParams:
     """The verdict thresholds of a run, SI units."""
     s = config.sim
+    stop, jump = stop_steps(s.settle_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3,
+                            s.timestep_s, s.nstep, s.steady_steps)
     return VerdictParams(settle_s=s.settle_s, lift_speed_m_s=s.lift_speed_mm_s * 1e-3,
                          lift_height_m=s.lift_height_mm * 1e-3,
                          slack_m=config.scene.tip_gap_mm * 1e-3,
                          fall_m=s.fall_threshold_mm * 1e-3,
                          tilt_rad=math.radians(s.tilt_threshold_deg),
-                         max_speed_m_s=s.max_speed_m_s)
+                         max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
+                         steady_steps=s.steady_steps,
+                         steady_window_s=s.steady_steps * s.timestep_s,
+                         steady_drift_m=s.steady_drift_mm * 1e-3,
+                         steady_rot_rad=math.radians(s.steady_rotation_deg),
+                         steady_speed_m_s=s.steady_speed_mm_s * 1e-3,
+                         steady_spin_rad_s=math.radians(s.steady_spin_deg_s),
+                         timestep_s=s.timestep_s, stop_step=stop, jump_step=jump)
 
 
 def check_lift_is_judgeable(config: Config) -> None:
@@ -93,7 +101,7 @@ def build_part_scene(part, pieces, poses: HookPoses, config: Config):
 
 
 class _Report:
-    """Turns the backends' reports (worlds decided after so many steps of a batch) into the
+    """Turns the backends' reports (grasps decided after so many steps of a batch) into the
     'compile' and 'validate' events of ``wiregrasp_batch.progress``."""
 
     def __init__(self, progress, n: int, nstep: int):
@@ -107,15 +115,16 @@ class _Report:
             emit(self.progress, "validate", 0, self.n, fraction=0.0)
 
     def batch(self, first: int, size: int):
-        """A ``(steps done, worlds decided)`` callback for the batch of ``size`` worlds from
-        world ``first`` (earlier batches counted as decided); None without ``progress``."""
+        """A ``(steps done, grasps decided)`` callback for the batch of ``size`` grasps from
+        grasp ``first`` (earlier batches counted as decided); None without ``progress``."""
         if self.progress is None:
             return None
 
         def on_steps(steps: int, decided: int) -> None:
             self.compile_done()
+            done = max(decided, size * min(steps, self.nstep) / self.nstep)
             emit(self.progress, "validate", first + decided, self.n,
-                 fraction=(first + size * min(steps, self.nstep) / self.nstep) / self.n)
+                 fraction=(first + min(done, size)) / self.n)
 
         return on_steps
 
@@ -178,28 +187,36 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
 
 
 def _part(variation, rows):
-    """The variation of some worlds, or None without one."""
+    """The variation of some grasps, or None without one."""
     return None if variation is None else variation.take(rows)
 
 
 def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes, report, variation=None):
-    """Every grasp on MuJoCo C, ``--max-worlds`` at a time. Returns (result, backend, device)."""
+    """Every grasp on MuJoCo C, ``--max-worlds`` at a time, from one settled state where it
+    holds (not with per-grasp physics, which settle each on their own). Returns (result,
+    backend, device)."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
+    from wiregrasp_batch.physics.settle import broadcast
 
     device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
     n, step = len(poses.xy_m), sim.max_worlds
-    results = [run_mujoco(mjm, info, poses.xy_m[s:s + step], poses.yaw_rad[s:s + step], vp,
-                          sim.nstep, nthread, sim.retire_failed,
-                          on_steps=report.batch(s, len(poses.xy_m[s:s + step])),
-                          variation=_part(variation, slice(s, s + step)))
-               for s in range(0, n, step)]
+    settled = (None if variation is not None else
+               backends.settle_once(mjm, info, poses, vp, sim, "mujoco", None, notes))
+    results = []
+    for s in range(0, n, step):
+        xy, yaw = poses.xy_m[s:s + step], poses.yaw_rad[s:s + step]
+        start = None if settled is None else broadcast(settled, len(xy))
+        results.append(run_mujoco(mjm, info, xy, yaw, vp, sim.nstep, nthread, sim.retire_failed,
+                                  start, on_steps=report.batch(s, len(xy)),
+                                  variation=_part(variation, slice(s, s + step))))
     return backends.concat_results(results), "mujoco", device
 
 
 def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report, variation=None):
-    """Every grasp on a Warp device in batches; with ``auto`` on a GPU each batch's last
-    undecided worlds finish on MuJoCo C in a thread (the rollout releases the GIL) while the
-    device runs the next batch. Returns (result, backend, device)."""
+    """Every grasp through one pool of worlds on a Warp device; with ``auto`` on a GPU the
+    pool's last running grasps finish on MuJoCo C on all cores. With per-grasp physics
+    (``variation``) the grasps run in pools of one world each, as many as fit, each settling
+    on its own. Returns (result, backend, device)."""
     import warp as wp
 
     from wiregrasp_batch.physics.warp_batch import resolve_device
@@ -209,25 +226,23 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report, variat
     backend = "cuda" if dev.startswith("cuda") else "cpu"
     tail = backends.tail_worlds(sim, backend)
     n = len(poses.xy_m)
-    chunk = backends.warp_batch_size(mjm, info, sim, dev, n, notes)
-    results, tails = [], []
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        for s in range(0, n, chunk):
-            xy, yaw = poses.xy_m[s:s + chunk], poses.yaw_rad[s:s + chunk]
-            var = _part(variation, slice(s, s + chunk))
-            res, live = backends.run_warp_batch(mjm, info, xy, yaw, vp, dev, sim, tail, s, notes,
-                                                report.batch(s, len(xy)), var)
-            if live is not None:
-                # the last batch's tail has every core; earlier ones leave one to the driver
-                threads = nthread if s + chunk >= n else max(1, nthread - 1)
-                tails.append(pool.submit(backends.finish_on_cpu, res, live, mjm, info, xy, yaw,
-                                         vp, sim.nstep, threads, var))
-                notes.append(f"worlds {s}..{s + len(xy) - 1}: the last {len(live.worlds)} "
-                             f"undecided finished on MuJoCo C from step {live.step} "
-                             f"(--cpu-tail-worlds {tail})")
-            results.append(res)  # completed in place by its tail, if it has one
-        for f in tails:
-            f.result()
-    if tails:
-        backend, device = f"{backend}+mujoco", f"{device}, tail on MuJoCo C ({nthread} threads)"
-    return backends.concat_results(results), backend, device
+    nworld = backends.warp_pool_size(mjm, info, sim, dev, n, notes)
+    step = n if variation is None else nworld
+    settled = (None if variation is not None else
+               backends.settle_once(mjm, info, poses, vp, sim, backend, dev, notes))
+    results, handed = [], 0
+    for s in range(0, n, step):
+        rows = slice(s, s + step)
+        xy, yaw, var = poses.xy_m[rows], poses.yaw_rad[rows], _part(variation, rows)
+        res, live = backends.run_warp_pool(mjm, info, xy, yaw, vp, dev, sim, nworld, tail, notes,
+                                           settled, report.batch(s, len(xy)), var)
+        if live is not None:
+            backends.finish_on_cpu(res, live, mjm, info, xy, yaw, vp, sim.nstep, nthread, var)
+            handed += len(live.worlds)
+        results.append(res)
+    result = backends.concat_results(results)
+    if not handed:
+        return result, backend, device
+    notes.append(f"the last {handed} running grasps finished on MuJoCo C "
+                 f"(--cpu-tail-worlds {tail})")
+    return result, f"{backend}+mujoco", f"{device}, tail on MuJoCo C ({nthread} threads)"

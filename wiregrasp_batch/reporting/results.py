@@ -163,6 +163,7 @@ def validation_rows(val, indices=None, ranking=None) -> list:
             "hooks": hooks,
             "verdict": Verdict(code).label,
             "t_fail_s": None if code == Verdict.SUCCESS else _fmt(r.t_fail_s[k]),
+            "t_decided_s": _fmt(r.t_decided_s[k]),
             "max_tilt_deg": _fmt(np.degrees(r.max_tilt_rad[k])),
             "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
             "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
@@ -250,6 +251,13 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
         "backend": val.backend, "device": val.device,
         "timestep_s": sim.timestep_s, "sim_seconds": sim.nstep * sim.timestep_s,
         "wall_seconds": round(wall_s, 4),
+        # grasps validated per second: of the whole run, and of the lift simulation alone
+        "grasps_per_s": round(n / wall_s, 3) if wall_s > 0 else None,
+        "sim_grasps_per_s": (round(n / val.timings_s["simulate"], 3)
+                             if val.timings_s.get("simulate") else None),
+        "early_success": bool(sim.early_success),
+        "n_success_decided_early": int(np.count_nonzero(
+            (r.code == 0) & (r.t_decided_s < sim.nstep * sim.timestep_s - 0.5 * sim.timestep_s))),
         "max_rest_penetration_mm": pen_rest,
         "max_bed_penetration_mm": (None if r.pen_bed_m is None else
                                    _fmt(np.max(r.pen_bed_m) if n else np.nan, 1e3)),
@@ -321,14 +329,14 @@ def _write_csv(out_dir, rows) -> None:
     tmp = os.path.join(out_dir, ".combinations.csv.tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["index", "indices", "verdict", "t_fail_s", "max_tilt_deg", "max_slip_mm",
-                    "max_penetration_mm", "trusted"] +
+        w.writerow(["index", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
+                    "max_slip_mm", "max_penetration_mm", "trusted"] +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                    list(TRIAL_COLUMNS))
         for k, row in enumerate(rows):
             w.writerow([k, "" if row["indices"] is None else " ".join(map(str, row["indices"])),
-                        row["verdict"], row["t_fail_s"], row["max_tilt_deg"], row["max_slip_mm"],
-                        row["max_penetration_mm"], row["trusted"]] +
+                        row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
+                        row["max_slip_mm"], row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
     os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
