@@ -192,7 +192,7 @@ BOX_LIFT = dict(lift_s=1.0, settle_s=0.05, lift_height_mm=40.0)  # the hooks sto
 
 
 def box_run(backend, poses=None, **sim):
-    from test_physics import box_part, known_grasps
+    from helpers import box_part, known_grasps
 
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics.validate import validate_grasps
@@ -229,7 +229,7 @@ def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
     slides along y, at about 1 mm/s at first (far under the speed tolerance), and tips off the
     tips' ends after 2.5 s. Its position drifts out of tolerance, so the early
     rule leaves it running, and it tilts as in the full lift."""
-    from test_physics import H, box_part
+    from helpers import H, box_part
 
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
@@ -371,7 +371,7 @@ def test_a_part_that_moves_while_settling_settles_in_every_world(backend):
     settling, so every world settles on its own, with a note."""
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
-    from test_physics import box_scene
+    from helpers import box_scene
 
     from wiregrasp_batch.physics import backends
 
@@ -407,7 +407,7 @@ def test_settle_helpers():
 def box_grasps(n=24, seed=0):
     """``n`` grasps of the box with a mix of verdicts: one hook on each side at a random place
     along it (lifted level), or two sides left bare (tips over), and the three known grasps."""
-    from test_physics import H, known_grasps
+    from helpers import H, known_grasps
 
     from wiregrasp_batch.planning.hooks import HookPoses
 
@@ -435,7 +435,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
     the grasps in reverse order: on Warp's CPU device a world's grasp depends on nothing but
     itself and the settled start."""
     pytest.importorskip("mujoco_warp")
-    from test_physics import box_part
+    from helpers import box_part
 
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics import backends
@@ -477,7 +477,7 @@ def test_a_pool_reruns_only_the_grasps_whose_buffers_overflowed():
     With buffers of 1 they stay overflowing through both reruns and end unstable, never a
     success."""
     pytest.importorskip("mujoco_warp")
-    from test_physics import box_part
+    from helpers import box_part
 
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics import backends
