@@ -542,7 +542,8 @@ def to_markdown(doc) -> str:
                                             if cold is None else f"{cold:.1f} s when the cache "
                                             "entry was made") +
                       f", from the cache {e.get('decompose_cached_s') or 0:.3f} s) "
-                      f"({e.get('grasps_per_s') or 0:.3g} grasps/s; "
+                      "(" + ("" if e.get("grasps_per_s") is None else
+                             f"{e['grasps_per_s']:.3g} grasps/s; ") +
                       f"{e['n_success']} success{'' if e['n_success'] == 1 else 'es'}" +
                       ("" if agree is None else f"; verdicts equal to the default run: "
                                                 f"{100 * agree:.1f} %") + "); stages: " +
