@@ -9,6 +9,7 @@ import argparse
 import dataclasses
 import logging
 import os
+import signal
 import sys
 import time
 
@@ -153,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true",
                     help="no progress display (none either when stderr is not a terminal; "
                          "--verbose logs a line per part)")
+    sw.add_argument("--wait", action="store_true",
+                    help="if another sweep is writing into OUT, wait for it (default: refuse)")
     add_param_options(sw, PlanParams, "planning")
     _add_physics_options(sw)
     sw.set_defaults(func=cmd_sweep)
@@ -173,6 +176,38 @@ class _OneLineLog(logging.Handler):
 
     def emit(self, record):
         sys.stderr.write(f"{record.levelname.lower()}: {self.path}: {record.getMessage()}\n")
+
+
+def shown(path) -> str:
+    """A path as printable text: bytes that are not UTF-8 appear as ``\\xNN``."""
+    from wiregrasp_batch.sweep.store import as_text
+
+    return as_text(os.fspath(path))
+
+
+def check_out_dir(out: str) -> None:
+    """Prove the ``--out`` folder writable before any work, creating nothing: the folder, or
+    the nearest folder above it that exists, takes a temporary file.
+
+    Raises
+    ------
+    InputError
+        ``out`` is an existing file, or the folder cannot be made or written.
+    """
+    import tempfile
+
+    if os.path.lexists(out) and not os.path.isdir(out):
+        raise InputError(out, "--out is an existing file, not a folder")
+    base = os.path.abspath(out)
+    while not os.path.lexists(base):
+        base = os.path.dirname(base)
+    if not os.path.isdir(base):
+        raise InputError(out, f"--out cannot be written ({base} is not a folder)")
+    try:
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as e:
+        raise InputError(out, f"--out cannot be written ({e.strerror})") from None
 
 
 def _report_units(config, bodies) -> None:
@@ -204,14 +239,21 @@ def _out_dir(a, body) -> str:
 
 
 def _label(a, body) -> str:
-    name = os.path.basename(a.part)
+    name = shown(os.path.basename(a.part))
     return name if body.index is None else f"{name} {body.name}"
+
+
+def _quads_text(plan) -> str:
+    n, n_valid = len(plan.quadruples), plan.n_valid_quadruples or len(plan.quadruples)
+    if n_valid > n:
+        return f"{n_valid} valid quadruples ({n} kept: --max-quadruples)"
+    return f"{n} valid quadruples"
 
 
 def _plan_line(a, body, plan) -> str:
     c = plan.candidates.counts()
     line = (f"{_label(a, body)}: {len(plan.candidates.xy_m)} points ({c['concave']} concave, "
-            f"{c['flat']} flat, {c['convex']} convex), {len(plan.quadruples)} valid quadruples, "
+            f"{c['flat']} flat, {c['convex']} convex), {_quads_text(plan)}, "
             f"centroid from {plan.centroid_source.replace('_', ' ')}, "
             f"{plan.timings_s['total']:.2f} s")
     if plan.no_grasp is not None:
@@ -262,7 +304,7 @@ def _finish_bodies(a, config, bodies, rows) -> None:
     if len(bodies) < 2:
         return
     write_bodies(a.out, a.part, bodies[0].file_sha256, rows, config.to_dict())
-    print(f"{os.path.basename(a.part)}: {len(bodies)} bodies")
+    print(f"{shown(os.path.basename(a.part))}: {len(bodies)} bodies")
     for r in rows:
         copy = "" if r["copy_of"] is None else f" (copy of body_{r['copy_of']})"
         what = (f"{r['n_quadruples']} valid quadruples" if r["no_grasp_reason"] is None
@@ -272,7 +314,7 @@ def _finish_bodies(a, config, bodies, rows) -> None:
             what += (f", {r['n_combinations']} validated, {r['n_success']} success "
                      f"({100 * (rate or 0):.1f} %)")
         print(f"  {r['dir']}{copy}: {what}")
-    print(f"wrote {os.path.join(a.out, 'bodies.json')} and a folder per body")
+    print(f"wrote {shown(os.path.join(a.out, 'bodies.json'))} and a folder per body")
 
 
 def cmd_plan(a) -> int:
@@ -280,6 +322,7 @@ def cmd_plan(a) -> int:
     from wiregrasp_batch.reporting.results import write_plan
 
     config = Config(plan=params_from_args(PlanParams, a))
+    check_out_dir(a.out)
     bodies = split_bodies(a.part, config)
     _report_units(config, bodies)
     rows = []
@@ -293,7 +336,7 @@ def cmd_plan(a) -> int:
         write_plan(out, plan, a.part, body.file_sha256, config.to_dict(), body)
         _export_grasps(a, config, body, plan)
         print(_plan_line(a, body, plan))
-        print(f"wrote {os.path.join(out, 'plan.json')} and candidates.png")
+        print(f"wrote {shown(os.path.join(out, 'plan.json'))} and candidates.png")
         rows.append(_body_row(body, plan, bodies))
     _finish_bodies(a, config, bodies, rows)
     return 0
@@ -346,7 +389,7 @@ def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=
     out = out or a.out
     body = prep.body
     sha = prep.sha256 if body is None else body.file_sha256
-    label = os.path.basename(a.part) if body is None else _label(a, body)
+    label = shown(os.path.basename(a.part)) if body is None else _label(a, body)
     val = None
     if prep.n_grasps == 0:
         summary = no_grasp_summary(prep.n_candidates, time.perf_counter() - t_start,
@@ -358,7 +401,7 @@ def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=
     write_validation(out, val, summary, config.to_dict(), prep.indices, a.part, sha, body)
     if show:
         _print_summary(label, summary)
-        print(f"wrote {os.path.join(out, 'results.json')}, combinations.csv"
+        print(f"wrote {shown(os.path.join(out, 'results.json'))}, combinations.csv"
               + (", scene.xml, best_grasp.png" if val is not None else ""))
     return summary
 
@@ -371,6 +414,7 @@ def cmd_run(a) -> int:
 
     config = config_from_args(a)
     check_lift_is_judgeable(config)
+    check_out_dir(a.out)
     display = ProgressDisplay(a.quiet)
     bodies = split_bodies(a.part, config)
     _report_units(config, bodies)
@@ -438,6 +482,7 @@ def cmd_validate(a) -> int:
     from wiregrasp_batch.pipeline import prepare
 
     config = config_from_args(a)
+    check_out_dir(a.out)
     placements = read_grasps(a.grasps)
     t0 = time.perf_counter()
     display = ProgressDisplay(a.quiet)
@@ -488,8 +533,12 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def _sweep_name(r) -> str:
+    return shown(os.path.basename(r["path"])) + (f" {r['body']}" if r.get("body") else "")
+
+
 def _sweep_line(r, w) -> str:
-    name = os.path.basename(r["path"]) + (f" {r['body']}" if r.get("body") else "")
+    name = _sweep_name(r)
     copies = f"  (x{r['copies']}: identical bodies computed once)" if r.get("copies", 1) > 1 else ""
     if r["status"] != "done":
         return f"  {name:<{w}}  ERROR  {r['error']}"
@@ -509,10 +558,11 @@ def cmd_sweep(a) -> int:
     from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 
     check_lift_is_judgeable(config)
+    check_out_dir(a.out)
     display = ProgressDisplay(a.quiet)
     try:
         res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.ray,
-                        progress=display)
+                        progress=display, wait=a.wait)
     except FileNotFoundError as e:
         raise InputError(str(e), "no such file or folder") from None
     finally:
@@ -521,12 +571,11 @@ def cmd_sweep(a) -> int:
         raise InputError(" ".join(a.inputs), "no STL files found")
     rows = res["rows"]
     print(f"sweep: {res['files']} files, {res['done']} done, {res['failed']} failed, "
-          f"{res['skipped']} skipped (already in {os.path.join(a.out, 'results.sqlite')}"
+          f"{res['skipped']} skipped (already in {shown(os.path.join(a.out, 'results.sqlite'))}"
           + (f", {res['skipped_errors']} of them failed earlier: --retry-errors retries them)"
              if res["skipped_errors"] else ")"))
     if rows:
-        w = max(len(os.path.basename(r["path"]) + (f" {r['body']}" if r.get("body") else ""))
-                for r in rows)
+        w = max(len(_sweep_name(r)) for r in rows)
         for r in rows:
             print(_sweep_line(r, w))
     return 1 if res["failed"] or res["skipped_errors"] else 0
@@ -535,11 +584,29 @@ def cmd_sweep(a) -> int:
 def cmd_report(a) -> int:
     from wiregrasp_batch.reporting.report import write_report
 
-    if not os.path.exists(os.path.join(a.out, "results.sqlite")):
+    if not os.path.isfile(os.path.join(a.out, "results.sqlite")):
         raise InputError(a.out, "no results.sqlite here (run a sweep into it first)")
     r = write_report(a.out)
     print(f"wrote {r['index']} ({r['parts']} parts, {r['combinations']} combinations)")
     return 0
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it unwinds like Ctrl-C: a sweep kills its
+    workers on the way out, the store rolls back a part not yet committed."""
+
+
+def _terminated(signum, frame):
+    raise Terminated()
+
+
+def _raise_on_sigterm():
+    """Turn SIGTERM into :class:`Terminated` (main thread only); returns the old handler."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _terminated)
 
 
 def main(argv=None) -> int:
@@ -551,6 +618,7 @@ def main(argv=None) -> int:
     log.addHandler(handler)
     log.setLevel(level)
     log.propagate = False
+    old_term = _raise_on_sigterm()
     try:
         return a.func(a)
     except InputError as e:
@@ -565,9 +633,10 @@ def main(argv=None) -> int:
     except SimulationError as e:
         sys.stderr.write(f"error: {path}: {e}\n")
         return 1
-    except KeyboardInterrupt:
-        sys.stderr.write(f"error: {path}: interrupted\n")
-        return 130
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (after the sweep's workers are gone)
+        term = isinstance(e, Terminated)
+        sys.stderr.write(f"error: {path}: {'terminated' if term else 'interrupted'}\n")
+        return 128 + (signal.SIGTERM if term else signal.SIGINT)
     except Exception as e:  # an internal error: one line unless --debug
         if a.debug:
             raise
@@ -576,3 +645,5 @@ def main(argv=None) -> int:
         return 1
     finally:
         log.removeHandler(handler)
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)

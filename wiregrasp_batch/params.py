@@ -113,6 +113,12 @@ class PlanParams:
         (``contour.classify_at_scale``). None: the default bent tip's length, offset +
         ``TIP_REACH_MM`` (4.5 mm at the defaults), the span the tip bridges. 0: the paper's
         classification exactly.
+    max_quadruples : int
+        Most valid quadruples a plan keeps; beyond, a reproducible uniform sample of this many
+        (``quadruples.find_quadruples``). Each kept one costs about 200 bytes at the plan's peak
+        memory and 39 bytes of plan.json (docs/performance.md, "Planning memory"): the default
+        bounds a plan near 200 MB over its base, where an unbounded ``--n-target 400`` needed
+        gigabytes.
     """
 
     units: str = option("auto", "unit of the STL coordinates (auto: decided from the extents, "
@@ -145,6 +151,9 @@ class PlanParams:
                                                   "points, mm (default: the bent tip's length, "
                                                   "offset + 3 mm; 0: the paper's rule)",
                                             validate=False)
+    max_quadruples: int = option(1_000_000, "most valid quadruples kept (beyond: a reproducible "
+                                            "random sample of this many; each costs ~200 B of "
+                                            "memory)", validate=False)
 
     def __post_init__(self):
         for name in ("units", "orientation", "dilation", "bodies"):
@@ -161,6 +170,7 @@ class PlanParams:
                f"must be in (0, 1], got {self.distance_factor}")
         if self.feature_scale_mm is not None:
             _between(self, "feature_scale_mm", 0.0, 1000.0)
+        _between(self, "max_quadruples", 1, 1 << 28)
 
     @property
     def feature_scale_m(self) -> float:

@@ -83,9 +83,11 @@ def split_bodies(path: str, config: Config) -> list:
     from wiregrasp_batch.planning import bodies as bodies_mod
     from wiregrasp_batch.planning.loading import read_stl
     from wiregrasp_batch.planning.part import detect_units
+    from wiregrasp_batch.planning.plan import check_scale
 
     t0 = time.perf_counter()
     raw = read_stl(path)
+    check_scale(path, raw.triangles, config.plan.units)  # before any mesh work
     whole = Body(path=path, index=None, count=1, sha256=raw.sha256, file_sha256=raw.sha256,
                  triangles=raw.triangles, units=config.plan.units, encoding=raw.encoding)
     if config.plan.bodies == "merged":
@@ -251,7 +253,8 @@ def _planned(path, config: Config, on_plan, body) -> Prepared:
     c = p.candidates
     everything = Prepared(path=path, sha256=body.sha256, part=p.part,
                           poses=hook_poses(c.xy_m, c.dir_xy, p.quadruples),
-                          indices=p.quadruples, plan=p, n_valid=len(p.quadruples),
+                          indices=p.quadruples, plan=p,
+                          n_valid=p.n_valid_quadruples or len(p.quadruples),
                           n_candidates=int(c.usable.sum()), body=body)
     return everything.subset(config.sim.max_combinations, config.sim.seed)
 
@@ -260,8 +263,10 @@ def _given(path, config: Config, placements) -> Prepared:
     from wiregrasp_batch.planning.hooks import poses_from_placements
     from wiregrasp_batch.planning.loading import read_stl
     from wiregrasp_batch.planning.part import make_part
+    from wiregrasp_batch.planning.plan import check_scale
 
     raw = read_stl(path)
+    check_scale(path, raw.triangles, config.plan.units)
     part = make_part(raw.triangles, config.plan.units, config.plan.orientation)
     return Prepared(path=path, sha256=raw.sha256, part=part,
                     poses=poses_from_placements(placements))

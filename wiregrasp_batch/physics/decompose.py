@@ -116,6 +116,8 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
     import sys
     import tempfile
 
+    from wiregrasp_batch.children import child_env
+
     errors = []
     with tempfile.TemporaryDirectory(prefix="wiregrasp-coacd-") as tmp:
         src = os.path.join(tmp, "in.npz")
@@ -125,7 +127,8 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
             cmd = [sys.executable, "-m", "wiregrasp_batch.physics.decompose", src, dst,
                    repr(threshold), str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
             try:
-                r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+                r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
+                                   env=child_env())
             except subprocess.TimeoutExpired:
                 errors.append(f"timed out after {timeout_s:.0f} s")
                 continue
@@ -140,6 +143,9 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
 
 
 def _main(argv):
+    from wiregrasp_batch.children import die_with_parent_from_env
+
+    die_with_parent_from_env()  # a killed caller takes its CoACD run down with it
     src, dst, threshold, max_v, max_p, seed, preprocess = argv
     with np.load(src) as z:
         v, f = z["v"], z["f"]

@@ -1,15 +1,19 @@
 """Reading STL files: the only planning module that touches the filesystem.
 
 Validates the file before trimesh sees it, so every kind of broken input becomes one
-:class:`~wiregrasp_batch.errors.InputError` that names the file and the problem.
+:class:`~wiregrasp_batch.errors.InputError` that names the file and the problem. Only regular
+files are read, and only up to a size checked before reading (:func:`open_regular`): a FIFO
+cannot block a run, nor /dev/zero fill its memory.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
 import re
+import stat
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +24,15 @@ log = logging.getLogger(__name__)
 
 MAX_TRIANGLES = 20_000_000
 """More triangles than any printable part needs (1 GB of binary STL): refused as absurd."""
+
+MAX_FILE_BYTES = 84 + 50 * MAX_TRIANGLES
+"""Largest file read, bytes: a binary STL of ``MAX_TRIANGLES``. Checked before reading."""
+
+_NOT_REGULAR = ((stat.S_ISDIR, "is a folder, not an STL file"),
+                (stat.S_ISFIFO, "is a FIFO (named pipe), not a regular file"),
+                (stat.S_ISCHR, "is a character device, not a regular file"),
+                (stat.S_ISBLK, "is a block device, not a regular file"),
+                (stat.S_ISSOCK, "is a socket, not a regular file"))
 
 _BINARY_DTYPE = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 _FLOAT = rb"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf(?:inity)?)"
@@ -55,19 +68,12 @@ def read_stl(path) -> RawMesh:
     Raises
     ------
     InputError
-        Missing file, folder, empty file, not an STL, truncated binary STL, absurd triangle
-        count, NaN/Inf coordinates, no triangles, or only degenerate triangles.
+        Missing file, not a regular file (folder, FIFO, device, socket), dangling link or
+        link loop, over ``MAX_FILE_BYTES``, empty file, not an STL, truncated binary STL,
+        absurd triangle count, NaN/Inf coordinates, no triangles, or only degenerate triangles.
     """
-    path = str(path)
-    if not os.path.exists(path):
-        raise InputError(path, "no such file")
-    if os.path.isdir(path):
-        raise InputError(path, "is a folder, not an STL file")
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise InputError(path, f"cannot read file ({e.strerror})") from None
+    path = os.fspath(path)
+    data = read_regular_file(path)
     if not data:
         raise InputError(path, "file is empty")
     sha = hashlib.sha256(data).hexdigest()
@@ -84,6 +90,86 @@ def read_stl(path) -> RawMesh:
     return RawMesh(path=path, sha256=sha, triangles=tris, encoding=enc)
 
 
+def _open_error(path, e: OSError) -> str:
+    """What went wrong opening ``path``, in words (a dangling link is not 'no such file')."""
+    if e.errno == errno.ENOENT:
+        if os.path.islink(path):
+            return f"dangling symbolic link (its target {os.readlink(path)!r} does not exist)"
+        return "no such file"
+    if e.errno == errno.ELOOP:
+        return "symbolic link loop"
+    return f"cannot read file ({e.strerror})"
+
+
+def _check_regular(path, st: os.stat_result, max_bytes: int) -> None:
+    for test, message in _NOT_REGULAR:
+        if test(st.st_mode):
+            raise InputError(path, message)
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(path, "not a regular file")
+    if st.st_size > max_bytes:
+        raise InputError(path, f"file is {st.st_size} bytes, more than the {max_bytes} bytes "
+                               f"of the largest STL accepted")
+
+
+def open_regular(path, max_bytes: int = MAX_FILE_BYTES):
+    """Open a regular file of at most ``max_bytes`` for binary reading.
+
+    Anything else (FIFO, device, socket, folder, dangling link, link loop) is refused before a
+    byte is read, so a FIFO cannot block and /dev/zero cannot fill memory. The file is opened
+    non-blocking and checked again on its descriptor, so a path swapped after the first check
+    is refused too.
+
+    Raises
+    ------
+    InputError
+        Not a regular file, too large, or not readable.
+    """
+    path = os.fspath(path)
+    try:
+        _check_regular(path, os.stat(path), max_bytes)
+        flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0)
+        fd = os.open(path, flags)
+    except OSError as e:
+        raise InputError(path, _open_error(path, e)) from None
+    f = os.fdopen(fd, "rb")
+    try:
+        _check_regular(path, os.fstat(fd), max_bytes)
+    except BaseException:
+        f.close()
+        raise
+    return f
+
+
+def read_regular_file(path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of a regular file (see :func:`open_regular`); at most ``max_bytes``, even if
+    the file grows while it is read."""
+    with open_regular(path, max_bytes) as f:
+        try:
+            data = f.read(max_bytes + 1)
+        except OSError as e:
+            raise InputError(path, f"cannot read file ({e.strerror})") from None
+    if len(data) > max_bytes:
+        raise InputError(path, f"file grew past {max_bytes} bytes while being read")
+    return data
+
+
+def file_sha256(path, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """Hex sha256 of a regular file's bytes, read in 1 MiB blocks (see :func:`open_regular`)."""
+    h = hashlib.sha256()
+    n = 0
+    with open_regular(path, max_bytes) as f:
+        try:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                n += len(block)
+                if n > max_bytes:
+                    raise InputError(path, f"file grew past {max_bytes} bytes while being read")
+                h.update(block)
+        except OSError as e:
+            raise InputError(path, f"cannot read file ({e.strerror})") from None
+    return h.hexdigest()
+
+
 def _parse(path, data: bytes):
     n_bin = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
     if n_bin >= 0 and len(data) == 84 + 50 * n_bin:
@@ -93,7 +179,17 @@ def _parse(path, data: bytes):
         return rec["v"].astype(np.float64), "binary"
     head = data[:1024].lstrip().lower()
     if head.startswith(b"solid") and b"facet" in data[:4096].lower():
-        return _parse_ascii(path, data), "ascii"
+        try:
+            tris = _parse_ascii(path, data)
+        except InputError:
+            if not _binary_like(data, n_bin):
+                raise
+            tris = None
+        # Some exporters write 'solid ...' into a binary STL's 80-byte header: when the text
+        # yields no triangle and the body reads as binary records, it is binary (and may be
+        # padded or truncated, as told below).
+        if tris is not None and (len(tris) or not _binary_like(data, n_bin)):
+            return tris, "ascii"
     if n_bin <= 0 or not _looks_binary(data):
         raise InputError(path, "not an STL file (neither a binary STL nor ASCII 'solid ... facet')")
     if n_bin > MAX_TRIANGLES:
@@ -107,6 +203,11 @@ def _parse(path, data: bytes):
                 len(data) - 84 - 50 * n_bin, n_bin)
     rec = np.frombuffer(data, dtype=_BINARY_DTYPE, count=n_bin, offset=84)
     return rec["v"].astype(np.float64), "binary"
+
+
+def _binary_like(data: bytes, n_bin: int) -> bool:
+    """Whether ``data`` reads as binary STL records after its header (complete or not)."""
+    return n_bin > 0 and _looks_binary(data)
 
 
 def _looks_binary(data: bytes) -> bool:

@@ -20,6 +20,43 @@ log = logging.getLogger(__name__)
 
 MIN_OUTLINE_PX = 8.0  # an outline this small in the bitmap cannot give n_target+1 points
 
+MIN_PART_M, MAX_PART_M = 1e-4, 100.0
+"""Smallest and largest part accepted, m across: beyond them the file's scale is wrong (and
+trimesh's vertex merging and the bitmap's area tests lose their precision)."""
+
+
+def check_scale(path: str, triangles, units: str) -> None:
+    """Refuse a part whose size in metres no part has, naming the scale as the cause.
+
+    Parameters
+    ----------
+    path : str
+        The file (for the message).
+    triangles : (n, 3, 3) float
+        Triangles in file units (finite, not all degenerate: ``loading.read_stl`` checked).
+    units : str
+        'mm', 'm', 'in' or 'auto'.
+
+    Raises
+    ------
+    InputError
+        The largest extent is outside ``MIN_PART_M`` .. ``MAX_PART_M`` in the chosen units.
+    """
+    from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units
+
+    with np.errstate(all="ignore"):  # float32 coordinates near their limit overflow ptp
+        ext = np.ptp(np.asarray(triangles, dtype=np.float64).reshape(-1, 3), axis=0)
+    size = float(ext.max())
+    unit = units
+    if unit == "auto":
+        unit = detect_units(ext) if np.isfinite(size) and size > 0 else "m"
+    size_m = size * UNIT_TO_M[unit]
+    if not MIN_PART_M <= size_m <= MAX_PART_M:
+        raise InputError(path, f"coordinates span {size:.3g}, {size_m:.3g} m read as {unit}: "
+                               f"no part is that {'large' if size_m > MAX_PART_M else 'small'} "
+                               f"(accepted {MIN_PART_M:g} to {MAX_PART_M:g} m); the file's "
+                               f"scale is wrong, or check --units")
+
 
 @dataclass(frozen=True)
 class Plan:
@@ -44,12 +81,15 @@ class Plan:
     max_distance_m : float
         Polygon-centroid distance threshold, m.
     quadruples : (k, 4) int32
-        Valid quadruples of candidate indices.
+        Valid quadruples of candidate indices (all, or a reproducible sample of
+        ``params.max_quadruples`` when more are valid).
     params : PlanParams
     no_grasp : quadruples.NoGrasp or None
         Why there is no valid quadruple (None when there is one).
     timings_s : dict
         Seconds spent in each stage.
+    n_valid_quadruples : int or None
+        Every valid quadruple found, sampled or not (None: ``len(quadruples)``).
     """
 
     part: Part
@@ -65,6 +105,7 @@ class Plan:
     params: PlanParams
     no_grasp: quadruples.NoGrasp | None = None
     timings_s: dict = field(default_factory=dict)
+    n_valid_quadruples: int | None = None
 
     @property
     def offset_m(self) -> float:
@@ -85,10 +126,12 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
     Raises
     ------
     InputError
-        The projection has no area, or the part does not fit the bitmap at the chosen scale.
+        The part's scale is absurd (:func:`check_scale`), the projection has no area, or the
+        part does not fit the bitmap at the chosen scale.
     """
     timings = {}
     t0 = time.perf_counter()
+    check_scale(path, triangles, params.units)
     part = make_part(triangles, params.units, params.orientation)
     tris = part.vertices[part.faces]
     xy_tris = tris[:, :, :2]
@@ -138,8 +181,12 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
     max_dist = params.distance_factor * diag_xy
 
     t0 = time.perf_counter()
+    found = {}
     quads = quadruples.find_quadruples(cands.xy_m, cands.usable, centroid, max_dist,
-                                       params.min_interval)
+                                       params.min_interval, params.max_quadruples, found)
+    if found["n_valid"] > len(quads):
+        log.warning("%d valid quadruples, more than --max-quadruples %d: kept a reproducible "
+                    "random %d of them", found["n_valid"], params.max_quadruples, len(quads))
     no_grasp = None
     if len(quads) == 0:
         no_grasp = quadruples.explain_no_quadruple(cands.xy_m, cands.usable, centroid, outline_m,
@@ -148,7 +195,8 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
     return Plan(part=part, frame=frame, silhouette_px=sil, offset_px=off, contour_xy_m=outline_m,
                 candidates=cands, centroid_m=np.asarray(centroid, np.float64),
                 centroid_source=source, max_distance_m=max_dist, quadruples=quads,
-                params=params, no_grasp=no_grasp, timings_s=timings)
+                params=params, no_grasp=no_grasp, timings_s=timings,
+                n_valid_quadruples=found["n_valid"])
 
 
 def plan_file(path: str, params: PlanParams):

@@ -9,7 +9,9 @@ A quadruple (i < j < k < l) of usable (non-convex) points is valid when
 Vectorised by splitting the polygon's sums into per-edge terms: every edge quantity (cross
 product, centroid moment, ray crossing) is a precomputed matrix over point pairs, the three
 inner edges of (j, k, l) are summed once per triple, and one Python iteration per first
-point ``i`` adds the two edges that touch it: O(n) Python steps for O(n^4) combinations.
+point ``i`` adds the two edges that touch it: O(n) Python steps per block of triples for
+O(n^4) combinations. Triples are made a block at a time and the valid quadruples can be capped
+by a reproducible sample, so memory stays bounded for any number of points.
 """
 
 from __future__ import annotations
@@ -38,32 +40,10 @@ def _edge_tables(q):
     return cross, mx, my, ray
 
 
-def _triples(gap_ok):
-    """All triples (b < c < d) of usable points whose inner gaps are ok, in lexicographic
-    order, as three (t,) intp arrays (intp: np.take would convert int32 ones on every call)."""
-    m = len(gap_ok)
-    bc = np.argwhere(np.triu(gap_ok, 1))  # pairs (b, c), sorted by b then c
-    trip_b, trip_c, trip_d = [], [], []
-    for c in range(m):
-        ds = np.flatnonzero(gap_ok[c])
-        sel = bc[bc[:, 1] == c]
-        if len(ds) and len(sel):
-            trip_b.append(np.repeat(sel[:, 0], len(ds)))
-            trip_c.append(np.repeat(sel[:, 1], len(ds)))
-            trip_d.append(np.tile(ds, len(sel)))
-    if not trip_b:
-        empty = np.zeros(0, np.intp)
-        return empty, empty, empty
-    tb = np.concatenate(trip_b).astype(np.intp)
-    tc = np.concatenate(trip_c).astype(np.intp)
-    td = np.concatenate(trip_d).astype(np.intp)
-    order = np.lexsort((td, tc, tb))
-    return tb[order], tc[order], td[order]
-
-
 def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: int,
-                    chunk: int = 65536) -> np.ndarray:
-    """All valid quadruples of candidate points.
+                    max_count: int | None = None, info: dict | None = None,
+                    chunk: int = 65536, block: int = 1 << 20) -> np.ndarray:
+    """All valid quadruples of candidate points, or a reproducible sample of ``max_count``.
 
     Parameters
     ----------
@@ -77,6 +57,14 @@ def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: i
         Largest distance from the polygon's centroid to the part's centroid, m.
     min_interval : int
         Minimum cyclic index gap between consecutive points of a quadruple.
+    max_count : int, optional
+        Keep at most this many: when more are valid, the ``max_count`` of them with the
+        smallest hash of their indices (a uniform sample, the same on every run and machine).
+        Memory stays O(max_count + block) however many are valid.
+    info : dict, optional
+        Receives ``n_valid``, the number of valid quadruples (more than returned when sampled).
+    chunk, block : int
+        Combinations tested per vectorised step; triples (b, c, d) held at once.
 
     Returns
     -------
@@ -88,36 +76,72 @@ def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: i
     idx = np.flatnonzero(np.asarray(usable, dtype=bool)).astype(np.int32)
     m = len(idx)
     g = int(min_interval)
-    if m < 4 or n < 4 * g:
-        return np.zeros((0, 4), np.int32)
-    q = xy[idx] - np.asarray(centroid, dtype=np.float64)
-    cross, mx, my, ray = _edge_tables(q)
-    gap_ok = (idx[None, :] - idx[:, None]) >= g  # [a, b]: b is far enough after a
-    tb, tc, td = _triples(gap_ok)
-    if len(tb) == 0:
-        return np.zeros((0, 4), np.int32)
+    keep = _Kept(max_count, n)
+    if m >= 4 and n >= 4 * g:
+        q = xy[idx] - np.asarray(centroid, dtype=np.float64)
+        # float32 halves the memory traffic of the hot loop; coordinates are relative to the
+        # centroid, so its 1e-7 relative precision is far below a pixel.
+        tables = tuple(t.astype(np.float32) if t.dtype != bool else t for t in _edge_tables(q))
+        # first_after[a]: the first point far enough after a (idx is increasing)
+        first_after = np.searchsorted(idx, idx + g).astype(np.intp)
+        for b0, b1 in _triple_blocks(first_after, block):
+            _test_block(_triples(b0, b1, first_after), tables, idx, first_after, n, g,
+                        float(max_distance_m) ** 2, chunk, keep)
+    quads, n_valid = keep.result()
+    if info is not None:
+        info["n_valid"] = n_valid
+    return quads
+
+
+def _triple_blocks(first_after, block: int):
+    """Ranges [b0, b1) of the middle-first point b whose triples (b < c < d, gaps ok) number
+    about ``block`` (at least one b each)."""
+    m = len(first_after)
+    per_c = np.maximum(m - first_after, 0)  # d choices after each c
+    suffix = np.concatenate([np.cumsum(per_c[::-1])[::-1], [0]])
+    per_b = suffix[np.minimum(first_after, m)]  # triples starting at each b
+    b0, total = 0, 0
+    for b in range(m):
+        if total and total + per_b[b] > block:
+            yield b0, b
+            b0, total = b, 0
+        total += per_b[b]
+    if total:
+        yield b0, m
+
+
+def _triples(b0: int, b1: int, first_after):
+    """Every triple (b, c, d) with b in [b0, b1), gaps ok, in lexicographic order, as intp
+    arrays (positions among the usable points)."""
+    m = len(first_after)
+    cs = [np.arange(first_after[b], m) for b in range(b0, b1)]
+    pb = np.repeat(np.arange(b0, b1), [len(c) for c in cs])
+    pc = np.concatenate(cs) if cs else np.zeros(0, np.intp)
+    n_d = np.maximum(m - first_after[pc], 0)
+    tb, tc = np.repeat(pb, n_d), np.repeat(pc, n_d)
+    start = np.cumsum(n_d) - n_d
+    td = np.arange(len(tb)) - np.repeat(start - first_after[pc], n_d)
+    return tb, tc, td
+
+
+def _test_block(trip, tables, idx, first_after, n, g, r2, chunk, keep) -> None:
+    """Test every quadruple (a, b, c, d) whose (b, c, d) is a triple of ``trip``."""
+    tb, tc, td = trip
+    if not len(tb):
+        return
+    cross, mx, my, ray = tables
     # Inner-edge sums b->c->d, once per triple.
     t_cross = cross[tb, tc] + cross[tc, td]
     t_mx = mx[tb, tc] + mx[tc, td]
     t_my = my[tb, tc] + my[tc, td]
     t_ray = ray[tb, tc] ^ ray[tc, td]
-    start_of_b = np.searchsorted(tb, np.arange(m + 1))
     orig_d = idx[td]
-    r2 = float(max_distance_m) ** 2
-
-    # float32 halves the memory traffic of the hot loop; coordinates are relative to the
-    # centroid, so its 1e-7 relative precision is far below a pixel.
-    t_cross, t_mx, t_my = (t.astype(np.float32) for t in (t_cross, t_mx, t_my))
-    cross, mx, my = (t.astype(np.float32) for t in (cross, mx, my))
     r2x9 = np.float32(9.0 * r2)
     buf = [np.empty(chunk, np.float32) for _ in range(4)]
-    out = []
-    for a in range(m):
-        # First b far enough after a (idx is increasing, so gap_ok[a] is a suffix).
-        first_b = np.searchsorted(idx, idx[a] + g)
-        lo = start_of_b[first_b] if first_b <= m else len(tb)
-        # Only triples whose last point leaves the wrap-around gap l -> i; td is not sorted,
-        # so this is a mask, not a range.
+    for a in range(len(idx)):
+        if first_after[a] > tb[-1]:
+            break  # no triple of this block starts far enough after a (nor after later a)
+        lo = int(np.searchsorted(tb, first_after[a]))
         ca, mxa, mya, ra = cross[a], mx[a], my[a], ray[a]
         for s in range(lo, len(tb), chunk):
             e = min(s + chunk, len(tb))
@@ -147,24 +171,72 @@ def find_quadruples(xy, usable, centroid, max_distance_m: float, min_interval: i
             inside ^= np.take(ra, d)
             inside ^= t_ray[s:e]
             ok &= inside
+            # Only quadruples whose last point leaves the wrap-around gap l -> i.
             ok &= orig_d[s:e] <= idx[a] + n - g
             hit = np.flatnonzero(ok) + s
             if len(hit):
-                out.append(np.stack([np.full(len(hit), a, np.int32), tb[hit], tc[hit], td[hit]],
-                                    axis=1))
-    if not out:
-        return np.zeros((0, 4), np.int32)
-    return idx[np.concatenate(out)].astype(np.int32)
+                keep.add(idx[np.stack([np.full(len(hit), a, np.intp), tb[hit], tc[hit],
+                                       td[hit]], axis=1)])
+
+
+def _mix64(x: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser: a fixed, well-spread hash of uint64 values."""
+    z = x.astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+class _Kept:
+    """The quadruples found so far: all of them, or (with ``max_count``) the ``max_count``
+    with the smallest hash of their contour indices, pruned as they come."""
+
+    def __init__(self, max_count: int | None, n: int):
+        self.max_count, self.n = max_count, n
+        self.parts, self.held, self.n_valid = [], 0, 0
+        self.in_order = True  # parts concatenate in lexicographic order
+
+    def add(self, quads: np.ndarray) -> None:
+        self.parts.append(quads.astype(np.int32))
+        self.held += len(quads)
+        self.n_valid += len(quads)
+        if self.parts[:-1] and tuple(self.parts[-2][-1]) >= tuple(self.parts[-1][0]):
+            self.in_order = False  # a later block of triples, back to a smaller first point
+        if self.max_count is not None and self.held > 2 * self.max_count + (1 << 16):
+            q = self._smallest(np.concatenate(self.parts))
+            self.parts, self.held, self.in_order = [q], len(q), False
+
+    def _linear(self, q: np.ndarray) -> np.ndarray:
+        n = np.int64(self.n)
+        q = q.astype(np.int64)
+        return ((q[:, 0] * n + q[:, 1]) * n + q[:, 2]) * n + q[:, 3]
+
+    def _smallest(self, q: np.ndarray) -> np.ndarray:
+        """The ``max_count`` rows of ``q`` with the smallest (hash, linear index)."""
+        lin = self._linear(q)
+        order = np.lexsort((lin, _mix64(lin)))
+        return q[order[:self.max_count]]
+
+    def result(self):
+        """(quadruples (k, 4) int32 in lexicographic order, number valid)."""
+        if not self.parts:
+            return np.zeros((0, 4), np.int32), 0
+        q = np.concatenate(self.parts)
+        if self.max_count is not None and len(q) > self.max_count:
+            q, self.in_order = self._smallest(q), False
+        if not self.in_order:  # the linear index orders rows lexicographically
+            q = q[np.argsort(self._linear(q), kind="stable")]
+        return q, self.n_valid
 
 
 def nearest_polygon_centroid(xy, usable, centroid, min_interval: int,
-                             chunk: int = 65536) -> float | None:
+                             chunk: int = 65536, block: int = 1 << 20) -> float | None:
     """Distance from ``centroid`` to the nearest area centroid of a quadruple polygon that
     contains it, m, whatever the distance limit; None when no quadruple (usable points, gaps
     respected) contains it. Arguments as :func:`find_quadruples`.
 
-    Tells why a part has no valid quadruple; plain float64 NumPy, one Python step per first
-    point like :func:`find_quadruples`.
+    Tells why a part has no valid quadruple; plain float64 NumPy, triples a block at a time and
+    one Python step per first point like :func:`find_quadruples`.
     """
     xy = np.asarray(xy, dtype=np.float64)
     n = len(xy)
@@ -174,20 +246,23 @@ def nearest_polygon_centroid(xy, usable, centroid, min_interval: int,
         return None
     q = xy[idx] - np.asarray(centroid, dtype=np.float64)
     cross, mx, my, ray = _edge_tables(q)
-    gap_ok = (idx[None, :] - idx[:, None]) >= g
-    tb, tc, td = _triples(gap_ok)
+    first_after = np.searchsorted(idx, idx + g).astype(np.intp)
     best = np.inf
-    for a in range(len(idx)):
-        for s in range(0, len(tb), chunk):
-            b, c, d = tb[s:s + chunk], tc[s:s + chunk], td[s:s + chunk]
-            ok = (b > a) & gap_ok[a, b] & (idx[d] <= idx[a] + n - g)
-            area2 = cross[a, b] + cross[b, c] + cross[c, d] + cross[d, a]
-            sx = mx[a, b] + mx[b, c] + mx[c, d] + mx[d, a]
-            sy = my[a, b] + my[b, c] + my[c, d] + my[d, a]
-            ok &= (ray[a, b] ^ ray[b, c] ^ ray[c, d] ^ ray[d, a]) & (area2 != 0)
-            if ok.any():
-                a2 = area2[ok]
-                best = min(best, float(np.min(np.hypot(sx[ok], sy[ok]) / (3 * np.abs(a2)))))
+    for b0, b1 in _triple_blocks(first_after, block):
+        tb, tc, td = _triples(b0, b1, first_after)
+        for a in range(len(idx)):
+            if not len(tb) or first_after[a] > tb[-1]:
+                break
+            for s in range(int(np.searchsorted(tb, first_after[a])), len(tb), chunk):
+                b, c, d = tb[s:s + chunk], tc[s:s + chunk], td[s:s + chunk]
+                ok = idx[d] <= idx[a] + n - g
+                area2 = cross[a, b] + cross[b, c] + cross[c, d] + cross[d, a]
+                sx = mx[a, b] + mx[b, c] + mx[c, d] + mx[d, a]
+                sy = my[a, b] + my[b, c] + my[c, d] + my[d, a]
+                ok &= (ray[a, b] ^ ray[b, c] ^ ray[c, d] ^ ray[d, a]) & (area2 != 0)
+                if ok.any():
+                    a2 = area2[ok]
+                    best = min(best, float(np.min(np.hypot(sx[ok], sy[ok]) / (3 * np.abs(a2)))))
     return None if not np.isfinite(best) else best
 
 

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import hashlib
 import html
 import json
 import os
-import shutil
-import sqlite3
+import re
+import tempfile
 
-from wiregrasp_batch.sweep.store import PART_COLUMNS
+from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.sweep.store import PART_COLUMNS, Store
 
 _CSS = """body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}
 td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}td.l,th.l{text-align:left}
@@ -28,61 +31,137 @@ done();})();
 </script>"""
 
 
-def write_report(out: str) -> dict:
-    """Write OUT/report/index.html, parts.csv and combinations.csv; returns counts."""
-    db = os.path.join(out, "results.sqlite")
-    if not os.path.exists(db):
-        raise FileNotFoundError(db)
-    rep = os.path.join(out, "report")
-    img_dir = os.path.join(rep, "img")
-    os.makedirs(img_dir, exist_ok=True)
-    conn = sqlite3.connect(db)
-    parts = [dict(zip(PART_COLUMNS, r, strict=True)) for r in conn.execute(
-        f"SELECT {', '.join(PART_COLUMNS)} FROM parts ORDER BY path")]
-    with open(os.path.join(rep, "parts.csv"), "w", newline="") as f:
-        w = csv.writer(f)
-        cols = [c for c in PART_COLUMNS if c != "summary_json"]
-        w.writerow(cols)
-        for p in parts:
-            w.writerow([p[c] for c in cols])
-    cur = conn.execute("SELECT * FROM combinations ORDER BY part_sha256, params_hash, idx")
-    names = [d[0] for d in cur.description]
-    n_comb = 0
-    with open(os.path.join(rep, "combinations.csv"), "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(names)
-        for r in cur:
-            w.writerow(r)
-            n_comb += 1
-    conn.close()
+_PICTURES = (("candidates.png", "Fig. 4"), ("best_grasp.png", "best grasp"))
+_SAFE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 
-    rows = []
-    for p in parts:
-        key = f"{p['sha256'][:10]}-{p['params_hash'][:6]}"
-        links = []
-        for src, label in (("candidates.png", "Fig. 4"), ("best_grasp.png", "best grasp")):
-            path = os.path.join(p["out_dir"] or "", src)
-            if p["out_dir"] and os.path.exists(path):
-                dst = f"img/{key}-{src}"
-                shutil.copyfile(path, os.path.join(rep, dst))
-                links.append(f'<a href="{dst}"><img class="thumb" src="{dst}" alt="{label}"></a>')
-        modes = ""
-        if p["status"] == "done":
-            modes = f"fall {p['n_fall']}, tilt {p['n_tilt']}, unstable {p['n_unstable']}"
-        rate = "" if p["success_rate"] is None else f"{100 * p['success_rate']:.1f} %"
-        cls = ' class="error"' if p["status"] == "error" else ""
-        name = os.path.basename(p["path"]) + (f" {p['body']}" if p.get("body") else "")
-        note = p["error"] or (f"no grasp: {p['no_grasp_reason']}" if p.get("no_grasp_reason")
-                              else "")
-        cells = [(html.escape(name), "l"),
-                 (p["status"], "l"), (p["n_candidates"] if p["n_candidates"] is not None else "",
-                                      ""),
-                 (p["n_combinations"] if p["n_combinations"] is not None else "", ""),
-                 (rate, ""), (modes, "l"),
-                 ("" if p["wall_s"] is None else f"{p['wall_s']:.1f}", ""),
-                 (html.escape(note), "l"), (" ".join(links), "l")]
-        tds = "".join(f'<td class="{c}">{v}</td>' if c else f"<td>{v}</td>" for v, c in cells)
-        rows.append(f'<tr{cls} data-part="{html.escape(os.path.basename(p["path"]))}">{tds}</tr>')
+
+def _inside(path: str, folder: str) -> bool:
+    """Whether ``path``, links resolved, lies in ``folder``."""
+    base = os.path.realpath(folder)
+    return os.path.commonpath([os.path.realpath(path), base]) == base
+
+
+def _report_dir(out: str) -> str:
+    """OUT/report (made), refused if a link or anything else would lead it out of OUT."""
+    rep = os.path.join(out, "report")
+    for d in (rep, os.path.join(rep, "img")):
+        if os.path.islink(d) or (os.path.lexists(d) and not os.path.isdir(d)):
+            raise InputError(d, "is not a plain folder inside the sweep folder; move it away")
+        os.makedirs(d, exist_ok=True)
+        if not _inside(d, out):
+            raise InputError(d, "leads outside the sweep folder; move it away")
+    return rep
+
+
+def _write_file(path: str, write, mode: str = "w") -> None:
+    """Write through a temporary file and rename: a link at ``path`` is replaced, never
+    followed, and a kill never leaves half a file."""
+    d = os.path.dirname(path)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
+    try:
+        text = {} if "b" in mode else {"newline": "", "encoding": "utf-8"}
+        with os.fdopen(fd, mode, **text) as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _part_pictures(out: str, rep: str, part: dict) -> list:
+    """Copy a part's pictures into the report; returns their links (HTML).
+
+    The part's folder is OUT/parts/<the last component of its out_dir> whatever the database
+    says (out_dir is relative to OUT; rows of older sweeps hold a longer path), and only if that
+    name is a plain one; the copies are named from a digest of the part's key.
+    """
+    name = os.path.basename(str(part["out_dir"] or "").rstrip("/"))
+    if not _SAFE_NAME.fullmatch(name):
+        return []
+    folder = os.path.join(out, "parts", name)
+    key = hashlib.sha256(f"{part['sha256']}|{part['params_hash']}".encode(
+        "utf-8", "backslashreplace")).hexdigest()[:16]
+    links = []
+    for src_name, label in _PICTURES:
+        src = os.path.join(folder, src_name)
+        if not (os.path.isfile(src) and _inside(src, out)):
+            continue
+        dst = f"img/{key}-{src_name}"
+        with open(src, "rb") as f:
+            data = f.read()
+        _write_file(os.path.join(rep, dst), lambda g, data=data: g.write(data), "wb")
+        links.append(f'<a href="{dst}"><img class="thumb" src="{dst}" alt="{label}"></a>')
+    return links
+
+
+def _esc(value) -> str:
+    """Any value from the database as HTML text (None: empty)."""
+    return "" if value is None else html.escape(str(value), quote=True)
+
+
+def _num(value, fmt: str, scale: float = 1.0) -> str:
+    """A number formatted, or whatever else is stored there, escaped."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return f"{scale * value:{fmt}}"
+    return _esc(value)
+
+
+def _row_html(part: dict, links: list) -> str:
+    done = part["status"] == "done"
+    modes = (f"fall {_esc(part['n_fall'])}, tilt {_esc(part['n_tilt'])}, unstable "
+             f"{_esc(part['n_unstable'])}" if done else "")
+    rate = "" if part["success_rate"] is None else _num(part["success_rate"], ".1f", 100) + " %"
+    file_name = os.path.basename(str(part["path"]))
+    name = file_name + (f" {part['body']}" if part.get("body") else "")
+    note = part["error"] or (f"no grasp: {part['no_grasp_reason']}"
+                             if part.get("no_grasp_reason") else "")
+    cells = [(_esc(name), "l"), (_esc(part["status"]), "l"), (_esc(part["n_candidates"]), ""),
+             (_esc(part["n_combinations"]), ""), (rate, ""), (modes, "l"),
+             (_num(part["wall_s"], ".1f"), ""), (_esc(note), "l"), (" ".join(links), "l")]
+    tds = "".join(f'<td class="{c}">{v}</td>' if c else f"<td>{v}</td>" for v, c in cells)
+    cls = "" if done else ' class="error"'
+    return f'<tr{cls} data-part="{_esc(file_name)}">{tds}</tr>'
+
+
+def write_report(out: str) -> dict:
+    """Write OUT/report/index.html, parts.csv and combinations.csv; returns counts.
+
+    Trusts nothing in results.sqlite: every value is escaped into the HTML, and every file
+    written lies in OUT/report under a name made here.
+    """
+    db = os.path.join(out, "results.sqlite")
+    store = Store(db, create=False)
+    # text that is not UTF-8 (an edited file) is shown with its bytes escaped, not refused
+    store.conn.text_factory = lambda b: b.decode("utf-8", "backslashreplace")
+    try:
+        parts = store.parts()
+        rep = _report_dir(out)
+        cols = [c for c in PART_COLUMNS if c != "summary_json"]
+
+        def write_parts(f):
+            w = csv.writer(f)
+            w.writerow(cols)
+            for p in parts:
+                w.writerow([p[c] for c in cols])
+
+        _write_file(os.path.join(rep, "parts.csv"), write_parts)
+        counted = []
+
+        def write_combinations(f):
+            cur = store.conn.execute(
+                "SELECT * FROM combinations ORDER BY part_sha256, params_hash, idx")
+            w = csv.writer(f)
+            w.writerow([d[0] for d in cur.description])
+            for r in cur:
+                w.writerow(r)
+                counted.append(1)
+
+        _write_file(os.path.join(rep, "combinations.csv"), write_combinations)
+    finally:
+        store.close()
+    n_comb = len(counted)
+    rows = [_row_html(p, _part_pictures(out, rep, p)) for p in parts]
     n_done = sum(p["status"] == "done" for p in parts)
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>wiregrasp_batch report
 </title><style>{_CSS}</style></head><body>
@@ -97,7 +176,6 @@ def write_report(out: str) -> dict:
 {_SCRIPT}
 </body></html>
 """
-    with open(os.path.join(rep, "index.html"), "w") as f:
-        f.write(doc)
+    _write_file(os.path.join(rep, "index.html"), lambda f: f.write(doc))
     return {"parts": len(parts), "done": n_done, "combinations": n_comb,
             "index": os.path.join(rep, "index.html"), "params": json.dumps(None)}

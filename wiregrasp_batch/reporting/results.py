@@ -27,11 +27,28 @@ def write_json_atomic(path, obj) -> None:
 
 
 def write_image(path, img) -> None:
+    """Encode ``img`` ((h, w, 3) uint8 BGR) by the file's extension and write it atomically.
+
+    OpenCV only encodes; Python writes the file, so that any file name the system accepts
+    works (``cv2.imwrite`` cannot take a name that is not valid UTF-8).
+    """
     import cv2
 
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    ok, buf = cv2.imencode(os.path.splitext(path)[1] or ".png", img)
+    if not ok:
+        raise OSError(f"could not encode the image for {path}")
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".img")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def body_to_dict(body) -> dict | None:
@@ -71,6 +88,8 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
         # candidates convex at the sampling scale only, let go at the feature scale
         "below_feature_scale": np.flatnonzero(c.below_scale).tolist(),
         "n_quadruples": int(len(plan.quadruples)),
+        # more than n_quadruples when --max-quadruples kept a sample
+        "n_valid_quadruples": int(plan.n_valid_quadruples or len(plan.quadruples)),
         "no_grasp_reason": None if ng is None else ng.message,
         "no_grasp_rule": None if ng is None else ng.rule,
         "candidates": cands,

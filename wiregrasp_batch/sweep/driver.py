@@ -7,24 +7,36 @@ error row; the sweep goes on. Rerunning the same command skips parts already don
 parameters (content sha256 + params hash). A file of several bodies gives one part per body,
 keyed by the body's own mesh hash, so identical copies (in one file or many) are computed once;
 a part without a valid quadruple is done, with no combination and the reason in its row.
-Progress goes to an optional ``progress`` callback ('part' events), never to the terminal.
+Progress goes to an optional ``progress`` callback ('part' events), never to the terminal. A
+file that cannot be read is an error row too, counted as failed.
+
+A sweep holds an exclusive lock on its OUT folder, and opens its store (which checks the file)
+before it reads any input. Workers ignore Ctrl-C and die with the driver however it dies
+(``children.die_with_parent``); a driver stopped by Ctrl-C, SIGTERM or an error kills them on
+its way out, so no process goes on computing for nobody.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import fnmatch
 import glob
 import hashlib
 import logging
 import multiprocessing
 import os
+import re
+import signal
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.params import Config
+from wiregrasp_batch.planning.loading import file_sha256
 from wiregrasp_batch.progress import emit
-from wiregrasp_batch.sweep.store import Store, now
+from wiregrasp_batch.sweep.store import Store, as_text, now
 
 log = logging.getLogger(__name__)
 
@@ -32,43 +44,120 @@ log = logging.getLogger(__name__)
 def find_stl_files(inputs) -> list:
     """STL files under folders (recursively) or matching globs; case-insensitive extension.
 
-    Returns sorted absolute paths; raises FileNotFoundError naming an input that matches
-    nothing.
+    Folders are walked and ``**`` is matched without following links to folders, so a link
+    loop cannot make the walk endless and no link leads the walk out of an input folder. A
+    link to a file outside the folder it was found in is returned with that problem; a
+    dangling link is returned as a file (reading it then says so).
+
+    Returns
+    -------
+    list of (str, str or None)
+        Sorted absolute paths, each with the problem that keeps it from being read (None for
+        none).
+
+    Raises
+    ------
+    FileNotFoundError
+        An input that matches nothing (a glob) or does not exist.
     """
-    out = set()
+    found = {}
     for item in inputs:
-        paths = glob.glob(item, recursive=True) if glob.has_magic(item) else [item]
-        if not paths:
+        for path, root in _expand(item):
+            if os.path.isdir(path) and (root is None or not os.path.islink(path)):
+                found.update(_walk(path))
+            elif root is None or not os.path.isdir(path):
+                found[os.path.abspath(path)] = None if root is None else _outside(path, root)
+    return sorted(found.items())
+
+
+def _expand(item: str) -> list:
+    """(path, root) pairs of one input: itself (root None), or a glob's matches with the
+    folder the glob starts from."""
+    if not glob.has_magic(item):
+        if not os.path.lexists(item):
             raise FileNotFoundError(item)
-        for p in paths:
-            if os.path.isdir(p):
-                for root, _, files in os.walk(p):
-                    out.update(os.path.abspath(os.path.join(root, f)) for f in files
-                               if f.lower().endswith(".stl"))
-            elif os.path.exists(p):
-                out.add(os.path.abspath(p))
-            else:
-                raise FileNotFoundError(p)
-    return sorted(out)
+        return [(item, None)]
+    root, pattern = _split_glob(item)
+    matches = [(m, root) for m in _glob_without_links(root, pattern)]
+    if not matches:
+        raise FileNotFoundError(item)
+    return matches
 
 
-def file_sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+def _split_glob(item: str):
+    """(root folder, pattern components): the leading components without magic, the rest."""
+    parts = item.split(os.sep)
+    k = next(i for i, p in enumerate(parts) if glob.has_magic(p))
+    root = os.sep.join(parts[:k]) or (os.sep if item.startswith(os.sep) else os.curdir)
+    return root, [p for p in parts[k:] if p]
 
 
-def part_dir(out: str, sha256: str, path: str, body: int | None = None) -> str:
-    stem = os.path.splitext(os.path.basename(path))[0][:40]
+def _glob_without_links(root: str, pattern: list) -> list:
+    """Paths under ``root`` matching ``pattern`` (components; ``**``: any number of folders),
+    found without entering linked folders; hidden names match only patterns that say so."""
+    depth = None if "**" in pattern else len(pattern)
+    out = []
+    for dirpath, dirs, files in os.walk(root):
+        rel = os.path.relpath(dirpath, root)
+        prefix = [] if rel == os.curdir else rel.split(os.sep)
+        for name in dirs + files:
+            if _matches(prefix + [name], pattern):
+                out.append(os.path.join(dirpath, name))
+        if depth is not None and len(prefix) + 1 >= depth:
+            dirs.clear()  # deeper folders cannot match
+    return out
+
+
+def _matches(parts: list, pattern: list) -> bool:
+    if not pattern:
+        return not parts
+    head, rest = pattern[0], pattern[1:]
+    if head == "**":
+        return any(_matches(parts[i:], rest) for i in range(len(parts) + 1)
+                   if not any(p.startswith(".") for p in parts[:i]))
+    return (bool(parts) and (head.startswith(".") or not parts[0].startswith("."))
+            and fnmatch.fnmatchcase(parts[0], head) and _matches(parts[1:], rest))
+
+
+def _walk(folder: str) -> dict:
+    """Every ``*.stl`` under ``folder`` (any case; links to folders not followed)."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for f in files:
+            if f.lower().endswith(".stl"):
+                p = os.path.join(root, f)
+                out[os.path.abspath(p)] = _outside(p, folder)
+    return out
+
+
+def _outside(path: str, folder: str):
+    """The problem of a link that leads out of ``folder``, or None."""
+    if not os.path.islink(path) or not os.path.exists(path):
+        return None  # a plain file, or a dangling link / loop that reading reports
+    target = os.path.realpath(path)
+    base = os.path.realpath(folder)
+    if os.path.commonpath([target, base]) == base:
+        return None
+    return f"symbolic link to {target}, outside the input folder {folder}: not followed"
+
+
+def part_dir(out: str, sha256: str, path: str, params_hash: str,
+             body: int | None = None) -> str:
+    """A part's result folder: ``out/parts/<name>-<sha256[:10]>-<params_hash[:8]>`` (the name
+    with ``_body_K`` for a body of the file), made of ``[A-Za-z0-9._-]`` only (other characters
+    become ``_``), so that every parameter set of every part has its own folder and no file
+    name can lead elsewhere."""
+    stem = os.path.splitext(os.path.basename(path))[0]
+    stem = re.sub(r"[^A-Za-z0-9._-]", "_", stem).lstrip(".")[:40] or "part"
     if body is not None:
         stem += f"_body_{body}"
-    return os.path.join(out, "parts", f"{stem}-{sha256[:10]}")
+    return os.path.join(out, "parts", f"{stem}-{sha256[:10]}-{params_hash[:8]}")
 
 
 @dataclass
 class Job:
+    """One part to compute: its file, hash, result folder (absolute) and history."""
+
     path: str
     sha256: str
     out_dir: str
@@ -161,7 +250,7 @@ def error_row(job: Job, params_hash: str, message: str) -> dict:
     return {"sha256": job.sha256, "params_hash": params_hash, "path": job.path,
             "body": None if job.body is None else f"body_{job.body}",
             "status": "error", "error": message, "started_at": job.started_at or now(),
-            "finished_at": now(), "out_dir": job.out_dir}
+            "finished_at": now(), "out_dir": job.out_dir or None}
 
 
 def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_hash, started_at,
@@ -193,7 +282,8 @@ def _file_parts(path: str, sha: str, config: Config, store: Store, params_hash: 
 
 
 def _status_line(row: dict, done: int, total: int) -> str:
-    name = os.path.basename(row["path"]) + (f" {row['body']}" if row.get("body") else "")
+    name = as_text(os.path.basename(row["path"])) + (f" {row['body']}" if row.get("body")
+                                                      else "")
     if row["status"] != "done":
         return f"[{done}/{total}] {name}: error: {row['error']}"
     if row.get("no_grasp_reason"):
@@ -202,101 +292,250 @@ def _status_line(row: dict, done: int, total: int) -> str:
             f"{row['n_success']} success")
 
 
+LOCK_NAME = ".sweep.lock"
+"""The file in OUT that a running sweep holds an exclusive ``flock`` on."""
+
+
+@contextlib.contextmanager
+def sweep_lock(out: str, wait: bool = False):
+    """Hold the exclusive lock of the sweep folder ``out`` for the ``with`` block.
+
+    Parameters
+    ----------
+    out : str
+        The sweep folder (exists).
+    wait : bool
+        Wait for another sweep's lock to go, instead of refusing.
+
+    Raises
+    ------
+    InputError
+        Another sweep holds the lock (and not ``wait``), or the lock file cannot be made.
+    """
+    import fcntl
+
+    path = os.path.join(out, LOCK_NAME)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise InputError(out, f"cannot create the lock file {LOCK_NAME} ({e.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            holder = f" (pid {holder})" if holder.isdigit() else ""
+            if not wait:
+                raise InputError(out, f"another sweep{holder} is writing into this folder; let "
+                                      f"it finish, or pass --wait to wait for it") from None
+            log.warning("waiting for the sweep%s that is writing into this folder", holder)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | None = None,
               retry_errors: bool = False, ray_address: str | None = None,
-              progress=None) -> dict:
+              progress=None, wait: bool = False) -> dict:
     """Run a sweep; returns {'done': n, 'failed': n, 'skipped': n, 'rows': [...]}.
 
     ``progress``: told after each part ('part' events of ``wiregrasp_batch.progress``); each
-    part's outcome is also logged at INFO level."""
+    part's outcome is also logged at INFO level. Holds ``out``'s lock throughout
+    (:func:`sweep_lock`; ``wait``: wait for it) and checks the store before looking at any
+    input. ``failed`` counts every part that did not finish in this run, files that could not
+    be read included."""
     os.makedirs(out, exist_ok=True)
-    files = find_stl_files(inputs)
-    store = Store(os.path.join(out, "results.sqlite"))
-    params_hash = config.params_hash()
-    jobs, seen, skipped, skipped_errors = [], {}, 0, 0
-    for path in files:
+    with sweep_lock(out, wait):
+        store = Store(os.path.join(out, "results.sqlite"))
         try:
-            file_sha = file_sha256(path)
-        except OSError as e:
-            sha = hashlib.sha256(path.encode()).hexdigest()
-            store.write_part(error_row(Job(path, sha, ""), params_hash,
-                                       f"cannot read file ({e.strerror})"))
-            continue
-        for sha, body in _file_parts(path, file_sha, config, store, params_hash):
-            store.add_path(sha, path)
-            if sha in seen:  # same content: computed once
-                seen[sha].copies += 1
-                continue
-            status = store.status(sha, params_hash)
-            if status == "done" or (status == "error" and not retry_errors):
-                seen[sha] = Job(path, sha, "")
-                skipped += 1
-                skipped_errors += status == "error"
-                continue
-            seen[sha] = Job(path, sha, part_dir(out, sha, path, body), body=body)
-            jobs.append(seen[sha])
+            return _sweep(store, inputs, out, config, cache_dir, workers, retry_errors,
+                          ray_address, progress)
+        finally:
+            store.close()
+
+
+@dataclass
+class _Work:
+    """What a sweep has to do: the jobs, every part seen (sha256 -> Job), the error rows of
+    the files that cannot be read, and the parts skipped (of them earlier failures)."""
+
+    jobs: list = field(default_factory=list)
+    seen: dict = field(default_factory=dict)
+    unreadable: list = field(default_factory=list)
+    skipped: int = 0
+    skipped_errors: int = 0
+
+
+def _sweep(store, inputs, out, config, cache_dir, workers, retry_errors, ray_address,
+           progress) -> dict:
+    files = find_stl_files(inputs)
+    params_hash = config.params_hash()
+    work = _Work()
+    for path, problem in files:
+        _add_file(work, path, problem, store, config, params_hash, out, retry_errors)
+    total = len(work.jobs) + len(work.unreadable)
     rows = []
+    base = os.path.abspath(out)
 
     def record(row, combos=()):
+        # stored relative to OUT, so that OUT can move and ``report OUT`` works from anywhere
+        row = {**row, "out_dir": os.path.relpath(row["out_dir"], base) if row.get("out_dir")
+               else None}
         store.write_part(row, combos)
-        row["copies"] = seen[row["sha256"]].copies if row["sha256"] in seen else 1
+        job = work.seen.get(row["sha256"])
+        row["copies"] = job.copies if job is not None else 1
         rows.append(row)
-        log.info("%s", _status_line(row, len(rows), len(jobs)))
-        emit(progress, "part", len(rows), len(jobs), label=os.path.basename(row["path"]))
+        log.info("%s", _status_line(row, len(rows), total))
+        emit(progress, "part", len(rows), total, label=as_text(os.path.basename(row["path"])))
 
-    emit(progress, "part", 0, len(jobs))
-    try:
-        if ray_address is not None:
-            _run_ray(jobs, config, cache_dir, params_hash, ray_address, record)
-        else:
-            _run_local(jobs, config, cache_dir, params_hash, workers, record)
-    finally:
-        store.close()
+    emit(progress, "part", 0, total)
+    for row in work.unreadable:
+        record(row)
+    if ray_address is not None:
+        _run_ray(work.jobs, config, cache_dir, params_hash, ray_address, record)
+    else:
+        _run_local(work.jobs, config, cache_dir, params_hash, workers, record)
     return {"done": sum(r["status"] == "done" for r in rows),
-            "failed": sum(r["status"] == "error" for r in rows), "skipped": skipped,
-            "skipped_errors": skipped_errors,
+            "failed": sum(r["status"] == "error" for r in rows), "skipped": work.skipped,
+            "skipped_errors": work.skipped_errors,
             "rows": rows, "files": len(files)}
 
 
-def _run_local(jobs, config, cache_dir, params_hash, workers, record):
-    """Workers prepare ahead (bounded look-ahead); the driver validates in completion order."""
-    workers = workers or max(1, (os.cpu_count() or 2) - 1)
+def _add_file(work: _Work, path, problem, store, config, params_hash, out, retry_errors):
+    """The parts of one file to compute (one per content not done yet), or its error row when
+    it cannot be read."""
+    try:
+        if problem:
+            raise InputError(path, problem)
+        file_sha = file_sha256(path)
+    except InputError as e:
+        sha = hashlib.sha256(os.fsencode(path)).hexdigest()
+        work.unreadable.append(error_row(Job(path, sha, ""), params_hash, e.message))
+        return
+    for sha, body in _file_parts(path, file_sha, config, store, params_hash):
+        store.add_path(sha, path)
+        if sha in work.seen:  # same content: computed once
+            work.seen[sha].copies += 1
+            continue
+        status = store.status(sha, params_hash)
+        if status == "done" or (status == "error" and not retry_errors):
+            work.seen[sha] = Job(path, sha, "")
+            work.skipped += 1
+            work.skipped_errors += status == "error"
+            continue
+        work.seen[sha] = Job(path, sha, part_dir(os.path.abspath(out), sha, path, params_hash,
+                                                 body), body=body)
+        work.jobs.append(work.seen[sha])
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Runs first in every worker: ignore Ctrl-C (the driver takes the workers down) and die
+    with the driver, however it dies."""
+    from wiregrasp_batch.children import die_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent_pid)
+
+
+@contextlib.contextmanager
+def _sigint_blocked():
+    """SIGINT blocked in the calling thread for the block. Processes started in it inherit the
+    mask: a Ctrl-C in the terminal reaches the driver alone, never a worker still starting up
+    (which would print a traceback); the driver gets its pending SIGINT when the block ends."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _new_pool(workers: int):
     ctx = multiprocessing.get_context("spawn")  # never fork a process that holds CUDA
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                  initargs=(os.getpid(),))
+
+
+def _kill_pool(pool) -> None:
+    """Kill the pool's workers now (not after their current part), then shut it down."""
+    kill = getattr(pool, "kill_workers", None)  # Python 3.14
+    if kill is not None:
+        kill()
+    else:  # ProcessPoolExecutor._processes: {pid: Process}, the same from 3.8 to 3.13
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.kill()
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.join(timeout=10)
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_local(jobs, config, cache_dir, params_hash, workers, record):
+    """Workers prepare ahead (bounded look-ahead); the driver validates in completion order.
+    Whatever ends the driver early (Ctrl-C, SIGTERM, an error) kills the workers first."""
+    workers = workers or max(1, (os.cpu_count() or 2) - 1)
     pending = list(jobs)
     inflight = {}
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    pool = _new_pool(workers)
     try:
         while pending or inflight:
-            while pending and len(inflight) < workers + 1:
-                job = pending.pop(0)
-                job.started_at = job.started_at or now()
-                inflight[pool.submit(prepare_part, job.path, config, cache_dir,
-                                     job.out_dir, job.body, job.sha256)] = job
-            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
-            broken = False
-            for fut in done:
-                job = inflight.pop(fut)
-                try:
-                    prep = fut.result()
-                except cf.process.BrokenProcessPool:
-                    broken = True
-                    job.crashes += 1
-                    if job.crashes >= 2:
-                        record(error_row(job, params_hash, "worker process died while "
-                                                            "preparing this part"))
-                    else:
-                        pending.insert(0, job)
-                    continue
-                _validate_and_record(job, prep, config, params_hash, record)
-            if broken:
-                for job in list(inflight.values()):
+            refused = _submit(pool, pending, inflight, workers + 1, config, cache_dir)
+            done = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)[0] if inflight else ()
+            if _finish(done, inflight, pending, config, params_hash, record) or refused:
+                for job in list(inflight.values()):  # a worker died: rerun what was in flight
                     job.crashes += 1
                     pending.insert(0, job)
                 inflight.clear()
-                pool.shutdown(wait=False, cancel_futures=True)
-                pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+                _kill_pool(pool)
+                pool = _new_pool(workers)
+    except BaseException:
+        _kill_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _submit(pool, pending, inflight, limit: int, config, cache_dir) -> bool:
+    """Submit pending jobs until ``limit`` are in flight; returns True if the pool refused one
+    (a worker died since the last look: the pool is broken)."""
+    while pending and len(inflight) < limit:
+        job = pending[0]
+        job.started_at = job.started_at or now()
+        try:
+            with _sigint_blocked():  # submit may start a worker process
+                fut = pool.submit(prepare_part, job.path, config, cache_dir, job.out_dir,
+                                  job.body, job.sha256)
+        except cf.process.BrokenProcessPool:
+            return True
+        inflight[fut] = pending.pop(0)
+    return False
+
+
+def _finish(done, inflight, pending, config, params_hash, record) -> bool:
+    """Validate and record the prepared parts ``done``; returns whether a worker died (its
+    part is retried once, then recorded as failed)."""
+    broken = False
+    for fut in done:
+        job = inflight.pop(fut)
+        try:
+            prep = fut.result()
+        except cf.process.BrokenProcessPool:
+            broken = True
+            job.crashes += 1
+            if job.crashes >= 2:
+                record(error_row(job, params_hash, "worker process died while preparing this "
+                                                   "part"))
+            else:
+                pending.insert(0, job)
+            continue
+        _validate_and_record(job, prep, config, params_hash, record)
+    return broken
 
 
 def _validate_and_record(job, prep, config, params_hash, record):
@@ -333,12 +572,18 @@ def _run_ray(jobs, config, cache_dir, params_hash, address, record):
         job.started_at = now()
         refs[task.options(**opts).remote(job.path, job.sha256, job.out_dir, config, cache_dir,
                                          params_hash, job.started_at, job.body)] = job
-    while refs:
-        ready, _ = ray.wait(list(refs), num_returns=1)
-        for ref in ready:
-            job = refs.pop(ref)
-            try:
-                row, combos = ray.get(ref)
-            except Exception as e:  # the task's worker died
-                row, combos = error_row(job, params_hash, f"Ray task failed: {e}"), []
-            record(row, combos)
+    try:
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                job = refs.pop(ref)
+                try:
+                    row, combos = ray.get(ref)
+                except Exception as e:  # the task's worker died
+                    row, combos = error_row(job, params_hash, f"Ray task failed: {e}"), []
+                record(row, combos)
+    except BaseException:  # interrupted: no task goes on computing for nobody
+        for ref in refs:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        raise

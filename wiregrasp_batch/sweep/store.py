@@ -12,12 +12,29 @@ part_paths
 combinations
     One row per validated combination of a done part: verdict, failure time, max tilt and
     slip, the four hook poses.
+
+Opening checks the file before a sweep computes anything: a damaged or foreign file, or one
+written by a newer version (``PRAGMA user_version`` above ``SCHEMA_VERSION``, or columns this
+version does not know), is refused with one line; an older layout that lacks nullable columns
+gets them added. Text is stored as UTF-8: a file name that is not (bytes of another encoding)
+is stored with those bytes as ``\\xNN`` escapes.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import sqlite3
+
+from wiregrasp_batch.errors import InputError
+
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+"""``PRAGMA user_version`` of this layout (0: a file of the same layout made before it was
+versioned, adopted on open)."""
+
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS parts (
@@ -65,12 +82,15 @@ CREATE TABLE IF NOT EXISTS combinations (
 );
 """
 
+HOOK_COLUMNS = tuple(f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad"))
+COMBINATION_COLUMNS = ("part_sha256", "params_hash", "idx", "indices", "verdict", "t_fail_s",
+                       "max_tilt_deg", "max_slip_mm", "max_penetration_mm", "trusted",
+                       *HOOK_COLUMNS)
+
 PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidates",
                 "n_combinations", "n_success", "n_fall", "n_tilt", "n_unstable", "success_rate",
                 "backend", "device", "wall_s", "started_at", "finished_at", "out_dir",
                 "summary_json", "body", "no_grasp_reason")
-# Columns added after the first layout, added to an older store when it is opened.
-ADDED_COLUMNS = ("body", "no_grasp_reason")
 
 
 def now() -> str:
@@ -80,19 +100,71 @@ def now() -> str:
     return datetime.datetime.now().astimezone().isoformat(timespec="milliseconds")
 
 
-class Store:
-    """Open (and create) the store at ``path``."""
+def as_text(value):
+    """``value`` as storable UTF-8 text: a str from a non-UTF-8 file name (surrogate escapes)
+    gets its bytes as ``\\xNN``; anything else is returned unchanged."""
+    if not isinstance(value, str):
+        return value
+    try:
+        raw = value.encode("utf-8", "surrogateescape")
+    except UnicodeEncodeError:  # a lone surrogate that no file name decodes to
+        raw = value.encode("utf-8", "backslashreplace")
+    return raw.decode("utf-8", "backslashreplace")
 
-    def __init__(self, path: str):
+
+class Store:
+    """Open the store at ``path``, creating it if ``create`` (else it must exist).
+
+    Raises
+    ------
+    InputError
+        The file is not a database, is damaged, or has a layout this version cannot use.
+    """
+
+    def __init__(self, path: str, create: bool = True):
         self.path = path
+        if not create and not os.path.isfile(path):
+            raise InputError(path, "no such results database")
         self.conn = sqlite3.connect(path, timeout=60.0, isolation_level=None)
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA synchronous=NORMAL")
-        self.conn.executescript(SCHEMA)
-        have = {r[1] for r in self.conn.execute("PRAGMA table_info(parts)")}
-        for col in ADDED_COLUMNS:
-            if col not in have:
-                self.conn.execute(f"ALTER TABLE parts ADD COLUMN {col} TEXT")
+        try:
+            self._check_and_migrate()
+        except sqlite3.DatabaseError as e:
+            self.conn.close()
+            what = ("the database is damaged" if "malformed" in str(e) or "corrupt" in str(e)
+                    else "not a usable results database")
+            raise InputError(path, f"{what} ({e}); move it away or use another folder") from None
+        except BaseException:
+            self.conn.close()
+            raise
+
+    def _check_and_migrate(self) -> None:
+        c = self.conn
+        check = [r[0] for r in c.execute("PRAGMA quick_check")]
+        if check != ["ok"]:
+            raise InputError(self.path, f"the database is damaged ({check[0]}); move it away "
+                                        f"or use another folder")
+        version = c.execute("PRAGMA user_version").fetchone()[0]
+        if version > SCHEMA_VERSION:
+            raise InputError(self.path, f"written by a newer wiregrasp_batch (layout {version}, "
+                                        f"this one reads {SCHEMA_VERSION})")
+        c.execute("PRAGMA journal_mode=WAL")
+        c.execute("PRAGMA synchronous=NORMAL")
+        added = _missing_columns(c, self.path)
+        c.execute("BEGIN IMMEDIATE")
+        try:
+            for table, name, decl in added:
+                c.execute(f'ALTER TABLE {table} ADD COLUMN "{name}" {decl}')
+            for statement in SCHEMA.split(";"):  # the tables a new file lacks
+                if statement.strip():
+                    c.execute(statement)
+            c.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            c.execute("COMMIT")
+        except BaseException:
+            c.execute("ROLLBACK")
+            raise
+        if added:
+            log.warning("%s: older layout, added the columns %s", self.path,
+                        ", ".join(f"{t}.{n}" for t, n, _ in added))
 
     def close(self) -> None:
         self.conn.close()
@@ -103,11 +175,12 @@ class Store:
         return None if row is None else row[0]
 
     def add_path(self, sha256: str, path: str) -> None:
-        self.conn.execute("INSERT OR IGNORE INTO part_paths VALUES (?, ?)", (sha256, path))
+        self.conn.execute("INSERT OR IGNORE INTO part_paths VALUES (?, ?)",
+                          (sha256, as_text(path)))
 
     def write_part(self, row: dict, combinations=()) -> None:
         """Write one part (and its combinations) in one transaction, replacing an old row."""
-        values = tuple(row.get(c) for c in PART_COLUMNS)
+        values = tuple(as_text(row.get(c)) for c in PART_COLUMNS)
         key = (row["sha256"], row["params_hash"])
         c = self.conn
         c.execute("BEGIN IMMEDIATE")
@@ -117,7 +190,8 @@ class Store:
             c.execute(f"INSERT INTO parts ({', '.join(PART_COLUMNS)}) VALUES "
                       f"({', '.join('?' * len(PART_COLUMNS))})", values)
             c.executemany(
-                "INSERT INTO combinations VALUES (" + ", ".join("?" * 22) + ")",
+                f"INSERT INTO combinations ({', '.join(COMBINATION_COLUMNS)}) VALUES "
+                f"({', '.join('?' * len(COMBINATION_COLUMNS))})",
                 [(row["sha256"], row["params_hash"], k,
                   None if r["indices"] is None else json.dumps(r["indices"]), r["verdict"],
                   r["t_fail_s"], r["max_tilt_deg"], r["max_slip_mm"], r["max_penetration_mm"],
@@ -137,3 +211,35 @@ class Store:
             args = (params_hash,)
         return [dict(zip(PART_COLUMNS, r, strict=True))
                 for r in self.conn.execute(q + " ORDER BY path", args)]
+
+
+def _missing_columns(conn, path: str) -> list:
+    """Columns of ``SCHEMA`` that the file's existing tables lack, as (table, name, type).
+
+    Raises
+    ------
+    InputError
+        A table has a column ``SCHEMA`` does not know (a newer version wrote it), or lacks one
+        that cannot be added (part of the key, or NOT NULL).
+    """
+    ref = sqlite3.connect(":memory:")
+    ref.executescript(SCHEMA)
+    missing = []
+    for (table,) in ref.execute("SELECT name FROM sqlite_master WHERE type='table'"):
+        have = {r[1] for r in conn.execute(f"PRAGMA table_info({table})")}
+        if not have:
+            continue  # a new table: created by SCHEMA
+        want = {r[1]: r for r in ref.execute(f"PRAGMA table_info({table})")}
+        extra = sorted(have - set(want))
+        if extra:
+            raise InputError(path, f"table {table} has columns this version does not know "
+                                   f"({', '.join(extra)}): written by a newer wiregrasp_batch")
+        for name in [n for n in want if n not in have]:
+            _, _, decl, notnull, _, pk = want[name]
+            if notnull or pk:
+                raise InputError(path, f"table {table} lacks its column {name}, which cannot "
+                                       f"be added: an incompatible layout; move the file away "
+                                       f"or use another folder")
+            missing.append((table, name, decl))
+    ref.close()
+    return missing
