@@ -91,7 +91,8 @@ def test_validate_command_with_grasps_json(tmp_path, capsys):
     import mujoco
 
     mujoco.MjModel.from_xml_path(str(out / "scene.xml"))  # the exported scene opens
-    assert re.search(r"^  number of success combinations +1$", printed, re.M), printed
+    assert re.search(r"^  number of success combinations +1( \(\d+ proven steady before the "
+                     r"lift.s end\))?$", printed, re.M), printed
     assert list((tmp_path / "c" / "coacd").glob("*.npz"))  # --cache-dir is where it decomposed
 
 
