@@ -378,7 +378,11 @@ def test_sweep_stores_the_probabilities_and_the_report_shows_the_best(tmp_path, 
     # A store made before the trial columns existed gets them.
     old = tmp_path / "old.sqlite"
     with sqlite3.connect(old) as c:
-        c.execute("CREATE TABLE combinations (part_sha256 TEXT, params_hash TEXT, idx INTEGER)")
+        hooks = ", ".join(f"hook{h}_{k} REAL" for h in range(4) for k in ("x_m", "y_m", "yaw_rad"))
+        c.execute("CREATE TABLE combinations (part_sha256 TEXT NOT NULL, params_hash TEXT NOT "
+                  "NULL, idx INTEGER NOT NULL, indices TEXT, verdict TEXT NOT NULL, t_fail_s "
+                  "REAL, max_tilt_deg REAL, max_slip_mm REAL, max_penetration_mm REAL, trusted "
+                  f"INTEGER, {hooks}, PRIMARY KEY (part_sha256, params_hash, idx))")
     Store(str(old)).close()
     with sqlite3.connect(old) as c:
         cols = [r[1] for r in c.execute("PRAGMA table_info(combinations)")]

@@ -127,9 +127,10 @@ def settled_start(live, code: int, mjm, info, tip_gap_m: float, notes: list):
 
 
 def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, notes: list):
-    """With ``--settle-once`` (the default) and two grasps or more: one world settled on the
-    backend that lifts them (MuJoCo C, or the Warp ``device``), as a one-world LiveState every
-    world starts from; None where each world settles on its own (:func:`settled_start`)."""
+    """With ``settle_once`` (the default; ``--settle-each-world`` turns it off) and two or more
+    grasps: one world settled on the backend that lifts them (MuJoCo C, or the Warp
+    ``device``), as a one-world LiveState every world starts from; None where each world
+    settles on its own (:func:`settled_start`)."""
     from wiregrasp_batch.physics.settle import settle_steps
 
     if not sim.settle_once or len(poses.xy_m) < 2:
