@@ -536,3 +536,99 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path):
     assert rules["full_lift"]["early_successes_failing"] == 0
     assert all(r["grasps_per_s"] > 0 for r in rules.values())
     assert "--full-lift" in (tmp_path / "bench" / "bench.md").read_text()
+
+
+def stepwise_rule(vp, t, pos, quat, vel):
+    """The kernel's rule applied one step at a time, one world at a time (plain Python):
+    per world (code, steady, t_decided, jump step index or -1)."""
+    from wiregrasp_batch.physics.verdicts import NONE as OK
+    from wiregrasp_batch.physics.verdicts import TILT as TL
+    from wiregrasp_batch.physics.verdicts import may_open, tilt_angle
+
+    out = []
+    tol = [vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s, vp.steady_spin_rad_s]
+    for w in range(len(pos)):
+        code, ref_rel, ref_z, ref_q, n, res = OK, 0.0, 0.0, None, -1, None
+        sample, m = None, None  # the window's sample (position, orientation) and maxima
+        for s in range(len(t)):
+            x, q, v = pos[w, s], quat[w, s], vel[w, s]
+            rel = x[2] - float(wire_rise(t[s], vp))
+            if t[s] <= vp.settle_s:
+                ref_rel, ref_z, ref_q = rel, x[2], q
+                continue
+            slip = max(ref_rel - rel - vp.slack_m, 0.0)
+            ang = float(tilt_angle(q, ref_q))
+            if rel - ref_rel > vp.fall_m or slip > vp.fall_m or ang > vp.tilt_rad:
+                code = FALL if slip > vp.fall_m else TL if ang > vp.tilt_rad else 3
+                break
+            count = s + 1
+            prel = np.array([x[0], x[1], rel])
+            vrel = float(np.linalg.norm(v[:3] - [0, 0, float(wire_speed(t[s], vp))]))
+            spin = float(np.linalg.norm(v[3:]))
+            if n >= 0:
+                n += 1
+                m = np.maximum(m, [np.linalg.norm(prel - sample[0]),
+                                   float(tilt_angle(q, sample[1])), vrel, spin])
+                if not (m <= tol).all():
+                    n = -1
+                elif n >= vp.steady_steps:
+                    rate = m[:2] / vp.steady_window_s
+                    rem = vp.t_end_s - t[s]
+                    if (slip + rate[0] * rem < vp.fall_m and rel - ref_rel + rate[0] * rem
+                            < vp.fall_m and ang + rate[1] * rem < vp.tilt_rad):
+                        if vp.stop_step == 0 or count - vp.steady_steps >= vp.stop_step:
+                            res = ("steady", t[s])
+                            break
+                        if count < vp.jump_step:
+                            res = ("jump", s)
+                            break
+                    n = -1
+            if n < 0 and x[2] - ref_z >= vp.pickup_m and may_open(count, vp):
+                n, sample, m = 0, (prel, q), np.array([0.0, 0.0, vrel, spin])
+        out.append((code, res))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
+    """Random lifts around the tolerances (noise in position, orientation and speed, slow
+    drifts, speed spikes, a stop ahead for half of them): the tracker, which runs the windows
+    event by event, decides, jumps and fails exactly where the rule applied step by step
+    does."""
+    rng = np.random.default_rng(seed)
+    k, nstep = 40, 700
+    stop = 560
+    vp = dataclasses.replace(VPE, t_end_s=nstep * DT, stop_step=stop if seed else 0,
+                             jump_step=stop - 20 if seed else 0)
+    t = (np.arange(nstep) + 1) * DT
+    carried = np.maximum(wire_rise(t, vp) - vp.slack_m, 0.0)
+    pos = np.zeros((k, nstep, 3))
+    pos[..., 2] = 0.01 + carried
+    vel = np.zeros((k, nstep, 6))
+    vel[..., 2] = np.where(carried > 0, wire_speed(t, vp), 0.0)
+    ang = np.zeros((k, nstep))
+    for w in range(k):
+        a = 10 ** rng.uniform(-6.5, -4.5)  # position noise, m: around the 1e-5 tolerance
+        pos[w] += rng.normal(0, a, (nstep, 3)) * (rng.random(nstep) < 0.05)[:, None]
+        ang[w] = 10 ** rng.uniform(-6, -3.5) * rng.normal(size=nstep) * (rng.random(nstep) < 0.03)
+        vel[w, rng.random(nstep) < 0.01, 0] += 2e-3  # speed spikes over the tolerance
+        pos[w, :, 1] += rng.uniform(0, 2e-4) * np.maximum(t - 0.12, 0)  # a slow drift
+    quat = np.zeros((k, nstep, 4))
+    quat[..., 0], quat[..., 1] = np.cos(ang / 2), np.sin(ang / 2)
+    ref = stepwise_rule(vp, t, pos, quat, vel)
+    kinds = {r[1][0] if r[1] else "none" for r in ref}
+    assert {"none", "jump" if seed else "steady"} <= kinds  # the rule does each thing
+    for bounds in ([0, nstep], [0, 100, 200, 333, 500, 501, nstep]):
+        tr = VerdictTracker(k, vp, np.zeros(k))
+        jumped = np.full(k, -1)
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            live = np.flatnonzero(jumped < 0)
+            tr.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], worlds=live)
+            hit = live[tr.jump_at[live] >= 0]
+            jumped[hit] = a + tr.jump_at[hit]
+        for w, (code, res) in enumerate(ref):
+            assert tr.code[w] == code, w
+            assert tr.steady[w] == (res is not None and res[0] == "steady"), w
+            if tr.steady[w]:
+                assert tr.t_decided[w] == res[1], w
+            assert jumped[w] == (res[1] if res is not None and res[0] == "jump" else -1), w

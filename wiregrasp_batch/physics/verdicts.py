@@ -185,10 +185,13 @@ def tilt_angle(q, q_ref):
     early success rule's rotation tolerance lies).
     """
     q, q_ref = np.asarray(q, np.float64), np.asarray(q_ref, np.float64)
-    w = np.sum(q * q_ref, axis=-1)
-    u = (q_ref[..., :1] * q[..., 1:] - q[..., :1] * q_ref[..., 1:]
-         - np.cross(q[..., 1:], q_ref[..., 1:]))
-    return 2.0 * np.arctan2(np.linalg.norm(u, axis=-1), np.abs(w))
+    w0, x0, y0, z0 = (q[..., i] for i in range(4))
+    w1, x1, y1, z1 = (q_ref[..., i] for i in range(4))
+    w = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    ux = w1 * x0 - w0 * x1 - (y0 * z1 - z0 * y1)
+    uy = w1 * y0 - w0 * y1 - (z0 * x1 - x0 * z1)
+    uz = w1 * z0 - w0 * z1 - (x0 * y1 - y0 * x1)
+    return 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy + uz * uz), np.abs(w))
 
 
 class VerdictTracker:
@@ -351,64 +354,47 @@ class VerdictTracker:
         self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
 
     def _windows(self, w, times, z, rel, prel, quat, vel, ok, slip, ang, first):
-        """The early success rule's windows over a chunk, one step at a time (vectorised over
-        the worlds ``w``; a world's steps from its failing step ``first`` on are not seen).
-        Updates the window state; returns per world the deciding step and the jumping step
-        (n if none) and the steps jumped."""
+        """The early success rule's windows over a chunk (a world's steps from its failing
+        step ``first`` on are not seen). Updates the window state; returns per world the
+        deciding step and the jumping step (n if none) and the steps jumped.
+
+        Event by event rather than step by step, vectorised over the worlds and the chunk's
+        steps: each round takes every world to its next event (its window opens, leaves a
+        tolerance or completes; or the chunk ends), with the bits of the kernel's step-by-step
+        rule. A window opened where the speeds are out of tolerance leaves it at the next step
+        and opens again there: so after such steps the window that can last opens at the first
+        step where the part may be judged and its speeds are in tolerance.
+        """
         vp = self.vp
         k, n = z.shape
-        count = np.rint(times / vp.timestep_s).astype(np.int64)  # steps done after each step
-        by = np.zeros(k, np.int64)
-        jmp = np.full(k, n)
-        lifted = ok & (z - self.ref_z[w, None] >= vp.pickup_m)
         hook_v = np.zeros(vel.shape[:2] + (3,))
         hook_v[..., 2] = wire_speed(times, vp)
         good = ok[..., None]
-        vrel = np.linalg.norm(np.where(good, vel[..., :3] - hook_v, 0.0), axis=2)
-        spin = np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2)
-        wn, wpos = self.win_n[w].copy(), self.win_pos[w].copy()
-        wq, wmax = self.win_q[w].copy(), self.win_max[w].copy()
-        tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
-                        vp.steady_spin_rad_s])
-        ref_rel = self.ref_rel[w]
-        dec = np.full(k, n)
-        if not (wn >= 0).any() and not lifted.any():
-            return dec, jmp, by  # no window open, none to open
-        # with no window open, nothing happens before the first step a part is picked up
-        j0 = 0 if (wn >= 0).any() else int(np.argmax(lifted.any(axis=0)))
-        for j in range(j0, n):
-            a = (j < first) & (dec == n) & (jmp == n)
-            if not a.any():
+        c = _Chunk(
+            times=times, count=np.rint(times / vp.timestep_s).astype(np.int64),  # steps done
+            prel=prel, quat=quat, slip=slip, up=rel - self.ref_rel[w, None], ang=ang,
+            vrel=np.linalg.norm(np.where(good, vel[..., :3] - hook_v, 0.0), axis=2),
+            spin=np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2),
+            lifted=ok & (z - self.ref_z[w, None] >= vp.pickup_m), limit=np.minimum(first, n))
+        c.can_open = c.lifted & may_open(c.count, vp)
+        tol = c.tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
+                                vp.steady_spin_rad_s])
+        c.good_open = c.can_open & (c.vrel <= tol[2]) & (c.spin <= tol[3])
+        st = _Windows(self.win_n[w].copy(), self.win_pos[w].copy(), self.win_q[w].copy(),
+                      self.win_max[w].copy(), n)
+        while True:
+            live = st.live(c.limit)
+            closed = np.flatnonzero(live & (st.wn < 0))
+            if len(closed):
+                st.open(closed, c)
+            opened = np.flatnonzero(st.live(c.limit) & (st.wn >= 0))
+            if not len(opened) and not len(closed):
                 break
-            opn = a & (wn >= 0)
-            wn[opn] += 1
-            dev = np.stack([np.linalg.norm(prel[:, j] - wpos, axis=1),
-                            tilt_angle(quat[:, j], wq), vrel[:, j], spin[:, j]], axis=1)
-            wmax[opn] = np.maximum(wmax[opn], dev[opn])
-            quiet = (wmax <= tol).all(axis=1)
-            ev = opn & quiet & (wn >= vp.steady_steps)  # a whole window within tolerance
-            rate = wmax[:, :2] / vp.steady_window_s  # drift per second: position, rotation
-            rem = vp.t_end_s - times[:, j]
-            with np.errstate(invalid="ignore"):
-                proven = ((slip[:, j] + rate[:, 0] * rem < vp.fall_m)
-                          & (rel[:, j] - ref_rel + rate[:, 0] * rem < vp.fall_m)
-                          & (ang[:, j] + rate[:, 1] * rem < vp.tilt_rad))
-            c = count[:, j]
-            # decide unless the hooks' stop lies ahead of the window (or within it)
-            done = ev & proven & ((vp.stop_step == 0) | (c - vp.steady_steps >= vp.stop_step))
-            leap = ev & proven & ~done & (c < vp.jump_step)  # jump over the steady rise
-            dec[done] = j
-            jmp[leap] = j
-            by[leap] = vp.jump_step - c[leap]
-            # a window out of tolerance, or whole but not proving, starts again from here
-            wn[(opn & ~quiet) | (ev & ~done) | leap] = -1
-            start = a & ~leap & ~done & (wn < 0) & lifted[:, j] & may_open(c, vp)
-            wn[start] = 0
-            wpos[start], wq[start] = prel[start, j], quat[start, j]
-            wmax[start] = np.stack([np.zeros(k), np.zeros(k), vrel[:, j], spin[:, j]],
-                                   axis=1)[start]
-        self.win_n[w], self.win_pos[w], self.win_q[w], self.win_max[w] = wn, wpos, wq, wmax
-        return dec, jmp, by
+            if len(opened):
+                st.advance(opened, c, vp)
+        self.win_n[w], self.win_pos[w], self.win_q[w], self.win_max[w] = (
+            st.wn, st.wpos, st.wq, st.wmax)
+        return st.dec, st.jmp, st.by
 
     def load(self, live) -> None:
         """Continue from another backend's verdict state (a ``types.LiveState`` of
@@ -428,6 +414,106 @@ class VerdictTracker:
         """(nworld,) bool: worlds whose verdict is decided (frozen from here on): failed, or
         proven a success by the early success rule."""
         return (self.code != NONE) | self.steady
+
+
+class _Chunk:
+    """A chunk's per-step arrays (k, n) for the early success rule's windows (``_Windows``)."""
+
+    def __init__(self, **arrays):
+        self.__dict__.update(arrays)
+
+
+class _Windows:
+    """The early success rule's window state of k worlds over a chunk of n steps, advanced
+    event by event (``VerdictTracker._windows``): ``wn``, ``wpos``, ``wq``, ``wmax`` as the
+    tracker's, ``cur`` each world's next step to judge, ``dec`` / ``jmp`` the step it was
+    decided / jumped at (n: none) and ``by`` the steps jumped."""
+
+    def __init__(self, wn, wpos, wq, wmax, n):
+        k = len(wn)
+        self.wn, self.wpos, self.wq, self.wmax, self.n = wn, wpos, wq, wmax, n
+        self.cur = np.zeros(k, np.int64)
+        self.dec = np.full(k, n)
+        self.jmp = np.full(k, n)
+        self.by = np.zeros(k, np.int64)
+
+    def live(self, limit):
+        """Worlds with steps left to judge in the chunk (not decided, not jumped)."""
+        return (self.cur < limit) & (self.dec == self.n) & (self.jmp == self.n)
+
+    def open(self, rows, c: _Chunk) -> None:
+        """Open the windows of worlds ``rows`` (closed) at their first step from ``cur`` where
+        the part may be judged and its speeds are in tolerance; if there is none, a window
+        opened at the chunk's last step stays open into the next chunk (it is judged there),
+        else the window stays closed to the chunk's end."""
+        steps = np.arange(self.n)[None, :]
+        span = (steps >= self.cur[rows, None]) & (steps < c.limit[rows, None])
+        g = span & c.good_open[rows]
+        has = g.any(axis=1)
+        o = np.argmax(g, axis=1)
+        at = rows[has]
+        self._start(at, o[has], c)
+        self.cur[at] = o[has] + 1
+        rest = rows[~has]
+        last = span[~has] & c.can_open[rest]
+        ends = last[:, -1] & (c.limit[rest] == self.n)  # opens at the last step
+        self._start(rest[ends], np.full(int(ends.sum()), self.n - 1), c)
+        self.cur[rest] = c.limit[rest]
+
+    def _start(self, rows, at, c: _Chunk) -> None:
+        self.wn[rows] = 0
+        self.wpos[rows] = c.prel[rows, at]
+        self.wq[rows] = c.quat[rows, at]
+        self.wmax[rows] = np.stack([np.zeros(len(rows)), np.zeros(len(rows)),
+                                    c.vrel[rows, at], c.spin[rows, at]], axis=1)
+
+    def advance(self, rows, c: _Chunk, vp: VerdictParams) -> None:
+        """Run the open windows of worlds ``rows`` to their next event: the first step at which
+        a statistic leaves its tolerance (the window closes there, to open again) or the
+        window completes (decided, jumping, or closed to open again); else to the chunk's end
+        or the world's failing step."""
+        c0 = int(self.cur[rows].min())  # the steps from here on (columns j - c0)
+        steps = np.arange(c0, self.n)[None, :]
+        cur, limit = self.cur[rows, None], c.limit[rows, None]
+        span = (steps >= cur) & (steps < limit)
+        q = c.quat[rows, c0:]
+        dev = np.stack([np.linalg.norm(c.prel[rows, c0:] - self.wpos[rows, None], axis=2),
+                        tilt_angle(q, self.wq[rows, None]), c.vrel[rows, c0:],
+                        c.spin[rows, c0:]], axis=2)
+        run = np.maximum(self.wmax[rows, None], np.maximum.accumulate(
+            np.where(span[..., None], dev, 0.0), axis=1))  # (r, n - c0, 4) maxima so far
+        wn = self.wn[rows, None] + (steps - cur + 1)
+        out = span & (run > c.tol).any(axis=2)
+        whole = span & ~out & (wn >= vp.steady_steps)
+        ev = out | whole
+        has = ev.any(axis=1)
+        e = np.where(has, np.argmax(ev, axis=1), np.maximum(limit[:, 0] - 1 - c0, 0))
+        r = np.arange(len(rows))
+        moved = has | (limit[:, 0] > cur[:, 0])
+        self.wmax[rows] = np.where(moved[:, None], run[r, e], self.wmax[rows])
+        self.wn[rows] = np.where(moved, wn[r, e], self.wn[rows])
+        self.cur[rows] = np.where(has, e + c0, limit[:, 0])
+        judged = has & whole[r, e]
+        self._judge(rows[judged], e[judged] + c0, c, vp)
+        self.wn[rows[has & out[r, e]]] = -1  # left a tolerance: opens again from here
+
+    def _judge(self, rows, e, c: _Chunk, vp: VerdictParams) -> None:
+        """Windows of ``rows`` complete at steps ``e``: decide, jump, or close to open again."""
+        m = self.wmax[rows]
+        rate = m[:, :2] / vp.steady_window_s  # drift per second: position, rotation
+        rem = vp.t_end_s - c.times[rows, e]
+        with np.errstate(invalid="ignore"):
+            proven = ((c.slip[rows, e] + rate[:, 0] * rem < vp.fall_m)
+                      & (c.up[rows, e] + rate[:, 0] * rem < vp.fall_m)
+                      & (c.ang[rows, e] + rate[:, 1] * rem < vp.tilt_rad))
+        cnt = c.count[rows, e]
+        # decide unless the hooks' stop lies ahead of the window (or within it)
+        done = proven & ((vp.stop_step == 0) | (cnt - vp.steady_steps >= vp.stop_step))
+        leap = proven & ~done & (cnt < vp.jump_step)  # jump over the steady rise
+        self.dec[rows[done]] = e[done]
+        self.jmp[rows[leap]] = e[leap]
+        self.by[rows[leap]] = vp.jump_step - cnt[leap]
+        self.wn[rows[~done]] = -1
 
 
 def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None,
