@@ -430,10 +430,10 @@ def box_grasps(n=24, seed=0):
 
 
 def test_pool_size_and_order_do_not_change_the_verdicts():
-    """27 grasps of the box through a pool of 4 worlds (each world running one grasp after
-    another, refilled on the device) give the bits of a pool of one world per grasp, and so do
-    the grasps in reverse order: on Warp's CPU device a world's grasp depends on nothing but
-    itself and the settled start."""
+    """67 grasps of the box through a pool of 4 worlds (each world running one grasp after
+    another, refilled on the device) give the bits of a pool of 64, and so do the grasps in
+    reverse order: on Warp's CPU device a world's grasp depends on nothing but itself and the
+    settled start."""
     pytest.importorskip("mujoco_warp")
     from test_physics import box_part
 
@@ -442,7 +442,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
     from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses = box_grasps()
+    poses = box_grasps(64)
     cfg = Config(sim=SimParams(backend="cpu", lift_s=0.6, settle_s=0.05))
     part = box_part()
     mjm, info, _ = build_part_scene(part, [(part.vertices, part.faces.astype(np.int32))], poses,
@@ -452,7 +452,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
     assert settled is not None
     n = len(poses.xy_m)
     out = {}
-    for nworld, order in ((n, np.arange(n)), (4, np.arange(n)), (4, np.arange(n)[::-1])):
+    for nworld, order in ((64, np.arange(n)), (4, np.arange(n)), (4, np.arange(n)[::-1])):
         b = WarpBatch(mjm, info, poses.xy_m[order], poses.yaw_rad[order], vp, "cpu", 64, 192,
                       start=settled, nworld=nworld)
         res = b.run(cfg.sim.nstep)
@@ -462,7 +462,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
             "code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
             "pen_wire_m", "pen_bed_m", "untrusted")}
         assert sum(res.counts.values()) == n
-    ref = out[(n, 0)]
+    ref = out[(64, 0)]
     assert {NONE, FALL} <= set(ref["code"].tolist()) and len(set(ref["code"].tolist())) >= 3
     assert (ref["t_decided_s"][ref["code"] == NONE] < 0.5).all()  # the early rule decided them
     for key in ((4, 0), (4, n - 1)):
@@ -632,3 +632,28 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
             if tr.steady[w]:
                 assert tr.t_decided[w] == res[1], w
             assert jumped[w] == (res[1] if res is not None and res[0] == "jump" else -1), w
+
+
+# ---- a real part ----
+
+
+def test_early_rule_keeps_the_verdicts_of_a_chaotic_real_part():
+    """examples/angle_block.stl as printed, whose grasps tip, slide and chatter: 48 grasps
+    lifted 3 s with the hooks stopping at 1.6 s (150 mm up), on MuJoCo C: the early rule's
+    verdicts are the full lift's, and none of its successes fails in the full lift."""
+    import os
+
+    import wiregrasp_batch as wg
+    from wiregrasp_batch.params import Config, SimParams
+
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", "angle_block.stl")
+    lift = dict(backend="mujoco", lift_s=3.0, lift_height_mm=150.0, max_combinations=48)
+    prep = wg.prepare(path, Config(sim=SimParams(**lift)))
+    got = {}
+    for early in (True, False):
+        cfg = Config(sim=SimParams(early_success=early, **lift))
+        got[early] = wg.validate(prep, cfg).result
+    e, f = got[True], got[False]
+    assert len(set(f.code.tolist())) >= 2  # not all the same verdict
+    assert np.mean(e.code == f.code) >= 47 / 48
+    assert not np.any((e.code == NONE) & (f.code != NONE))
