@@ -430,10 +430,10 @@ def box_grasps(n=24, seed=0):
 
 
 def test_pool_size_and_order_do_not_change_the_verdicts():
-    """27 grasps of the box through a pool of 4 worlds (each world running one grasp after
-    another, refilled on the device) give the bits of a pool of one world per grasp, and so do
-    the grasps in reverse order: on Warp's CPU device a world's grasp depends on nothing but
-    itself and the settled start."""
+    """67 grasps of the box through a pool of 4 worlds (each world running one grasp after
+    another, refilled on the device) give the bits of a pool of 64, and so do the grasps in
+    reverse order: on Warp's CPU device a world's grasp depends on nothing but itself and the
+    settled start."""
     pytest.importorskip("mujoco_warp")
     from helpers import box_part
 
@@ -442,7 +442,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
     from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses = box_grasps()
+    poses = box_grasps(64)
     cfg = Config(sim=SimParams(backend="cpu", lift_s=0.6, settle_s=0.05))
     part = box_part()
     mjm, info, _ = build_part_scene(part, [(part.vertices, part.faces.astype(np.int32))], poses,
@@ -452,7 +452,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
     assert settled is not None
     n = len(poses.xy_m)
     out = {}
-    for nworld, order in ((n, np.arange(n)), (4, np.arange(n)), (4, np.arange(n)[::-1])):
+    for nworld, order in ((64, np.arange(n)), (4, np.arange(n)), (4, np.arange(n)[::-1])):
         b = WarpBatch(mjm, info, poses.xy_m[order], poses.yaw_rad[order], vp, "cpu", 64, 192,
                       start=settled, nworld=nworld)
         res = b.run(cfg.sim.nstep)
@@ -462,7 +462,7 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
             "code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
             "pen_wire_m", "pen_bed_m", "untrusted")}
         assert sum(res.counts.values()) == n
-    ref = out[(n, 0)]
+    ref = out[(64, 0)]
     assert {NONE, FALL} <= set(ref["code"].tolist()) and len(set(ref["code"].tolist())) >= 3
     assert (ref["t_decided_s"][ref["code"] == NONE] < 0.5).all()  # the early rule decided them
     for key in ((4, 0), (4, n - 1)):
@@ -536,3 +536,124 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path):
     assert rules["full_lift"]["early_successes_failing"] == 0
     assert all(r["grasps_per_s"] > 0 for r in rules.values())
     assert "--full-lift" in (tmp_path / "bench" / "bench.md").read_text()
+
+
+def stepwise_rule(vp, t, pos, quat, vel):
+    """The kernel's rule applied one step at a time, one world at a time (plain Python):
+    per world (code, steady, t_decided, jump step index or -1)."""
+    from wiregrasp_batch.physics.verdicts import NONE as OK
+    from wiregrasp_batch.physics.verdicts import TILT as TL
+    from wiregrasp_batch.physics.verdicts import may_open, tilt_angle
+
+    out = []
+    tol = [vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s, vp.steady_spin_rad_s]
+    for w in range(len(pos)):
+        code, ref_rel, ref_z, ref_q, n, res = OK, 0.0, 0.0, None, -1, None
+        sample, m = None, None  # the window's sample (position, orientation) and maxima
+        for s in range(len(t)):
+            x, q, v = pos[w, s], quat[w, s], vel[w, s]
+            rel = x[2] - float(wire_rise(t[s], vp))
+            if t[s] <= vp.settle_s:
+                ref_rel, ref_z, ref_q = rel, x[2], q
+                continue
+            slip = max(ref_rel - rel - vp.slack_m, 0.0)
+            ang = float(tilt_angle(q, ref_q))
+            if rel - ref_rel > vp.fall_m or slip > vp.fall_m or ang > vp.tilt_rad:
+                code = FALL if slip > vp.fall_m else TL if ang > vp.tilt_rad else 3
+                break
+            count = s + 1
+            prel = np.array([x[0], x[1], rel])
+            vrel = float(np.linalg.norm(v[:3] - [0, 0, float(wire_speed(t[s], vp))]))
+            spin = float(np.linalg.norm(v[3:]))
+            if n >= 0:
+                n += 1
+                m = np.maximum(m, [np.linalg.norm(prel - sample[0]),
+                                   float(tilt_angle(q, sample[1])), vrel, spin])
+                if not (m <= tol).all():
+                    n = -1
+                elif n >= vp.steady_steps:
+                    rate = m[:2] / vp.steady_window_s
+                    rem = vp.t_end_s - t[s]
+                    if (slip + rate[0] * rem < vp.fall_m and rel - ref_rel + rate[0] * rem
+                            < vp.fall_m and ang + rate[1] * rem < vp.tilt_rad):
+                        if vp.stop_step == 0 or count - vp.steady_steps >= vp.stop_step:
+                            res = ("steady", t[s])
+                            break
+                        if count < vp.jump_step:
+                            res = ("jump", s)
+                            break
+                    n = -1
+            if n < 0 and x[2] - ref_z >= vp.pickup_m and may_open(count, vp):
+                n, sample, m = 0, (prel, q), np.array([0.0, 0.0, vrel, spin])
+        out.append((code, res))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
+    """Random lifts around the tolerances (noise in position, orientation and speed, slow
+    drifts, speed spikes, a stop ahead for half of them): the tracker, which runs the windows
+    event by event, decides, jumps and fails exactly where the rule applied step by step
+    does."""
+    rng = np.random.default_rng(seed)
+    k, nstep = 40, 700
+    stop = 560
+    vp = dataclasses.replace(VPE, t_end_s=nstep * DT, stop_step=stop if seed else 0,
+                             jump_step=stop - 20 if seed else 0)
+    t = (np.arange(nstep) + 1) * DT
+    carried = np.maximum(wire_rise(t, vp) - vp.slack_m, 0.0)
+    pos = np.zeros((k, nstep, 3))
+    pos[..., 2] = 0.01 + carried
+    vel = np.zeros((k, nstep, 6))
+    vel[..., 2] = np.where(carried > 0, wire_speed(t, vp), 0.0)
+    ang = np.zeros((k, nstep))
+    for w in range(k):
+        a = 10 ** rng.uniform(-6.5, -4.5)  # position noise, m: around the 1e-5 tolerance
+        pos[w] += rng.normal(0, a, (nstep, 3)) * (rng.random(nstep) < 0.05)[:, None]
+        ang[w] = 10 ** rng.uniform(-6, -3.5) * rng.normal(size=nstep) * (rng.random(nstep) < 0.03)
+        vel[w, rng.random(nstep) < 0.01, 0] += 2e-3  # speed spikes over the tolerance
+        pos[w, :, 1] += rng.uniform(0, 2e-4) * np.maximum(t - 0.12, 0)  # a slow drift
+    quat = np.zeros((k, nstep, 4))
+    quat[..., 0], quat[..., 1] = np.cos(ang / 2), np.sin(ang / 2)
+    ref = stepwise_rule(vp, t, pos, quat, vel)
+    kinds = {r[1][0] if r[1] else "none" for r in ref}
+    assert {"none", "jump" if seed else "steady"} <= kinds  # the rule does each thing
+    for bounds in ([0, nstep], [0, 100, 200, 333, 500, 501, nstep]):
+        tr = VerdictTracker(k, vp, np.zeros(k))
+        jumped = np.full(k, -1)
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            live = np.flatnonzero(jumped < 0)
+            tr.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], worlds=live)
+            hit = live[tr.jump_at[live] >= 0]
+            jumped[hit] = a + tr.jump_at[hit]
+        for w, (code, res) in enumerate(ref):
+            assert tr.code[w] == code, w
+            assert tr.steady[w] == (res is not None and res[0] == "steady"), w
+            if tr.steady[w]:
+                assert tr.t_decided[w] == res[1], w
+            assert jumped[w] == (res[1] if res is not None and res[0] == "jump" else -1), w
+
+
+# ---- a real part ----
+
+
+def test_early_rule_keeps_the_verdicts_of_a_chaotic_real_part():
+    """examples/angle_block.stl as printed, whose grasps tip, slide and chatter: 48 grasps
+    lifted 3 s with the hooks stopping at 1.6 s (150 mm up), on MuJoCo C: the early rule's
+    verdicts are the full lift's, and none of its successes fails in the full lift."""
+    import os
+
+    import wiregrasp_batch as wg
+    from wiregrasp_batch.params import Config, SimParams
+
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", "angle_block.stl")
+    lift = dict(backend="mujoco", lift_s=3.0, lift_height_mm=150.0, max_combinations=48)
+    prep = wg.prepare(path, Config(sim=SimParams(**lift)))
+    got = {}
+    for early in (True, False):
+        cfg = Config(sim=SimParams(early_success=early, **lift))
+        got[early] = wg.validate(prep, cfg).result
+    e, f = got[True], got[False]
+    assert len(set(f.code.tolist())) >= 2  # not all the same verdict
+    assert np.mean(e.code == f.code) >= 47 / 48
+    assert not np.any((e.code == NONE) & (f.code != NONE))
