@@ -227,7 +227,7 @@ def _judge(
                         - _rise(t, settle_s, speed_m_s, height_m))
                     time_in[worldid] = t1
                     step_out[worldid] = jump_step
-                    win_n_out[worldid] = -1
+                    _close(worldid, win_n_out, win_pos_out, win_quat_out, win_max_out)
                     return
             n = -1  # whole but not proving: start again from here
         if n < 0:
@@ -239,6 +239,19 @@ def _judge(
         win_pos_out[worldid] = prel
         win_quat_out[worldid] = q
         win_max_out[worldid] = wp.vec4(0.0, 0.0, vrel, spin)
+    elif n < 0:
+        _close(worldid, win_n_out, win_pos_out, win_quat_out, win_max_out)
+
+
+@wp.func
+def _close(worldid: int, win_n_out: wp.array(dtype=int), win_pos_out: wp.array(dtype=wp.vec3),
+           win_quat_out: wp.array(dtype=wp.vec4), win_max_out: wp.array(dtype=wp.vec4)):
+    """Close a world's early success window: no sample, no maxima (a closed window's state is
+    all zeros, whatever closed it; verdicts.VerdictTracker keeps it so too)."""
+    win_n_out[worldid] = -1
+    win_pos_out[worldid] = wp.vec3(0.0)
+    win_quat_out[worldid] = wp.vec4(0.0)
+    win_max_out[worldid] = wp.vec4(0.0)
 
 
 @wp.kernel
@@ -490,6 +503,9 @@ def reset(
     pen_wire_out: wp.array(dtype=float),
     overflow_out: wp.array(dtype=int),
     win_n_out: wp.array(dtype=int),
+    win_pos_out: wp.array(dtype=wp.vec3),
+    win_quat_out: wp.array(dtype=wp.vec4),
+    win_max_out: wp.array(dtype=wp.vec4),
     hook_z0_out: wp.array2d(dtype=float),
     wire_z0_out: wp.array(dtype=float),
     # Data out:
@@ -539,4 +555,4 @@ def reset(
     pen_bed_out[worldid] = start_pen_bed
     pen_wire_out[worldid] = start_pen_wire
     overflow_out[worldid] = start_overflow
-    win_n_out[worldid] = -1
+    _close(worldid, win_n_out, win_pos_out, win_quat_out, win_max_out)

@@ -248,7 +248,7 @@ class VerdictTracker:
         self.t_decided = np.zeros(nworld)
         self.win_n = np.full(nworld, -1, np.int64)
         self.win_pos = np.zeros((nworld, 3))
-        self.win_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
+        self.win_q = np.zeros((nworld, 4))  # a closed window's state is all zeros
         self.win_max = np.zeros((nworld, 4))
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
@@ -382,6 +382,7 @@ class VerdictTracker:
         c.good_open = c.can_open & (c.vrel <= tol[2]) & (c.spin <= tol[3])
         st = _Windows(self.win_n[w].copy(), self.win_pos[w].copy(), self.win_q[w].copy(),
                       self.win_max[w].copy(), n)
+        st.skip_to_last_bad_speed(c, vp)
         while True:
             live = st.live(c.limit)
             closed = np.flatnonzero(live & (st.wn < 0))
@@ -392,6 +393,8 @@ class VerdictTracker:
                 break
             if len(opened):
                 st.advance(opened, c, vp)
+        closed = st.wn < 0  # a closed window's state is all zeros (as the kernel keeps it)
+        st.wpos[closed], st.wq[closed], st.wmax[closed] = 0.0, 0.0, 0.0
         self.win_n[w], self.win_pos[w], self.win_q[w], self.win_max[w] = (
             st.wn, st.wpos, st.wq, st.wmax)
         return st.dec, st.jmp, st.by
@@ -436,6 +439,24 @@ class _Windows:
         self.dec = np.full(k, n)
         self.jmp = np.full(k, n)
         self.by = np.zeros(k, np.int64)
+
+    def skip_to_last_bad_speed(self, c: _Chunk, vp: VerdictParams) -> None:
+        """Start each world at its chunk's last step with a speed out of tolerance, closed: any
+        window open there leaves its tolerance there, so what went before cannot matter, unless
+        a window could complete before it (``steady_steps`` + 1 steps in a row with the speeds
+        in tolerance, or fewer for the window open at the chunk's start)."""
+        steps = np.arange(self.n)[None, :]
+        bad = (steps < c.limit[:, None]) & ~((c.vrel <= c.tol[2]) & (c.spin <= c.tol[3]))
+        has = bad.any(axis=1)
+        b = self.n - 1 - np.argmax(bad[:, ::-1], axis=1)
+        # the run of good steps up to each step (from the step after the last bad one)
+        run = steps - np.maximum.accumulate(np.where(bad, steps, -1), axis=1)
+        longest = np.where(~bad & (steps < b[:, None]), run, 0).max(axis=1)
+        first_bad = np.argmax(bad, axis=1)
+        carried = (self.wn >= 0) & (vp.steady_steps - self.wn <= first_bad)
+        skip = has & (longest <= vp.steady_steps) & ~carried
+        self.cur[skip] = b[skip]
+        self.wn[skip] = -1
 
     def live(self, limit):
         """Worlds with steps left to judge in the chunk (not decided, not jumped)."""

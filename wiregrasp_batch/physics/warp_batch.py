@@ -252,7 +252,8 @@ class WarpBatch:
                   outputs=[self.reset_flag, self.code, self.finish, self.step, self.t_fail,
                            self.t_decided, self.max_tilt, self.max_slip, self.ref_rel,
                            self.ref_z, self.ref_quat, self.rise, self.pen_bed, self.pen_wire,
-                           self.overflow, self.win_n, self.hook_z0, self.wire_z0, d.qpos,
+                           self.overflow, self.win_n, self.win_pos, self.win_quat,
+                           self.win_max, self.hook_z0, self.wire_z0, d.qpos,
                            d.qvel, d.qacc_warmstart, d.time, d.mocap_pos, d.mocap_quat,
                            d.overflow])
 
