@@ -131,7 +131,7 @@ def kernel_run(vp, t, pos, quat, vel):
         win_n, win_pos = wp.full(k, -1, dtype=int), wp.zeros(k, dtype=wp.vec3)
         win_q, win_max = wp.zeros(k, dtype=wp.vec4), wp.zeros(k, dtype=wp.vec4)
         qpos, qvel, time = wp.zeros((k, 7), dtype=float), wp.zeros((k, 6), dtype=float), z()
-        wz0 = z()
+        wz0, mly = z(), wp.zeros(k, dtype=wp.vec2)
         after = []
         for s in range(n):
             qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
@@ -139,7 +139,7 @@ def kernel_run(vp, t, pos, quat, vel):
             time.assign(np.full(k, t[s], np.float32))
             wp.launch(lift.verdict_step, dim=k,
                       inputs=[0, 0, *verdict_inputs(vp, n), time, qpos, qvel, wz0, d_overflow],
-                      outputs=[code, st["t_fail"], st["max_tilt"], st["max_slip"],
+                      outputs=[code, st["t_fail"], st["max_tilt"], st["max_slip"], mly,
                                st["ref_rel"], st["ref_z"], ref_q, st["rise"], overflow, finish,
                                st["t_dec"], win_n, win_pos, win_q, win_max, step])
             after.append((time.numpy().copy(), qpos.numpy()[:, 2].copy(), step.numpy().copy()))
@@ -224,10 +224,10 @@ def test_early_rule_keeps_the_box_verdicts(backend):
 
 
 def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
-    """The rig tilted by 0.0202 rad (gravity's horizontal part along y) and the tips nearly
+    """The rig tilted by 0.021 rad (gravity's horizontal part along y) and the tips nearly
     frictionless (0.02; the bed grips, 1.0): the box, held by two hooks on each of its x sides,
-    slides along y, at about 1 mm/s at first (far under the speed tolerance), and tips off the
-    tips' ends after 2.5 s. Its position drifts out of tolerance, so the early
+    slides along y, at 2-4 mm/s in its first half second (under the speed tolerance), and tips
+    off the tips' ends after about 1.4 s. Its position drifts out of tolerance, so the early
     rule leaves it running, and it tilts as in the full lift."""
     from helpers import H, box_part
 
@@ -246,7 +246,7 @@ def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
                                    early_success=early))
         mjm, info, _ = build_scene([(part.vertices, part.faces.astype(np.int32))],
                                    float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
-        mjm.opt.gravity[:] = (0.0, 9.81 * math.sin(0.0202), -9.81 * math.cos(0.0202))
+        mjm.opt.gravity[:] = (0.0, 9.81 * math.sin(0.021), -9.81 * math.cos(0.021))
         mjm.geom_friction[:, 0] = 0.02
         mjm.geom_friction[info.bed_geom, 0] = 1.0
         vp = verdict_params(cfg, info)
@@ -255,10 +255,10 @@ def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
     times = np.concatenate([np.broadcast_to(c[0], c[1].shape[:2])[0] for c in chunks])
     vel = np.concatenate([np.asarray(c[3])[0] for c in chunks])
     s = int(np.argmax(times >= 0.25))  # picked up at 0.11 s
-    assert np.linalg.norm(vel[s, :3] - [0, 0, 0.1]) < 2e-3 < vp.steady_speed_m_s
+    assert np.linalg.norm(vel[s, :3] - [0, 0, 0.1]) < 5e-3 < vp.steady_speed_m_s
     assert out[True].code[0] == out[False].code[0] == TILT
     assert out[True].t_fail_s[0] == pytest.approx(out[False].t_fail_s[0])
-    assert out[True].t_fail_s[0] > 2.5
+    assert out[True].t_fail_s[0] > 1.0
 
 
 def test_run_records_when_each_verdict_was_decided(tmp_path):

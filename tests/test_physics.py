@@ -97,10 +97,10 @@ def lift_with_wire_solref(backend, solref):
 
 @pytest.mark.parametrize("backend", ["mujoco", "cpu"])
 def test_part_sunk_deeper_into_a_wire_than_it_is_thick_is_never_a_success(backend):
-    """Wire contacts made soft (time constant 15 ms) let the part sink ~3 mm into the tips that
+    """Wire contacts made soft (time constant 40 ms) let the part sink ~3 mm into the tips that
     carry it level: without the penetration check it would rise with them and pass. It must be
     untrusted, hence unstable; the grasp whose wires never touch the part stays a trusted fall."""
-    res = lift_with_wire_solref(backend, (0.015, 1.0))
+    res = lift_with_wire_solref(backend, (0.04, 1.0))
     assert res.pen_wire_m[0] > 0.8e-3 and res.rise_m[0] > 0.015  # sunk in, yet carried up
     assert res.untrusted[0] and res.code[0] == UNSTABLE and res.counts["success"] == 0
     assert res.code[2] == FALL and not res.untrusted[2]

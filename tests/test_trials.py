@@ -36,7 +36,8 @@ def pinwheel(h_m, along_m=0.0):
     """Four hooks, one per side of the box, ``h_m`` from its centre and ``along_m`` along the
     side (turning the same way round), tips pointing inward. The default tip is 4.5 mm long:
     at h = 21.5 mm (the planned offset) its axis ends 3 mm under the bottom face, at 24.5 mm
-    right at the edge (its rounded end 0.4 mm under it)."""
+    right at the edge (its rounded end 0.4 mm under it), at 24.8 mm its rounded end 0.1 mm
+    under it."""
     h, o = h_m, along_m
     return np.array([[h, o], [-h, -o], [-o, h], [o, -h]])
 
@@ -162,9 +163,10 @@ def test_ranges_at_zero_reproduce_the_nominal_verdicts_exactly():
 
 @pytest.fixture(scope="module")
 def box_ranking():
-    """A grasp with its tips 3 mm under the bottom face, one whose tips barely reach under the
-    edges (nominally a success) and one with its tips pointing outward (a fall), 8 trials."""
-    poses = grasps([(0.0215, 0.0, False), (0.0245, 0.0, False), (0.0215, 0.0, True)])
+    """A grasp with its tips 3 mm under the bottom face, one whose tips' rounded ends reach
+    0.1 mm under the edges (nominally a success) and one with its tips pointing outward (a
+    fall), 8 trials."""
+    poses = grasps([(0.0215, 0.0, False), (0.0248, 0.0, False), (0.0215, 0.0, True)])
     cfg = config(trials=8)
     nominal, prep = nominal_and_prepared(poses, cfg)
     return nominal, rank(prep, nominal, cfg, every=True)
@@ -285,12 +287,14 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     c = rank(prep, nominal, config("mujoco", trials=4), every=True)
     ra, rc = a.validation.result, c.validation.result
     assert np.mean(ra.code == rc.code) >= 0.9
-    # Where both lifted the part, its drop follows each world's tip gaps alike (float32 against
-    # float64: within 0.01 mm), while it differs between trials by several times that.
+    # Where both lifted the part, its drop follows each world's tip gaps alike, while it
+    # differs between trials by far more. Within 0.03 mm: the largest drop is the pick-up, an
+    # impact at the lift speed (the hooks move), whose peak the two backends' collision codes
+    # (float32 against float64, their own contact points) resolve a few micrometres apart.
     both = (ra.code == NONE) & (rc.code == NONE)
     assert both.sum() >= 4
-    assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=1e-5)
-    assert np.ptp(rc.max_slip_m[both]) > 3e-5
+    assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=3e-5)
+    assert np.ptp(rc.max_slip_m[both]) > 1e-4
 
 
 # --- commands ------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from wiregrasp_batch.physics.verdicts import (
     VerdictParams,
     VerdictTracker,
     final_verdicts,
+    lean_yaw,
     tilt_angle,
     wire_rise,
 )
@@ -48,6 +49,9 @@ def stepwise(tr: VerdictTracker, times, pos, quat, vel, pen):
         ang = tilt_angle(np.where(good[:, None], quat[:, s], tr.ref_q), tr.ref_q)
         tr.max_slip[good] = np.maximum(tr.max_slip[good], slip[good])
         tr.max_tilt[good] = np.maximum(tr.max_tilt[good], ang[good])
+        lean, yaw = lean_yaw(np.where(good[:, None], quat[:, s], tr.ref_q), tr.ref_q)
+        tr.max_lean_yaw[good] = np.maximum(tr.max_lean_yaw[good],
+                                           np.stack([lean, yaw], axis=1)[good])
         new = good & (rel - tr.ref_rel > vp.fall_m)
         tr.code[new], tr.t_fail[new] = UNSTABLE, t
         new = good & (tr.code == NONE) & (slip > vp.fall_m)
@@ -103,8 +107,8 @@ def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
         tr = VerdictTracker(nw, VP, np.zeros(nw))
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b])
-        for name in ("code", "t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "ref_q",
-                     "rise", "pen_bed", "pen_wire"):
+        for name in ("code", "t_fail", "max_tilt", "max_slip", "max_lean_yaw", "ref_rel",
+                     "ref_z", "ref_q", "rise", "pen_bed", "pen_wire"):
             assert np.array_equal(getattr(tr, name), getattr(ref, name), equal_nan=True), name
 
 
@@ -126,6 +130,29 @@ def test_tracker_updates_only_the_worlds_it_is_given():
         a, b = getattr(part, name), getattr(full, name)
         assert np.array_equal(a[sub], b[sub], equal_nan=True), name
         assert not np.any(a[others]), name  # never touched: still zero
+
+
+def test_lean_and_yaw_split_a_rotation_about_the_vertical():
+    """A turn about z is all yaw, a tip about a horizontal axis all lean, and a part first
+    turned then tipped shows each; the paper's total rotation is never more than their sum."""
+    def about(axis, deg):
+        h = math.radians(deg) / 2
+        return np.r_[math.cos(h), math.sin(h) * np.asarray(axis, float)]
+
+    def mul(a, b):
+        w0, v0, w1, v1 = a[0], a[1:], b[0], b[1:]
+        return np.r_[w0 * w1 - v0 @ v1, w0 * v1 + w1 * v0 + np.cross(v0, v1)]
+
+    ref = about([0, 0, 1], 30.0)  # the settled orientation, itself turned
+    cases = [(about([0, 0, 1], 9.0), 0.0, 9.0), (about([1, 0, 0], 4.0), 4.0, 0.0),
+             (about([1, 1, 0] / np.sqrt(2), 2.0), 2.0, 0.0),
+             (mul(about([0, 1, 0], 3.0), about([0, 0, 1], 7.0)), 3.0, 7.0)]
+    for rel, lean_deg, yaw_deg in cases:
+        q = mul(rel, ref)  # world-frame relative rotation applied to the settled pose
+        lean, yaw = lean_yaw(q, ref)
+        assert math.degrees(lean) == pytest.approx(lean_deg, abs=1e-9)
+        assert math.degrees(yaw) == pytest.approx(yaw_deg, abs=1e-9)
+        assert tilt_angle(q, ref) <= lean + yaw + 1e-12
 
 
 # ---- the Warp kernels against the NumPy tracker, on synthetic trajectories ----
@@ -175,7 +202,7 @@ def test_verdict_kernel_matches_numpy_reference():
         steady, t_dec, win_n = z(int), z(), wp.full(nworld, -1, dtype=int)
         win_pos = wp.zeros(nworld, dtype=wp.vec3)
         win_q, win_max = wp.zeros(nworld, dtype=wp.vec4), wp.zeros(nworld, dtype=wp.vec4)
-        step = z(int)
+        step, mly = z(int), wp.zeros(nworld, dtype=wp.vec2)
         for s in range(nstep):
             qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
             qvel.assign(vel[:, s].astype(np.float32))
@@ -184,8 +211,8 @@ def test_verdict_kernel_matches_numpy_reference():
             d_overflow.assign(np.array([0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0], np.int32))
             wp.launch(lift.verdict_step, dim=nworld,
                       inputs=[0, 0, *verdict_inputs(VP, nstep), time, qpos, qvel, wz0, d_overflow],
-                      outputs=[code, t_fail, mtilt, mslip, rrel, rz, rq, rise, overflow, steady,
-                               t_dec, win_n, win_pos, win_q, win_max, step])
+                      outputs=[code, t_fail, mtilt, mslip, mly, rrel, rz, rq, rise, overflow,
+                               steady, t_dec, win_n, win_pos, win_q, win_max, step])
         counts = wp.zeros(4, dtype=int)
         untrusted = z(int)
         t_end = float(t[-1])
@@ -198,16 +225,20 @@ def test_verdict_kernel_matches_numpy_reference():
         step_deg = 20.0 / (nstep - 1)
         assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
         # each world's grasp collected (world w runs grasp w): final verdicts per grasp
+        res_ly = wp.zeros(nworld, dtype=wp.vec2)
         slot, res = wp.array(np.arange(nworld, dtype=np.int32)), [z(int), z(), z(), z(), z(),
-                                                                  z(), z(), z(), untrusted, z(int)]
+                                                                  res_ly, z(), z(), z(),
+                                                                  untrusted, z(int)]
         wp.launch(lift.collect, dim=nworld,
                   inputs=[nworld, nstep, 1, 0, t_end, min_rise, 0.8e-3, 8, code, steady, step,
-                          t_fail, t_dec, mtilt, mslip, rise, z(), pen, overflow],
+                          t_fail, t_dec, mtilt, mslip, mly, rise, z(), pen, overflow],
                   outputs=[slot, z(int), *res, counts, wp.zeros(2, dtype=int)])
         code = res[0]
     assert np.array_equal(k_code_pre, ref.code)
     assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
     assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
+    assert np.allclose(mly.numpy(), ref.max_lean_yaw, atol=1e-4)
+    assert np.allclose(res_ly.numpy(), ref.max_lean_yaw, atol=1e-4)  # collected per grasp
     assert np.allclose(mslip.numpy(), ref.max_slip, atol=2e-6)
     assert np.allclose(rise.numpy(), ref.rise, atol=2e-6)
     fail = ref.code != NONE

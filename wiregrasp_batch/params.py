@@ -215,6 +215,16 @@ class SceneParams:
         Vertical gap between the top of the tip and the part's lowest point at the start, mm.
     wire_length_mm : float
         Length of the vertical wire segment, mm.
+    contact_gap_mm : float
+        Contacts of the part with the bed and the wires are looked for this far apart (MuJoCo's
+        geom ``gap``: found, but acting only once the surfaces touch), mm. Found only once
+        touching (0), a contact a few nanometres deep is lost and found again from step to
+        step: MuJoCo C's plane-mesh collision switches between near-equal vertices of a face
+        resting on the bed and drops the far end, and the capsule-mesh narrow phase loses
+        shallow tip contacts, so resting and carried parts rocked on their contacts (a cycle of
+        a few steps, kicks of 0.06-0.3 rad/s). 0.05 mm, 1/16 of the wire's thickness, keeps
+        every contact of the shipped parts steady at rest and while carried (docs/performance.md,
+        "Contacts"); contacts that do not touch cost contact slots, not constraint rows.
     """
 
     coacd_threshold: float = option(0.05, "CoACD concavity threshold (smaller: more pieces)")
@@ -227,6 +237,8 @@ class SceneParams:
     tip_gap_mm: float = option(0.5, "gap between the tip's top and the part's bottom at the "
                                     "start, mm")
     wire_length_mm: float = option(40.0, "length of the vertical wire segment, mm")
+    contact_gap_mm: float = option(0.05, "contacts with bed and wires are looked for this "
+                                         "far apart and act once touching, mm")
 
     def __post_init__(self):
         _check(self, "coacd_threshold", 0.01 <= self.coacd_threshold <= 1.0,
@@ -239,6 +251,7 @@ class SceneParams:
             _between(self, "tip_length_mm", 0.1, 200.0)
         _between(self, "tip_gap_mm", 0.0, 20.0)
         _between(self, "wire_length_mm", 1.0, 2000.0)
+        _between(self, "contact_gap_mm", 0.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -273,9 +286,16 @@ class SimParams:
     seed : int
         Seed of that subset.
     solref_timeconst_s, solref_dampratio : float
-        Contact stiffness (MuJoCo solref). Kinematic hooks have no velocity in the contact
-        equations, so a rising hook lags into the part by about 2 v timeconst dampratio^2:
-        0.036 mm at 0.1 m/s with these defaults (measured), under 10 % of the wire diameter.
+        Contact stiffness and damping (MuJoCo solref). Damping ratio 1, critically damped: a
+        green binder-jet part set down on the bed or picked up by steel wire does not bounce.
+        At 0.3 (a restitution of about 0.37) parts bounced off the tips at pick-up and the
+        carried and resting contacts switched on and off every few steps, walking the part and
+        pumping energy into it (docs/performance.md, "Contacts").
+    impratio : float
+        Ratio of the friction rows' impedance to the normal rows' (MuJoCo impratio, elliptic
+        cone). 10: friction holds a part that static friction holds; at 1 (MuJoCo's default,
+        soft friction) a part resting on the bed or on tilted tips crept sideways, 15 um in a
+        second on the bed for a part resting tilted on an edge, against 1.5 um at 10.
     solver_iterations, ls_iterations : int
         Newton solver and line-search iterations at most per step. 8: on a GPU the solver
         loop runs until the batch's slowest world converges, and the cap ran 1.18x faster than
@@ -342,7 +362,10 @@ class SimParams:
                                                 "this many quadruples (default: all)")
     seed: int = option(0, "seed of that subset")
     solref_timeconst_s: float = option(0.002, "contact time constant (MuJoCo solref), s")
-    solref_dampratio: float = option(0.3, "contact damping ratio (MuJoCo solref)")
+    solref_dampratio: float = option(1.0, "contact damping ratio (MuJoCo solref; 1: "
+                                          "critically damped, no bounce)")
+    impratio: float = option(10.0, "friction-to-normal impedance ratio (MuJoCo impratio; "
+                                   "larger: friction creeps less)")
     solver_iterations: int = option(8, "Newton iterations per step at most")
     ls_iterations: int = option(50, "line-search iterations per Newton iteration at most")
     nconmax: int | None = option(None, "contacts per world (default: sized from the scene)")
@@ -400,6 +423,7 @@ class SimParams:
         _check(self, "timestep_s", self.solref_timeconst_s >= 2 * self.timestep_s,
                f"must be at most half the contact time constant ({self.solref_timeconst_s} s)")
         _between(self, "solref_dampratio", 0.05, 2.0)
+        _between(self, "impratio", 0.1, 1000.0)
         _between(self, "solver_iterations", 1, 1000)
         _between(self, "ls_iterations", 1, 1000)
         _between(self, "steady_window_s", 0.001, 100.0)
@@ -520,7 +544,9 @@ class TrialParams:
 # 5: combinations carry their trials' success probability and rank.
 # 6: early success (a grasp proven steady is decided then: metrics up to the decision), and
 #    t_decided_s per combination.
-RESULTS_VERSION = 6
+# 7: hooks on driven slide joints (the contact solver sees their velocity), critically damped
+#    contacts, impratio 10, a contact gap; lean and yaw per combination.
+RESULTS_VERSION = 7
 
 
 @dataclass(frozen=True)

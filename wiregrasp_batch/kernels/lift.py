@@ -1,4 +1,4 @@
-"""Warp kernels of one batched lift: hook motion, per-step verdicts, penetration, and the
+"""Warp kernels of one batched lift: the hooks' drive, per-step verdicts, penetration, and the
 world pool (each world's grasp collected when it is over, the next one of the queue started).
 
 Every kernel runs over worlds (or contacts) on the device, inside the captured step graph;
@@ -49,23 +49,53 @@ def _angle(q: wp.vec4, q_ref: wp.vec4) -> float:
     return 2.0 * wp.atan2(wp.length(u), wp.abs(w))
 
 
+@wp.func
+def _step_speed(t: float, dt: float, settle_s: float, speed: float, height: float) -> float:
+    """The hooks' velocity over the step from t to t + dt (drive.step_speed): the lift speed
+    for a step wholly within the rise, else its mean speed over the step (0 at rest)."""
+    t_top = settle_s + height / speed
+    if t >= settle_s and t + dt <= t_top:
+        return speed
+    lo = wp.max(t, settle_s)
+    hi = wp.min(t + dt, t_top)
+    return speed * wp.max(hi - lo, 0.0) / dt
+
+
 @wp.kernel
-def hook_motion(
+def hook_drive(
+    # Model:
+    hook_qposadr: int,
+    hook_dofadr: int,
     # Params:
     settle_s: float,
     speed_m_s: float,
     height_m: float,
+    timestep_s: float,
     # Data in:
     time_in: wp.array(dtype=float),
-    hook_z0_in: wp.array2d(dtype=float),
     # Data out:
-    mocap_pos_out: wp.array2d(dtype=wp.vec3),
+    qpos_out: wp.array2d(dtype=float),
+    qvel_out: wp.array2d(dtype=float),
 ):
-    """Set every hook's height for the step about to run (time t, before mjw.step)."""
+    """Prescribe every hook's slide joint for the step about to run (time t, before mjw.step):
+    its position the rise at t, its velocity the rise's over the step (physics/drive.py)."""
     worldid, hookid = wp.tid()
-    p = mocap_pos_out[worldid, hookid]
-    z = hook_z0_in[worldid, hookid] + _rise(time_in[worldid], settle_s, speed_m_s, height_m)
-    mocap_pos_out[worldid, hookid] = wp.vec3(p[0], p[1], z)
+    t = time_in[worldid]
+    qpos_out[worldid, hook_qposadr + hookid] = _rise(t, settle_s, speed_m_s, height_m)
+    qvel_out[worldid, hook_dofadr + hookid] = _step_speed(t, timestep_s, settle_s, speed_m_s,
+                                                          height_m)
+
+
+@wp.func
+def _lean_yaw(q: wp.vec4, q_ref: wp.vec4) -> wp.vec2:
+    """(lean, yaw) of R(q) R(q_ref)^T, rad: its tip of the vertical and its turn about it
+    (verdicts.lean_yaw)."""
+    w = wp.dot(q, q_ref)
+    v = wp.vec3(q[1], q[2], q[3])
+    v_ref = wp.vec3(q_ref[1], q_ref[2], q_ref[3])
+    u = q_ref[0] * v - q[0] * v_ref - wp.cross(v, v_ref)
+    lean = 2.0 * wp.atan2(wp.sqrt(u[0] * u[0] + u[1] * u[1]), wp.sqrt(w * w + u[2] * u[2]))
+    return wp.vec2(lean, 2.0 * wp.atan2(wp.abs(u[2]), wp.abs(w)))
 
 
 @wp.kernel
@@ -125,6 +155,7 @@ def _judge(
     t_fail_out: wp.array(dtype=float),
     max_tilt_out: wp.array(dtype=float),
     max_slip_out: wp.array(dtype=float),
+    max_lean_yaw_out: wp.array(dtype=wp.vec2),
     ref_rel_out: wp.array(dtype=float),
     ref_z_out: wp.array(dtype=float),
     ref_quat_out: wp.array(dtype=wp.vec4),
@@ -175,6 +206,9 @@ def _judge(
     ang = _angle(q, ref_quat_out[worldid])
     max_slip_out[worldid] = wp.max(max_slip_out[worldid], slip)
     max_tilt_out[worldid] = wp.max(max_tilt_out[worldid], ang)
+    ly = _lean_yaw(q, ref_quat_out[worldid])
+    m_ly = max_lean_yaw_out[worldid]
+    max_lean_yaw_out[worldid] = wp.vec2(wp.max(m_ly[0], ly[0]), wp.max(m_ly[1], ly[1]))
     up = rel - ref_rel_out[worldid]
     failed = True
     if up > fall_m:  # thrown above the wires: not physical
@@ -287,6 +321,7 @@ def verdict_step(
     t_fail_out: wp.array(dtype=float),
     max_tilt_out: wp.array(dtype=float),
     max_slip_out: wp.array(dtype=float),
+    max_lean_yaw_out: wp.array(dtype=wp.vec2),
     ref_rel_out: wp.array(dtype=float),
     ref_z_out: wp.array(dtype=float),
     ref_quat_out: wp.array(dtype=wp.vec4),
@@ -321,7 +356,8 @@ def verdict_step(
     _judge(qposadr, dofadr, settle_s, speed_m_s, height_m, slack_m, fall_m, tilt_rad,
            max_speed_m_s, t_end_s, steady_steps, steady_window_s, steady_tol, timestep_s,
            stop_step, jump_step, count, worldid, time_in, qpos_in, qvel_in, wire_z0_in,
-           overflow_in, code_out, t_fail_out, max_tilt_out, max_slip_out, ref_rel_out,
+           overflow_in, code_out, t_fail_out, max_tilt_out, max_slip_out, max_lean_yaw_out,
+           ref_rel_out,
            ref_z_out, ref_quat_out, rise_out, overflow_out, finish_out, t_decided_out,
            win_n_out, win_pos_out, win_quat_out, win_max_out, step_out)
     if count >= nstep and code_out[worldid] == NONE and finish_out[worldid] == RUNNING:
@@ -402,6 +438,7 @@ def collect(
     t_decided_in: wp.array(dtype=float),
     max_tilt_in: wp.array(dtype=float),
     max_slip_in: wp.array(dtype=float),
+    max_lean_yaw_in: wp.array(dtype=wp.vec2),
     rise_in: wp.array(dtype=float),
     pen_bed_in: wp.array(dtype=float),
     pen_wire_in: wp.array(dtype=float),
@@ -415,6 +452,7 @@ def collect(
     res_t_decided_out: wp.array(dtype=float),
     res_max_tilt_out: wp.array(dtype=float),
     res_max_slip_out: wp.array(dtype=float),
+    res_max_lean_yaw_out: wp.array(dtype=wp.vec2),
     res_rise_out: wp.array(dtype=float),
     res_pen_bed_out: wp.array(dtype=float),
     res_pen_wire_out: wp.array(dtype=float),
@@ -450,6 +488,7 @@ def collect(
     res_t_decided_out[g] = t_dec
     res_max_tilt_out[g] = max_tilt_in[worldid]
     res_max_slip_out[g] = max_slip_in[worldid]
+    res_max_lean_yaw_out[g] = max_lean_yaw_in[worldid]
     res_rise_out[g] = rise_in[worldid]
     res_pen_bed_out[g] = pen_bed_in[worldid]
     res_pen_wire_out[g] = pen_wire_in[worldid]
@@ -495,6 +534,7 @@ def reset(
     t_decided_out: wp.array(dtype=float),
     max_tilt_out: wp.array(dtype=float),
     max_slip_out: wp.array(dtype=float),
+    max_lean_yaw_out: wp.array(dtype=wp.vec2),
     ref_rel_out: wp.array(dtype=float),
     ref_z_out: wp.array(dtype=float),
     ref_quat_out: wp.array(dtype=wp.vec4),
@@ -506,7 +546,6 @@ def reset(
     win_pos_out: wp.array(dtype=wp.vec3),
     win_quat_out: wp.array(dtype=wp.vec4),
     win_max_out: wp.array(dtype=wp.vec4),
-    hook_z0_out: wp.array2d(dtype=float),
     wire_z0_out: wp.array(dtype=float),
     # Data out:
     qpos_out: wp.array2d(dtype=float),
@@ -537,7 +576,6 @@ def reset(
         p = queue_pos_in[g, h]
         mocap_pos_out[worldid, h] = p
         mocap_quat_out[worldid, h] = queue_quat_in[g, h]
-        hook_z0_out[worldid, h] = p[2]
     wire_z0_out[worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
                                    + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])
     d_overflow_out[worldid] = 0
@@ -548,6 +586,7 @@ def reset(
     t_decided_out[worldid] = 0.0
     max_tilt_out[worldid] = 0.0
     max_slip_out[worldid] = 0.0
+    max_lean_yaw_out[worldid] = wp.vec2(0.0)
     ref_rel_out[worldid] = start_ref_rel
     ref_z_out[worldid] = start_ref_z
     ref_quat_out[worldid] = start_ref_quat

@@ -12,6 +12,9 @@ import numpy as np
 
 from wiregrasp_batch.physics.types import BatchResult
 
+# The per-grasp arrays of a BatchResult that a rerun or a hand-over writes back.
+RESULT_FIELDS = ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m",
+                 "max_lean_rad", "max_yaw_rad", "rise_m", "pen_wire_m", "pen_bed_m", "untrusted")
 MAX_BUFFER_RETRIES = 2  # reruns of an overflowing batch, each with doubled buffers
 MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
 # Bytes of warp's deterministic sort-reduce workspace per world and constraint row (one
@@ -204,8 +207,7 @@ def _keep_trusted(live, bad):
 
 def _write_rows(res: BatchResult, rows, got: BatchResult) -> None:
     """Write a rerun's results (``got``, one per grasp of ``rows``) into ``res``."""
-    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
-                 "pen_wire_m", "pen_bed_m", "untrusted"):
+    for name in RESULT_FIELDS:
         getattr(res, name)[rows] = getattr(got, name)
     res.notes.extend(got.notes)
 
@@ -221,8 +223,7 @@ def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread
     w = live.worlds
     t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live,
                    variation=None if variation is None else variation.take(w))
-    for name in ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m", "rise_m",
-                 "pen_wire_m", "pen_bed_m", "untrusted"):
+    for name in RESULT_FIELDS:
         getattr(res, name)[w] = getattr(t, name)
     res.counts = count_verdicts(res.code)
     res.timings_s["cpu_tail"] = t.timings_s["step"]
@@ -245,10 +246,7 @@ def concat_results(results) -> BatchResult:
                 out[k] = out.get(k, zero) + v
         return out
 
-    return BatchResult(code=cat("code"), t_fail_s=cat("t_fail_s"),
-                       t_decided_s=cat("t_decided_s"), max_tilt_rad=cat("max_tilt_rad"),
-                       max_slip_m=cat("max_slip_m"), rise_m=cat("rise_m"),
-                       pen_wire_m=cat("pen_wire_m"), pen_bed_m=cat("pen_bed_m"),
-                       untrusted=cat("untrusted"), counts=add((r.counts for r in results), 0),
+    return BatchResult(**{name: cat(name) for name in RESULT_FIELDS},
+                       counts=add((r.counts for r in results), 0),
                        timings_s=add((r.timings_s for r in results), 0.0),
                        notes=[n for r in results for n in r.notes])

@@ -1,10 +1,13 @@
 """The ``mujoco`` backend: MuJoCo C on the same MjModel through ``mujoco.rollout``, all cores.
 
-The reference in tests and the baseline in benchmarks. Hook poses per step are given as mocap
-controls; verdicts come from the NumPy twin of the Warp kernels (``verdicts.py``), penetration
-from contact sensors. Rolled out in time chunks so memory stays bounded for long lifts, and so
-that decided worlds (failed, or proven steady by the early success rule) drop out of the
-rollout. ``settle_mujoco`` settles one world, whose state every world can start from.
+The reference in tests and the baseline in benchmarks. The hooks' bases are mocap bodies whose
+poses come in as (constant) controls; their slide joints' position and velocity are written
+into each rollout's start state (``drive.py``) and coast through it on their large armature, so
+a rollout never spans a change of the hooks' speed (``_groups``). Verdicts come from the NumPy
+twin of the Warp kernels (``verdicts.py``), penetration from contact sensors. Rolled out in time
+chunks so memory stays bounded for long lifts, and so that decided worlds (failed, or proven
+steady by the early success rule) drop out of the rollout. ``settle_mujoco`` settles one world,
+whose state every world can start from.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import time
 
 import numpy as np
 
+from wiregrasp_batch.physics.drive import drive_state, speed_changes
 from wiregrasp_batch.physics.scene import PEN_SENSORS
 from wiregrasp_batch.physics.types import BatchResult
 from wiregrasp_batch.physics.verdicts import (
@@ -24,7 +28,6 @@ from wiregrasp_batch.physics.verdicts import (
     decision_times,
     final_verdicts,
     jump_state,
-    wire_rise,
 )
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -58,11 +61,11 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     gets one model per world, copies of ``mjm`` shared by the worlds of equal variation, and
     each world's own tip start heights.
     """
-    return _run(_no_autoreset(mjm), info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start,
+    return _run(no_autoreset(mjm), info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start,
                 on_chunk, on_steps, variation)
 
 
-def _no_autoreset(mjm):
+def no_autoreset(mjm):
     """A copy of the model with MuJoCo's auto-reset off.
 
     MuJoCo C resets a world whose accelerations blow up and carries on from the start, which
@@ -89,7 +92,7 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
 
     from wiregrasp_batch.physics.types import LiveState
 
-    mjm = _no_autoreset(mjm)
+    mjm = no_autoreset(mjm)
     dt = float(mjm.opt.timestep)
     pos0, quat = mocap_pose(np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], info.tip_z_m)
     d = mujoco.MjData(mjm)
@@ -100,6 +103,8 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     qvel = np.empty((1, nsettle, 6))
     pen = np.empty((1, nsettle, 2))
     for s in range(nsettle):  # the hooks hold still while settling
+        drive_state(d.qpos[None], d.qvel[None], [s], dt, vp, info.hook_qposadr,
+                    info.hook_dofadr)
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
         pen[0, s] = -d.sensordata[sens[0]], -d.sensordata[sens[1:]].min()
@@ -111,6 +116,7 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
         qpos=d.qpos[None].copy(),
         qvel=d.qvel[None].copy(), qacc_warmstart=d.qacc_warmstart[None].copy(),
         t_fail=tracker.t_fail, max_tilt=tracker.max_tilt, max_slip=tracker.max_slip,
+        max_lean_yaw=tracker.max_lean_yaw,
         ref_rel=tracker.ref_rel, ref_z=tracker.ref_z, ref_quat=tracker.ref_q,
         rise=tracker.rise, pen_bed=tracker.pen_bed, pen_wire=tracker.pen_wire,
         untrusted=np.zeros(1, bool), win_n=tracker.win_n, win_pos=tracker.win_pos,
@@ -128,7 +134,7 @@ def _initial_states(mjm, pos0, quat, dt, start):
     nw = len(pos0)
     state = np.empty((nw, mujoco.mj_stateSize(mjm, full)))
     for w in range(nw):
-        d0.mocap_pos[:] = pos0[w]  # the hooks' poses of each step come in as controls
+        d0.mocap_pos[:] = pos0[w]  # the hooks' base poses come in as controls
         d0.mocap_quat[:] = quat[w]
         if start is not None:
             d0.time = int(start.step[w]) * dt
@@ -137,16 +143,20 @@ def _initial_states(mjm, pos0, quat, dt, start):
     return state
 
 
-def _groups(step, nstep: int):
+def _groups(step, nstep: int, breaks=()):
     """The next rollouts for worlds at ``step`` (k,): (rows, steps) each. A world's rollouts end
     at multiples of ``_TIME_CHUNK`` of its own steps (and at its lift's end), wherever it
     started or jumped to, so that its warm start is carried across the same steps in every run
-    (``_last_qacc`` rounds it); worlds at the same phase roll out together. With more than
+    (``_last_qacc`` rounds it); worlds at the same phase roll out together. A rollout also ends
+    before each of ``breaks`` (step indices where the hooks' speed changes,
+    ``drive.speed_changes``), where the hooks' state is written anew. With more than
     ``_MAX_PHASES`` phases (a hand-over's worlds, each at its own step) all roll out together,
     up to the first of their ends."""
     step = np.asarray(step)
     phase = step % _TIME_CHUNK
     ends = np.minimum(_TIME_CHUNK - phase, nstep - step)
+    for b in breaks:
+        ends = np.where(step < b, np.minimum(ends, b - step), ends)
     phases = np.unique(phase)
     if len(phases) > _MAX_PHASES:
         return [(np.arange(len(step)), int(ends.min()))]
@@ -178,13 +188,14 @@ def _roll(r, c: _Ctx, run, n: int) -> None:
 
     dt, k = float(c.mjm.opt.timestep), len(run)
     t_start = (c.step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
-    mp = np.broadcast_to(c.pos0[run, None], (k, n, 4, 3)).copy()
-    mp[..., 2] = c.pos0[run, None, :, 2] + wire_rise(t_start, c.vp)[..., None]
-    ctrl = np.concatenate([mp.reshape(k, n, 12),
-                           np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, n, 16))], axis=2)
+    ctrl = np.concatenate([c.pos0[run].reshape(k, 1, 12), c.quat[run].reshape(k, 1, 16)], axis=2)
     spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
     model = c.mjm if c.models is None else [c.models[i] for i in c.which[run]]
-    traj, sd = r.rollout(model, c.datas, c.state[run], ctrl, control_spec=spec, nstep=n,
+    state = c.state[run]  # a copy: the hooks' drive for this rollout's first step goes in
+    nq = c.mjm.nq
+    drive_state(state[:, 1:1 + nq], state[:, 1 + nq:1 + nq + c.mjm.nv], c.step[run], dt, c.vp,
+                c.info.hook_qposadr, c.info.hook_dofadr)
+    traj, sd = r.rollout(model, c.datas, state, ctrl, control_spec=spec, nstep=n,
                          initial_warmstart=c.warm[run])
     before = c.warm[run]
     c.warm[run] = _last_qacc(traj, c.mjm, dt, before)
@@ -229,13 +240,14 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     t0 = time.perf_counter()
     ctx = _Ctx(mjm, info, vp, pos0, quat, tracker, state, step, warm, datas, on_chunk, models,
                which)
+    breaks = speed_changes(vp, dt, nstep)
     with rollout.Rollout(nthread=nthread) as r:
         while True:
             # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
             run = np.flatnonzero((step < nstep) & (~tracker.decided() if retire else True))
             if len(run) == 0:
                 break
-            for rows, n in _groups(step[run], nstep):
+            for rows, n in _groups(step[run], nstep, breaks):
                 _roll(r, ctx, run[rows], n)
             if on_steps is not None:
                 on_steps(int(min(step.max(), nstep)), int(np.count_nonzero(tracker.decided())))
@@ -249,6 +261,8 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
                        t_decided_s=decision_times(code, t_fail, t_end, tracker.steady,
                                                   tracker.t_decided),
                        max_tilt_rad=tracker.max_tilt, max_slip_m=tracker.max_slip,
+                       max_lean_rad=tracker.max_lean_yaw[:, 0],
+                       max_yaw_rad=tracker.max_lean_yaw[:, 1],
                        rise_m=tracker.rise, pen_wire_m=tracker.pen_wire,
                        pen_bed_m=tracker.pen_bed, untrusted=untrusted,
                        counts=count_verdicts(code), timings_s=timings)

@@ -1,12 +1,20 @@
-"""The physics scene as an MjSpec: part, powder bed, four kinematic hooks.
+"""The physics scene as an MjSpec: part, powder bed, four hooks on driven prismatic joints.
 
-Hooks are **mocap bodies**: kinematic, so they follow their prescribed rise exactly (the paper's
-prismatic joints with 10^4 stiffness and damping approximate exactly that), and their poses live
-in per-world Data (``mocap_pos``, ``mocap_quat``), so one Model serves every combination.
+Each hook is the paper's: a base, and on it the wire and its bent tip on a **prismatic (slide)
+joint along z**. The base is a mocap body placed at the grasp's (x, y, yaw) and the tip's start
+height; its pose lives in per-world Data (``mocap_pos``, ``mocap_quat``), so one Model serves
+every combination. The slide joint is driven kinematically: its position and velocity are
+prescribed (``drive.py``), and a large armature (:data:`HOOK_ARMATURE_KG`) keeps the velocity
+through each step whatever the part pushes, so the contact solver sees the hooks moving as they
+move. The paper's drive (stiffness and damping 10^4) sags under a load F by F / 10^4 m (18 um
+per hook for the 73 g test box); this one does not sag at all.
 
 Collision bits (MuJoCo collides a pair when ``contype_a & conaffinity_b`` or the reverse):
 part contype 1 / conaffinity 3, wires 1 / 0, bed 2 / 0: part-bed and part-wire collide,
 wire-bed and wire-wire never do, so the tips start buried in the bed just under the part.
+The part's geoms carry the contact gap (``SceneParams.contact_gap_mm``): its contacts are found
+within that distance and act only once touching, so a resting or carried contact keeps its
+identity from step to step.
 """
 
 from __future__ import annotations
@@ -24,6 +32,11 @@ BED_BITS = (2, 0)
 # Contact sensor parameters: data = dist only (1 << mjCONDATA_DIST), reduce = mindist, one
 # contact: the sensor reads the signed distance of the deepest matching contact, m (0 if none).
 CONTACT_SENSOR_MINDIST = [1 << 3, 1, 1]
+# Armature of each hook's slide joint, kg: the hook is a velocity source. A contact force F
+# changes its velocity by F dt / armature in a step (1 N: 5e-10 m/s at 0.5 ms) and, coasting over
+# a 100-step MuJoCo C rollout before its state is written again, its height by 1.25e-9 m; the
+# constraint solver's float32 Hessian (mujoco_warp) still resolves the part's rows beside it.
+HOOK_ARMATURE_KG = 1e6
 BED_TOUCH_M = 0.5e-3  # a piece whose lowest point is this close to the part's rests on the bed
 PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
 
@@ -38,6 +51,8 @@ class SceneInfo:
         Body id of the part, geom id of the powder bed.
     part_qposadr, part_dofadr : int
         Addresses of the part's free joint in qpos / qvel.
+    hook_qposadr, hook_dofadr : int
+        Addresses of hook 0's slide joint in qpos / qvel; hooks 1-3 follow it.
     wire_geoms : (8,) int
         Geom ids of the wires (vertical and tip of each hook).
     npieces : int
@@ -55,6 +70,8 @@ class SceneInfo:
     bed_geom: int
     part_qposadr: int
     part_dofadr: int
+    hook_qposadr: int
+    hook_dofadr: int
     wire_geoms: tuple
     npieces: int
     bed_pieces: int
@@ -93,6 +110,7 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
     o.iterations = sim.solver_iterations
     o.ls_iterations = sim.ls_iterations
     o.tolerance = 1e-8
+    o.impratio = sim.impratio
     # No springs or dampers in this scene: skipping passive forces also saves kernel compiles.
     o.disableflags |= mujoco.mjtDisableBit.mjDSBL_SPRING | mujoco.mjtDisableBit.mjDSBL_DAMPER
 
@@ -117,6 +135,7 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
                           rgba=[0.7, 0.7, 0.75, 1])
         g.density = scene.density_kg_m3
         g.contype, g.conaffinity = PART_BITS
+        g.gap = scene.contact_gap_mm * 1e-3  # a pair's gap is the sum of its geoms' (part's)
 
     if hook_xy is None:
         hook_xy = np.zeros((4, 2))
@@ -124,9 +143,12 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
     length = scene.wire_length_mm * 1e-3
     for h in range(4):
         yaw = float(hook_yaw[h])
-        b = wb.add_body(name=f"hook{h}", mocap=True,
-                        pos=[float(hook_xy[h][0]), float(hook_xy[h][1]), tip_z],
-                        quat=yaw_quat(yaw).tolist())
+        base = wb.add_body(name=f"hook{h}_base", mocap=True,
+                           pos=[float(hook_xy[h][0]), float(hook_xy[h][1]), tip_z],
+                           quat=yaw_quat(yaw).tolist())
+        b = base.add_body(name=f"hook{h}")
+        b.add_joint(name=f"hook{h}_lift", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1],
+                    armature=HOOK_ARMATURE_KG)
         for name, fromto in (("wire", [0, 0, 0, 0, 0, length]), ("tip", [0, 0, 0, tip_len, 0, 0])):
             g = b.add_geom(name=f"hook{h}_{name}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                            size=[r, 0, 0], rgba=[0.8, 0.25, 0.15, 1])
@@ -155,9 +177,14 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
     part = mjm.body("part").id
     jnt = mjm.body_jntadr[part]
     wires = tuple(mjm.geom(f"hook{h}_{n}").id for h in range(4) for n in ("wire", "tip"))
+    lifts = [mjm.joint(f"hook{h}_lift").id for h in range(4)]
+    qadr, vadr = mjm.jnt_qposadr[lifts], mjm.jnt_dofadr[lifts]
+    if not (np.all(np.diff(qadr) == 1) and np.all(np.diff(vadr) == 1)):
+        raise ValueError("the hooks' slide joints must be consecutive in qpos and qvel")
     info = SceneInfo(part_body=part, bed_geom=mjm.geom("bed").id,
                      part_qposadr=int(mjm.jnt_qposadr[jnt]), part_dofadr=int(mjm.jnt_dofadr[jnt]),
-                     wire_geoms=wires, npieces=npieces, bed_pieces=bed_pieces, tip_z_m=tip_z,
+                     hook_qposadr=int(qadr[0]), hook_dofadr=int(vadr[0]), wire_geoms=wires,
+                     npieces=npieces, bed_pieces=bed_pieces, tip_z_m=tip_z,
                      wire_radius_m=wire_radius_m, tip_length_m=tip_len,
                      part_mass_kg=float(mjm.body_subtreemass[part]))
     return mjm, info

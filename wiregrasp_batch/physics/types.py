@@ -18,6 +18,10 @@ class BatchResult:
     t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
         Failure time (s), largest tilt (rad) and slip (m) up to the decision (a failure, an
         early success, or the end), and the part's rise at the last judged step (m).
+    max_lean_rad, max_yaw_rad : (n,) float64
+        The largest lean (tip of the vertical) and yaw (turn about it) of the part's rotation
+        since settling, up to the decision, rad (``verdicts.lean_yaw``; ``max_tilt_rad`` is the
+        paper's total rotation).
     t_decided_s : (n,) float64
         When the verdict was decided, s: the failure, the early success (steady state
         proven), or the end of the lift.
@@ -34,6 +38,8 @@ class BatchResult:
     t_decided_s: np.ndarray
     max_tilt_rad: np.ndarray
     max_slip_m: np.ndarray
+    max_lean_rad: np.ndarray
+    max_yaw_rad: np.ndarray
     rise_m: np.ndarray
     pen_wire_m: np.ndarray | None
     pen_bed_m: np.ndarray | None
@@ -59,6 +65,7 @@ class LiveState:
     qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
     t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
         Verdict state (as ``verdicts.VerdictTracker``), SI units.
+    max_lean_yaw : (k, 2) float64
     ref_quat : (k, 4) float64
     untrusted : (k,) bool
         Already untrusted (a buffer overflowed) on the first backend.
@@ -77,6 +84,7 @@ class LiveState:
     t_fail: np.ndarray
     max_tilt: np.ndarray
     max_slip: np.ndarray
+    max_lean_yaw: np.ndarray
     ref_rel: np.ndarray
     ref_z: np.ndarray
     ref_quat: np.ndarray

@@ -194,6 +194,25 @@ def tilt_angle(q, q_ref):
     return 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy + uz * uz), np.abs(w))
 
 
+def lean_yaw(q, q_ref):
+    """The rotation R(q) R(q_ref)^T split about the vertical: (lean, yaw), rad, each (...,).
+
+    ``lean`` is how far it tips the vertical (the angle between R e_z and e_z: a level part's
+    tilt off level), ``yaw`` its turn about the vertical (the twist of a swing-twist split of
+    the relative quaternion about world z). The paper's total rotation (:func:`tilt_angle`,
+    the tilt verdict) is at most their sum; a part turned on level tips is all yaw.
+    """
+    q, q_ref = np.asarray(q, np.float64), np.asarray(q_ref, np.float64)
+    w0, x0, y0, z0 = (q[..., i] for i in range(4))
+    w1, x1, y1, z1 = (q_ref[..., i] for i in range(4))
+    w = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    ux = w1 * x0 - w0 * x1 - (y0 * z1 - z0 * y1)
+    uy = w1 * y0 - w0 * y1 - (z0 * x1 - x0 * z1)
+    uz = w1 * z0 - w0 * z1 - (x0 * y1 - y0 * x1)
+    lean = 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy), np.sqrt(w * w + uz * uz))
+    return lean, 2.0 * np.arctan2(np.abs(uz), np.abs(w))
+
+
 class VerdictTracker:
     """Streaming verdicts over chunks of steps (the NumPy twin of kernel ``verdict_step``).
 
@@ -208,6 +227,8 @@ class VerdictTracker:
     ----------
     code : (nworld,) int32
         Failure code (``NONE``: no failure so far).
+    max_lean_yaw : (nworld, 2) float
+        Largest lean and yaw (:func:`lean_yaw`) since settling, rad, up to the decision.
     steady : (nworld,) bool
         Decided a success by the early success rule (frozen from then on).
     t_fail, t_decided : (nworld,) float
@@ -227,9 +248,9 @@ class VerdictTracker:
         by :func:`jump_state`.
     """
 
-    STATE = ("code", "t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "ref_q", "rise",
-             "pen_bed", "pen_wire", "steady", "t_decided", "win_n", "win_pos", "win_q",
-             "win_max")
+    STATE = ("code", "t_fail", "max_tilt", "max_slip", "max_lean_yaw", "ref_rel", "ref_z",
+             "ref_q", "rise", "pen_bed", "pen_wire", "steady", "t_decided", "win_n", "win_pos",
+             "win_q", "win_max")
 
     def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
         self.vp = vp
@@ -238,6 +259,7 @@ class VerdictTracker:
         self.t_fail = np.zeros(nworld)
         self.max_tilt = np.zeros(nworld)
         self.max_slip = np.zeros(nworld)
+        self.max_lean_yaw = np.zeros((nworld, 2))
         self.ref_rel = np.zeros(nworld)
         self.ref_z = np.zeros(nworld)
         self.ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
@@ -345,6 +367,10 @@ class VerdictTracker:
                                           np.where(upto, slip, -np.inf).max(axis=1))
             self.max_tilt[w] = np.maximum(self.max_tilt[w],
                                           np.where(upto, ang, -np.inf).max(axis=1))
+            lean, yaw = lean_yaw(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
+            for i, a in enumerate((lean, yaw)):
+                self.max_lean_yaw[w, i] = np.maximum(self.max_lean_yaw[w, i],
+                                                     np.where(upto, a, -np.inf).max(axis=1))
             self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
             code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
                              [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
@@ -406,6 +432,7 @@ class VerdictTracker:
                      "pen_wire"):
             getattr(self, name)[:] = getattr(live, name)
         self.win_pos[:] = live.win_pos
+        self.max_lean_yaw[:] = live.max_lean_yaw
         self.ref_q[:] = live.ref_quat
         self.win_n[:] = live.win_n
         self.win_q[:] = live.win_quat

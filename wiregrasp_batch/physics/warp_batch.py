@@ -204,12 +204,13 @@ class WarpBatch:
             # per world: the grasp it runs (-1: idle), whether to start it, its hooks' start
             self.slot, self.reset_flag = wp.array(np.arange(nw, dtype=np.int32)), z(dtype=int)
             self.reset_flag.fill_(1)
-            self.hook_z0, self.wire_z0 = wp.zeros((nw, 4), dtype=float), z()
+            self.wire_z0 = z()
             # per world: the verdict state (VerdictTracker's)
             self.code, self.t_fail = z(dtype=int), z()
             self.max_tilt, self.max_slip, self.ref_rel, self.ref_z, self.rise = (
                 z(), z(), z(), z(), z())
             self.ref_quat = wp.zeros(nw, dtype=wp.vec4)
+            self.max_lean_yaw = wp.zeros(nw, dtype=wp.vec2)
             self.pen_bed, self.pen_wire = z(), z()
             self.overflow = z(dtype=int)  # d.overflow bits up to each world's decision
             # finish state (kernels.lift RUNNING, STEADY: an early success, ENDED) and the
@@ -221,7 +222,8 @@ class WarpBatch:
             self.win_max = wp.zeros(nw, dtype=wp.vec4)
             self.step = z(dtype=int)  # steps of its lift each world has done
             # per grasp: the results; the queue's progress [handed out, collected]; counts
-            self.res = {name: z(ng, dtype) for name, dtype in RESULT_ARRAYS}
+            self.res = {name: z(ng, wp.vec2 if dtype == "vec2" else dtype)
+                        for name, dtype in RESULT_ARRAYS}
             self.progress = wp.array(np.array([nw, 0], np.int32))
             self.counts = wp.zeros(len(Verdict), dtype=int)
             self.start = self._start_state(mjm, start)
@@ -258,10 +260,11 @@ class WarpBatch:
                           wp.vec4(*v["ref_quat"]), v["pen_bed"], v["pen_wire"], v["overflow"],
                           qpos, qvel, warm, self.queue_pos, self.queue_quat, self.slot],
                   outputs=[self.reset_flag, self.code, self.finish, self.step, self.t_fail,
-                           self.t_decided, self.max_tilt, self.max_slip, self.ref_rel,
+                           self.t_decided, self.max_tilt, self.max_slip, self.max_lean_yaw,
+                           self.ref_rel,
                            self.ref_z, self.ref_quat, self.rise, self.pen_bed, self.pen_wire,
                            self.overflow, self.win_n, self.win_pos, self.win_quat,
-                           self.win_max, self.hook_z0, self.wire_z0, d.qpos,
+                           self.win_max, self.wire_z0, d.qpos,
                            d.qvel, d.qacc_warmstart, d.time, d.mocap_pos, d.mocap_quat,
                            d.overflow])
 
@@ -278,7 +281,8 @@ class WarpBatch:
                   inputs=[self.ngrasp, nstep, int(self.retire), int(flush), t_end,
                           min_rise_m(t_end, self.vp), 2.0 * self.info.wire_radius_m,
                           overflow_mask(), self.code, self.finish, self.step, self.t_fail,
-                          self.t_decided, self.max_tilt, self.max_slip, self.rise, self.pen_bed,
+                          self.t_decided, self.max_tilt, self.max_slip, self.max_lean_yaw,
+                          self.rise, self.pen_bed,
                           self.pen_wire, self.overflow],
                   outputs=[self.slot, self.reset_flag] + [r[name] for name, _ in RESULT_ARRAYS]
                   + [self.counts, self.progress])
@@ -301,7 +305,7 @@ class WarpBatch:
             wp.synchronize()
 
     def _steps(self, n: int, nstep: int) -> None:
-        """``n`` steps of a lift of ``nstep`` steps: hook motion, parking, mjw.step, the
+        """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
         penetration and verdict kernels, then the pool's collect and reset."""
         import mujoco_warp as mjw
         import warp as wp
@@ -310,9 +314,10 @@ class WarpBatch:
 
         m, d, vp, info = self.m, self.d, self.vp, self.info
         for _ in range(n):
-            wp.launch(lift.hook_motion, dim=(self.nworld, 4),
-                      inputs=[vp.settle_s, vp.lift_speed_m_s, vp.lift_height_m, d.time,
-                              self.hook_z0], outputs=[d.mocap_pos])
+            wp.launch(lift.hook_drive, dim=(self.nworld, 4),
+                      inputs=[info.hook_qposadr, info.hook_dofadr, vp.settle_s,
+                              vp.lift_speed_m_s, vp.lift_height_m, self.dt, d.time],
+                      outputs=[d.qpos, d.qvel])
             if self.retire:
                 wp.launch(lift.park_failed, dim=self.nworld,
                           inputs=[info.part_qposadr, info.part_dofadr, self.code, self.finish],
@@ -327,8 +332,8 @@ class WarpBatch:
                               *verdict_inputs(vp, nstep), d.time, d.qpos, d.qvel, self.wire_z0,
                               d.overflow],
                       outputs=[self.code, self.t_fail, self.max_tilt, self.max_slip,
-                               self.ref_rel, self.ref_z, self.ref_quat, self.rise,
-                               self.overflow, self.finish, self.t_decided, self.win_n,
+                               self.max_lean_yaw, self.ref_rel, self.ref_z, self.ref_quat,
+                               self.rise, self.overflow, self.finish, self.t_decided, self.win_n,
                                self.win_pos, self.win_quat, self.win_max, self.step])
             self._launch_collect(nstep)
             self._launch_reset()
@@ -424,7 +429,8 @@ class WarpBatch:
             worlds=self.slot.numpy()[worlds].astype(np.int64),
             step=self.step.numpy()[worlds].astype(np.int64), time=g(d.time), qpos=g(d.qpos),
             qvel=g(d.qvel), qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
-            max_tilt=g(self.max_tilt), max_slip=g(self.max_slip), ref_rel=g(self.ref_rel),
+            max_tilt=g(self.max_tilt), max_slip=g(self.max_slip),
+            max_lean_yaw=g(self.max_lean_yaw), ref_rel=g(self.ref_rel),
             ref_z=g(self.ref_z), ref_quat=g(self.ref_quat), rise=g(self.rise),
             pen_bed=g(self.pen_bed), pen_wire=g(self.pen_wire),
             untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0,
@@ -443,7 +449,8 @@ class WarpBatch:
         return BatchResult(
             code=r["code"].astype(np.int32), t_fail_s=f64("t_fail"),
             t_decided_s=f64("t_decided"), max_tilt_rad=f64("max_tilt"),
-            max_slip_m=f64("max_slip"), rise_m=f64("rise"), pen_wire_m=f64("pen_wire"),
+            max_slip_m=f64("max_slip"), max_lean_rad=f64("max_lean_yaw")[:, 0],
+            max_yaw_rad=f64("max_lean_yaw")[:, 1], rise_m=f64("rise"), pen_wire_m=f64("pen_wire"),
             pen_bed_m=f64("pen_bed"), untrusted=r["untrusted"].astype(bool),
             counts={v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)},
             notes=notes)
@@ -462,8 +469,8 @@ class WarpBatch:
 
 # The per-grasp result arrays of a pool (kernel ``collect``), name and dtype.
 RESULT_ARRAYS = (("code", int), ("t_fail", float), ("t_decided", float), ("max_tilt", float),
-                 ("max_slip", float), ("rise", float), ("pen_bed", float), ("pen_wire", float),
-                 ("untrusted", int), ("overflow", int))
+                 ("max_slip", float), ("max_lean_yaw", "vec2"), ("rise", float),
+                 ("pen_bed", float), ("pen_wire", float), ("untrusted", int), ("overflow", int))
 
 
 def undecided_worlds(slot, code, finish):

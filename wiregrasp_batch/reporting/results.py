@@ -184,6 +184,8 @@ def validation_rows(val, indices=None, ranking=None) -> list:
             "t_fail_s": None if code == Verdict.SUCCESS else _fmt(r.t_fail_s[k]),
             "t_decided_s": _fmt(r.t_decided_s[k]),
             "max_tilt_deg": _fmt(np.degrees(r.max_tilt_rad[k])),
+            "max_lean_deg": _fmt(np.degrees(r.max_lean_rad[k])),
+            "max_yaw_deg": _fmt(np.degrees(r.max_yaw_rad[k])),
             "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
             "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
             "trusted": not bool(r.untrusted[k]),
@@ -349,13 +351,15 @@ def _write_csv(out_dir, rows) -> None:
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["index", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
-                    "max_slip_mm", "max_penetration_mm", "trusted"] +
+                    "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
+                    "trusted"] +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                    list(TRIAL_COLUMNS))
         for k, row in enumerate(rows):
             w.writerow([k, "" if row["indices"] is None else " ".join(map(str, row["indices"])),
                         row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
-                        row["max_slip_mm"], row["max_penetration_mm"], row["trusted"]] +
+                        row["max_lean_deg"], row["max_yaw_deg"], row["max_slip_mm"],
+                        row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
     os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
@@ -378,7 +382,7 @@ def write_scene_xml(path, val, k: int) -> None:
 
     spec = val.spec
     for h in range(4):
-        b = spec.body(f"hook{h}")
+        b = spec.body(f"hook{h}_base")
         yaw = float(val.poses.yaw_rad[k, h])
         b.pos = [float(val.poses.xy_m[k, h, 0]), float(val.poses.xy_m[k, h, 1]),
                  float(val.info.tip_z_m)]
