@@ -215,6 +215,12 @@ class SceneParams:
         Vertical gap between the top of the tip and the part's lowest point at the start, mm.
     wire_length_mm : float
         Length of the vertical wire segment, mm.
+    hull_tolerance_mm : float
+        Each convex piece's faces coplanar to within this are merged before it becomes a
+        collision mesh, mm (``decompose.merge_coplanar``): CoACD's hulls carry near-duplicate
+        vertices on their faces and edges, between which MuJoCo C's plane-mesh collision
+        switches the contacts of a face resting on the bed, rocking the part. 0: the pieces as
+        they are. 0.01 mm is 1/80 of the wire's thickness.
     contact_gap_mm : float
         Contacts of the part with the bed and the wires are looked for this far apart (MuJoCo's
         geom ``gap``: found, but acting only once the surfaces touch), mm. Found only once
@@ -237,6 +243,8 @@ class SceneParams:
     tip_gap_mm: float = option(0.5, "gap between the tip's top and the part's bottom at the "
                                     "start, mm")
     wire_length_mm: float = option(40.0, "length of the vertical wire segment, mm")
+    hull_tolerance_mm: float = option(0.01, "convex pieces: faces coplanar to within this "
+                                            "are merged, mm (0: as decomposed)")
     contact_gap_mm: float = option(0.05, "contacts with bed and wires are looked for this "
                                          "far apart and act once touching, mm")
 
@@ -252,6 +260,7 @@ class SceneParams:
         _between(self, "tip_gap_mm", 0.0, 20.0)
         _between(self, "wire_length_mm", 1.0, 2000.0)
         _between(self, "contact_gap_mm", 0.0, 5.0)
+        _between(self, "hull_tolerance_mm", 0.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -70,6 +70,45 @@ def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vert
     return pieces
 
 
+def merge_coplanar(vertices, faces, tolerance_m: float):
+    """A convex piece's hull with faces coplanar to within ``tolerance_m`` merged (qhull's
+    pre-merge ``C-n``), keeping only the merged hull's vertices: a subset of the piece's own,
+    every dropped one within about ``tolerance_m`` of the new hull.
+
+    CoACD's hulls carry vertices a few micrometres off the faces and edges they lie on. MuJoCo
+    C's plane-mesh collision takes the deepest vertex and those of its hull neighbours within
+    reach of the plane; on such a face the deepest vertex of a part resting on it switches
+    between near-equal ones, the contacts move or drop out, and the part rocks on the bed (kicks
+    of 0.19 rad/s every few tenths of a second, docs/performance.md). Merged, a face's corners
+    are its only vertices. A piece qhull cannot hull (flat, degenerate) is returned as it is.
+
+    Parameters
+    ----------
+    vertices : (k, 3) float
+        The piece's vertices, m.
+    faces : (j, 3) int
+    tolerance_m : float
+        Merge distance, m; 0 returns the piece unchanged.
+
+    Returns
+    -------
+    (verts (k', 3) float64, faces (j', 3) int32), k' <= k
+    """
+    v = np.asarray(vertices, np.float64)
+    if tolerance_m <= 0:
+        return v, np.asarray(faces, np.int32)
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(v, qhull_options=f"Qt C-{tolerance_m:.9g}")
+    except (QhullError, ValueError):
+        return v, np.asarray(faces, np.int32)
+    keep = np.unique(hull.simplices)
+    index = np.full(len(v), -1, np.int64)
+    index[keep] = np.arange(len(keep))
+    return v[keep], index[hull.simplices].astype(np.int32)
+
+
 def cap_hull_vertices(hull, max_vertices: int):
     """Hull of at most ``max_vertices`` of its vertices (farthest-point selection)."""
     v = np.asarray(hull.vertices)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.params import PlanParams, SceneParams, SimParams
+from wiregrasp_batch.physics.decompose import merge_coplanar
 from wiregrasp_batch.planning.hooks import hook_geometry, yaw_quat
 
 PART_BITS = (1, 3)
@@ -127,7 +128,8 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
 
     part = wb.add_body(name="part", pos=[0, 0, 0])
     part.add_freejoint(name="part_free")
-    for i, (v, f) in enumerate(pieces):
+    for i, piece in enumerate(pieces):
+        v, f = merge_coplanar(*piece, scene.hull_tolerance_mm * 1e-3)
         mesh = spec.add_mesh(name=f"piece{i}")
         mesh.uservert = np.asarray(v, np.float64).ravel().tolist()
         mesh.userface = np.asarray(f, np.int32).ravel().tolist()

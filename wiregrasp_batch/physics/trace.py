@@ -115,7 +115,8 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
 def trace_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, every: int = 1,
                nconmax: int = 64, njmax: int = 192, variation=None) -> list:
     """Lift grasps on Warp's CPU device (``hook_xy`` (k, 4, 2), ``hook_yaw`` (k, 4)), one world
-    each, for ``nstep`` steps, recording every ``every`` steps; failed worlds are not parked.
+    each, for ``nstep`` steps, recording every ``every`` steps (the steps between replay a
+    two-step graph: ``WarpBatch.advance``); failed worlds are not parked.
     Returns one :class:`Trace` per grasp (contact forces from ``mujoco_warp.contact_force``).
     ``variation``: per-world physics (trials), e.g. unequal tip start heights."""
     import mujoco_warp as mjw
@@ -134,9 +135,9 @@ def trace_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ever
     ids = wp.array(np.arange(b.d.naconmax, dtype=np.int32), device="cpu")
     done = 0
     while done < nstep:
-        for _ in range(min(every, nstep - done)):  # eager steps: no CPU graph recorded
-            b.advance(1, nstep)
-            done += 1
+        n = min(every, nstep - done)
+        b.advance(n, nstep)
+        done += n
         qpos, qvel = b.d.qpos.numpy(), b.d.qvel.numpy()
         with wp.ScopedDevice("cpu"):
             mjw.contact_force(b.m, b.d, ids, False, force)
