@@ -7,7 +7,8 @@ wires' rise, and every contact (bodies, geoms, distance), to see why a verdict c
 ``--indices`` are a combination's four contour indices, as in `run`'s combinations.csv
 (column ``indices``). Planning and scene use `run`'s defaults, or the `run` options given
 after ``--``. Prints one line per ``--every`` steps from ``--from-s`` on: time s, part height
-change mm, wire rise mm, part vertical velocity m/s, angular velocity rad/s, contacts.
+change mm, the hooks' rise (mm) and speed, part vertical velocity m/s, angular velocity rad/s,
+contacts (geoms, distance, normal force; those within the contact gap that do not touch too).
 """
 
 from __future__ import annotations
@@ -37,9 +38,8 @@ def main(argv=None):
 
     import wiregrasp_batch as wg
     from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.physics.trace import trace_mujoco
     from wiregrasp_batch.physics.validate import verdict_params
-    from wiregrasp_batch.physics.verdicts import wire_rise
-    from wiregrasp_batch.planning.hooks import mocap_pose
 
     ra = build_parser().parse_args(["run", a.part, "--out", os.devnull, "--backend", "mujoco",
                                     "--lift-s", str(a.lift_s), *extra])
@@ -55,24 +55,20 @@ def main(argv=None):
           f"{np.round(poses.xy_m[0] * 1e3, 1).tolist()}")
     mjm, info = v.mjm, v.info
     vp = verdict_params(config, info)
-    d = mujoco.MjData(mjm)
-    pos0, quat = mocap_pose(poses.xy_m, poses.yaw_rad, info.tip_z_m)
-    d.mocap_pos[:], d.mocap_quat[:] = pos0[0], quat[0]
-    qa, da, dt = info.part_qposadr, info.part_dofadr, float(mjm.opt.timestep)
+    tr = trace_mujoco(mjm, info, poses.xy_m[0], poses.yaw_rad[0], vp, config.sim.nstep,
+                      every=a.every)
     geom = lambda i: mujoco.mj_id2name(mjm, mujoco.mjtObj.mjOBJ_GEOM, i) or str(i)  # noqa: E731
-    z0 = None
-    for s in range(config.sim.nstep):
-        d.mocap_pos[:, 2] = pos0[0][:, 2] + wire_rise(np.array([s * dt]), vp)[0]
-        mujoco.mj_step(mjm, d)
-        z0 = d.qpos[qa + 2] if z0 is None else z0
-        if d.time + 1e-12 < a.from_s or s % a.every:
-            continue
-        cons = [f"{geom(k.geom1)}-{geom(k.geom2)} {k.dist * 1e3:.3f}mm"
-                for k in d.contact[:d.ncon]]
-        print(f"t {d.time:.4f} part dz {1e3 * (d.qpos[qa + 2] - z0):8.3f} mm  wire rise "
-              f"{1e3 * wire_rise(np.array([d.time]), vp)[0]:7.3f} mm  vz {d.qvel[da + 2]:7.3f} "
-              f"m/s  w {np.round(d.qvel[da + 3:da + 6], 3).tolist()} rad/s  contacts {cons}")
-
+    z0 = tr.pos[0, 2]
+    for k in np.flatnonzero(tr.t + 1e-12 >= a.from_s):
+        c = tr.contacts[k]
+        cons = [f"{geom(g1)}-{geom(g2)} {d * 1e3:.3f}mm {f[0]:.3g}N"
+                for (g1, g2), d, f in zip(c["geom"], c["dist"], c["force"], strict=True)]
+        hz, hv = (round(float(x), 3) + 0.0 for x in (1e3 * tr.hook_z[k].mean(),
+                                                      tr.hook_vz[k].mean()))  # no -0.000
+        print(f"t {tr.t[k]:.4f} part dz {1e3 * (tr.pos[k, 2] - z0):8.3f} mm  hooks "
+              f"{hz:7.3f} mm at {hv:.3f} m/s  vz "
+              f"{tr.vel[k, 2]:7.3f} m/s  w {np.round(tr.vel[k, 3:6], 3).tolist()} rad/s  "
+              f"contacts {cons}")
 
 if __name__ == "__main__":
     main()

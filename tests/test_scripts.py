@@ -38,7 +38,8 @@ def test_agreement_flips_and_metric_moves(tmp_path):
 
 def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     """scripts/trace_grasp.py on a box: the verdict line, then one line per printed step with
-    the part's rise against the wires' and its contacts (the bed while it rests)."""
+    the part's rise against the hooks' (and their speed) and its contacts (the bed while it
+    rests)."""
     import pytest
 
     pytest.importorskip("mujoco")
@@ -55,4 +56,5 @@ def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     assert sum(ln.startswith("verdict ") for ln in lines) == 1
     steps = [ln for ln in lines if ln.startswith("t ")]
     assert len(steps) == 6  # 600 steps, every 100th
-    assert "bed-" in steps[0] and "wire rise" in steps[0]
+    assert "bed-" in steps[0] and "hooks   0.000 mm at 0.000 m/s" in steps[0]
+    assert "hooks   5.000 mm at 0.100 m/s" in steps[1]  # t 0.1 s: rising, with their speed
