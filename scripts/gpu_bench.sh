@@ -4,6 +4,8 @@
 #
 #     bash scripts/gpu_bench.sh                  # everything under $OUT (default ./gpu_out)
 #     bash scripts/gpu_bench.sh --tiny --backend cpu   # the same steps, small, on Warp's CPU
+#     bash scripts/gpu_bench.sh --check-only     # step 1 alone
+#     bash scripts/gpu_bench.sh -- --rule-combinations 16384   # bench options after --
 #
 # 1. The CUDA correctness check (check.json): the box of tests/ and its three known grasps
 #    (lifted level, all on one side, tips outward), lifted on the device and on MuJoCo C, full
@@ -20,11 +22,16 @@ set -euo pipefail
 
 BACKEND=cuda
 TINY=0
+CHECK_ONLY=0
+EXTRA=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --backend) BACKEND="$2"; shift 2 ;;
     --tiny) TINY=1; shift ;;
-    *) echo "error: scripts/gpu_bench.sh: unknown option $1 (--backend cuda|cpu, --tiny)" >&2
+    --check-only) CHECK_ONLY=1; shift ;;
+    --) shift; EXTRA=("$@"); break ;;
+    *) echo "error: scripts/gpu_bench.sh: unknown option $1 (--backend cuda|cpu, --tiny," \
+            "--check-only, -- bench options)" >&2
        exit 2 ;;
   esac
 done
@@ -84,6 +91,8 @@ print("check:", json.dumps(doc))
 sys.exit(0 if ok else 1)
 EOF
 
+[ "$CHECK_ONLY" = 1 ] && exit "$CHECK"
+
 if [ "$TINY" = 1 ]; then
   python -c "import sys; sys.path.insert(0, 'tests'); import shapes; \
 shapes.write_binary_stl(sys.argv[1], shapes.square(40.0, 10.0))" "$OUT/box.stl"
@@ -97,5 +106,5 @@ fi
 RULES=auto
 [ "$BACKEND" = cpu ] && RULES=cpu
 python -m wiregrasp_batch bench --backend "$RULES" --parts "${PARTS[@]}" --e2e-combinations 0 \
-  "${ARGS[@]}" --out "$OUT/bench"
+  "${ARGS[@]}" ${EXTRA[@]+"${EXTRA[@]}"} --out "$OUT/bench"
 exit "$CHECK"
