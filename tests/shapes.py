@@ -169,3 +169,74 @@ def write_ascii_stl(path, triangles):
             f.write("  endloop\n endfacet\n")
         f.write("endsolid test\n")
     return str(path)
+
+
+def sunk_boxes(third_gap_mm=None):
+    """A 40 x 40 x 10 mm box with a 20 x 20 x 10 mm box sunk 5 mm into its top (two closed
+    shells whose solids intersect: one part as printed); ``third_gap_mm``: a third 20 x 20 x 10
+    box that far beside the first (a second part). Triangles (n, 3, 3), mm."""
+    parts = [box((0, 0), (40, 40, 10)), box((0, 0), (20, 20, 10)) + [0, 0, 5]]
+    if third_gap_mm is not None:
+        parts.append(box((20 + third_gap_mm + 10, 0), (20, 20, 10)))
+    return np.concatenate(parts)
+
+
+def gapped_boxes(gap_mm=1.0):
+    """Two 30 x 20 x 10 mm boxes ``gap_mm`` apart side by side (two parts)."""
+    return np.concatenate([box((0, 0), (30, 20, 10)), box((30 + gap_mm, 0), (30, 20, 10))])
+
+
+def plate_with_bolts():
+    """A robot's top plate as CAD exports it: twelve closed shells that only touch (no shared
+    vertex, no overlap): a 100 x 60 x 6 mm plate, eight 10 x 10 x 5 mm bolt heads standing on
+    it, a 60 x 5 x 8 mm rib on it and two 20 x 6 x 20 mm brackets against its long sides. Each
+    shell is more than 1 % of the plate's volume, so none is a sliver. Triangles, mm."""
+    plate = box((0, 0), (100, 60, 6))
+    bolts = [box((x, y), (10, 10, 5)) + [0, 0, 6] for x in (-40, -15, 15, 40)
+             for y in (-20, 20)]
+    rib = box((0, 0), (60, 5, 8)) + [0, 0, 6]
+    brackets = [box((0, 33), (20, 6, 20)), box((0, -33), (20, 6, 20))]
+    return np.concatenate([plate, *bolts, rib, *brackets])
+
+
+def finger():
+    """A gripper finger of three intersecting closed shells: a 60 x 12 x 8 mm bar, a 16 x 24
+    x 14 mm block through one end and a 10 x 10 x 4 mm pad sunk 2 mm into the other end's top
+    (one part). Triangles, mm."""
+    return np.concatenate([box((0, 0), (60, 12, 8)), box((-28, 0), (16, 24, 14)) + [0, 0, -3],
+                           box((25, 0), (10, 10, 4)) + [0, 0, 6]])
+
+
+def toothed_rim(teeth=40, pitch_mm=8.0, depth_mm=4.0, height=8.0):
+    """A spur gear of ``teeth`` trapezoidal teeth whose circular pitch at the tip circle is
+    ``pitch_mm`` and whose teeth are ``depth_mm`` deep (the tests' toothed rim: 40 x 8 mm,
+    101.9 mm across). Triangles, mm; :func:`gear_pieces` with the same arguments gives its
+    exact convex pieces."""
+    return gear(**_rim_args(teeth, pitch_mm, depth_mm), height=height)
+
+
+def toothed_rim_pieces(teeth=40, pitch_mm=8.0, depth_mm=4.0, height=8.0):
+    """The exact convex pieces of :func:`toothed_rim`, metres."""
+    return gear_pieces(**_rim_args(teeth, pitch_mm, depth_mm), height=height)
+
+
+def _rim_args(teeth, pitch_mm, depth_mm):
+    return {"teeth": teeth, "r_tip": teeth * pitch_mm / (2 * np.pi), "depth": depth_mm}
+
+
+def copies(n=300, size_mm=5.0, spacing_mm=10.0, per_row=20):
+    """``n`` identical ``size_mm`` cubes on a grid ``spacing_mm`` apart (exact translated
+    copies: every coordinate a multiple of 0.5 mm). Triangles, mm."""
+    cube = box((0, 0), (size_mm, size_mm, size_mm))
+    return np.concatenate([cube + [spacing_mm * (k % per_row), spacing_mm * (k // per_row), 0]
+                           for k in range(n)])
+
+
+def rotate_z(triangles, angle_deg, about=(0.0, 0.0)):
+    """Triangles turned by ``angle_deg`` about the vertical axis through ``about`` (x, y)."""
+    t = np.radians(angle_deg)
+    c, s = np.cos(t), np.sin(t)
+    p = np.asarray(triangles, dtype=np.float64).copy()
+    x, y = p[..., 0] - about[0], p[..., 1] - about[1]
+    p[..., 0], p[..., 1] = c * x - s * y + about[0], s * x + c * y + about[1]
+    return p

@@ -97,10 +97,17 @@ def test_two_bodies_plan_each_alone_and_merged_gives_todays_answer(tmp_path, cap
     for k, dx in ((0, 0.0), (1, 0.05)):
         plan = json.loads((out / f"body_{k}" / "plan.json").read_text())
         assert plan["body"]["index"] == k and plan["body"]["count"] == 2
-        assert plan["quadruples"] == ref.quadruples.tolist()
         xy = np.array([[c["x_m"], c["y_m"]] for c in plan["candidates"]])
         assert np.allclose(xy - [dx, 0], ref.candidates.xy_m, atol=1e-9)
         assert plan["no_grasp_reason"] is None
+        assert plan["n_quadruples"] == len(ref.quadruples)
+    # body_1 is body_0's plan moved 50 mm: its quadruples are body_0's, listed there once
+    first, copy = (json.loads((out / f"body_{k}" / "plan.json").read_text()) for k in (0, 1))
+    assert first["quadruples"] == ref.quadruples.tolist() and first["copy_of"] is None
+    assert copy["quadruples"] is None and copy["body"]["copy_of"] == 0
+    assert copy["copy_of"]["body"] == 0 and copy["copy_of"]["rotation_deg"] == 0
+    assert np.allclose(copy["copy_of"]["offset_m"], [0.05, 0, 0], atol=1e-12)
+    assert copy["copy_of"]["quadruples_in"] == "body_0/plan.json"
     assert "body_1 (copy of body_0): " in printed and "wrote " in printed
 
     # merged: one part whose centroid lies between the boxes, outside the outline planned

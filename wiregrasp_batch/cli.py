@@ -295,6 +295,9 @@ def _quads_text(plan) -> str:
 
 def _plan_line(a, body, plan) -> str:
     c = plan.candidates.counts()
+    if plan.moved_by is not None:
+        return (f"{_label(a, body)}: copy of body_{body.copy_of} ({_moved_text(plan.moved_by)}):"
+                f" its plan moved, {_quads_text(plan)}")
     line = (f"{_label(a, body)}: {len(plan.candidates.xy_m)} points ({c['concave']} concave, "
             f"{c['flat']} flat, {c['convex']} convex), {_quads_text(plan)}, "
             f"centroid from {plan.centroid_source.replace('_', ' ')}, "
@@ -304,14 +307,24 @@ def _plan_line(a, body, plan) -> str:
     return line
 
 
-def _body_row(body, plan, bodies) -> dict:
+def _moved_text(m) -> str:
+    """A copy's motion for a person: offset in mm, and the turn where there is one."""
+    off = ", ".join(f"{1e3 * v:.4g}" for v in m.offset_m)
+    turn = m.to_dict()["rotation_deg"]
+    return f"moved ({off}) mm" + (f", turned {turn:.4g} deg" if turn else "")
+
+
+def _body_row(body, plan) -> dict:
     """bodies.json's row of one body (validation counts are added by ``run``)."""
-    first = next(b.index for b in bodies if b.sha256 == body.sha256)
+    from wiregrasp_batch.reporting.results import shells_to_dict
+
     lo = body.triangles.reshape(-1, 3).min(axis=0) * plan.part.scale_to_m
     hi = body.triangles.reshape(-1, 3).max(axis=0) * plan.part.scale_to_m
     return {"index": body.index, "dir": body.name, "sha256": body.sha256,
-            "copy_of": None if first == body.index else first,
+            "copy_of": body.copy_of,
+            "moved_by": None if plan.moved_by is None else plan.moved_by.to_dict(),
             "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells,
+            **shells_to_dict(body, plan.part.scale_to_m),
             "bounds_m": [lo.tolist(), hi.tolist()],
             "n_candidates": int(plan.candidates.usable.sum()),
             "n_quadruples": int(len(plan.quadruples)),
@@ -347,7 +360,10 @@ def _finish_bodies(a, config, bodies, rows) -> None:
     if len(bodies) < 2:
         return
     write_bodies(a.out, a.part, bodies[0].file_sha256, rows, config.to_dict())
-    print(f"{shown(os.path.basename(a.part))}: {len(bodies)} bodies")
+    n_copies = sum(b.copy_of is not None for b in bodies)
+    print(f"{shown(os.path.basename(a.part))}: {len(bodies)} bodies"
+          + (f", {n_copies} of them copies of another (computed once, moved)" if n_copies
+             else ""))
     for r in rows:
         copy = "" if r["copy_of"] is None else f" (copy of body_{r['copy_of']})"
         what = (f"{r['n_quadruples']} valid quadruples" if r["no_grasp_reason"] is None
@@ -361,7 +377,7 @@ def _finish_bodies(a, config, bodies, rows) -> None:
 
 
 def cmd_plan(a) -> int:
-    from wiregrasp_batch.pipeline import plan_body, split_bodies
+    from wiregrasp_batch.pipeline import move_plan_to, plan_body, split_bodies
     from wiregrasp_batch.reporting.results import write_plan
 
     config = Config(plan=params_from_args(PlanParams, a))
@@ -372,19 +388,25 @@ def cmd_plan(a) -> int:
     check_out_dir(a.out)
     bodies = split_bodies(a.part, config)
     _report_units(config, bodies)
-    rows = []
+    rows, firsts = [], {}
     for body in bodies:
         t0 = time.perf_counter()
-        plan = plan_body(body, config)
-        _report_plan(plan, body)
+        out = _out_dir(a, body)
+        first = None
+        if body.copy_of is None:
+            plan = plan_body(body, config)
+            _report_plan(plan, body)
+        else:  # a copy: the first's plan moved
+            plan, first = move_plan_to(firsts[body.copy_of][0], body), firsts[body.copy_of][1]
         _check_exports(a, body, plan)
         plan.timings_s["total"] = time.perf_counter() - t0 + body.read_s
-        out = _out_dir(a, body)
-        write_plan(out, plan, a.part, body.file_sha256, config.to_dict(), body)
+        write_plan(out, plan, a.part, body.file_sha256, config.to_dict(), body, first)
+        if body.copy_of is None:
+            firsts[body.index] = (plan, out)
         _export_grasps(a, config, body, plan)
         print(_plan_line(a, body, plan))
         print(f"wrote {shown(os.path.join(out, 'plan.json'))} and candidates.png")
-        rows.append(_body_row(body, plan, bodies))
+        rows.append(_body_row(body, plan))
     _finish_bodies(a, config, bodies, rows)
     return 0
 
@@ -524,30 +546,55 @@ def cmd_run(a) -> int:
     display = ProgressDisplay(a.quiet)
     bodies = split_bodies(a.part, config)
     _report_units(config, bodies)
-    rows = []
+    rows, firsts = [], {}
     try:
         for body in bodies:
             t0 = time.perf_counter()
             out = _out_dir(a, body)
             display.prefix = "" if body.index is None else f"{body.name}: "
+            if body.copy_of is not None:  # a copy: the first's plan and results, moved
+                prep, summary, val, ranking = _write_copy(a, config, body, firsts[body.copy_of],
+                                                          out)
+            else:
+                def on_plan(b, plan, out=out):
+                    _report_plan(plan, b)
+                    _check_exports(a, b, plan)
+                    write_plan(out, plan, a.part, b.file_sha256, config.to_dict(), b)
 
-            def on_plan(b, plan, out=out):
-                _report_plan(plan, b)
-                _check_exports(a, b, plan)
-                write_plan(out, plan, a.part, b.file_sha256, config.to_dict(), b)
-
-            prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan, body=body,
-                           progress=display)
-            summary, val, ranking = _validate_and_write(a, config, prep, t0, out, display,
-                                                        show=len(bodies) == 1)
+                prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan,
+                               body=body, progress=display)
+                summary, val, ranking = _validate_and_write(a, config, prep, t0, out, display,
+                                                            show=len(bodies) == 1)
+                firsts[body.index] = (prep, summary, val, ranking, out)
             _export_run(a, config, prep, val, ranking, out)
-            rows.append({**_body_row(body, prep.plan, bodies),
+            rows.append({**_body_row(body, prep.plan),
                          **{k: summary[k] for k in ("n_combinations", "n_success",
                                                     "success_rate")}})
     finally:
         display.close()
     _finish_bodies(a, config, bodies, rows)
     return 0
+
+
+def _write_copy(a, config, body, first, out):
+    """run's outputs for a copy of an earlier body: the first's plan, validation and ranking
+    (``first``: its prepared part, summary, validation, ranking and folder) moved onto it.
+    Returns (Prepared, summary, Validation or None, Ranking or None) of the copy."""
+    from wiregrasp_batch.pipeline import move_plan_to, move_prepared, move_validation
+    from wiregrasp_batch.reporting.results import write_plan, write_validation
+
+    fprep, fsummary, fval, ranking, fout = first
+    plan = move_plan_to(fprep.plan, body)
+    _check_exports(a, body, plan)
+    write_plan(out, plan, a.part, body.file_sha256, config.to_dict(), body, fout)
+    prep = move_prepared(fprep, body, plan)
+    val = None if fval is None else move_validation(fval, plan.moved_by)
+    summary = {**fsummary, "notes": [*fsummary["notes"], f"a copy of body_{body.copy_of}: its "
+                                                         f"validation, moved"]}
+    write_validation(out, val, summary, config.to_dict(), prep.indices, a.part,
+                     body.file_sha256, body, ranking, config.trials.ranking_size,
+                     moved_by=plan.moved_by, figures_from=None if val is None else fout)
+    return prep, summary, val, ranking
 
 
 def read_grasps(path):

@@ -107,6 +107,12 @@ class PlanParams:
         'split': every disconnected body of the file is a part of its own (planned and
         validated alone); 'merged': the whole file is one part. A file of one body is one part
         either way.
+    fuse_gap_mm : float
+        Shells of a file whose surfaces cross or come closer than this are one body (with
+        ``bodies`` 'split'), mm. A binder-jet printer lays powder 35-100 um thick and its binder
+        wicks about as far past a printed surface, so shells this close are bound into one part
+        in print, while parts on a build plate stand millimetres apart; CAD shells that touch
+        are exported 0 to a few um apart.
     feature_scale_mm : float or None
         Outline features (teeth, notches, bumps) narrower than this are ignored when the
         points are classified, mm: a point convex only because of such a feature is not convex
@@ -146,6 +152,9 @@ class PlanParams:
     bodies: str = option("split", "split: every disconnected body of the file is a part of "
                                   "its own, with its own outputs; merged: the whole file is one "
                                   "part", choices=BODIES, validate=False)
+    fuse_gap_mm: float = option(0.1, "shells whose surfaces cross or come closer than this "
+                                     "are one part (they fuse when printed), mm",
+                                validate=False)
     feature_scale_mm: float | None = option(None, "outline features (teeth, notches) narrower "
                                                   "than this are ignored when classifying "
                                                   "points, mm (default: the bent tip's length, "
@@ -168,6 +177,7 @@ class PlanParams:
         _between(self, "min_interval", 1, (self.n_target + 1) // 4)
         _check(self, "distance_factor", 0.0 < self.distance_factor <= 1.0,
                f"must be in (0, 1], got {self.distance_factor}")
+        _between(self, "fuse_gap_mm", 0.0, 10.0)
         if self.feature_scale_mm is not None:
             _between(self, "feature_scale_mm", 0.0, 1000.0)
         _between(self, "max_quadruples", 1, 1 << 28)

@@ -50,11 +50,26 @@ class Body:
         file's extents, so that every body of a plate reads alike); 'auto' stays for the whole
         file.
     n_shells : int
-        Connected shells of the part (a body holds the shells nested inside it).
+        Connected shells of the part (a body holds the shells in contact with each other and
+        the shells nested inside them).
     encoding : str
         'binary' or 'ascii'.
     read_s : float
         Seconds spent reading the file (and splitting it).
+    shells : tuple of int
+        The file's shells that make the part (numbered in the order of their first triangle).
+    contacts : tuple of planning.contact.Contact
+        The pairs of those shells in contact (their surfaces crossing or within
+        ``--fuse-gap-mm``), which made them one part.
+    fused : str or None
+        'union': ``triangles`` are the union of the part's crossing closed shells (their
+        overlap counted once) and its other shells; 'shells': crossing shells kept side by
+        side (the union failed); None: the file's own triangles.
+    copy_of : int or None
+        The earlier body of the file this one is a copy of (the same shape translated, and
+        perhaps turned about z): its plan and validation are that body's, moved by ``motion``.
+    motion : planning.copies.Motion or None
+        The motion taking body ``copy_of`` onto this one, file units.
     """
 
     path: str
@@ -67,6 +82,11 @@ class Body:
     n_shells: int = 1
     encoding: str = "binary"
     read_s: float = 0.0
+    shells: tuple = ()
+    contacts: tuple = ()
+    fused: str | None = None
+    copy_of: int | None = None
+    motion: object = None
 
     @property
     def name(self) -> str:
@@ -78,12 +98,16 @@ def split_bodies(path: str, config: Config) -> list:
     """Read an STL file and return its parts: one :class:`Body` per body with
     ``config.plan.bodies == 'split'`` and several bodies, else the whole file as one.
 
-    Slivers (``planning.bodies.MIN_BODY_FRACTION`` of the largest body) are no parts of their
-    own; with one body left the whole file, slivers included, is the part, exactly as merged.
+    Shells in contact (surfaces crossing or within ``--fuse-gap-mm``) are one body, their
+    crossing closed shells joined into one solid. Slivers (``planning.bodies.MIN_BODY_FRACTION``
+    of the largest body) are no parts of their own; with one body left the whole file, slivers
+    included, is the part. A body that is a copy of an earlier one says so (``copy_of``,
+    ``motion``).
     """
     from wiregrasp_batch.planning import bodies as bodies_mod
+    from wiregrasp_batch.planning.copies import find_copies
     from wiregrasp_batch.planning.loading import read_stl
-    from wiregrasp_batch.planning.part import detect_units
+    from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units
     from wiregrasp_batch.planning.plan import check_scale
 
     t0 = time.perf_counter()
@@ -93,24 +117,37 @@ def split_bodies(path: str, config: Config) -> list:
                  triangles=raw.triangles, units=config.plan.units, encoding=raw.encoding)
     if config.plan.bodies == "merged":
         return [dataclasses.replace(whole, read_s=time.perf_counter() - t0)]
-    split = bodies_mod.find_bodies(raw.triangles)
-    if len(split.bodies) <= 1:
-        return [dataclasses.replace(whole, n_shells=int(split.n_shells.sum()) if len(
-            split.bodies) else 1, read_s=time.perf_counter() - t0)]
     units = config.plan.units
     if units == "auto":
         units = detect_units(np.ptp(raw.triangles.reshape(-1, 3), axis=0))
+    gap = config.plan.fuse_gap_mm * 1e-3 / UNIT_TO_M[units]
+    split = bodies_mod.find_bodies(raw.triangles, gap=gap)
     if split.slivers:
         log.warning("%d slivers ignored (each below %g %% of the largest body's %s)",
                     len(split.slivers), 100 * bodies_mod.MIN_BODY_FRACTION, split.measure)
+    if len(split.bodies) <= 1:
+        if not split.bodies:
+            return [dataclasses.replace(whole, read_s=time.perf_counter() - t0)]
+        tris = raw.triangles
+        if split.triangles[0] is not None:  # crossing shells joined: the union and slivers
+            tris = np.concatenate([split.triangles[0]] + [raw.triangles[s]
+                                                          for s in split.slivers])
+        return [dataclasses.replace(whole, triangles=tris, n_shells=int(split.n_shells[0]),
+                                    shells=tuple(split.shells[0]),
+                                    contacts=tuple(split.contacts[0]), fused=split.fused[0],
+                                    read_s=time.perf_counter() - t0)]
+    parts = [raw.triangles[idx] if split.triangles[k] is None else split.triangles[k]
+             for k, idx in enumerate(split.bodies)]
+    copies = find_copies(parts)
     read_s = time.perf_counter() - t0
     out = []
-    for k, idx in enumerate(split.bodies):
-        tris = raw.triangles[idx]
+    for k, tris in enumerate(parts):
         out.append(Body(path=path, index=k, count=len(split.bodies),
                         sha256=bodies_mod.body_hash(tris), file_sha256=raw.sha256,
                         triangles=tris, units=units, n_shells=int(split.n_shells[k]),
-                        encoding=raw.encoding, read_s=read_s))
+                        encoding=raw.encoding, read_s=read_s, shells=tuple(split.shells[k]),
+                        contacts=tuple(split.contacts[k]), fused=split.fused[k],
+                        copy_of=copies[k][0], motion=copies[k][1]))
     return out
 
 
@@ -124,6 +161,23 @@ def plan_body(body: Body, config: Config):
     p = plan_part(body.path, body.triangles, params)
     p.timings_s["read"] = body.read_s
     return p
+
+
+def copy_motion(body: Body, first_part):
+    """The part-frame motion (``planning.copies.PartMotion``) that takes the part of body
+    ``body.copy_of`` (``first_part``) onto ``body``'s."""
+    from wiregrasp_batch.planning.copies import part_motion
+
+    return part_motion(body.motion, first_part.scale_to_m, first_part.transform)
+
+
+def move_plan_to(plan, body: Body):
+    """The plan of body ``body.copy_of`` moved onto its copy ``body`` (its ``moved_by`` set):
+    the copy is not planned again."""
+    from wiregrasp_batch.planning.copies import move_plan
+
+    m = copy_motion(body, plan.part)
+    return dataclasses.replace(move_plan(plan, m), moved_by=m, timings_s={})
 
 
 @dataclass(frozen=True)
@@ -187,6 +241,27 @@ class Prepared:
         return dataclasses.replace(
             self, poses=HookPoses(self.poses.xy_m[sel], self.poses.yaw_rad[sel]),
             indices=None if self.indices is None else self.indices[sel])
+
+
+def move_prepared(prep: Prepared, body: Body, plan) -> Prepared:
+    """The prepared first copy ``prep`` moved onto its copy ``body``, whose plan ``plan``
+    (:func:`move_plan_to`) gives the motion: part, grasps and convex pieces moved."""
+    from wiregrasp_batch.planning.copies import move_poses
+
+    m = plan.moved_by
+    pieces = None if prep.pieces is None else [(m.apply(v), f) for v, f in prep.pieces]
+    return dataclasses.replace(prep, sha256=body.sha256, part=plan.part,
+                               poses=move_poses(prep.poses, m), plan=plan, pieces=pieces,
+                               body=body)
+
+
+def move_validation(val, m):
+    """A first copy's ``Validation`` moved onto a copy by the part-frame motion ``m``: the
+    same verdicts, the hooks moved (its scene is still the first's: ``scene.xml`` is written
+    with ``m``)."""
+    from wiregrasp_batch.planning.copies import move_poses
+
+    return dataclasses.replace(val, poses=move_poses(val.poses, m))
 
 
 def plan(path: str, config: Config):

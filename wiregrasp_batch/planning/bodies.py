@@ -1,17 +1,25 @@
 """Separate bodies of one STL file (a build plate of several parts). Pure geometry.
 
-A body is a connected shell (triangles joined through shared vertices) together with every
-shell nested inside it: the walls of an inner cavity, or a loose part caught inside, lift with
-it and never show in its outline. Bodies far smaller than the largest are slivers (stray
-fragments, supports, export debris), ignored.
+A shell is a set of triangles joined through shared vertices. A body is every shell that is
+one part once printed: shells whose surfaces cross or come within the fuse gap of each other
+(``contact.find_contacts``: a boss sunk into a plate, bolt heads standing on it, brackets
+against it), together with every shell nested inside one of them (the walls of an inner
+cavity, or a loose part caught inside, lift with it and never show in its outline). Only
+shells separated by a real gap are separate bodies. Bodies far smaller than the largest are
+slivers (stray fragments, supports, export debris), ignored.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+import logging
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from wiregrasp_batch.planning import contact
+
+log = logging.getLogger(__name__)
 
 MIN_BODY_FRACTION = 0.01
 """A body is a sliver, ignored, when its volume is below this fraction of the largest body's
@@ -23,6 +31,8 @@ _NESTED_SAMPLES = 8  # vertices of a shell tested for lying inside a larger one
 @dataclass(frozen=True)
 class BodySplit:
     """The bodies of a mesh.
+
+    Shells are numbered in the order of their first triangle in the file.
 
     Attributes
     ----------
@@ -36,7 +46,21 @@ class BodySplit:
     sizes : (len(bodies),) float
         Each body's volume (file units cubed) or area (squared), as ``measure`` says.
     n_shells : (len(bodies),) int
-        Connected shells of each body (1, plus its nested shells).
+        Connected shells of each body.
+    shells : list of list of int
+        Each body's shells.
+    contacts : list of list of contact.Contact
+        Each body's pairs of shells in contact (shell numbers as in ``shells``): what made its
+        shells one body, besides nesting.
+    triangles : list of (n, 3, 3) float64 or None
+        Each body's triangles where they are not the file's own: the union of its closed
+        shells whose surfaces cross (:func:`fuse`), with its other shells as they are; None
+        where the file's triangles ``bodies[k]`` are the body.
+    fused : list of str or None
+        How each body's crossing shells were joined: 'union', 'shells' (kept side by side:
+        some of them not closed, or the union failed) or None (no crossing closed shells).
+    gap : float
+        The fuse gap, file units.
     """
 
     bodies: list
@@ -44,18 +68,36 @@ class BodySplit:
     measure: str
     sizes: np.ndarray
     n_shells: np.ndarray
+    shells: list = field(default_factory=list)
+    contacts: list = field(default_factory=list)
+    triangles: list = field(default_factory=list)
+    fused: list = field(default_factory=list)
+    gap: float = 0.0
 
 
-def vertex_ids(triangles) -> np.ndarray:
-    """(n, 3) int64 vertex index of each triangle corner, equal coordinates merged as
-    ``part.make_part`` merges them (trimesh's merge, which also joins -0.0 and 0.0)."""
+def merged_mesh(triangles):
+    """Vertices and faces of triangles with equal coordinates merged as ``part.make_part``
+    merges them (trimesh's merge, which also joins -0.0 and 0.0).
+
+    Returns
+    -------
+    vertices : (v, 3) float64
+    faces : (n, 3) int64
+        One row per input triangle, in order.
+    """
     import trimesh
 
     tris = np.asarray(triangles, dtype=np.float64)
     mesh = trimesh.Trimesh(**trimesh.triangles.to_kwargs(tris), process=True)
     if len(mesh.faces) != len(tris):  # never expected: processing keeps every face
         raise ValueError("vertex merging changed the number of triangles")
-    return np.asarray(mesh.faces, dtype=np.int64)
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def vertex_ids(triangles) -> np.ndarray:
+    """(n, 3) int64 vertex index of each triangle corner, equal coordinates merged
+    (:func:`merged_mesh`)."""
+    return merged_mesh(triangles)[1]
 
 
 def shell_labels(vid) -> np.ndarray:
@@ -134,9 +176,11 @@ def _inside(outer_tris, lo, hi, inner_tris, tol) -> bool:
     return bool(np.mean(np.abs(winding_numbers(outer_tris, pts))) > 0.5)
 
 
-def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION) -> BodySplit:
-    """Split a mesh into bodies: connected shells, each with the shells nested inside it,
-    slivers below ``min_fraction`` of the largest body set apart.
+def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION,
+                gap: float | None = None) -> BodySplit:
+    """Split a mesh into bodies: shells in contact (surfaces crossing or within ``gap``) are
+    one body, with the shells nested inside them; slivers below ``min_fraction`` of the
+    largest body set apart.
 
     Parameters
     ----------
@@ -144,9 +188,12 @@ def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION) -> BodySplit
         Triangles in any unit.
     min_fraction : float
         Sliver threshold, see :data:`MIN_BODY_FRACTION`.
+    gap : float, optional
+        The fuse gap, file units: shells whose surfaces come this close are one body. None:
+        shells in contact are not joined (every shell with its nested ones is a body).
     """
     tris = np.asarray(triangles, dtype=np.float64)
-    vid = vertex_ids(tris)
+    verts, vid = merged_mesh(tris)
     label = shell_labels(vid)
     shells = [np.flatnonzero(label == k) for k in range(int(label.max()) + 1)]
     closed = [_closed(vid[s]) for s in shells]
@@ -158,32 +205,96 @@ def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION) -> BodySplit
     order = np.argsort(-np.prod(hi - lo + tol, axis=1), kind="stable")
     roots, members = [], {}
     for k in order:
-        host = next((r for r in roots if _inside(tris[shells[r]], lo[r], hi[r],
-                                                 tris[shells[k]], tol)), None)
+        # hosts whose box holds this shell's (tested at once), then by winding number
+        boxed = np.flatnonzero(np.all(lo[roots] <= lo[k] + tol, axis=1)
+                               & np.all(hi[roots] >= hi[k] - tol, axis=1)) if roots else []
+        host = next((roots[i] for i in boxed if _inside(tris[shells[roots[i]]], lo[roots[i]],
+                                                        hi[roots[i]], tris[shells[k]], tol)),
+                    None)
         if host is None:
             roots.append(k)
             members[k] = [k]
         else:
             members[host].append(k)
+    roots.sort()
 
+    # Roots in contact are one body (union-find over the contacts).
+    found = [] if gap is None else contact.find_contacts(
+        [(verts, vid[shells[r]]) for r in roots], max(float(gap), 0.0))
+    parent = list(range(len(roots)))
+
+    def top(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for c in found:
+        parent[top(c.a)] = top(c.b)
+    groups = {}
+    for i in range(len(roots)):
+        groups.setdefault(top(i), []).append(i)
+    groups = list(groups.values())  # root positions, each group in increasing shell order
+
+    size = _sizes(tris, [shells[r] for r in roots],
+                  "volume" if all(closed[r] for r in roots) else "area")
     measure = "volume" if all(closed[r] for r in roots) else "area"
-    t = tris
-    if measure == "volume":
-        sizes = np.array([abs(np.einsum("ij,ij->", t[shells[r], 0],
-                                        np.cross(t[shells[r], 1], t[shells[r], 2]))) / 6.0
-                          for r in roots])
-    else:
-        sizes = np.array([0.5 * np.linalg.norm(np.cross(t[shells[r], 1] - t[shells[r], 0],
-                                                        t[shells[r], 2] - t[shells[r], 0]),
-                                               axis=1).sum() for r in roots])
+    sizes = np.array([sum(size[i] for i in g) for g in groups])
     keep = sizes >= min_fraction * sizes.max()
-    groups = [np.sort(np.concatenate([shells[m] for m in members[r]])) for r in roots]
-    kept = [i for i in range(len(roots)) if keep[i]]
-    kept.sort(key=lambda i: tuple(lo[roots[i]]))
-    return BodySplit(bodies=[groups[i] for i in kept],
-                     slivers=[groups[i] for i in range(len(roots)) if not keep[i]],
+    shell_sets = [sorted(int(m) for i in g for m in members[roots[i]]) for g in groups]
+    tri_sets = [np.sort(np.concatenate([shells[m] for m in ms])) for ms in shell_sets]
+    kept = [i for i in range(len(groups)) if keep[i]]
+    kept.sort(key=lambda i: tuple(np.min(lo[shell_sets[i]], axis=0)))
+    in_group = {i: k for k, g in enumerate(groups) for i in g}
+    body_contacts = [[contact.Contact(int(roots[c.a]), int(roots[c.b]), c.distance)
+                      for c in found if in_group[c.a] == i] for i in kept]
+    fused = [fuse(tris, verts, vid, shells, closed, shell_sets[i], body_contacts[n])
+             for n, i in enumerate(kept)]
+    return BodySplit(bodies=[tri_sets[i] for i in kept],
+                     slivers=[tri_sets[i] for i in range(len(groups)) if not keep[i]],
                      measure=measure, sizes=sizes[kept],
-                     n_shells=np.array([len(members[roots[i]]) for i in kept]))
+                     n_shells=np.array([len(shell_sets[i]) for i in kept], dtype=np.int64),
+                     shells=[shell_sets[i] for i in kept], contacts=body_contacts,
+                     triangles=[f[0] for f in fused], fused=[f[1] for f in fused],
+                     gap=0.0 if gap is None else float(gap))
+
+
+def _sizes(tris, shells, measure: str) -> list:
+    """Volume (closed shells) or area of each shell, file units."""
+    out = []
+    for s in shells:
+        t = tris[s]
+        if measure == "volume":
+            out.append(abs(np.einsum("ij,ij->", t[:, 0], np.cross(t[:, 1], t[:, 2]))) / 6.0)
+        else:
+            out.append(0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]),
+                                            axis=1).sum())
+    return out
+
+
+def fuse(tris, verts, vid, shells, closed, body_shells, contacts):
+    """A body's triangles where its closed shells' surfaces cross: the union of those shells
+    (``contact.union_closed``), then its other shells as they are.
+
+    Returns
+    -------
+    triangles : (n, 3, 3) float64 or None
+        None: no closed shells of the body cross, its triangles are the file's.
+    how : str or None
+        'union', 'shells' (the union failed: the shells side by side, with a warning) or None.
+    """
+    crossing = sorted({s for c in contacts if c.distance <= 0 for s in (c.a, c.b)
+                       if closed[s]})
+    if len(crossing) < 2:
+        return None, None
+    u = contact.union_closed([(verts, vid[shells[s]]) for s in crossing])
+    if u is None:
+        log.warning("shells %s cross but could not be joined into one solid: they are kept "
+                    "side by side, their overlap counted twice in the mass",
+                    ", ".join(map(str, crossing)))
+        return None, "shells"
+    rest = [tris[shells[s]] for s in body_shells if s not in crossing]
+    return np.concatenate([u[0][u[1]], *rest]), "union"
 
 
 def body_hash(triangles) -> str:

@@ -90,6 +90,9 @@ class Plan:
         Seconds spent in each stage.
     n_valid_quadruples : int or None
         Every valid quadruple found, sampled or not (None: ``len(quadruples)``).
+    moved_by : planning.copies.PartMotion or None
+        For a copy of an earlier body of the file: the motion that carried that body's plan
+        onto this one (``copies.move_plan``); None for a plan of its own.
     """
 
     part: Part
@@ -106,6 +109,7 @@ class Plan:
     no_grasp: quadruples.NoGrasp | None = None
     timings_s: dict = field(default_factory=dict)
     n_valid_quadruples: int | None = None
+    moved_by: object = None
 
     @property
     def offset_m(self) -> float:

@@ -51,12 +51,28 @@ def write_image(path, img) -> None:
         raise
 
 
+def shells_to_dict(body, scale_to_m: float | None = None) -> dict:
+    """The shells of a part and the contacts that made them one (bodies.json, plan.json):
+    shell numbers in the order of their first triangle in the file, contact distances in mm
+    where the unit is known (``scale_to_m``), else in file units."""
+    def dist(d):
+        return {"distance_mm": round(d * scale_to_m * 1e3, 6)} if scale_to_m else {
+            "distance": d}
+
+    return {"shells": list(body.shells),
+            "contacts": [{"shells": [c.a, c.b], "kind": c.kind, **dist(c.distance)}
+                         for c in body.contacts],
+            "fused": body.fused}
+
+
 def body_to_dict(body) -> dict | None:
-    """plan.json's ``body``: which body of the file was planned (None for the whole file)."""
+    """plan.json's ``body``: which body of the file was planned (None for the whole file), and
+    for a copy the body it copies."""
     if body is None or body.index is None:
         return None
     return {"index": body.index, "count": body.count, "sha256": body.sha256,
-            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells}
+            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells,
+            "copy_of": body.copy_of}
 
 
 def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None) -> dict:
@@ -67,7 +83,7 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
               "dir": [float(d[0]), float(d[1])], "turn_deg": float(t)}
              for p, k, d, t in zip(c.xy_m, c.kind, c.dir_xy, c.turn_deg, strict=True)]
     ng = plan.no_grasp
-    return {
+    doc = {
         "part": os.path.abspath(part_path),
         "sha256": sha256,
         "body": body_to_dict(body),
@@ -95,17 +111,48 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
         "candidates": cands,
         "quadruples": np.asarray(plan.quadruples).tolist(),
         "timings_s": {k: round(float(v), 6) for k, v in plan.timings_s.items()},
+        "shells": None if body is None else shells_to_dict(body, plan.part.scale_to_m),
+        # a copy: the plan of body ``copy_of`` moved (rotation about z, then offset)
+        "copy_of": None if plan.moved_by is None else {
+            "body": body.copy_of, **plan.moved_by.to_dict(),
+            "quadruples_in": f"body_{body.copy_of}/plan.json"},
     }
+    if plan.moved_by is not None:  # the same indices as the first's: listed there once
+        doc["quadruples"] = None
+    return doc
 
 
-def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None) -> dict:
-    """Write plan.json and candidates.png into ``out_dir``; returns the JSON document."""
+def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None,
+               figures_from=None) -> dict:
+    """Write plan.json and candidates.png into ``out_dir``; returns the JSON document.
+    ``figures_from``: a folder whose candidates.png is copied (a copy's, the first's)."""
     from wiregrasp_batch.reporting.figures import candidates_figure
 
     doc = plan_to_dict(plan, part_path, sha256, config_dict, body)
-    write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
+    if figures_from is None:
+        write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
+    else:
+        copy_file_atomic(os.path.join(figures_from, "candidates.png"),
+                         os.path.join(out_dir, "candidates.png"))
     write_json_atomic(os.path.join(out_dir, "plan.json"), doc)
     return doc
+
+
+def copy_file_atomic(src, dst) -> None:
+    """Copy ``src`` to ``dst`` through a temporary file in ``dst``'s folder and a rename."""
+    import shutil
+
+    d = os.path.dirname(os.path.abspath(dst))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".copy")
+    try:
+        with os.fdopen(fd, "wb") as f, open(src, "rb") as g:
+            shutil.copyfileobj(g, f)
+        os.replace(tmp, dst)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def export_grasp(out_dir, plan, k: int, scene_params) -> list:
@@ -310,11 +357,16 @@ def no_grasp_summary(n_candidates, wall_s: float, sim, reason: str) -> dict:
 
 def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=None,
                      part_path=None, sha256=None, body=None, ranking=None,
-                     ranking_size: int = 20) -> dict:
+                     ranking_size: int = 20, moved_by=None, figures_from=None) -> dict:
     """results.json, combinations.csv, scene.xml and best_grasp.png (the top-ranked grasp, or
     the best nominal one without a ranking); results.json's ``ranking`` lists the
     ``ranking_size`` best ranked grasps. ``val`` None: a part without grasps
-    (``no_grasp_summary``), results.json and an empty combinations.csv only."""
+    (``no_grasp_summary``), results.json and an empty combinations.csv only.
+
+    For a copy of an earlier body: ``val`` is the first's validation moved onto it
+    (``pipeline.move_validation``), ``moved_by`` the part-frame motion (scene.xml puts the
+    first's part there) and ``figures_from`` the first's folder (its best_grasp.png is
+    copied)."""
     rows = [] if val is None else validation_rows(val, indices, ranking)
     doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
            "body": body_to_dict(body), "summary": summary, "params": config_dict,
@@ -324,8 +376,12 @@ def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=Non
     if len(rows):
         best = shown_grasp(val, ranking)
         doc["best"] = best
-        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best)
-        write_image(os.path.join(out_dir, "best_grasp.png"), _best_figure(val, best, rows))
+        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best, moved_by)
+        if figures_from is None:
+            write_image(os.path.join(out_dir, "best_grasp.png"), _best_figure(val, best, rows))
+        else:
+            copy_file_atomic(os.path.join(figures_from, "best_grasp.png"),
+                             os.path.join(out_dir, "best_grasp.png"))
     write_json_atomic(os.path.join(out_dir, "results.json"), doc)
     return doc
 
@@ -372,17 +428,29 @@ def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_d
     return doc
 
 
-def write_scene_xml(path, val, k: int) -> None:
-    """MJCF of grasp k (opens with ``python -m mujoco.viewer --mjcf scene.xml``)."""
+def write_scene_xml(path, val, k: int, moved_by=None) -> None:
+    """MJCF of grasp k (opens with ``python -m mujoco.viewer --mjcf scene.xml``). ``moved_by``
+    (a copy's ``copies.PartMotion``): the scene is the first copy's, its part and bed carried
+    by it to the copy, where ``val``'s moved hooks are."""
     from wiregrasp_batch.planning.hooks import yaw_quat
 
     spec = val.spec
+    dz = 0.0 if moved_by is None else float(moved_by.offset_m[2])
     for h in range(4):
         b = spec.body(f"hook{h}")
         yaw = float(val.poses.yaw_rad[k, h])
         b.pos = [float(val.poses.xy_m[k, h, 0]), float(val.poses.xy_m[k, h, 1]),
-                 float(val.info.tip_z_m)]
+                 float(val.info.tip_z_m) + dz]
         b.quat = yaw_quat(yaw).tolist()
-    spec.compile()
-    with open(path, "w") as f:
-        f.write(spec.to_xml())
+    part, bed = spec.body("part"), spec.geom("bed")
+    kept = (list(part.pos), list(part.quat), list(bed.pos))
+    if moved_by is not None:
+        part.pos = moved_by.apply(np.asarray(part.pos, np.float64)).tolist()
+        part.quat = yaw_quat(moved_by.rotation_rad).tolist()  # the first's part stands unturned
+        bed.pos = [bed.pos[0], bed.pos[1], bed.pos[2] + dz]
+    try:
+        spec.compile()
+        with open(path, "w") as f:
+            f.write(spec.to_xml())
+    finally:
+        part.pos, part.quat, bed.pos = kept
