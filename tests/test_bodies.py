@@ -192,3 +192,96 @@ def test_sweep_has_a_row_per_distinct_body_and_finishes_parts_without_grasps(tmp
                       .read_text())["summary"]
     code, printed, _ = run_cli(capsys, *args)
     assert code == 0 and "0 done, 0 failed, 5 skipped" in printed
+
+
+# Bodies by contact: shells whose surfaces cross or come within --fuse-gap-mm are one part.
+
+GAP_MM = PlanParams().fuse_gap_mm
+
+
+def test_sunk_boxes_are_one_body_whose_solid_is_their_union(tmp_path):
+    """A 20 mm box sunk 5 mm into a 40 mm box: one body of two shells, planned and decomposed
+    as their union, whose volume counts the 2000 mm^3 overlap once (16000 + 4000 - 2000)."""
+    split = find_bodies(shapes.sunk_boxes(), gap=GAP_MM)
+    assert len(split.bodies) == 1 and split.n_shells.tolist() == [2]
+    assert [(c.a, c.b, c.kind) for c in split.contacts[0]] == [(0, 1, "cross")]
+    assert split.fused == ["union"]
+    stl = shapes.write_binary_stl(tmp_path / "sunk.stl", shapes.sunk_boxes())
+    (body,) = split_bodies(stl, Config())
+    assert body.index is None and body.fused == "union" and body.shells == (0, 1)
+    part = plan_body(body, Config()).part
+    assert part.watertight
+    assert part.trimesh().volume == pytest.approx(18000e-9, rel=1e-9)
+    # shells kept apart (no contact test): two bodies, each planned alone
+    assert len(find_bodies(shapes.sunk_boxes()).bodies) == 2
+
+
+def test_a_box_20_mm_away_is_a_second_body():
+    split = find_bodies(shapes.sunk_boxes(third_gap_mm=20.0), gap=GAP_MM)
+    assert split.n_shells.tolist() == [2, 1] and split.fused == ["union", None]
+    assert split.shells == [[0, 1], [2]] and split.contacts[1] == []
+
+
+@pytest.mark.parametrize("gap_mm, fuse_gap_mm, n_bodies", [(1.0, GAP_MM, 2), (0.05, GAP_MM, 1),
+                                                           (0.05, 0.0, 2), (0.0, 0.0, 1)])
+def test_boxes_with_a_gap_are_two_bodies_unless_the_gap_fuses_in_print(tmp_path, gap_mm,
+                                                                       fuse_gap_mm, n_bodies):
+    """Two boxes side by side: 1 mm apart they are two parts; 0.05 mm apart (below the 0.1 mm
+    fuse gap) one, unless --fuse-gap-mm 0; touching, one at any fuse gap."""
+    stl = shapes.write_binary_stl(tmp_path / "pair.stl", shapes.gapped_boxes(gap_mm))
+    bodies = split_bodies(stl, Config(plan=PlanParams(fuse_gap_mm=fuse_gap_mm)))
+    assert len(bodies) == n_bodies
+    if n_bodies == 1 and gap_mm > 0:  # apart by less than the gap: no solid overlap, no union
+        (c,) = bodies[0].contacts
+        assert c.kind == "gap" and c.distance == pytest.approx(gap_mm, rel=1e-3)
+        assert bodies[0].fused is None
+
+
+def test_a_plate_with_bolts_touching_it_is_one_part(tmp_path, capsys):
+    """Twelve closed shells that only touch (plate, eight bolt heads, a rib, two brackets):
+    one part; without the contact test they were twelve. plan.json lists the shells and the
+    eleven contacts (all with the plate), and the part's volume is the sum of the twelve."""
+    tris = shapes.plate_with_bolts()
+    assert len(find_bodies(tris).bodies) == 12
+    stl = shapes.write_binary_stl(tmp_path / "plate.stl", tris)
+    out = tmp_path / "o"
+    code, printed, _ = run_cli(capsys, "plan", stl, "--out", out)
+    assert code == 0 and sorted(os.listdir(out)) == ["candidates.png", "plan.json"]
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["shells"]["shells"] == list(range(12))
+    assert [c["shells"] for c in plan["shells"]["contacts"]] == [[0, k] for k in range(1, 12)]
+    assert all(c["distance_mm"] == 0 for c in plan["shells"]["contacts"])
+    assert plan["n_quadruples"] > 1000 and plan["watertight"]
+    part = plan_body(split_bodies(stl, Config())[0], Config()).part
+    assert part.trimesh().volume == pytest.approx(47200e-9, rel=1e-9)
+
+
+def test_a_finger_of_three_intersecting_shells_is_one_part():
+    split = find_bodies(shapes.finger(), gap=GAP_MM)
+    assert split.n_shells.tolist() == [3] and split.fused == ["union"]
+    import trimesh
+
+    union = trimesh.Trimesh(**trimesh.triangles.to_kwargs(split.triangles[0]))
+    # bar 5760 + block 5376 + pad 400, less the block's 960 and the pad's 200 inside the bar
+    assert union.is_volume and union.volume == pytest.approx(10376.0, rel=1e-9)
+
+
+def test_an_open_shell_touching_a_box_joins_it():
+    """FCL measures triangle soups: a box without its top (an open shell) standing on a closed
+    box is one part with it; the two are kept side by side (an open shell has no solid to
+    join) and the body's sizes are areas."""
+    open_box = shapes.box((0, 0), (10, 10, 10))[2:] + [0, 0, 10]  # top face's 2 triangles gone
+    tris = np.concatenate([shapes.box((0, 0), (40, 40, 10)), open_box])
+    split = find_bodies(tris, gap=GAP_MM)
+    assert split.n_shells.tolist() == [2] and split.fused == [None] and split.measure == "area"
+
+
+def test_bodies_json_says_which_shells_were_merged(tmp_path, capsys):
+    stl = shapes.write_binary_stl(tmp_path / "three.stl", shapes.sunk_boxes(third_gap_mm=20.0))
+    out = tmp_path / "o"
+    code, _, _ = run_cli(capsys, "plan", stl, "--out", out)
+    assert code == 0
+    rows = json.loads((out / "bodies.json").read_text())["bodies"]
+    assert [(r["shells"], r["fused"], r["n_shells"]) for r in rows] == [([0, 1], "union", 2),
+                                                                       ([2], None, 1)]
+    assert rows[0]["contacts"] == [{"shells": [0, 1], "kind": "cross", "distance_mm": 0.0}]

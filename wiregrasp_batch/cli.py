@@ -302,6 +302,10 @@ def _plan_line(a, body, plan) -> str:
             f"{c['flat']} flat, {c['convex']} convex), {_quads_text(plan)}, "
             f"centroid from {plan.centroid_source.replace('_', ' ')}, "
             f"{plan.timings_s['total']:.2f} s")
+    if plan.refined is not None:
+        r = plan.refined
+        line += (f"\n  none at {r['n_coarse']} points ({r['coarse_no_grasp']}): "
+                 f"{r['n_fine']} points thinned to these")
     if plan.no_grasp is not None:
         line += f"\n  no grasp: {plan.no_grasp.message}"
     return line

@@ -256,6 +256,12 @@ class Candidates:
     def counts(self) -> dict:
         return {name: int(np.count_nonzero(self.kind == k)) for k, name in enumerate(KIND_NAMES)}
 
+    def take(self, idx) -> Candidates:
+        """The candidates at ``idx`` (increasing indices), in contour order."""
+        idx = np.asarray(idx, np.int64)
+        return Candidates(xy_m=self.xy_m[idx], kind=self.kind[idx], dir_xy=self.dir_xy[idx],
+                          turn_deg=self.turn_deg[idx], below_scale=self.below_scale[idx])
+
 
 def make_candidates(contour_xy_m, n_points: int, convex_angle_deg: float,
                     feature_scale_m: float = 0.0) -> Candidates:
@@ -268,3 +274,74 @@ def make_candidates(contour_xy_m, n_points: int, convex_angle_deg: float,
     kind, below = classify_at_scale(c, turn, convex_angle_deg, feature_scale_m)
     return Candidates(xy_m=pts, kind=kind, dir_xy=inward_directions(pts), turn_deg=turn,
                       below_scale=below)
+
+
+def cyclic_runs(mask) -> list:
+    """Maximal runs of True in a cyclic boolean sequence, as arrays of indices in order (a run
+    may wrap past the end). All True: one run from index 0."""
+    m = np.asarray(mask, bool)
+    n = len(m)
+    if not m.any():
+        return []
+    if m.all():
+        return [np.arange(n)]
+    starts = np.flatnonzero(m & ~np.roll(m, 1))
+    out = []
+    for a in starts:
+        b = a
+        while m[(b + 1) % n] and (b + 1) % n != a:
+            b += 1
+        out.append(np.arange(a, b + 1) % n)
+    return out
+
+
+def thin_runs(kind, turn_deg, convex_angle_deg: float, max_usable: int) -> np.ndarray:
+    """A few points of a finely sampled contour: the candidates of a refined sampling.
+
+    Usable (not convex) samples keep one point per concave stretch, its most concave sample (a
+    tooth root, the bottom of a notch), and one per run of usable samples without a concave
+    one, its middle; each run of convex samples keeps its middle sample (not usable: it keeps
+    the usable points on either side of a tooth apart in the contour's order). Where more than
+    ``max_usable`` usable points remain, every k-th is kept, evenly around the contour.
+
+    Parameters
+    ----------
+    kind : (n,) int
+        Classes of the fine samples.
+    turn_deg : (n,) float
+        Their turning angles, degrees.
+    convex_angle_deg : float
+        Threshold of equations 8-9, degrees.
+    max_usable : int
+        Most usable points kept.
+
+    Returns
+    -------
+    (k,) int64
+        Increasing indices of the samples kept.
+    """
+    usable = np.asarray(kind) != CONVEX
+    t = np.asarray(turn_deg, np.float64)
+    keep, keep_usable = [], []
+    for run in cyclic_runs(~usable):
+        keep.append(int(run[len(run) // 2]))
+    for run in cyclic_runs(usable):
+        concave = t[run] > convex_angle_deg
+        stretches = cyclic_runs(concave) if len(run) == len(t) else _runs(concave)
+        if not stretches:
+            keep_usable.append(int(run[len(run) // 2]))
+        for st in stretches:
+            idx = run[st]
+            keep_usable.append(int(idx[np.argmax(t[idx])]))
+    keep_usable = np.unique(keep_usable)
+    if len(keep_usable) > max_usable:
+        keep_usable = keep_usable[::int(np.ceil(len(keep_usable) / max_usable))]
+    return np.unique(np.r_[np.array(keep, np.int64), keep_usable]).astype(np.int64)
+
+
+def _runs(mask) -> list:
+    """Maximal runs of True in a (not cyclic) boolean sequence, as index arrays."""
+    m = np.r_[False, np.asarray(mask, bool), False]
+    d = np.diff(m.astype(np.int8))
+    return [np.arange(a, b) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1),
+                                            strict=True)]

@@ -90,6 +90,10 @@ class Plan:
         Seconds spent in each stage.
     n_valid_quadruples : int or None
         Every valid quadruple found, sampled or not (None: ``len(quadruples)``).
+    refined : dict or None
+        Where the ``n_target + 1`` samples gave no valid quadruple and a finer sampling did
+        (:func:`refine_candidates`): ``n_coarse`` and ``n_fine`` samples and the coarse
+        sampling's ``coarse_no_grasp`` reason; None for the paper's sampling.
     moved_by : planning.copies.PartMotion or None
         For a copy of an earlier body of the file: the motion that carried that body's plan
         onto this one (``copies.move_plan``); None for a plan of its own.
@@ -109,6 +113,7 @@ class Plan:
     no_grasp: quadruples.NoGrasp | None = None
     timings_s: dict = field(default_factory=dict)
     n_valid_quadruples: int | None = None
+    refined: dict | None = None
     moved_by: object = None
 
     @property
@@ -191,16 +196,64 @@ def plan_part(path: str, triangles, params: PlanParams) -> Plan:
     if found["n_valid"] > len(quads):
         log.warning("%d valid quadruples, more than --max-quadruples %d: kept a reproducible "
                     "random %d of them", found["n_valid"], params.max_quadruples, len(quads))
-    no_grasp = None
+    no_grasp = refined = None
     if len(quads) == 0:
         no_grasp = quadruples.explain_no_quadruple(cands.xy_m, cands.usable, centroid, outline_m,
                                                    max_dist, params.min_interval)
+        if no_grasp.rule != "centroid_outside" and params.feature_scale_m > 0:
+            fine = refine_candidates(outline_m, params, centroid, max_dist)
+            if fine is not None:
+                refined = {"n_coarse": len(cands.xy_m), "n_fine": fine[3],
+                           "coarse_no_grasp": no_grasp.message}
+                cands, quads, found["n_valid"] = fine[:3]
+                no_grasp = None
+                log.info("no valid quadruple at %d samples; %d at %d samples thinned to %d "
+                         "candidates", refined["n_coarse"], found["n_valid"], refined["n_fine"],
+                         len(cands.xy_m))
     timings["quadruples"] = time.perf_counter() - t0
     return Plan(part=part, frame=frame, silhouette_px=sil, offset_px=off, contour_xy_m=outline_m,
                 candidates=cands, centroid_m=np.asarray(centroid, np.float64),
                 centroid_source=source, max_distance_m=max_dist, quadruples=quads,
                 params=params, no_grasp=no_grasp, timings_s=timings,
-                n_valid_quadruples=found["n_valid"])
+                n_valid_quadruples=found["n_valid"], refined=refined)
+
+
+REFINE_SAMPLES_PER_SCALE = 3
+"""A refined sampling puts this many samples in one feature scale (the tip's span)."""
+
+
+def refine_candidates(outline_m, params: PlanParams, centroid, max_dist: float):
+    """Candidates of a finer sampling, for an outline whose ``n_target + 1`` samples give no
+    valid quadruple: a periodic run of teeth or notches about as long as the sample spacing
+    and wider than the feature scale (a ring gear), whose samples fall alternately on teeth
+    and gaps, every one convex or next to a convex one.
+
+    The outline is sampled ``REFINE_SAMPLES_PER_SCALE`` times per feature scale (at most 16 x
+    ``n_target + 1``), classified as usual (``contour.make_candidates``), and thinned to one
+    point per run (``contour.thin_runs``: a tooth root, the middle of a flat stretch), at most
+    ``(n_target + 1) / 2`` usable ones, so the quadruple search stays the size of the paper's.
+
+    Returns
+    -------
+    (contour.Candidates, (k, 4) int32 quadruples, n_valid, n_fine samples) or None
+        None when the finer sampling gives no valid quadruple either.
+    """
+    closed = np.vstack([outline_m, outline_m[:1]])
+    perimeter = float(np.linalg.norm(np.diff(closed, axis=0), axis=1).sum())
+    n0 = params.n_target + 1
+    n = int(np.clip(np.ceil(perimeter * REFINE_SAMPLES_PER_SCALE / params.feature_scale_m),
+                    n0, 16 * n0))
+    if n <= n0:
+        return None
+    fine = contour.make_candidates(outline_m, n, params.convex_angle_deg, params.feature_scale_m)
+    keep = contour.thin_runs(fine.kind, fine.turn_deg, params.convex_angle_deg, n0 // 2)
+    cands = fine.take(keep)
+    found = {}
+    quads = quadruples.find_quadruples(cands.xy_m, cands.usable, centroid, max_dist,
+                                       params.min_interval, params.max_quadruples, found)
+    if len(quads) == 0:
+        return None
+    return cands, quads, found["n_valid"], n
 
 
 def plan_file(path: str, params: PlanParams):

@@ -62,6 +62,9 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
     if n_below:
         lines.append(f"{n_below} ringed: convex only at features narrower than "
                      f"{plan.params.feature_scale_m * 1e3:g} mm (--feature-scale-mm)")
+    if plan.refined is not None:
+        lines.append(f"no grasp at {plan.refined['n_coarse']} samples: {plan.refined['n_fine']} "
+                     f"samples thinned to these")
     if plan.no_grasp is not None:
         lines.append(f"no grasp: {plan.no_grasp.message}")
     scale = max(0.4, min(0.6, w / 1400))

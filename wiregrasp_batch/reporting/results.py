@@ -108,6 +108,8 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
         "n_valid_quadruples": int(plan.n_valid_quadruples or len(plan.quadruples)),
         "no_grasp_reason": None if ng is None else ng.message,
         "no_grasp_rule": None if ng is None else ng.rule,
+        # the n_target + 1 samples gave no quadruple, a finer sampling thinned to these did
+        "refined": plan.refined,
         "candidates": cands,
         "quadruples": np.asarray(plan.quadruples).tolist(),
         "timings_s": {k: round(float(v), 6) for k, v in plan.timings_s.items()},

@@ -23,6 +23,7 @@ import contextlib
 import fnmatch
 import glob
 import hashlib
+import json
 import logging
 import multiprocessing
 import os
@@ -165,6 +166,7 @@ class Job:
     crashes: int = 0
     body: int | None = None  # the body of the file (None: the whole file)
     copies: int = 1  # bodies with this mesh hash found in the sweep's files
+    also: list = field(default_factory=list)  # the other bodies computed by this job
 
 
 def _body_of(path: str, config: Config, body: int | None, sha256: str):
@@ -269,18 +271,20 @@ def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_has
 
 
 def _file_parts(path: str, sha: str, config: Config, store: Store, params_hash: str) -> list:
-    """(sha256, body index or None) of each part of a file: the whole file when it is done
-    already (one body), is one body, or cannot be split (its error then comes from the
-    worker)."""
+    """(sha256, body index or None, the body's own index or None) of each part of a file: the
+    whole file when it is done already (one body), is one body, or cannot be split (its error
+    then comes from the worker). A copy of an earlier body of the file (turned or not) is
+    that body's part."""
     if config.plan.bodies == "merged" or store.status(sha, params_hash) == "done":
-        return [(sha, None)]
+        return [(sha, None, None)]
     from wiregrasp_batch.pipeline import split_bodies
 
     try:
         bodies = split_bodies(path, config)
     except Exception:  # a bad file: the worker makes its error row
-        return [(sha, None)]
-    return [(b.sha256, b.index) for b in bodies]
+        return [(sha, None, None)]
+    first = [b if b.copy_of is None else bodies[b.copy_of] for b in bodies]
+    return [(f.sha256, f.index, b.index) for f, b in zip(first, bodies, strict=True)]
 
 
 def _status_line(row: dict, done: int, total: int) -> str:
@@ -386,8 +390,12 @@ def _sweep(store, inputs, out, config, cache_dir, workers, retry_errors, ray_add
         # stored relative to OUT, so that OUT can move and ``report OUT`` works from anywhere
         row = {**row, "out_dir": os.path.relpath(row["out_dir"], base) if row.get("out_dir")
                else None}
-        store.write_part(row, combos)
         job = work.seen.get(row["sha256"])
+        if job is not None and job.also and row.get("summary_json"):
+            # the bodies whose results are this row's: copies in its file, equal bodies elsewhere
+            row["summary_json"] = json.dumps({**json.loads(row["summary_json"]),
+                                              "copies": job.copies, "copy_bodies": job.also})
+        store.write_part(row, combos)
         row["copies"] = job.copies if job is not None else 1
         rows.append(row)
         log.info("%s", _status_line(row, len(rows), total))
@@ -417,10 +425,12 @@ def _add_file(work: _Work, path, problem, store, config, params_hash, out, retry
         sha = hashlib.sha256(os.fsencode(path)).hexdigest()
         work.unreadable.append(error_row(Job(path, sha, ""), params_hash, e.message))
         return
-    for sha, body in _file_parts(path, file_sha, config, store, params_hash):
+    for sha, body, own in _file_parts(path, file_sha, config, store, params_hash):
         store.add_path(sha, path)
         if sha in work.seen:  # same content: computed once
             work.seen[sha].copies += 1
+            work.seen[sha].also.append({"path": as_text(path),
+                                        "body": None if own is None else f"body_{own}"})
             continue
         status = store.status(sha, params_hash)
         if status == "done" or (status == "error" and not retry_errors):
