@@ -187,6 +187,12 @@ def test_sweep_has_a_row_per_distinct_body_and_finishes_parts_without_grasps(tmp
     split = find_bodies(tris)
     assert rows[0][5] == body_hash(tris[split.bodies[0]])
     assert "(x3: identical bodies computed once)" in printed
+    with sqlite3.connect(out / "results.sqlite") as c:
+        summary = json.loads(c.execute("SELECT summary_json FROM parts WHERE sha256 = ?",
+                                       (rows[0][5],)).fetchone()[0])
+    assert summary["copies"] == 3
+    assert [(os.path.basename(b["path"]), b["body"]) for b in summary["copy_bodies"]] == [
+        ("five.stl", "body_1"), ("five.stl", "body_2")]
     assert "no grasp: every point is convex" in printed
     assert json.loads((out / "parts" / os.listdir(out / "parts")[0] / "results.json")
                       .read_text())["summary"]

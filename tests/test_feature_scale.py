@@ -43,8 +43,9 @@ def test_gear_gets_quadruples_at_the_default_scale_and_none_at_zero():
     assert np.array_equal(new.candidates.below_scale, new.candidates.kind != CONVEX)
     # the sampling scale alone sees the teeth: a scale below the sample spacing changes nothing
     spacing_mm = 1e3 * np.linalg.norm(np.diff(paper.candidates.xy_m, axis=0), axis=1).mean()
-    fine = plan(tris, feature_scale_mm=0.5 * spacing_mm)
-    assert np.array_equal(fine.candidates.kind, paper.candidates.kind)
+    kind, below = classify_at_scale(paper.contour_xy_m, paper.candidates.turn_deg, 10.0,
+                                    0.5e-3 * spacing_mm)
+    assert np.array_equal(kind, paper.candidates.kind) and not below.any()
 
 
 @pytest.mark.parametrize("make", [shapes.square, shapes.l_shape, shapes.ring, shapes.disc,
@@ -118,5 +119,60 @@ def test_gear_grasps_succeed_in_the_physics():
         prep = prepare(stl, cfg, decompose=False)
     assert prep.n_valid > 1000 and prep.n_grasps == 8
     prep = dataclasses.replace(prep, pieces=shapes.gear_pieces())
+    v = validate(prep, cfg)
+    assert v.result.counts["success"] == 8, v.result.counts
+
+
+RIM = dict(teeth=40, pitch_mm=8.0, depth_mm=4.0)  # 101.9 mm across: teeth wider than 4.5 mm
+
+
+def test_a_toothed_rim_gets_its_tooth_roots_at_the_defaults():
+    """40 teeth of pitch 8 mm, 4 mm deep: the 81 samples fall alternately on teeth and gaps,
+    all convex or next to a convex one; the finer sampling finds a concave root in every gap,
+    thinned to one point per root (usable) and one per tooth (convex), pointing at the axis."""
+    tris = shapes.toothed_rim(**RIM)
+    p = plan(tris)
+    assert p.refined is not None and p.refined["n_coarse"] == 81
+    assert p.refined["coarse_no_grasp"].startswith("every point is convex")
+    assert p.no_grasp is None and len(p.quadruples) > 1000
+    c = p.candidates
+    assert len(c.xy_m) == 80 and c.usable.sum() == 40 and (c.kind[c.usable] == 0).all()
+    r_tip = RIM["teeth"] * RIM["pitch_mm"] / (2 * np.pi) * 1e-3
+    radius = np.linalg.norm(c.xy_m[c.usable], axis=1)
+    assert radius.max() < r_tip  # every usable point is down in a gap, below the tooth tips
+    inward = -c.xy_m[c.usable] / radius[:, None]
+    assert np.sum(inward * c.dir_xy[c.usable], axis=1).min() > 0.99
+    # the paper's rule (scale 0) is the paper's sampling too: no refinement, no grasp
+    paper = plan(tris, feature_scale_mm=0.0)
+    assert paper.refined is None and len(paper.quadruples) == 0
+
+
+def test_teeth_too_narrow_for_a_wire_give_a_flat_rim():
+    """60 teeth of pitch 6 mm, 3 mm deep: the wire (3 mm across with its clearance) does not
+    reach down a gap, the finer sampling lets every tooth go (below the feature scale), and
+    the rim is one run of usable points, thinned to points around the whole turn."""
+    p = plan(shapes.toothed_rim(teeth=60, pitch_mm=6.0, depth_mm=3.0))
+    assert p.refined is not None and len(p.quadruples) > 100
+    c = p.candidates
+    assert c.usable.all() and 20 <= len(c.xy_m) <= 41
+    angle = np.sort(np.arctan2(c.xy_m[:, 1], c.xy_m[:, 0]))
+    assert np.diff(np.r_[angle, angle[0] + 2 * np.pi]).max() < 3 * 2 * np.pi / len(angle)
+
+
+def test_toothed_rim_grasps_lift_the_rim():
+    """Eight seeded grasps of the rim at the defaults (tooth roots), lifted on MuJoCo C (0.5 s:
+    40 mm of rise) with its exact convex pieces: every one carries it."""
+    pytest.importorskip("mujoco")
+    import tempfile
+
+    from wiregrasp_batch.pipeline import prepare, validate
+
+    cfg = Config(plan=PlanParams(units="mm"),
+                 sim=SimParams(backend="mujoco", lift_s=0.5, settle_s=0.05, max_combinations=8))
+    with tempfile.TemporaryDirectory() as d:
+        stl = shapes.write_binary_stl(os.path.join(d, "rim.stl"), shapes.toothed_rim(**RIM))
+        prep = prepare(stl, cfg, decompose=False)
+    assert prep.plan.refined is not None and prep.n_grasps == 8
+    prep = dataclasses.replace(prep, pieces=shapes.toothed_rim_pieces(**RIM))
     v = validate(prep, cfg)
     assert v.result.counts["success"] == 8, v.result.counts

@@ -5,6 +5,7 @@ Orchestrates the pure stages; reads and writes no files.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -232,6 +233,8 @@ def refine_candidates(outline_m, params: PlanParams, centroid, max_dist: float):
     ``n_target + 1``), classified as usual (``contour.make_candidates``), and thinned to one
     point per run (``contour.thin_runs``: a tooth root, the middle of a flat stretch), at most
     ``(n_target + 1) / 2`` usable ones, so the quadruple search stays the size of the paper's.
+    The points keep their positions; their directions are the inward normals of the outline
+    smoothed at the feature scale (``contour.smoothed_samples``), which the tip spans.
 
     Returns
     -------
@@ -246,6 +249,11 @@ def refine_candidates(outline_m, params: PlanParams, centroid, max_dist: float):
     if n <= n0:
         return None
     fine = contour.make_candidates(outline_m, n, params.convex_angle_deg, params.feature_scale_m)
+    # the tip spans the feature scale: it points along the outline's normal at that scale (at a
+    # tooth root, towards the axis, whichever flank the nearest sample lies on)
+    smooth = contour.smoothed_samples(contour.make_clockwise(outline_m), n,
+                                      params.feature_scale_m)
+    fine = dataclasses.replace(fine, dir_xy=contour.inward_directions(smooth))
     keep = contour.thin_runs(fine.kind, fine.turn_deg, params.convex_angle_deg, n0 // 2)
     cands = fine.take(keep)
     found = {}
