@@ -56,3 +56,19 @@ def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     steps = [ln for ln in lines if ln.startswith("t ")]
     assert len(steps) == 6  # 600 steps, every 100th
     assert "bed-" in steps[0] and "wire rise" in steps[0]
+
+
+def test_rim_lift_lifts_seeded_grasps_of_a_refined_rim(capsys):
+    """scripts/rim_lift.py: two grasps of the 40-tooth rim (refined plan) lifted briefly; one
+    JSON line with both verdicts."""
+    import json
+    import runpy
+
+    import pytest
+
+    pytest.importorskip("mujoco")
+    mod = runpy.run_path(os.path.join(HERE, "..", "scripts", "rim_lift.py"), run_name="rim_lift")
+    doc = mod["main"](["--grasps", "2", "--lift-s", "0.3"])
+    assert doc["refined"]["n_fine"] > doc["refined"]["n_coarse"] == 81
+    assert doc["grasps"] == 2 and sum(doc["counts"].values()) == 2
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == doc

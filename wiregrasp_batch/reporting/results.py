@@ -83,7 +83,7 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
               "dir": [float(d[0]), float(d[1])], "turn_deg": float(t)}
              for p, k, d, t in zip(c.xy_m, c.kind, c.dir_xy, c.turn_deg, strict=True)]
     ng = plan.no_grasp
-    doc = {
+    return {
         "part": os.path.abspath(part_path),
         "sha256": sha256,
         "body": body_to_dict(body),
@@ -111,7 +111,8 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
         # the n_target + 1 samples gave no quadruple, a finer sampling thinned to these did
         "refined": plan.refined,
         "candidates": cands,
-        "quadruples": np.asarray(plan.quadruples).tolist(),
+        # a copy's are the first's, the same indices: listed there once
+        "quadruples": None if plan.moved_by is not None else np.asarray(plan.quadruples).tolist(),
         "timings_s": {k: round(float(v), 6) for k, v in plan.timings_s.items()},
         "shells": None if body is None else shells_to_dict(body, plan.part.scale_to_m),
         # a copy: the plan of body ``copy_of`` moved (rotation about z, then offset)
@@ -119,9 +120,6 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
             "body": body.copy_of, **plan.moved_by.to_dict(),
             "quadruples_in": f"body_{body.copy_of}/plan.json"},
     }
-    if plan.moved_by is not None:  # the same indices as the first's: listed there once
-        doc["quadruples"] = None
-    return doc
 
 
 def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None,
