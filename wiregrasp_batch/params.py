@@ -530,7 +530,9 @@ class TrialParams:
 # 5: combinations carry their trials' success probability and rank.
 # 6: early success (a grasp proven steady is decided then: metrics up to the decision), and
 #    t_decided_s per combination.
-RESULTS_VERSION = 6
+# 7: bodies by contact (shells crossing or within --fuse-gap-mm are one part, crossing closed
+#    shells joined), copies of a body moved from its first, refined samples on toothed rims.
+RESULTS_VERSION = 7
 
 
 @dataclass(frozen=True)

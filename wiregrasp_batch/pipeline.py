@@ -336,15 +336,16 @@ def _planned(path, config: Config, on_plan, body) -> Prepared:
 
 
 def _given(path, config: Config, placements) -> Prepared:
+    """The whole file as the part of given placements: a file of one body as ``plan`` makes it
+    (its crossing shells joined), else the file's triangles as they are."""
     from wiregrasp_batch.planning.hooks import poses_from_placements
     from wiregrasp_batch.planning.loading import read_stl
     from wiregrasp_batch.planning.part import make_part
-    from wiregrasp_batch.planning.plan import check_scale
 
-    raw = read_stl(path)
-    check_scale(path, raw.triangles, config.plan.units)
-    part = make_part(raw.triangles, config.plan.units, config.plan.orientation)
-    return Prepared(path=path, sha256=raw.sha256, part=part,
+    bodies = split_bodies(path, config)
+    tris = bodies[0].triangles if len(bodies) == 1 else read_stl(path).triangles
+    part = make_part(tris, config.plan.units, config.plan.orientation)
+    return Prepared(path=path, sha256=bodies[0].file_sha256, part=part,
                     poses=poses_from_placements(placements))
 
 
