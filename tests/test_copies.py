@@ -168,3 +168,23 @@ def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
     assert bodies[1].sha256 != bodies[0].sha256 and bodies[1].copy_of == 0
     assert parts == [(bodies[0].sha256, 0, 0), (bodies[0].sha256, 0, 1),
                      (bodies[2].sha256, 2, 2)]
+
+
+def test_a_turned_copy_laid_flat_rests_on_the_first_ones_face(tmp_path):
+    """--orientation flat: an L plate standing on its edge, and a copy turned by 37 degrees.
+    The copy's part is its own triangles under its plan's orientation transform (the first's,
+    turned with it: the same face down), so its moved plan is a plan of the copy."""
+    stand = shapes.l_shape(40, 15, 6)[..., [0, 2, 1]] * [1, -1, 1]
+    stand = stand[:, ::-1]  # the same solid stood up (outward faces kept)
+    stl = shapes.write_binary_stl(tmp_path / "stand.stl", np.concatenate(
+        [stand, shapes.rotate_z(stand, 37.0) + [100, 0, 0]]))
+    cfg = Config(plan=PlanParams(units="mm", orientation="flat"))
+    first, copy = split_bodies(stl, cfg)
+    assert copy.copy_of == 0
+    p0 = plan_body(first, cfg)
+    assert not np.allclose(p0.part.transform, np.eye(4))  # laid down
+    moved = move_plan_to(p0, copy)
+    own = (copy.triangles.reshape(-1, 3) * 1e-3) @ moved.part.transform[:3, :3].T
+    d = np.linalg.norm(moved.part.vertices[:, None] - own[None], axis=2).min(axis=1)
+    assert d.max() < 1e-7
+    assert np.ptp(moved.part.vertices[:, 2]) == pytest.approx(0.006, abs=1e-7)  # lying flat
