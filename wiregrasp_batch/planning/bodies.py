@@ -236,9 +236,8 @@ def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION,
         groups.setdefault(top(i), []).append(i)
     groups = list(groups.values())  # root positions, each group in increasing shell order
 
-    size = _sizes(tris, [shells[r] for r in roots],
-                  "volume" if all(closed[r] for r in roots) else "area")
     measure = "volume" if all(closed[r] for r in roots) else "area"
+    size = _sizes(tris, [shells[r] for r in roots], measure)
     sizes = np.array([sum(size[i] for i in g) for g in groups])
     keep = sizes >= min_fraction * sizes.max()
     shell_sets = [sorted(int(m) for i in g for m in members[roots[i]]) for g in groups]
