@@ -156,7 +156,8 @@ def test_bench_command_end_to_end_at_the_smallest_sizes(tmp_path, capsys):
     e = doc["end_to_end"]
     assert e["n_combinations"] == 2 and e["sim_seconds"] == pytest.approx(0.22)
     assert e["backend"] == "cpu" and e["retire_failed"]
-    assert {"simulate", "scene", "decompose"} <= set(e["stages_s"])
+    # the decomposition is timed apart (decompose_first_s), not as a stage of the validation
+    assert {"simulate", "scene"} <= set(e["stages_s"]) and "decompose" not in e["stages_s"]
     # the decomposition both ways: CoACD's own time (recorded with the cache entry) and a load
     assert e["decompose_cold_s"] > 0 and e["decompose_cached_s"] >= 0
     k = doc["end_to_end_keep_failed"]  # the same grasps with failed worlds never parked

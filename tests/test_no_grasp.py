@@ -119,7 +119,7 @@ def test_plan_and_run_without_a_grasp_finish_with_the_reason(tmp_path, capsys):
     out = tmp_path / "r"
     code, printed, err = run_cli(capsys, "run", stl, "--out", out, "--feature-scale-mm", "0",
                                  "--backend", "mujoco")
-    assert code == 0 and err == ""
+    assert code == 3 and err == ""  # finished, with no grasp to send
     assert json.loads((out / "plan.json").read_text())["no_grasp_rule"] == "convex"
     res = json.loads((out / "results.json").read_text())
     s = res["summary"]
@@ -127,3 +127,4 @@ def test_plan_and_run_without_a_grasp_finish_with_the_reason(tmp_path, capsys):
     assert s["no_grasp_reason"] == doc["no_grasp_reason"]
     assert (out / "combinations.csv").read_text().count("\n") == 1  # the header
     assert "no grasp: every point is convex" in printed
+    assert res["best"] is None and res["no_best"]["reason"].startswith("no valid quadruple: ")

@@ -516,7 +516,8 @@ def test_ctrl_c_while_the_worker_is_idle_prints_one_line(tmp_path):
     # Three parts, two workers' worth of look-ahead: once two are done the third is prepared,
     # the worker waits for work and the driver validates.
     parts = {f"box{k}.stl": shapes.square(30.0 + 4 * k, 8.0) for k in range(3)}
-    proc = _start_sweep(tmp_path, parts, 2, slow=["--lift-s", "1.5", "--max-combinations", "48"],
+    proc = _start_sweep(tmp_path, parts, 2, slow=["--lift-s", "1.5", "--max-combinations", "48",
+                                                  "--trials", "16", "--fixed-trials"],
                         then="parts/box2-*/plan.json")
     time.sleep(1.0)  # the worker finishes box2 (a box: no CoACD) and waits
     err = _stop(proc, "SIGINT")

@@ -14,8 +14,9 @@ from helpers import assert_error_line, run_cli
 
 from wiregrasp_batch.cli import main
 
+# two trials per grasp, one round: the sweep's rows, not the race (tests/test_answer.py)
 FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
-        "4", "--workers", "1", "--quiet"]
+        "4", "--trials", "2", "--fixed-trials", "--workers", "1", "--quiet"]
 
 
 def make_parts(folder, n=3, broken=True, duplicate=True):
@@ -144,7 +145,26 @@ def _chromium():
     return None
 
 
+def _dump_dom(chromium, url, profile):
+    """The page's DOM after its scripts ran, as headless Chromium sees it (no network)."""
+    r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={profile}", "--virtual-time-budget=5000",
+                        "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    return r.stdout
+
+
+def _parts_csv(out):
+    import csv
+
+    with open(out / "report" / "parts.csv", newline="") as f:
+        return {os.path.basename(r["path"]): r for r in csv.DictReader(f)}
+
+
 def test_report_opens_in_headless_chromium(tmp_path, capsys):
+    import re
+
     parts = make_parts(tmp_path / "in", n=2)
     out = tmp_path / "out"
     sweep(parts, "--out", out, capsys=capsys)
@@ -153,20 +173,60 @@ def test_report_opens_in_headless_chromium(tmp_path, capsys):
     index = out / "report" / "index.html"
     for f in ("parts.csv", "combinations.csv"):
         assert (out / "report" / f).stat().st_size > 0
+    # parts.csv: each done part's grasp to send, its lower bound and whether it is robust
+    table = _parts_csv(out)
+    for name in ("box0.stl", "box1.stl"):
+        row = table[name]
+        assert row["best_grasp"].isdigit() and float(row["best_p_lower"]) > 0
+        assert row["robust"] in ("0", "1")
+    assert table["broken.stl"]["best_grasp"] == ""
     chromium = _chromium()
     if chromium is None:
         pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium)")
-    r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                        "--no-first-run", "--disable-background-networking",
-                        "--disable-component-update", "--disable-sync",
-                        f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=5000",
-                        "--dump-dom", index.as_uri()], capture_output=True, text=True,
-                       timeout=120)
-    dom = r.stdout
+    dom = _dump_dom(chromium, index.as_uri(), tmp_path / "chrome")
     for name in ("box0.stl", "box1.stl", "broken.stl"):
         assert f'data-part="{name}"' in dom
     # 2 done parts x (Fig. 4 + best grasp) images, all loaded by the browser.
     assert 'data-images="4/4 loaded, 0 failed"' in dom
+    # the columns of the answer, and the grasp to send of each done part in its row
+    for col in ("best_grasp", "p_lower", "robust", "files"):
+        assert f'data-col="{col}"' in dom
+    for name in ("box0.stl", "box1.stl"):
+        row = re.search(rf'<tr data-part="{name}">(.*?)</tr>', dom, re.S).group(1)
+        assert f">{table[name]['best_grasp']}</td>" in row
+        assert (">yes</td>" if table[name]["robust"] == "1" else ">no</td>") in row
+        # links to the part's files, relative to the report, to files that exist
+        links = re.findall(r'href="(\.\./parts/[^"]+)"', row)
+        assert {os.path.basename(h) for h in links} >= {"results.json", "scene.xml",
+                                                         "best_grasp.json"}
+        for h in links:
+            assert (out / "report" / h).resolve().is_file(), h
+    # the chart: one bar per done part and the sweep's, drawn from the page itself
+    chart = re.search(r'<svg[^>]*data-chart="verdicts".*?</svg>', dom, re.S).group(0)
+    assert chart.count('class="success"') == 3
+    # sorted by the browser: part names descending, from the page's own address
+    dom = _dump_dom(chromium, index.as_uri() + "#sort=-part", tmp_path / "chrome")
+    assert 'data-sorted="-part"' in dom
+    assert re.findall(r'<tr[^>]* data-part="([^"]+)"', dom) == ["broken.stl", "box1.stl",
+                                                               "box0.stl"]
+
+
+def test_report_has_an_explicit_row_for_a_part_without_a_successful_grasp(tmp_path, capsys):
+    """Tips too short to reach under the box (0.2 mm): every grasp falls. The part is done,
+    with no grasp to send, and the report says so in its row."""
+    parts = make_parts(tmp_path / "in", n=1, broken=False, duplicate=False)
+    out = tmp_path / "out"
+    code = main(["sweep", str(parts), "--out", str(out), *FAST, "--max-combinations", "2",
+                 "--tip-length-mm", "0.2"])
+    assert code == 0 and main(["report", str(out)]) == 0
+    capsys.readouterr()
+    row = _parts_csv(out)["box0.stl"]
+    assert row["status"] == "done" and row["n_success"] == "0" and row["best_grasp"] == ""
+    page = (out / "report" / "index.html").read_text()
+    assert '<tr class="nogrip" data-part="box0.stl">' in page
+    assert ("no successful grasp: none of 2 succeeded (fall 2, tilt 0, unstable 0)" in page)
+    assert "failure modes" in page and "failures.png" in page
+    assert "1 without a successful grasp" in page
 
 
 def test_params_hash_ignores_speed_only_options():

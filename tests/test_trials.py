@@ -48,8 +48,11 @@ def grasps(rows):
     return HookPoses(xy_m=xy, yaw_rad=yaw)
 
 
-def config(backend="mujoco", **trial_kw):
-    return Config(sim=SimParams(backend=backend, **SHORT), trials=TrialParams(**trial_kw))
+def config(backend="mujoco", race=False, **trial_kw):
+    """A short lift on ``backend``; the trials in one round of a fixed number unless
+    ``race``."""
+    return Config(sim=SimParams(backend=backend, **SHORT),
+                  trials=TrialParams(race=race, **trial_kw))
 
 
 def nominal_and_prepared(poses, cfg):
@@ -133,7 +136,8 @@ def test_scores_count_successes_and_take_margins_over_the_successes():
 def test_trial_parameters_key_the_sweep_but_the_listing_length_does_not():
     base = Config().params_hash()
     assert Config(trials=TrialParams(ranking_size=5)).params_hash() == base
-    assert Config(trials=TrialParams(trials=8)).params_hash() != base
+    assert Config(trials=TrialParams(trials=16)).params_hash() != base
+    assert Config(trials=TrialParams(robust_p_lower=0.8)).params_hash() != base
     assert Config(trials=TrialParams(friction_min=0.6)).params_hash() != base
 
 
@@ -312,7 +316,7 @@ def test_validate_ranks_every_given_grasp_failing_ones_included(tmp_path, capsys
         [(0.0215, 0.0, True), (0.0245, 0.0, False), (0.0215, 0.0, False)]))
     out = tmp_path / "o"
     assert main(["validate", stl, "--grasps", gj, "--out", str(out), "--trials", "4",
-                 "--ranking-size", "2", *FAST]) == 0
+                 "--fixed-trials", "--ranking-size", "2", *FAST]) == 0
     printed = capsys.readouterr().out
     doc = json.loads((out / "results.json").read_text())
     combos = doc["combinations"]
@@ -321,13 +325,16 @@ def test_validate_ranks_every_given_grasp_failing_ones_included(tmp_path, capsys
     assert combos[0]["successes"] == 0 and combos[2]["successes"] == 4
     for c in combos:
         assert c["p_lower"] <= c["success_probability"] <= c["p_upper"]
-    assert [e["index"] for e in doc["ranking"]] == [2, 1]  # the 2 best (--ranking-size)
-    assert doc["best"] == 2 and doc["summary"]["ranking"]["n_ranked"] == 3
+    assert [e["grasp"] for e in doc["ranking"]] == [2, 1]  # the 2 best (--ranking-size)
+    assert doc["best"]["grasp"] == 2 and doc["summary"]["ranking"]["n_ranked"] == 3
     assert "robust successes (lower bound >= 0.9)  0 of 3 ranked" in printed
-    assert "--trials 35 can reach it" in printed
+    assert ("no grasp reached robust within the budget; best p_lower = 0.51 (grasp 2, 4/4 "
+            "trials; --fixed-trials: 4 trials give at most 0.51, --trials 35 can reach 0.9)"
+            in printed)
     header = (out / "combinations.csv").read_text().splitlines()[0].split(",")
-    assert header[-6:] == ["trials", "successes", "success_probability", "p_lower", "p_upper",
-                           "rank"]
+    assert header[0] == "grasp"
+    assert header[-8:] == ["trials", "successes", "success_probability", "p_lower", "p_upper",
+                           "rank", "worst_trial_tilt_deg", "worst_trial_slip_mm"]
 
 
 def test_run_with_trials_off_and_export_of_the_best(tmp_path, capsys):
@@ -342,11 +349,11 @@ def test_run_with_trials_off_and_export_of_the_best(tmp_path, capsys):
     assert "robust" not in capsys.readouterr().out
     out2 = tmp_path / "o2"
     assert main(["run", stl, "--out", str(out2), "--max-combinations", "3", "--trials", "2",
-                 "--rank-top", "2", "--export-grasp", "best", *FAST]) == 0
+                 "--fixed-trials", "--rank-top", "2", "--export-grasp", "best", *FAST]) == 0
     doc = json.loads((out2 / "results.json").read_text())
     ranked = [c for c in doc["combinations"] if c["rank"] is not None]
     assert len(ranked) == 2 and len(doc["ranking"]) == 2
-    assert doc["best"] == doc["ranking"][0]["index"]
+    assert doc["best"]["grasp"] == doc["ranking"][0]["grasp"]
     assert "robust successes" in capsys.readouterr().out
 
 
@@ -365,9 +372,9 @@ def test_sweep_stores_the_probabilities_and_the_report_shows_the_best(tmp_path, 
     shapes.write_binary_stl(folder / "box.stl", shapes.square(40.0, 10.0))
     out = tmp_path / "out"
     assert main(["sweep", str(folder), "--out", str(out), "--max-combinations", "3",
-                 "--trials", "2", "--workers", "1", "--quiet", *FAST]) == 0
+                 "--trials", "2", "--fixed-trials", "--workers", "1", "--quiet", *FAST]) == 0
     with sqlite3.connect(out / "results.sqlite") as c:
-        got = c.execute("SELECT idx, trials, successes, p_lower, p_upper, rank FROM "
+        got = c.execute("SELECT grasp, trials, successes, p_lower, p_upper, rank FROM "
                         "combinations ORDER BY rank").fetchall()
     assert len(got) == 3 and all(r[1] == 2 and r[3] <= r[4] for r in got)
     assert [r[5] for r in got] == [1, 2, 3]
@@ -386,8 +393,8 @@ def test_sweep_stores_the_probabilities_and_the_report_shows_the_best(tmp_path, 
     Store(str(old)).close()
     with sqlite3.connect(old) as c:
         cols = [r[1] for r in c.execute("PRAGMA table_info(combinations)")]
-    assert cols[-6:] == ["trials", "successes", "success_probability", "p_lower", "p_upper",
-                         "rank"]
+    assert cols[-9:] == ["trials", "successes", "success_probability", "p_lower", "p_upper",
+                         "rank", "worst_trial_tilt_deg", "worst_trial_slip_mm", "grasp"]
 
 
 def test_bench_ranking_row(tmp_path, capsys):

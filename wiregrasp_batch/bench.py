@@ -367,7 +367,9 @@ def ranking_row(part, prepared, backend, lift_s, cache_dir, rank_top: int, trial
     from wiregrasp_batch.pipeline import rank, validate
 
     prep = prepared[0].subset(combinations or None, 0)
-    tp = TrialParams(trials=trials, rank_top=rank_top)
+    # one round of a fixed number of trials: the same lifts on both backends
+    tp = TrialParams(trials=trials, rank_top=rank_top, race=False, max_trials=max(trials, 1),
+                     trial_budget=max(trials * rank_top, trials, 1))
     config = Config(sim=SimParams(lift_s=lift_s, backend=backend), trials=tp)
     t0 = time.perf_counter()
     nominal = validate(prep, config, cache_dir)

@@ -23,6 +23,7 @@ from wiregrasp_batch.params import (
     flag_of,
 )
 from wiregrasp_batch.physics.decompose import DecompositionError
+from wiregrasp_batch.versions import version_line
 
 log = logging.getLogger("wiregrasp_batch")
 
@@ -96,6 +97,8 @@ def _export_arg(value: str):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="wiregrasp_batch",
                 description="Find and prove grasps for four-wire grippers from STL files.")
+    p.add_argument("--version", action="version", version=version_line(),
+                   help="the tool's version and the MuJoCo, mujoco_warp and Warp it runs on")
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     p.add_argument("--verbose", action="store_true", help="also print the library's info lines")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -108,17 +111,21 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, help="output folder (with several bodies: "
                                                    "OUT/bodies.json and OUT/body_K/)")
     pl.add_argument("--export-grasp", type=_export_arg, action="append", default=[],
-                    metavar="K", help="also write quadruple K merged with its hooks as GLB and "
-                                      "STL (repeatable); the best grasp comes from the trials' "
-                                      "ranking, which plan does not run: use run PART "
-                                      "--export-grasp best")
+                    metavar="K", help="also write quadruple K (the grasp's number) merged "
+                                      "with its hooks as GLB and STL, and its hooks as "
+                                      "grasp_K.json, validate --grasps input (repeatable); the "
+                                      "best grasp comes from the trials' ranking, which plan "
+                                      "does not run: use run PART --export-grasp best")
     add_param_options(pl, PlanParams, "planning")
     pl.set_defaults(func=cmd_plan)
 
     rn = sub.add_parser("run", help="plan a part, then validate every quadruple in physics",
                         description="Plan, then lift every valid quadruple in one batched "
-                                    "simulation. Writes plan.json, candidates.png, results.json, "
-                                    "combinations.csv, scene.xml and best_grasp.png.")
+                                    "simulation and race the successes through perturbed "
+                                    "trials. Writes plan.json, candidates.png, results.json, "
+                                    "combinations.csv, scene.xml, and best_grasp.png and "
+                                    "best_grasp.json (the grasp to send) or failures.png (none "
+                                    "succeeded). Exit status 3: no grasp to send.")
     rn.add_argument("part", help="STL file (binary or ASCII)")
     rn.add_argument("--out", required=True, help="output folder (with several bodies: "
                                                    "OUT/bodies.json and OUT/body_K/)")
@@ -126,10 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="no progress display (there is none either when stderr is not a "
                          "terminal)")
     rn.add_argument("--export-grasp", type=_export_arg, action="append", default=[],
-                    metavar="K|best", help="also write quadruple K of the plan, or the best "
-                                           "grasp (top-ranked; without a ranking the best "
+                    metavar="K|best", help="also write quadruple K of the plan (the grasp's "
+                                           "number), or the grasp to send (the best-ranked "
                                            "nominal success), merged with its hooks as GLB and "
-                                           "STL (repeatable)")
+                                           "STL, and its hooks as grasp_K.json (repeatable)")
     add_param_options(rn, PlanParams, "planning")
     _add_physics_options(rn)
     rn.set_defaults(func=cmd_run)
@@ -137,7 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     va = sub.add_parser("validate", help="validate given hook placements on a part",
                         description="Lift given grasps. GRASPS.json: a list of grasps, each a "
                                     "list of four {x_m, y_m, dir: [dx, dy]} in the part frame of "
-                                    "plan.json.")
+                                    "plan.json (best_grasp.json is one); a grasp's number is "
+                                    "its index in the file. Exit status 3: no grasp succeeded.")
     va.add_argument("part", help="STL file")
     va.add_argument("--grasps", required=True, help="GRASPS.json")
     va.add_argument("--out", required=True, help="output folder")
@@ -321,7 +329,7 @@ def _body_row(body, plan, bodies) -> dict:
 def _export_grasps(a, config, body, plan) -> None:
     """``--export-grasp K``: the whole file must have quadruple K; a body without it is
     noted and skipped."""
-    from wiregrasp_batch.reporting.results import export_grasp
+    from wiregrasp_batch.reporting.exports import export_grasp
 
     n_quads = len(plan.quadruples)
     for k in a.export_grasp:
@@ -356,6 +364,9 @@ def _finish_bodies(a, config, bodies, rows) -> None:
             rate = r["success_rate"]
             what += (f", {r['n_combinations']} validated, {r['n_success']} success "
                      f"({100 * (rate or 0):.1f} %)")
+        if "best_grasp" in r:
+            what += ("; no grasp to send" if r["best_grasp"] is None else
+                     f"; send grasp {r['best_grasp']}" + (" (robust)" if r["robust"] else ""))
         print(f"  {r['dir']}{copy}: {what}")
     print(f"wrote {shown(os.path.join(a.out, 'bodies.json'))} and a folder per body")
 
@@ -389,82 +400,16 @@ def cmd_plan(a) -> int:
     return 0
 
 
-def _robust_row(r):
-    """The summary's row of robust successes (``r``: summary['ranking'])."""
-    from wiregrasp_batch.physics.ranking import trials_for_robust
-
-    text = f"{r['n_robust']} of {r['n_ranked']} ranked, {r['trials']} trials each"
-    if r["best_possible_p_lower"] < r["robust_p_lower"]:
-        text += (f" (the bound is at most {r['best_possible_p_lower']:.2f} with "
-                 f"{r['trials']} trials: --trials {trials_for_robust(r['robust_p_lower'])} "
-                 f"can reach it)")
-    return (f"robust successes (lower bound >= {r['robust_p_lower']:g})", text)
-
-
-def _print_ranking(summary, ranking, n_show: int = 3) -> None:
-    """The ranking's time and its best grasps, under the summary."""
-    r = summary.get("ranking")
-    if r is None:
-        return
-    print(f"  ranking: {r['n_ranked']} grasps x {r['trials']} trials in "
-          f"{r['wall_seconds']:.1f} s" + (f" on {r['backend']}" if r["backend"] else ""))
-    for e in ranking[:n_show]:
-        print(f"    {e['rank']}. grasp {e['index']}: {e['successes']}/{e['trials']} "
-              f"succeeded, p {e['success_probability']:.2f} (95 % interval "
-              f"{e['p_lower']:.2f}-{e['p_upper']:.2f}), margin "
-              + ("-" if e["margin"] is None else f"{e['margin']:.2f}"))
-    for n in r["notes"]:
-        print(f"  note (trials): {n}")
-
-
-def _print_summary(name, summary):
-    if summary.get("no_grasp_reason"):
-        print(f"{name}  (no valid quadruple: nothing to validate)")
-        print(f"  number of valid candidate points  {summary['n_candidates']}")
-        print("  number of valid combinations      0")
-        print(f"  no grasp: {summary['no_grasp_reason']}")
-        return
-    rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
-             else summary["n_candidates"]),
-            ("number of valid combinations", summary["n_combinations"]
-             if summary.get("n_valid_combinations") in (None, summary["n_combinations"])
-             else f"{summary['n_valid_combinations']} ({summary['n_combinations']} validated: "
-                  f"a seeded subset)"),
-            ("number of cases falling", summary["n_fall"]),
-            ("number of cases tilting", summary["n_tilt"]),
-            ("number of cases unstable", summary["n_unstable"]),
-            ("number of success combinations", summary["n_success"]
-             if not summary.get("early_success") else
-             f"{summary['n_success']} ({summary['n_success_decided_early']} proven steady "
-             f"before the lift's end)"),
-            ("success rate", "-" if summary["success_rate"] is None
-             else f"{100 * summary['success_rate']:.1f} %")]
-    if summary.get("ranking"):
-        rows.append(_robust_row(summary["ranking"]))
-    width = max(len(r[0]) for r in rows)
-    rate = summary.get("grasps_per_s")
-    print(f"{name}  ({summary['backend']} on {summary['device']}, "
-          f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
-          f"{summary['wall_seconds']:.1f} s wall"
-          + ("" if rate is None else f", {rate:.3g} grasps/s") + ")")
-    for k, v in rows:
-        print(f"  {k:<{width}}  {v}")
-    pen = summary["max_rest_penetration_mm"]
-    if pen is not None:
-        lim = summary["penetration_limit_mm"]
-        print(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} (target < {0.1 * lim:g}, "
-              f"untrusted above {lim:g})")
-    for n in summary["notes"]:
-        print(f"  note: {n}")
-
-
 def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=True,
                         every: bool = False):
     """Validate ``prep``, rank it (every grasp with ``every``, else its nominal successes) and
     write its results into ``out`` (default ``--out``); a part without grasps gets an empty
-    result with its reason. Returns (summary, Validation or None, Ranking or None)."""
+    result with its reason. Returns (results.json's document, Validation or None, Ranking or
+    None)."""
     from wiregrasp_batch.pipeline import rank, validate
+    from wiregrasp_batch.reporting import text
     from wiregrasp_batch.reporting.results import (
+        FAILURE_PICTURE,
         no_grasp_summary,
         validation_summary,
         write_validation,
@@ -476,40 +421,55 @@ def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=
     label = shown(os.path.basename(a.part)) if body is None else _label(a, body)
     val = ranking = None
     if prep.n_grasps == 0:
-        summary = no_grasp_summary(prep.n_candidates, time.perf_counter() - t_start,
-                                   config.sim, prep.plan.no_grasp.message)
+        summary = no_grasp_summary(prep, time.perf_counter() - t_start, config,
+                                   prep.plan.no_grasp.message)
     else:
         val = validate(prep, config, cache_dir=a.cache_dir, progress=progress)
         ranking = rank(prep, val, config, cache_dir=a.cache_dir, every=every,
                        progress=progress)
-        summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
-                                     config.sim, prep.n_valid, ranking)
-    doc = write_validation(out, val, summary, config.to_dict(), prep.indices, a.part, sha, body,
-                           ranking, config.trials.ranking_size)
+        summary = validation_summary(val, prep, time.perf_counter() - t_start, config, ranking)
+    doc = write_validation(out, val, summary, config, prep, a.part, sha, body, ranking)
     if show:
-        _print_summary(label, summary)
-        _print_ranking(summary, doc["ranking"] or [])
-        print(f"wrote {shown(os.path.join(out, 'results.json'))}, combinations.csv"
-              + (", scene.xml, best_grasp.png" if val is not None else ""))
-    return summary, val, ranking
+        for line in (text.summary_lines(label, summary) + text.ranking_lines(
+                summary, doc["ranking"] or []) + text.answer_lines(doc)):
+            print(line)
+        files = ""
+        if val is not None:
+            files = (", scene.xml, best_grasp.png, best_grasp.json" if doc["best"] is not None
+                     else f", scene.xml, {FAILURE_PICTURE}")
+        print(f"wrote {shown(os.path.join(out, 'results.json'))}, combinations.csv{files}")
+    return doc, val, ranking
 
 
-def _export_run(a, config, prep, val, ranking, out) -> None:
-    """run's --export-grasp into ``out``: quadruples of the plan by index, and the grasp shown
-    ('best': the top-ranked one); a part or body without it is noted."""
-    from wiregrasp_batch.reporting.results import export_grasp, export_poses, shown_grasp
+def _export_run(a, config, prep, doc, val, ranking, out) -> None:
+    """run's --export-grasp into ``out``: quadruples of the plan by their number, and the grasp
+    to send ('best'); a part or body without it is noted."""
+    from wiregrasp_batch.reporting.answer import choose_best
+    from wiregrasp_batch.reporting.exports import export_grasp, export_poses
 
     n_quads = len(prep.plan.quadruples)
     for k in a.export_grasp:
-        if k == "best" and val is not None:
+        best = None if val is None or k != "best" else choose_best(val, ranking)
+        if best is not None:
             paths = export_poses(out, prep.part, config.plan, config.scene, prep.poses,
-                                 shown_grasp(val, ranking), "best")
+                                 best, "best", int(prep.ids[best]))
         elif k != "best" and 0 <= k < n_quads:
             paths = export_grasp(out, prep.plan, k, config.scene)
+        elif k == "best":
+            why = (doc.get("no_best") or {}).get("reason", "no grasp")
+            print(f"  note: no grasp to export as grasp_best ({why})")
+            continue
         else:
             print(f"  note: no grasp to export as grasp_{k} ({n_quads} quadruples)")
             continue
-        print(f"wrote {paths[0]} and {os.path.basename(paths[1])}")
+        print(f"wrote {paths[0]}, {os.path.basename(paths[1])} and "
+              f"{os.path.basename(paths[2])}")
+
+
+NO_GRASP_EXIT = 3
+"""Exit status of ``run`` and ``validate`` when the part (or a body of the file) has no grasp
+to send: no valid quadruple, or no grasp that succeeded in the nominal lift. The results are
+written; the status tells a script not to send anything."""
 
 
 def cmd_run(a) -> int:
@@ -538,16 +498,20 @@ def cmd_run(a) -> int:
 
             prep = prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan, body=body,
                            progress=display)
-            summary, val, ranking = _validate_and_write(a, config, prep, t0, out, display,
-                                                        show=len(bodies) == 1)
-            _export_run(a, config, prep, val, ranking, out)
+            doc, val, ranking = _validate_and_write(a, config, prep, t0, out, display,
+                                                    show=len(bodies) == 1)
+            _export_run(a, config, prep, doc, val, ranking, out)
+            best = doc["best"]
             rows.append({**_body_row(body, prep.plan, bodies),
-                         **{k: summary[k] for k in ("n_combinations", "n_success",
-                                                    "success_rate")}})
+                         **{k: doc["summary"][k] for k in ("n_combinations", "n_success",
+                                                           "success_rate")},
+                         "best_grasp": None if best is None else best["grasp"],
+                         "best_p_lower": None if best is None else best["p_lower"],
+                         "robust": None if best is None else best["robust"]})
     finally:
         display.close()
     _finish_bodies(a, config, bodies, rows)
-    return 0
+    return 0 if all(r["best_grasp"] is not None for r in rows) else NO_GRASP_EXIT
 
 
 def read_grasps(path):
@@ -597,10 +561,10 @@ def cmd_validate(a) -> int:
     try:
         prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir,
                        progress=display)
-        _validate_and_write(a, config, prep, t0, progress=display, every=True)
+        doc = _validate_and_write(a, config, prep, t0, progress=display, every=True)[0]
     finally:
         display.close()
-    return 0
+    return 0 if doc["best"] is not None else NO_GRASP_EXIT
 
 
 def default_bench_part() -> str:

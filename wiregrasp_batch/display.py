@@ -1,9 +1,10 @@
 """The command line's progress display: ``ProgressEvent``s drawn as tqdm bars on stderr.
 
 Only the CLI creates one. It draws nothing when stderr is not a terminal or with ``--quiet``,
-so logs and pipes get the printed results alone. One bar per stage (decomposition, compile,
-validation with grasps decided, a sweep's parts); a stage without steps of its own (CoACD, a
-kernel compile) shows its running time, refreshed by a timer thread.
+so logs and pipes get the printed results alone. One bar per stage (decomposition, the Warp
+kernels' compile, validation with grasps decided, each ranking round with trials decided, a
+sweep's parts); a stage without steps of its own (CoACD, a kernel compile) shows its running
+time, refreshed by a timer thread.
 """
 
 from __future__ import annotations
@@ -11,14 +12,16 @@ from __future__ import annotations
 import sys
 import threading
 
-_TITLES = {"decompose": "convex decomposition (CoACD)", "compile": "compiling the model",
-           "validate": "validating", "part": "parts"}
+_TITLES = {"decompose": "convex decomposition (CoACD)", "compile": "compiling the kernels",
+           "validate": "validating", "trials": "ranking: trials", "part": "parts"}
+_UNITS = {"validate": "grasps", "trials": "trials"}  # what a stepping stage counts
 _REFRESH_S = 0.5
 
 
-def _validate_format(decided: int, total) -> str:
-    """The validation bar: the share of the simulated work, the grasps decided, time, rate."""
-    return ("{desc}: {percentage:3.0f}%|{bar}| " + f"{decided}/{total} decided"
+def _validate_format(decided: int, total, unit: str = "grasps") -> str:
+    """A stepping stage's bar: the share of the simulated work, the grasps (or trials)
+    decided, time, rate."""
+    return ("{desc}: {percentage:3.0f}%|{bar}| " + f"{decided}/{total} {unit} decided"
             + " [{elapsed}<{remaining}, {rate_fmt}]")
 
 
@@ -40,6 +43,7 @@ class ProgressDisplay:
         self.prefix = ""
         self._bar = None
         self._stage = None
+        self._label = ""
         self._lock = threading.Lock()
         self._stop = threading.Event()
 
@@ -47,21 +51,25 @@ class ProgressDisplay:
         if not self.enabled:
             return
         with self._lock:
-            if ev.stage != self._stage or self._bar is None:
+            if (ev.stage != self._stage or self._bar is None
+                    or (ev.stage in _UNITS and ev.label != self._label)):
                 self._open(ev)
             self._update(ev)
-            if ev.total is not None and ev.done >= ev.total and ev.stage != "validate":
+            if ev.total is not None and ev.done >= ev.total and ev.stage not in _UNITS:
                 self._close()
 
     def _open(self, ev) -> None:
         from tqdm import tqdm
 
         self._close()
-        self._stage = ev.stage
+        self._stage, self._label = ev.stage, ev.label
         desc = self.prefix + _TITLES.get(ev.stage, ev.stage)
-        if ev.stage == "validate":
-            self._bar = tqdm(total=ev.total, desc=desc, unit=" grasps", file=self.stream,
-                             bar_format=_validate_format(0, ev.total), leave=True,
+        if ev.label and ev.stage in _UNITS:
+            desc += f" ({ev.label})"
+        if ev.stage in _UNITS:
+            unit = _UNITS[ev.stage]
+            self._bar = tqdm(total=ev.total, desc=desc, unit=" " + unit, file=self.stream,
+                             bar_format=_validate_format(0, ev.total, unit), leave=True,
                              dynamic_ncols=True)
         elif ev.stage == "part":
             self._bar = tqdm(total=ev.total, desc=desc, unit="part", file=self.stream,
@@ -73,10 +81,10 @@ class ProgressDisplay:
 
     def _update(self, ev) -> None:
         bar = self._bar
-        if ev.stage == "validate":
+        if ev.stage in _UNITS:
             work = ev.fraction if ev.fraction is not None else ev.done / max(ev.total or 1, 1)
             bar.n = min(int(round(work * (ev.total or 0))), ev.total or 0)
-            bar.bar_format = _validate_format(ev.done, ev.total)
+            bar.bar_format = _validate_format(ev.done, ev.total, _UNITS[ev.stage])
             bar.refresh()
             if ev.total is not None and ev.done >= ev.total:
                 self._close()

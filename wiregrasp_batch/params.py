@@ -434,10 +434,30 @@ class TrialParams:
     With every range at zero (sigmas and spreads 0, the friction and tip-gap ranges a single
     value equal to ``--friction`` and ``--tip-gap-mm``) each trial is the nominal lift.
 
+    The grasps are raced (``physics/race.py``): each starts with ``trials`` trials; after
+    every round the grasps whose 95 % interval lies below the leader's are dropped and the
+    others get more trials, until the leader is robust, none can be, or a limit is reached.
+
     Attributes
     ----------
     trials : int
-        Trials K per ranked grasp; 0 turns the ranking off.
+        Trials per ranked grasp in the first round (with ``race`` off: the only round); 0 turns
+        the ranking off. 8: a clean first round bounds the success probability at 0.68, and
+        a grasp with 2 failures in 8 (upper bound 0.59) drops out.
+    race : bool
+        Give the survivors more trials until a robust grasp is found (see above). False
+        (``--fixed-trials``): every ranked grasp gets ``trials`` trials, one round.
+    robust_p_lower : float
+        A grasp is robust when the 95 % lower bound of its success probability reaches this;
+        the race stops when the leader's does. 0.9: at most one grasp in ten fails in the
+        cell, at 95 % confidence; 35 trials, every one a success, reach it.
+    max_trials : int
+        Most trials one grasp gets in the race. 256: a grasp that succeeds 95 % of the time
+        reaches 0.9 after about 75 trials; one that needs more is not robust in practice.
+    trial_budget : int
+        Most trial lifts of a ranking in all (rounds and grasps together, the first round
+        included: beyond it, the first round takes fewer grasps). 16000: the lifts of the
+        top 1000 grasps x 16 trials, the GPU's target batch (docs/performance.md).
     rank_top : int
         ``run``: rank at most this many nominal successes, those with the largest nominal
         margin (``validate`` ranks every given grasp).
@@ -478,7 +498,17 @@ class TrialParams:
         of a few per cent across the part, as powder packs denser at the bottom.
     """
 
-    trials: int = option(16, "perturbed trials per ranked grasp (0: no ranking)")
+    trials: int = option(8, "perturbed trials per ranked grasp in the race's first round "
+                            "(0: no ranking)")
+    race: bool = option(True, "every ranked grasp gets exactly --trials trials, in one round "
+                              "(default: race them: more trials for the grasps still in the "
+                              "lead until one is robust)", invert="--fixed-trials")
+    robust_p_lower: float = option(0.9, "a grasp is robust when the 95 %% lower bound of its "
+                                        "success probability reaches this; the race stops "
+                                        "there")
+    max_trials: int = option(256, "most trials one grasp gets in the race")
+    trial_budget: int = option(16000, "most trial lifts of the ranking in all, every round "
+                                      "and grasp")
     rank_top: int = option(1000, "run: rank at most N nominal successes, those with the "
                                  "largest nominal margin", validate=False)
     ranking_size: int = option(20, "grasps listed in results.json's ranking")
@@ -500,6 +530,9 @@ class TrialParams:
 
     def __post_init__(self):
         _between(self, "trials", 0, 4096)
+        _between(self, "robust_p_lower", 0.01, 0.99)
+        _between(self, "max_trials", max(self.trials, 1), 1 << 16)
+        _between(self, "trial_budget", max(self.trials, 1), 1 << 31)
         _between(self, "rank_top", 1, 1 << 22)
         _between(self, "ranking_size", 0, 1 << 22)
         _between(self, "hook_error_mm", 0.0, 10.0)
@@ -520,7 +553,9 @@ class TrialParams:
 # 5: combinations carry their trials' success probability and rank.
 # 6: early success (a grasp proven steady is decided then: metrics up to the decision), and
 #    t_decided_s per combination.
-RESULTS_VERSION = 6
+# 7: the ranking races its grasps (trials per grasp differ), combinations carry their grasp
+#    number (the plan's quadruple index) and their worst successful trial's tilt and slip.
+RESULTS_VERSION = 7
 
 
 @dataclass(frozen=True)

@@ -143,6 +143,10 @@ class Prepared:
         The k grasps to validate.
     indices : (k, 4) int or None
         Candidate indices of those grasps (None for given placements).
+    grasp_ids : (k,) int or None
+        Each grasp's identity, the number a user quotes: its index in the plan's quadruples
+        (plan.json's ``quadruples``, ``--export-grasp K``), or for given placements its index
+        in the grasps file. None: ``0..k-1`` (see :attr:`ids`).
     plan : planning.plan.Plan or None
         The plan (None for given placements, or when dropped to send the rest elsewhere).
     n_valid : int or None
@@ -166,6 +170,7 @@ class Prepared:
     part: object
     poses: HookPoses
     indices: np.ndarray | None = None
+    grasp_ids: np.ndarray | None = None
     plan: object = None
     n_valid: int | None = None
     n_candidates: int | None = None
@@ -179,6 +184,13 @@ class Prepared:
     def n_grasps(self) -> int:
         return len(self.poses.xy_m)
 
+    @property
+    def ids(self) -> np.ndarray:
+        """(k,) int64: each grasp's identity (:attr:`grasp_ids`, else ``0..k-1``)."""
+        if self.grasp_ids is None:
+            return np.arange(self.n_grasps, dtype=np.int64)
+        return np.asarray(self.grasp_ids, np.int64)
+
     def subset(self, max_combinations: int | None, seed: int = 0) -> Prepared:
         """The same part with a reproducible random subset of its grasps (all if None)."""
         from wiregrasp_batch.planning.quadruples import select_subset
@@ -186,7 +198,8 @@ class Prepared:
         sel = select_subset(self.n_grasps, max_combinations, seed)
         return dataclasses.replace(
             self, poses=HookPoses(self.poses.xy_m[sel], self.poses.yaw_rad[sel]),
-            indices=None if self.indices is None else self.indices[sel])
+            indices=None if self.indices is None else self.indices[sel],
+            grasp_ids=self.ids[sel])
 
 
 def plan(path: str, config: Config):
@@ -285,6 +298,31 @@ def validate(prepared: Prepared, config: Config, cache_dir=None, progress=None):
     return v
 
 
+@dataclass(frozen=True)
+class TrialRound:
+    """One round of the ranking's race: ``rows`` of the ranked grasps lifted in trials
+    ``first .. first + count - 1``, all in one validation.
+
+    Attributes
+    ----------
+    rows : (r,) int
+        Rows of ``Ranking.scores`` (the ranked grasps) that ran this round.
+    first, count : int
+        Its trials.
+    validation : physics.validate.Validation
+        Its r * count worlds, grasp-major: world ``i * count + j`` is trial ``first + j`` of
+        row ``rows[i]``.
+    wall_s : float
+        Seconds the round took.
+    """
+
+    rows: np.ndarray
+    first: int
+    count: int
+    validation: object
+    wall_s: float
+
+
 @dataclass
 class Ranking:
     """The trials of the ranked grasps and their scores.
@@ -292,30 +330,47 @@ class Ranking:
     Attributes
     ----------
     scores : physics.ranking.GraspScores
-        Per ranked grasp (``scores.grasp``: its index among the validated grasps), with the
-        ranking ``scores.order``.
+        Per ranked grasp (``scores.grasp``: its index among the validated grasps,
+        ``scores.ids``: its number), with the ranking ``scores.order``.
     trials : int
-        Trials K per grasp.
-    validation : physics.validate.Validation or None
-        The lift of every trial (G * K worlds, grasp-major: world ``g * K + k``), None when
-        there was no grasp to rank.
+        Trials of the first round (``--trials``).
+    rounds : list of TrialRound
+        The race's rounds, in order (empty when there was no grasp to rank).
+    outcome : str
+        How the race ended (``physics.race.OUTCOMES``).
+    robust_p_lower : float
+        The robust level it raced for.
     wall_s : float
         Seconds the trials took (drawing, lifting and scoring).
     """
 
     scores: object
     trials: int
-    validation: object
+    rounds: list
+    outcome: str
+    robust_p_lower: float
     wall_s: float
+
+    @property
+    def validation(self):
+        """The first round's validation (every ranked grasp's first ``trials`` trials), or
+        None when there was no grasp to rank."""
+        return self.rounds[0].validation if self.rounds else None
+
+    @property
+    def n_lifts(self) -> int:
+        """Trial lifts of every round."""
+        return int(sum(len(r.rows) * r.count for r in self.rounds))
 
 
 def rank(prepared: Prepared, nominal, config: Config, cache_dir=None, every: bool = False,
          progress=None) -> Ranking | None:
-    """Run ``config.trials.trials`` perturbed trials of the grasps to rank and score them.
+    """Race the grasps to rank through perturbed trials and score them (``physics/race.py``).
 
     The grasps to rank: with ``every``, all of ``prepared``'s (``validate``, failing ones
     included); else its nominal successes, at most ``--rank-top`` of them, largest nominal
-    margin first. Every trial of every grasp is one world of one validation.
+    margin first. Each round lifts its grasps' new trials in one validation (one world per
+    trial); trial ``k`` draws the same errors for every grasp.
 
     Parameters
     ----------
@@ -324,12 +379,11 @@ def rank(prepared: Prepared, nominal, config: Config, cache_dir=None, every: boo
         The nominal validation of ``prepared``'s grasps.
     config : Config
     progress : callable(ProgressEvent), optional
-        Told of the trials' compile and validation, as ``validate`` is.
+        Told of each round's trials ('trials' events, labelled with the round).
 
     Returns None when the ranking is off (``--trials 0``).
     """
-    from wiregrasp_batch.physics import ranking, trials
-    from wiregrasp_batch.physics.validate import validate_grasps
+    from wiregrasp_batch.physics import race, ranking
 
     tp, sim = config.trials, config.sim
     if tp.trials == 0:
@@ -340,18 +394,45 @@ def rank(prepared: Prepared, nominal, config: Config, cache_dir=None, every: boo
     grasps = (np.arange(len(r.code)) if every else
               ranking.nominal_candidates(r.code, r.max_tilt_rad, r.max_slip_m, fall_m, tilt,
                                          tp.rank_top))
-    k = tp.trials
-    v = None
-    code = tilt_rad = slip_m = np.zeros((0, k))
-    if len(grasps):
-        bounds = prepared.part.bounds_m
-        draws = trials.draw_trials(tp, k, bounds[1] - bounds[0])
-        centre = nominal.mjm.body_ipos[nominal.info.part_body][:2]
-        poses = HookPoses(prepared.poses.xy_m[grasps], prepared.poses.yaw_rad[grasps])
-        var = trials.trial_variation(draws, len(grasps), config.scene.tip_gap_mm * 1e-3)
-        v = validate_grasps(prepared.part, trials.trial_poses(poses, draws, centre), config,
-                            cache_dir, prepared.pieces, progress=progress, variation=var)
-        code, tilt_rad, slip_m = (a.reshape(-1, k) for a in (
-            v.result.code, v.result.max_tilt_rad, v.result.max_slip_m))
-    scores = ranking.score_trials(grasps, code, tilt_rad, slip_m, fall_m, tilt)
-    return Ranking(scores=scores, trials=k, validation=v, wall_s=time.perf_counter() - t0)
+    rnd = race.first_round(len(grasps), tp.trials, tp.trial_budget)
+    grasps = grasps[rnd.rows]
+    ids = prepared.ids[grasps]
+    # (grasp, trial) outcomes, a column per trial, widened as the rounds need
+    code = np.zeros((len(grasps), tp.trials), np.int32)
+    tilt_rad, slip_m = np.zeros(code.shape), np.zeros(code.shape)
+    ran = np.zeros(code.shape, bool)
+    rounds, used, outcome = [], 0, race.NOTHING
+    scores = ranking.score_trials(grasps, code, tilt_rad, slip_m, fall_m, tilt, ran, ids)
+    while rnd is not None and len(rnd.rows):
+        t1 = time.perf_counter()
+        v = _trial_round(prepared, nominal, config, cache_dir, grasps[rnd.rows], rnd,
+                         progress, len(rounds) + 1)
+        cols = slice(rnd.first, rnd.first + rnd.count)
+        wider = ((0, 0), (0, max(0, cols.stop - code.shape[1])))
+        code, tilt_rad, slip_m, ran = (np.pad(a, wider) for a in (code, tilt_rad, slip_m, ran))
+        for name, out in (("code", code), ("max_tilt_rad", tilt_rad), ("max_slip_m", slip_m)):
+            out[rnd.rows, cols] = getattr(v.result, name).reshape(len(rnd.rows), rnd.count)
+        ran[rnd.rows, cols] = True
+        used += len(rnd.rows) * rnd.count
+        rounds.append(TrialRound(rows=rnd.rows, first=rnd.first, count=rnd.count,
+                                 validation=v, wall_s=time.perf_counter() - t1))
+        scores = ranking.score_trials(grasps, code, tilt_rad, slip_m, fall_m, tilt, ran, ids)
+        rnd, outcome, _ = race.next_round(scores, rnd.rows, rnd.first + rnd.count, used, tp)
+    return Ranking(scores=scores, trials=tp.trials, rounds=rounds, outcome=outcome,
+                   robust_p_lower=tp.robust_p_lower, wall_s=time.perf_counter() - t0)
+
+
+def _trial_round(prepared, nominal, config, cache_dir, grasps, rnd, progress, number: int):
+    """Lift trials ``rnd.first ..`` of ``grasps`` (indices among the validated grasps) in one
+    validation. Returns its Validation."""
+    from wiregrasp_batch.physics import trials
+    from wiregrasp_batch.physics.validate import validate_grasps
+
+    bounds = prepared.part.bounds_m
+    draws = trials.draw_trials(config.trials, rnd.count, bounds[1] - bounds[0], rnd.first)
+    centre = nominal.mjm.body_ipos[nominal.info.part_body][:2]
+    poses = HookPoses(prepared.poses.xy_m[grasps], prepared.poses.yaw_rad[grasps])
+    var = trials.trial_variation(draws, len(grasps), config.scene.tip_gap_mm * 1e-3)
+    return validate_grasps(prepared.part, trials.trial_poses(poses, draws, centre), config,
+                           cache_dir, prepared.pieces, progress=progress, variation=var,
+                           stage="trials", label=f"round {number}")

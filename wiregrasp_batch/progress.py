@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-STAGES = ("decompose", "compile", "validate", "part")
+STAGES = ("decompose", "compile", "validate", "trials", "part")
 
 
 @dataclass(frozen=True)
@@ -19,20 +19,21 @@ class ProgressEvent:
     Attributes
     ----------
     stage : str
-        'decompose' (CoACD: 0 of 1 at the start, 1 of 1 at the end), 'compile' (the MuJoCo
-        model, and on Warp the first step, which loads or compiles the kernels: 0 then 1 of 1),
-        'validate' (``done`` grasps decided of ``total``) or 'part' (a sweep: ``done`` parts
-        finished of ``total``).
+        'decompose' (CoACD: 0 of 1 at the start, 1 of 1 at the end), 'compile' (on Warp the
+        first step, which loads or compiles the kernels: 0 then 1 of 1; MuJoCo C compiles
+        nothing), 'validate' (``done`` grasps decided of ``total``), 'trials' (a ranking
+        round: ``done`` trials decided of ``total``, labelled with the round) or 'part' (a
+        sweep: ``done`` parts finished of ``total``).
     done : int
         Units finished.
     total : int or None
         Units in all (None: unknown).
     fraction : float or None
         Share of the stage's work done, 0..1, where it differs from done / total: for
-        'validate', the simulated steps of every grasp (a grasp is decided early when it
-        fails, a success only at the lift's end), which is what the time goes into.
+        'validate' and 'trials', the simulated steps of every grasp (a grasp is decided early
+        when it fails or is proven steady), which is what the time goes into.
     label : str
-        What is being worked on: a part's or a body's name, 'cached', a part's outcome.
+        What is being worked on: a part's or a body's name, 'cached', a ranking's round.
     """
 
     stage: str

@@ -5,8 +5,10 @@ interval (well behaved at 0 and K successes, where the normal approximation coll
 point). Its margin is how far its successful trials stayed from failing: the least, over them,
 of ``1 - drop / fall threshold`` and ``1 - tilt / tilt threshold`` (1: no drop and no tilt, 0:
 at a threshold). The failed trials are counted by the probability already; a grasp with no
-success has no margin (NaN). The ranking orders by the interval's lower bound, then by margin:
-a grasp proven more often, then one further from its limits.
+success has no margin (NaN). The ranking orders by :data:`ORDER_KEY`: the interval's lower
+bound, then the margin, then the grasp's number: a grasp proven more often, then one further
+from its limits, then the lower number (grasps tried under the same trials and equal in both
+are the same grasp to a cell).
 """
 
 from __future__ import annotations
@@ -18,7 +20,10 @@ import numpy as np
 from wiregrasp_batch.physics.verdicts import Verdict
 
 Z_95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
-ROBUST_P_LOWER = 0.9  # a grasp whose interval's lower bound is at least this is robust
+ROBUST_P_LOWER = 0.9  # default robust level: the interval's lower bound at least this
+ORDER_KEY = ("p_lower (the 95 % Wilson lower bound of the success probability), then margin "
+             "(the worst successful trial's distance from the fall and tilt thresholds), then "
+             "grasp number, lowest first")
 
 
 def wilson_interval(successes, trials, z: float = Z_95):
@@ -57,7 +62,10 @@ class GraspScores:
     ----------
     grasp : (G,) int
         Index of each scored grasp among the validated ones.
+    ids : (G,) int
+        Each scored grasp's number (``pipeline.Prepared.ids``), the last key of the order.
     trials, successes : (G,) int
+        Trials run and succeeded per grasp (trials may differ: a race stops some early).
     p, p_lower, p_upper : (G,) float64
         Success probability and its 95 % Wilson interval.
     worst_slip_m, worst_tilt_rad : (G,) float64
@@ -70,6 +78,7 @@ class GraspScores:
     """
 
     grasp: np.ndarray
+    ids: np.ndarray
     trials: np.ndarray
     successes: np.ndarray
     p: np.ndarray
@@ -84,8 +93,9 @@ class GraspScores:
         return len(self.grasp)
 
 
-def score_trials(grasp, code, tilt_rad, slip_m, fall_m: float, tilt_thr_rad: float) -> GraspScores:
-    """Score G grasps from the outcome of their K trials each.
+def score_trials(grasp, code, tilt_rad, slip_m, fall_m: float, tilt_thr_rad: float,
+                 ran=None, ids=None) -> GraspScores:
+    """Score G grasps from the outcome of their trials.
 
     Parameters
     ----------
@@ -97,31 +107,42 @@ def score_trials(grasp, code, tilt_rad, slip_m, fall_m: float, tilt_thr_rad: flo
         Largest tilt (rad) and drop (m) of each trial.
     fall_m, tilt_thr_rad : float
         The fall and tilt thresholds (m, rad).
+    ran : (G, K) bool, optional
+        Which trials were run (default: all); the others are ignored.
+    ids : (G,) int, optional
+        The grasps' numbers, the order's last key (default: ``grasp``).
     """
     code = np.asarray(code)
-    ok = code == Verdict.SUCCESS
     g, k = code.shape
-    n = np.full(g, k, np.int64)
+    ran = np.ones((g, k), bool) if ran is None else np.asarray(ran, bool)
+    ok = (code == Verdict.SUCCESS) & ran
+    n = ran.sum(axis=1).astype(np.int64)
     s = ok.sum(axis=1).astype(np.int64)
-    lo, hi = wilson_interval(s, n) if k else (np.zeros(g), np.ones(g))
+    lo, hi = np.zeros(g), np.ones(g)
+    some = n > 0
+    if some.any():
+        lo[some], hi[some] = wilson_interval(s[some], n[some])
     with np.errstate(invalid="ignore", divide="ignore"):
-        p = s / n
+        p = np.where(some, s / np.maximum(n, 1), np.nan)
         worst_slip = np.where(ok, slip_m, -np.inf).max(axis=1, initial=-np.inf)
         worst_tilt = np.where(ok, tilt_rad, -np.inf).max(axis=1, initial=-np.inf)
     none = s == 0
     worst_slip[none], worst_tilt[none] = np.nan, np.nan
     margin = margins(worst_tilt, worst_slip, fall_m, tilt_thr_rad)
-    return GraspScores(grasp=np.asarray(grasp, np.int64), trials=n, successes=s, p=p,
+    grasp = np.asarray(grasp, np.int64)
+    ids = grasp if ids is None else np.asarray(ids, np.int64)
+    return GraspScores(grasp=grasp, ids=ids, trials=n, successes=s, p=p,
                        p_lower=lo, p_upper=hi, worst_slip_m=worst_slip,
                        worst_tilt_rad=worst_tilt, margin=margin,
-                       order=rank_order(lo, margin))
+                       order=rank_order(lo, margin, ids))
 
 
-def rank_order(p_lower, margin):
-    """Rows best first: by ``p_lower`` descending, then ``margin`` descending (NaN last), then
-    by row (stable)."""
+def rank_order(p_lower, margin, ids=None):
+    """Rows best first (:data:`ORDER_KEY`): by ``p_lower`` descending, then ``margin``
+    descending (NaN last), then by ``ids`` ascending (default: the row)."""
     m = np.where(np.isfinite(margin), margin, -np.inf)
-    return np.lexsort((np.arange(len(m)), -m, -np.asarray(p_lower)))
+    ids = np.arange(len(m)) if ids is None else np.asarray(ids)
+    return np.lexsort((ids, -m, -np.asarray(p_lower)))
 
 
 def nominal_candidates(code, tilt_rad, slip_m, fall_m: float, tilt_thr_rad: float,
@@ -140,6 +161,6 @@ def trials_for_robust(p_lower: float = ROBUST_P_LOWER, z: float = Z_95) -> int:
     return int(np.ceil(p_lower * z * z / (1.0 - p_lower) - 1e-9))
 
 
-def robust_count(scores: GraspScores) -> int:
-    """Ranked grasps whose interval's lower bound is at least :data:`ROBUST_P_LOWER`."""
-    return int(np.count_nonzero(scores.p_lower >= ROBUST_P_LOWER))
+def robust_count(scores: GraspScores, p_lower: float = ROBUST_P_LOWER) -> int:
+    """Ranked grasps whose interval's lower bound is at least ``p_lower``."""
+    return int(np.count_nonzero(scores.p_lower >= p_lower))

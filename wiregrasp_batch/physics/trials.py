@@ -66,8 +66,8 @@ class TrialDraws:
         return len(self.friction)
 
 
-def draw_trials(params, k: int, extent_m) -> TrialDraws:
-    """Draw the errors of ``k`` trials.
+def draw_trials(params, k: int, extent_m, first: int = 0) -> TrialDraws:
+    """Draw the errors of ``k`` trials, trials ``first .. first + k - 1``.
 
     Parameters
     ----------
@@ -77,11 +77,13 @@ def draw_trials(params, k: int, extent_m) -> TrialDraws:
         Number of trials.
     extent_m : (3,) float
         The part's bounding-box size, m (scales the centre-of-mass shift).
+    first : int
+        The first trial's number (a race's later rounds draw its next trials).
     """
     p = params
     extent = np.asarray(extent_m, np.float64)
     rows = []
-    for i in range(k):  # one generator per trial: trial i is the same whatever k
+    for i in range(first, first + k):  # one generator per trial: trial i is the same whatever k
         rng = np.random.default_rng([p.trial_seed, i])
         rows.append((
             p.hook_error_mm * 1e-3 * rng.standard_normal((4, 2)),

@@ -102,17 +102,31 @@ def build_part_scene(part, pieces, poses: HookPoses, config: Config):
 
 class _Report:
     """Turns the backends' reports (grasps decided after so many steps of a batch) into the
-    'compile' and 'validate' events of ``wiregrasp_batch.progress``."""
+    'compile' and ``stage`` events of ``wiregrasp_batch.progress``: 'validate' for grasps,
+    'trials' for a ranking's trials. 'compile' is told only where something compiles (the
+    Warp kernels' first step), never on MuJoCo C."""
 
-    def __init__(self, progress, n: int, nstep: int):
+    def __init__(self, progress, n: int, nstep: int, stage: str = "validate", label: str = ""):
         self.progress, self.n, self.nstep = progress, n, nstep
-        self.compiled = False
+        self.stage, self.label = stage, label
+        self.compiling = self.started = False
 
-    def compile_done(self) -> None:
-        if not self.compiled:
-            self.compiled = True
+    def compile_start(self) -> None:
+        self.compiling = True
+        emit(self.progress, "compile", 0, 1)
+
+    def start(self) -> None:
+        """The stepping starts (the compile, if any, is over)."""
+        if self.started:
+            return
+        self.started = True
+        if self.compiling:
             emit(self.progress, "compile", 1, 1)
-            emit(self.progress, "validate", 0, self.n, fraction=0.0)
+        emit(self.progress, self.stage, 0, self.n, fraction=0.0, label=self.label)
+
+    def done(self) -> None:
+        self.start()
+        emit(self.progress, self.stage, self.n, self.n, fraction=1.0, label=self.label)
 
     def batch(self, first: int, size: int):
         """A ``(steps done, grasps decided)`` callback for the batch of ``size`` grasps from
@@ -121,16 +135,17 @@ class _Report:
             return None
 
         def on_steps(steps: int, decided: int) -> None:
-            self.compile_done()
+            self.start()
             done = max(decided, size * min(steps, self.nstep) / self.nstep)
-            emit(self.progress, "validate", first + decided, self.n,
-                 fraction=(first + min(done, size)) / self.n)
+            emit(self.progress, self.stage, first + decided, self.n,
+                 fraction=(first + min(done, size)) / self.n, label=self.label)
 
         return on_steps
 
 
 def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
-                    pieces=None, progress=None, variation=None) -> Validation:
+                    pieces=None, progress=None, variation=None, stage: str = "validate",
+                    label: str = "") -> Validation:
     """Validate every grasp of ``poses`` on ``part`` with the configured backend.
 
     Parameters
@@ -143,23 +158,25 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
     pieces : list, optional
         Precomputed convex pieces (else decomposed, through the cache).
     progress : callable(ProgressEvent), optional
-        Told of the compile (MuJoCo model; on Warp the first step, which loads the kernels)
-        and of the grasps decided (``wiregrasp_batch.progress``).
+        Told of the compile (on Warp the first step, which loads or compiles the kernels;
+        nothing on MuJoCo C) and of the grasps decided (``wiregrasp_batch.progress``).
     variation : variations.WorldVariation, optional
         Each grasp's own friction, density, centre of mass and tip heights (the trials).
+    stage, label : str
+        The progress stage of the grasps decided ('validate', or 'trials' for a ranking's
+        trials) and its label.
     """
     from wiregrasp_batch.physics.cache import decompose_part
 
     check_lift_is_judgeable(config)
     timings, notes = {}, []
-    t0 = time.perf_counter()
     hit = True
-    if pieces is None:
+    if pieces is None:  # decomposed here (else the caller timed it)
+        t0 = time.perf_counter()
         pieces, hit = decompose_part(part, config.scene, cache_dir)
-    timings["decompose"] = time.perf_counter() - t0
+        timings["decompose"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    report = _Report(progress, len(poses.xy_m), config.sim.nstep)
-    emit(progress, "compile", 0, 1)
+    report = _Report(progress, len(poses.xy_m), config.sim.nstep, stage, label)
     mjm, info, spec = build_part_scene(part, pieces, poses, config)
     timings["scene"] = time.perf_counter() - t0
     vp = verdict_params(config, info)
@@ -170,13 +187,14 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         notes.append(f"auto: {len(poses.xy_m)} combinations run on MuJoCo C ({nthread} cores), "
                      f"faster than a GPU at that size (--gpu-min-worlds)")
     t0 = time.perf_counter()
-    if backend == "mujoco":  # nothing more to compile
-        report.compile_done()
+    if backend == "mujoco":  # nothing to compile
+        report.start()
+    else:  # the first Warp step loads (or compiles) the kernels
+        report.compile_start()
     run = _run_mujoco if backend == "mujoco" else _run_warp
     result, backend, device = run(mjm, info, poses, vp, config.sim, backend, nthread, notes,
                                   report, variation)
-    report.compile_done()
-    emit(progress, "validate", len(poses.xy_m), len(poses.xy_m), fraction=1.0)
+    report.done()
     timings["simulate"] = time.perf_counter() - t0
     notes.extend(result.notes)
     for k, v in result.timings_s.items():

@@ -1,6 +1,9 @@
-"""Pictures as arrays: the paper's Fig. 4 (candidate points). Pure; writing is in results."""
+"""Pictures as arrays: the paper's Fig. 4 (candidate points), a grasp's top and side views, a
+part's failure modes. Pure; writing is in results."""
 
 from __future__ import annotations
+
+import textwrap
 
 import numpy as np
 
@@ -77,20 +80,10 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
     return np.vstack([band, body])
 
 
-def grasp_figure(val, k: int, size_px: int = 900, note: str | None = None) -> np.ndarray:
-    """Top and side views of grasp k: part pieces, wires and bent tips, with its verdict (and
-    ``note``, e.g. its trials, on a second title line).
-
-    Returns
-    -------
-    (h, w, 3) uint8 BGR image.
-    """
-    import cv2
+def _piece_vertices(mjm) -> list:
+    """The part's convex pieces as vertex arrays ((v, 3) float, m, in the part's body frame)."""
     import mujoco
 
-    from wiregrasp_batch.physics.verdicts import Verdict
-
-    mjm, info = val.mjm, val.info
     verts = []
     for g in range(mjm.ngeom):
         if mjm.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
@@ -100,6 +93,36 @@ def grasp_figure(val, k: int, size_px: int = 900, note: str | None = None) -> np
             rot = np.zeros(9)
             mujoco.mju_quat2Mat(rot, mjm.geom_quat[g])
             verts.append(v @ rot.reshape(3, 3).T + mjm.geom_pos[g])
+    return verts
+
+
+def _title_band(lines, width: int) -> np.ndarray:
+    """White band with ``lines`` of text, ``width`` px wide (BGR)."""
+    import cv2
+
+    band = np.full((8 + 22 * len(lines), width, 3), 255, np.uint8)
+    for i, line in enumerate(lines):
+        cv2.putText(band, line, (8, 21 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+    return band
+
+
+def grasp_figure(val, k: int, size_px: int = 900, note: str | None = None,
+                 grasp_id: int | None = None, title_prefix: str = "grasp") -> np.ndarray:
+    """Top and side views of validated grasp k: part pieces, wires and bent tips, with its
+    number (``grasp_id``, default k), verdict, nominal tilt and slip (and ``note``, e.g. its
+    trials, on a second title line).
+
+    Returns
+    -------
+    (h, w, 3) uint8 BGR image.
+    """
+    import cv2
+
+    from wiregrasp_batch.physics.verdicts import Verdict
+
+    info = val.info
+    verts = _piece_vertices(val.mjm)
     pts = np.concatenate(verts)
     hooks_xy = val.poses.xy_m[k]
     yaw = val.poses.yaw_rad[k]
@@ -145,12 +168,73 @@ def grasp_figure(val, k: int, size_px: int = 900, note: str | None = None) -> np
 
     img = np.hstack([panel(0, 1, top), panel(0, 2, side)])
     r = val.result
-    title = (f"grasp {k}: {Verdict(int(r.code[k])).label}, max tilt "
-             f"{np.degrees(r.max_tilt_rad[k]):.2f} deg, max slip {1e3 * r.max_slip_m[k]:.3f} mm"
-             f"  (left: top view, right: side view XZ)")
+    title = (f"{title_prefix} {k if grasp_id is None else grasp_id}: nominal "
+             f"{Verdict(int(r.code[k])).label}, tilt {np.degrees(r.max_tilt_rad[k]):.2f} deg, "
+             f"slip {1e3 * r.max_slip_m[k]:.3f} mm  (left: top view, right: side view XZ)")
     lines = [title] if note is None else [title, note]
-    band = np.full((8 + 22 * len(lines), img.shape[1], 3), 255, np.uint8)
-    for i, line in enumerate(lines):
-        cv2.putText(band, line, (8, 21 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
-                    cv2.LINE_AA)
-    return np.vstack([band, img])
+    return np.vstack([_title_band(lines, img.shape[1]), img])
+
+
+# BGR colour of each verdict in the failure-mode picture.
+_VERDICT_COLOURS = {"success": (40, 160, 40), "fall": (40, 40, 220), "tilt": (20, 150, 230),
+                    "unstable": (160, 40, 160)}
+
+
+def failure_modes_figure(val, verdicts, counts: dict, title: str, size_px: int = 900,
+                         most: int = 400) -> np.ndarray:
+    """A part's failures: the top view of its pieces with the hook positions of (at most
+    ``most``, evenly chosen) validated grasps, coloured by their verdict, beside a bar chart
+    of the failure modes' counts.
+
+    Parameters
+    ----------
+    val : physics.validate.Validation
+    verdicts : list of str
+        Each validated grasp's verdict label.
+    counts : dict
+        Failure mode -> number of grasps.
+    title : str
+        The title line.
+
+    Returns
+    -------
+    (h, w, 3) uint8 BGR image.
+    """
+    import cv2
+
+    half = size_px // 2
+    verts = _piece_vertices(val.mjm)
+    xy = val.poses.xy_m
+    pick = np.unique(np.linspace(0, len(xy) - 1, min(most, len(xy))).round().astype(int))
+    pts = np.concatenate([np.concatenate(verts)[:, :2], xy[pick].reshape(-1, 2)])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    s = (half - 20) / float(max(hi - lo) * 1.1 or 1.0)
+    c = 0.5 * (lo + hi)
+
+    def px(p):
+        return np.round(np.stack([(p[:, 0] - c[0]) * s + half / 2,
+                                  half / 2 - (p[:, 1] - c[1]) * s], axis=1)).astype(np.int32)
+
+    top = np.full((half, half, 3), 255, np.uint8)
+    for v in verts:
+        hull = cv2.convexHull(px(v[:, :2]))
+        cv2.fillConvexPoly(top, hull, (190, 190, 195), cv2.LINE_AA)
+    for g in pick:
+        colour = _VERDICT_COLOURS.get(verdicts[g], (0, 0, 0))
+        for p in px(xy[g]):
+            cv2.circle(top, (int(p[0]), int(p[1])), 3, colour, -1, cv2.LINE_AA)
+    chart = np.full((half, half, 3), 255, np.uint8)
+    n_max = max(max(counts.values(), default=0), 1)
+    bar_w = half // (2 * max(len(counts), 1) + 1)
+    for i, (mode, n) in enumerate(counts.items()):
+        x0 = bar_w * (2 * i + 1)
+        h = int((half - 80) * n / n_max)
+        cv2.rectangle(chart, (x0, half - 40 - h), (x0 + bar_w, half - 40),
+                      _VERDICT_COLOURS.get(mode, (0, 0, 0)), -1)
+        cv2.putText(chart, f"{mode} {n}", (x0, half - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    img = np.hstack([top, chart])
+    shown = "" if len(pick) == len(xy) else f" ({len(pick)} of {len(xy)} shown)"
+    lines = textwrap.wrap(title, 100) + [f"left: hook positions of every grasp{shown}, "
+                                         f"coloured by verdict; right: grasps by failure mode"]
+    return np.vstack([_title_band(lines, img.shape[1]), img])

@@ -16,7 +16,35 @@ from wiregrasp_batch.sweep.store import PART_COLUMNS, Store
 
 _CSS = """body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}
 td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}td.l,th.l{text-align:left}
-tr.error{background:#fdd}img.thumb{height:80px}"""
+th{cursor:pointer;background:#eee}th[aria-sort]{background:#dde}
+tr.error{background:#fdd}tr.nogrip{background:#fec}img.thumb{height:80px}"""
+
+# Sorts the table by a column: click its header (again: the other way), or open the page as
+# index.html#sort=COLUMN (#sort=-COLUMN: descending). Cells sort by their data-v (numbers
+# where the column is numeric, empty last), then by text; the sorted column is set as the
+# table's data-sorted, for a headless browser to check.
+_SORT = """<script>
+(function(){var t=document.getElementById('parts');if(!t)return;
+var heads=t.tHead.rows[0].cells;
+function val(tr,i){var c=tr.cells[i];var v=c.getAttribute('data-v');
+ return v===null?c.textContent:v;}
+function sort(name,desc){var i=-1;for(var k=0;k<heads.length;k++)
+ if(heads[k].getAttribute('data-col')===name)i=k;if(i<0)return;
+ var num=heads[i].getAttribute('data-type')==='num';
+ var rows=Array.prototype.slice.call(t.tBodies[0].rows);
+ rows.sort(function(a,b){var x=val(a,i),y=val(b,i);
+  if(num){var fx=x===''?NaN:parseFloat(x),fy=y===''?NaN:parseFloat(y);
+   if(isNaN(fx)&&isNaN(fy))return 0;if(isNaN(fx))return 1;if(isNaN(fy))return -1;
+   return desc?fy-fx:fx-fy;}
+  return desc?y.localeCompare(x):x.localeCompare(y);});
+ for(var r=0;r<rows.length;r++)t.tBodies[0].appendChild(rows[r]);
+ for(var k=0;k<heads.length;k++)heads[k].removeAttribute('aria-sort');
+ heads[i].setAttribute('aria-sort',desc?'descending':'ascending');
+ t.setAttribute('data-sorted',(desc?'-':'')+name);}
+for(var k=0;k<heads.length;k++)(function(h){h.addEventListener('click',function(){
+ sort(h.getAttribute('data-col'),h.getAttribute('aria-sort')==='ascending');});})(heads[k]);
+var m=/sort=(-?)([A-Za-z_]+)/.exec(location.hash);if(m)sort(m[2],m[1]==='-');})();
+</script>"""
 
 # Counts images that loaded or failed, so a headless browser can check them from the DOM.
 _SCRIPT = """<script>
@@ -31,7 +59,12 @@ done();})();
 </script>"""
 
 
-_PICTURES = (("candidates.png", "Fig. 4"), ("best_grasp.png", "best grasp"))
+_PICTURES = (("candidates.png", "Fig. 4"), ("best_grasp.png", "best grasp"),
+             ("failures.png", "failure modes"))
+# A part's files the report links to (where they exist), and its videos (any of these
+# extensions).
+_FILES = ("results.json", "scene.xml", "best_grasp.json", "combinations.csv")
+_VIDEOS = (".mp4", ".gif", ".webm")
 _SAFE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 
 
@@ -69,15 +102,42 @@ def _write_file(path: str, write, mode: str = "w") -> None:
         raise
 
 
+def _part_name(part: dict) -> str | None:
+    """The name of a part's folder in OUT/parts: the last component of its out_dir whatever
+    the database says (out_dir is relative to OUT; rows of older sweeps hold a longer path),
+    and only if that name is a plain one (else None)."""
+    name = os.path.basename(str(part["out_dir"] or "").rstrip("/"))
+    return name if _SAFE_NAME.fullmatch(name) else None
+
+
+def _part_links(out: str, part: dict) -> list:
+    """Links (HTML) to a part's files in its folder (:data:`_FILES` and its videos), relative
+    to the report, so that they work wherever OUT is; only plain files inside OUT."""
+    name = _part_name(part)
+    if name is None:
+        return []
+    folder = os.path.join(out, "parts", name)
+    try:
+        videos = sorted(f for f in os.listdir(folder)
+                        if f.lower().endswith(_VIDEOS) and _SAFE_NAME.fullmatch(f))
+    except OSError:
+        return []
+    links = []
+    for f in (*_FILES, *videos):
+        path = os.path.join(folder, f)
+        if os.path.isfile(path) and not os.path.islink(path) and _inside(path, out):
+            links.append(f'<a href="../parts/{name}/{f}">{f}</a>')
+    return links
+
+
 def _part_pictures(out: str, rep: str, part: dict) -> list:
     """Copy a part's pictures into the report; returns their links (HTML).
 
-    The part's folder is OUT/parts/<the last component of its out_dir> whatever the database
-    says (out_dir is relative to OUT; rows of older sweeps hold a longer path), and only if that
-    name is a plain one; the copies are named from a digest of the part's key.
+    The part's folder is OUT/parts/:func:`_part_name`; the copies are named from a digest of
+    the part's key.
     """
-    name = os.path.basename(str(part["out_dir"] or "").rstrip("/"))
-    if not _SAFE_NAME.fullmatch(name):
+    name = _part_name(part)
+    if name is None:
         return []
     folder = os.path.join(out, "parts", name)
     key = hashlib.sha256(f"{part['sha256']}|{part['params_hash']}".encode(
@@ -108,39 +168,150 @@ def _num(value, fmt: str, scale: float = 1.0) -> str:
 
 
 def best_grasps(conn, sha256: str, params_hash: str, n: int = 3) -> list:
-    """A part's ``n`` top-ranked combinations: dicts of idx, indices, successes, trials,
-    success_probability, p_lower, p_upper (empty when it was not ranked)."""
-    cols = ("idx", "indices", "successes", "trials", "success_probability", "p_lower", "p_upper")
-    cur = conn.execute(f"SELECT {', '.join(cols)} FROM combinations WHERE part_sha256=? AND "
-                       f"params_hash=? AND rank IS NOT NULL ORDER BY rank LIMIT ?",
-                       (sha256, params_hash, n))
+    """A part's ``n`` top-ranked combinations: dicts of grasp (its number; the row index in
+    stores without numbers), indices, successes, trials, success_probability, p_lower,
+    p_upper (empty when it was not ranked)."""
+    cols = ("grasp", "indices", "successes", "trials", "success_probability", "p_lower",
+            "p_upper")
+    cur = conn.execute("SELECT COALESCE(grasp, idx), indices, successes, trials, "
+                       "success_probability, p_lower, p_upper FROM combinations WHERE "
+                       "part_sha256=? AND params_hash=? AND rank IS NOT NULL ORDER BY rank "
+                       "LIMIT ?", (sha256, params_hash, n))
     return [dict(zip(cols, r, strict=True)) for r in cur]
 
 
 def _best_cell(best) -> str:
     """The report's cell of a part's best grasps: one line each (every value escaped)."""
     return "<br>".join(
-        f"#{_esc(b['idx'])}: {_esc(b['successes'])}/{_esc(b['trials'])}, p "
+        f"#{_esc(b['grasp'])}: {_esc(b['successes'])}/{_esc(b['trials'])}, p "
         f"{_num(b['success_probability'], '.2f')} ({_num(b['p_lower'], '.2f')}-"
         f"{_num(b['p_upper'], '.2f')})" for b in best)
 
 
-def _row_html(part: dict, links: list, best=()) -> str:
+def _count(value) -> int:
+    """A stored count as a number of grasps: anything but a non-negative number counts 0."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0:
+        return int(min(value, 1 << 40))
+    return 0
+
+
+def _no_success(part: dict) -> bool:
+    """A done part with no grasp to send: no valid quadruple, or no nominal success."""
+    return part["status"] == "done" and _count(part.get("n_success")) == 0
+
+
+def _data(value) -> str:
+    """A cell's sort value (``data-v``): a number as text, anything else empty."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return repr(float(value))
+    return ""
+
+
+def _robust_text(part: dict) -> str:
+    r = part.get("robust")
+    return {1: "yes", 0: "no"}.get(r, "") if isinstance(r, int) else ""
+
+
+# The report's columns: (data-col name, header, numeric, left-aligned).
+_COLUMNS = (("part", "part", False, True), ("status", "status", False, True),
+            ("candidates", "candidates", True, False),
+            ("combinations", "combinations", True, False),
+            ("success_rate", "success rate", True, False),
+            ("modes", "failure modes", False, True),
+            ("best_grasp", "grasp to send", True, False),
+            ("p_lower", "p_lower", True, False), ("robust", "robust", False, True),
+            ("best", "best grasps: trials succeeded, p (95 % interval)", False, True),
+            ("time", "time s", True, False), ("note", "error or no grasp", False, True),
+            ("files", "files", False, True), ("pictures", "pictures", False, True))
+
+
+def _row_html(part: dict, links: list, best=(), files=()) -> str:
     done = part["status"] == "done"
     modes = (f"fall {_esc(part['n_fall'])}, tilt {_esc(part['n_tilt'])}, unstable "
              f"{_esc(part['n_unstable'])}" if done else "")
     rate = "" if part["success_rate"] is None else _num(part["success_rate"], ".1f", 100) + " %"
     file_name = os.path.basename(str(part["path"]))
     name = file_name + (f" {part['body']}" if part.get("body") else "")
-    note = part["error"] or (f"no grasp: {part['no_grasp_reason']}"
-                             if part.get("no_grasp_reason") else "")
-    cells = [(_esc(name), "l"), (_esc(part["status"]), "l"), (_esc(part["n_candidates"]), ""),
-             (_esc(part["n_combinations"]), ""), (rate, ""), (modes, "l"),
-             (_best_cell(best), "l"), (_num(part["wall_s"], ".1f"), ""), (_esc(note), "l"),
-             (" ".join(links), "l")]
-    tds = "".join(f'<td class="{c}">{v}</td>' if c else f"<td>{v}</td>" for v, c in cells)
-    cls = "" if done else ' class="error"'
-    return f'<tr{cls} data-part="{_esc(file_name)}">{tds}</tr>'
+    nogrip = _no_success(part)
+    note = _esc(part["error"] or (f"no grasp: {part['no_grasp_reason']}"
+                                  if part.get("no_grasp_reason") else ""))
+    if nogrip and not part.get("no_grasp_reason"):
+        note = (f"no successful grasp: none of {_esc(part['n_combinations'])} succeeded "
+                f"(fall {_esc(part['n_fall'])}, tilt {_esc(part['n_tilt'])}, unstable "
+                f"{_esc(part['n_unstable'])})")
+    send = ("none" if nogrip else "") if part.get("best_grasp") is None else _esc(
+        part["best_grasp"])
+    values = {"part": (_esc(name), None), "status": (_esc(part["status"]), None),
+              "candidates": (_esc(part["n_candidates"]), part["n_candidates"]),
+              "combinations": (_esc(part["n_combinations"]), part["n_combinations"]),
+              "success_rate": (rate, part["success_rate"]), "modes": (modes, None),
+              "best_grasp": (send, part.get("best_grasp")),
+              "p_lower": (_num(part.get("best_p_lower"), ".2f"), part.get("best_p_lower")),
+              "robust": (_robust_text(part), None), "best": (_best_cell(best), None),
+              "time": (_num(part["wall_s"], ".1f"), part["wall_s"]),
+              "note": (note, None),
+              "files": (" ".join(files), None), "pictures": (" ".join(links), None)}
+    tds = []
+    for col, _, numeric, left in _COLUMNS:
+        text, v = values[col]
+        attrs = (' class="l"' if left else "") + (f' data-v="{_data(v)}"' if numeric else "")
+        tds.append(f"<td{attrs}>{text}</td>")
+    cls = ' class="error"' if not done else (' class="nogrip"' if nogrip else "")
+    return f'<tr{cls} data-part="{_esc(file_name)}">{"".join(tds)}</tr>'
+
+
+def _header_html() -> str:
+    return "".join(f'<th data-col="{col}"' + (' data-type="num"' if numeric else "")
+                   + (' class="l"' if left else "") + f">{_esc(title)}</th>"
+                   for col, title, numeric, left in _COLUMNS)
+
+
+# Colours of the chart's verdicts (success, then the failure modes).
+_CHART = (("success", "n_success", "#3a3"), ("fall", "n_fall", "#d33"),
+          ("tilt", "n_tilt", "#e92"), ("unstable", "n_unstable", "#939"))
+
+
+def _chart_svg(parts) -> str:
+    """A static SVG: per done part (and for the whole sweep) a bar of its grasps' shares by
+    verdict (success, fall, tilt, unstable); a part without combinations gets a grey bar.
+    Every value is escaped; nothing is fetched."""
+    done = [p for p in parts if p["status"] == "done"]
+    total = {key: sum(_count(p.get(key)) for p in done) for _, key, _ in _CHART}
+    rows = [("whole sweep", total)] + [
+        (os.path.basename(str(p["path"])) + (f" {p['body']}" if p.get("body") else ""),
+         {key: _count(p.get(key)) for _, key, _ in _CHART}) for p in done]
+    label_w, bar_w, h = 260, 420, 18
+    height = 30 + h * len(rows) + 30
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" id="chart" data-chart="verdicts" '
+           f'width="{label_w + bar_w + 200}" height="{height}" role="img" '
+           f'aria-label="grasps by verdict, per part">']
+    for i, (name, c) in enumerate(rows):
+        y = 10 + i * h
+        n = sum(c.values())
+        out.append(f'<text x="{label_w - 6}" y="{y + 13}" text-anchor="end" '
+                   f'font-size="12">{_esc(name[:40])}</text>')
+        rate = ("no combination" if n == 0 else
+                f"{n} grasps, {100 * c['n_success'] / n:.0f} % success")
+        out.append(f'<text x="{label_w + bar_w + 6}" y="{y + 13}" font-size="12">{rate}</text>')
+        if n == 0:
+            out.append(f'<rect x="{label_w}" y="{y + 2}" width="{bar_w}" height="{h - 4}" '
+                       f'fill="#ccc"><title>no combination</title></rect>')
+            continue
+        x = float(label_w)
+        for verdict, key, colour in _CHART:
+            w = bar_w * c[key] / n
+            if w > 0:
+                out.append(f'<rect class="{verdict}" x="{x:.2f}" y="{y + 2}" width="{w:.2f}" '
+                           f'height="{h - 4}" fill="{colour}"><title>{verdict}: {c[key]} of '
+                           f'{n}</title></rect>')
+            x += w
+    y = 20 + h * len(rows)
+    for k, (verdict, _, colour) in enumerate(_CHART):
+        x = label_w + 100 * k
+        out.append(f'<rect x="{x}" y="{y}" width="12" height="12" fill="{colour}"/>'
+                   f'<text x="{x + 16}" y="{y + 11}" font-size="12">{verdict}</text>')
+    out.append("</svg>")
+    return "\n".join(out)
 
 
 def write_report(out: str) -> dict:
@@ -181,21 +352,26 @@ def write_report(out: str) -> dict:
     finally:
         store.close()
     n_comb = len(counted)
-    rows = [_row_html(p, _part_pictures(out, rep, p), b)
+    rows = [_row_html(p, _part_pictures(out, rep, p), b, _part_links(out, p))
             for p, b in zip(parts, best, strict=True)]
     n_done = sum(p["status"] == "done" for p in parts)
+    n_none = sum(_no_success(p) for p in parts)
+    n_robust = sum(p.get("robust") == 1 for p in parts)
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>wiregrasp_batch report
 </title><style>{_CSS}</style></head><body>
 <h1>wiregrasp_batch sweep report</h1>
-<p>{len(parts)} parts: {n_done} done, {len(parts) - n_done} failed; {n_comb} combinations.
+<p>{len(parts)} parts: {n_done} done, {len(parts) - n_done} failed; {n_comb} combinations;
+{n_done - n_none} with a grasp to send ({n_robust} robust), {n_none} without a successful grasp.
 <a href="parts.csv">parts.csv</a>, <a href="combinations.csv">combinations.csv</a></p>
-<table><thead><tr><th class="l">part</th><th class="l">status</th><th>candidates</th>
-<th>combinations</th><th>success rate</th><th class="l">failure modes</th>
-<th class="l">best grasps: trials succeeded, p (95 % interval)</th><th>time s</th>
-<th class="l">error or no grasp</th><th class="l">pictures</th></tr></thead><tbody>
+<h2>Grasps by verdict</h2>
+{_chart_svg(parts)}
+<h2>Parts</h2>
+<p>Click a column's header to sort by it (again: the other way).</p>
+<table id="parts"><thead><tr>{_header_html()}</tr></thead><tbody>
 {chr(10).join(rows)}
 </tbody></table>
 {_SCRIPT}
+{_SORT}
 </body></html>
 """
     _write_file(os.path.join(rep, "index.html"), lambda f: f.write(doc))

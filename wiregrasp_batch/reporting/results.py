@@ -1,4 +1,5 @@
-"""Writing results: plan.json, candidates.png, exported grasps. Touches the filesystem."""
+"""Writing results: plan.json, candidates.png, results.json, combinations.csv, scene.xml and the
+answer's picture and grasp file. Touches the filesystem."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import tempfile
 
 import numpy as np
 
+from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
 from wiregrasp_batch.planning.contour import KIND_NAMES
+from wiregrasp_batch.versions import SCHEMA_VERSION, versions
 
 
 def write_json_atomic(path, obj) -> None:
@@ -68,6 +71,8 @@ def plan_to_dict(plan, part_path: str, sha256: str, config_dict: dict, body=None
              for p, k, d, t in zip(c.xy_m, c.kind, c.dir_xy, c.turn_deg, strict=True)]
     ng = plan.no_grasp
     return {
+        "schema_version": SCHEMA_VERSION,
+        "versions": versions(),
         "part": os.path.abspath(part_path),
         "sha256": sha256,
         "body": body_to_dict(body),
@@ -108,46 +113,16 @@ def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None) -> dict
     return doc
 
 
-def export_grasp(out_dir, plan, k: int, scene_params) -> list:
-    """Write the part merged with the four hooks of quadruple ``k`` as GLB and STL
-    (``grasp_K.glb``, ``grasp_K.stl``).
-
-    Returns the paths written.
-    """
-    from wiregrasp_batch.planning.hooks import hook_poses
-
-    poses = hook_poses(plan.candidates.xy_m, plan.candidates.dir_xy, plan.quadruples[k:k + 1])
-    return export_poses(out_dir, plan.part, plan.params, scene_params, poses, 0, str(k))
-
-
-def export_poses(out_dir, part, plan_params, scene_params, poses, g: int, name: str) -> list:
-    """Write ``part`` merged with the four hooks of grasp ``g`` of ``poses`` as
-    ``grasp_NAME.glb`` and ``grasp_NAME.stl``. Returns the paths written."""
-    import trimesh
-
-    from wiregrasp_batch.planning.hooks import hook_geometry, hook_meshes
-
-    geo = hook_geometry(plan_params, scene_params, float(part.bounds_m[0, 2]))
-    hooks = hook_meshes(poses, g, geo.wire_radius_m, scene_params.wire_length_mm * 1e-3,
-                        geo.tip_length_m, geo.tip_z_m)
-    part = part.trimesh()
-    part.visual.face_colors = [170, 170, 180, 255]
-    for h in hooks:
-        h.visual.face_colors = [200, 60, 40, 255]
-    scene = trimesh.Scene([part, *hooks])
-    paths = [os.path.join(out_dir, f"grasp_{name}.{ext}") for ext in ("glb", "stl")]
-    scene.export(paths[0])
-    trimesh.util.concatenate([part, *hooks]).export(paths[1])
-    return paths
-
-
 def _fmt(x, scale=1.0, nd=6):
     return None if x is None or not np.isfinite(x) else round(float(x) * scale, nd)
 
 
 # The trial scores of a combination (None where it was not ranked), in results.json,
-# combinations.csv and the sweep's store.
-TRIAL_COLUMNS = ("trials", "successes", "success_probability", "p_lower", "p_upper", "rank")
+# combinations.csv and the sweep's store: the race's trials of it, their successes, the
+# success probability with its 95 % interval, its rank (1 = best) and the worst tilt and drop
+# of its successful trials.
+TRIAL_COLUMNS = ("trials", "successes", "success_probability", "p_lower", "p_upper", "rank",
+                 "worst_trial_tilt_deg", "worst_trial_slip_mm")
 
 
 def trial_scores(n: int, ranking) -> list:
@@ -161,23 +136,28 @@ def trial_scores(n: int, ranking) -> list:
         out[int(sc.grasp[row])] = {
             "trials": int(sc.trials[row]), "successes": int(sc.successes[row]),
             "success_probability": _fmt(sc.p[row]), "p_lower": _fmt(sc.p_lower[row]),
-            "p_upper": _fmt(sc.p_upper[row]), "rank": pos + 1}
+            "p_upper": _fmt(sc.p_upper[row]), "rank": pos + 1,
+            "worst_trial_tilt_deg": _fmt(np.degrees(sc.worst_tilt_rad[row])),
+            "worst_trial_slip_mm": _fmt(sc.worst_slip_m[row], 1e3)}
     return out
 
 
-def validation_rows(val, indices=None, ranking=None) -> list:
-    """One dict per grasp, in input order (the ``combinations`` of results.json), with its
-    trial scores where ``ranking`` (``pipeline.Ranking``) ranked it."""
+def validation_rows(val, prep, ranking=None) -> list:
+    """One dict per grasp, in input order (the ``combinations`` of results.json): its number
+    (``grasp``: ``prep.ids``), contour indices, verdict, metrics, hook poses and, where
+    ``ranking`` (``pipeline.Ranking``) ranked it, its trial scores."""
     from wiregrasp_batch.physics.verdicts import Verdict
 
     r, p = val.result, val.poses
     scores = trial_scores(len(r.code), ranking)
+    ids, indices = prep.ids, prep.indices
     rows = []
     for k in range(len(r.code)):
         hooks = [{"x_m": float(p.xy_m[k, h, 0]), "y_m": float(p.xy_m[k, h, 1]),
                   "yaw_rad": float(p.yaw_rad[k, h])} for h in range(4)]
         code = int(r.code[k])
         rows.append({
+            "grasp": int(ids[k]),
             "indices": None if indices is None else [int(i) for i in indices[k]],
             "hooks": hooks,
             "verdict": Verdict(code).label,
@@ -192,66 +172,61 @@ def validation_rows(val, indices=None, ranking=None) -> list:
     return rows
 
 
-def ranking_entries(ranking, rows, size: int) -> list:
+def ranking_entries(ranking, rows, size: int, robust_p_lower: float) -> list:
     """The ``ranking`` of results.json: the ``size`` best ranked grasps, best first, each with
-    its index, candidate indices, nominal verdict, trial scores and margins."""
+    its number, candidate indices, nominal verdict and tilt and slip, trial scores, margin and
+    whether it is robust."""
     sc = ranking.scores
     out = []
     for row in sc.order[:size]:
-        g = int(sc.grasp[row])
-        out.append({"index": g, "indices": rows[g]["indices"],
-                    "nominal_verdict": rows[g]["verdict"],
-                    **{c: rows[g][c] for c in TRIAL_COLUMNS},
+        r = rows[int(sc.grasp[row])]
+        out.append({"grasp": r["grasp"], "indices": r["indices"],
+                    "nominal_verdict": r["verdict"], "nominal_tilt_deg": r["max_tilt_deg"],
+                    "nominal_slip_mm": r["max_slip_mm"],
+                    **{c: r[c] for c in TRIAL_COLUMNS},
                     "margin": _fmt(sc.margin[row]),
-                    "worst_slip_mm": _fmt(sc.worst_slip_m[row], 1e3),
-                    "worst_tilt_deg": _fmt(np.degrees(sc.worst_tilt_rad[row]))})
+                    "robust": bool(sc.p_lower[row] >= robust_p_lower)})
     return out
 
 
-def shown_grasp(val, ranking) -> int:
-    """The grasp best_grasp.png, scene.xml and ``--export-grasp best`` show: the top-ranked
-    one, else (no ranking, or nothing ranked) :func:`best_grasp`."""
-    if ranking is not None and len(ranking.scores):
-        return int(ranking.scores.grasp[ranking.scores.order[0]])
-    return best_grasp(val)
-
-
-def ranking_summary(ranking) -> dict | None:
-    """The summary's ``ranking``: trials, grasps ranked, robust ones, time and backend."""
-    from wiregrasp_batch.physics.ranking import ROBUST_P_LOWER, robust_count, wilson_interval
+def ranking_summary(ranking, trial_params) -> dict | None:
+    """The summary's ``ranking``: the race (rounds, trials, budget, how it ended and its
+    sentence), the grasps ranked and robust, the order key, time and backend."""
+    from wiregrasp_batch.reporting.answer import race_message  # answer imports this module
 
     if ranking is None:
         return None
-    v, k = ranking.validation, ranking.trials
-    return {"trials": k, "n_ranked": len(ranking.scores),
-            "n_robust": robust_count(ranking.scores), "robust_p_lower": ROBUST_P_LOWER,
-            # the highest lower bound K trials can give (all succeed)
-            "best_possible_p_lower": _fmt(wilson_interval([k], [k])[0][0]),
-            "wall_seconds": round(ranking.wall_s, 4),
-            "backend": None if v is None else v.backend,
-            "device": None if v is None else v.device,
-            "notes": [] if v is None else list(v.notes)}
+    tp, sc, v = trial_params, ranking.scores, ranking.validation
+    lead = None
+    if len(sc):
+        row = sc.order[0]
+        lead = {"grasp": int(sc.ids[row]), "p_lower": _fmt(sc.p_lower[row]),
+                "successes": int(sc.successes[row]), "trials": int(sc.trials[row])}
+    out = {"trials": ranking.trials, "race": tp.race, "max_trials": tp.max_trials,
+           "trial_budget": tp.trial_budget, "robust_p_lower": ranking.robust_p_lower,
+           "rounds": [{"grasps": len(r.rows), "first_trial": r.first, "trials": r.count,
+                       "wall_seconds": round(r.wall_s, 4)} for r in ranking.rounds],
+           "n_ranked": len(sc), "n_trials": ranking.n_lifts,
+           "n_robust": robust_count(sc, ranking.robust_p_lower),
+           "outcome": ranking.outcome, "leader": lead, "order_key": ORDER_KEY,
+           "wall_seconds": round(ranking.wall_s, 4),
+           "backend": None if v is None else v.backend,
+           "device": None if v is None else v.device,
+           "notes": [] if v is None else list(v.notes)}
+    out["message"] = race_message(out)
+    return out
 
 
-def best_grasp(val) -> int:
-    """Index of the grasp to show: a success with the least tilt + slip, else the least slip."""
-    from wiregrasp_batch.physics.verdicts import Verdict
+def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
+    """Table III-style summary of a validation of ``prep`` (``pipeline.Prepared``).
 
-    r = val.result
-    score = np.degrees(r.max_tilt_rad) + 1e3 * r.max_slip_m
-    score = np.where(np.isfinite(score), score, np.inf)
-    ok = r.code == Verdict.SUCCESS
-    if ok.any():
-        return int(np.flatnonzero(ok)[np.argmin(score[ok])])
-    return int(np.argmin(score))
-
-
-def validation_summary(val, n_candidates: int, wall_s: float, sim,
-                       n_valid: int | None = None, ranking=None) -> dict:
-    """Table III-style summary. ``n_combinations`` counts the grasps validated;
-    ``n_valid_combinations`` all valid quadruples of the plan (None for given grasps), more
-    than ``n_combinations`` when a seeded subset was validated; ``ranking`` (None when off)
-    the trials (:func:`ranking_summary`)."""
+    ``n_combinations`` counts the grasps validated; ``n_valid_combinations`` all valid
+    quadruples of the plan (None for given grasps), more than ``n_combinations`` when a seeded
+    subset was validated; ``grasps_per_s`` is over the lifts' simulation time
+    (``simulate_seconds``), ``wall_seconds`` the whole part's; ``decomposition`` says where the
+    convex pieces came from and what CoACD took; ``ranking`` (None when off) the trials
+    (:func:`ranking_summary`)."""
+    sim = config.sim
     r = val.result
     n = len(r.code)
     counts = {k: int(np.count_nonzero(r.code == c)) for c, k in enumerate(
@@ -260,20 +235,24 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
     if r.pen_wire_m is not None:
         pen_rest = _fmt(np.max(r.pen_wire_m[~r.untrusted]) if (~r.untrusted).any() else np.nan,
                         1e3)
+    sim_s = val.timings_s.get("simulate")
+    timings = {**prep.timings_s, **val.timings_s}
+    if ranking is not None:
+        timings["ranking"] = ranking.wall_s
     return {
-        "n_candidates": None if n_candidates is None else int(n_candidates),
+        "n_candidates": None if prep.n_candidates is None else int(prep.n_candidates),
         "n_combinations": n,
-        "n_valid_combinations": None if n_valid is None else int(n_valid),
+        "n_valid_combinations": None if prep.n_valid is None else int(prep.n_valid),
         "n_fall": counts["fall"], "n_tilt": counts["tilt"], "n_unstable": counts["unstable"],
         "n_success": counts["success"],
         "success_rate": round(counts["success"] / n, 6) if n else None,
         "backend": val.backend, "device": val.device,
         "timestep_s": sim.timestep_s, "sim_seconds": sim.nstep * sim.timestep_s,
         "wall_seconds": round(wall_s, 4),
-        # grasps validated per second: of the whole run, and of the lift simulation alone
-        "grasps_per_s": round(n / wall_s, 3) if wall_s > 0 else None,
-        "sim_grasps_per_s": (round(n / val.timings_s["simulate"], 3)
-                             if val.timings_s.get("simulate") else None),
+        "simulate_seconds": None if sim_s is None else round(sim_s, 4),
+        # grasps validated per second of the lifts' simulation (planning, CoACD and the
+        # ranking are in wall_seconds and timings_s)
+        "grasps_per_s": round(n / sim_s, 3) if sim_s else None,
         "early_success": bool(sim.early_success),
         "n_success_decided_early": int(np.count_nonzero(
             (r.code == 0) & (r.t_decided_s < sim.nstep * sim.timestep_s - 0.5 * sim.timestep_s))),
@@ -285,59 +264,102 @@ def validation_summary(val, n_candidates: int, wall_s: float, sim,
         "n_pieces": val.info.npieces,
         "part_mass_kg": round(val.info.part_mass_kg, 6),
         "decomposition_cached": val.decomposition_cached,
+        "decomposition": decomposition_summary(prep, val.decomposition_cached),
         "notes": list(val.notes),
-        "timings_s": {k: round(float(v), 4) for k, v in val.timings_s.items()},
-        "ranking": ranking_summary(ranking),
+        "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
+        "ranking": ranking_summary(ranking, config.trials),
         "no_grasp_reason": None,
     }
 
 
-def no_grasp_summary(n_candidates, wall_s: float, sim, reason: str) -> dict:
+def decomposition_summary(prep, cached) -> dict:
+    """Where the convex pieces came from: ``cached`` (the cache had them), ``seconds`` (this
+    run's time to get them: CoACD's, or the cache's load) and ``coacd_seconds`` (CoACD's wall
+    time for this part: this run's, or that of the run that filled the cache; None where the
+    cache entry does not say)."""
+    return {"cached": None if cached is None else bool(cached),
+            "seconds": _fmt(prep.timings_s.get("decompose"), nd=4),
+            "coacd_seconds": _fmt(prep.decompose_cold_s, nd=4)}
+
+
+def no_grasp_summary(prep, wall_s: float, config, reason: str) -> dict:
     """The summary of a part without a valid quadruple: a finished result with no combination,
     the keys of :func:`validation_summary` and the reason (plan.json's ``no_grasp_reason``)."""
+    sim = config.sim
     return {
-        "n_candidates": None if n_candidates is None else int(n_candidates),
+        "n_candidates": None if prep.n_candidates is None else int(prep.n_candidates),
         "n_combinations": 0, "n_valid_combinations": 0,
         "n_fall": 0, "n_tilt": 0, "n_unstable": 0, "n_success": 0, "success_rate": None,
         "backend": None, "device": None, "timestep_s": sim.timestep_s,
         "sim_seconds": sim.nstep * sim.timestep_s, "wall_seconds": round(wall_s, 4),
+        "simulate_seconds": None, "grasps_per_s": None, "early_success": bool(sim.early_success),
+        "n_success_decided_early": 0,
         "max_rest_penetration_mm": None, "max_bed_penetration_mm": None,
         "penetration_limit_mm": None, "n_untrusted": 0, "n_pieces": None, "part_mass_kg": None,
-        "decomposition_cached": None, "notes": [], "timings_s": {},
+        "decomposition_cached": None, "decomposition": None, "notes": [],
+        "timings_s": {k: round(float(v), 4) for k, v in prep.timings_s.items()},
         "no_grasp_reason": reason, "ranking": None,
     }
 
 
-def write_validation(out_dir, val, summary: dict, config_dict: dict, indices=None,
-                     part_path=None, sha256=None, body=None, ranking=None,
-                     ranking_size: int = 20) -> dict:
-    """results.json, combinations.csv, scene.xml and best_grasp.png (the top-ranked grasp, or
-    the best nominal one without a ranking); results.json's ``ranking`` lists the
-    ``ranking_size`` best ranked grasps. ``val`` None: a part without grasps
-    (``no_grasp_summary``), results.json and an empty combinations.csv only."""
-    rows = [] if val is None else validation_rows(val, indices, ranking)
-    doc = {"part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
-           "body": body_to_dict(body), "summary": summary, "params": config_dict,
+# Files of the answer: written when the part has a grasp to send, removed (from an earlier run
+# into the same folder) when it has none; the failure picture the other way round.
+ANSWER_FILES = ("best_grasp.png", "best_grasp.json")
+FAILURE_PICTURE = "failures.png"
+
+
+def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, sha256=None,
+                     body=None, ranking=None) -> dict:
+    """results.json, combinations.csv, scene.xml and the answer's files.
+
+    With a grasp to send (``reporting.answer.choose_best``): ``best_grasp.png`` and
+    ``best_grasp.json`` (its hooks as ``validate --grasps`` input, with the STL-frame
+    coordinates); without one (no nominal success): ``failures.png``, the failure modes.
+    results.json's ``best`` is that grasp (None without one, ``no_best`` saying why), its
+    ``ranking`` the ``--ranking-size`` best ranked grasps. ``val`` None: a part without grasps
+    (``no_grasp_summary``), results.json and an empty combinations.csv only.
+
+    Parameters
+    ----------
+    config : params.Config
+    prep : pipeline.Prepared
+        The validated grasps (their numbers, contour indices and part).
+    """
+    from wiregrasp_batch.reporting import answer  # answer imports this module
+
+    rows = [] if val is None else validation_rows(val, prep, ranking)
+    tp = config.trials
+    best, no_best = answer.best_and_reason(val, rows, prep, ranking, config, summary)
+    doc = {"schema_version": SCHEMA_VERSION, "versions": versions(),
+           "part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
+           "body": body_to_dict(body), "summary": summary, "params": config.to_dict(),
+           "best": best, "no_best": no_best,
            "combinations": rows,
-           "ranking": None if ranking is None else ranking_entries(ranking, rows, ranking_size)}
+           "ranking": None if ranking is None else ranking_entries(
+               ranking, rows, tp.ranking_size, tp.robust_p_lower)}
     _write_csv(out_dir, rows)
+    _remove(out_dir, (*ANSWER_FILES, FAILURE_PICTURE))
     if len(rows):
-        best = shown_grasp(val, ranking)
-        doc["best"] = best
-        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, best)
-        write_image(os.path.join(out_dir, "best_grasp.png"), _best_figure(val, best, rows))
+        k = answer.shown_grasp(val, ranking)
+        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, k)
+        if best is not None:
+            write_image(os.path.join(out_dir, "best_grasp.png"),
+                        answer.best_figure(val, rows[k], k))
+            write_json_atomic(os.path.join(out_dir, "best_grasp.json"), [best["hooks"]])
+        else:
+            write_image(os.path.join(out_dir, FAILURE_PICTURE),
+                        answer.failure_figure(val, rows, no_best))
     write_json_atomic(os.path.join(out_dir, "results.json"), doc)
     return doc
 
 
-def _best_figure(val, k: int, rows):
-    from wiregrasp_batch.reporting.figures import grasp_figure
-
-    r = rows[k]
-    note = None if r["rank"] is None else (
-        f"rank {r['rank']}: {r['successes']}/{r['trials']} trials succeeded, p = "
-        f"{r['success_probability']:.2f} (95 % interval {r['p_lower']:.2f}-{r['p_upper']:.2f})")
-    return grasp_figure(val, k, note=note)
+def _remove(out_dir, names) -> None:
+    """Remove these output files of an earlier run, where present (links too, never their
+    targets)."""
+    for name in names:
+        path = os.path.join(out_dir, name)
+        if os.path.lexists(path) and not os.path.isdir(path):
+            os.unlink(path)
 
 
 def _write_csv(out_dir, rows) -> None:
@@ -348,12 +370,13 @@ def _write_csv(out_dir, rows) -> None:
     tmp = os.path.join(out_dir, ".combinations.csv.tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["index", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
+        w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
                     "max_slip_mm", "max_penetration_mm", "trusted"] +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                    list(TRIAL_COLUMNS))
-        for k, row in enumerate(rows):
-            w.writerow([k, "" if row["indices"] is None else " ".join(map(str, row["indices"])),
+        for row in rows:
+            w.writerow([row["grasp"],
+                        "" if row["indices"] is None else " ".join(map(str, row["indices"])),
                         row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
                         row["max_slip_mm"], row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +

@@ -217,7 +217,6 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
     from wiregrasp_batch.pipeline import rank, validate
     from wiregrasp_batch.reporting.results import (
         no_grasp_summary,
-        validation_rows,
         validation_summary,
         write_validation,
     )
@@ -228,13 +227,13 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
     ranking = None if val is None else rank(p, val, config)
     wall = time.perf_counter() - t0 + prep.get("prepare_s", 0.0)
     if val is None:  # no valid quadruple: a finished part with none to validate
-        summary = no_grasp_summary(p.n_candidates, wall, config.sim, prep["no_grasp_reason"])
+        summary = no_grasp_summary(p, wall, config, prep["no_grasp_reason"])
     else:
-        summary = validation_summary(val, p.n_candidates, wall, config.sim, p.n_valid, ranking)
+        summary = validation_summary(val, p, wall, config, ranking)
     body = p.body
     file_sha = sha256 if body is None else body.file_sha256
-    write_validation(out_dir, val, summary, config.to_dict(), p.indices, path, file_sha, body,
-                     ranking, config.trials.ranking_size)
+    doc = write_validation(out_dir, val, summary, config, p, path, file_sha, body, ranking)
+    best = doc["best"]
     row = {"sha256": sha256, "params_hash": params_hash, "path": path, "status": "done",
            "body": body.name if body is not None and body.index is not None else None,
            "no_grasp_reason": summary["no_grasp_reason"],
@@ -244,8 +243,11 @@ def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha25
            "n_unstable": summary["n_unstable"], "success_rate": summary["success_rate"],
            "backend": summary["backend"], "device": summary["device"], "wall_s": wall,
            "started_at": started_at, "finished_at": now(), "out_dir": out_dir,
-           "summary_json": json.dumps(summary)}
-    return row, [] if val is None else validation_rows(val, p.indices, ranking)
+           "summary_json": json.dumps(summary),
+           "best_grasp": None if best is None else best["grasp"],
+           "best_p_lower": None if best is None else best["p_lower"],
+           "robust": None if best is None or best["robust"] is None else int(best["robust"])}
+    return row, doc["combinations"]
 
 
 def error_row(job: Job, params_hash: str, message: str) -> dict:

@@ -6,13 +6,14 @@ parts
     One row per (content sha256, params_hash): status 'done' | 'error', counts, timing. A body
     of a file of several bodies has its own row, keyed by its own mesh hash, with ``body``
     naming it ('body_K'; NULL for a whole file); ``no_grasp_reason`` says why a done part has
-    no combination.
+    no combination; ``best_grasp``, ``best_p_lower`` and ``robust`` name the grasp to send.
 part_paths
     Every path seen with that content (duplicates are computed once).
 combinations
     One row per validated combination of a done part: verdict, failure time, when the verdict
     was decided (``t_decided_s``: the failure, the early success, or the lift's end), max tilt
-    and slip, the four hook poses, and its trials' scores (NULL where it was not ranked).
+    and slip, the four hook poses, its trials' scores (NULL where it was not ranked) and its
+    number (``grasp``, the plan's quadruple index; ``idx`` is its row among the part's).
 
 Opening checks the file before a sweep computes anything: a damaged or foreign file, or one
 written by a newer version (``PRAGMA user_version`` above ``SCHEMA_VERSION``, or columns this
@@ -60,6 +61,9 @@ CREATE TABLE IF NOT EXISTS parts (
   summary_json TEXT,
   body TEXT,
   no_grasp_reason TEXT,
+  best_grasp INTEGER,
+  best_p_lower REAL,
+  robust INTEGER,
   PRIMARY KEY (sha256, params_hash)
 );
 CREATE TABLE IF NOT EXISTS part_paths (
@@ -86,24 +90,33 @@ CREATE TABLE IF NOT EXISTS combinations (
   p_lower REAL,
   p_upper REAL,
   rank INTEGER,
+  worst_trial_tilt_deg REAL,
+  worst_trial_slip_mm REAL,
+  grasp INTEGER,
   PRIMARY KEY (part_sha256, params_hash, idx)
 );
 """
 
 # Each combination's trial scores (reporting.results.TRIAL_COLUMNS; rank 1 = the part's best),
-# the last columns of ``combinations``: added to a store made before they existed.
+# then its number (``grasp``: the plan's quadruple index, the one a user quotes), the last
+# columns of ``combinations``: added to a store made before they existed.
 TRIAL_COLUMNS = (("trials", "INTEGER"), ("successes", "INTEGER"),
                  ("success_probability", "REAL"), ("p_lower", "REAL"), ("p_upper", "REAL"),
-                 ("rank", "INTEGER"))
+                 ("rank", "INTEGER"), ("worst_trial_tilt_deg", "REAL"),
+                 ("worst_trial_slip_mm", "REAL"))
 HOOK_COLUMNS = tuple(f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad"))
 COMBINATION_COLUMNS = (("part_sha256", "params_hash", "idx", "indices", "verdict", "t_fail_s",
                         "t_decided_s", "max_tilt_deg", "max_slip_mm", "max_penetration_mm",
-                        "trusted") + HOOK_COLUMNS + tuple(name for name, _ in TRIAL_COLUMNS))
+                        "trusted") + HOOK_COLUMNS + tuple(name for name, _ in TRIAL_COLUMNS)
+                       + ("grasp",))
 
+# ``best_grasp``, ``best_p_lower``, ``robust``: the grasp to send (NULL: none), its lower bound
+# and whether it reached the robust level (NULL: not ranked).
 PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidates",
                 "n_combinations", "n_success", "n_fall", "n_tilt", "n_unstable", "success_rate",
                 "backend", "device", "wall_s", "started_at", "finished_at", "out_dir",
-                "summary_json", "body", "no_grasp_reason")
+                "summary_json", "body", "no_grasp_reason", "best_grasp", "best_p_lower",
+                "robust")
 
 
 def now() -> str:
@@ -210,7 +223,7 @@ class Store:
                   r["t_fail_s"], r.get("t_decided_s"), r["max_tilt_deg"], r["max_slip_mm"],
                   r["max_penetration_mm"], int(r["trusted"]))
                  + tuple(r["hooks"][h][k2] for h in range(4) for k2 in ("x_m", "y_m", "yaw_rad"))
-                 + tuple(r.get(name) for name, _ in TRIAL_COLUMNS)
+                 + tuple(r.get(name) for name, _ in TRIAL_COLUMNS) + (r.get("grasp"),)
                  for k, r in enumerate(combinations)])
             c.execute("COMMIT")
         except BaseException:

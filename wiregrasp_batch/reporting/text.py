@@ -1,0 +1,92 @@
+"""The printed summary of ``run`` and ``validate``, as lines of text from results.json's
+document. Pure: the CLI prints them."""
+
+from __future__ import annotations
+
+
+def summary_lines(name: str, summary: dict) -> list:
+    """The Table III-style summary of one part (``summary``: results.json's)."""
+    if summary.get("no_grasp_reason"):
+        return [f"{name}  (no valid quadruple: nothing to validate)",
+                f"  number of valid candidate points  {summary['n_candidates']}",
+                "  number of valid combinations      0",
+                f"  no grasp: {summary['no_grasp_reason']}"]
+    rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
+             else summary["n_candidates"]),
+            ("number of valid combinations", summary["n_combinations"]
+             if summary.get("n_valid_combinations") in (None, summary["n_combinations"])
+             else f"{summary['n_valid_combinations']} ({summary['n_combinations']} validated: "
+                  f"a seeded subset)"),
+            ("number of cases falling", summary["n_fall"]),
+            ("number of cases tilting", summary["n_tilt"]),
+            ("number of cases unstable", summary["n_unstable"]),
+            ("number of success combinations", summary["n_success"]
+             if not summary.get("early_success") else
+             f"{summary['n_success']} ({summary['n_success_decided_early']} proven steady "
+             f"before the lift's end)"),
+            ("success rate", "-" if summary["success_rate"] is None
+             else f"{100 * summary['success_rate']:.1f} %")]
+    r = summary.get("ranking")
+    if r:
+        rows.append((f"robust successes (lower bound >= {r['robust_p_lower']:g})",
+                     f"{r['n_robust']} of {r['n_ranked']} ranked"))
+    width = max(len(k) for k, _ in rows)
+    rate, sim_s = summary.get("grasps_per_s"), summary.get("simulate_seconds")
+    lines = [f"{name}  ({summary['backend']} on {summary['device']}, "
+             f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
+             f"{summary['wall_seconds']:.1f} s wall"
+             + ("" if rate is None else
+                f"; the lifts {sim_s:.1f} s, {rate:.3g} grasps/s") + ")"]
+    lines += [f"  {k:<{width}}  {v}" for k, v in rows]
+    pen = summary["max_rest_penetration_mm"]
+    if pen is not None:
+        lim = summary["penetration_limit_mm"]
+        lines.append(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} (target < "
+                     f"{0.1 * lim:g}, untrusted above {lim:g})")
+    lines += [f"  note: {n}" for n in summary["notes"]]
+    return lines
+
+
+def ranking_lines(summary: dict, ranking: list, n_show: int = 3) -> list:
+    """The race's sentence, rounds, order key and best grasps (``ranking``: results.json's
+    ``ranking``), under the summary."""
+    r = summary.get("ranking")
+    if r is None:
+        return []
+    rounds = ", then ".join(f"{x['grasps']} x {x['trials']}" for x in r["rounds"]) or "none"
+    lines = [f"  ranking: {r['message']}",
+             f"    race: {r['n_ranked']} grasps, rounds of grasps x trials {rounds}: "
+             f"{r['n_trials']} trial lifts in {r['wall_seconds']:.1f} s"
+             + (f" on {r['backend']}" if r["backend"] else ""),
+             f"    order: {r['order_key']}"]
+    for e in ranking[:n_show]:
+        worst = ("" if e["worst_trial_tilt_deg"] is None else
+                 f", worst trial tilt {e['worst_trial_tilt_deg']:.2f} deg slip "
+                 f"{e['worst_trial_slip_mm']:.3f} mm")
+        lines.append(
+            f"    {e['rank']}. grasp {e['grasp']}: {e['successes']}/{e['trials']} succeeded, "
+            f"p {e['success_probability']:.2f} (95 % interval {e['p_lower']:.2f}-"
+            f"{e['p_upper']:.2f}), margin " + ("-" if e["margin"] is None else
+                                               f"{e['margin']:.2f}")
+            + f"; nominal tilt {e['nominal_tilt_deg']:.2f} deg slip "
+              f"{e['nominal_slip_mm']:.3f} mm{worst}")
+    lines += [f"  note (trials): {n}" for n in r["notes"]]
+    return lines
+
+
+def answer_lines(doc: dict) -> list:
+    """The answer: the grasp to send with its four hooks in the STL's frame (and, laid flat,
+    the bed's), or why there is none (``doc``: results.json)."""
+    from wiregrasp_batch.reporting.exports import hooks_table
+
+    best = doc.get("best")
+    if best is None:
+        reason = (doc.get("no_best") or {}).get("reason", "no grasp")
+        return [f"  no grasp to send: {reason}"]
+    robust = {True: "robust", False: "not robust", None: "not ranked"}[best["robust"]]
+    head = (f"  send grasp {best['grasp']} ({robust}"
+            + ("" if best["p_lower"] is None else
+               f", p_lower {best['p_lower']:.2f} after {best['trials']} trials")
+            + f"): its hooks, the wire's axis at the bend and the tip's direction, in the "
+              f"STL's frame ({best['placement']['units']}); {best['file']} holds them")
+    return [head] + ["    " + line for line in hooks_table(best["hooks"], best["placement"])]
