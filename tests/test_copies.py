@@ -3,6 +3,7 @@ once; each copy's plan and results are the first's, moved onto it."""
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -12,6 +13,8 @@ from helpers import SHORT_ARGS, run_cli
 from wiregrasp_batch.params import Config, PlanParams
 from wiregrasp_batch.pipeline import move_plan_to, plan_body, split_bodies
 from wiregrasp_batch.planning.copies import find_copies
+
+SCHEMAS = os.path.join(os.path.dirname(__file__), os.pardir, "docs", "schema")
 
 L = shapes.l_shape()  # no symmetry: a turn of it is told apart from the L itself
 
@@ -146,8 +149,52 @@ def test_run_validates_a_turned_copy_once_and_moves_its_results(tmp_path, capsys
     pts = np.concatenate([d.geom_xpos[g][None] for g in range(m.ngeom)
                           if m.geom_bodyid[g] == m.body("part").id])
     assert pts[:, 0].min() > 0.03  # the part's pieces are at the copy's place (x ~ 60 mm)
-    hook = b["combinations"][b["best"]]["hooks"][0]
+    hook = b["best"]["hooks"][0]
     assert d.xpos[m.body("hook0").id][:2] == pytest.approx([hook["x_m"], hook["y_m"]], abs=1e-6)
+    # the copy's answer: the first's grasp number, its hooks moved, the STL's frame where the
+    # copy lies (as printed, in mm: the part frame x 1000), and best_grasp.json holds them
+    assert [c["grasp"] for c in a["combinations"]] == [c["grasp"] for c in b["combinations"]]
+    assert b["best"]["grasp"] == a["best"]["grasp"] and b["no_best"] is None
+    for ha, hb in zip(a["best"]["hooks"], b["best"]["hooks"], strict=True):
+        assert rot @ [ha["x_m"], ha["y_m"]] + off[:2] == pytest.approx(
+            [hb["x_m"], hb["y_m"]], abs=1e-9)
+        assert [hb["stl"]["x"], hb["stl"]["y"]] == pytest.approx(
+            [1e3 * hb["x_m"], 1e3 * hb["y_m"]], abs=1e-6)
+        assert hb["stl"]["x"] > 30  # the copy stands at x ~ 60 mm in the file
+    assert json.loads((out / "body_1" / "best_grasp.json").read_text()) == [b["best"]["hooks"]]
+    check_schemas(out / "body_1")
+
+
+def check_schemas(folder):
+    """A copy's plan.json and results.json follow the JSON Schemas of docs/schema."""
+    jsonschema = pytest.importorskip("jsonschema")
+    for name in ("plan", "results"):
+        with open(os.path.join(SCHEMAS, f"{name}.schema.json")) as f:
+            schema = json.load(f)
+        jsonschema.validate(json.loads((folder / f"{name}.json").read_text()), schema)
+
+
+def test_a_copy_of_a_part_without_a_grasp_to_send_has_none(tmp_path, capsys):
+    """Tips too short to reach under a box: every grasp falls. Its translated copy has no best
+    grasp either (``best: null``, the first's ``no_best``), the first's failures.png and no
+    best_grasp.json; run exits 3."""
+    box = shapes.box((0, 0), (30, 20, 10))
+    stl = shapes.write_binary_stl(tmp_path / "two.stl", np.concatenate([box, box + [60, 0, 0]]))
+    out = tmp_path / "o"
+    code, printed, _ = run_cli(capsys, "run", stl, "--out", out, "--backend", "mujoco",
+                               "--max-combinations", "2", "--trials", "0", "--tip-length-mm",
+                               "0.2", *SHORT_ARGS)
+    assert code == 3, printed
+    rows = json.loads((out / "bodies.json").read_text())["bodies"]
+    assert rows[1]["copy_of"] == 0 and [r["best_grasp"] for r in rows] == [None, None]
+    a, b = (json.loads((out / f"body_{k}" / "results.json").read_text()) for k in (0, 1))
+    assert a["best"] is None and b["best"] is None and b["no_best"] == a["no_best"]
+    assert b["no_best"]["counts"]["fall"] == 2
+    assert (out / "body_1" / "failures.png").read_bytes() == \
+        (out / "body_0" / "failures.png").read_bytes()
+    assert not (out / "body_1" / "best_grasp.json").exists()
+    assert not (out / "body_1" / "best_grasp.png").exists()
+    check_schemas(out / "body_1")
 
 
 def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
