@@ -52,6 +52,8 @@ def run_variant(part: str, name: str, out: str, grasps: int, lift_s: float, extr
                 baseline: str | None) -> dict:
     """One variant's `run` of a part (skipped when its results.json exists). Returns the
     results.json document with ``wall_s`` added."""
+    from wiregrasp_batch.cli import NO_GRASP_EXIT
+
     doc_path = os.path.join(out, "results.json")
     if not os.path.exists(doc_path):
         path, flat = (part[:-5], True) if part.endswith(":flat") else (part, False)
@@ -66,7 +68,7 @@ def run_variant(part: str, name: str, out: str, grasps: int, lift_s: float, extr
         env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
         t0 = time.perf_counter()
         r = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
-        if r.returncode != 0:
+        if r.returncode not in (0, NO_GRASP_EXIT):  # none succeeded: results written all the same
             raise RuntimeError(f"{part} {name}: {r.stderr.strip().splitlines()[-1:]}")
         with open(os.path.join(out, "wall_s.txt"), "w") as f:
             f.write(repr(time.perf_counter() - t0))
