@@ -11,7 +11,10 @@ options), every ``--variant``, and ``baseline``: the default scene of another co
 package (``--baseline``: the folder holding its ``wiregrasp_batch``, e.g. a `git worktree` of an
 older commit). Each variant runs in a process of its own, the variants taking turns
 ``--repeat`` times, so that a machine's drift falls on all of them; printed per variant: the
-median world-steps/s of each backend and size and its ratio to ``default``'s.
+median world-steps/s of each backend and size and its ratio to ``default``'s, per second of wall
+time and per second of the process's CPU time (all its threads: on a machine shared with other
+jobs the CPU-time rate is the steadier one; the Warp row's includes its allocation and graph
+capture).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -34,10 +38,24 @@ def measure(part: str, sizes, nstep: int, mujoco_nstep: int, run_args) -> dict:
 
     a = build_parser().parse_args(["run", part, "--out", os.devnull, *run_args])
     config = config_from_args(a)
+    from wiregrasp_batch.physics.validate import verdict_params
+
     prep, mjm, info, _ = bench.prepare_part(part, None, config)
+    vp = verdict_params(config, info)
+    dev, bufs, sizes, _ = bench._warp_setup(mjm, info, prep.poses, config, sizes, nstep, vp)
     rows = []
-    bench.sim_throughput(mjm, info, prep.poses, config, sizes, nstep, mujoco_nstep,
-                         on_row=rows.append)
+    for n in sizes:
+        xy, yaw = bench._tile(prep.poses, n)
+        row = {"nworld": int(n)}
+        for key, fn, args in (("warp", bench._warp_row, (dev, bufs, nstep)),
+                              ("mujoco", bench._mujoco_row, (mujoco_nstep,))):
+            c0 = time.process_time()
+            row.update(fn(mjm, info, xy, yaw, vp, *args))
+            cpu = time.process_time() - c0
+            steps = n * (nstep - 1) if key == "warp" else row["mujoco_nworld"] * mujoco_nstep
+            row[f"{key}_cpu_s"] = cpu  # CPU time of all the process's threads: load-proof
+            row[f"{key}_world_steps_per_cpu_s"] = steps / cpu
+        rows.append(row)
     return {"rows": rows, "nq": int(mjm.nq), "nv": int(mjm.nv)}
 
 
@@ -60,7 +78,8 @@ def summarise(runs: dict) -> dict:
         rows = {}
         for rep in reps:
             for row in rep["rows"]:
-                for key in ("warp_world_steps_per_s", "mujoco_world_steps_per_s"):
+                for key in ("warp_world_steps_per_s", "mujoco_world_steps_per_s",
+                            "warp_world_steps_per_cpu_s", "mujoco_world_steps_per_cpu_s"):
                     if row.get(key):
                         rows.setdefault((key, row["nworld"]), []).append(row[key])
         out[name] = {"nv": reps[0]["nv"],
