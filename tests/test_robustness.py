@@ -360,14 +360,15 @@ def _fake_part(sha, params_hash="p" * 16, **kw):
 
 
 def test_store_layout_and_damage_are_found_before_any_part_is_computed(tmp_path, capsys):
-    from wiregrasp_batch.sweep.store import Store
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, Store
 
     (tmp_path / "in").mkdir()
     box(tmp_path / "in" / "box.stl")
-    # A file written by a newer version: refused.
+    # A file written by a newer version (its application id, a higher layout): refused.
     newer = tmp_path / "newer"
     newer.mkdir()
     with sqlite3.connect(newer / "results.sqlite") as c:
+        c.execute(f"PRAGMA application_id={APPLICATION_ID}")
         c.execute("PRAGMA user_version=99")
     # A damaged one: pages overwritten.
     damaged = tmp_path / "damaged"
@@ -384,10 +385,12 @@ def test_store_layout_and_damage_are_found_before_any_part_is_computed(tmp_path,
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "results.sqlite").write_bytes(b"hello" * 1000)
-    for out, what in ((newer, "newer"), (damaged, "damaged"), (foreign, "not a usable")):
+    for out, what in ((newer, "written by a newer wiregrasp_batch"),
+                      (damaged, "the database is damaged"),
+                      (foreign, "not a results database (not an SQLite file)")):
         code, _, err = run_main(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
         line = one_error_line(err)
-        assert code == 2 and what in line and "results.sqlite" in line
+        assert code == 2 and line.startswith(f"error: {out / 'results.sqlite'}: {what}"), line
         assert not (out / "parts").exists()  # nothing computed
 
 

@@ -19,25 +19,33 @@ The public API::
         prepared = wg.prepare("plate.stl", config, body=body, progress=print)
 """
 
-from wiregrasp_batch.errors import InputError, ParamError, SimulationError
-from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
-from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
-from wiregrasp_batch.pipeline import (
-    Body,
-    Prepared,
-    Ranking,
-    plan,
-    plan_body,
-    prepare,
-    rank,
-    split_bodies,
-    validate,
-)
-from wiregrasp_batch.progress import ProgressEvent
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = ["Body", "Config", "InputError", "ParamError", "PlanParams", "Prepared",
-           "ProgressEvent", "Ranking", "SceneParams", "SimParams", "SimulationError",
-           "TrialParams", "Verdict", "count_verdicts", "plan", "plan_body", "prepare", "rank",
-           "split_bodies", "validate"]
+# Each public name and the module it comes from, imported on first use (PEP 562): importing
+# the package, as ``python -m wiregrasp_batch`` does first, costs nothing.
+_PUBLIC = {
+    "InputError": "errors", "ParamError": "errors", "SimulationError": "errors",
+    "Config": "params", "PlanParams": "params", "SceneParams": "params", "SimParams": "params",
+    "TrialParams": "params",
+    "Verdict": "physics.verdicts", "count_verdicts": "physics.verdicts",
+    "Body": "pipeline", "Prepared": "pipeline", "Ranking": "pipeline", "plan": "pipeline",
+    "plan_body": "pipeline", "prepare": "pipeline", "rank": "pipeline",
+    "split_bodies": "pipeline", "validate": "pipeline",
+    "ProgressEvent": "progress",
+}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_PUBLIC[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from wiregrasp_batch.files import write_atomic
 from wiregrasp_batch.params import Config, PlanParams, SimParams, TrialParams
 
 
@@ -490,10 +491,8 @@ def _rules_markdown(doc) -> list:
 
 def _save(doc, out_dir):
     """Write bench.json and bench.md (again after every measurement)."""
-    with open(os.path.join(out_dir, "bench.json"), "w") as f:
-        json.dump(doc, f, indent=1)
-    with open(os.path.join(out_dir, "bench.md"), "w") as f:
-        f.write(to_markdown(doc))
+    write_atomic(os.path.join(out_dir, "bench.json"), json.dumps(doc, indent=1))
+    write_atomic(os.path.join(out_dir, "bench.md"), to_markdown(doc))
 
 
 def to_markdown(doc) -> str:

@@ -13,7 +13,7 @@ import signal
 import sys
 import time
 
-from wiregrasp_batch.errors import InputError, ParamError, SimulationError
+from wiregrasp_batch.errors import InputError, OutputError, ParamError, SimulationError
 from wiregrasp_batch.params import (
     Config,
     PlanParams,
@@ -87,10 +87,14 @@ def _export_arg(value: str):
     if value == "best":
         return value
     try:
-        return int(value)
+        k = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a quadruple index or 'best', got {value!r}"
                                          ) from None
+    if k < 0:
+        raise argparse.ArgumentTypeError(f"must be a quadruple index (0 or more) or 'best', "
+                                         f"got {value!r}")
+    return k
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -459,10 +463,11 @@ def _print_summary(name, summary):
 
 
 def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=True,
-                        every: bool = False):
+                        every: bool = False, notes=()):
     """Validate ``prep``, rank it (every grasp with ``every``, else its nominal successes) and
     write its results into ``out`` (default ``--out``); a part without grasps gets an empty
-    result with its reason. Returns (summary, Validation or None, Ranking or None)."""
+    result with its reason; ``notes`` go first into the summary's. Returns (summary,
+    Validation or None, Ranking or None)."""
     from wiregrasp_batch.pipeline import rank, validate
     from wiregrasp_batch.reporting.results import (
         no_grasp_summary,
@@ -484,6 +489,7 @@ def _validate_and_write(a, config, prep, t_start, out=None, progress=None, show=
                        progress=progress)
         summary = validation_summary(val, prep.n_candidates, time.perf_counter() - t_start,
                                      config.sim, prep.n_valid, ranking)
+    summary["notes"] = [*notes, *summary["notes"]]
     doc = write_validation(out, val, summary, config.to_dict(), prep.indices, a.part, sha, body,
                            ranking, config.trials.ranking_size)
     if show:
@@ -550,39 +556,77 @@ def cmd_run(a) -> int:
     return 0
 
 
+MAX_GRASPS = 100_000
+"""Most grasps a GRASPS.json may hold (each is validated and, by default, ranked from 16
+trials)."""
+
+MAX_GRASPS_BYTES = 64 << 20
+"""Largest GRASPS.json read, bytes (checked before parsing): 100000 grasps take ~35 MB."""
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def read_grasps(path):
-    """GRASPS.json -> (positions (k, 4, 2), unit directions (k, 4, 2)); InputError if malformed."""
+    """GRASPS.json -> (positions (k, 4, 2), unit directions (k, 4, 2)); InputError if malformed.
+
+    Only a regular file of at most ``MAX_GRASPS_BYTES`` is read, of at most ``MAX_GRASPS``
+    grasps; coordinates must be JSON numbers (no strings, no booleans), finite. A hook may
+    carry other keys, which are ignored.
+    """
     import json
 
     import numpy as np
 
-    if not os.path.isfile(path):
-        raise InputError(path, "no such file")
+    from wiregrasp_batch.planning.loading import read_regular_file
+
+    data = read_regular_file(path, MAX_GRASPS_BYTES)
     try:
-        with open(path) as f:
-            doc = json.load(f)
-    except (OSError, ValueError) as e:
+        doc = json.loads(data)
+    except RecursionError:
+        raise InputError(path, "not valid JSON (nested too deeply)") from None
+    except ValueError as e:
         raise InputError(path, f"not valid JSON ({e})") from None
     if not isinstance(doc, list) or not doc:
         raise InputError(path, "must be a non-empty list of grasps")
-    xy, d = [], []
+    if len(doc) > MAX_GRASPS:
+        raise InputError(path, f"holds {len(doc)} grasps, more than the {MAX_GRASPS} a grasps "
+                               f"file may hold; split it into several files")
+    xy = np.empty((len(doc), 4, 2))
+    d = np.empty((len(doc), 4, 2))
     for k, g in enumerate(doc):
         if not isinstance(g, list) or len(g) != 4:
             raise InputError(path, f"grasp {k}: must be a list of four hooks")
         for h, hook in enumerate(g):
+            v = hook.get("dir") if isinstance(hook, dict) else None
+            ok = (isinstance(hook, dict) and _number(hook.get("x_m")) and _number(hook.get("y_m"))
+                  and isinstance(v, list) and len(v) == 2 and all(map(_number, v)))
+            if not ok:
+                raise InputError(path, f"grasp {k} hook {h}: needs x_m, y_m and dir [dx, dy], "
+                                       f"all numbers")
             try:
                 p = [float(hook["x_m"]), float(hook["y_m"])]
-                v = [float(hook["dir"][0]), float(hook["dir"][1])]
-            except (KeyError, TypeError, ValueError, IndexError):
-                raise InputError(path, f"grasp {k} hook {h}: needs x_m, y_m and dir [dx, dy]"
-                                 ) from None
+                v = [float(v[0]), float(v[1])]
+            except OverflowError:
+                p, v = [np.inf, np.inf], [0.0, 0.0]
             n = float(np.hypot(*v))
             if not (np.all(np.isfinite(p)) and np.isfinite(n) and n > 0):
                 raise InputError(path, f"grasp {k} hook {h}: non-finite position or zero "
                                        f"direction")
-            xy.append(p)
-            d.append([v[0] / n, v[1] / n])
-    return np.array(xy).reshape(-1, 4, 2), np.array(d).reshape(-1, 4, 2)
+            xy[k, h] = p
+            d[k, h] = [v[0] / n, v[1] / n]
+    return xy, d
+
+
+def _placement_notes(config, prep) -> list:
+    """validate's notes on given hooks inside the part's outline or far from it."""
+    from wiregrasp_batch.planning.hooks import hook_geometry
+    from wiregrasp_batch.planning.placements import placement_notes
+
+    part = prep.part
+    tip = hook_geometry(config.plan, config.scene, float(part.bounds_m[0, 2])).tip_length_m
+    return placement_notes(part.vertices[part.faces][:, :, :2], prep.poses.xy_m, tip)
 
 
 def cmd_validate(a) -> int:
@@ -597,7 +641,10 @@ def cmd_validate(a) -> int:
     try:
         prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir,
                        progress=display)
-        _validate_and_write(a, config, prep, t0, progress=display, every=True)
+        notes = _placement_notes(config, prep)
+        for n in notes:
+            log.warning("%s", n)
+        _validate_and_write(a, config, prep, t0, progress=display, every=True, notes=notes)
     finally:
         display.close()
     return 0
@@ -627,6 +674,8 @@ def cmd_bench(a) -> int:
     for p in parts:
         if not os.path.isfile(p):
             raise InputError(p, "no such file")
+    check_out_dir(a.out)
+    _in_range(a.lift_s, 0.01, 1000.0, "--lift-s")
     for n in a.sizes or ():
         _in_range(n, 1, 1 << 22, "--sizes")
     _in_range(a.nstep, 2, 10 ** 7, "--nstep")
@@ -712,37 +761,62 @@ class Terminated(KeyboardInterrupt):
     workers on the way out, the store rolls back a part not yet committed."""
 
 
-def _terminated(signum, frame):
-    raise Terminated()
+class _Signals:
+    """Ctrl-C and SIGTERM for the length of a command (main thread only): each raises in the
+    main thread (KeyboardInterrupt, :class:`Terminated`) and is remembered, so that a command
+    whose code swallowed the exception (a library catching it) still ends as interrupted."""
+
+    def __init__(self):
+        import threading
+
+        self.caught = []  # the signal numbers received
+        self.old = {}
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self.old[signum] = signal.signal(signum, self._raise)
+
+    def _raise(self, signum, frame):
+        self.caught.append(signum)
+        raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+    def restore(self) -> None:
+        for signum, handler in self.old.items():
+            signal.signal(signum, handler)
 
 
-def _raise_on_sigterm():
-    """Turn SIGTERM into :class:`Terminated` (main thread only); returns the old handler."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    return signal.signal(signal.SIGTERM, _terminated)
+def _interrupted(path, term: bool) -> int:
+    sys.stderr.write(f"error: {path}: {'terminated' if term else 'interrupted'}\n")
+    return 128 + (signal.SIGTERM if term else signal.SIGINT)
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    a = parser.parse_args(argv)
+    signals = _Signals()
+    try:
+        parser = build_parser()
+        a = parser.parse_args(argv)
+    except KeyboardInterrupt as e:
+        signals.restore()
+        return _interrupted("wiregrasp_batch", isinstance(e, Terminated))
     path = (getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch")
     level = logging.INFO if a.verbose else logging.WARNING
     handler = _OneLineLog(path, level)
     log.addHandler(handler)
     log.setLevel(level)
     log.propagate = False
-    old_term = _raise_on_sigterm()
     try:
-        return a.func(a)
+        code = a.func(a)
+        if signals.caught:  # a Ctrl-C that some library swallowed: still an interruption
+            return _interrupted(path, signals.caught[-1] == signal.SIGTERM)
+        return code
     except InputError as e:
         sys.stderr.write(f"error: {e.path}: {e.message}\n")
         return 2
     except ParamError as e:
         sys.stderr.write(f"error: {path}: {e}\n")
         return 2
+    except OutputError as e:  # a full disk, a read-only folder: what failed, in its words
+        sys.stderr.write(f"error: {e.path}: {e.message}\n")
+        return 1
     except DecompositionError as e:
         sys.stderr.write(f"error: {path}: {e}\n")
         return 1
@@ -750,16 +824,23 @@ def main(argv=None) -> int:
         sys.stderr.write(f"error: {path}: {e}\n")
         return 1
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (after the sweep's workers are gone)
-        term = isinstance(e, Terminated)
-        sys.stderr.write(f"error: {path}: {'terminated' if term else 'interrupted'}\n")
-        return 128 + (signal.SIGTERM if term else signal.SIGINT)
-    except Exception as e:  # an internal error: one line unless --debug
-        if a.debug:
-            raise
-        sys.stderr.write(f"error: {path}: internal error: {type(e).__name__}: {e} "
-                         f"(rerun with --debug for the traceback)\n")
+        return _interrupted(path, isinstance(e, Terminated))
+    except OSError as e:
+        if e.filename is None or a.debug:
+            return _internal(a, path, e)
+        sys.stderr.write(f"error: {shown(os.fsdecode(e.filename))}: {e.strerror}\n")
         return 1
+    except Exception as e:
+        return _internal(a, path, e)
     finally:
         log.removeHandler(handler)
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        signals.restore()
+
+
+def _internal(a, path, e) -> int:
+    """An internal error: one line unless --debug."""
+    if a.debug:
+        raise e
+    sys.stderr.write(f"error: {path}: internal error: {type(e).__name__}: {e} "
+                     f"(rerun with --debug for the traceback)\n")
+    return 1

@@ -502,6 +502,7 @@ class TrialParams:
         _between(self, "trials", 0, 4096)
         _between(self, "rank_top", 1, 1 << 22)
         _between(self, "ranking_size", 0, 1 << 22)
+        _between(self, "trial_seed", 0, (1 << 32) - 1)
         _between(self, "hook_error_mm", 0.0, 10.0)
         _between(self, "tip_yaw_error_deg", 0.0, 45.0)
         _between(self, "part_yaw_error_deg", 0.0, 45.0)

@@ -146,7 +146,8 @@ class Prepared:
     plan : planning.plan.Plan or None
         The plan (None for given placements, or when dropped to send the rest elsewhere).
     n_valid : int or None
-        Every valid quadruple of the plan, of which ``poses`` may be a seeded subset.
+        Every valid quadruple of the plan (for given placements: every given grasp), of which
+        ``poses`` may be a seeded subset.
     n_candidates : int or None
         Usable candidate points of the plan.
     pieces : list of ((v, 3) float, (f, 3) int) or None
@@ -208,7 +209,8 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
         ``plan`` settings, and ``sim.max_combinations`` / ``sim.seed`` for the subset.
     placements : ((k, 4, 2), (k, 4, 2)) float, optional
         Given hook positions (m, part frame) and inward directions: validated instead of the
-        plan's quadruples (the part is not planned).
+        plan's quadruples (the part is not planned); ``sim.max_combinations`` takes a seeded
+        subset of them too.
     cache_dir : str, optional
         Decomposition cache (default: ``cache.default_cache_dir()``).
     decompose : bool
@@ -269,8 +271,9 @@ def _given(path, config: Config, placements) -> Prepared:
     raw = read_stl(path)
     check_scale(path, raw.triangles, config.plan.units)
     part = make_part(raw.triangles, config.plan.units, config.plan.orientation)
-    return Prepared(path=path, sha256=raw.sha256, part=part,
-                    poses=poses_from_placements(placements))
+    given = Prepared(path=path, sha256=raw.sha256, part=part,
+                     poses=poses_from_placements(placements), n_valid=len(placements[0]))
+    return given.subset(config.sim.max_combinations, config.sim.seed)
 
 
 def validate(prepared: Prepared, config: Config, cache_dir=None, progress=None):

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import logging
 import os
-import tempfile
 import time
 
 import numpy as np
+
+from wiregrasp_batch.files import write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -45,23 +47,20 @@ def load_pieces(cache_dir: str, key: str, info: dict | None = None):
 
 
 def save_pieces(cache_dir: str, key: str, pieces, compute_s: float | None = None) -> str:
-    """Store pieces atomically (temporary file + rename); returns the path.
+    """Store pieces atomically (``files.write_atomic``); returns the path.
 
     ``compute_s``: the decomposition's wall time, s, kept with the entry (reported by bench).
     """
-    d = os.path.join(cache_dir, "coacd")
-    os.makedirs(d, exist_ok=True)
     arrays = {"n": np.array(len(pieces))}
     if compute_s is not None:
         arrays["compute_s"] = np.array(float(compute_s))
     for i, (v, f) in enumerate(pieces):
         arrays[f"v{i}"] = v
         arrays[f"f{i}"] = f
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz")
-    os.close(fd)
-    np.savez(tmp, **arrays)
-    path = os.path.join(d, key + ".npz")
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    path = os.path.join(cache_dir, "coacd", key + ".npz")
+    write_atomic(path, buf.getvalue())
     return path
 
 

@@ -7,6 +7,7 @@ is what MuJoCo collides anyway; capping them keeps the GJK/EPA narrow phase chea
 from __future__ import annotations
 
 import hashlib
+import io
 import logging
 
 import numpy as np
@@ -106,55 +107,69 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
                        timeout_s: float = 1800.0):
     """:func:`convex_decomposition` in a child process, so a CoACD abort cannot kill the caller.
 
+    The mesh goes to the child on its stdin and the pieces come back on its stdout (NumPy
+    ``.npz`` bytes): no temporary file, so a process killed at any moment leaves nothing
+    behind.
+
     Raises
     ------
     DecompositionError
         Every attempt failed (the message says how).
     """
-    import os
     import subprocess
     import sys
-    import tempfile
 
     from wiregrasp_batch.children import child_env
 
     errors = []
-    with tempfile.TemporaryDirectory(prefix="wiregrasp-coacd-") as tmp:
-        src = os.path.join(tmp, "in.npz")
-        np.savez(src, v=np.asarray(vertices, np.float64), f=np.asarray(faces, np.int64))
-        for preprocess, seed in _ATTEMPTS:
-            dst = os.path.join(tmp, f"out_{seed}.npz")
-            cmd = [sys.executable, "-m", "wiregrasp_batch.physics.decompose", src, dst,
-                   repr(threshold), str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
-            try:
-                r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                                   env=child_env())
-            except subprocess.TimeoutExpired:
-                errors.append(f"timed out after {timeout_s:.0f} s")
-                continue
-            if r.returncode == 0 and os.path.exists(dst):
-                with np.load(dst) as z:
-                    n = int(z["n"])
-                    return [(z[f"v{i}"], z[f"f{i}"]) for i in range(n)]
-            tail = (r.stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
-            errors.append(tail[-160:])
-            log.info("CoACD attempt (preprocess=%s, seed=%d) failed: %s", preprocess, seed, tail)
+    mesh = _npz_bytes(v=np.asarray(vertices, np.float64), f=np.asarray(faces, np.int64))
+    for preprocess, seed in _ATTEMPTS:
+        cmd = [sys.executable, "-m", "wiregrasp_batch.physics.decompose", repr(threshold),
+               str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
+        try:
+            r = subprocess.run(cmd, input=mesh, capture_output=True, timeout=timeout_s,
+                               env=child_env())
+        except subprocess.TimeoutExpired:
+            errors.append(f"timed out after {timeout_s:.0f} s")
+            continue
+        if r.returncode == 0 and r.stdout:
+            with np.load(io.BytesIO(r.stdout)) as z:
+                n = int(z["n"])
+                return [(z[f"v{i}"], z[f"f{i}"]) for i in range(n)]
+        stderr = r.stderr.decode(errors="replace")
+        tail = (stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
+        errors.append(tail[-160:])
+        log.info("CoACD attempt (preprocess=%s, seed=%d) failed: %s", preprocess, seed, tail)
     raise DecompositionError("CoACD convex decomposition failed: " + "; ".join(errors))
 
 
+def _npz_bytes(**arrays) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
 def _main(argv):
+    """The child: the mesh (.npz) on stdin, the pieces (.npz) on stdout; anything CoACD
+    prints goes to stderr."""
+    import os
+    import sys
+
     from wiregrasp_batch.children import die_with_parent_from_env
 
     die_with_parent_from_env()  # a killed caller takes its CoACD run down with it
-    src, dst, threshold, max_v, max_p, seed, preprocess = argv
-    with np.load(src) as z:
+    result = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # C++ code printing to stdout cannot spoil the result
+    threshold, max_v, max_p, seed, preprocess = argv
+    with np.load(io.BytesIO(sys.stdin.buffer.read())) as z:
         v, f = z["v"], z["f"]
     pieces = convex_decomposition(v, f, float(threshold), int(max_v), int(max_p), int(seed),
                                   preprocess)
     arrays = {"n": np.array(len(pieces))}
     for i, (pv, pf) in enumerate(pieces):
         arrays[f"v{i}"], arrays[f"f{i}"] = pv, pf
-    np.savez(dst, **arrays)
+    result.write(_npz_bytes(**arrays))
+    result.close()
 
 
 if __name__ == "__main__":

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import hashlib
 import html
 import json
 import os
 import re
-import tempfile
 
 from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.files import make_dir, write_atomic
 from wiregrasp_batch.sweep.store import PART_COLUMNS, Store
 
 _CSS = """body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}
@@ -42,56 +41,49 @@ def _inside(path: str, folder: str) -> bool:
 
 
 def _report_dir(out: str) -> str:
-    """OUT/report (made), refused if a link or anything else would lead it out of OUT."""
+    """OUT/report and OUT/report/img (made), refused if a link or anything but a plain folder
+    stands where they go, or if anything leads them out of OUT."""
     rep = os.path.join(out, "report")
+    make_dir(os.path.join(rep, "img"), out)
     for d in (rep, os.path.join(rep, "img")):
-        if os.path.islink(d) or (os.path.lexists(d) and not os.path.isdir(d)):
-            raise InputError(d, "is not a plain folder inside the sweep folder; move it away")
-        os.makedirs(d, exist_ok=True)
         if not _inside(d, out):
             raise InputError(d, "leads outside the sweep folder; move it away")
     return rep
 
 
-def _write_file(path: str, write, mode: str = "w") -> None:
-    """Write through a temporary file and rename: a link at ``path`` is replaced, never
-    followed, and a kill never leaves half a file."""
-    d = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
-    try:
-        text = {} if "b" in mode else {"newline": "", "encoding": "utf-8"}
-        with os.fdopen(fd, mode, **text) as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def _part_pictures(out: str, rep: str, part: dict) -> list:
-    """Copy a part's pictures into the report; returns their links (HTML).
+    """Copy a part's pictures into the report; returns their links (HTML), and a note (escaped
+    text) for each picture a finished part should have and has not.
 
     The part's folder is OUT/parts/<the last component of its out_dir> whatever the database
     says (out_dir is relative to OUT; rows of older sweeps hold a longer path), and only if that
     name is a plain one; the copies are named from a digest of the part's key.
     """
+    done = part["status"] == "done"
     name = os.path.basename(str(part["out_dir"] or "").rstrip("/"))
     if not _SAFE_NAME.fullmatch(name):
-        return []
+        return ["(no part folder: the store names none a sweep makes)"] if done else []
     folder = os.path.join(out, "parts", name)
+    if done and not os.path.isdir(folder):
+        return [_esc(f"(no pictures: the part folder parts/{name} is missing, moved or "
+                     f"deleted)")]
     key = hashlib.sha256(f"{part['sha256']}|{part['params_hash']}".encode(
         "utf-8", "backslashreplace")).hexdigest()[:16]
-    links = []
+    links, missing = [], []
+    grasps = isinstance(part["n_combinations"], int) and part["n_combinations"] > 0
     for src_name, label in _PICTURES:
         src = os.path.join(folder, src_name)
         if not (os.path.isfile(src) and _inside(src, out)):
+            if done and (src_name == "candidates.png" or grasps):
+                missing.append(src_name)
             continue
         dst = f"img/{key}-{src_name}"
         with open(src, "rb") as f:
             data = f.read()
-        _write_file(os.path.join(rep, dst), lambda g, data=data: g.write(data), "wb")
+        write_atomic(os.path.join(rep, dst), data)
         links.append(f'<a href="{dst}"><img class="thumb" src="{dst}" alt="{label}"></a>')
+    if missing:
+        links.append(_esc(f"(missing in parts/{name}: {', '.join(missing)})"))
     return links
 
 
@@ -147,15 +139,25 @@ def write_report(out: str) -> dict:
     """Write OUT/report/index.html, parts.csv and combinations.csv; returns counts.
 
     Trusts nothing in results.sqlite: every value is escaped into the HTML, and every file
-    written lies in OUT/report under a name made here.
+    written lies in OUT/report under a name made here. The store is opened for reading only:
+    the report changes nothing in it (and a store it refuses gets no report folder beside it).
+
+    Raises
+    ------
+    InputError
+        No results database, or one the store refuses; a link where the report folder goes.
+    OSError
+        The report cannot be written (its ``filename`` says where).
     """
     db = os.path.join(out, "results.sqlite")
-    store = Store(db, create=False)
+    if not os.path.isfile(db):
+        raise InputError(db, "no such results database")
+    store = Store(db, create=False, readonly=True)
     # text that is not UTF-8 (an edited file) is shown with its bytes escaped, not refused
     store.conn.text_factory = lambda b: b.decode("utf-8", "backslashreplace")
     try:
-        parts = store.parts()
         rep = _report_dir(out)
+        parts = store.parts()
         cols = [c for c in PART_COLUMNS if c != "summary_json"]
 
         def write_parts(f):
@@ -164,7 +166,7 @@ def write_report(out: str) -> dict:
             for p in parts:
                 w.writerow([p[c] for c in cols])
 
-        _write_file(os.path.join(rep, "parts.csv"), write_parts)
+        write_atomic(os.path.join(rep, "parts.csv"), write_parts, text=True)
         counted = []
 
         def write_combinations(f):
@@ -176,8 +178,10 @@ def write_report(out: str) -> dict:
                 w.writerow(r)
                 counted.append(1)
 
-        _write_file(os.path.join(rep, "combinations.csv"), write_combinations)
-        best = [best_grasps(store.conn, p["sha256"], p["params_hash"]) for p in parts]
+        write_atomic(os.path.join(rep, "combinations.csv"), write_combinations, text=True)
+        ranked = "rank" in store.columns.get("combinations", ())
+        best = [best_grasps(store.conn, p["sha256"], p["params_hash"]) if ranked else []
+                for p in parts]
     finally:
         store.close()
     n_comb = len(counted)
@@ -198,6 +202,6 @@ def write_report(out: str) -> dict:
 {_SCRIPT}
 </body></html>
 """
-    _write_file(os.path.join(rep, "index.html"), lambda f: f.write(doc))
+    write_atomic(os.path.join(rep, "index.html"), doc)
     return {"parts": len(parts), "done": n_done, "combinations": n_comb,
             "index": os.path.join(rep, "index.html"), "params": json.dumps(None)}

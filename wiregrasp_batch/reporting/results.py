@@ -4,26 +4,17 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 import numpy as np
 
+from wiregrasp_batch.files import write_atomic
 from wiregrasp_batch.planning.contour import KIND_NAMES
 
 
 def write_json_atomic(path, obj) -> None:
-    """Write JSON through a temporary file and rename, so a kill never leaves half a file."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write JSON through a temporary file and rename (``files.write_atomic``): a kill never
+    leaves half a file, and a link at ``path`` is replaced, never written through."""
+    write_atomic(path, json.dumps(obj, indent=1))
 
 
 def write_image(path, img) -> None:
@@ -35,20 +26,10 @@ def write_image(path, img) -> None:
     import cv2
 
     path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
     ok, buf = cv2.imencode(os.path.splitext(path)[1] or ".png", img)
     if not ok:
         raise OSError(f"could not encode the image for {path}")
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".img")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, buf.tobytes())
 
 
 def body_to_dict(body) -> dict | None:
@@ -136,8 +117,8 @@ def export_poses(out_dir, part, plan_params, scene_params, poses, g: int, name: 
         h.visual.face_colors = [200, 60, 40, 255]
     scene = trimesh.Scene([part, *hooks])
     paths = [os.path.join(out_dir, f"grasp_{name}.{ext}") for ext in ("glb", "stl")]
-    scene.export(paths[0])
-    trimesh.util.concatenate([part, *hooks]).export(paths[1])
+    write_atomic(paths[0], scene.export(file_type="glb"))
+    write_atomic(paths[1], trimesh.util.concatenate([part, *hooks]).export(file_type="stl"))
     return paths
 
 
@@ -249,8 +230,8 @@ def best_grasp(val) -> int:
 def validation_summary(val, n_candidates: int, wall_s: float, sim,
                        n_valid: int | None = None, ranking=None) -> dict:
     """Table III-style summary. ``n_combinations`` counts the grasps validated;
-    ``n_valid_combinations`` all valid quadruples of the plan (None for given grasps), more
-    than ``n_combinations`` when a seeded subset was validated; ``ranking`` (None when off)
+    ``n_valid_combinations`` all valid quadruples of the plan (for given grasps: all given),
+    more than ``n_combinations`` when a seeded subset was validated; ``ranking`` (None when off)
     the trials (:func:`ranking_summary`)."""
     r = val.result
     n = len(r.code)
@@ -341,12 +322,10 @@ def _best_figure(val, k: int, rows):
 
 
 def _write_csv(out_dir, rows) -> None:
-    """combinations.csv: one row per grasp (written through a temporary file)."""
+    """combinations.csv: one row per grasp (written atomically)."""
     import csv
 
-    os.makedirs(out_dir, exist_ok=True)
-    tmp = os.path.join(out_dir, ".combinations.csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    def write(f):
         w = csv.writer(f)
         w.writerow(["index", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
                     "max_slip_mm", "max_penetration_mm", "trusted"] +
@@ -358,7 +337,8 @@ def _write_csv(out_dir, rows) -> None:
                         row["max_slip_mm"], row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
-    os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
+
+    write_atomic(os.path.join(out_dir, "combinations.csv"), write, text=True)
 
 
 def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_dict: dict) -> dict:
@@ -384,5 +364,4 @@ def write_scene_xml(path, val, k: int) -> None:
                  float(val.info.tip_z_m)]
         b.quat = yaw_quat(yaw).tolist()
     spec.compile()
-    with open(path, "w") as f:
-        f.write(spec.to_xml())
+    write_atomic(path, spec.to_xml())

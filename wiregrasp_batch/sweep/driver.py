@@ -28,11 +28,13 @@ import multiprocessing
 import os
 import re
 import signal
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
 
 from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.files import make_dir, open_lock
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.planning.loading import file_sha256
 from wiregrasp_batch.progress import emit
@@ -165,26 +167,63 @@ class Job:
     crashes: int = 0
     body: int | None = None  # the body of the file (None: the whole file)
     copies: int = 1  # bodies with this mesh hash found in the sweep's files
+    changes: int = 0  # times the file was found changed and its parts found again
+
+
+MAX_CHANGES = 2
+"""A file found changed this many times while the sweep ran is an error row (it is still being
+written); before, its parts are found again from what it holds then."""
+
+
+class FileChangedError(Exception):
+    """The file no longer holds the content a job was made for (it changed since the sweep
+    hashed it)."""
 
 
 def _body_of(path: str, config: Config, body: int | None, sha256: str):
-    """The part a job plans: the whole file, or body ``body`` of it (checked against its
-    hash, in case the file changed since the driver split it)."""
+    """The part a job plans, read once: the whole file (its content hash must be ``sha256``)
+    or body ``body`` of it (its mesh hash must be ``sha256``).
+
+    Raises
+    ------
+    FileChangedError
+        The file holds other content than the job was made for.
+    """
+    import dataclasses
+
     from wiregrasp_batch.pipeline import split_bodies
 
-    bodies = split_bodies(path, config)
     if body is None:
-        return bodies[0] if len(bodies) == 1 else None
+        whole = dataclasses.replace(config, plan=dataclasses.replace(config.plan,
+                                                                     bodies="merged"))
+        part = split_bodies(path, whole)[0]
+        if part.file_sha256 != sha256:
+            raise FileChangedError(path)
+        return part
+    bodies = split_bodies(path, config)
     if body >= len(bodies) or bodies[body].sha256 != sha256:
-        raise ValueError("the file changed while the sweep ran")
+        raise FileChangedError(path)
     return bodies[body]
+
+
+def describe(e: BaseException) -> str:
+    """A part's error message: an input's own words, a file that could not be read or written
+    named with the system's reason, else the exception's type and text."""
+    from wiregrasp_batch.errors import InputError, OutputError
+
+    if isinstance(e, (InputError, OutputError)):
+        return e.message if isinstance(e, InputError) else f"{e.path}: {e.message}"
+    if isinstance(e, OSError) and e.filename:
+        return f"{as_text(os.fsdecode(e.filename))}: {e.strerror}"
+    return f"{type(e).__name__}: {e}"
 
 
 def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body: int | None = None,
                  sha256: str | None = None) -> dict:
     """Plan (writing plan.json) and decompose one part, the whole file or body ``body`` of it
-    (runs in a worker). Never raises: returns ``{"error": None, "prepared": Prepared}`` or
-    ``{"error": message}``."""
+    (runs in a worker). The file is read once; what it holds must hash to ``sha256``, else the
+    result is ``{"error": ..., "changed": True}`` and nothing is written. Never raises: returns
+    ``{"error": None, "prepared": Prepared}`` or ``{"error": message}``."""
     try:
         import dataclasses
 
@@ -195,18 +234,18 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body: int |
             write_plan(out_dir, plan, path, b.file_sha256, config.to_dict(), b)
 
         t0 = time.perf_counter()
-        part = None if body is None else _body_of(path, config, body, sha256)
+        part = _body_of(path, config, body, sha256)
+        make_dir(out_dir, os.path.dirname(os.path.dirname(out_dir)))  # OUT/parts/<name>
         prep = prepare(path, config, cache_dir=cache_dir, on_plan=on_plan, body=part)
         # the plan's bitmaps stay in the worker: the driver needs only what it validates
         no_grasp = None if prep.plan.no_grasp is None else prep.plan.no_grasp.message
         return {"error": None, "prepared": dataclasses.replace(prep, plan=None),
                 "no_grasp_reason": no_grasp, "prepare_s": time.perf_counter() - t0}
+    except FileChangedError:
+        return {"error": "the file changed while the sweep ran", "changed": True}
     except Exception as e:  # isolation: every failure becomes this part's error row
-        from wiregrasp_batch.errors import InputError
-
-        msg = e.message if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
         log.debug("prepare failed for %s\n%s", path, traceback.format_exc())
-        return {"error": msg}
+        return {"error": describe(e)}
 
 
 def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha256: str,
@@ -255,23 +294,33 @@ def error_row(job: Job, params_hash: str, message: str) -> dict:
             "finished_at": now(), "out_dir": job.out_dir or None}
 
 
+def path_key(path: str) -> str:
+    """The key of a file's row when its content is unknown (it cannot be read, or it kept
+    changing): sha256 of its path, never a content hash."""
+    return hashlib.sha256(os.fsencode(path)).hexdigest()
+
+
 def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_hash, started_at,
                     body=None):
-    """Prepare + validate one part in one task (the Ray path). Never raises."""
+    """Prepare + validate one part in one task (the Ray path). Never raises. Returns (row,
+    combinations), or (None, []) when the file changed (its parts are to be found again)."""
     job = Job(path, sha256, out_dir, started_at, body=body)
     prep = prepare_part(path, config, cache_dir, out_dir, body, sha256)
+    if prep.get("changed"):
+        return None, []
     if prep["error"]:
         return error_row(job, params_hash, prep["error"]), []
     try:
         return validate_prepared(prep, config, out_dir, path, sha256, params_hash, started_at)
     except Exception as e:
-        return error_row(job, params_hash, f"{type(e).__name__}: {e}"), []
+        return error_row(job, params_hash, describe(e)), []
 
 
 def _file_parts(path: str, sha: str, config: Config, store: Store, params_hash: str) -> list:
     """(sha256, body index or None) of each part of a file: the whole file when it is done
     already (one body), is one body, or cannot be split (its error then comes from the
-    worker)."""
+    worker). The hashes are those of what was read here (the file may have changed since
+    ``sha``)."""
     if config.plan.bodies == "merged" or store.status(sha, params_hash) == "done":
         return [(sha, None)]
     from wiregrasp_batch.pipeline import split_bodies
@@ -280,6 +329,8 @@ def _file_parts(path: str, sha: str, config: Config, store: Store, params_hash: 
         bodies = split_bodies(path, config)
     except Exception:  # a bad file: the worker makes its error row
         return [(sha, None)]
+    if len(bodies) == 1:
+        return [(bodies[0].file_sha256, None)]
     return [(b.sha256, b.index) for b in bodies]
 
 
@@ -312,15 +363,12 @@ def sweep_lock(out: str, wait: bool = False):
     Raises
     ------
     InputError
-        Another sweep holds the lock (and not ``wait``), or the lock file cannot be made.
+        Another sweep holds the lock (and not ``wait``), or the lock file cannot be made or is
+        a link, or not a plain file (``files.open_lock``: never opened through a link).
     """
     import fcntl
 
-    path = os.path.join(out, LOCK_NAME)
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as e:
-        raise InputError(out, f"cannot create the lock file {LOCK_NAME} ({e.strerror})") from None
+    fd = open_lock(os.path.join(out, LOCK_NAME))
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -345,15 +393,27 @@ def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | N
     """Run a sweep; returns {'done': n, 'failed': n, 'skipped': n, 'rows': [...]}.
 
     ``progress``: told after each part ('part' events of ``wiregrasp_batch.progress``); each
-    part's outcome is also logged at INFO level. Holds ``out``'s lock throughout
-    (:func:`sweep_lock`; ``wait``: wait for it) and checks the store before looking at any
-    input. ``failed`` counts every part that did not finish in this run, files that could not
-    be read included."""
+    part's outcome is also logged at INFO level. Lists the inputs first (reading none of them:
+    no STL file found, nothing is made, not even OUT), then holds ``out``'s lock throughout
+    (:func:`sweep_lock`; ``wait``: wait for it) and checks the store before reading any input.
+    ``failed`` counts every part that did not finish in this run, files that could not be read
+    included.
+
+    Raises
+    ------
+    OutputError
+        The store could not be written (a full disk): the sweep stops, what it stored before
+        is kept.
+    """
+    files = find_stl_files(inputs)
+    if not files:
+        return {"done": 0, "failed": 0, "skipped": 0, "skipped_errors": 0, "rows": [],
+                "files": 0}
     os.makedirs(out, exist_ok=True)
     with sweep_lock(out, wait):
         store = Store(os.path.join(out, "results.sqlite"))
         try:
-            return _sweep(store, inputs, out, config, cache_dir, workers, retry_errors,
+            return _sweep(store, files, out, config, cache_dir, workers, retry_errors,
                           ray_address, progress)
         finally:
             store.close()
@@ -371,56 +431,98 @@ class _Work:
     skipped_errors: int = 0
 
 
-def _sweep(store, inputs, out, config, cache_dir, workers, retry_errors, ray_address,
+class _Sink:
+    """Where the sweep's outcomes go: each part's row into the store, the rows of this run,
+    the progress; and the parts of a file that changed, found again.
+
+    ``record(row, combos)`` stores one part; ``again(job)`` returns the jobs of the file a
+    worker found changed (recording an error row instead once it changed ``MAX_CHANGES``
+    times)."""
+
+    def __init__(self, store, work: _Work, out: str, config: Config, retry_errors: bool,
+                 progress):
+        self.store, self.work, self.config, self.progress = store, work, config, progress
+        self.out = os.path.abspath(out)
+        self.params_hash = config.params_hash()
+        self.retry_errors = retry_errors
+        self.rows = []
+        self.total = [len(work.jobs) + len(work.unreadable)]  # grows when a file changed
+
+    def record(self, row: dict, combos=()) -> None:
+        # stored relative to OUT, so that OUT can move and ``report OUT`` works from anywhere
+        row = {**row, "out_dir": os.path.relpath(row["out_dir"], self.out)
+               if row.get("out_dir") else None}
+        key = path_key(row["path"])
+        stale = [] if row["sha256"] == key else [(key, row["params_hash"])]
+        self.store.write_part(row, combos, replaces=stale)
+        job = self.work.seen.get(row["sha256"])
+        row["copies"] = job.copies if job is not None else 1
+        self.rows.append(row)
+        log.info("%s", _status_line(row, len(self.rows), self.total[0]))
+        emit(self.progress, "part", len(self.rows), self.total[0],
+             label=as_text(os.path.basename(row["path"])))
+
+    def again(self, job: Job) -> list:
+        self.store.forget_path(job.sha256, job.path)
+        self.total[0] -= 1
+        if job.changes + 1 >= MAX_CHANGES:
+            self.total[0] += 1
+            self.record(error_row(Job(job.path, path_key(job.path), "", job.started_at),
+                                  self.params_hash,
+                                  f"the file changed {MAX_CHANGES} times while the sweep ran "
+                                  f"(still being written?); rerun the sweep once it is "
+                                  f"complete"))
+            return []
+        n_jobs, n_bad = len(self.work.jobs), len(self.work.unreadable)
+        log.info("%s changed while the sweep ran: its parts are found again",
+                 as_text(job.path))
+        _add_file(self.work, job.path, None, self.store, self.config, self.params_hash,
+                  self.out, self.retry_errors, changes=job.changes + 1)
+        new, bad = self.work.jobs[n_jobs:], self.work.unreadable[n_bad:]
+        self.total[0] += len(new) + len(bad)
+        for row in bad:
+            self.record(row)
+        return new
+
+
+def _sweep(store, files, out, config, cache_dir, workers, retry_errors, ray_address,
            progress) -> dict:
-    files = find_stl_files(inputs)
     params_hash = config.params_hash()
     work = _Work()
     for path, problem in files:
         _add_file(work, path, problem, store, config, params_hash, out, retry_errors)
-    total = len(work.jobs) + len(work.unreadable)
-    rows = []
-    base = os.path.abspath(out)
-
-    def record(row, combos=()):
-        # stored relative to OUT, so that OUT can move and ``report OUT`` works from anywhere
-        row = {**row, "out_dir": os.path.relpath(row["out_dir"], base) if row.get("out_dir")
-               else None}
-        store.write_part(row, combos)
-        job = work.seen.get(row["sha256"])
-        row["copies"] = job.copies if job is not None else 1
-        rows.append(row)
-        log.info("%s", _status_line(row, len(rows), total))
-        emit(progress, "part", len(rows), total, label=as_text(os.path.basename(row["path"])))
-
-    emit(progress, "part", 0, total)
+    sink = _Sink(store, work, out, config, retry_errors, progress)
+    emit(progress, "part", 0, sink.total[0])
     for row in work.unreadable:
-        record(row)
+        sink.record(row)
     if ray_address is not None:
-        _run_ray(work.jobs, config, cache_dir, params_hash, ray_address, record)
+        _run_ray(work.jobs, config, cache_dir, params_hash, ray_address, sink)
     else:
-        _run_local(work.jobs, config, cache_dir, params_hash, workers, record)
+        _run_local(work.jobs, config, cache_dir, params_hash, workers, sink)
+    rows = sink.rows
     return {"done": sum(r["status"] == "done" for r in rows),
             "failed": sum(r["status"] == "error" for r in rows), "skipped": work.skipped,
             "skipped_errors": work.skipped_errors,
             "rows": rows, "files": len(files)}
 
 
-def _add_file(work: _Work, path, problem, store, config, params_hash, out, retry_errors):
+def _add_file(work: _Work, path, problem, store, config, params_hash, out, retry_errors,
+              changes: int = 0):
     """The parts of one file to compute (one per content not done yet), or its error row when
-    it cannot be read."""
+    it cannot be read. ``changes``: times the file was found changed before (its parts found
+    again: those seen already are not counted as copies)."""
     try:
         if problem:
             raise InputError(path, problem)
         file_sha = file_sha256(path)
     except InputError as e:
-        sha = hashlib.sha256(os.fsencode(path)).hexdigest()
-        work.unreadable.append(error_row(Job(path, sha, ""), params_hash, e.message))
+        work.unreadable.append(error_row(Job(path, path_key(path), ""), params_hash,
+                                         e.message))
         return
     for sha, body in _file_parts(path, file_sha, config, store, params_hash):
         store.add_path(sha, path)
         if sha in work.seen:  # same content: computed once
-            work.seen[sha].copies += 1
+            work.seen[sha].copies += changes == 0
             continue
         status = store.status(sha, params_hash)
         if status == "done" or (status == "error" and not retry_errors):
@@ -429,7 +531,7 @@ def _add_file(work: _Work, path, problem, store, config, params_hash, out, retry
             work.skipped_errors += status == "error"
             continue
         work.seen[sha] = Job(path, sha, part_dir(os.path.abspath(out), sha, path, params_hash,
-                                                 body), body=body)
+                                                 body), body=body, changes=changes)
         work.jobs.append(work.seen[sha])
 
 
@@ -457,7 +559,16 @@ def _sigint_blocked():
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
+"""A warning filter for multiprocessing's resource tracker: when the driver is killed
+(SIGKILL) the tracker removes the pool's semaphores and warns that they "leaked", which says
+nothing the user can act on. It is passed to the tracker on its command line (``-W``), which
+multiprocessing builds from ``sys.warnoptions`` when it starts it."""
+
+
 def _new_pool(workers: int):
+    if QUIET_TRACKER not in sys.warnoptions:
+        sys.warnoptions.append(QUIET_TRACKER)
     ctx = multiprocessing.get_context("spawn")  # never fork a process that holds CUDA
     return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                   initargs=(os.getpid(),))
@@ -479,7 +590,7 @@ def _kill_pool(pool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_local(jobs, config, cache_dir, params_hash, workers, record):
+def _run_local(jobs, config, cache_dir, params_hash, workers, sink):
     """Workers prepare ahead (bounded look-ahead); the driver validates in completion order.
     Whatever ends the driver early (Ctrl-C, SIGTERM, an error) kills the workers first."""
     workers = workers or max(1, (os.cpu_count() or 2) - 1)
@@ -490,7 +601,7 @@ def _run_local(jobs, config, cache_dir, params_hash, workers, record):
         while pending or inflight:
             refused = _submit(pool, pending, inflight, workers + 1, config, cache_dir)
             done = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)[0] if inflight else ()
-            if _finish(done, inflight, pending, config, params_hash, record) or refused:
+            if _finish(done, inflight, pending, config, params_hash, sink) or refused:
                 for job in list(inflight.values()):  # a worker died: rerun what was in flight
                     job.crashes += 1
                     pending.insert(0, job)
@@ -519,9 +630,10 @@ def _submit(pool, pending, inflight, limit: int, config, cache_dir) -> bool:
     return False
 
 
-def _finish(done, inflight, pending, config, params_hash, record) -> bool:
+def _finish(done, inflight, pending, config, params_hash, sink) -> bool:
     """Validate and record the prepared parts ``done``; returns whether a worker died (its
-    part is retried once, then recorded as failed)."""
+    part is retried once, then recorded as failed). The parts of a file found changed are
+    found again and queued."""
     broken = False
     for fut in done:
         job = inflight.pop(fut)
@@ -531,30 +643,33 @@ def _finish(done, inflight, pending, config, params_hash, record) -> bool:
             broken = True
             job.crashes += 1
             if job.crashes >= 2:
-                record(error_row(job, params_hash, "worker process died while preparing this "
-                                                   "part"))
+                sink.record(error_row(job, params_hash, "worker process died while preparing "
+                                                        "this part"))
             else:
                 pending.insert(0, job)
             continue
-        _validate_and_record(job, prep, config, params_hash, record)
+        if prep.get("changed"):
+            pending[:0] = sink.again(job)
+            continue
+        _validate_and_record(job, prep, config, params_hash, sink)
     return broken
 
 
-def _validate_and_record(job, prep, config, params_hash, record):
+def _validate_and_record(job, prep, config, params_hash, sink):
     if prep["error"]:
-        record(error_row(job, params_hash, prep["error"]))
+        sink.record(error_row(job, params_hash, prep["error"]))
         return
     try:
         row, combos = validate_prepared(prep, config, job.out_dir, job.path, job.sha256,
                                         params_hash, job.started_at)
     except Exception as e:  # isolation: a simulation failure is this part's error
         log.debug("validation failed for %s\n%s", job.path, traceback.format_exc())
-        record(error_row(job, params_hash, f"{type(e).__name__}: {e}"))
+        sink.record(error_row(job, params_hash, describe(e)))
         return
-    record(row, combos)
+    sink.record(row, combos)
 
 
-def _run_ray(jobs, config, cache_dir, params_hash, address, record):
+def _run_ray(jobs, config, cache_dir, params_hash, address, sink):
     """One Ray task per part (one GPU each where the cluster has GPUs)."""
     import ray
 
@@ -570,10 +685,15 @@ def _run_ray(jobs, config, cache_dir, params_hash, address, record):
     task = ray.remote(max_retries=0)(run_part_remote)
     opts = {"num_gpus": 1} if gpus > 0 else {"num_cpus": 1}
     refs = {}
-    for job in jobs:
-        job.started_at = now()
-        refs[task.options(**opts).remote(job.path, job.sha256, job.out_dir, config, cache_dir,
-                                         params_hash, job.started_at, job.body)] = job
+
+    def submit(batch):
+        for job in batch:
+            job.started_at = job.started_at or now()
+            refs[task.options(**opts).remote(job.path, job.sha256, job.out_dir, config,
+                                             cache_dir, params_hash, job.started_at,
+                                             job.body)] = job
+
+    submit(jobs)
     try:
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
@@ -583,7 +703,10 @@ def _run_ray(jobs, config, cache_dir, params_hash, address, record):
                     row, combos = ray.get(ref)
                 except Exception as e:  # the task's worker died
                     row, combos = error_row(job, params_hash, f"Ray task failed: {e}"), []
-                record(row, combos)
+                if row is None:  # the file changed
+                    submit(sink.again(job))
+                else:
+                    sink.record(row, combos)
     except BaseException:  # interrupted: no task goes on computing for nobody
         for ref in refs:
             with contextlib.suppress(Exception):

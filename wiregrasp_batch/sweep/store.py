@@ -23,18 +23,26 @@ is stored with those bytes as ``\\xNN`` escapes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import sqlite3
+import urllib.parse
 
-from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.errors import InputError, OutputError
 
 log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
 """``PRAGMA user_version`` of this layout (0: a file of the same layout made before it was
 versioned, adopted on open)."""
+
+APPLICATION_ID = int.from_bytes(b"WGrB", "big")
+"""``PRAGMA application_id`` of a store: a database without it is opened only if it is empty
+or holds this layout's tables and no other (a store made before the id was set)."""
+
+_TABLES = frozenset(("parts", "part_paths", "combinations"))
 
 
 SCHEMA = """
@@ -128,30 +136,64 @@ def as_text(value):
 class Store:
     """Open the store at ``path``, creating it if ``create`` (else it must exist).
 
+    Only a database the store recognises is opened: one with its ``PRAGMA application_id``
+    (:data:`APPLICATION_ID`), or an older one of its own without it (its tables and nothing
+    else); a new path or an empty file is initialised. Anything else (another program's
+    database, a file that is no database) is refused before a byte of it is written, and a
+    symbolic link at the path or at its journal files is never followed. ``readonly``: open it
+    for reading only (an older layout is read as it is).
+
     Raises
     ------
     InputError
-        The file is not a database, is damaged, or has a layout this version cannot use.
+        A link, not a database, a foreign or damaged database, or a layout this version cannot
+        use.
+    OutputError
+        The database cannot be written (a full disk, a read-only folder): it is left as it was.
     """
 
-    def __init__(self, path: str, create: bool = True):
+    def __init__(self, path: str, create: bool = True, readonly: bool = False):
         self.path = path
-        if not create and not os.path.isfile(path):
+        _refuse_links(path)
+        exists = os.path.exists(path)
+        if not exists and (not create or readonly):
             raise InputError(path, "no such results database")
-        self.conn = sqlite3.connect(path, timeout=60.0, isolation_level=None)
+        fresh = not exists or os.path.getsize(path) == 0
+        if not fresh:
+            _recognise(path)
         try:
-            self._check_and_migrate()
-        except sqlite3.DatabaseError as e:
+            self.conn = self._connect(readonly)
+            self.columns = _columns(self.conn)
+        except sqlite3.Error as e:
+            raise _open_error(path, e, readonly) from None
+        if not _TABLES <= set(self.columns):  # read-only: an empty file or database
             self.conn.close()
-            what = ("the database is damaged" if "malformed" in str(e) or "corrupt" in str(e)
-                    else "not a usable results database")
-            raise InputError(path, f"{what} ({e}); move it away or use another folder") from None
-        except BaseException:
-            self.conn.close()
-            raise
+            raise InputError(path, "holds no results yet (run a sweep into this folder)")
 
-    def _check_and_migrate(self) -> None:
-        c = self.conn
+    def _connect(self, readonly: bool):
+        """The checked (and, unless ``readonly``, migrated) connection. Read-only, a folder
+        that cannot be written (no room for SQLite's shared-memory file) is read as an
+        immutable file where no write-ahead log is pending."""
+        try:
+            return self._open("?mode=ro" if readonly else "", readonly)
+        except sqlite3.OperationalError:
+            if not readonly or os.path.exists(self.path + "-wal"):
+                raise
+            return self._open("?mode=ro&immutable=1", readonly)
+
+    def _open(self, query: str, readonly: bool):
+        conn = sqlite3.connect(_uri(self.path, query), uri=True, timeout=60.0,
+                               isolation_level=None)
+        try:
+            self._check(conn)
+            if not readonly:
+                self._migrate(conn)
+        except BaseException:
+            conn.close()
+            raise
+        return conn
+
+    def _check(self, c) -> None:
         check = [r[0] for r in c.execute("PRAGMA quick_check")]
         if check != ["ok"]:
             raise InputError(self.path, f"the database is damaged ({check[0]}); move it away "
@@ -160,21 +202,28 @@ class Store:
         if version > SCHEMA_VERSION:
             raise InputError(self.path, f"written by a newer wiregrasp_batch (layout {version}, "
                                         f"this one reads {SCHEMA_VERSION})")
-        c.execute("PRAGMA journal_mode=WAL")
-        c.execute("PRAGMA synchronous=NORMAL")
+
+    def _migrate(self, c) -> None:
+        """Add what an older layout or a new file lacks (nothing is written if nothing
+        lacks)."""
+        version = c.execute("PRAGMA user_version").fetchone()[0]
         added = _missing_columns(c, self.path)
-        c.execute("BEGIN IMMEDIATE")
-        try:
+        tables = set(_columns(c))
+        app = c.execute("PRAGMA application_id").fetchone()[0]
+        if c.execute("PRAGMA journal_mode").fetchone()[0].lower() != "wal":
+            c.execute("PRAGMA journal_mode=WAL")
+        c.execute("PRAGMA synchronous=NORMAL")
+        if not added and tables >= _TABLES and app == APPLICATION_ID \
+                and version == SCHEMA_VERSION:
+            return  # nothing to change: nothing written
+        with _transaction(c, self.path):
             for table, name, decl in added:
                 c.execute(f'ALTER TABLE {table} ADD COLUMN "{name}" {decl}')
             for statement in SCHEMA.split(";"):  # the tables a new file lacks
                 if statement.strip():
                     c.execute(statement)
+            c.execute(f"PRAGMA application_id={APPLICATION_ID}")
             c.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-            c.execute("COMMIT")
-        except BaseException:
-            c.execute("ROLLBACK")
-            raise
         if added:
             log.warning("%s: older layout, added the columns %s", self.path,
                         ", ".join(f"{t}.{n}" for t, n, _ in added))
@@ -188,18 +237,33 @@ class Store:
         return None if row is None else row[0]
 
     def add_path(self, sha256: str, path: str) -> None:
-        self.conn.execute("INSERT OR IGNORE INTO part_paths VALUES (?, ?)",
-                          (sha256, as_text(path)))
+        with _transaction(self.conn, self.path):
+            self.conn.execute("INSERT OR IGNORE INTO part_paths VALUES (?, ?)",
+                              (sha256, as_text(path)))
 
-    def write_part(self, row: dict, combinations=()) -> None:
-        """Write one part (and its combinations) in one transaction, replacing an old row."""
+    def forget_path(self, sha256: str, path: str) -> None:
+        """Drop the record that ``path`` had content ``sha256`` (the file changed)."""
+        with _transaction(self.conn, self.path):
+            self.conn.execute("DELETE FROM part_paths WHERE sha256=? AND path=?",
+                              (sha256, as_text(path)))
+
+    def write_part(self, row: dict, combinations=(), replaces=()) -> None:
+        """Write one part (and its combinations) in one transaction, replacing an old row and
+        the rows of the keys ``replaces`` ((sha256, params_hash) pairs).
+
+        Raises
+        ------
+        OutputError
+            The database could not be written (a full disk): nothing of the part is stored,
+            the parts stored before are kept.
+        """
         values = tuple(as_text(row.get(c)) for c in PART_COLUMNS)
         key = (row["sha256"], row["params_hash"])
         c = self.conn
-        c.execute("BEGIN IMMEDIATE")
-        try:
-            c.execute("DELETE FROM combinations WHERE part_sha256=? AND params_hash=?", key)
-            c.execute("DELETE FROM parts WHERE sha256=? AND params_hash=?", key)
+        with _transaction(c, self.path):
+            for k in (key, *replaces):
+                c.execute("DELETE FROM combinations WHERE part_sha256=? AND params_hash=?", k)
+                c.execute("DELETE FROM parts WHERE sha256=? AND params_hash=?", k)
             c.execute(f"INSERT INTO parts ({', '.join(PART_COLUMNS)}) VALUES "
                       f"({', '.join('?' * len(PART_COLUMNS))})", values)
             c.executemany(
@@ -212,19 +276,123 @@ class Store:
                  + tuple(r["hooks"][h][k2] for h in range(4) for k2 in ("x_m", "y_m", "yaw_rad"))
                  + tuple(r.get(name) for name, _ in TRIAL_COLUMNS)
                  for k, r in enumerate(combinations)])
-            c.execute("COMMIT")
-        except BaseException:
-            c.execute("ROLLBACK")
-            raise
 
     def parts(self, params_hash: str | None = None) -> list:
-        q = f"SELECT {', '.join(PART_COLUMNS)} FROM parts"
+        """Every part row (of ``params_hash`` if given), ordered by path; a column an older
+        layout opened read-only lacks reads None."""
+        have = [c for c in PART_COLUMNS if c in self.columns.get("parts", ())]
+        q = f"SELECT {', '.join(have)} FROM parts"
         args = ()
         if params_hash:
             q += " WHERE params_hash=?"
             args = (params_hash,)
-        return [dict(zip(PART_COLUMNS, r, strict=True))
+        return [{**dict.fromkeys(PART_COLUMNS), **dict(zip(have, r, strict=True))}
                 for r in self.conn.execute(q + " ORDER BY path", args)]
+
+
+@contextlib.contextmanager
+def _transaction(conn, path: str):
+    """One write transaction; whatever fails rolls it back, and an error of SQLite's (a full
+    disk) becomes an :class:`OutputError` naming the file. SQLite may have rolled back itself
+    already (it does on a full disk): then there is nothing to roll back, and the error stays
+    the original one."""
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+        yield
+        conn.execute("COMMIT")
+    except BaseException as e:
+        if conn.in_transaction:
+            with contextlib.suppress(sqlite3.Error):
+                conn.execute("ROLLBACK")
+        if isinstance(e, sqlite3.Error):
+            raise OutputError(path, f"cannot write ({e}); what was stored before is kept"
+                              ) from None
+        raise
+
+
+def _refuse_links(path: str) -> None:
+    """InputError if the database or one of its journal files is a symbolic link."""
+    for name in (path, path + "-wal", path + "-shm", path + "-journal"):
+        if os.path.islink(name):
+            raise InputError(name, "is a symbolic link; the results database is never opened "
+                                   "through one: move it away")
+
+
+def _uri(path: str, query: str = "") -> str:
+    """An SQLite file URI of ``path`` (any bytes in the name)."""
+    return "file:" + urllib.parse.quote(os.fsencode(os.path.abspath(path))) + query
+
+
+def _identity(path: str, query: str):
+    """(application_id, user_version, {table: columns}) of the database file, read without
+    writing anything (``query``: the URI's options)."""
+    conn = sqlite3.connect(_uri(path, query), uri=True)
+    try:
+        app = conn.execute("PRAGMA application_id").fetchone()[0]
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        return app, version, _columns(conn, all_tables=True)
+    finally:
+        conn.close()
+
+
+def _recognise(path: str) -> None:
+    """Refuse, untouched, a file that is not a store of this package (see :class:`Store`).
+
+    Raises
+    ------
+    InputError
+        Not an SQLite file, another program's database, a newer layout, or a damaged file.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError as e:
+        raise InputError(path, f"cannot read it ({e.strerror})") from None
+    if head != b"SQLite format 3\0":
+        raise InputError(path, "not a results database (not an SQLite file); left as it is: "
+                               "move it away or use another folder")
+    try:
+        app, version, tables = _identity(path, "?mode=ro&immutable=1")  # no lock, no journal
+        wal = path + "-wal"
+        if app == 0 and not tables and os.path.exists(wal) and os.path.getsize(wal):
+            app, version, tables = _identity(path, "?mode=ro")  # its content is in the WAL
+    except sqlite3.Error as e:
+        raise _open_error(path, e) from None
+    if app == APPLICATION_ID:
+        if version > SCHEMA_VERSION:
+            raise InputError(path, f"written by a newer wiregrasp_batch (layout {version}, "
+                                   f"this one reads {SCHEMA_VERSION})")
+        return
+    ours = (app == 0 and version <= SCHEMA_VERSION and set(tables) <= _TABLES
+            and (not tables or {"sha256", "params_hash", "status"} <= set(tables.get("parts",
+                                                                                       ()))))
+    if ours and (tables or version == 0):
+        return  # an empty database, or an older layout of this package's
+    what = (f"application id {app}" if app else
+            f"tables {', '.join(sorted(tables))}" if tables else f"user_version {version}")
+    raise InputError(path, f"a database of another program ({what}), not a results database "
+                           f"of wiregrasp_batch; left as it is: use another folder")
+
+
+def _open_error(path: str, e: sqlite3.Error, readonly: bool = False) -> Exception:
+    """The one-line error of a database that SQLite could not open or check."""
+    text = str(e)
+    if any(w in text for w in ("malformed", "corrupt", "not a database")):
+        return InputError(path, f"the database is damaged ({text}); move it away or use "
+                                f"another folder")
+    if isinstance(e, sqlite3.OperationalError):
+        return OutputError(path, f"cannot open it{'' if readonly else ' for writing'} "
+                                 f"({text})")
+    return InputError(path, f"not a usable results database ({text}); move it away or use "
+                            f"another folder")
+
+
+def _columns(conn, all_tables: bool = False) -> dict:
+    """{table: [column names]} of the store's tables in ``conn`` (every table with
+    ``all_tables``)."""
+    names = [r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")]
+    return {t: [r[1] for r in conn.execute(f'PRAGMA table_info("{t}")')]
+            for t in names if all_tables or t in _TABLES}
 
 
 def _missing_columns(conn, path: str) -> list:

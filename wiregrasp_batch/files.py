@@ -1,0 +1,162 @@
+"""Writing files: every output of the package goes through :func:`write_atomic`.
+
+A file is written to a temporary file in its own folder and renamed over the target, so a kill
+never leaves half a file, and a symbolic link planted at the target is replaced, never written
+through. The temporary file is created with ``O_EXCL | O_NOFOLLOW`` and mode 0666 less the
+user's umask (0644 by default), as ``open`` would create it. :func:`make_dir` makes the folders
+the package owns inside an output folder, refusing a link among them; :func:`open_lock` opens
+the lock file of a sweep without following a link. An ``OSError`` raised here names the file
+(``e.filename``), so that a full disk says where it happened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import secrets
+import stat
+
+from wiregrasp_batch.errors import InputError
+
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+
+
+def _naming(e: OSError, path: str) -> OSError:
+    """``e`` with ``path`` as its file name (a write on a descriptor has none)."""
+    return OSError(e.errno, e.strerror, e.filename or path)
+
+
+def write_atomic(path, content, text: bool = False) -> None:
+    """Write ``content`` to ``path`` atomically; its folder is made if missing.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write. A link there is replaced by the file, never followed.
+    content : bytes, str or callable
+        The bytes; a str is written as UTF-8; a callable is given the open file (binary, or
+        text with ``text``: UTF-8, no newline translation) and writes into it.
+    text : bool
+        Whether a callable ``content`` writes text.
+
+    Raises
+    ------
+    OSError
+        The file cannot be written (its ``filename`` is ``path``); nothing is left behind.
+    """
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise _naming(e, folder) from None
+    fd, tmp = _create_temporary(folder, os.path.basename(path))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if callable(content):
+                if text:
+                    t = io.TextIOWrapper(f, encoding="utf-8", newline="")
+                    content(t)
+                    t.flush()
+                    t.detach()  # ``f`` is closed by its own ``with``
+                else:
+                    content(f)
+            else:
+                f.write(content.encode("utf-8") if isinstance(content, str) else content)
+        os.replace(tmp, path)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(e, OSError):
+            raise _naming(e, path) from None
+        raise
+
+
+def _create_temporary(folder: str, name: str):
+    """(descriptor, path) of a new empty file in ``folder``, never a link's target."""
+    for _ in range(100):
+        tmp = os.path.join(folder, f".{name[:48]}.{secrets.token_hex(6)}.tmp")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, 0o666)
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise _naming(e, os.path.join(folder, name)) from None
+        return fd, tmp
+    raise FileExistsError(f"no free temporary name in {folder}")
+
+
+def make_dir(path, base) -> str:
+    """Make the folder ``path`` inside ``base`` (``base`` too, if missing), refusing a symbolic
+    link or anything else that is not a plain folder on the way from ``base`` down.
+
+    Returns
+    -------
+    str
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        A component below ``base`` is a link or not a folder (it names it: move it away).
+    OSError
+        A folder cannot be made.
+    """
+    path, base = os.fspath(path), os.fspath(base)
+    try:
+        os.makedirs(base, exist_ok=True)
+    except OSError as e:
+        raise _naming(e, base) from None
+    rel = os.path.relpath(path, base)
+    if rel == os.curdir:
+        return path
+    if rel.startswith(os.pardir):
+        raise ValueError(f"{path} is not inside {base}")
+    at = base
+    for part in rel.split(os.sep):
+        at = os.path.join(at, part)
+        try:
+            os.mkdir(at)
+            continue
+        except FileExistsError:
+            pass
+        except OSError as e:
+            raise _naming(e, at) from None
+        st = os.lstat(at)
+        if stat.S_ISLNK(st.st_mode):
+            raise InputError(at, "is a symbolic link where the output folder was to be; "
+                                 "it is not followed: move it away")
+        if not stat.S_ISDIR(st.st_mode):
+            raise InputError(at, "is not a folder; move it away")
+    return path
+
+
+def open_lock(path) -> int:
+    """Open (creating it) the lock file ``path`` for reading and writing, never through a
+    link: a regular file of one name only. Returns the descriptor.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a symbolic link, not a regular file, has other hard links, or cannot be
+        opened.
+    """
+    path = os.fspath(path)
+    flags = os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC | os.O_NONBLOCK
+    try:
+        fd = os.open(path, flags, 0o666)
+    except OSError as e:
+        if os.path.islink(path):
+            raise InputError(path, "is a symbolic link; a lock file is never opened through "
+                                   "one: move it away") from None
+        raise InputError(path, f"cannot create the lock file ({e.strerror})") from None
+    st = os.fstat(fd)
+    problem = ("is not a regular file" if not stat.S_ISREG(st.st_mode) else
+               "has other hard links" if st.st_nlink > 1 else None)
+    if problem:
+        os.close(fd)
+        raise InputError(path, f"{problem}; a lock file is never written through it: move it "
+                               f"away")
+    return fd
