@@ -1,21 +1,28 @@
 """``python -m wiregrasp_batch``: the command-line entry point.
 
-A Ctrl-C while the modules load (before the command line runs) prints the same one line as
-one later on, not a traceback: the package's ``__init__`` imports nothing heavy, and this
-module imports the CLI inside the ``try``.
+Ctrl-C or SIGTERM while the modules load (before the command line runs) end the process with
+the same one line as later on, not a traceback: the handlers below hold from this module's
+first line until ``cli.main`` installs its own (the package's ``__init__`` before it imports
+nothing).
 """
 
+import os
 import signal
 import sys
 
 
+def _quit(signum, frame):
+    what = b"terminated" if signum == signal.SIGTERM else b"interrupted"
+    os.write(2, b"error: wiregrasp_batch: " + what + b"\n")
+    os._exit(128 + signum)
+
+
 def _main() -> int:
-    try:
-        from wiregrasp_batch.cli import main
-    except KeyboardInterrupt:
-        sys.stderr.write("error: wiregrasp_batch: interrupted\n")
-        return 130
-    code = main()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _quit)
+    from wiregrasp_batch.cli import main
+
+    code = main()  # with its own handlers, and these again after it
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # exiting: a late Ctrl-C changes nothing
     return code
 

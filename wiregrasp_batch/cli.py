@@ -281,8 +281,11 @@ def _report_plan(plan, body) -> None:
 
 
 def _out_dir(a, body) -> str:
-    """A part's output folder: OUT itself for the whole file, OUT/body_K for a body."""
-    return a.out if body.index is None else os.path.join(a.out, body.name)
+    """A part's output folder: OUT itself for the whole file, OUT/body_K for a body (made,
+    refusing a link planted there: ``files.make_dir``)."""
+    from wiregrasp_batch.files import make_dir
+
+    return a.out if body.index is None else make_dir(os.path.join(a.out, body.name), a.out)
 
 
 def _label(a, body) -> str:
@@ -581,7 +584,7 @@ def read_grasps(path):
 
     from wiregrasp_batch.planning.loading import read_regular_file
 
-    data = read_regular_file(path, MAX_GRASPS_BYTES)
+    data = read_regular_file(path, MAX_GRASPS_BYTES, what="grasps file")
     try:
         doc = json.loads(data)
     except RecursionError:
@@ -619,14 +622,14 @@ def read_grasps(path):
     return xy, d
 
 
-def _placement_notes(config, prep) -> list:
-    """validate's notes on given hooks inside the part's outline or far from it."""
+def _placement_notes(config, part, xy_m) -> list:
+    """validate's notes on given hooks ``xy_m`` ((k, 4, 2) m, in GRASPS.json's order) inside
+    the part's outline or far from it."""
     from wiregrasp_batch.planning.hooks import hook_geometry
     from wiregrasp_batch.planning.placements import placement_notes
 
-    part = prep.part
     tip = hook_geometry(config.plan, config.scene, float(part.bounds_m[0, 2])).tip_length_m
-    return placement_notes(part.vertices[part.faces][:, :, :2], prep.poses.xy_m, tip)
+    return placement_notes(part.vertices[part.faces][:, :, :2], xy_m, tip)
 
 
 def cmd_validate(a) -> int:
@@ -641,7 +644,7 @@ def cmd_validate(a) -> int:
     try:
         prep = prepare(a.part, config, placements=placements, cache_dir=a.cache_dir,
                        progress=display)
-        notes = _placement_notes(config, prep)
+        notes = _placement_notes(config, prep.part, placements[0])
         for n in notes:
             log.warning("%s", n)
         _validate_and_write(a, config, prep, t0, progress=display, every=True, notes=notes)

@@ -101,19 +101,20 @@ def _open_error(path, e: OSError) -> str:
     return f"cannot read file ({e.strerror})"
 
 
-def _check_regular(path, st: os.stat_result, max_bytes: int) -> None:
+def _check_regular(path, st: os.stat_result, max_bytes: int, what: str = "STL") -> None:
     for test, message in _NOT_REGULAR:
         if test(st.st_mode):
-            raise InputError(path, message)
+            raise InputError(path, message.replace("an STL file", f"a {what}"))
     if not stat.S_ISREG(st.st_mode):
         raise InputError(path, "not a regular file")
     if st.st_size > max_bytes:
         raise InputError(path, f"file is {st.st_size} bytes, more than the {max_bytes} bytes "
-                               f"of the largest STL accepted")
+                               f"of the largest {what} accepted")
 
 
-def open_regular(path, max_bytes: int = MAX_FILE_BYTES):
-    """Open a regular file of at most ``max_bytes`` for binary reading.
+def open_regular(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL"):
+    """Open a regular file of at most ``max_bytes`` for binary reading (``what``: the kind of
+    file, for the messages).
 
     Anything else (FIFO, device, socket, folder, dangling link, link loop) is refused before a
     byte is read, so a FIFO cannot block and /dev/zero cannot fill memory. The file is opened
@@ -127,24 +128,24 @@ def open_regular(path, max_bytes: int = MAX_FILE_BYTES):
     """
     path = os.fspath(path)
     try:
-        _check_regular(path, os.stat(path), max_bytes)
+        _check_regular(path, os.stat(path), max_bytes, what)
         flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0)
         fd = os.open(path, flags)
     except OSError as e:
         raise InputError(path, _open_error(path, e)) from None
     f = os.fdopen(fd, "rb")
     try:
-        _check_regular(path, os.fstat(fd), max_bytes)
+        _check_regular(path, os.fstat(fd), max_bytes, what)
     except BaseException:
         f.close()
         raise
     return f
 
 
-def read_regular_file(path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+def read_regular_file(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL") -> bytes:
     """The bytes of a regular file (see :func:`open_regular`); at most ``max_bytes``, even if
     the file grows while it is read."""
-    with open_regular(path, max_bytes) as f:
+    with open_regular(path, max_bytes, what) as f:
         try:
             data = f.read(max_bytes + 1)
         except OSError as e:

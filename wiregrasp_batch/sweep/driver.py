@@ -33,7 +33,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 
-from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.errors import InputError, OutputError
 from wiregrasp_batch.files import make_dir, open_lock
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.planning.loading import file_sha256
@@ -206,13 +206,14 @@ def _body_of(path: str, config: Config, body: int | None, sha256: str):
     return bodies[body]
 
 
-def describe(e: BaseException) -> str:
-    """A part's error message: an input's own words, a file that could not be read or written
-    named with the system's reason, else the exception's type and text."""
-    from wiregrasp_batch.errors import InputError, OutputError
-
-    if isinstance(e, (InputError, OutputError)):
-        return e.message if isinstance(e, InputError) else f"{e.path}: {e.message}"
+def describe(e: BaseException, path: str | None = None) -> str:
+    """A part's error message: an input's own words (with the file they are about, where that
+    is not the part's file ``path``), a file that could not be read or written named with the
+    system's reason, else the exception's type and text."""
+    if isinstance(e, InputError):
+        return e.message if e.path == path else f"{as_text(e.path)}: {e.message}"
+    if isinstance(e, OutputError):
+        return f"{as_text(e.path)}: {e.message}"
     if isinstance(e, OSError) and e.filename:
         return f"{as_text(os.fsdecode(e.filename))}: {e.strerror}"
     return f"{type(e).__name__}: {e}"
@@ -245,7 +246,7 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body: int |
         return {"error": "the file changed while the sweep ran", "changed": True}
     except Exception as e:  # isolation: every failure becomes this part's error row
         log.debug("prepare failed for %s\n%s", path, traceback.format_exc())
-        return {"error": describe(e)}
+        return {"error": describe(e, path)}
 
 
 def validate_prepared(prep: dict, config: Config, out_dir: str, path: str, sha256: str,
@@ -313,7 +314,7 @@ def run_part_remote(path, sha256, out_dir, config: Config, cache_dir, params_has
     try:
         return validate_prepared(prep, config, out_dir, path, sha256, params_hash, started_at)
     except Exception as e:
-        return error_row(job, params_hash, describe(e)), []
+        return error_row(job, params_hash, describe(e, path)), []
 
 
 def _file_parts(path: str, sha: str, config: Config, store: Store, params_hash: str) -> list:
@@ -380,8 +381,12 @@ def sweep_lock(out: str, wait: bool = False):
                                       f"it finish, or pass --wait to wait for it") from None
             log.warning("waiting for the sweep%s that is writing into this folder", holder)
             fcntl.flock(fd, fcntl.LOCK_EX)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as e:  # a full disk
+            raise OutputError(os.path.join(out, LOCK_NAME), f"cannot write ({e.strerror})"
+                              ) from None
         yield
     finally:
         os.close(fd)  # releases the lock
@@ -664,7 +669,7 @@ def _validate_and_record(job, prep, config, params_hash, sink):
                                         params_hash, job.started_at)
     except Exception as e:  # isolation: a simulation failure is this part's error
         log.debug("validation failed for %s\n%s", job.path, traceback.format_exc())
-        sink.record(error_row(job, params_hash, describe(e)))
+        sink.record(error_row(job, params_hash, describe(e, job.path)))
         return
     sink.record(row, combos)
 

@@ -351,11 +351,13 @@ def _recognise(path: str) -> None:
     if head != b"SQLite format 3\0":
         raise InputError(path, "not a results database (not an SQLite file); left as it is: "
                                "move it away or use another folder")
+    wal = path + "-wal"
     try:
-        app, version, tables = _identity(path, "?mode=ro&immutable=1")  # no lock, no journal
-        wal = path + "-wal"
-        if app == 0 and not tables and os.path.exists(wal) and os.path.getsize(wal):
-            app, version, tables = _identity(path, "?mode=ro")  # its content is in the WAL
+        # Without a write-ahead log pending, the file alone is the database: read it as
+        # immutable (no lock, no journal made beside it); with one, read it with its log.
+        pending = os.path.exists(wal) and os.path.getsize(wal) > 0
+        app, version, tables = _identity(path, "?mode=ro" if pending else
+                                         "?mode=ro&immutable=1")
     except sqlite3.Error as e:
         raise _open_error(path, e) from None
     if app == APPLICATION_ID:

@@ -1,0 +1,573 @@
+"""Hostile files and faults: links planted where outputs go, another program's database, a file
+changed while a sweep runs, bad grasp files and options, a full disk, an early Ctrl-C. Each
+ends with one clear line (or an error row naming the file), nothing outside OUT changed and
+nothing finished lost."""
+
+import contextlib
+import errno
+import hashlib
+import json
+import os
+import signal
+import sqlite3
+import stat
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import shapes
+from helpers import SHORT_ARGS, assert_error_line, known_placements, run_cli, write_box
+
+from wiregrasp_batch.files import write_atomic
+
+FAST = ["--backend", "mujoco", *SHORT_ARGS, "--max-combinations", "4", "--trials", "0",
+        "--workers", "1", "--quiet"]
+RUN = FAST[:-3]  # run and validate take no --workers, --quiet
+
+
+def digest(path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def tree(folder) -> dict:
+    """Every path under ``folder`` (links not followed) -> its bytes' digest (None: folder)."""
+    out = {}
+    for dirpath, dirs, files in os.walk(folder):
+        for name in dirs + files:
+            p = os.path.join(dirpath, name)
+            out[p] = digest(p) if os.path.isfile(p) and not os.path.islink(p) else None
+    return out
+
+
+def rows(db, sql):
+    with contextlib.closing(sqlite3.connect(db)) as c:
+        return c.execute(sql).fetchall()
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    """A finished sweep of one box (OUT), and its input folder."""
+    from wiregrasp_batch.params import Config, SimParams, TrialParams
+    from wiregrasp_batch.sweep.driver import run_sweep
+
+    base = tmp_path_factory.mktemp("swept")
+    (base / "in").mkdir()
+    write_box(base / "in")
+    config = Config(sim=SimParams(backend="mujoco", lift_s=0.3, settle_s=0.05,
+                                  max_combinations=4), trials=TrialParams(trials=0))
+    res = run_sweep([str(base / "in")], str(base / "out"), config, workers=1)
+    assert res["done"] == 1
+    return base / "out", base / "in"
+
+
+def copy_of(tmp_path, out):
+    import shutil
+
+    dst = tmp_path / "out"
+    shutil.copytree(out, dst, symlinks=True)
+    return dst
+
+
+# -- the one writer ------------------------------------------------------------------------
+
+
+def test_the_writer_replaces_a_planted_link_and_keeps_the_umask(tmp_path):
+    from wiregrasp_batch.physics.cache import save_pieces
+
+    victim = tmp_path / "victim"
+    victim.write_text("keep")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "plan.json").symlink_to(victim)
+    old = os.umask(0o022)
+    try:
+        write_atomic(out / "plan.json", "{}")
+        cached = save_pieces(str(tmp_path / "cache"), "k", [(np.eye(3), np.array([[0, 1, 2]]))])
+        os.umask(0o077)
+        write_atomic(out / "private", b"x")
+    finally:
+        os.umask(old)
+    assert victim.read_text() == "keep" and not (out / "plan.json").is_symlink()
+    assert (out / "plan.json").read_text() == "{}"
+    for path, mode in ((out / "plan.json", 0o644), (cached, 0o644), (out / "private", 0o600)):
+        assert stat.S_IMODE(os.stat(path).st_mode) == mode, path
+
+    def full(f):
+        f.write(b"half")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OSError) as e:
+        write_atomic(out / "results.json", full)
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(out / "results.json")
+    assert sorted(os.listdir(out)) == ["plan.json", "private"]  # no temporary file left
+
+
+# -- 1. planted links ----------------------------------------------------------------------
+
+
+def test_a_planted_lock_or_store_link_is_refused_and_its_target_untouched(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    victim = tmp_path / "victim"
+    victim.write_text("precious\n")
+    for name, plant in ((".sweep.lock", "symlink"), (".sweep.lock", "hardlink"),
+                        ("results.sqlite", "symlink"), ("results.sqlite-wal", "symlink")):
+        out = tmp_path / f"out-{plant}-{name}"
+        out.mkdir()
+        if plant == "symlink":
+            (out / name).symlink_to(victim)
+        else:
+            os.link(victim, out / name)
+        code, _, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
+        said = assert_error_line(code, err, out / name)
+        assert ("symbolic link" if plant == "symlink" else "hard links") in said
+        assert victim.read_text() == "precious\n"
+        assert not (out / "parts").exists()
+
+
+def test_run_replaces_links_planted_in_its_out_folder(tmp_path, capsys):
+    stl = write_box(tmp_path)
+    out = tmp_path / "o"
+    out.mkdir()
+    victims = {}
+    for name in ("scene.xml", "results.json", "plan.json", "combinations.csv",
+                 "best_grasp.png", "candidates.png"):
+        victims[name] = tmp_path / f"victim-{name}"
+        victims[name].write_text("precious")
+        (out / name).symlink_to(victims[name])
+    code, _, err = run_cli(capsys, "run", stl, "--out", out, *RUN, "--max-combinations", "2")
+    assert code == 0, err
+    for name, victim in victims.items():
+        assert victim.read_text() == "precious", name
+        assert (out / name).is_file() and not (out / name).is_symlink(), name
+    assert "<mujoco" in (out / "scene.xml").read_text()
+
+
+def test_a_link_planted_for_a_body_folder_is_refused(tmp_path, capsys):
+    two = np.concatenate([shapes.box((0, 0)), shapes.box((60, 0))])
+    stl = shapes.write_binary_stl(tmp_path / "two.stl", two)
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "body_0").symlink_to(outside)
+    code, _, err = run_cli(capsys, "plan", stl, "--out", out)
+    assert "symbolic link" in assert_error_line(code, err, out / "body_0")
+    assert os.listdir(outside) == []
+
+
+def test_a_link_planted_for_the_parts_folder_is_an_error_row(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "parts").symlink_to(outside)
+    code, stdout, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
+    assert code == 1 and "Traceback" not in err
+    (error,), = rows(out / "results.sqlite", "SELECT error FROM parts")
+    assert error.startswith(f"{out / 'parts'}: is a symbolic link")
+    assert os.listdir(outside) == []
+
+
+def test_report_never_writes_through_a_planted_link(tmp_path, capsys, swept):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    victim = tmp_path / "victim.html"
+    victim.write_text("precious")
+    out = copy_of(tmp_path, swept[0])
+    (out / "report").symlink_to(outside)  # the folder: refused
+    code, _, err = run_cli(capsys, "report", out)
+    assert "symbolic link" in assert_error_line(code, err, out / "report")
+    (out / "report").unlink()
+    (out / "report").mkdir()
+    (out / "report" / "img").symlink_to(outside)
+    code, _, err = run_cli(capsys, "report", out)
+    assert "symbolic link" in assert_error_line(code, err, out / "report" / "img")
+    (out / "report" / "img").unlink()
+    (out / "report" / "index.html").symlink_to(victim)  # a file: replaced
+    code, _, err = run_cli(capsys, "report", out)
+    assert code == 0, err
+    assert victim.read_text() == "precious" and os.listdir(outside) == []
+    assert "<table" in (out / "report" / "index.html").read_text()
+
+
+# -- 2. another program's database ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("user_version", [0, 1])
+def test_another_programs_database_is_refused_byte_for_byte_untouched(tmp_path, capsys,
+                                                                      user_version):
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    db = out / "results.sqlite"
+    with contextlib.closing(sqlite3.connect(db)) as c:
+        c.execute("CREATE TABLE users (name TEXT, password TEXT)")
+        c.execute("INSERT INTO users VALUES ('ada', 'secret')")
+        c.execute(f"PRAGMA user_version={user_version}")
+        c.commit()
+    before = digest(db)
+    for argv in (["report", out], ["sweep", tmp_path / "in", "--out", out, *FAST]):
+        code, _, err = run_cli(capsys, *argv)
+        said = assert_error_line(code, err, db)
+        assert said.startswith("a database of another program (tables users)"), said
+        assert digest(db) == before
+    assert sorted(os.listdir(out)) == [".sweep.lock", "results.sqlite"]  # no journal, no report
+
+
+def test_an_empty_file_is_initialised_and_an_older_store_adopted(tmp_path):
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, SCHEMA, Store
+
+    (tmp_path / "empty.sqlite").write_bytes(b"")
+    with contextlib.closing(sqlite3.connect(tmp_path / "old.sqlite")) as c:  # no id, version 0
+        c.executescript(SCHEMA)
+    for name in ("empty.sqlite", "old.sqlite"):
+        Store(str(tmp_path / name)).close()
+        assert rows(tmp_path / name, "PRAGMA application_id") == [(APPLICATION_ID,)], name
+    before = digest(tmp_path / "old.sqlite")
+    Store(str(tmp_path / "old.sqlite")).close()  # nothing to change: nothing written
+    assert digest(tmp_path / "old.sqlite") == before
+
+
+# -- 3. a file changed while the sweep runs -------------------------------------------------
+
+
+SWAPPING_WORKER = '''
+import os
+import sys
+
+sys.path.insert(0, {tests!r})
+import shapes
+
+from wiregrasp_batch.sweep.driver import prepare_part
+
+def prepare(path, *args):
+    """Rewrite b.stl (once) and c.stl (every time) just before the worker reads it: the
+    file changes between the driver hashing it and the worker reading it."""
+    name = os.path.basename(path)
+    marker = path + ".swapped"
+    if name == "c.stl" or (name == "b.stl" and not os.path.exists(marker)):
+        n = len(open(marker).read()) if os.path.exists(marker) else 0
+        side = 44.0 if name == "b.stl" else 50.0 + n
+        shapes.write_binary_stl(path, shapes.square(side, 8.0))
+        with open(marker, "a") as f:
+            f.write("x")
+    return prepare_part(path, *args)
+'''
+
+
+def test_a_file_changed_mid_sweep_is_stored_under_what_was_read(tmp_path, monkeypatch):
+    from wiregrasp_batch.params import Config, SimParams, TrialParams
+    from wiregrasp_batch.sweep import driver
+
+    (tmp_path / "mod").mkdir()
+    (tmp_path / "mod" / "swapping_worker.py").write_text(SWAPPING_WORKER.format(
+        tests=os.path.dirname(os.path.abspath(__file__))))
+    monkeypatch.syspath_prepend(str(tmp_path / "mod"))  # spawn passes sys.path on
+    import swapping_worker
+
+    monkeypatch.setattr(driver, "prepare_part", swapping_worker.prepare)
+    src = tmp_path / "in"
+    src.mkdir()
+    write_box(src, "a.stl")
+    b = shapes.write_binary_stl(src / "b.stl", shapes.square(36.0, 8.0))
+    original = open(b, "rb").read()
+    out = tmp_path / "out"
+    config = Config(sim=SimParams(backend="mujoco", lift_s=0.3, settle_s=0.05,
+                                  max_combinations=2), trials=TrialParams(trials=0))
+    res = driver.run_sweep([str(src)], str(out), config, workers=1)
+    assert (res["done"], res["failed"]) == (2, 0)
+    old, new = hashlib.sha256(original).hexdigest(), digest(b)
+    assert old != new
+    db = out / "results.sqlite"
+    (sha, out_dir), = rows(db, "SELECT sha256, out_dir FROM parts WHERE path LIKE '%b.stl'")
+    assert sha == new and new[:10] in out_dir  # the row and folder: the content read
+    for name in ("plan.json", "results.json"):
+        assert json.loads((out / out_dir / name).read_text())["sha256"] == new
+    assert not any(old[:10] in p for p in os.listdir(out / "parts"))
+    assert (old,) not in rows(db, "SELECT sha256 FROM part_paths")
+
+    # Restored, the old content is computed, not skipped; a file changing on every read
+    # (still being written) becomes an error row under its path, never under a content hash.
+    open(b, "wb").write(original)
+    shapes.write_binary_stl(src / "c.stl", shapes.square(40.0, 8.0))
+    res = driver.run_sweep([str(src)], str(out), config, workers=1)
+    assert (res["done"], res["failed"], res["skipped"]) == (1, 1, 1)
+    got = {r["sha256"]: r for r in res["rows"]}
+    assert got[old]["status"] == "done"
+    (error_row,) = [r for r in res["rows"] if r["status"] == "error"]
+    assert error_row["sha256"] == driver.path_key(str(src / "c.stl"))
+    assert "changed 2 times while the sweep ran" in error_row["error"]
+    assert len(rows(db, "SELECT * FROM parts WHERE status='done'")) == 3
+
+
+# -- 4. bad grasp files and options ---------------------------------------------------------
+
+
+def _hooks(xy, d):
+    return [[{"x_m": float(p[0]), "y_m": float(p[1]), "dir": [float(v[0]), float(v[1])]}
+             for p, v in zip(g, dg, strict=True)] for g, dg in zip(xy, d, strict=True)]
+
+
+def test_bad_grasp_files_are_one_line_before_any_work(tmp_path, capsys, monkeypatch):
+    from wiregrasp_batch import cli
+
+    stl = write_box(tmp_path)
+    good = _hooks(*known_placements())
+    hook = good[0][0]
+    cases = {
+        "nested.json": ("[" * 5000, "not valid JSON (nested too deeply)"),
+        "string.json": (json.dumps([[{**hook, "x_m": "0.01"}] + good[0][1:]]),
+                        "grasp 0 hook 0: needs x_m, y_m and dir [dx, dy], all numbers"),
+        "bool.json": (json.dumps([good[0][:3] + [{**hook, "dir": [True, 0]}]]),
+                      "grasp 0 hook 3: needs x_m, y_m and dir [dx, dy], all numbers"),
+        "huge.json": ('[[{"x_m": 1' + "0" * 400 + ', "y_m": 0, "dir": [1, 0]}' +
+                      ', {"x_m": 0, "y_m": 0, "dir": [1, 0]}' * 3 + "]]",
+                      "grasp 0 hook 0: non-finite position or zero direction"),
+        "many.json": (json.dumps(good * 2), "holds 6 grasps, more than the 5 a grasps file "
+                                            "may hold; split it into several files"),
+    }
+    monkeypatch.setattr(cli, "MAX_GRASPS", 5)
+    for name, (text, _) in cases.items():
+        (tmp_path / name).write_text(text)
+    sparse = tmp_path / "big.json"  # a hole: no disk used
+    with open(sparse, "wb") as f:
+        f.truncate(cli.MAX_GRASPS_BYTES + 1)
+    cases["big.json"] = (None, f"file is {cli.MAX_GRASPS_BYTES + 1} bytes, more than the "
+                               f"{cli.MAX_GRASPS_BYTES} bytes of the largest grasps file "
+                               f"accepted")
+    os.mkfifo(tmp_path / "fifo.json")
+    cases["fifo.json"] = (None, "is a FIFO (named pipe), not a regular file")
+    for name, (_, message) in cases.items():
+        code, _, err = run_cli(capsys, "validate", stl, "--grasps", tmp_path / name, "--out",
+                               tmp_path / "o", *RUN)
+        assert assert_error_line(code, err, tmp_path / name) == message
+    assert not (tmp_path / "o").exists()
+
+
+def test_validate_honours_max_combinations_and_notes_hooks_off_the_part(tmp_path, capsys):
+    stl = write_box(tmp_path)
+    xy, d = known_placements()
+    far, inside = xy[0].copy(), xy[0].copy()
+    far[2] = [5.0, 0.0]  # 5 m away
+    inside[1] = [0.0, 0.005]  # in the middle of the box
+    grasps = tmp_path / "grasps.json"
+    grasps.write_text(json.dumps(_hooks(np.concatenate([xy, [far, inside]]),
+                                        np.concatenate([d, d[:2]]))))
+    code, _, err = run_cli(capsys, "validate", stl, "--grasps", grasps, "--out", tmp_path / "o",
+                           *RUN, "--max-combinations", "2")
+    assert code == 0, err
+    s = json.loads((tmp_path / "o" / "results.json").read_text())["summary"]
+    assert s["n_combinations"] == 2 and s["n_valid_combinations"] == 5
+    warned = [ln for ln in err.splitlines() if ln.startswith("warning: ")]
+    assert any("grasp 3 hook 2 is 49" in ln and "tip lengths" in ln for ln in warned), err
+    assert any("grasp 4 hook 1 lies inside the part's outline" in ln for ln in warned), err
+    assert sum("grasp 3 hook 2" in n or "grasp 4 hook 1" in n for n in s["notes"]) == 2
+
+
+def _numeric_options_outside_the_dataclasses():
+    """(command, option, values) of every number option that is not a parameter field."""
+    import argparse
+    import dataclasses
+
+    from wiregrasp_batch.cli import _export_arg, build_parser
+    from wiregrasp_batch.params import PlanParams, SceneParams, SimParams, TrialParams
+
+    generated = {(f.name, f.metadata["help"]) for c in (PlanParams, SceneParams, SimParams,
+                                                          TrialParams)
+                 for f in dataclasses.fields(c)}
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    out = []
+    for command, p in sub.choices.items():
+        for a in p._actions:
+            if any(a.dest == name and (a.help or "").startswith(h) for name, h in generated):
+                continue  # an option made from a parameter field: test_cli.py feeds those
+            if a.option_strings and a.type in (int, float, _export_arg):
+                values = ["-1000000000000", "1000000000000"] + (["nan"] if a.type is float
+                                                                  else [])
+                out.append((command, a.option_strings[0], values))
+    return out
+
+
+def test_every_number_option_outside_the_dataclasses_refuses_absurd_values(tmp_path, capsys):
+    stl = write_box(tmp_path)
+    cases = _numeric_options_outside_the_dataclasses()
+    assert {o for _, o, _ in cases} >= {"--workers", "--export-grasp", "--sizes", "--nstep",
+                                        "--lift-s", "--trials", "--rule-combinations"}
+    for command, option, values in cases:
+        head = {"sweep": [tmp_path], "bench": ["--parts", stl]}.get(command, [stl])
+        extra = ["--grasps", tmp_path / "g.json"] if command == "validate" else []
+        for value in values:
+            code, _, err = run_cli(capsys, command, *head, "--out", tmp_path / "o", *extra,
+                                   option, value)
+            assert code == 2, (command, option, value, err)
+            lines = err.splitlines()
+            assert len(lines) == 1 and option in lines[0] and "Traceback" not in err, lines
+    assert not (tmp_path / "o").exists()
+
+
+# -- 5. a full disk -------------------------------------------------------------------------
+
+
+def test_a_store_write_failing_on_a_full_disk_keeps_the_original_error(tmp_path):
+    """SQLite rolls a transaction back itself when the disk is full; the store's own ROLLBACK
+    then has nothing to roll back and must not hide the error."""
+    from wiregrasp_batch.errors import OutputError
+    from wiregrasp_batch.sweep.store import Store
+
+    db = str(tmp_path / "results.sqlite")
+    store = Store(db)
+    store.write_part({"sha256": "a" * 64, "params_hash": "p", "path": "/a.stl",
+                      "status": "done", "n_combinations": 0})
+
+    class FullDisk:
+        def __init__(self, conn):
+            self.conn = conn
+
+        def __getattr__(self, name):
+            return getattr(self.conn, name)
+
+        def execute(self, sql, *args):
+            if sql.startswith("INSERT INTO parts"):
+                self.conn.execute("ROLLBACK")  # as SQLite does on SQLITE_FULL
+                raise sqlite3.OperationalError("database or disk is full")
+            return self.conn.execute(sql, *args)
+
+    real = store.conn
+    store.conn = FullDisk(real)
+    with pytest.raises(OutputError) as e:
+        store.write_part({"sha256": "b" * 64, "params_hash": "p", "path": "/b.stl",
+                          "status": "done", "n_combinations": 0})
+    assert e.value.path == db and "database or disk is full" in e.value.message
+    store.conn = real
+    assert [p["sha256"] for p in store.parts()] == ["a" * 64]  # nothing finished lost
+    store.close()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 2 MB tmpfs mounted at tmp_path/disk (root only, where mounting is allowed)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)],
+                       capture_output=True)
+    if r.returncode:
+        pytest.skip("cannot mount a tmpfs here (needs root): the injected ENOSPC tests remain")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def _fill(disk, leave_bytes: int):
+    """Fill the file system of ``disk`` up to ``leave_bytes`` free; returns the filler."""
+    filler = disk / "filler"
+    with open(filler, "wb", buffering=0) as f:
+        with contextlib.suppress(OSError):
+            while True:
+                f.write(b"\0" * (1 << 16))
+    st = os.statvfs(disk)
+    os.truncate(filler, max(0, os.path.getsize(filler) - leave_bytes + st.f_bavail *
+                            st.f_frsize))
+    return filler
+
+
+def test_a_full_disk_ends_the_sweep_with_one_line_naming_the_file(tmp_path, capsys,
+                                                                   small_disk):
+    (tmp_path / "in").mkdir()
+    for k in range(3):
+        shapes.write_binary_stl(tmp_path / "in" / f"box{k}.stl", shapes.square(30.0 + 4 * k))
+    outside = tree(tmp_path / "in")
+    small = [*FAST, "--n-target", "24"]  # parts of ~130 kB (a few quadruples)
+    # A few KB free: the store cannot even be made.
+    filler = _fill(small_disk, 8 << 10)
+    out = small_disk / "out"
+    code, _, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *small)
+    lines = err.splitlines()
+    assert code == 1 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"error: {out}") and ("full" in err or "No space" in err), err
+    assert "move it away" not in err and "rollback" not in err
+    # Room for about one part: the rest fail, each naming the file.
+    filler.unlink()
+    filler = _fill(small_disk, 400 << 10)
+    code, stdout, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *small)
+    assert code == 1 and "Traceback" not in err and "internal error" not in err, err
+    assert "rollback" not in err and "move it away" not in err
+    db = out / "results.sqlite"
+    errors = [e for (e,) in rows(db, "SELECT error FROM parts WHERE status='error'")]
+    errors += [ln for ln in err.splitlines() if ln.startswith("error: ")]
+    assert errors and all(str(out) in e and ("No space" in e or "full" in e) for e in errors), \
+        errors
+    assert rows(db, "PRAGMA quick_check") == [("ok",)]
+    done = rows(db, "SELECT COUNT(*) FROM parts WHERE status='done'")[0][0]
+    assert done < 3  # the disk filled up mid-sweep
+    # Room again: the rerun keeps what was finished and computes the rest.
+    filler.unlink()
+    code, stdout, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *small,
+                                "--retry-errors")
+    assert code == 0, stdout + err
+    assert f"{3 - done} done, 0 failed, {done} skipped" in stdout
+    assert tree(tmp_path / "in") == outside
+
+
+# -- 6. the smaller ones --------------------------------------------------------------------
+
+
+def _catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler for ``signum`` (its SigCgt mask)."""
+    with contextlib.suppress(OSError):
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    return False
+
+
+def test_ctrl_c_at_any_moment_of_the_start_is_one_line(tmp_path):
+    """From the moment ``python -m wiregrasp_batch`` runs its own first line (it then catches
+    SIGTERM, which Python alone does not), a Ctrl-C at any moment is one line and status 130:
+    while the modules load, while the command runs, never swallowed."""
+    stl = write_box(tmp_path)
+    for delay in (0.0, 0.03, 0.1, 0.2, 0.3):
+        proc = subprocess.Popen([sys.executable, "-m", "wiregrasp_batch", "plan", stl, "--out",
+                                 str(tmp_path / "o")], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        while not _catches(proc.pid, signal.SIGTERM) and proc.poll() is None:
+            time.sleep(0.001)
+        time.sleep(delay)  # any moment will do: what is tested holds at every one
+        running = proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert "Traceback" not in err and len(err.splitlines()) <= 1, (delay, err)
+        if running:  # interrupted: never finished as if nothing happened
+            assert proc.returncode == 130 and err.endswith(": interrupted\n"), (delay, err)
+
+
+def test_report_notes_deleted_part_folders_and_a_read_only_out(tmp_path, capsys, swept):
+    import shutil
+
+    out = copy_of(tmp_path, swept[0])
+    (name,) = os.listdir(out / "parts")
+    shutil.rmtree(out / "parts" / name)
+    code, _, err = run_cli(capsys, "report", out)
+    assert code == 0, err
+    index = (out / "report" / "index.html").read_text()
+    assert f"the part folder parts/{name} is missing" in index
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(ro)],
+                      capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        shutil.copy(swept[0] / "results.sqlite", ro)
+        subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
+        code, _, err = run_cli(capsys, "report", ro)
+        assert code == 1 and err == f"error: {ro / 'report'}: Read-only file system\n", err
+    finally:
+        subprocess.run(["umount", "-l", str(ro)], capture_output=True)
