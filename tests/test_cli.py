@@ -16,10 +16,17 @@ from helpers import SHORT_ARGS, assert_error_line, known_placements, run_cli, wr
 
 from wiregrasp_batch.cli import build_parser, config_from_args, default_bench_part
 from wiregrasp_batch.errors import ParamError
-from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, flag_of
+from wiregrasp_batch.params import (
+    Config,
+    PlanParams,
+    SceneParams,
+    SimParams,
+    TrialParams,
+    flag_of,
+)
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
-PARAMS = (PlanParams, SceneParams, SimParams)
+PARAMS = (PlanParams, SceneParams, SimParams, TrialParams)
 
 # ---- plan, run, validate on small parts ----
 
@@ -162,7 +169,7 @@ def _offered(command, cls):
     if command == "plan" and cls is not PlanParams:
         return []
     fields = dataclasses.fields(cls)
-    if command == "validate" and cls is PlanParams:  # given placements: no planning options
+    if command == "validate" and cls in (PlanParams, TrialParams):  # given placements
         return [f for f in fields if f.metadata["validate"]]
     return list(fields)
 
@@ -222,7 +229,8 @@ def test_each_option_sets_its_own_field_only(command):
     if command == "validate":
         base += ["--grasps", "g.json"]
     for cls in PARAMS:
-        section = {PlanParams: "plan", SceneParams: "scene", SimParams: "sim"}[cls]
+        section = {PlanParams: "plan", SceneParams: "scene", SimParams: "sim",
+                   TrialParams: "trials"}[cls]
         for f in _offered(command, cls):
             flag = flag_of(cls, f.name)
             if _kind(f) == "bool":
@@ -234,7 +242,7 @@ def test_each_option_sets_its_own_field_only(command):
             params = getattr(config, section)
             assert getattr(params, f.name) == want, flag
             assert params == dataclasses.replace(cls(), **{f.name: want}), flag
-            others = {"plan", "scene", "sim"} - {section}
+            others = {"plan", "scene", "sim", "trials"} - {section}
             assert all(getattr(config, s) == getattr(Config(), s) for s in others), flag
 
 

@@ -472,8 +472,10 @@ def _start_sweep(tmp_path, parts, n_done, slow=(), then=None):
     db = tmp_path / "out" / "results.sqlite"
     cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
            str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"], *slow]
+    (tmp_path / "tmp").mkdir()  # the sweep's temporary folder: what a kill leaves there
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, preexec_fn=_limit_memory(4 * GIB))
+                            start_new_session=True, preexec_fn=_limit_memory(4 * GIB),
+                            env={**os.environ, "TMPDIR": str(tmp_path / "tmp")})
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
         with contextlib.suppress(sqlite3.Error):
@@ -507,21 +509,64 @@ def test_killing_the_driver_takes_its_workers_down(tmp_path, how):
     parts["l.stl"] = shapes.l_shape()  # not convex: CoACD runs in a subprocess of the worker
     proc = _start_sweep(tmp_path, parts, 1)
     err = _stop(proc, how)
+    assert os.listdir(tmp_path / "tmp") == []  # no temporary folder of CoACD's left
     if how == "SIGKILL":
         assert proc.returncode == -signal.SIGKILL
+        assert "leaked" not in err and "Warning" not in err, err  # the resource tracker
         return
     assert proc.returncode == 128 + signal.SIGTERM
     lines = [ln for ln in err.strip().splitlines() if not ln.startswith("[")]  # progress
     assert lines == [f"error: {tmp_path / 'out'}: terminated"], err
 
 
+def _proc_stat(pid: int):
+    """(state letter, parent pid, cumulative CPU ticks) of process ``pid``, None if gone."""
+    with contextlib.suppress(OSError, IndexError):
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0], int(fields[1]), int(fields[11]) + int(fields[12])
+    return None
+
+
+def _idle_worker(pgid: int, cache: str):
+    """The pid of the sweep's worker once it is idle: its part's decomposition is in the
+    cache (its last step), it has no child (the CoACD process) and it sleeps; else None."""
+    if not any(name.endswith(".npz") for _, _, names in os.walk(cache) for name in names):
+        return None
+    members = _group_members(pgid)
+    for pid in members:
+        with contextlib.suppress(OSError):
+            if b"spawn_main" not in open(f"/proc/{pid}/cmdline", "rb").read():
+                continue
+            st = _proc_stat(pid)
+            if st and st[0] == "S" and not any((_proc_stat(c) or ("", 0))[1] == pid
+                                               for c in members):
+                return pid
+    return None
+
+
 def test_ctrl_c_while_the_worker_is_idle_prints_one_line(tmp_path):
-    # Three parts, two workers' worth of look-ahead: once two are done the third is prepared,
-    # the worker waits for work and the driver validates.
-    parts = {f"box{k}.stl": shapes.square(30.0 + 4 * k, 8.0) for k in range(3)}
-    proc = _start_sweep(tmp_path, parts, 2, slow=["--lift-s", "1.5", "--max-combinations", "48"],
-                        then="parts/box2-*/plan.json")
-    time.sleep(1.0)  # the worker finishes box2 (a box: no CoACD) and waits
+    """One part: the worker prepares it and waits for work that never comes, while the driver
+    validates (48 grasps x 1.5 s keep it busy); a Ctrl-C to the whole group then is one
+    line."""
+    (tmp_path / "in").mkdir()
+    shapes.write_binary_stl(tmp_path / "in" / "box.stl", shapes.square(30.0, 8.0))
+    cache = tmp_path / "cache"  # the sweep's own: its one entry is this part's
+    cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
+           str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"], "--trials", "0",
+           "--lift-s", "1.5", "--max-combinations", "48"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=_limit_memory(4 * GIB),
+                            env={**os.environ, "WIREGRASP_CACHE_DIR": str(cache)})
+    try:
+        deadline = time.time() + 300
+        while (_idle_worker(proc.pid, str(cache)) is None and proc.poll() is None
+               and time.time() < deadline):
+            time.sleep(0.02)
+        assert proc.poll() is None, "the sweep finished before it could be stopped"
+    except BaseException:
+        _kill_group(proc.pid)
+        raise
     err = _stop(proc, "SIGINT")
     assert proc.returncode == 128 + signal.SIGINT
     lines = [ln for ln in err.strip().splitlines() if not ln.startswith("[")]  # progress

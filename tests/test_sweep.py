@@ -134,6 +134,7 @@ def test_no_stl_found_is_usage_error(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     code, _, err = run_cli(capsys, "sweep", tmp_path / "empty", "--out", tmp_path / "o", *FAST)
     assert_error_line(code, err, tmp_path / "empty", "no STL files found")
+    assert not (tmp_path / "o").exists()  # no store, no lock, no folder
 
 
 def _chromium():

@@ -795,10 +795,15 @@ def _interrupted(path, term: bool) -> int:
 def main(argv=None) -> int:
     signals = _Signals()
     try:
-        parser = build_parser()
-        a = parser.parse_args(argv)
-    except KeyboardInterrupt as e:
+        return _run(argv, signals)
+    finally:
         signals.restore()
+
+
+def _run(argv, signals: _Signals) -> int:
+    try:
+        a = build_parser().parse_args(argv)
+    except KeyboardInterrupt as e:
         return _interrupted("wiregrasp_batch", isinstance(e, Terminated))
     path = (getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch")
     level = logging.INFO if a.verbose else logging.WARNING
@@ -808,36 +813,39 @@ def main(argv=None) -> int:
     log.propagate = False
     try:
         code = a.func(a)
-        if signals.caught:  # a Ctrl-C that some library swallowed: still an interruption
-            return _interrupted(path, signals.caught[-1] == signal.SIGTERM)
-        return code
-    except InputError as e:
-        sys.stderr.write(f"error: {e.path}: {e.message}\n")
-        return 2
-    except ParamError as e:
-        sys.stderr.write(f"error: {path}: {e}\n")
-        return 2
-    except OutputError as e:  # a full disk, a read-only folder: what failed, in its words
-        sys.stderr.write(f"error: {e.path}: {e.message}\n")
-        return 1
-    except DecompositionError as e:
-        sys.stderr.write(f"error: {path}: {e}\n")
-        return 1
-    except SimulationError as e:
-        sys.stderr.write(f"error: {path}: {e}\n")
-        return 1
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (after the sweep's workers are gone)
         return _interrupted(path, isinstance(e, Terminated))
-    except OSError as e:
-        if e.filename is None or a.debug:
-            return _internal(a, path, e)
-        sys.stderr.write(f"error: {shown(os.fsdecode(e.filename))}: {e.strerror}\n")
-        return 1
     except Exception as e:
-        return _internal(a, path, e)
+        if signals.caught:  # an error raised while a Ctrl-C or SIGTERM unwound the command
+            return _interrupted(path, signals.caught[-1] == signal.SIGTERM)
+        return _error_line(a, path, e)
     finally:
         log.removeHandler(handler)
-        signals.restore()
+    if signals.caught:  # a Ctrl-C that some library swallowed: still an interruption
+        return _interrupted(path, signals.caught[-1] == signal.SIGTERM)
+    return code
+
+
+def _error_line(a, path, e: Exception) -> int:
+    """The one line of an error that ended a command; returns the exit status (2: bad input
+    or parameters; 1: an output that cannot be written, a failed decomposition or simulation,
+    an internal error)."""
+    if isinstance(e, InputError):
+        sys.stderr.write(f"error: {e.path}: {e.message}\n")
+        return 2
+    if isinstance(e, ParamError):
+        sys.stderr.write(f"error: {path}: {e}\n")
+        return 2
+    if isinstance(e, OutputError):  # a full disk, a read-only folder: what failed, in its words
+        sys.stderr.write(f"error: {e.path}: {e.message}\n")
+        return 1
+    if isinstance(e, (DecompositionError, SimulationError)):
+        sys.stderr.write(f"error: {path}: {e}\n")
+        return 1
+    if isinstance(e, OSError) and e.filename is not None and not a.debug:
+        sys.stderr.write(f"error: {shown(os.fsdecode(e.filename))}: {e.strerror}\n")
+        return 1
+    return _internal(a, path, e)
 
 
 def _internal(a, path, e) -> int:

@@ -541,23 +541,27 @@ def _add_file(work: _Work, path, problem, store, config, params_hash, out, retry
 
 
 def _worker_init(parent_pid: int) -> None:
-    """Runs first in every worker: ignore Ctrl-C (the driver takes the workers down) and die
-    with the driver, however it dies."""
+    """Runs first in every worker: ignore Ctrl-C (the driver takes the workers down), take
+    SIGTERM again (blocked while the driver started it) and die with the driver, however it
+    dies."""
     from wiregrasp_batch.children import die_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     die_with_parent(parent_pid)
 
 
 @contextlib.contextmanager
-def _sigint_blocked():
-    """SIGINT blocked in the calling thread for the block. Processes started in it inherit the
-    mask: a Ctrl-C in the terminal reaches the driver alone, never a worker still starting up
-    (which would print a traceback); the driver gets its pending SIGINT when the block ends."""
+def _signals_blocked():
+    """SIGINT and SIGTERM blocked in the calling thread for the block, which starts worker
+    processes: a signal then never lands in the middle of starting one (leaving the pool half
+    made, or a worker printing a traceback); the driver gets it when the block ends. Processes
+    started in it inherit the mask: a Ctrl-C in the terminal reaches the driver alone."""
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         yield
     finally:
@@ -626,7 +630,7 @@ def _submit(pool, pending, inflight, limit: int, config, cache_dir) -> bool:
         job = pending[0]
         job.started_at = job.started_at or now()
         try:
-            with _sigint_blocked():  # submit may start a worker process
+            with _signals_blocked():  # submit may start a worker process
                 fut = pool.submit(prepare_part, job.path, config, cache_dir, job.out_dir,
                                   job.body, job.sha256)
         except cf.process.BrokenProcessPool:
