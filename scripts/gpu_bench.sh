@@ -5,7 +5,8 @@
 #     bash scripts/gpu_bench.sh                  # everything under $OUT (default ./gpu_out)
 #     bash scripts/gpu_bench.sh --tiny --backend cpu   # the same steps, small, on Warp's CPU
 #
-# 1. The CUDA correctness check (check.json): the box of tests/ and its three known grasps
+# 1. The CUDA correctness check (scripts/gpu_check.py, check.json): the box of tests/ and its
+#    three known grasps
 #    (lifted level, all on one side, tips outward), lifted on the device and on MuJoCo C, full
 #    lift and early success rule (with the hooks' stop inside the lift): the known answers, and
 #    the device's verdicts equal MuJoCo C's.
@@ -33,56 +34,7 @@ mkdir -p "$OUT"
 export PYTHONPATH="${PWD}${PYTHONPATH:+:$PYTHONPATH}"
 
 CHECK=0
-python - "$BACKEND" "$OUT" <<'EOF' || CHECK=1
-"""The box's known grasps on the Warp device against MuJoCo C (full lift and early rule)."""
-import json
-import os
-import sys
-
-import numpy as np
-
-sys.path.insert(0, "tests")
-import shapes  # noqa: E402
-
-from wiregrasp_batch import Config, SimParams, Verdict  # noqa: E402
-from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
-from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
-from wiregrasp_batch.planning.part import make_part  # noqa: E402
-
-backend, out = sys.argv[1], sys.argv[2]
-H = 0.020 + 1.5e-3
-mid = np.array([[H, 0], [-H, 0], [0, H], [0, -H]])
-inward = np.array([np.pi, 0.0, -np.pi / 2, np.pi / 2])
-one_side = np.array([[-H, y] for y in (-0.015, -0.005, 0.005, 0.015)])
-poses = HookPoses(xy_m=np.stack([mid, one_side, mid]),
-                  yaw_rad=np.stack([inward, np.zeros(4), inward + np.pi]))
-part = make_part(shapes.square(40.0, 10.0), "mm", "as-is")
-lifts = {"full lift": dict(lift_s=0.3, settle_s=0.05, early_success=False),
-         "early rule": dict(lift_s=1.0, settle_s=0.05, lift_height_mm=40.0)}
-doc, ok = {"backend": backend, "lifts": {}}, True
-for name, kw in lifts.items():
-    got = {b: validate_grasps(part, poses, Config(sim=SimParams(backend=b, **kw)))
-           for b in (backend, "mujoco")}
-    w, c = got[backend].result, got["mujoco"].result
-    known = (w.code[0] == Verdict.SUCCESS and w.code[1] != Verdict.SUCCESS
-             and w.code[2] == Verdict.FALL and w.rise_m[0] > 0.02)
-    same = bool(np.array_equal(w.code, c.code))
-    close = bool(abs(w.rise_m[0] - c.rise_m[0]) < 0.05e-3
-                 and abs(w.t_decided_s[0] - c.t_decided_s[0]) < 0.05)
-    ok &= bool(known and same and close)
-    doc["lifts"][name] = {
-        "device": got[backend].device, "backend": got[backend].backend,
-        "verdicts": [Verdict(int(x)).label for x in w.code],
-        "mujoco_verdicts": [Verdict(int(x)).label for x in c.code],
-        "t_decided_s": w.t_decided_s.tolist(), "mujoco_t_decided_s": c.t_decided_s.tolist(),
-        "rise_mm": (w.rise_m * 1e3).tolist(), "mujoco_rise_mm": (c.rise_m * 1e3).tolist(),
-        "known_answers": bool(known), "verdicts_equal_to_mujoco": same, "close": close}
-doc["ok"] = bool(ok)
-with open(os.path.join(out, "check.json"), "w") as f:
-    json.dump(doc, f, indent=1)
-print("check:", json.dumps(doc))
-sys.exit(0 if ok else 1)
-EOF
+python scripts/gpu_check.py "$BACKEND" "$OUT" || CHECK=1
 
 if [ "$TINY" = 1 ]; then
   python -c "import sys; sys.path.insert(0, 'tests'); import shapes; \

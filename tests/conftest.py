@@ -1,5 +1,6 @@
 import hashlib
 import os
+import shutil
 import sys
 
 import pytest
@@ -12,12 +13,20 @@ ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 REAL_PART_DIRS = (os.path.join(ROOT, "scenes", "parts"), os.path.join(ROOT, "examples"))
 
 
+# CoACD's decompositions of the real parts the tests lift (tests/data/coacd/<key>.npz, as the
+# cache stores them): a cold one of angle_block takes a minute on two cores, and what the
+# tests check there is the lift, not CoACD. A key that no longer matches is simply computed.
+SEEDED_PIECES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "coacd")
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _decomposition_cache(tmp_path_factory):
     """Decompositions go to a cache of the test session's own (never the user's), shared by
-    its tests."""
+    its tests, holding the real parts' decompositions from the start."""
     old = os.environ.get("WIREGRASP_CACHE_DIR")
-    os.environ["WIREGRASP_CACHE_DIR"] = str(tmp_path_factory.mktemp("wgcache"))
+    cache = tmp_path_factory.mktemp("wgcache")
+    shutil.copytree(SEEDED_PIECES, cache / "coacd")
+    os.environ["WIREGRASP_CACHE_DIR"] = str(cache)
     yield
     if old is None:
         os.environ.pop("WIREGRASP_CACHE_DIR", None)

@@ -508,26 +508,63 @@ def test_a_pool_reruns_only_the_grasps_whose_buffers_overflowed():
 
 # ---- the GPU script, run small on the CPU ----
 
+# A ``python`` for scripts/gpu_bench.sh that records how it was called: the check answers
+# $CHECK_STATUS, ``-c`` (the tiny box) runs for real, anything else (the bench) only records.
+_STUB = """#!/bin/sh
+printf '%s\\n' "$*" >> "$CALLS"
+case "$1" in
+  scripts/gpu_check.py) exit "${CHECK_STATUS:-0}" ;;
+  -c) exec "$REAL_PYTHON" "$@" ;;
+esac
+"""
 
-def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path):
-    """scripts/gpu_bench.sh --tiny --backend cpu: the correctness check (the box's known
-    grasps on Warp CPU equal MuJoCo C's, full lift and early rule) and the bench rows of the
-    early rule, --full-lift and MuJoCo C with the same rules, side by side with their grasps/s
-    and agreement."""
+
+def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
+    """scripts/gpu_bench.sh --tiny --backend cpu, its two steps run here (in this process, so
+    that no Python start-up or kernel load is paid twice): the correctness check (the box's
+    known grasps on Warp CPU equal MuJoCo C's, full lift and early rule) and the bench rows
+    of the early rule, --full-lift and MuJoCo C with the same rules, side by side with their
+    grasps/s and agreement. The script itself runs with a stand-in ``python``: it calls both,
+    runs the bench even when the check fails, and exits 1 then."""
+    import importlib.util
     import json
     import os
     import subprocess
+    import sys
+
+    from helpers import run_cli
 
     pytest.importorskip("mujoco_warp")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = {**os.environ, "OUT": str(tmp_path)}
-    p = subprocess.run(["bash", "scripts/gpu_bench.sh", "--tiny", "--backend", "cpu"], cwd=root,
-                       env=env, capture_output=True, text=True, timeout=1200)
-    assert p.returncode == 0, p.stderr[-2000:]
-    check = json.loads((tmp_path / "check.json").read_text())
+    (tmp_path / "bin").mkdir()
+    stub = tmp_path / "bin" / "python"
+    stub.write_text(_STUB)
+    stub.chmod(0o755)
+    calls = {}
+    for status in (0, 1):
+        out = tmp_path / f"out{status}"
+        env = {**os.environ, "OUT": str(out), "CALLS": str(tmp_path / f"calls{status}"),
+               "CHECK_STATUS": str(status), "REAL_PYTHON": sys.executable,
+               "PATH": f"{tmp_path / 'bin'}{os.pathsep}{os.environ['PATH']}"}
+        p = subprocess.run(["bash", "scripts/gpu_bench.sh", "--tiny", "--backend", "cpu"],
+                           cwd=root, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == status, p.stderr
+        calls[status] = (tmp_path / f"calls{status}").read_text().splitlines()
+        assert calls[status][0] == f"scripts/gpu_check.py cpu {out}"
+        assert calls[status][-1].startswith("-m wiregrasp_batch bench ")  # the check failing
+    assert (tmp_path / "out0" / "box.stl").exists()
+
+    spec = importlib.util.spec_from_file_location("gpu_check", os.path.join(
+        root, "scripts", "gpu_check.py"))
+    gpu_check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gpu_check)
+    assert gpu_check.main(["cpu", str(tmp_path / "out0")]) == 0
+    check = json.loads((tmp_path / "out0" / "check.json").read_text())
     assert check["ok"] and set(check["lifts"]) == {"full lift", "early rule"}
     assert check["lifts"]["early rule"]["t_decided_s"][0] < 0.9  # decided before the end
-    doc = json.loads((tmp_path / "bench" / "bench.json").read_text())
+    code, _, err = run_cli(capsys, *calls[0][-1].split()[2:])  # the bench as the script runs it
+    assert code == 0, err
+    doc = json.loads((tmp_path / "out0" / "bench" / "bench.json").read_text())
     rules = doc["parts"][0]["end_to_end_rules"]
     assert set(rules) == {"early", "mujoco", "full_lift"}
     assert rules["early"]["n_combinations"] == rules["full_lift"]["n_combinations"] == 6
@@ -535,7 +572,7 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path):
     assert rules["full_lift"]["verdicts_equal_to_early"] == 1.0
     assert rules["full_lift"]["early_successes_failing"] == 0
     assert all(r["grasps_per_s"] > 0 for r in rules.values())
-    assert "--full-lift" in (tmp_path / "bench" / "bench.md").read_text()
+    assert "--full-lift" in (tmp_path / "out0" / "bench" / "bench.md").read_text()
 
 
 def stepwise_rule(vp, t, pos, quat, vel):
