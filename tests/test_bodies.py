@@ -131,7 +131,7 @@ def test_run_five_boxes_validates_every_body_on_its_own(tmp_path, capsys):
     out = tmp_path / "o"
     code, printed, _ = run_cli(capsys, "run", stl, "--out", out, "--backend", "mujoco",
                                "--max-combinations", "2", "--lift-s", "0.3", "--settle-s",
-                               "0.05")
+                               "0.05", "--trials", "0")
     assert code == 0
     doc = json.loads((out / "bodies.json").read_text())
     assert [b["copy_of"] for b in doc["bodies"]] == [None, 0, 0, None, None]
@@ -163,7 +163,8 @@ def test_sweep_has_a_row_per_distinct_body_and_finishes_parts_without_grasps(tmp
     shapes.write_binary_stl(src / "gear.stl", shapes.gear())
     out = tmp_path / "out"
     args = ["sweep", src, "--out", out, "--backend", "mujoco", "--lift-s", "0.3", "--settle-s",
-            "0.05", "--max-combinations", "4", "--workers", "1", "--feature-scale-mm", "0"]
+            "0.05", "--max-combinations", "4", "--workers", "1", "--feature-scale-mm", "0",
+            "--trials", "0"]
     code, printed, _ = run_cli(capsys, *args)
     assert code == 0
     with sqlite3.connect(out / "results.sqlite") as c:

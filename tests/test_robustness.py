@@ -22,8 +22,9 @@ from helpers import run_cli as run_main
 
 from wiregrasp_batch.cli import main
 
+# no ranking (--trials 0): what these tests check is the sweep, not the trials
 FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
-        "4", "--workers", "1", "--quiet"]
+        "4", "--trials", "0", "--workers", "1", "--quiet"]
 RUN = FAST[:-3]  # run and validate take no --workers, --quiet
 GIB = 1 << 30
 
@@ -235,14 +236,36 @@ def test_quadruple_cap_samples_reproducibly_whatever_the_blocks():
     assert abs(kept[:, 0].mean() - full[:, 0].mean()) < 0.1 * full[:, 0].std()
 
 
-def test_a_large_n_target_stays_within_memory(tmp_path):
-    """--n-target 320 on a box: 11 M valid quadruples, 2.2 GB unbounded; capped, it fits."""
+def test_the_quadruple_cap_bounds_the_memory_whatever_is_valid():
+    """1.5 M valid quadruples on a circle of 150 points, 1000 kept: the peak memory of the
+    search stays well under what holding every valid one would take (16 bytes each), as it
+    must for --n-target 400, where they are hundreds of millions."""
+    import tracemalloc
+
+    from wiregrasp_batch.planning.quadruples import find_quadruples
+
+    n = 150
+    t = -np.linspace(0, 2 * np.pi, n, endpoint=False)
+    xy = np.stack([np.cos(t), np.sin(t)], axis=1) * 0.02
+    info = {}
+    tracemalloc.start()
+    try:
+        kept = find_quadruples(xy, np.ones(n, bool), [0.0, 0.0], 0.002, 2, max_count=1000,
+                               info=info, chunk=16384, block=50000)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(kept) == 1000 and info["n_valid"] > 10 ** 6
+    assert peak < 0.5 * 16 * info["n_valid"], peak
+
+
+def test_plan_keeps_a_sample_of_the_valid_quadruples_and_says_so(tmp_path, capsys):
     path = box(tmp_path / "box.stl", 40.0)
-    code, out, err = cli("plan", path, "--out", tmp_path / "o", "--n-target", "320",
-                         memory=int(1.75 * GIB), timeout=600)
+    code, out, err = run_main(capsys, "plan", path, "--out", tmp_path / "o", "--n-target", "100",
+                              "--max-quadruples", "2000")
     assert code == 0, err
     doc = json.load(open(tmp_path / "o" / "plan.json"))
-    assert len(doc["quadruples"]) == 1_000_000 < doc["n_valid_quadruples"]
+    assert len(doc["quadruples"]) == 2000 < doc["n_valid_quadruples"]
     assert "--max-quadruples" in err and "kept a reproducible random" in err
 
 
@@ -553,7 +576,7 @@ def test_ctrl_c_while_the_worker_is_idle_prints_one_line(tmp_path):
     shapes.write_binary_stl(tmp_path / "in" / "box.stl", shapes.square(30.0, 8.0))
     cache = tmp_path / "cache"  # the sweep's own: its one entry is this part's
     cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
-           str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"], "--trials", "0",
+           str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"],
            "--lift-s", "1.5", "--max-combinations", "48"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=_limit_memory(4 * GIB),

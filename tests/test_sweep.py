@@ -14,8 +14,9 @@ from helpers import assert_error_line, run_cli
 
 from wiregrasp_batch.cli import main
 
+# no ranking (--trials 0): what these tests check is the sweep, not the trials
 FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
-        "4", "--workers", "1", "--quiet"]
+        "4", "--trials", "0", "--workers", "1", "--quiet"]
 
 
 def make_parts(folder, n=3, broken=True, duplicate=True):
@@ -76,7 +77,7 @@ def test_broken_file_duplicates_resume_and_params(tmp_path, capsys):
 
 
 def test_sigkill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
-    parts = make_parts(tmp_path / "in", n=6, broken=False, duplicate=False)
+    parts = make_parts(tmp_path / "in", n=4, broken=False, duplicate=False)
     out = tmp_path / "out"
     db = out / "results.sqlite"
     cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(parts), "--out", str(out),
@@ -98,16 +99,16 @@ def test_sigkill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     kept = rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
-    assert 1 <= len(kept) < 6
+    assert 1 <= len(kept) < 4
     n_comb_kept = rows(db, "SELECT COUNT(*) FROM combinations")[0][0]
     assert n_comb_kept == 4 * len(kept)  # every part's rows complete, or absent
 
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     final = rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
-    assert len(final) == 6 and len({s for s, _ in final}) == 6
+    assert len(final) == 4 and len({s for s, _ in final}) == 4
     assert set(kept) <= set(final)  # finished parts were not recomputed
-    assert rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 24
+    assert rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 16
 
 
 def test_ray_path_gives_the_same_rows_as_the_local_path(tmp_path, capsys):

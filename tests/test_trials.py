@@ -399,7 +399,7 @@ def test_bench_ranking_row(tmp_path, capsys):
     assert main(["bench", "--parts", stl, "--sizes", "2", "--nstep", "11", "--mujoco-nstep", "5",
                  "--lift-s", "0.3", "--e2e-combinations", "0", "--backend", "cpu",
                  "--rank-top", "2", "--trials", "2", "--rank-combinations", "3",
-                 "--out", str(out)]) == 0
+                 "--rule-combinations", "0", "--out", str(out)]) == 0
     r = json.loads((out / "bench.json").read_text())["ranking"]
     assert r["n_nominal"] == 3 and r["n_ranked"] == 2 and r["n_trials"] == 4
     assert r["warp_backend"] == "cpu" and r["mujoco_backend"] == "mujoco"

@@ -42,7 +42,12 @@ APPLICATION_ID = int.from_bytes(b"WGrB", "big")
 """``PRAGMA application_id`` of a store: a database without it is opened only if it is empty
 or holds this layout's tables and no other (a store made before the id was set)."""
 
-_TABLES = frozenset(("parts", "part_paths", "combinations"))
+_KEYS = {"parts": {"sha256", "params_hash", "status"}, "part_paths": {"sha256", "path"},
+         "combinations": {"part_sha256", "params_hash", "idx", "verdict"}}
+"""The columns by which an older store of this package's (without the application id) is
+recognised: each of its tables is one of these, with these columns."""
+
+_TABLES = frozenset(_KEYS)
 
 
 SCHEMA = """
@@ -366,8 +371,7 @@ def _recognise(path: str) -> None:
                                    f"this one reads {SCHEMA_VERSION})")
         return
     ours = (app == 0 and version <= SCHEMA_VERSION and set(tables) <= _TABLES
-            and (not tables or {"sha256", "params_hash", "status"} <= set(tables.get("parts",
-                                                                                       ()))))
+            and all(_KEYS[t] <= set(cols) for t, cols in tables.items()))
     if ours and (tables or version == 0):
         return  # an empty database, or an older layout of this package's
     what = (f"application id {app}" if app else
