@@ -128,13 +128,15 @@ def test_bench_without_parts_measures_the_default_part(tmp_path, capsys, monkeyp
 
 def test_bench_command_end_to_end_at_the_smallest_sizes(tmp_path, capsys):
     """The whole command at two tiny sizes, two steps and a 0.22 s lift on two grasps of a
-    box: bench.json has every section, bench.md says what it measured."""
+    box (three for the rules rows): bench.json has every section, bench.md says what it
+    measured."""
     pytest.importorskip("mujoco_warp")
     stl = write_box(tmp_path)
     out = tmp_path / "bench"
     code, printed, _ = run_cli(capsys, "bench", "--parts", stl, "--sizes", "2", "3", "--nstep",
                                "2", "--mujoco-nstep", "1", "--lift-s", "0.22",
-                               "--e2e-combinations", "2", "--backend", "cpu", "--out", out)
+                               "--e2e-combinations", "2", "--rule-combinations", "3",
+                               "--backend", "cpu", "--out", out)
     assert code == 0
     doc = json.load(open(out / "bench.json"))
     assert set(doc) == {"cpu", "cpu_cores", "versions", "gpu", "timestep_s", "lift_s_default",

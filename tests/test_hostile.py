@@ -330,7 +330,9 @@ def test_bad_grasp_files_are_one_line_before_any_work(tmp_path, capsys, monkeypa
         "huge.json": ('[[{"x_m": 1' + "0" * 400 + ', "y_m": 0, "dir": [1, 0]}' +
                       ', {"x_m": 0, "y_m": 0, "dir": [1, 0]}' * 3 + "]]",
                       "grasp 0 hook 0: non-finite position or zero direction"),
-        "many.json": (json.dumps(good * 2), "holds 6 grasps, more than the 5 a grasps file "
+        "many.json": (json.dumps(good * 2), "holds more than the 5 grasps a grasps file "
+                                            "may hold; split it into several files"),
+        "long.json": (json.dumps([[]] * 6), "holds 6 grasps, more than the 5 a grasps file "
                                             "may hold; split it into several files"),
     }
     monkeypatch.setattr(cli, "MAX_GRASPS", 5)

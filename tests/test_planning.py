@@ -22,7 +22,8 @@ def plan(tris, **kw):
 
 def test_exactly_n_target_plus_one_points():
     for n in (7, 80, 200):
-        p = plan(shapes.disc(), n_target=n)
+        # at 200 points the widest spacing keeps the quadruple search (not tested here) short
+        p = plan(shapes.disc(), n_target=n, **({"min_interval": 20} if n > 100 else {}))
         assert len(p.candidates.xy_m) == n + 1
 
 

@@ -585,6 +585,9 @@ def read_grasps(path):
     from wiregrasp_batch.planning.loading import read_regular_file
 
     data = read_regular_file(path, MAX_GRASPS_BYTES, what="grasps file")
+    if data.count(b'"x_m"') > 4 * MAX_GRASPS:  # refused before parsing builds them all
+        raise InputError(path, f"holds more than the {MAX_GRASPS} grasps a grasps file may "
+                               f"hold; split it into several files")
     try:
         doc = json.loads(data)
     except RecursionError:

@@ -116,7 +116,7 @@ class PlanParams:
     max_quadruples : int
         Most valid quadruples a plan keeps; beyond, a reproducible uniform sample of this many
         (``quadruples.find_quadruples``). Each kept one costs about 200 bytes at the plan's peak
-        memory and 39 bytes of plan.json (docs/performance.md, "Planning memory"): the default
+        memory and 23 bytes of plan.json (docs/performance.md, "Planning memory"): the default
         bounds a plan near 200 MB over its base, where an unbounded ``--n-target 400`` needed
         gigabytes.
     """

@@ -47,15 +47,16 @@ def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vert
     list of (verts (k, 3) float64, faces (j, 3) int32)
         Convex pieces in the part frame, m.
     """
-    import coacd
     import trimesh
 
-    coacd.set_log_level("error")
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    if len(v) <= 64 and _is_convex(v, f):  # already convex (a box): one piece, no search
+    if is_small_and_convex(v, f):  # already convex (a box): one piece, no search
         parts = [(v, f)]
     else:
+        import coacd
+
+        coacd.set_log_level("error")
         parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=threshold, decimate=True,
                                 max_ch_vertex=max_hull_vertices, max_convex_hull=max_pieces,
                                 seed=seed, preprocess_mode=preprocess)
@@ -87,9 +88,13 @@ def cap_hull_vertices(hull, max_vertices: int):
     return trimesh.Trimesh(v[chosen]).convex_hull
 
 
-def _is_convex(v, f) -> bool:
+def is_small_and_convex(v, f) -> bool:
+    """Whether the mesh has at most 64 vertices and is its own convex hull (a box): its one
+    piece is itself, CoACD has nothing to do."""
     import trimesh
 
+    if len(v) > 64:
+        return False
     m = trimesh.Trimesh(v, f, process=True)
     return bool(m.is_volume and abs(m.convex_hull.volume - m.volume) <= 1e-9 * m.convex_hull.volume)
 
@@ -107,9 +112,9 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
                        timeout_s: float = 1800.0):
     """:func:`convex_decomposition` in a child process, so a CoACD abort cannot kill the caller.
 
-    The mesh goes to the child on its stdin and the pieces come back on its stdout (NumPy
-    ``.npz`` bytes): no temporary file, so a process killed at any moment leaves nothing
-    behind.
+    A mesh that is convex already needs no CoACD, and no child. The mesh goes to the child on
+    its stdin and the pieces come back on its stdout (NumPy ``.npz`` bytes): no temporary
+    file, so a process killed at any moment leaves nothing behind.
 
     Raises
     ------
@@ -121,8 +126,11 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
 
     from wiregrasp_batch.children import child_env
 
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    if is_small_and_convex(v, f):  # no CoACD to run, hence no process to isolate it in
+        return convex_decomposition(v, f, threshold, max_hull_vertices, max_pieces)
     errors = []
-    mesh = _npz_bytes(v=np.asarray(vertices, np.float64), f=np.asarray(faces, np.int64))
+    mesh = _npz_bytes(v=v, f=f)
     for preprocess, seed in _ATTEMPTS:
         cmd = [sys.executable, "-m", "wiregrasp_batch.physics.decompose", repr(threshold),
                str(max_hull_vertices), str(max_pieces), str(seed), preprocess]

@@ -104,7 +104,8 @@ def _open_error(path, e: OSError) -> str:
 def _check_regular(path, st: os.stat_result, max_bytes: int, what: str = "STL") -> None:
     for test, message in _NOT_REGULAR:
         if test(st.st_mode):
-            raise InputError(path, message.replace("an STL file", f"a {what}"))
+            raise InputError(path, message if what == "STL" else
+                             message.replace("an STL file", f"a {what}"))
     if not stat.S_ISREG(st.st_mode):
         raise InputError(path, "not a regular file")
     if st.st_size > max_bytes:

@@ -13,8 +13,56 @@ from wiregrasp_batch.planning.contour import KIND_NAMES
 
 def write_json_atomic(path, obj) -> None:
     """Write JSON through a temporary file and rename (``files.write_atomic``): a kill never
-    leaves half a file, and a link at ``path`` is replaced, never written through."""
-    write_atomic(path, json.dumps(obj, indent=1))
+    leaves half a file, and a link at ``path`` is replaced, never written through. The text
+    is :func:`json_chunks`', streamed."""
+
+    def write(f):
+        for chunk in json_chunks(obj):
+            f.write(chunk)
+        f.write("\n")
+
+    write_atomic(path, write, text=True)
+
+
+def _number(v) -> bool:
+    return v is None or isinstance(v, (bool, int, float))
+
+
+def _flat(v) -> bool:
+    return not isinstance(v, (list, dict)) or (isinstance(v, list) and not any(
+        isinstance(x, (list, dict)) for x in v))
+
+
+def json_chunks(obj, pad: str = "", rows_per_chunk: int = 1 << 16):
+    """``obj`` as JSON text, in pieces: indented by one space a level, each list of plain
+    values on one line (a position, a direction) and each row of a list of number rows (a
+    quadruple) on a line of its own. As readable as ``indent=1``, half the size, and for the
+    million quadruples a plan may hold several times faster to write (the rows go through the
+    C encoder, ``rows_per_chunk`` at a time, so memory holds one chunk's text, not the
+    file's)."""
+    inner = pad + " "
+    if isinstance(obj, dict) and obj:
+        yield "{\n"
+        for k, (key, v) in enumerate(obj.items()):
+            yield f",\n{inner}" if k else inner
+            yield f"{json.dumps(str(key))}: "
+            yield from json_chunks(v, inner, rows_per_chunk)
+        yield f"\n{pad}}}"
+    elif isinstance(obj, list) and not _flat(obj):
+        yield f"[\n{inner}"
+        if all(isinstance(x, list) and all(_number(y) for y in x) for x in obj):
+            # rows of numbers hold no string, so "], [" only ever separates two of them
+            for k in range(0, len(obj), rows_per_chunk):
+                text = json.dumps(obj[k:k + rows_per_chunk])[1:-1]
+                yield (f",\n{inner}" if k else "") + text.replace("], [", f"],\n{inner}[")
+        else:
+            for k, v in enumerate(obj):
+                if k:
+                    yield f",\n{inner}"
+                yield from json_chunks(v, inner, rows_per_chunk)
+        yield f"\n{pad}]"
+    else:
+        yield json.dumps(obj)
 
 
 def write_image(path, img) -> None:
