@@ -570,14 +570,14 @@ def _idle_worker(pgid: int, cache: str):
 
 def test_ctrl_c_while_the_worker_is_idle_prints_one_line(tmp_path):
     """One part: the worker prepares it and waits for work that never comes, while the driver
-    validates (48 grasps x 1.5 s keep it busy); a Ctrl-C to the whole group then is one
-    line."""
+    validates (48 grasps lifted 3 s to the end keep it busy); a Ctrl-C to the whole group then
+    is one line."""
     (tmp_path / "in").mkdir()
     shapes.write_binary_stl(tmp_path / "in" / "box.stl", shapes.square(30.0, 8.0))
     cache = tmp_path / "cache"  # the sweep's own: its one entry is this part's
     cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
            str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"],
-           "--lift-s", "1.5", "--max-combinations", "48"]
+           "--lift-s", "3", "--full-lift", "--max-combinations", "48"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=_limit_memory(4 * GIB),
                             env={**os.environ, "WIREGRASP_CACHE_DIR": str(cache)})

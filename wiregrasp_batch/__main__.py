@@ -24,6 +24,12 @@ def _main() -> int:
 
     code = main()  # with its own handlers, and these again after it
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # exiting: a late Ctrl-C changes nothing
+    if code in (128 + signal.SIGINT, 128 + signal.SIGTERM):
+        # Interrupted (and told so): exit with that status now. CPython would turn it into
+        # death by SIGINT if the Ctrl-C had passed through code it ran from C (an import).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 

@@ -797,18 +797,20 @@ def _interrupted(path, term: bool) -> int:
 
 def main(argv=None) -> int:
     signals = _Signals()
+    where = ["wiregrasp_batch"]  # what the lines name: the part, or --out (set once parsed)
     try:
-        return _run(argv, signals)
-    finally:
-        signals.restore()
+        try:
+            return _run(argv, signals, where)
+        finally:
+            signals.restore()
+    except KeyboardInterrupt as e:  # one arriving as the command ends (or while parsing)
+        return _interrupted(where[0], isinstance(e, Terminated))
 
 
-def _run(argv, signals: _Signals) -> int:
-    try:
-        a = build_parser().parse_args(argv)
-    except KeyboardInterrupt as e:
-        return _interrupted("wiregrasp_batch", isinstance(e, Terminated))
+def _run(argv, signals: _Signals, where: list) -> int:
+    a = build_parser().parse_args(argv)
     path = (getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch")
+    where[0] = path
     level = logging.INFO if a.verbose else logging.WARNING
     handler = _OneLineLog(path, level)
     log.addHandler(handler)

@@ -14,11 +14,16 @@ combinations
     was decided (``t_decided_s``: the failure, the early success, or the lift's end), max tilt
     and slip, the four hook poses, and its trials' scores (NULL where it was not ranked).
 
-Opening checks the file before a sweep computes anything: a damaged or foreign file, or one
-written by a newer version (``PRAGMA user_version`` above ``SCHEMA_VERSION``, or columns this
-version does not know), is refused with one line; an older layout that lacks nullable columns
-gets them added. Text is stored as UTF-8: a file name that is not (bytes of another encoding)
-is stored with those bytes as ``\\xNN`` escapes.
+Opening checks the file before a sweep computes anything. Only the store's own databases are
+opened: its ``PRAGMA application_id`` (:data:`APPLICATION_ID`), or an older store's tables and
+nothing else; a new path or an empty file is made a store. Another program's database, a
+damaged file or one written by a newer version (``PRAGMA user_version`` above
+``SCHEMA_VERSION``, or columns this version does not know) is refused with one line and left
+byte for byte as it was; an older layout that lacks nullable columns gets them added. A link at
+the database or its journal files is never followed. A write that fails (a full disk) rolls its
+transaction back and raises :class:`~wiregrasp_batch.errors.OutputError` with SQLite's own
+words, keeping every part stored before. Text is stored as UTF-8: a file name that is not
+(bytes of another encoding) is stored with those bytes as ``\\xNN`` escapes.
 """
 
 from __future__ import annotations
