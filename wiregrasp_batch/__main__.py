@@ -1,14 +1,24 @@
 """``python -m wiregrasp_batch``: the command-line entry point.
 
-Ctrl-C or SIGTERM while the modules load (before the command line runs) end the process with
-the same one line as later on, not a traceback: the handlers below hold from this module's
-first line until ``cli.main`` installs its own (the package's ``__init__`` before it imports
-nothing).
+Ctrl-C or SIGTERM while the modules load end the process with the same one line as later on,
+not a traceback: the handlers below hold from this module's first line until ``cli.main``
+installs its own (the package's ``__init__`` before it imports nothing). The third-party
+modules a command needs are loaded here, under these handlers, because some of them (compiled
+extensions calling back into Python as they load) abort the process if an exception is raised
+inside them; a signal then ends the process at once instead.
 """
 
+import importlib
 import os
 import signal
 import sys
+
+# The compiled third-party modules each command imports (``--help`` loads none of them).
+_MODULES = {"plan": ("numpy", "cv2", "trimesh"),
+            "run": ("numpy", "cv2", "trimesh", "mujoco"),
+            "validate": ("numpy", "cv2", "trimesh", "mujoco"),
+            "sweep": ("numpy", "cv2", "trimesh", "mujoco"),
+            "bench": ("numpy", "cv2", "trimesh", "mujoco")}
 
 
 def _quit(signum, frame):
@@ -17,9 +27,22 @@ def _quit(signum, frame):
     os._exit(128 + signum)
 
 
+def _preload(argv) -> None:
+    """Import the modules the command in ``argv`` will need (none for ``--help``)."""
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if "-h" in argv or "--help" in argv:
+        return
+    for name in _MODULES.get(command, ()):
+        try:
+            importlib.import_module(name)
+        except ImportError:  # the command says what is missing, when it needs it
+            pass
+
+
 def _main() -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, _quit)
+    _preload(sys.argv[1:])
     from wiregrasp_batch.cli import main
 
     code = main()  # with its own handlers, and these again after it
