@@ -10,6 +10,14 @@ a part without a valid quadruple is done, with no combination and the reason in 
 Progress goes to an optional ``progress`` callback ('part' events), never to the terminal. A
 file that cannot be read is an error row too, counted as failed.
 
+Content addressing holds end to end: a worker reads its file once and checks that what it read
+hashes to the job's key; a file changed since the driver hashed it has its parts found again
+from its new content (``MAX_CHANGES`` times, then an error row keyed by its path), so no row,
+folder or result ever carries a hash of content that was not the one computed. Every folder a
+sweep makes in OUT refuses a planted link (``files.make_dir``), the lock file is never opened
+through one (``files.open_lock``), and a store that cannot be written (a full disk) stops the
+sweep with an ``OutputError``, every part stored before kept.
+
 A sweep holds an exclusive lock on its OUT folder, and opens its store (which checks the file)
 before it reads any input. Workers ignore Ctrl-C and die with the driver however it dies
 (``children.die_with_parent``); a driver stopped by Ctrl-C, SIGTERM or an error kills them on
