@@ -2,10 +2,9 @@
 
 Ctrl-C or SIGTERM while the modules load end the process with the same one line as later on,
 not a traceback: the handlers below hold from this module's first line until ``cli.main``
-installs its own (the package's ``__init__`` before it imports nothing). The third-party
-modules a command needs are loaded here, under these handlers, because some of them (compiled
-extensions calling back into Python as they load) abort the process if an exception is raised
-inside them; a signal then ends the process at once instead.
+installs its own (the package's ``__init__`` before it imports nothing). A compiled module that
+aborts the whole process when an exception is raised while it loads is loaded here, under these
+handlers (which end the process at once instead of raising), before the command runs.
 """
 
 import importlib
@@ -13,12 +12,10 @@ import os
 import signal
 import sys
 
-# The compiled third-party modules each command imports (``--help`` loads none of them).
-_MODULES = {"plan": ("numpy", "cv2", "trimesh"),
-            "run": ("numpy", "cv2", "trimesh", "mujoco"),
-            "validate": ("numpy", "cv2", "trimesh", "mujoco"),
-            "sweep": ("numpy", "cv2", "trimesh", "mujoco"),
-            "bench": ("numpy", "cv2", "trimesh", "mujoco")}
+# manifold3d, which trimesh loads: its nanobind enums call back into Python as it loads, and a
+# KeyboardInterrupt raised in them ends in std::terminate. 0.01 s; --help and report skip it.
+_FRAGILE = ("manifold3d",)
+_COMMANDS = ("plan", "run", "validate", "sweep", "bench")
 
 
 def _quit(signum, frame):
@@ -28,14 +25,14 @@ def _quit(signum, frame):
 
 
 def _preload(argv) -> None:
-    """Import the modules the command in ``argv`` will need (none for ``--help``)."""
+    """Import the fragile modules the command in ``argv`` will load (none for ``--help``)."""
     command = next((a for a in argv if not a.startswith("-")), None)
-    if "-h" in argv or "--help" in argv:
+    if command not in _COMMANDS or "-h" in argv or "--help" in argv:
         return
-    for name in _MODULES.get(command, ()):
+    for name in _FRAGILE:
         try:
             importlib.import_module(name)
-        except ImportError:  # the command says what is missing, when it needs it
+        except ImportError:  # not installed: nothing will load it
             pass
 
 
