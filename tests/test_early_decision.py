@@ -278,7 +278,7 @@ def test_run_records_when_each_verdict_was_decided(tmp_path):
         out = tmp_path / ("full" if flag else "early")
         assert main(["run", str(stl), "--out", str(out), "--backend", "mujoco", "--lift-s", "1",
                      "--settle-s", "0.05", "--lift-height-mm", "40", "--max-combinations", "4",
-                     *flag]) == 0
+                     "--trials", "0", *flag]) == 0
         docs[bool(flag)] = json.loads((out / "results.json").read_text())
         with open(out / "combinations.csv", newline="") as f:
             rows = list(csv.DictReader(f))
