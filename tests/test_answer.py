@@ -392,7 +392,8 @@ def test_output_files_follow_their_schemas(box_run, failing_run):
 def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     """A sweep store made before the grasp numbers and the answer existed: opening it adds
     parts.best_grasp, best_p_lower, robust and combinations.worst_trial_*, grasp; the report
-    falls back on the row index where a combination has no number."""
+    reads it as it is before (read-only) and after, falling back on the row index where a
+    combination has no number."""
     import sqlite3
 
     from wiregrasp_batch.reporting.report import best_grasps
@@ -407,8 +408,15 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     db = tmp_path / "results.sqlite"
     with sqlite3.connect(db) as c:
         c.executescript(old)
+        c.execute("INSERT INTO parts (sha256, params_hash, path, status) "
+                  "VALUES ('a', 'p', 'a.stl', 'done')")
         c.execute("INSERT INTO combinations (part_sha256, params_hash, idx, verdict, rank) "
                   "VALUES ('a', 'p', 5, 'success', 1)")
+    # the report reads the older layout as it is (read-only: nothing added, nothing written)
+    before = db.read_bytes()
+    assert call("report", tmp_path)[0] == 0
+    assert db.read_bytes() == before
+    assert ">#5: " in (tmp_path / "report" / "index.html").read_text()  # its row index
     Store(str(db)).close()
     with sqlite3.connect(db) as c:
         parts = [r[1] for r in c.execute("PRAGMA table_info(parts)")]

@@ -22,8 +22,9 @@ from helpers import run_cli as run_main
 
 from wiregrasp_batch.cli import main
 
+# no ranking (--trials 0): what these tests check is the sweep, not the trials
 FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
-        "4", "--workers", "1", "--quiet"]
+        "4", "--trials", "0", "--workers", "1", "--quiet"]
 RUN = FAST[:-3]  # run and validate take no --workers, --quiet
 GIB = 1 << 30
 
@@ -235,14 +236,36 @@ def test_quadruple_cap_samples_reproducibly_whatever_the_blocks():
     assert abs(kept[:, 0].mean() - full[:, 0].mean()) < 0.1 * full[:, 0].std()
 
 
-def test_a_large_n_target_stays_within_memory(tmp_path):
-    """--n-target 320 on a box: 11 M valid quadruples, 2.2 GB unbounded; capped, it fits."""
+def test_the_quadruple_cap_bounds_the_memory_whatever_is_valid():
+    """1.5 M valid quadruples on a circle of 150 points, 1000 kept: the peak memory of the
+    search stays well under what holding every valid one would take (16 bytes each), as it
+    must for --n-target 400, where they are hundreds of millions."""
+    import tracemalloc
+
+    from wiregrasp_batch.planning.quadruples import find_quadruples
+
+    n = 150
+    t = -np.linspace(0, 2 * np.pi, n, endpoint=False)
+    xy = np.stack([np.cos(t), np.sin(t)], axis=1) * 0.02
+    info = {}
+    tracemalloc.start()
+    try:
+        kept = find_quadruples(xy, np.ones(n, bool), [0.0, 0.0], 0.002, 2, max_count=1000,
+                               info=info, chunk=16384, block=50000)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(kept) == 1000 and info["n_valid"] > 10 ** 6
+    assert peak < 0.5 * 16 * info["n_valid"], peak
+
+
+def test_plan_keeps_a_sample_of_the_valid_quadruples_and_says_so(tmp_path, capsys):
     path = box(tmp_path / "box.stl", 40.0)
-    code, out, err = cli("plan", path, "--out", tmp_path / "o", "--n-target", "320",
-                         memory=int(1.75 * GIB), timeout=600)
+    code, out, err = run_main(capsys, "plan", path, "--out", tmp_path / "o", "--n-target", "100",
+                              "--max-quadruples", "2000")
     assert code == 0, err
     doc = json.load(open(tmp_path / "o" / "plan.json"))
-    assert len(doc["quadruples"]) == 1_000_000 < doc["n_valid_quadruples"]
+    assert len(doc["quadruples"]) == 2000 < doc["n_valid_quadruples"]
     assert "--max-quadruples" in err and "kept a reproducible random" in err
 
 
@@ -360,14 +383,15 @@ def _fake_part(sha, params_hash="p" * 16, **kw):
 
 
 def test_store_layout_and_damage_are_found_before_any_part_is_computed(tmp_path, capsys):
-    from wiregrasp_batch.sweep.store import Store
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, Store
 
     (tmp_path / "in").mkdir()
     box(tmp_path / "in" / "box.stl")
-    # A file written by a newer version: refused.
+    # A file written by a newer version (its application id, a higher layout): refused.
     newer = tmp_path / "newer"
     newer.mkdir()
     with sqlite3.connect(newer / "results.sqlite") as c:
+        c.execute(f"PRAGMA application_id={APPLICATION_ID}")
         c.execute("PRAGMA user_version=99")
     # A damaged one: pages overwritten.
     damaged = tmp_path / "damaged"
@@ -384,10 +408,12 @@ def test_store_layout_and_damage_are_found_before_any_part_is_computed(tmp_path,
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "results.sqlite").write_bytes(b"hello" * 1000)
-    for out, what in ((newer, "newer"), (damaged, "damaged"), (foreign, "not a usable")):
+    for out, what in ((newer, "written by a newer wiregrasp_batch"),
+                      (damaged, "the database is damaged"),
+                      (foreign, "not a results database (not an SQLite file)")):
         code, _, err = run_main(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
         line = one_error_line(err)
-        assert code == 2 and what in line and "results.sqlite" in line
+        assert code == 2 and line.startswith(f"error: {out / 'results.sqlite'}: {what}"), line
         assert not (out / "parts").exists()  # nothing computed
 
 
@@ -469,8 +495,10 @@ def _start_sweep(tmp_path, parts, n_done, slow=(), then=None):
     db = tmp_path / "out" / "results.sqlite"
     cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
            str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"], *slow]
+    (tmp_path / "tmp").mkdir()  # the sweep's temporary folder: what a kill leaves there
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, preexec_fn=_limit_memory(4 * GIB))
+                            start_new_session=True, preexec_fn=_limit_memory(4 * GIB),
+                            env={**os.environ, "TMPDIR": str(tmp_path / "tmp")})
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
         with contextlib.suppress(sqlite3.Error):
@@ -504,22 +532,64 @@ def test_killing_the_driver_takes_its_workers_down(tmp_path, how):
     parts["l.stl"] = shapes.l_shape()  # not convex: CoACD runs in a subprocess of the worker
     proc = _start_sweep(tmp_path, parts, 1)
     err = _stop(proc, how)
+    assert os.listdir(tmp_path / "tmp") == []  # no temporary folder of CoACD's left
     if how == "SIGKILL":
         assert proc.returncode == -signal.SIGKILL
+        assert "leaked" not in err and "Warning" not in err, err  # the resource tracker
         return
     assert proc.returncode == 128 + signal.SIGTERM
     lines = [ln for ln in err.strip().splitlines() if not ln.startswith("[")]  # progress
     assert lines == [f"error: {tmp_path / 'out'}: terminated"], err
 
 
+def _proc_stat(pid: int):
+    """(state letter, parent pid, cumulative CPU ticks) of process ``pid``, None if gone."""
+    with contextlib.suppress(OSError, IndexError):
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0], int(fields[1]), int(fields[11]) + int(fields[12])
+    return None
+
+
+def _idle_worker(pgid: int, cache: str):
+    """The pid of the sweep's worker once it is idle: its part's decomposition is in the
+    cache (its last step), it has no child (the CoACD process) and it sleeps; else None."""
+    if not any(name.endswith(".npz") for _, _, names in os.walk(cache) for name in names):
+        return None
+    members = _group_members(pgid)
+    for pid in members:
+        with contextlib.suppress(OSError):
+            if b"spawn_main" not in open(f"/proc/{pid}/cmdline", "rb").read():
+                continue
+            st = _proc_stat(pid)
+            if st and st[0] == "S" and not any((_proc_stat(c) or ("", 0))[1] == pid
+                                               for c in members):
+                return pid
+    return None
+
+
 def test_ctrl_c_while_the_worker_is_idle_prints_one_line(tmp_path):
-    # Three parts, two workers' worth of look-ahead: once two are done the third is prepared,
-    # the worker waits for work and the driver validates.
-    parts = {f"box{k}.stl": shapes.square(30.0 + 4 * k, 8.0) for k in range(3)}
-    proc = _start_sweep(tmp_path, parts, 2, slow=["--lift-s", "1.5", "--max-combinations", "48",
-                                                  "--trials", "16", "--fixed-trials"],
-                        then="parts/box2-*/plan.json")
-    time.sleep(1.0)  # the worker finishes box2 (a box: no CoACD) and waits
+    """One part: the worker prepares it and waits for work that never comes, while the driver
+    validates (48 grasps lifted 3 s to the end keep it busy); a Ctrl-C to the whole group then
+    is one line."""
+    (tmp_path / "in").mkdir()
+    shapes.write_binary_stl(tmp_path / "in" / "box.stl", shapes.square(30.0, 8.0))
+    cache = tmp_path / "cache"  # the sweep's own: its one entry is this part's
+    cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
+           str(tmp_path / "out"), *[a for a in FAST if a != "--quiet"],
+           "--lift-s", "3", "--full-lift", "--max-combinations", "48"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=_limit_memory(4 * GIB),
+                            env={**os.environ, "WIREGRASP_CACHE_DIR": str(cache)})
+    try:
+        deadline = time.time() + 300
+        while (_idle_worker(proc.pid, str(cache)) is None and proc.poll() is None
+               and time.time() < deadline):
+            time.sleep(0.02)
+        assert proc.poll() is None, "the sweep finished before it could be stopped"
+    except BaseException:
+        _kill_group(proc.pid)
+        raise
     err = _stop(proc, "SIGINT")
     assert proc.returncode == 128 + signal.SIGINT
     lines = [ln for ln in err.strip().splitlines() if not ln.startswith("[")]  # progress

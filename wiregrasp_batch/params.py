@@ -122,7 +122,7 @@ class PlanParams:
     max_quadruples : int
         Most valid quadruples a plan keeps; beyond, a reproducible uniform sample of this many
         (``quadruples.find_quadruples``). Each kept one costs about 200 bytes at the plan's peak
-        memory and 39 bytes of plan.json (docs/performance.md, "Planning memory"): the default
+        memory and 23 bytes of plan.json (docs/performance.md, "Planning memory"): the default
         bounds a plan near 200 MB over its base, where an unbounded ``--n-target 400`` needed
         gigabytes.
     """
@@ -578,6 +578,7 @@ class TrialParams:
         _between(self, "trial_budget", max(self.trials, 1), 1 << 31)
         _between(self, "rank_top", 1, 1 << 22)
         _between(self, "ranking_size", 0, 1 << 22)
+        _between(self, "trial_seed", 0, (1 << 32) - 1)
         _between(self, "hook_error_mm", 0.0, 10.0)
         _between(self, "tip_yaw_error_deg", 0.0, 45.0)
         _between(self, "part_yaw_error_deg", 0.0, 45.0)

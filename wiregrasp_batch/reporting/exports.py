@@ -9,6 +9,7 @@ import os
 
 import numpy as np
 
+from wiregrasp_batch.files import write_atomic
 from wiregrasp_batch.planning.hooks import hook_geometry
 from wiregrasp_batch.planning.placement import hooks_in_stl, placement
 from wiregrasp_batch.reporting.results import write_json_atomic
@@ -87,9 +88,8 @@ def export_poses(out_dir, part, plan_params, scene_params, poses, g: int, name: 
         h.visual.face_colors = [200, 60, 40, 255]
     scene = trimesh.Scene([mesh, *hooks])
     paths = [os.path.join(out_dir, f"grasp_{name}.{ext}") for ext in ("glb", "stl", "json")]
-    os.makedirs(out_dir, exist_ok=True)
-    scene.export(paths[0])
-    trimesh.util.concatenate([mesh, *hooks]).export(paths[1])
+    write_atomic(paths[0], scene.export(file_type="glb"))
+    write_atomic(paths[1], trimesh.util.concatenate([mesh, *hooks]).export(file_type="stl"))
     write_grasp_file(paths[2], grasp_hooks(part, plan_params, scene_params, poses.xy_m[g],
                                            poses.yaw_rad[g], grasp_id))
     return paths

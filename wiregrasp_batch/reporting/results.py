@@ -5,28 +5,67 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 import numpy as np
 
+from wiregrasp_batch.files import copy_atomic, write_atomic
 from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
 from wiregrasp_batch.planning.contour import KIND_NAMES
 from wiregrasp_batch.versions import SCHEMA_VERSION, versions
 
 
 def write_json_atomic(path, obj) -> None:
-    """Write JSON through a temporary file and rename, so a kill never leaves half a file."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write JSON through a temporary file and rename (``files.write_atomic``): a kill never
+    leaves half a file, and a link at ``path`` is replaced, never written through. The text
+    is :func:`json_chunks`', streamed."""
+
+    def write(f):
+        for chunk in json_chunks(obj):
+            f.write(chunk)
+        f.write("\n")
+
+    write_atomic(path, write, text=True)
+
+
+def _number(v) -> bool:
+    return v is None or isinstance(v, (bool, int, float))
+
+
+def _flat(v) -> bool:
+    return not isinstance(v, (list, dict)) or (isinstance(v, list) and not any(
+        isinstance(x, (list, dict)) for x in v))
+
+
+def json_chunks(obj, pad: str = "", rows_per_chunk: int = 1 << 16):
+    """``obj`` as JSON text, in pieces: indented by one space a level, each list of plain
+    values on one line (a position, a direction) and each row of a list of number rows (a
+    quadruple) on a line of its own. As readable as ``indent=1``, half the size, and for the
+    million quadruples a plan may hold several times faster to write (the rows go through the
+    C encoder, ``rows_per_chunk`` at a time, so memory holds one chunk's text, not the
+    file's)."""
+    inner = pad + " "
+    if isinstance(obj, dict) and obj:
+        yield "{\n"
+        for k, (key, v) in enumerate(obj.items()):
+            yield f",\n{inner}" if k else inner
+            yield f"{json.dumps(str(key))}: "
+            yield from json_chunks(v, inner, rows_per_chunk)
+        yield f"\n{pad}}}"
+    elif isinstance(obj, list) and not _flat(obj):
+        yield f"[\n{inner}"
+        if all(isinstance(x, list) and all(_number(y) for y in x) for x in obj):
+            # rows of numbers hold no string, so "], [" only ever separates two of them
+            for k in range(0, len(obj), rows_per_chunk):
+                text = json.dumps(obj[k:k + rows_per_chunk])[1:-1]
+                yield (f",\n{inner}" if k else "") + text.replace("], [", f"],\n{inner}[")
+        else:
+            for k, v in enumerate(obj):
+                if k:
+                    yield f",\n{inner}"
+                yield from json_chunks(v, inner, rows_per_chunk)
+        yield f"\n{pad}]"
+    else:
+        yield json.dumps(obj)
 
 
 def write_image(path, img) -> None:
@@ -38,20 +77,10 @@ def write_image(path, img) -> None:
     import cv2
 
     path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
     ok, buf = cv2.imencode(os.path.splitext(path)[1] or ".png", img)
     if not ok:
         raise OSError(f"could not encode the image for {path}")
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".img")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, buf.tobytes())
 
 
 def shells_to_dict(body, scale_to_m: float | None = None) -> dict:
@@ -137,27 +166,10 @@ def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None,
     if figures_from is None:
         write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
     else:
-        copy_file_atomic(os.path.join(figures_from, "candidates.png"),
-                         os.path.join(out_dir, "candidates.png"))
+        copy_atomic(os.path.join(figures_from, "candidates.png"),
+                    os.path.join(out_dir, "candidates.png"))
     write_json_atomic(os.path.join(out_dir, "plan.json"), doc)
     return doc
-
-
-def copy_file_atomic(src, dst) -> None:
-    """Copy ``src`` to ``dst`` through a temporary file in ``dst``'s folder and a rename."""
-    import shutil
-
-    d = os.path.dirname(os.path.abspath(dst))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".copy")
-    try:
-        with os.fdopen(fd, "wb") as f, open(src, "rb") as g:
-            shutil.copyfileobj(g, f)
-        os.replace(tmp, dst)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _fmt(x, scale=1.0, nd=6):
@@ -270,8 +282,8 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
     """Table III-style summary of a validation of ``prep`` (``pipeline.Prepared``).
 
     ``n_combinations`` counts the grasps validated; ``n_valid_combinations`` all valid
-    quadruples of the plan (None for given grasps), more than ``n_combinations`` when a seeded
-    subset was validated; ``grasps_per_s`` is over the lifts' simulation time
+    quadruples of the plan (for given grasps: all given), more than ``n_combinations`` when a
+    seeded subset was validated; ``grasps_per_s`` is over the lifts' simulation time
     (``simulate_seconds``), ``wall_seconds`` the whole part's; ``decomposition`` says where the
     convex pieces came from and what CoACD took; ``ranking`` (None when off) the trials
     (:func:`ranking_summary`)."""
@@ -401,7 +413,7 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
         write_scene_xml(os.path.join(out_dir, "scene.xml"), val, k, moved_by)
         picture = "best_grasp.png" if best is not None else FAILURE_PICTURE
         if figures_from is not None:
-            copy_file_atomic(os.path.join(figures_from, picture),
+            copy_atomic(os.path.join(figures_from, picture),
                              os.path.join(out_dir, picture))
         elif best is not None:
             write_image(os.path.join(out_dir, picture), answer.best_figure(val, rows[k], k))
@@ -424,12 +436,10 @@ def _remove(out_dir, names) -> None:
 
 
 def _write_csv(out_dir, rows) -> None:
-    """combinations.csv: one row per grasp (written through a temporary file)."""
+    """combinations.csv: one row per grasp (written atomically)."""
     import csv
 
-    os.makedirs(out_dir, exist_ok=True)
-    tmp = os.path.join(out_dir, ".combinations.csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    def write(f):
         w = csv.writer(f)
         w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
                     "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
@@ -444,7 +454,8 @@ def _write_csv(out_dir, rows) -> None:
                         row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
-    os.replace(tmp, os.path.join(out_dir, "combinations.csv"))
+
+    write_atomic(os.path.join(out_dir, "combinations.csv"), write, text=True)
 
 
 def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_dict: dict) -> dict:
@@ -480,7 +491,7 @@ def write_scene_xml(path, val, k: int, moved_by=None) -> None:
         bed.pos = [bed.pos[0], bed.pos[1], bed.pos[2] + dz]
     try:
         spec.compile()
-        with open(path, "w") as f:
-            f.write(spec.to_xml())
+        xml = spec.to_xml()
     finally:
         part.pos, part.quat, bed.pos = kept
+    write_atomic(path, xml)
