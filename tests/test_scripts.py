@@ -58,3 +58,96 @@ def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     assert len(steps) == 6  # 600 steps, every 100th
     assert "bed-" in steps[0] and "hooks   0.000 mm at 0.000 m/s" in steps[0]
     assert "hooks   5.000 mm at 0.100 m/s" in steps[1]  # t 0.1 s: rising, with their speed
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(
+        name, os.path.join(HERE, "..", "scripts", name + ".py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_model_check_compares_variants_of_the_same_grasps(tmp_path):
+    """scripts/model_check.py on the box: two seeded grasps under the default and --full-lift;
+    the same grasps in both, their verdicts compared, the tables written; a finished variant is
+    not run again."""
+    import json
+
+    import pytest
+
+    pytest.importorskip("mujoco")
+    from helpers import write_box
+
+    mc = _script("model_check")
+    stl = write_box(tmp_path)
+    out = tmp_path / "mc"
+    args = ["--parts", str(stl), "--grasps", "2", "--lift-s", "0.3", "--out", str(out),
+            "--variants", "default", "full-lift", "--", "--settle-s", "0.05"]
+    mc.main(args)
+    doc = json.loads((out / "model_check.json").read_text())
+    part = doc["parts"]["box.stl"]
+    assert part["grasps"] == 2 and sum(part["variants"]["default"]["counts"]) == 2
+    fl = part["variants"]["full-lift"]
+    assert 0.0 <= fl["equal"] <= 1.0 and fl["early_successes_failing"] <= fl["early_successes"]
+    assert "| box.stl |" in (out / "model_check.md").read_text()
+    stamp = (out / "box.stl" / "default" / "results.json").stat().st_mtime_ns
+    mc.main(args)
+    assert (out / "box.stl" / "default" / "results.json").stat().st_mtime_ns == stamp
+
+
+def test_contact_check_reports_a_quiet_box(capsys):
+    """scripts/contact_check.py on the box (its own shape: one piece): at rest and carried by
+    one grasp, no contact comes or goes and the part neither moves nor turns."""
+    import pytest
+
+    pytest.importorskip("mujoco")
+    import tempfile
+
+    from helpers import write_box
+
+    cc = _script("contact_check")
+    with tempfile.TemporaryDirectory() as d:
+        from pathlib import Path
+
+        stl = write_box(Path(d))
+        doc = cc.main([str(stl), "--grasps", "1", "--rest-s", "0.4", "--lift-s", "0.4", "--",
+                       "--settle-s", "0.05"])
+    r = doc["parts"][0]
+    assert r["rest"]["contact_changes"] == 0 and r["rest"]["moved_mm"] < 1e-3
+    assert r["carry"][0]["contact_changes"] == 0 and r["carry"][0]["drift_mm"] < 0.01
+    assert r["carry"][0]["rise_mm"] > 20
+    assert "box.stl: rest moved" in capsys.readouterr().out
+
+
+def test_model_cost_times_variants_side_by_side(tmp_path, monkeypatch):
+    """scripts/model_cost.py on the box: the default scene and a variant taking turns, a few
+    steps each (measured in this process here, not in a child of its own); rates per wall and
+    CPU second and the ratio to the default."""
+    import json
+
+    import pytest
+
+    pytest.importorskip("mujoco_warp")
+    from helpers import write_box
+
+    mc = _script("model_cost")
+    stl = write_box(tmp_path)
+    calls = []
+
+    def in_process(root, part, a, run_args):
+        calls.append(run_args)
+        return mc.measure(part, a.sizes, a.nstep, a.mujoco_nstep, run_args)
+
+    monkeypatch.setattr(mc, "run_worker", in_process)
+    mc.main(["--part", str(stl), "--sizes", "2", "--nstep", "5", "--mujoco-nstep", "3",
+             "--repeat", "2", "--variant", "soft=--solref-dampratio 0.3", "--json",
+             str(tmp_path / "c.json")])
+    assert calls == [[], ["--solref-dampratio", "0.3"]] * 2  # taking turns
+    res = json.loads((tmp_path / "c.json").read_text())["results"]
+    assert set(res) == {"default", "soft"}
+    for r in res.values():
+        assert r["nv"] == 10  # the free part and four hook slides
+        assert len(r["all"]["warp_world_steps_per_s@2"]) == 2
+        assert r["median"]["mujoco_world_steps_per_cpu_s@2"] > 0
+    assert res["default"]["ratio_to_default"]["mujoco_world_steps_per_s@2"] == 1.0
