@@ -12,7 +12,8 @@ Per part (``PART:flat`` lays it flat), with the scene `run` builds from the opti
   velocity (rad/s).
 * **carry**: ``--grasps`` seeded quadruples lifted for ``--lift-s``: from 0.2 s after the hooks
   start rising, how often the number of part-wire contacts changes, the largest step-to-step
-  change of the angular velocity, and how far the part drifts relative to the hooks (mm).
+  change of the angular velocity, how far the part drifts relative to the hooks (mm) and how
+  deep it sits in the tips (the deepest part-wire contact, median over the records, um).
 
 One line per part and a JSON document with every number.
 """
@@ -70,12 +71,15 @@ def check_part(part: str, n_grasps: int, rest_s: float, lift_s: float, extra: li
         m = tr.t >= vp.settle_s + 0.2
         n = np.array([int(np.isin(c["geom"], wires).any(axis=1).sum())
                       for c in tr.contacts])[m]
+        depth = [-c["dist"][np.isin(c["geom"], wires).any(axis=1)].min(initial=np.inf)
+                 for c in np.asarray(tr.contacts, dtype=object)[m]]
         rel = tr.pos[m] - np.c_[np.zeros((m.sum(), 2)), tr.hook_z[m].mean(axis=1)]
         carry.append({"rise_mm": float((tr.pos[-1, 2] - tr.pos[0, 2]) * 1e3),
                       "contacts": [int(n.min()), int(n.max())],
                       "contact_changes": int(np.count_nonzero(np.diff(n))),
                       "max_spin_jump_rad_s": float(np.abs(np.diff(tr.vel[m, 3:], axis=0)).max()),
                       "drift_mm": float(np.linalg.norm(rel - rel[0], axis=1).max() * 1e3),
+                      "tip_depth_um": float(np.median(depth) * 1e6),
                       "turned_deg": _turned_deg(tr.quat[m])})
     return {"part": os.path.basename(part), "pieces": len(prep.pieces), "rest": rest,
             "carry": carry}
@@ -110,7 +114,8 @@ def main(argv=None):
               f"changes, spin jumps <= {r['rest']['max_spin_jump_rad_s']:.3g} rad/s; carried: "
               f"{sum(x['contact_changes'] for x in c)} contact changes, spin jumps <= "
               f"{max(x['max_spin_jump_rad_s'] for x in c):.3g} rad/s, drift <= "
-              f"{max(x['drift_mm'] for x in c):.4f} mm", flush=True)
+              f"{max(x['drift_mm'] for x in c):.4f} mm, tips "
+              f"{max(x['tip_depth_um'] for x in c):.3g} um deep", flush=True)
         if a.json:
             with open(a.json, "w") as f:
                 json.dump(doc, f, indent=1)
