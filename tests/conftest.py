@@ -5,6 +5,9 @@ import sys
 
 import pytest
 
+# Before anything imports mujoco, which picks its OpenGL backend then (the package sets the
+# same default on import): offscreen EGL for the lift videos.
+os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.dirname(__file__))
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")

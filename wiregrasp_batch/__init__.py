@@ -20,8 +20,13 @@ The public API::
 """
 
 import importlib
+import os
 
 __version__ = "0.1.0"
+
+# MuJoCo picks its OpenGL backend when it is first imported; this tool renders offscreen (the
+# lift videos), so unless the user chose one, EGL, which needs no display.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Each public name and the module it comes from, imported on first use (PEP 562): importing
 # the package, as ``python -m wiregrasp_batch`` does first, costs nothing.

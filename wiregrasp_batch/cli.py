@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
                                            "number), or the grasp to send (the best-ranked "
                                            "nominal success), merged with its hooks as GLB and "
                                            "STL, and its hooks as grasp_K.json (repeatable)")
+    rn.add_argument("--video", action="store_true",
+                    help="also render the shown grasp's lift into lift_grasp_N.mp4 (needs "
+                         "offscreen OpenGL: EGL or OSMesa, see replay)")
     add_param_options(rn, PlanParams, "planning")
     _add_physics_options(rn)
     rn.set_defaults(func=cmd_run)
@@ -214,6 +217,23 @@ def build_parser() -> argparse.ArgumentParser:
     add_param_options(sw, PlanParams, "planning")
     _add_physics_options(sw)
     sw.set_defaults(func=cmd_sweep)
+
+    rl = sub.add_parser("replay", help="render a grasp's lift from a run's output as a video",
+                        description="Lift one grasp of a run or validate output folder again "
+                                    "(its results.json: the part, the parameters, the hooks) "
+                                    "and render it offscreen into an MP4, the camera following "
+                                    "the part, the failure marked. Needs offscreen OpenGL: EGL "
+                                    "(MUJOCO_GL=egl, the default) or OSMesa (MUJOCO_GL=osmesa).")
+    rl.add_argument("dir", metavar="DIR", help="a run or validate --out folder (or its body_K)")
+    rl.add_argument("--grasp", type=int, default=None,
+                    help="the grasp's number (default: the grasp to send, else the first)")
+    rl.add_argument("--out", default=None, help="the video (default DIR/lift_grasp_N.mp4)")
+    rl.add_argument("--seconds", type=float, default=None,
+                    help="simulated seconds to show (default: until 1 s after the grasp's "
+                         "decision)")
+    rl.add_argument("--fps", type=float, default=30.0, help="frames per simulated second")
+    rl.add_argument("--cache-dir", default=None, help="decomposition cache")
+    rl.set_defaults(func=cmd_replay)
 
     rp = sub.add_parser("report", help="HTML report and CSVs of a sweep",
                         description="Write OUT/report/index.html, parts.csv, combinations.csv.")
@@ -515,6 +535,8 @@ def cmd_run(a) -> int:
     config = config_from_args(a)
     check_lift_is_judgeable(config)
     check_out_dir(a.out)
+    if a.video:
+        _check_video()
     display = ProgressDisplay(a.quiet)
     bodies = split_bodies(a.part, config)
     _report_units(config, bodies)
@@ -549,7 +571,50 @@ def cmd_run(a) -> int:
     finally:
         display.close()
     _finish_bodies(a, config, bodies, rows)
+    if a.video:
+        for body in bodies:
+            _write_video(_out_dir(a, body), a.cache_dir)
     return 0 if all(r["best_grasp"] is not None for r in rows) else NO_GRASP_EXIT
+
+
+def _check_video() -> None:
+    """--video needs offscreen OpenGL: checked before any work."""
+    from wiregrasp_batch.reporting.replay import gl_available
+
+    why = gl_available()
+    if why is not None:
+        raise ParamError(f"--video: {why}")
+
+
+def _write_video(out: str, cache_dir=None) -> None:
+    """The shown grasp of ``out``'s results.json rendered into ``out``/lift_grasp_N.mp4."""
+    from wiregrasp_batch.reporting.replay import replay
+
+    if not os.path.isfile(os.path.join(out, "results.json")):
+        return
+    try:
+        r = replay(out, cache_dir=cache_dir)
+    except ValueError:  # no combination: nothing to show
+        return
+    print(f"wrote {shown(r['path'])} (grasp {r['grasp']}, {r['verdict']}, {r['frames']} frames)")
+
+
+def cmd_replay(a) -> int:
+    from wiregrasp_batch.reporting.replay import replay
+
+    if not os.path.isfile(os.path.join(a.dir, "results.json")):
+        raise InputError(a.dir, "no results.json here (a run or validate --out folder)")
+    if a.seconds is not None:
+        _in_range(a.seconds, 0.001, 1000.0, "--seconds")
+    _in_range(a.fps, 1.0, 240.0, "--fps")
+    _check_video()
+    try:
+        r = replay(a.dir, a.grasp, a.out, a.seconds, a.fps, a.cache_dir)
+    except ValueError as e:
+        raise InputError(os.path.join(a.dir, "results.json"), str(e)) from None
+    print(f"wrote {shown(r['path'])}: grasp {r['grasp']} ({r['verdict']}), {r['frames']} frames "
+          f"of {r['seconds']:.2f} s at {r['fps']:g} fps")
+    return 0
 
 
 def _write_copy(a, config, body, first, out):

@@ -172,6 +172,52 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
     return spec, tip_z, tip_len
 
 
+def add_visuals(spec) -> None:
+    """Lights and a checkered bed, for a scene that is looked at (scene.xml, the lift video):
+    nothing the physics reads."""
+    import mujoco
+
+    spec.worldbody.add_light(name="sun", pos=[0, 0, 2], dir=[0.3, 0.3, -1],
+                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                             diffuse=[0.8, 0.8, 0.8], specular=[0.1, 0.1, 0.1])
+    spec.add_texture(name="bed", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
+                     rgb1=[0.62, 0.58, 0.52], rgb2=[0.5, 0.46, 0.41])
+    mat = spec.add_material(name="bed", texrepeat=[40, 40], reflectance=0.0)
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "bed"
+    bed = spec.geom("bed")
+    bed.material = "bed"
+    bed.size = [1.0, 1.0, 0.01]  # 2 m across, drawn (a plane of size 0 is infinite but bare)
+
+
+# Time constant of the viewer's velocity servo on each hook (add_viewer_drive), s.
+VIEWER_DRIVE_TIMECONST_S = 0.01
+
+
+def add_viewer_drive(spec, speed_m_s: float, height_m: float) -> None:
+    """Make the hooks of ``spec`` lift by themselves, for a scene opened in a viewer.
+
+    The batch prescribes the slide joints' state every step and needs no actuator. A viewer
+    steps the model as it is, so each slide joint gets a velocity servo towards ``speed_m_s``
+    (a bias-only actuator, force = kv (speed - velocity), kv = armature / 10 ms: the hooks reach
+    the lift speed within a few hundredths of a second, whatever the part weighs) and a joint
+    range that stops it at ``height_m``, as the paper's actuator stops at its upper limit.
+    """
+    import mujoco
+
+    kv = HOOK_ARMATURE_KG / VIEWER_DRIVE_TIMECONST_S
+    for h in range(4):
+        j = spec.joint(f"hook{h}_lift")
+        j.range = [0.0, float(height_m)]
+        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        a = spec.add_actuator(name=f"hook{h}_drive", target=f"hook{h}_lift",
+                              trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        a.gainprm[0] = 0.0
+        a.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        a.biasprm[:3] = [kv * float(speed_m_s), 0.0, -kv]
+
+
 def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float,
                   bed_pieces: int = 0):
     """Compile the spec; returns (MjModel, SceneInfo)."""

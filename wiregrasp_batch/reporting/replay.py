@@ -3,30 +3,43 @@
 The lift is traced on MuJoCo C step by step (``physics/trace.py``, the hooks driven as in every
 backend), then every frame's state is posed and rendered by ``mujoco.Renderer`` with a camera that
 follows the part, and written as an MP4 by OpenCV (its wheels carry the codec). Rendering needs
-an OpenGL context without a screen: EGL (set ``MUJOCO_GL=egl``, the default here when unset) or
-OSMesa (``MUJOCO_GL=osmesa``); :func:`gl_available` says whether one works.
+an OpenGL context without a screen: EGL (``MUJOCO_GL=egl``, which importing the package sets
+when unset, before MuJoCo picks its backend) or OSMesa (``MUJOCO_GL=osmesa``);
+:func:`gl_available` says whether one works.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+import tempfile
 
 import numpy as np
 
+from wiregrasp_batch.files import write_atomic
 from wiregrasp_batch.physics.trace import trace_mujoco
 from wiregrasp_batch.planning.hooks import mocap_pose
 
 
 def _gl_backend() -> str:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # the package sets it too, before mujoco loads
     return os.environ["MUJOCO_GL"]
 
 
+@functools.cache
 def gl_available() -> str | None:
-    """None if offscreen rendering works here, else why not (one line)."""
+    """None if offscreen rendering works here, else why not (one line). Tried once a process:
+    a failed OpenGL start must not be tried again."""
     backend = _gl_backend()
     try:
         import mujoco
+        from mujoco.rendering.classic import gl_context
+
+        chosen = getattr(gl_context, "_MUJOCO_GL", backend)
+        if chosen != backend.lower().strip():
+            return (f"no OpenGL for offscreen rendering: MuJoCo was imported before MUJOCO_GL="
+                    f"{backend} was set (it chose {chosen or 'glfw'}); set it before importing "
+                    f"mujoco")
 
         m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='.1'/></worldbody>"
                                            "</mujoco>")
@@ -81,8 +94,11 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
     cam.azimuth, cam.elevation = 135.0, -25.0
     geoms = mjm.geom_bodyid == info.part_body
     cam.distance = float(4.0 * np.max(mjm.geom_rbound[geoms]) + 0.05)
-    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    tmp = tempfile.TemporaryDirectory(prefix="wiregrasp-video-")
+    encoded = os.path.join(tmp.name, "lift.mp4")  # then written through files.write_atomic
+    writer = cv2.VideoWriter(encoded, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
     if not writer.isOpened():
+        tmp.cleanup()
         raise OSError(f"{path}: OpenCV cannot write an MP4 video here")
     try:
         with mujoco.Renderer(mjm, height, width) as r:
@@ -91,12 +107,17 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
                 d.qpos[ha:ha + 4] = tr.hook_z[k]
                 mujoco.mj_forward(mjm, d)
                 cam.lookat[:] = tr.pos[k] + mjm.body_ipos[info.part_body]
+                cam.lookat[2] -= 0.5 * min(tr.pos[k][2] - tr.pos[0][2], cam.distance)
                 r.update_scene(d, camera=cam)
                 img = np.ascontiguousarray(r.render()[:, :, ::-1])  # RGB -> BGR
                 _caption(img, tr.t[k], verdict, t_fail_s)
                 writer.write(img)
+        writer.release()
+        with open(encoded, "rb") as f:
+            write_atomic(path, f.read())
     finally:
         writer.release()
+        tmp.cleanup()
     return {"path": path, "frames": len(tr.t), "seconds": float(nstep * dt), "fps": fps}
 
 
@@ -112,3 +133,84 @@ def _caption(img, t_s: float, verdict, t_fail_s) -> None:
     cv2.putText(img, text, (12, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 4, cv2.LINE_AA)
     cv2.putText(img, text, (12, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.7, color, 2, cv2.LINE_AA)
 
+
+
+def config_from_dict(d: dict):
+    """The Config a results.json's ``params`` records (fields it lacks: their defaults)."""
+    import dataclasses
+
+    from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
+
+    def make(cls, values):
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in (values or {}).items() if k in names})
+
+    return Config(plan=make(PlanParams, d.get("plan")), scene=make(SceneParams, d.get("scene")),
+                  sim=make(SimParams, d.get("sim")), trials=make(TrialParams, d.get("trials")))
+
+
+def chosen_grasp(doc: dict, grasp: int | None) -> dict:
+    """The combination of results.json ``doc`` to replay: grasp number ``grasp``, else the
+    grasp to send (``best``), else the first combination. ValueError if there is none."""
+    combos = doc.get("combinations") or []
+    if not combos:
+        raise ValueError("results.json holds no combination to replay")
+    if grasp is None:
+        best = doc.get("best")
+        grasp = best["grasp"] if best else combos[0]["grasp"]
+    for c in combos:
+        if c["grasp"] == grasp:
+            return c
+    raise ValueError(f"results.json holds no grasp {grasp} (its grasps: "
+                     f"{combos[0]['grasp']}..{combos[-1]['grasp']}, {len(combos)} of them)")
+
+
+def replay(run_dir: str, grasp: int | None = None, out: str | None = None,
+           seconds: float | None = None, fps: float = 30.0, cache_dir=None) -> dict:
+    """Render a grasp of a `run` or `validate` output folder (its results.json) into an MP4.
+
+    The part is read again from the STL that results.json names (with its body, for a file of
+    several), at the run's parameters; the grasp's hooks are results.json's. ``seconds``
+    defaults to the grasp's decision time plus 1 s (the whole lift at most). Returns
+    :func:`render_lift`'s dict with the grasp's number and verdict.
+    """
+    import json
+
+    from wiregrasp_batch.physics.scene import add_visuals
+    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+    from wiregrasp_batch.pipeline import prepare, split_bodies
+    from wiregrasp_batch.planning.hooks import HookPoses
+
+    with open(os.path.join(run_dir, "results.json")) as f:
+        doc = json.load(f)
+    config = config_from_dict(doc.get("params") or {})
+    combo = chosen_grasp(doc, grasp)
+    body = None
+    if doc.get("body"):
+        body = next((b for b in split_bodies(doc["part"], config)
+                     if b.index == doc["body"]["index"]), None)
+        if body is None:
+            raise ValueError(f"{doc['part']} no longer holds body {doc['body']['index']}")
+    prep = prepare(doc["part"], config, cache_dir=cache_dir, body=body,
+                   placements=None if body is not None else _placements(combo))
+    xy = np.array([[h["x_m"], h["y_m"]] for h in combo["hooks"]])
+    yaw = np.array([h["yaw_rad"] for h in combo["hooks"]])
+    poses = HookPoses(xy_m=xy[None], yaw_rad=yaw[None])
+    _, info, spec = build_part_scene(prep.part, prep.pieces, poses, config)
+    add_visuals(spec)
+    mjm = spec.compile()  # the same physics, lit, on a checkered bed
+    vp = verdict_params(config, info)
+    t_end = config.sim.nstep * config.sim.timestep_s
+    if seconds is None:
+        seconds = min(t_end, float(combo.get("t_decided_s") or t_end) + 1.0)
+    out = out or os.path.join(run_dir, f"lift_grasp_{combo['grasp']}.mp4")
+    r = render_lift(mjm, info, xy, yaw, vp, seconds, out, verdict=combo["verdict"],
+                    t_fail_s=combo.get("t_fail_s"), fps=fps)
+    return {**r, "grasp": combo["grasp"], "verdict": combo["verdict"]}
+
+
+def _placements(combo: dict):
+    """A combination's hooks as ``prepare``'s placements: positions and unit directions."""
+    xy = np.array([[[h["x_m"], h["y_m"]] for h in combo["hooks"]]])
+    yaw = np.array([[h["yaw_rad"] for h in combo["hooks"]]])
+    return xy, np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)

@@ -410,7 +410,7 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     _remove(out_dir, (*ANSWER_FILES, FAILURE_PICTURE))
     if len(rows):
         k = answer.shown_grasp(val, ranking)
-        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, k, moved_by)
+        write_scene_xml(os.path.join(out_dir, "scene.xml"), val, k, moved_by, config.sim)
         picture = "best_grasp.png" if best is not None else FAILURE_PICTURE
         if figures_from is not None:
             copy_atomic(os.path.join(figures_from, picture),
@@ -469,13 +469,21 @@ def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_d
     return doc
 
 
-def write_scene_xml(path, val, k: int, moved_by=None) -> None:
-    """MJCF of grasp k (opens with ``python -m mujoco.viewer --mjcf scene.xml``). ``moved_by``
-    (a copy's ``copies.PartMotion``): the scene is the first copy's, its part and bed carried
-    by it to the copy, where ``val``'s moved hooks are."""
+def write_scene_xml(path, val, k: int, moved_by=None, sim=None) -> None:
+    """MJCF of grasp k that lifts itself in the stock viewer (``python -m mujoco.viewer --mjcf
+    scene.xml``): the scene with each hook's slide joint driven by a velocity servo
+    (``physics.scene.add_viewer_drive``) to the lift speed of ``sim`` (``params.SimParams``;
+    default the defaults) and stopped at the lift height. ``moved_by`` (a copy's
+    ``copies.PartMotion``): the scene is the first copy's, its part and bed carried by it to the
+    copy, where ``val``'s moved hooks are."""
+    from wiregrasp_batch.params import SimParams
+    from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals
     from wiregrasp_batch.planning.hooks import yaw_quat
 
-    spec = val.spec
+    spec = val.spec.copy()  # the validation's own spec stays as it was
+    sim = sim or SimParams()
+    add_viewer_drive(spec, sim.lift_speed_mm_s * 1e-3, sim.lift_height_mm * 1e-3)
+    add_visuals(spec)
     dz = 0.0 if moved_by is None else float(moved_by.offset_m[2])
     for h in range(4):
         b = spec.body(f"hook{h}_base")

@@ -1,0 +1,113 @@
+"""A lift you can watch: scene.xml lifts itself in a viewer, and `replay` / `run --video` render a
+grasp's lift into an MP4 with its failure marked (skipped where no offscreen OpenGL exists)."""
+
+import json
+
+import numpy as np
+import pytest
+from helpers import SHORT_ARGS, assert_error_line, known_placements, run_cli, write_box
+
+mujoco = pytest.importorskip("mujoco")
+
+
+@pytest.fixture(scope="module")
+def validated(tmp_path_factory):
+    """`validate` of the box's three known grasps (0 lifted level, 1 all on one side, 2 tips
+    outward: never picked up), 0.3 s lifts on MuJoCo C."""
+    import contextlib
+    import io
+
+    from wiregrasp_batch.cli import main
+
+    d = tmp_path_factory.mktemp("replay")
+    stl = write_box(d)
+    xy, dirs = known_placements()
+    grasps = [[{"x_m": float(p[0]), "y_m": float(p[1]), "dir": [float(u[0]), float(u[1])]}
+               for p, u in zip(g, gd, strict=True)] for g, gd in zip(xy, dirs, strict=True)]
+    (d / "g.json").write_text(json.dumps(grasps))
+    out = d / "o"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["validate", stl, "--grasps", str(d / "g.json"), "--out", str(out),
+                     "--backend", "mujoco", "--trials", "0", "--quiet", *SHORT_ARGS]) == 0
+    return out
+
+
+def test_scene_xml_lifts_the_part_by_itself(validated):
+    """The stock viewer steps scene.xml as it is: the hooks' drive lifts them at the lift speed
+    and the shown grasp (the one that succeeds) carries the part up with them."""
+    m = mujoco.MjModel.from_xml_path(str(validated / "scene.xml"))
+    d = mujoco.MjData(m)
+    assert m.nu == 4  # a drive per hook
+    lifts = [m.joint(f"hook{h}_lift").id for h in range(4)]
+    qa = m.jnt_qposadr[m.body("part").jntadr[0]]
+    z0 = float(d.qpos[qa + 2])
+    while d.time < 0.4:
+        mujoco.mj_step(m, d)
+    hooks = d.qpos[m.jnt_qposadr[lifts]]
+    assert np.allclose(hooks, 0.1 * d.time, atol=2e-3)  # 100 mm/s, a few ms of spin-up
+    assert np.allclose(d.qvel[m.jnt_dofadr[lifts]], 0.1, atol=1e-4)
+    assert d.qpos[qa + 2] - z0 > 0.03  # carried up with them
+
+
+def render_or_skip():
+    from wiregrasp_batch.reporting.replay import gl_available
+
+    why = gl_available()
+    if why is not None:
+        pytest.skip(why)
+
+
+def frames(path):
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            return out
+        out.append(f)
+
+
+def red_caption(frame) -> bool:
+    """Whether the caption (top left) is drawn in red: the failure marked."""
+    box = frame[8:36, 10:320].astype(int)  # BGR
+    return bool(((box[..., 2] > 150) & (box[..., 1] < 100) & (box[..., 0] < 100)).sum() > 30)
+
+
+def test_replay_writes_a_playable_video_with_the_failure_marked(validated, capsys):
+    render_or_skip()
+    code, out, err = run_cli(capsys, "replay", validated, "--grasp", "2", "--seconds", "0.3",
+                             "--fps", "20")
+    assert code == 0, err
+    video = validated / "lift_grasp_2.mp4"
+    assert f"wrote {video}: grasp 2 (fall)" in out
+    f = frames(video)
+    assert len(f) == 6 and f[0].shape == (480, 640, 3)
+    doc = json.loads((validated / "results.json").read_text())
+    t_fail = next(c["t_fail_s"] for c in doc["combinations"] if c["grasp"] == 2)
+    assert 0.1 < t_fail < 0.25  # the hooks rose past the slack and the part stayed
+    assert not red_caption(f[0]) and red_caption(f[-1])
+
+
+def test_replay_names_what_is_wrong_in_one_line(validated, tmp_path, capsys):
+    code, _, err = run_cli(capsys, "replay", tmp_path)
+    assert_error_line(code, err, tmp_path,
+                      "no results.json here (a run or validate --out folder)")
+    render_or_skip()
+    code, _, err = run_cli(capsys, "replay", validated, "--grasp", "7")
+    said = assert_error_line(code, err, validated / "results.json")
+    assert said.startswith("results.json holds no grasp 7")
+
+
+def test_run_video_renders_the_grasp_to_send(tmp_path, capsys):
+    render_or_skip()
+    stl = write_box(tmp_path)
+    code, out, err = run_cli(capsys, "run", stl, "--out", tmp_path / "o", "--backend", "mujoco",
+                             "--max-combinations", "2", "--trials", "0", "--quiet", "--video",
+                             *SHORT_ARGS)
+    assert code == 0, err
+    best = json.loads((tmp_path / "o" / "results.json").read_text())["best"]["grasp"]
+    video = tmp_path / "o" / f"lift_grasp_{best}.mp4"
+    assert f"wrote {video} (grasp {best}, success" in out
+    assert len(frames(video)) >= 5
