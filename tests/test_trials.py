@@ -418,3 +418,17 @@ def test_bench_ranking_row(tmp_path, capsys):
     assert 0.0 <= r["trial_verdicts_equal"] <= 1.0
     assert "Ranking, box.stl" in (out / "bench.md").read_text()
     capsys.readouterr()
+
+
+def test_the_pinwheel_grasp_holds_as_often_as_the_midpoint_grasp():
+    """Four hooks 10 mm off their sides' midpoints (turning the same way round) carry the box
+    through a cell's errors as surely as hooks at the midpoints: every one of 8 trials succeeds
+    for both, neither turning about the vertical. (How hooks without a velocity dragged a
+    pinwheel trial's tilted part into a wire: tests/test_hooks.py.)"""
+    poses = grasps([(0.0215, 0.0, False), (0.0215, 0.01, False)])
+    cfg = config(trials=8)
+    nominal, prep = nominal_and_prepared(poses, cfg)
+    assert nominal.result.code.tolist() == [NONE, NONE]
+    rk = rank(prep, nominal, cfg, every=True)
+    assert rk.scores.successes.tolist() == [8, 8] and rk.scores.trials.tolist() == [8, 8]
+    assert np.degrees(rk.validation.result.max_yaw_rad).max() < 0.5  # not turned about z

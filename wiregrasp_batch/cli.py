@@ -602,11 +602,13 @@ def _write_video(out: str, cache_dir=None) -> None:
 def cmd_replay(a) -> int:
     from wiregrasp_batch.reporting.replay import replay
 
-    if not os.path.isfile(os.path.join(a.dir, "results.json")):
-        raise InputError(a.dir, "no results.json here (a run or validate --out folder)")
+    if a.grasp is not None:
+        _in_range(a.grasp, 0, 1 << 31, "--grasp")
     if a.seconds is not None:
         _in_range(a.seconds, 0.001, 1000.0, "--seconds")
     _in_range(a.fps, 1.0, 240.0, "--fps")
+    if not os.path.isfile(os.path.join(a.dir, "results.json")):
+        raise InputError(a.dir, "no results.json here (a run or validate --out folder)")
     _check_video()
     try:
         r = replay(a.dir, a.grasp, a.out, a.seconds, a.fps, a.cache_dir)
