@@ -41,8 +41,8 @@ def summary_lines(name: str, summary: dict) -> list:
     pen = summary["max_rest_penetration_mm"]
     if pen is not None:
         lim = summary["penetration_limit_mm"]
-        lines.append(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} (target < "
-                     f"{0.1 * lim:g}, untrusted above {lim:g})")
+        lines.append(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} (the tips meeting "
+                     f"the part at pick-up; untrusted above {lim:g})")
     lines += [f"  note: {n}" for n in summary["notes"]]
     return lines
 
