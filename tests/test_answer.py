@@ -396,7 +396,7 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     combination has no number."""
     import sqlite3
 
-    from wiregrasp_batch.reporting.report import best_grasps
+    from wiregrasp_batch.sweep.report import best_grasps
     from wiregrasp_batch.sweep.store import SCHEMA, Store
 
     new = ("  best_grasp INTEGER,\n  best_p_lower REAL,\n  robust INTEGER,\n",

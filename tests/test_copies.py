@@ -200,7 +200,7 @@ def test_a_copy_of_a_part_without_a_grasp_to_send_has_none(tmp_path, capsys):
 def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
     """The sweep keys a part by its mesh hash; a turned copy's hash differs, yet it is the
     first body's part (its row then lists the copy)."""
-    from wiregrasp_batch.sweep.driver import _file_parts
+    from wiregrasp_batch.sweep.jobs import file_parts
     from wiregrasp_batch.sweep.store import Store
 
     box = shapes.box((0, 0), (30, 20, 10))
@@ -208,13 +208,13 @@ def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
         [box, shapes.rotate_z(box, 30.0) + [60, 0, 0], shapes.square(20) + [120, 0, 0]]))
     store = Store(str(tmp_path / "results.sqlite"))
     try:
-        parts = _file_parts(stl, "filehash", Config(), store, "params")
+        parts = file_parts(stl, "filehash", Config(), store, "params")
     finally:
         store.close()
     bodies = split_bodies(stl, Config())
     assert bodies[1].sha256 != bodies[0].sha256 and bodies[1].copy_of == 0
-    assert parts == [(bodies[0].sha256, 0, 0), (bodies[0].sha256, 0, 1),
-                     (bodies[2].sha256, 2, 2)]
+    assert [p[:3] for p in parts] == [(bodies[0].sha256, 0, 0), (bodies[0].sha256, 0, 1),
+                                      (bodies[2].sha256, 2, 2)]
 
 
 def test_a_turned_copy_laid_flat_rests_on_the_first_ones_face(tmp_path):

@@ -59,7 +59,7 @@ def swept(tmp_path_factory):
     config = Config(sim=SimParams(backend="mujoco", lift_s=0.3, settle_s=0.05,
                                   max_combinations=4), trials=TrialParams(trials=0))
     res = run_sweep([str(base / "in")], str(base / "out"), config, workers=1)
-    assert res["done"] == 1
+    assert res.done == 1
     return base / "out", base / "in"
 
 
@@ -273,7 +273,7 @@ import sys
 sys.path.insert(0, {tests!r})
 import shapes
 
-from wiregrasp_batch.sweep.driver import prepare_part
+from wiregrasp_batch.sweep.tasks import prepare_part
 
 def prepare(path, *args):
     """Rewrite b.stl (once) and c.stl (every time) just before the worker reads it: the
@@ -292,7 +292,7 @@ def prepare(path, *args):
 
 def test_a_file_changed_mid_sweep_is_stored_under_what_was_read(tmp_path, monkeypatch):
     from wiregrasp_batch.params import Config, SimParams, TrialParams
-    from wiregrasp_batch.sweep import driver
+    from wiregrasp_batch.sweep import driver, jobs, tasks
 
     (tmp_path / "mod").mkdir()
     (tmp_path / "mod" / "swapping_worker.py").write_text(SWAPPING_WORKER.format(
@@ -300,7 +300,7 @@ def test_a_file_changed_mid_sweep_is_stored_under_what_was_read(tmp_path, monkey
     monkeypatch.syspath_prepend(str(tmp_path / "mod"))  # spawn passes sys.path on
     import swapping_worker
 
-    monkeypatch.setattr(driver, "prepare_part", swapping_worker.prepare)
+    monkeypatch.setattr(tasks, "prepare_part", swapping_worker.prepare)
     src = tmp_path / "in"
     src.mkdir()
     write_box(src, "a.stl")
@@ -310,7 +310,7 @@ def test_a_file_changed_mid_sweep_is_stored_under_what_was_read(tmp_path, monkey
     config = Config(sim=SimParams(backend="mujoco", lift_s=0.3, settle_s=0.05,
                                   max_combinations=2), trials=TrialParams(trials=0))
     res = driver.run_sweep([str(src)], str(out), config, workers=1)
-    assert (res["done"], res["failed"]) == (2, 0)
+    assert (res.done, res.failed) == (2, 0)
     old, new = hashlib.sha256(original).hexdigest(), digest(b)
     assert old != new
     db = out / "results.sqlite"
@@ -326,12 +326,12 @@ def test_a_file_changed_mid_sweep_is_stored_under_what_was_read(tmp_path, monkey
     open(b, "wb").write(original)
     shapes.write_binary_stl(src / "c.stl", shapes.square(40.0, 8.0))
     res = driver.run_sweep([str(src)], str(out), config, workers=1)
-    assert (res["done"], res["failed"], res["skipped"]) == (1, 1, 1)
-    got = {r["sha256"]: r for r in res["rows"]}
-    assert got[old]["status"] == "done"
-    (error_row,) = [r for r in res["rows"] if r["status"] == "error"]
-    assert error_row["sha256"] == driver.path_key(str(src / "c.stl"))
-    assert "changed 2 times while the sweep ran" in error_row["error"]
+    assert (res.done, res.failed, res.skipped) == (1, 1, 1)
+    got = {r.sha256: r for r in res.rows}
+    assert got[old].status == "done"
+    (error_row,) = [r for r in res.rows if r.status == "error"]
+    assert error_row.sha256 == jobs.path_key(str(src / "c.stl"))
+    assert "changed 2 times while the sweep ran" in error_row.error
     assert len(rows(db, "SELECT * FROM parts WHERE status='done'")) == 3
 
 

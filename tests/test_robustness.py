@@ -309,7 +309,7 @@ def test_unreadable_files_count_as_failed(tmp_path, capsys):
 
 
 def test_discovery_does_not_follow_folder_links(tmp_path):
-    from wiregrasp_batch.sweep.driver import find_stl_files
+    from wiregrasp_batch.sweep.inputs import find_stl_files
 
     inside = tmp_path / "in"
     (inside / "sub").mkdir(parents=True)
@@ -650,12 +650,12 @@ def test_a_worker_that_dies_fails_its_part_only(tmp_path, monkeypatch):
     """A worker killed while preparing a part (CoACD aborting, the OOM killer): that part is
     retried once, then an error row; the others finish."""
     from wiregrasp_batch.params import Config, SimParams
-    from wiregrasp_batch.sweep import driver
+    from wiregrasp_batch.sweep import driver, tasks
 
     (tmp_path / "mod").mkdir()
     (tmp_path / "mod" / "dying_worker.py").write_text(
         "import os\n"
-        "from wiregrasp_batch.sweep.driver import prepare_part\n"
+        "from wiregrasp_batch.sweep.tasks import prepare_part\n"
         "def prepare(path, *args):\n"
         "    if 'box1' in path:\n"
         "        os._exit(3)\n"
@@ -663,13 +663,13 @@ def test_a_worker_that_dies_fails_its_part_only(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path / "mod"))  # spawn passes sys.path on
     import dying_worker
 
-    monkeypatch.setattr(driver, "prepare_part", dying_worker.prepare)
+    monkeypatch.setattr(tasks, "prepare_part", dying_worker.prepare)
     (tmp_path / "in").mkdir()
     for k in range(3):
         box(tmp_path / "in" / f"box{k}.stl", 30.0 + 4 * k)
     config = Config(sim=SimParams(backend="mujoco", lift_s=0.3, settle_s=0.05,
                                   max_combinations=4))
     res = driver.run_sweep([str(tmp_path / "in")], str(tmp_path / "out"), config, workers=1)
-    got = {os.path.basename(r["path"]): (r["status"], r["error"]) for r in res["rows"]}
+    got = {os.path.basename(r.path): (r.status, r.error) for r in res.rows}
     assert got == {"box0.stl": ("done", None), "box2.stl": ("done", None),
                    "box1.stl": ("error", "worker process died while preparing this part")}

@@ -255,7 +255,7 @@ class _OneLineLog(logging.Handler):
 
 def shown(path) -> str:
     """A path as printable text: bytes that are not UTF-8 appear as ``\\xNN``."""
-    from wiregrasp_batch.sweep.store import as_text
+    from wiregrasp_batch.files import as_text
 
     return as_text(os.fspath(path))
 
@@ -788,21 +788,6 @@ def cmd_bench(a) -> int:
     return 0
 
 
-def _sweep_name(r) -> str:
-    return shown(os.path.basename(r["path"])) + (f" {r['body']}" if r.get("body") else "")
-
-
-def _sweep_line(r, w) -> str:
-    name = _sweep_name(r)
-    copies = f"  (x{r['copies']}: identical bodies computed once)" if r.get("copies", 1) > 1 else ""
-    if r["status"] != "done":
-        return f"  {name:<{w}}  ERROR  {r['error']}"
-    if r.get("no_grasp_reason"):
-        return f"  {name:<{w}}  done   no grasp: {r['no_grasp_reason']}{copies}"
-    return (f"  {name:<{w}}  done   {r['n_combinations']:>7} combinations  "
-            f"{100 * (r['success_rate'] or 0):5.1f} % success  {r['wall_s']:7.1f} s{copies}")
-
-
 def cmd_sweep(a) -> int:
     from wiregrasp_batch.display import ProgressDisplay
     from wiregrasp_batch.sweep.driver import run_sweep
@@ -822,22 +807,15 @@ def cmd_sweep(a) -> int:
         raise InputError(str(e), "no such file or folder") from None
     finally:
         display.close()
-    if res["files"] == 0:
+    if res.files == 0:
         raise InputError(" ".join(a.inputs), "no STL files found")
-    rows = res["rows"]
-    print(f"sweep: {res['files']} files, {res['done']} done, {res['failed']} failed, "
-          f"{res['skipped']} skipped (already in {shown(os.path.join(a.out, 'results.sqlite'))}"
-          + (f", {res['skipped_errors']} of them failed earlier: --retry-errors retries them)"
-             if res["skipped_errors"] else ")"))
-    if rows:
-        w = max(len(_sweep_name(r)) for r in rows)
-        for r in rows:
-            print(_sweep_line(r, w))
-    return 1 if res["failed"] or res["skipped_errors"] else 0
+    for line in res.lines(os.path.join(a.out, "results.sqlite")):
+        print(line)
+    return 1 if res.failed or res.skipped_errors else 0
 
 
 def cmd_report(a) -> int:
-    from wiregrasp_batch.reporting.report import write_report
+    from wiregrasp_batch.sweep.report import write_report
 
     if not os.path.isfile(os.path.join(a.out, "results.sqlite")):
         raise InputError(a.out, "no results.sqlite here (run a sweep into it first)")

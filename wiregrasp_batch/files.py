@@ -5,22 +5,38 @@ never leaves half a file, and a symbolic link planted at the target is replaced,
 through. The temporary file is created with ``O_EXCL | O_NOFOLLOW`` and mode 0666 less the
 user's umask (0644 by default), as ``open`` would create it. :func:`make_dir` makes the folders
 the package owns inside an output folder, refusing a link among them; :func:`open_lock` opens
-the lock file of a sweep without following a link. An ``OSError`` raised here names the file
-(``e.filename``), so that a full disk says where it happened.
+the lock file of a sweep without following a link; :func:`write_json_atomic` writes JSON
+through :func:`write_atomic`. An ``OSError`` raised here names the file
+(``e.filename``), so that a full disk says where it happened. :func:`as_text` is a file name
+as text that can be printed and stored.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
 import secrets
+import shutil
 import stat
 
 from wiregrasp_batch.errors import InputError
 
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 _CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+
+
+def as_text(value):
+    """``value`` as printable, storable UTF-8 text: a str from a non-UTF-8 file name
+    (surrogate escapes) gets its bytes as ``\\xNN``; anything else is returned unchanged."""
+    if not isinstance(value, str):
+        return value
+    try:
+        raw = value.encode("utf-8", "surrogateescape")
+    except UnicodeEncodeError:  # a lone surrogate that no file name decodes to
+        raw = value.encode("utf-8", "backslashreplace")
+    return raw.decode("utf-8", "backslashreplace")
 
 
 def _naming(e: OSError, path: str) -> OSError:
@@ -74,11 +90,63 @@ def write_atomic(path, content, text: bool = False) -> None:
         raise
 
 
+def write_json_atomic(path, obj) -> None:
+    """Write JSON through a temporary file and rename (:func:`write_atomic`): a kill never
+    leaves half a file, and a link at ``path`` is replaced, never written through. The text
+    is :func:`json_chunks`', streamed."""
+
+    def write(f):
+        for chunk in json_chunks(obj):
+            f.write(chunk)
+        f.write("\n")
+
+    write_atomic(path, write, text=True)
+
+
+def _number(v) -> bool:
+    return v is None or isinstance(v, (bool, int, float))
+
+
+def _flat(v) -> bool:
+    return not isinstance(v, (list, dict)) or (isinstance(v, list) and not any(
+        isinstance(x, (list, dict)) for x in v))
+
+
+def json_chunks(obj, pad: str = "", rows_per_chunk: int = 1 << 16):
+    """``obj`` as JSON text, in pieces: indented by one space a level, each list of plain
+    values on one line (a position, a direction) and each row of a list of number rows (a
+    quadruple) on a line of its own. As readable as ``indent=1``, half the size, and for the
+    million quadruples a plan may hold several times faster to write (the rows go through the
+    C encoder, ``rows_per_chunk`` at a time, so memory holds one chunk's text, not the
+    file's)."""
+    inner = pad + " "
+    if isinstance(obj, dict) and obj:
+        yield "{\n"
+        for k, (key, v) in enumerate(obj.items()):
+            yield f",\n{inner}" if k else inner
+            yield f"{json.dumps(str(key))}: "
+            yield from json_chunks(v, inner, rows_per_chunk)
+        yield f"\n{pad}}}"
+    elif isinstance(obj, list) and not _flat(obj):
+        yield f"[\n{inner}"
+        if all(isinstance(x, list) and all(_number(y) for y in x) for x in obj):
+            # rows of numbers hold no string, so "], [" only ever separates two of them
+            for k in range(0, len(obj), rows_per_chunk):
+                text = json.dumps(obj[k:k + rows_per_chunk])[1:-1]
+                yield (f",\n{inner}" if k else "") + text.replace("], [", f"],\n{inner}[")
+        else:
+            for k, v in enumerate(obj):
+                if k:
+                    yield f",\n{inner}"
+                yield from json_chunks(v, inner, rows_per_chunk)
+        yield f"\n{pad}]"
+    else:
+        yield json.dumps(obj)
+
+
 def copy_atomic(src, dst) -> None:
     """Copy the regular file ``src`` to ``dst`` as :func:`write_atomic` writes it; a link at
     ``src`` is not followed (``OSError``), one at ``dst`` is replaced."""
-    import shutil
-
     src = os.fspath(src)
     try:
         fd = os.open(src, os.O_RDONLY | _NOFOLLOW | _CLOEXEC)

@@ -14,9 +14,9 @@ import numpy as np
 from wiregrasp_batch.physics import race
 from wiregrasp_batch.physics.ranking import trials_for_robust, wilson_interval
 from wiregrasp_batch.physics.verdicts import Verdict
+from wiregrasp_batch.reporting.combinations import TRIAL_COLUMNS
 from wiregrasp_batch.reporting.exports import grasp_hooks, placement_of
 from wiregrasp_batch.reporting.figures import failure_modes_figure, grasp_figure
-from wiregrasp_batch.reporting.results import TRIAL_COLUMNS
 
 FAILURE_MODES = ("fall", "tilt", "unstable")
 

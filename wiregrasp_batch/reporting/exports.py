@@ -8,11 +8,11 @@ import math
 import os
 
 import numpy as np
+import trimesh
 
-from wiregrasp_batch.files import write_atomic
-from wiregrasp_batch.planning.hooks import hook_geometry
+from wiregrasp_batch.files import write_atomic, write_json_atomic
+from wiregrasp_batch.planning.hooks import hook_geometry, hook_meshes, hook_poses
 from wiregrasp_batch.planning.placement import hooks_in_stl, placement
-from wiregrasp_batch.reporting.results import write_json_atomic
 
 
 def grasp_hooks(part, plan_params, scene_params, xy_m, yaw_rad, grasp_id: int) -> list:
@@ -64,8 +64,6 @@ def export_grasp(out_dir, plan, k: int, scene_params) -> list:
 
     Returns the paths written.
     """
-    from wiregrasp_batch.planning.hooks import hook_poses
-
     poses = hook_poses(plan.candidates.xy_m, plan.candidates.dir_xy, plan.quadruples[k:k + 1])
     return export_poses(out_dir, plan.part, plan.params, scene_params, poses, 0, str(k), k)
 
@@ -75,10 +73,6 @@ def export_poses(out_dir, part, plan_params, scene_params, poses, g: int, name: 
     """Write ``part`` merged with the four hooks of grasp ``g`` of ``poses`` as
     ``grasp_NAME.glb`` and ``grasp_NAME.stl``, and the hooks as ``grasp_NAME.json``
     (:func:`write_grasp_file`; ``grasp_id``: the grasp's number). Returns the paths written."""
-    import trimesh
-
-    from wiregrasp_batch.planning.hooks import hook_meshes
-
     geo = hook_geometry(plan_params, scene_params, float(part.bounds_m[0, 2]))
     hooks = hook_meshes(poses, g, geo.wire_radius_m, scene_params.wire_length_mm * 1e-3,
                         geo.tip_length_m, geo.tip_z_m)

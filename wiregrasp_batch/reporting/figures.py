@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import textwrap
 
+import cv2
+import mujoco
 import numpy as np
 
+from wiregrasp_batch.physics.verdicts import Verdict
 from wiregrasp_batch.planning.contour import CONCAVE, CONVEX, FLAT
 
 # BGR, as OpenCV draws: the paper's colours (green convex, red concave, blue flat).
@@ -21,8 +24,6 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
     (h, w, 3) uint8
         BGR image with a title band giving the counts.
     """
-    import cv2
-
     off = plan.offset_px > 0
     rows, cols = np.nonzero(off)
     pad = max(8, int(0.05 * max(np.ptp(rows), np.ptp(cols))))
@@ -85,8 +86,6 @@ def candidates_figure(plan, max_size_px: int = 1000) -> np.ndarray:
 
 def _piece_vertices(mjm) -> list:
     """The part's convex pieces as vertex arrays ((v, 3) float, m, in the part's body frame)."""
-    import mujoco
-
     verts = []
     for g in range(mjm.ngeom):
         if mjm.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
@@ -101,8 +100,6 @@ def _piece_vertices(mjm) -> list:
 
 def _title_band(lines, width: int) -> np.ndarray:
     """White band with ``lines`` of text, ``width`` px wide (BGR)."""
-    import cv2
-
     band = np.full((8 + 22 * len(lines), width, 3), 255, np.uint8)
     for i, line in enumerate(lines):
         cv2.putText(band, line, (8, 21 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
@@ -120,10 +117,6 @@ def grasp_figure(val, k: int, size_px: int = 900, note: str | None = None,
     -------
     (h, w, 3) uint8 BGR image.
     """
-    import cv2
-
-    from wiregrasp_batch.physics.verdicts import Verdict
-
     info = val.info
     verts = _piece_vertices(val.mjm)
     pts = np.concatenate(verts)
@@ -203,8 +196,6 @@ def failure_modes_figure(val, verdicts, counts: dict, title: str, size_px: int =
     -------
     (h, w, 3) uint8 BGR image.
     """
-    import cv2
-
     half = size_px // 2
     verts = _piece_vertices(val.mjm)
     xy = val.poses.xy_m

@@ -10,15 +10,23 @@ when unset, before MuJoCo picks its backend) or OSMesa (``MUJOCO_GL=osmesa``);
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
 import os
 import tempfile
 
+import cv2
+import mujoco
 import numpy as np
 
 from wiregrasp_batch.files import write_atomic
+from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
+from wiregrasp_batch.physics.scene import add_visuals
 from wiregrasp_batch.physics.trace import trace_mujoco
-from wiregrasp_batch.planning.hooks import mocap_pose
+from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+from wiregrasp_batch.pipeline import prepare, split_bodies
+from wiregrasp_batch.planning.hooks import HookPoses, mocap_pose
 
 
 def _gl_backend() -> str:
@@ -32,7 +40,6 @@ def gl_available() -> str | None:
     a failed OpenGL start must not be tried again."""
     backend = _gl_backend()
     try:
-        import mujoco
         from mujoco.rendering.classic import gl_context
 
         chosen = getattr(gl_context, "_MUJOCO_GL", backend)
@@ -77,9 +84,6 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
     dict
         ``path``, ``frames``, ``seconds``, ``fps``.
     """
-    import cv2
-    import mujoco
-
     _gl_backend()
     dt = float(mjm.opt.timestep)
     nstep = max(1, int(round(seconds / dt)))
@@ -123,8 +127,6 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
 
 def _caption(img, t_s: float, verdict, t_fail_s) -> None:
     """Time and verdict in the top left; red from the failure on."""
-    import cv2
-
     failed = verdict not in (None, "success") and t_fail_s is not None and t_s >= t_fail_s
     text = f"t {t_s:5.2f} s"
     if verdict is not None:
@@ -137,10 +139,6 @@ def _caption(img, t_s: float, verdict, t_fail_s) -> None:
 
 def config_from_dict(d: dict):
     """The Config a results.json's ``params`` records (fields it lacks: their defaults)."""
-    import dataclasses
-
-    from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
-
     def make(cls, values):
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in (values or {}).items() if k in names})
@@ -174,13 +172,6 @@ def replay(run_dir: str, grasp: int | None = None, out: str | None = None,
     defaults to the grasp's decision time plus 1 s (the whole lift at most). Returns
     :func:`render_lift`'s dict with the grasp's number and verdict.
     """
-    import json
-
-    from wiregrasp_batch.physics.scene import add_visuals
-    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
-    from wiregrasp_batch.pipeline import prepare, split_bodies
-    from wiregrasp_batch.planning.hooks import HookPoses
-
     with open(os.path.join(run_dir, "results.json")) as f:
         doc = json.load(f)
     config = config_from_dict(doc.get("params") or {})

@@ -3,69 +3,28 @@ answer's picture and grasp file. Touches the filesystem."""
 
 from __future__ import annotations
 
-import json
+import csv
 import os
 
+import cv2
 import numpy as np
 
-from wiregrasp_batch.files import copy_atomic, write_atomic
+from wiregrasp_batch.files import copy_atomic, write_atomic, write_json_atomic
+from wiregrasp_batch.params import SimParams
 from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
+from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals
+from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
 from wiregrasp_batch.planning.contour import KIND_NAMES
+from wiregrasp_batch.planning.hooks import yaw_quat
+from wiregrasp_batch.reporting import answer
+from wiregrasp_batch.reporting.combinations import (
+    TRIAL_COLUMNS,
+    ranking_entries,
+    rounded,
+    validation_rows,
+)
+from wiregrasp_batch.reporting.figures import candidates_figure
 from wiregrasp_batch.versions import SCHEMA_VERSION, versions
-
-
-def write_json_atomic(path, obj) -> None:
-    """Write JSON through a temporary file and rename (``files.write_atomic``): a kill never
-    leaves half a file, and a link at ``path`` is replaced, never written through. The text
-    is :func:`json_chunks`', streamed."""
-
-    def write(f):
-        for chunk in json_chunks(obj):
-            f.write(chunk)
-        f.write("\n")
-
-    write_atomic(path, write, text=True)
-
-
-def _number(v) -> bool:
-    return v is None or isinstance(v, (bool, int, float))
-
-
-def _flat(v) -> bool:
-    return not isinstance(v, (list, dict)) or (isinstance(v, list) and not any(
-        isinstance(x, (list, dict)) for x in v))
-
-
-def json_chunks(obj, pad: str = "", rows_per_chunk: int = 1 << 16):
-    """``obj`` as JSON text, in pieces: indented by one space a level, each list of plain
-    values on one line (a position, a direction) and each row of a list of number rows (a
-    quadruple) on a line of its own. As readable as ``indent=1``, half the size, and for the
-    million quadruples a plan may hold several times faster to write (the rows go through the
-    C encoder, ``rows_per_chunk`` at a time, so memory holds one chunk's text, not the
-    file's)."""
-    inner = pad + " "
-    if isinstance(obj, dict) and obj:
-        yield "{\n"
-        for k, (key, v) in enumerate(obj.items()):
-            yield f",\n{inner}" if k else inner
-            yield f"{json.dumps(str(key))}: "
-            yield from json_chunks(v, inner, rows_per_chunk)
-        yield f"\n{pad}}}"
-    elif isinstance(obj, list) and not _flat(obj):
-        yield f"[\n{inner}"
-        if all(isinstance(x, list) and all(_number(y) for y in x) for x in obj):
-            # rows of numbers hold no string, so "], [" only ever separates two of them
-            for k in range(0, len(obj), rows_per_chunk):
-                text = json.dumps(obj[k:k + rows_per_chunk])[1:-1]
-                yield (f",\n{inner}" if k else "") + text.replace("], [", f"],\n{inner}[")
-        else:
-            for k, v in enumerate(obj):
-                if k:
-                    yield f",\n{inner}"
-                yield from json_chunks(v, inner, rows_per_chunk)
-        yield f"\n{pad}]"
-    else:
-        yield json.dumps(obj)
 
 
 def write_image(path, img) -> None:
@@ -74,8 +33,6 @@ def write_image(path, img) -> None:
     OpenCV only encodes; Python writes the file, so that any file name the system accepts
     works (``cv2.imwrite`` cannot take a name that is not valid UTF-8).
     """
-    import cv2
-
     path = os.fspath(path)
     ok, buf = cv2.imencode(os.path.splitext(path)[1] or ".png", img)
     if not ok:
@@ -160,8 +117,6 @@ def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None,
                figures_from=None) -> dict:
     """Write plan.json and candidates.png into ``out_dir``; returns the JSON document.
     ``figures_from``: a folder whose candidates.png is copied (a copy's, the first's)."""
-    from wiregrasp_batch.reporting.figures import candidates_figure
-
     doc = plan_to_dict(plan, part_path, sha256, config_dict, body)
     if figures_from is None:
         write_image(os.path.join(out_dir, "candidates.png"), candidates_figure(plan))
@@ -172,96 +127,16 @@ def write_plan(out_dir, plan, part_path, sha256, config_dict, body=None,
     return doc
 
 
-def _fmt(x, scale=1.0, nd=6):
-    return None if x is None or not np.isfinite(x) else round(float(x) * scale, nd)
-
-
-# The trial scores of a combination (None where it was not ranked), in results.json,
-# combinations.csv and the sweep's store: the race's trials of it, their successes, the
-# success probability with its 95 % interval, its rank (1 = best) and the worst tilt and drop
-# of its successful trials.
-TRIAL_COLUMNS = ("trials", "successes", "success_probability", "p_lower", "p_upper", "rank",
-                 "worst_trial_tilt_deg", "worst_trial_slip_mm")
-
-
-def trial_scores(n: int, ranking) -> list:
-    """Per validated grasp, a dict of :data:`TRIAL_COLUMNS` (``rank``: 1 = best), None values
-    for grasps not ranked (and for all without a ranking)."""
-    out = [dict.fromkeys(TRIAL_COLUMNS) for _ in range(n)]
-    if ranking is None:
-        return out
-    sc = ranking.scores
-    for pos, row in enumerate(sc.order):
-        out[int(sc.grasp[row])] = {
-            "trials": int(sc.trials[row]), "successes": int(sc.successes[row]),
-            "success_probability": _fmt(sc.p[row]), "p_lower": _fmt(sc.p_lower[row]),
-            "p_upper": _fmt(sc.p_upper[row]), "rank": pos + 1,
-            "worst_trial_tilt_deg": _fmt(np.degrees(sc.worst_tilt_rad[row])),
-            "worst_trial_slip_mm": _fmt(sc.worst_slip_m[row], 1e3)}
-    return out
-
-
-def validation_rows(val, prep, ranking=None) -> list:
-    """One dict per grasp, in input order (the ``combinations`` of results.json): its number
-    (``grasp``: ``prep.ids``), contour indices, verdict, metrics, hook poses and, where
-    ``ranking`` (``pipeline.Ranking``) ranked it, its trial scores."""
-    from wiregrasp_batch.physics.verdicts import Verdict
-
-    r, p = val.result, val.poses
-    scores = trial_scores(len(r.code), ranking)
-    ids, indices = prep.ids, prep.indices
-    rows = []
-    for k in range(len(r.code)):
-        hooks = [{"x_m": float(p.xy_m[k, h, 0]), "y_m": float(p.xy_m[k, h, 1]),
-                  "yaw_rad": float(p.yaw_rad[k, h])} for h in range(4)]
-        code = int(r.code[k])
-        rows.append({
-            "grasp": int(ids[k]),
-            "indices": None if indices is None else [int(i) for i in indices[k]],
-            "hooks": hooks,
-            "verdict": Verdict(code).label,
-            "t_fail_s": None if code == Verdict.SUCCESS else _fmt(r.t_fail_s[k]),
-            "t_decided_s": _fmt(r.t_decided_s[k]),
-            "max_tilt_deg": _fmt(np.degrees(r.max_tilt_rad[k])),
-            "max_lean_deg": _fmt(np.degrees(r.max_lean_rad[k])),
-            "max_yaw_deg": _fmt(np.degrees(r.max_yaw_rad[k])),
-            "max_slip_mm": _fmt(r.max_slip_m[k], 1e3),
-            "max_penetration_mm": None if r.pen_wire_m is None else _fmt(r.pen_wire_m[k], 1e3),
-            "trusted": not bool(r.untrusted[k]),
-            **scores[k],
-        })
-    return rows
-
-
-def ranking_entries(ranking, rows, size: int, robust_p_lower: float) -> list:
-    """The ``ranking`` of results.json: the ``size`` best ranked grasps, best first, each with
-    its number, candidate indices, nominal verdict and tilt and slip, trial scores, margin and
-    whether it is robust."""
-    sc = ranking.scores
-    out = []
-    for row in sc.order[:size]:
-        r = rows[int(sc.grasp[row])]
-        out.append({"grasp": r["grasp"], "indices": r["indices"],
-                    "nominal_verdict": r["verdict"], "nominal_tilt_deg": r["max_tilt_deg"],
-                    "nominal_slip_mm": r["max_slip_mm"],
-                    **{c: r[c] for c in TRIAL_COLUMNS},
-                    "margin": _fmt(sc.margin[row]),
-                    "robust": bool(sc.p_lower[row] >= robust_p_lower)})
-    return out
-
-
 def ranking_summary(ranking, trial_params) -> dict | None:
     """The summary's ``ranking``: the race (rounds, trials, budget, how it ended and its
     sentence), the grasps ranked and robust, the order key, time and backend."""
-    from wiregrasp_batch.reporting.answer import race_message  # answer imports this module
-
     if ranking is None:
         return None
     tp, sc, v = trial_params, ranking.scores, ranking.validation
     lead = None
     if len(sc):
         row = sc.order[0]
-        lead = {"grasp": int(sc.ids[row]), "p_lower": _fmt(sc.p_lower[row]),
+        lead = {"grasp": int(sc.ids[row]), "p_lower": rounded(sc.p_lower[row]),
                 "successes": int(sc.successes[row]), "trials": int(sc.trials[row])}
     out = {"trials": ranking.trials, "race": tp.race, "max_trials": tp.max_trials,
            "trial_budget": tp.trial_budget, "robust_p_lower": ranking.robust_p_lower,
@@ -274,7 +149,7 @@ def ranking_summary(ranking, trial_params) -> dict | None:
            "backend": None if v is None else v.backend,
            "device": None if v is None else v.device,
            "notes": [] if v is None else list(v.notes)}
-    out["message"] = race_message(out)
+    out["message"] = answer.race_message(out)
     return out
 
 
@@ -294,7 +169,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         ("success", "fall", "tilt", "unstable"))}
     pen_rest = None
     if r.pen_wire_m is not None:
-        pen_rest = _fmt(np.max(r.pen_wire_m[~r.untrusted]) if (~r.untrusted).any() else np.nan,
+        pen_rest = rounded(np.max(r.pen_wire_m[~r.untrusted]) if (~r.untrusted).any() else np.nan,
                         1e3)
     sim_s = val.timings_s.get("simulate")
     timings = {**prep.timings_s, **val.timings_s}
@@ -319,7 +194,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
             (r.code == 0) & (r.t_decided_s < sim.nstep * sim.timestep_s - 0.5 * sim.timestep_s))),
         "max_rest_penetration_mm": pen_rest,
         "max_bed_penetration_mm": (None if r.pen_bed_m is None else
-                                   _fmt(np.max(r.pen_bed_m) if n else np.nan, 1e3)),
+                                   rounded(np.max(r.pen_bed_m) if n else np.nan, 1e3)),
         "penetration_limit_mm": round(2e3 * val.info.wire_radius_m, 6),
         "n_untrusted": int(np.count_nonzero(r.untrusted)),
         "n_pieces": val.info.npieces,
@@ -339,8 +214,8 @@ def decomposition_summary(prep, cached) -> dict:
     time for this part: this run's, or that of the run that filled the cache; None where the
     cache entry does not say)."""
     return {"cached": None if cached is None else bool(cached),
-            "seconds": _fmt(prep.timings_s.get("decompose"), nd=4),
-            "coacd_seconds": _fmt(prep.decompose_cold_s, nd=4)}
+            "seconds": rounded(prep.timings_s.get("decompose"), nd=4),
+            "coacd_seconds": rounded(prep.decompose_cold_s, nd=4)}
 
 
 def no_grasp_summary(prep, wall_s: float, config, reason: str) -> dict:
@@ -394,8 +269,6 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     moved_by : planning.copies.PartMotion, optional
     figures_from : str, optional
     """
-    from wiregrasp_batch.reporting import answer  # answer imports this module
-
     rows = [] if val is None else validation_rows(val, prep, ranking)
     tp = config.trials
     best, no_best = answer.best_and_reason(val, rows, prep, ranking, config, summary)
@@ -437,8 +310,6 @@ def _remove(out_dir, names) -> None:
 
 def _write_csv(out_dir, rows) -> None:
     """combinations.csv: one row per grasp (written atomically)."""
-    import csv
-
     def write(f):
         w = csv.writer(f)
         w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
@@ -461,8 +332,6 @@ def _write_csv(out_dir, rows) -> None:
 def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_dict: dict) -> dict:
     """OUT/bodies.json: the file's bodies, one row each (sub-folder, own mesh hash, which
     earlier body it is an exact copy of, plan and validation counts, why it has no grasp)."""
-    from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
-
     doc = {"part": os.path.abspath(part_path), "sha256": file_sha256, "n_bodies": len(rows),
            "min_body_fraction": MIN_BODY_FRACTION, "params": config_dict, "bodies": rows}
     write_json_atomic(os.path.join(out_dir, "bodies.json"), doc)
@@ -476,10 +345,6 @@ def write_scene_xml(path, val, k: int, moved_by=None, sim=None) -> None:
     default the defaults) and stopped at the lift height. ``moved_by`` (a copy's
     ``copies.PartMotion``): the scene is the first copy's, its part and bed carried by it to the
     copy, where ``val``'s moved hooks are."""
-    from wiregrasp_batch.params import SimParams
-    from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals
-    from wiregrasp_batch.planning.hooks import yaw_quat
-
     spec = val.spec.copy()  # the validation's own spec stays as it was
     sim = sim or SimParams()
     add_viewer_drive(spec, sim.lift_speed_mm_s * 1e-3, sim.lift_height_mm * 1e-3)

@@ -3,6 +3,8 @@ document. Pure: the CLI prints them."""
 
 from __future__ import annotations
 
+from wiregrasp_batch.reporting.exports import hooks_table
+
 
 def summary_lines(name: str, summary: dict) -> list:
     """The Table III-style summary of one part (``summary``: results.json's)."""
@@ -77,8 +79,6 @@ def ranking_lines(summary: dict, ranking: list, n_show: int = 3) -> list:
 def answer_lines(doc: dict) -> list:
     """The answer: the grasp to send with its four hooks in the STL's frame (and, laid flat,
     the bed's), or why there is none (``doc``: results.json)."""
-    from wiregrasp_batch.reporting.exports import hooks_table
-
     best = doc.get("best")
     if best is None:
         reason = (doc.get("no_best") or {}).get("reason", "no grasp")

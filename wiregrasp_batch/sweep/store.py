@@ -30,6 +30,7 @@ words, keeping every part stored before. Text is stored as UTF-8: a file name th
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import logging
 import os
@@ -37,6 +38,7 @@ import sqlite3
 import urllib.parse
 
 from wiregrasp_batch.errors import InputError, OutputError
+from wiregrasp_batch.files import as_text
 
 log = logging.getLogger(__name__)
 
@@ -139,21 +141,7 @@ PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidate
 
 def now() -> str:
     """Local time, ISO 8601 to the millisecond."""
-    import datetime
-
     return datetime.datetime.now().astimezone().isoformat(timespec="milliseconds")
-
-
-def as_text(value):
-    """``value`` as storable UTF-8 text: a str from a non-UTF-8 file name (surrogate escapes)
-    gets its bytes as ``\\xNN``; anything else is returned unchanged."""
-    if not isinstance(value, str):
-        return value
-    try:
-        raw = value.encode("utf-8", "surrogateescape")
-    except UnicodeEncodeError:  # a lone surrogate that no file name decodes to
-        raw = value.encode("utf-8", "backslashreplace")
-    return raw.decode("utf-8", "backslashreplace")
 
 
 class Store:
