@@ -6,8 +6,9 @@ how many verdicts are equal, which successes flip, and how far the successes' me
 RUN_A and RUN_B are `run --out` folders (their combinations.csv). Prints one line; with --json
 also writes the numbers. For example, the solver-iterations check of docs/performance.md:
 
-    for it in 20 8; do python -m wiregrasp_batch run scenes/parts/trimesh__octagonal_pocket.stl \
-        --out /tmp/it$it --max-combinations 200 --backend mujoco --solver-iterations $it; done
+    for it in 20 8; do python -m wiregrasp_batch run \
+        wiregrasp_batch/scenes/parts/trimesh__octagonal_pocket.stl --out /tmp/it$it \
+        --max-combinations 200 --backend mujoco --solver-iterations $it; done
     python scripts/compare_runs.py /tmp/it20 /tmp/it8
 """
 

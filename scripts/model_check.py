@@ -52,7 +52,7 @@ def run_variant(part: str, name: str, out: str, grasps: int, lift_s: float, extr
                 baseline: str | None) -> dict:
     """One variant's `run` of a part (skipped when its results.json exists). Returns the
     results.json document with ``wall_s`` added."""
-    from wiregrasp_batch.cli import NO_GRASP_EXIT
+    from wiregrasp_batch.commands import NO_GRASP_EXIT
 
     doc_path = os.path.join(out, "results.json")
     if not os.path.exists(doc_path):

@@ -17,7 +17,8 @@ from helpers import SHORT_ARGS, known_grasps, write_box
 
 pytest.importorskip("mujoco")
 
-from wiregrasp_batch.cli import NO_GRASP_EXIT, main  # noqa: E402
+from wiregrasp_batch.cli import main  # noqa: E402
+from wiregrasp_batch.commands import NO_GRASP_EXIT  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams, TrialParams  # noqa: E402
 from wiregrasp_batch.physics import race, ranking  # noqa: E402
 from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402

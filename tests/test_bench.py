@@ -1,6 +1,6 @@
 """The bench command and its pieces on a CPU-only machine at tiny sizes (timings are never
 asserted): bench.md from a made-up bench.json, one throughput row, a part's preparation, the
-default part, and one small run of the command end to end."""
+default part measured, and one small run of the command end to end."""
 
 import json
 import os
@@ -106,24 +106,25 @@ def test_prepare_part_keeps_every_quadruple_and_times_the_cache(tmp_path):
     assert (again.indices == prep.indices).all()
 
 
-def test_bench_without_parts_measures_the_default_part(tmp_path, capsys, monkeypatch):
-    """No --parts: run_bench gets cli.default_bench_part() (an existing file), and bench.md's
-    text is what the command prints."""
-    from wiregrasp_batch.cli import default_bench_part
-
-    called = {}
-
-    def fake_run_bench(parts, out_dir, *args):
-        called["parts"], called["out"] = parts, out_dir
-        return DOC
-
-    monkeypatch.setattr(bench, "run_bench", fake_run_bench)
-    code, out, err = run_cli(capsys, "bench", "--out", tmp_path / "b")
-    assert code == 0 and err == ""
-    assert called == {"parts": [default_bench_part()], "out": str(tmp_path / "b")}
-    assert os.path.isfile(called["parts"][0])
-    assert out == (f"{bench.to_markdown(DOC)}\n"
-                   f"wrote {os.path.join(tmp_path / 'b', 'bench.json')} and bench.md\n")
+def test_bench_without_parts_measures_the_default_part(tmp_path, capsys):
+    """No --parts: bench plans and measures angle_block, shipped with the package
+    (bench.default_part()), and prints bench.md, the file it wrote. One world, two steps."""
+    pytest.importorskip("mujoco_warp")
+    out = tmp_path / "b"
+    code, printed, err = run_cli(capsys, "bench", "--out", out, "--sizes", "1", "--nstep", "2",
+                                 "--mujoco-nstep", "1", "--e2e-combinations", "0",
+                                 "--rule-combinations", "0", "--backend", "cpu")
+    assert code == 0, err
+    name = os.path.basename(bench.default_part())
+    assert name == "trimesh__angle_block.STL"
+    doc = json.load(open(out / "bench.json"))
+    assert [p["part"] for p in doc["planning"]] == [p["part"] for p in doc["parts"]] == [name]
+    entry = doc["parts"][0]
+    assert entry["n_quadruples"] == doc["planning"][0]["n_quadruples"] > 0
+    assert [r["nworld"] for r in entry["throughput"]] == [1]
+    md = (out / "bench.md").read_text()
+    assert f"| {name} | {entry['n_pieces']} | 1 | " in md
+    assert printed.endswith(f"{md}\nwrote {os.path.join(out, 'bench.json')} and bench.md\n")
 
 
 def test_bench_command_end_to_end_at_the_smallest_sizes(tmp_path, capsys):
@@ -170,8 +171,28 @@ def test_bench_command_end_to_end_at_the_smallest_sizes(tmp_path, capsys):
     assert c["counts"] == e["counts"] == {"success": 2, "fall": 0, "tilt": 0, "unstable": 0}
     assert c["verdicts_equal_to_end_to_end"] == 1.0
     md = (out / "bench.md").read_text()
-    assert md == bench.to_markdown(doc)
-    assert doc["cpu"] in md and "mujoco-warp" in md
+    # bench.md tells what bench.json holds: a row per size, a line per end-to-end run, the
+    # rules rows and the planning row, each with bench.json's numbers
+    assert md.startswith(f"CPU: {doc['cpu']} ({doc['cpu_cores']} cores); GPU: none; warp "
+                         f"{doc['versions']['warp-lang']}, mujoco {doc['versions']['mujoco']}, "
+                         f"mujoco-warp {doc['versions']['mujoco-warp']}, ")
+    for r in rows:
+        assert (f"| box.stl | 1 | {r['nworld']} | {r['warp_world_steps_per_s']:.3g} | "
+                f"{r['mujoco_world_steps_per_s']:.3g} | {r['ratio']:.2f} | ") in md
+    for key, how in (("end_to_end", "failed worlds parked (the default)"),
+                     ("end_to_end_keep_failed", "every world simulated to the end"),
+                     ("end_to_end_mujoco", "MuJoCo C, decided worlds dropped")):
+        r = doc[key]
+        assert (f"End to end, box.stl, {how}: 2 combinations x 0.22 s simulated on "
+                f"{r['device']}: {r['wall_s']:.2f} s wall for the validation") in md, key
+    for key, how in (("early", "early success rule (the default)"),
+                     ("mujoco", "MuJoCo C, early success rule"), ("full_lift", "--full-lift")):
+        r = entry["end_to_end_rules"][key]
+        assert (f"| box.stl | {how} | {r['backend']} | 3 | 0.22 | {r['wall_s']:.2f} | "
+                f"{r['grasps_per_s']:.3g} | 3 |") in md, key
+    p = doc["planning"][0]
+    assert (f"| box.stl | {p['plan_s']:.3f} | {p['quadruples_s']:.3f} | {p['n_quadruples']} "
+            f"|") in md
     assert f"CoACD {e['decompose_cold_s']:.1f} s when the cache entry was made" in md
     assert "world-steps/s" in printed  # the progress lines, then bench.md
     assert printed.endswith(f"{md}\nwrote {os.path.join(out, 'bench.json')} and bench.md\n")

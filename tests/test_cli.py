@@ -14,7 +14,8 @@ import pytest
 import shapes
 from helpers import SHORT_ARGS, assert_error_line, known_placements, run_cli, write_box
 
-from wiregrasp_batch.cli import build_parser, config_from_args, default_bench_part
+from wiregrasp_batch.bench import default_part as default_bench_part
+from wiregrasp_batch.cli import build_parser, config_from_args
 from wiregrasp_batch.errors import ParamError
 from wiregrasp_batch.params import (
     Config,
@@ -366,16 +367,32 @@ def test_options_named_in_the_package_exist():
 
 
 def _pyproject():
-    tomllib = pytest.importorskip("tomllib")
+    """pyproject.toml's [tool.setuptools] (read with tomllib, or tomli before Python 3.11: a
+    test dependency there)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
     with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
         return tomllib.load(f)["tool"]["setuptools"]
 
 
+def _installed_packages() -> set:
+    """The packages ``pip install .`` installs: setuptools' discovery as pyproject.toml's
+    [tool.setuptools.packages.find] configures it."""
+    import setuptools
+
+    find = _pyproject()["packages"]["find"]
+    finder = (setuptools.find_namespace_packages if find.get("namespaces", True)
+              else setuptools.find_packages)
+    assert find.get("where", ["."]) == ["."]
+    return set(finder(ROOT, include=find["include"], exclude=find.get("exclude", ())))
+
+
 def test_every_subpackage_is_installed():
-    """Each folder of wiregrasp_batch/ with Python modules is a package listed in
-    pyproject.toml's [tool.setuptools] packages (else ``pip install .`` leaves it out), and
-    each listed package exists."""
-    st = _pyproject()
+    """``pip install .`` installs each folder of wiregrasp_batch/ with Python modules (its
+    kernels and scenes included), each with its __init__.py, and nothing else: no folder to
+    forget in a list."""
     found = set()
     for folder, dirs, files in os.walk(os.path.join(ROOT, "wiregrasp_batch")):
         dirs[:] = [d for d in dirs if d != "__pycache__"]
@@ -383,15 +400,12 @@ def test_every_subpackage_is_installed():
             rel = os.path.relpath(folder, ROOT)
             assert "__init__.py" in files, f"{rel} has modules but no __init__.py"
             found.add(rel.replace(os.sep, "."))
-    listed = set(st["packages"])
-    assert found <= listed, sorted(found - listed)
-    for package in listed:
-        folder = st.get("package-dir", {}).get(package, package.replace(".", os.sep))
-        assert os.path.isfile(os.path.join(ROOT, folder, "__init__.py")), package
+    assert {"wiregrasp_batch.scenes", "wiregrasp_batch.sweep"} <= found
+    assert _installed_packages() == found
 
 
 def test_bench_default_part_is_shipped_package_data():
-    """``bench`` without ``--parts`` measures angle_block: cli.default_bench_part() is an
+    """``bench`` without ``--parts`` measures angle_block: bench.default_part() is an
     existing file, the example's bytes, inside the package data pyproject.toml installs."""
     import fnmatch
 
@@ -401,8 +415,8 @@ def test_bench_default_part_is_shipped_package_data():
         assert f.read() == g.read()
     st = _pyproject()
     package = "wiregrasp_batch.scenes"
-    assert package in st["packages"]
-    folder = os.path.join(ROOT, st["package-dir"][package])
+    assert package in _installed_packages()
+    folder = os.path.join(ROOT, *package.split("."))
     rel = os.path.relpath(os.path.join(folder, "parts", os.path.basename(path)), folder)
     assert os.path.isfile(os.path.join(folder, rel))
     assert any(fnmatch.fnmatch(rel, pattern) for pattern in st["package-data"][package]), rel

@@ -344,7 +344,7 @@ def _hooks(xy, d):
 
 
 def test_bad_grasp_files_are_one_line_before_any_work(tmp_path, capsys, monkeypatch):
-    from wiregrasp_batch import cli
+    from wiregrasp_batch.planning import loading
 
     stl = write_box(tmp_path)
     good = _hooks(*known_placements())
@@ -363,14 +363,14 @@ def test_bad_grasp_files_are_one_line_before_any_work(tmp_path, capsys, monkeypa
         "long.json": (json.dumps([[]] * 6), "holds 6 grasps, more than the 5 a grasps file "
                                             "may hold; split it into several files"),
     }
-    monkeypatch.setattr(cli, "MAX_GRASPS", 5)
+    monkeypatch.setattr(loading, "MAX_GRASPS", 5)
     for name, (text, _) in cases.items():
         (tmp_path / name).write_text(text)
     sparse = tmp_path / "big.json"  # a hole: no disk used
     with open(sparse, "wb") as f:
-        f.truncate(cli.MAX_GRASPS_BYTES + 1)
-    cases["big.json"] = (None, f"file is {cli.MAX_GRASPS_BYTES + 1} bytes, more than the "
-                               f"{cli.MAX_GRASPS_BYTES} bytes of the largest grasps file "
+        f.truncate(loading.MAX_GRASPS_BYTES + 1)
+    cases["big.json"] = (None, f"file is {loading.MAX_GRASPS_BYTES + 1} bytes, more than the "
+                               f"{loading.MAX_GRASPS_BYTES} bytes of the largest grasps file "
                                f"accepted")
     os.mkfifo(tmp_path / "fifo.json")
     cases["fifo.json"] = (None, "is a FIFO (named pipe), not a regular file")

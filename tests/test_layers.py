@@ -110,7 +110,7 @@ def test_every_module_has_a_layer():
     ("from wiregrasp_batch.sweep.store import Store", True),
     ("import wiregrasp_batch.cli", True),
     ("def f():\n    from wiregrasp_batch import sweep\n", True),
-    ("from ...sweep import store", True),
+    ("from ..sweep import store", True),
     ("from wiregrasp_batch.physics.verdicts import Verdict", False),
     ("from wiregrasp_batch.reporting import text", False),
     ("from wiregrasp_batch import files", False),

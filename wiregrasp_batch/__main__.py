@@ -13,9 +13,10 @@ import signal
 import sys
 
 # manifold3d, which trimesh loads: its nanobind enums call back into Python as it loads, and a
-# KeyboardInterrupt raised in them ends in std::terminate. 0.01 s; --help and report skip it.
+# KeyboardInterrupt raised in them ends in std::terminate. 0.01 s; --help skips it. Every
+# command loads trimesh (``cli`` imports ``commands``, which imports the whole package).
 _FRAGILE = ("manifold3d",)
-_COMMANDS = ("plan", "run", "validate", "sweep", "bench")
+_COMMANDS = ("plan", "run", "validate", "sweep", "bench", "replay", "report")
 
 
 def _quit(signum, frame):

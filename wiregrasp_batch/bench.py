@@ -6,15 +6,42 @@ bench.md. Speed is measured here, never asserted in tests.
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import importlib.metadata as md
+import importlib.resources
 import json
 import os
 import platform
 import time
+from dataclasses import dataclass
+from math import comb
 
 import numpy as np
 
+from wiregrasp_batch import lazy
+from wiregrasp_batch.errors import ParamError
 from wiregrasp_batch.files import write_atomic
-from wiregrasp_batch.params import Config, PlanParams, SimParams, TrialParams
+from wiregrasp_batch.params import (
+    BACKENDS,
+    Config,
+    PlanParams,
+    SimParams,
+    TrialParams,
+    check_range,
+)
+from wiregrasp_batch.physics.backends import worlds_in_memory_budget
+from wiregrasp_batch.physics.cache import decompose_part
+from wiregrasp_batch.physics.mujoco_c import run_mujoco
+from wiregrasp_batch.physics.scene import buffer_sizes
+from wiregrasp_batch.physics.validate import (
+    build_part_scene,
+    check_lift_is_judgeable,
+    verdict_params,
+)
+from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
+from wiregrasp_batch.pipeline import prepare, rank, validate
+from wiregrasp_batch.planning.plan import plan_file
+from wiregrasp_batch.planning.quadruples import select_subset
 
 
 def _cpu_name() -> str:
@@ -29,15 +56,11 @@ def _cpu_name() -> str:
 
 
 def _versions() -> dict:
-    import importlib.metadata as md
-
     out = {"python": platform.python_version()}
     for name in ("warp-lang", "mujoco", "mujoco-warp", "numpy", "coacd"):
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
-            import importlib
-
             mod = {"warp-lang": "warp", "mujoco-warp": "mujoco_warp"}.get(name, name)
             try:
                 out[name] = getattr(importlib.import_module(mod), "__version__", "?")
@@ -51,12 +74,6 @@ def prepare_part(path, cache_dir, config: Config):
     decomposition timed cold (CoACD's time when the cache entry was made) and from the cache.
 
     Returns (Prepared, MjModel, SceneInfo, timings dict)."""
-    import dataclasses
-
-    from wiregrasp_batch.physics.cache import decompose_part
-    from wiregrasp_batch.physics.validate import build_part_scene
-    from wiregrasp_batch.pipeline import prepare
-
     every = dataclasses.replace(config, sim=dataclasses.replace(config.sim,
                                                                 max_combinations=None))
     prep = prepare(path, every, cache_dir=cache_dir)
@@ -81,8 +98,7 @@ def device_array_bytes(batch) -> int:
     """Bytes of every device array a WarpBatch holds (mujoco_warp Data and its own), counted
     from the arrays themselves: exact, unlike free-memory differences, which move in the
     allocator's pool granularity."""
-    import warp as wp
-
+    wp = lazy.warp
     seen, total = set(), 0
 
     def add(obj):
@@ -110,14 +126,9 @@ def _tile(poses, n):
 def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
     """The Warp device, its buffers, the sizes that fit its memory budget, and the compile time
     of a small warm-up batch. Returns (device, (nconmax, njmax), sizes, compile s)."""
-    from wiregrasp_batch.physics.scene import buffer_sizes
-    from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
-
     dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
     bufs = buffer_sizes(info, config.sim)
     if dev != "cpu":  # sizes past the memory budget are left out, with a line
-        from wiregrasp_batch.physics.backends import worlds_in_memory_budget
-
         cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
         for n in [n for n in sizes if n > cap]:
             print(f"bench: {n} worlds do not fit the device memory budget ({cap}), skipped",
@@ -131,10 +142,7 @@ def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
 
 def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
     """Raw physics on Warp: every world simulated to the end (failed worlds are not parked)."""
-    import warp as wp
-
-    from wiregrasp_batch.physics.warp_batch import WarpBatch
-
+    wp = lazy.warp
     n = len(xy)
     free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
     b = WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
@@ -151,8 +159,6 @@ def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
 
 def _mujoco_row(mjm, info, xy, yaw, vp, mujoco_nstep: int) -> dict:
     """Raw physics on MuJoCo C, all cores, on at most 4096 of the same worlds."""
-    from wiregrasp_batch.physics.mujoco_c import run_mujoco
-
     nm = min(len(xy), 4096)
     t0 = time.perf_counter()
     run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep, retire=False)
@@ -168,8 +174,6 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
     ``on_row(row)`` is called after each size, so a run cut short keeps what it measured.
     Returns (rows, compile s of the Warp warm-up or None).
     """
-    from wiregrasp_batch.physics.validate import verdict_params
-
     vp = verdict_params(config, info)
     rows, t_compile = [], None
     if "warp" in backends:
@@ -197,8 +201,6 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
 
     ``prepared``: the part's :func:`prepare_part` result when the caller has it (not planned
     again). Returns (row, verdict codes)."""
-    from wiregrasp_batch.pipeline import validate
-
     prep, _, info, t = prepared or prepare_part(path, cache_dir, config)
     prep = prep.subset(max_combinations or None, 0)
     t0 = time.perf_counter()
@@ -221,10 +223,6 @@ def end_to_end(path, config: Config, cache_dir, max_combinations, prepared=None)
 
 
 def planning_rate(paths, params: PlanParams):
-    from math import comb
-
-    from wiregrasp_batch.planning.plan import plan_file
-
     rows = []
     for p in paths:
         t0 = time.perf_counter()
@@ -256,8 +254,6 @@ def rule_rows(part, prepared, backend: str, lift_s, cache_dir, n_combinations,
     ``prepared``: the part's :func:`prepare_part` result. ``on_row(key, row)`` after each run
     (the slowest, the full lift, last). Returns {"early": row, "mujoco": row, "full_lift": row}
     (each present if run)."""
-    from wiregrasp_batch.planning.quadruples import select_subset
-
     prep, mjm, info, t = prepared
     prep = prep.subset(n_combinations or None, 0)
     prepared = (prep, mjm, info, t)
@@ -282,70 +278,143 @@ def rule_rows(part, prepared, backend: str, lift_s, cache_dir, n_combinations,
     return rows
 
 
-def run_bench(parts, out_dir, sizes, nstep, mujoco_nstep, lift_s, cache_dir=None,
-              backend="auto", e2e_max_combinations=300, ranking=None, rule_combinations=None,
-              mujoco_combinations=2048) -> dict:
-    """Every measurement of ``bench`` into ``out_dir`` (bench.json, bench.md rewritten after
-    each). ``ranking``: (rank_top, trials, nominal combinations) of the ranking row on the first
-    part (None or rank_top 0: no ranking row). ``rule_combinations``: grasps of every part's
-    :func:`rule_rows` (None: every valid quadruple on a GPU, 256 on a CPU; 0: none)."""
-    if e2e_max_combinations or (ranking and ranking[0]):  # now, not minutes later
-        from wiregrasp_batch.physics.validate import check_lift_is_judgeable
+def default_part() -> str:
+    """The benchmark's default part, angle_block, installed with the package as
+    ``wiregrasp_batch.scenes``."""
+    return str(importlib.resources.files("wiregrasp_batch.scenes") / "parts"
+               / "trimesh__angle_block.STL")
 
-        check_lift_is_judgeable(Config(sim=SimParams(lift_s=lift_s)))
+
+@dataclass(frozen=True)
+class BenchOptions:
+    """What ``bench`` measures, as its options give it (each checked on construction, a
+    :class:`~wiregrasp_batch.errors.ParamError` naming the option).
+
+    Attributes
+    ----------
+    sizes : tuple of int or None
+        nworld sizes of the throughput rows (None: :data:`GPU_SIZES` on a GPU, as memory
+        allows, else :data:`CPU_SIZES`).
+    nstep, mujoco_nstep : int
+        Warp and MuJoCo C steps per size.
+    lift_s : float
+        Simulated seconds of the end-to-end and ranking rows.
+    e2e_combinations : int
+        Quadruples of the first part's end to end (0: no end to end).
+    rank_top, trials : int
+        The ranking row: the first part's ``rank_top`` best nominal successes (0: no row),
+        ``trials`` trials each.
+    rank_combinations : int or None
+        Quadruples validated nominally to find them (None: 4 x ``rank_top``; 0: all).
+    rule_combinations : int or None
+        Grasps of every part's end to end with and without the early success rule (None:
+        every valid quadruple on a GPU, 256 on a CPU; 0: none).
+    mujoco_combinations : int
+        On a GPU, of those grasps the seeded subset also run on MuJoCo C (0: none).
+    backend : str
+        The Warp side of the comparisons (``params.BACKENDS``; the rules rows run as ``run
+        --backend`` would).
+    """
+
+    sizes: tuple | None = None
+    nstep: int = 1001
+    mujoco_nstep: int = 200
+    lift_s: float = 10.0
+    e2e_combinations: int = 300
+    rank_top: int = 0
+    trials: int = 8
+    rank_combinations: int | None = None
+    rule_combinations: int | None = None
+    mujoco_combinations: int = 2048
+    backend: str = "auto"
+
+    def __post_init__(self):
+        check_range("--lift-s", self.lift_s, 0.01, 1000.0)
+        for n in self.sizes or ():
+            check_range("--sizes", n, 1, 1 << 22)
+        check_range("--nstep", self.nstep, 2, 10 ** 7)
+        check_range("--mujoco-nstep", self.mujoco_nstep, 1, 10 ** 7)
+        check_range("--e2e-combinations", self.e2e_combinations, 0, 1 << 22)
+        check_range("--rank-top", self.rank_top, 0, 1 << 22)
+        check_range("--trials", self.trials, 1, 4096)
+        check_range("--rank-combinations", self.rank_n, 0, 1 << 22)
+        if self.rule_combinations is not None:
+            check_range("--rule-combinations", self.rule_combinations, 0, 1 << 31)
+        check_range("--mujoco-combinations", self.mujoco_combinations, 0, 1 << 31)
+        if self.backend not in BACKENDS:
+            raise ParamError(f"--backend must be one of {', '.join(BACKENDS)}")
+        if self.e2e_combinations or self.rank_top:  # now, not minutes later
+            check_lift_is_judgeable(Config(sim=SimParams(lift_s=self.lift_s)))
+
+    @property
+    def rank_n(self) -> int:
+        """Quadruples validated nominally for the ranking row."""
+        return 4 * self.rank_top if self.rank_combinations is None else self.rank_combinations
+
+
+def run_bench(parts, out_dir, options: BenchOptions | None = None, cache_dir=None) -> dict:
+    """Every measurement of ``bench`` (:class:`BenchOptions`, default the defaults) of
+    ``parts`` into ``out_dir`` (bench.json, bench.md rewritten after each). Returns bench.json's
+    document."""
+    o = options or BenchOptions()
     os.makedirs(out_dir, exist_ok=True)
-    asked = backend  # the rules rows run as `run` would with it
-    config = Config(sim=SimParams(backend=backend))
-    doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
-           "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
-           "lift_steps": config.sim.nstep, "parts": []}
-    try:
-        import warp as wp
-
-        from wiregrasp_batch.physics.warp_batch import resolve_device
-
-        dev = resolve_device(backend if backend != "mujoco" else "auto")
-        doc["gpu"] = wp.get_device(dev).name if dev != "cpu" else None
-        backend = "cpu" if dev == "cpu" else "cuda"  # the Warp side of every comparison
-    except Exception:  # noqa: BLE001 - report what is there
-        doc["gpu"] = None
-    if sizes is None:
-        sizes = GPU_SIZES if doc["gpu"] else CPU_SIZES
-    doc["sizes"] = list(sizes)
+    config = Config(sim=SimParams(backend=o.backend))
+    doc, backend = _machine(config, o.backend)
+    doc["sizes"] = list(o.sizes or (GPU_SIZES if doc["gpu"] else CPU_SIZES))
     doc["planning"] = planning_rate(parts, config.plan)
     _save(doc, out_dir)
     for p in parts:
-        prep, mjm, info, t = prepare_part(p, cache_dir, config)
-        poses = prep.poses
-        if prep.n_grasps == 0:
+        prepared = prepare_part(p, cache_dir, config)
+        if prepared[0].n_grasps == 0:
             print(f"bench: {os.path.basename(p)}: no valid quadruple, skipped"
                   + (" (and no end to end, which runs on the first part)" if p == parts[0]
                      else ""), flush=True)
             continue
-        entry = {"part": os.path.basename(p), "n_pieces": info.npieces,
-                 "n_quadruples": len(poses.xy_m), "compile_and_first_steps_s": None,
-                 "prepare_s": t, "throughput": []}
-        doc["parts"].append(entry)
-
-        def on_row(row, entry=entry):
-            entry["throughput"].append(row)
-            print("bench:", entry["part"], json.dumps(row), flush=True)
-            _save(doc, out_dir)
-
-        _, t_compile = sim_throughput(mjm, info, poses, config, sizes, nstep, mujoco_nstep,
-                                      on_row=on_row)
-        entry["compile_and_first_steps_s"] = t_compile
-        _save(doc, out_dir)
-        if p == parts[0] and e2e_max_combinations:
+        entry = _throughput_rows(doc, out_dir, p, prepared, config, o)
+        if p == parts[0] and o.e2e_combinations:
             # Right after the first part (kernels compiled): a run cut short keeps it.
-            _end_to_end_rows(doc, out_dir, p, (prep, mjm, info, t), backend, lift_s,
-                             cache_dir, e2e_max_combinations)
-        _part_rule_rows(doc, out_dir, entry, p, (prep, mjm, info, t), asked, lift_s,
-                        cache_dir, rule_combinations, mujoco_combinations)
-        if p == parts[0] and ranking and ranking[0]:
-            _part_ranking_row(doc, out_dir, p, (prep, mjm, info, t), backend, lift_s, cache_dir,
-                              ranking)
+            _end_to_end_rows(doc, out_dir, p, prepared, backend, o.lift_s, cache_dir,
+                             o.e2e_combinations)
+        _part_rule_rows(doc, out_dir, entry, p, prepared, o.backend, o.lift_s, cache_dir,
+                        o.rule_combinations, o.mujoco_combinations)
+        if p == parts[0] and o.rank_top:
+            _part_ranking_row(doc, out_dir, p, prepared, backend, o.lift_s, cache_dir,
+                              (o.rank_top, o.trials, o.rank_n))
     return doc
+
+
+def _machine(config: Config, backend: str):
+    """bench.json's head (CPU, versions, GPU, the lift's steps) and the Warp side of every
+    comparison ('cuda' or 'cpu'; ``backend`` 'auto' and 'mujoco': CUDA where present)."""
+    doc = {"cpu": _cpu_name(), "cpu_cores": os.cpu_count(), "versions": _versions(),
+           "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
+           "lift_steps": config.sim.nstep, "parts": []}
+    try:
+        dev = resolve_device(backend if backend != "mujoco" else "auto")
+        doc["gpu"] = lazy.warp.get_device(dev).name if dev != "cpu" else None
+        backend = "cpu" if dev == "cpu" else "cuda"
+    except Exception:  # noqa: BLE001 - report what is there
+        doc["gpu"] = None
+    return doc, backend
+
+
+def _throughput_rows(doc, out_dir, part, prepared, config: Config, o: BenchOptions) -> dict:
+    """A part's entry of bench.json with its throughput rows (saved after each)."""
+    prep, mjm, info, t = prepared
+    entry = {"part": os.path.basename(part), "n_pieces": info.npieces,
+             "n_quadruples": len(prep.poses.xy_m), "compile_and_first_steps_s": None,
+             "prepare_s": t, "throughput": []}
+    doc["parts"].append(entry)
+
+    def on_row(row):
+        entry["throughput"].append(row)
+        print("bench:", entry["part"], json.dumps(row), flush=True)
+        _save(doc, out_dir)
+
+    _, entry["compile_and_first_steps_s"] = sim_throughput(
+        mjm, info, prep.poses, config, doc["sizes"], o.nstep, o.mujoco_nstep, on_row=on_row)
+    _save(doc, out_dir)
+    return entry
 
 
 def _part_ranking_row(doc, out_dir, part, prepared, backend, lift_s, cache_dir, ranking):
@@ -365,8 +434,6 @@ def ranking_row(part, prepared, backend, lift_s, cache_dir, rank_top: int, trial
     ``trials`` trials each, one ``pipeline.rank`` per backend, after that nominal validation
     (kernels loaded). Returns the row: seconds, backends, ratio, agreement of the trials'
     verdicts and of the best grasp."""
-    from wiregrasp_batch.pipeline import rank, validate
-
     prep = prepared[0].subset(combinations or None, 0)
     # one round of a fixed number of trials: the same lifts on both backends
     tp = TrialParams(trials=trials, rank_top=rank_top, race=False, max_trials=max(trials, 1),

@@ -64,10 +64,15 @@ def _check(obj, name: str, cond: bool, msg: str) -> None:
         raise ParamError(f"{flag_of(type(obj), name)} {msg}")
 
 
+def check_range(flag: str, value, lo, hi) -> None:
+    """ParamError ``<flag> must be between <lo> and <hi>, got <value>`` unless ``lo <= value <=
+    hi`` (None is out of range): the check of every numeric option."""
+    if value is None or not lo <= value <= hi:
+        raise ParamError(f"{flag} must be between {lo} and {hi}, got {value}")
+
+
 def _between(obj, name: str, lo, hi) -> None:
-    value = getattr(obj, name)
-    _check(obj, name, value is not None and lo <= value <= hi,
-           f"must be between {lo} and {hi}, got {value}")
+    check_range(flag_of(type(obj), name), getattr(obj, name), lo, hi)
 
 
 def _one_of(obj, name: str) -> None:

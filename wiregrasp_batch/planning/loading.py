@@ -1,6 +1,7 @@
-"""Reading STL files: the only planning module that touches the filesystem.
+"""Reading the inputs, STL files and GRASPS.json: the only planning module that touches the
+filesystem.
 
-Validates the file before trimesh sees it, so every kind of broken input becomes one
+Validates a file before trimesh sees it, so every kind of broken input becomes one
 :class:`~wiregrasp_batch.errors.InputError` that names the file and the problem. Only regular
 files are read, and only up to a size checked before reading (:func:`open_regular`): a FIFO
 cannot block a run, nor /dev/zero fill its memory.
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import logging
 import os
 import re
@@ -27,6 +29,13 @@ MAX_TRIANGLES = 20_000_000
 
 MAX_FILE_BYTES = 84 + 50 * MAX_TRIANGLES
 """Largest file read, bytes: a binary STL of ``MAX_TRIANGLES``. Checked before reading."""
+
+MAX_GRASPS = 100_000
+"""Most grasps a GRASPS.json may hold (each is validated and, by default, ranked from 16
+trials)."""
+
+MAX_GRASPS_BYTES = 64 << 20
+"""Largest GRASPS.json read, bytes (checked before parsing): 100000 grasps take ~35 MB."""
 
 _NOT_REGULAR = ((stat.S_ISDIR, "is a folder, not an STL file"),
                 (stat.S_ISFIFO, "is a FIFO (named pipe), not a regular file"),
@@ -235,3 +244,63 @@ def _parse_ascii(path, data: bytes) -> np.ndarray:
     except ValueError:
         raise InputError(path, "malformed ASCII STL: unreadable vertex coordinates") from None
     return v.reshape(-1, 3, 3)
+
+
+def read_grasps(path):
+    """GRASPS.json -> (positions (k, 4, 2), unit directions (k, 4, 2)); InputError if malformed.
+
+    Only a regular file of at most ``MAX_GRASPS_BYTES`` is read, of at most ``MAX_GRASPS``
+    grasps; coordinates must be JSON numbers (no strings, no booleans), finite. A hook may
+    carry other keys, which are ignored.
+    """
+    data = read_regular_file(path, MAX_GRASPS_BYTES, what="grasps file")
+    if data.count(b'"x_m"') > 4 * MAX_GRASPS:  # refused before parsing builds them all
+        raise InputError(path, f"holds more than the {MAX_GRASPS} grasps a grasps file may "
+                               f"hold; split it into several files")
+    doc = _grasps_json(path, data)
+    xy = np.empty((len(doc), 4, 2))
+    d = np.empty((len(doc), 4, 2))
+    for k, g in enumerate(doc):
+        if not isinstance(g, list) or len(g) != 4:
+            raise InputError(path, f"grasp {k}: must be a list of four hooks")
+        for h, hook in enumerate(g):
+            xy[k, h], d[k, h] = _hook(path, k, h, hook)
+    return xy, d
+
+
+def _grasps_json(path, data: bytes) -> list:
+    """The grasps file's list of grasps (parsed, not yet checked grasp by grasp)."""
+    try:
+        doc = json.loads(data)
+    except RecursionError:
+        raise InputError(path, "not valid JSON (nested too deeply)") from None
+    except ValueError as e:
+        raise InputError(path, f"not valid JSON ({e})") from None
+    if not isinstance(doc, list) or not doc:
+        raise InputError(path, "must be a non-empty list of grasps")
+    if len(doc) > MAX_GRASPS:
+        raise InputError(path, f"holds {len(doc)} grasps, more than the {MAX_GRASPS} a grasps "
+                               f"file may hold; split it into several files")
+    return doc
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _hook(path, k: int, h: int, hook):
+    """Hook ``h`` of grasp ``k``: its position (2,) and unit direction (2,)."""
+    v = hook.get("dir") if isinstance(hook, dict) else None
+    if not (isinstance(hook, dict) and _number(hook.get("x_m")) and _number(hook.get("y_m"))
+            and isinstance(v, list) and len(v) == 2 and all(map(_number, v))):
+        raise InputError(path, f"grasp {k} hook {h}: needs x_m, y_m and dir [dx, dy], all "
+                               f"numbers")
+    try:
+        p = [float(hook["x_m"]), float(hook["y_m"])]
+        v = [float(v[0]), float(v[1])]
+    except OverflowError:  # an integer too large for a float
+        p, v = [np.inf, np.inf], [0.0, 0.0]
+    n = float(np.hypot(*v))
+    if not (np.all(np.isfinite(p)) and np.isfinite(n) and n > 0):
+        raise InputError(path, f"grasp {k} hook {h}: non-finite position or zero direction")
+    return p, [v[0] / n, v[1] / n]

@@ -329,6 +329,21 @@ def _write_csv(out_dir, rows) -> None:
     write_atomic(os.path.join(out_dir, "combinations.csv"), write, text=True)
 
 
+def body_row(body, plan) -> dict:
+    """bodies.json's row of one body (``run`` adds its validation counts and answer)."""
+    lo = body.triangles.reshape(-1, 3).min(axis=0) * plan.part.scale_to_m
+    hi = body.triangles.reshape(-1, 3).max(axis=0) * plan.part.scale_to_m
+    return {"index": body.index, "dir": body.name, "sha256": body.sha256,
+            "copy_of": body.copy_of,
+            "moved_by": None if plan.moved_by is None else plan.moved_by.to_dict(),
+            "n_triangles": int(len(body.triangles)), "n_shells": body.n_shells,
+            **shells_to_dict(body, plan.part.scale_to_m),
+            "bounds_m": [lo.tolist(), hi.tolist()],
+            "n_candidates": int(plan.candidates.usable.sum()),
+            "n_quadruples": int(len(plan.quadruples)),
+            "no_grasp_reason": None if plan.no_grasp is None else plan.no_grasp.message}
+
+
 def write_bodies(out_dir, part_path: str, file_sha256: str, rows: list, config_dict: dict) -> dict:
     """OUT/bodies.json: the file's bodies, one row each (sub-folder, own mesh hash, which
     earlier body it is an exact copy of, plan and validation counts, why it has no grasp)."""

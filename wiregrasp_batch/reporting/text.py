@@ -1,9 +1,14 @@
-"""The printed summary of ``run`` and ``validate``, as lines of text from results.json's
-document. Pure: the CLI prints them."""
+"""What the commands print, as lines of text: a plan's line, the Table III-style summary of
+``run`` and ``validate`` and its answer from results.json's document, a file's bodies. Pure: the
+commands print them."""
 
 from __future__ import annotations
 
+import os
+
+from wiregrasp_batch.files import as_text
 from wiregrasp_batch.reporting.exports import hooks_table
+from wiregrasp_batch.reporting.results import FAILURE_PICTURE
 
 
 def summary_lines(name: str, summary: dict) -> list:
@@ -90,3 +95,78 @@ def answer_lines(doc: dict) -> list:
             + f"): its hooks, the wire's axis at the bend and the tip's direction, in the "
               f"STL's frame ({best['placement']['units']}); {best['file']} holds them")
     return [head] + ["    " + line for line in hooks_table(best["hooks"], best["placement"])]
+
+
+def units_line(unit: str, extents) -> str:
+    """The unit ``--units auto`` chose, from the whole file's extents (3,) (file units)."""
+    e = extents
+    return f"units: auto -> {unit} (extents {e[0]:.4g} x {e[1]:.4g} x {e[2]:.4g} in file units)"
+
+
+def _quads_text(plan) -> str:
+    n, n_valid = len(plan.quadruples), plan.n_valid_quadruples or len(plan.quadruples)
+    if n_valid > n:
+        return f"{n_valid} valid quadruples ({n} kept: --max-quadruples)"
+    return f"{n} valid quadruples"
+
+
+def moved_text(m) -> str:
+    """A copy's motion (``planning.copies.PartMotion``) for a person: offset in mm, and the
+    turn where there is one."""
+    off = ", ".join(f"{1e3 * v:.4g}" for v in m.offset_m)
+    turn = m.to_dict()["rotation_deg"]
+    return f"moved ({off}) mm" + (f", turned {turn:.4g} deg" if turn else "")
+
+
+def plan_line(label: str, plan, copy_of: int | None = None) -> str:
+    """A planned part (``label``: its file and body) in one line, and lines for a plan that
+    was refined or has no grasp; for a copy of body ``copy_of``, its motion."""
+    c = plan.candidates.counts()
+    if plan.moved_by is not None:
+        return (f"{label}: copy of body_{copy_of} ({moved_text(plan.moved_by)}): its plan "
+                f"moved, {_quads_text(plan)}")
+    line = (f"{label}: {len(plan.candidates.xy_m)} points ({c['concave']} concave, "
+            f"{c['flat']} flat, {c['convex']} convex), {_quads_text(plan)}, "
+            f"centroid from {plan.centroid_source.replace('_', ' ')}, "
+            f"{plan.timings_s['total']:.2f} s")
+    if plan.refined is not None:
+        r = plan.refined
+        line += (f"\n  none at {r['n_coarse']} points ({r['coarse_no_grasp']}): "
+                 f"{r['n_fine']} points thinned to these")
+    if plan.no_grasp is not None:
+        line += f"\n  no grasp: {plan.no_grasp.message}"
+    return line
+
+
+def validation_lines(label: str, doc: dict, out_dir: str) -> list:
+    """``run``'s and ``validate``'s printed result of a part (``doc``: its results.json, in
+    ``out_dir``): the summary, the ranking, the answer and the files written."""
+    summary = doc["summary"]
+    lines = (summary_lines(label, summary) + ranking_lines(summary, doc["ranking"] or [])
+             + answer_lines(doc))
+    files = ""
+    if summary["n_combinations"]:
+        files = (", scene.xml, best_grasp.png, best_grasp.json" if doc["best"] is not None
+                 else f", scene.xml, {FAILURE_PICTURE}")
+    path = as_text(os.path.join(out_dir, "results.json"))
+    return lines + [f"wrote {path}, combinations.csv{files}"]
+
+
+def bodies_lines(name: str, rows: list, n_copies: int) -> list:
+    """A file of several bodies: its count (``n_copies`` of them copies), then one line per
+    body (``rows``: bodies.json's, with the validation counts where ``run`` made them)."""
+    lines = [f"{name}: {len(rows)} bodies" + (f", {n_copies} of them copies of another "
+                                              f"(computed once, moved)" if n_copies else "")]
+    for r in rows:
+        copy = "" if r["copy_of"] is None else f" (copy of body_{r['copy_of']})"
+        what = (f"{r['n_quadruples']} valid quadruples" if r["no_grasp_reason"] is None
+                else f"no grasp: {r['no_grasp_reason']}")
+        if r.get("n_combinations"):
+            rate = r["success_rate"]
+            what += (f", {r['n_combinations']} validated, {r['n_success']} success "
+                     f"({100 * (rate or 0):.1f} %)")
+        if "best_grasp" in r:
+            what += ("; no grasp to send" if r["best_grasp"] is None else
+                     f"; send grasp {r['best_grasp']}" + (" (robust)" if r["robust"] else ""))
+        lines.append(f"  {r['dir']}{copy}: {what}")
+    return lines
