@@ -151,6 +151,30 @@ def test_bench_help_in_a_process():
     assert "default: angle_block, shipped with the package" in " ".join(r.stdout.split())
 
 
+HEAVY = ("trimesh", "scipy", "cv2", "mujoco", "warp", "mujoco_warp", "coacd", "ray", "tqdm",
+         "wiregrasp_batch.commands", "wiregrasp_batch.pipeline", "wiregrasp_batch.planning")
+
+
+def test_help_and_the_package_load_no_heavy_module():
+    """``import wiregrasp_batch`` imports none of its modules (its names load on first use),
+    and ``--help`` only the parser's: neither loads the geometry, the physics nor the
+    commands."""
+    code = ("import sys\n"
+            "import wiregrasp_batch\n"
+            "bare = sorted(m for m in sys.modules if m.startswith('wiregrasp_batch.'))\n"
+            "from wiregrasp_batch.cli import main\n"
+            "try:\n"
+            "    main(['run', '--help'])\n"
+            "except SystemExit:\n"
+            "    pass\n"
+            f"heavy = sorted(m for m in {HEAVY!r} if m in sys.modules)\n"
+            "print(bare, heavy, wiregrasp_batch.Config.__name__, file=sys.stderr)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": ROOT})
+    assert r.returncode == 0 and "usage: wiregrasp_batch run" in r.stdout, r.stderr
+    assert r.stderr.strip() == "[] [] Config"
+
+
 # ---- the options generated from the parameter dataclasses ----
 
 

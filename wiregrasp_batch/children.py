@@ -10,6 +10,7 @@ polls the parent's pid once a second, which covers other systems and a parent go
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import sys
@@ -26,8 +27,6 @@ def _set_pdeathsig() -> bool:
     """Ask the Linux kernel for SIGKILL when the parent exits; False where unavailable."""
     if not sys.platform.startswith("linux"):
         return False
-    import ctypes
-
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         return libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0

@@ -12,6 +12,8 @@ from __future__ import annotations
 import sys
 import threading
 
+from tqdm import tqdm
+
 _TITLES = {"decompose": "convex decomposition (CoACD)", "compile": "compiling the kernels",
            "validate": "validating", "trials": "ranking: trials", "part": "parts"}
 _UNITS = {"validate": "grasps", "trials": "trials"}  # what a stepping stage counts
@@ -59,8 +61,6 @@ class ProgressDisplay:
                 self._close()
 
     def _open(self, ev) -> None:
-        from tqdm import tqdm
-
         self._close()
         self._stage, self._label = ev.stage, ev.label
         desc = self.prefix + _TITLES.get(ev.stage, ev.stage)

@@ -19,7 +19,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wiregrasp_batch.params import Config
-from wiregrasp_batch.planning.hooks import HookPoses
+from wiregrasp_batch.physics import race, ranking, trials
+from wiregrasp_batch.physics.cache import decompose_part
+from wiregrasp_batch.physics.validate import validate_grasps
+from wiregrasp_batch.planning import bodies as bodies_mod
+from wiregrasp_batch.planning.copies import find_copies, move_plan, move_poses, part_motion
+from wiregrasp_batch.planning.hooks import HookPoses, hook_poses, poses_from_placements
+from wiregrasp_batch.planning.loading import read_stl
+from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units, make_part
+from wiregrasp_batch.planning.plan import check_scale, plan_file, plan_part
+from wiregrasp_batch.planning.quadruples import select_subset
 from wiregrasp_batch.progress import emit
 
 log = logging.getLogger(__name__)
@@ -104,12 +113,6 @@ def split_bodies(path: str, config: Config) -> list:
     included, is the part. A body that is a copy of an earlier one says so (``copy_of``,
     ``motion``).
     """
-    from wiregrasp_batch.planning import bodies as bodies_mod
-    from wiregrasp_batch.planning.copies import find_copies
-    from wiregrasp_batch.planning.loading import read_stl
-    from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units
-    from wiregrasp_batch.planning.plan import check_scale
-
     t0 = time.perf_counter()
     raw = read_stl(path)
     check_scale(path, raw.triangles, config.plan.units)  # before any mesh work
@@ -153,8 +156,6 @@ def split_bodies(path: str, config: Config) -> list:
 
 def plan_body(body: Body, config: Config):
     """Plan one part of a file (a :class:`Body`) at ``config.plan``. Returns the Plan."""
-    from wiregrasp_batch.planning.plan import plan_part
-
     params = config.plan
     if body.units != params.units:
         params = dataclasses.replace(params, units=body.units)
@@ -166,16 +167,12 @@ def plan_body(body: Body, config: Config):
 def copy_motion(body: Body, first_part):
     """The part-frame motion (``planning.copies.PartMotion``) that takes the part of body
     ``body.copy_of`` (``first_part``) onto ``body``'s."""
-    from wiregrasp_batch.planning.copies import part_motion
-
     return part_motion(body.motion, first_part.scale_to_m, first_part.transform)
 
 
 def move_plan_to(plan, body: Body):
     """The plan of body ``body.copy_of`` moved onto its copy ``body`` (its ``moved_by`` set):
     the copy is not planned again."""
-    from wiregrasp_batch.planning.copies import move_plan
-
     m = copy_motion(body, plan.part)
     return dataclasses.replace(move_plan(plan, m), moved_by=m, timings_s={})
 
@@ -248,8 +245,6 @@ class Prepared:
 
     def subset(self, max_combinations: int | None, seed: int = 0) -> Prepared:
         """The same part with a reproducible random subset of its grasps (all if None)."""
-        from wiregrasp_batch.planning.quadruples import select_subset
-
         sel = select_subset(self.n_grasps, max_combinations, seed)
         return dataclasses.replace(
             self, poses=HookPoses(self.poses.xy_m[sel], self.poses.yaw_rad[sel]),
@@ -260,8 +255,6 @@ class Prepared:
 def move_prepared(prep: Prepared, body: Body, plan) -> Prepared:
     """The prepared first copy ``prep`` moved onto its copy ``body``, whose plan ``plan``
     (:func:`move_plan_to`) gives the motion: part, grasps and convex pieces moved."""
-    from wiregrasp_batch.planning.copies import move_poses
-
     m = plan.moved_by
     pieces = None if prep.pieces is None else [(m.apply(v), f) for v, f in prep.pieces]
     return dataclasses.replace(prep, sha256=body.sha256, part=plan.part,
@@ -273,15 +266,11 @@ def move_validation(val, m):
     """A first copy's ``Validation`` moved onto a copy by the part-frame motion ``m``: the
     same verdicts, the hooks moved (its scene is still the first's: ``scene.xml`` is written
     with ``m``)."""
-    from wiregrasp_batch.planning.copies import move_poses
-
     return dataclasses.replace(val, poses=move_poses(val.poses, m))
 
 
 def plan(path: str, config: Config):
     """Read an STL file and plan it whole at ``config.plan``. Returns (RawMesh, Plan)."""
-    from wiregrasp_batch.planning.plan import plan_file
-
     return plan_file(path, config.plan)
 
 
@@ -310,8 +299,6 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     progress : callable(ProgressEvent), optional
         Told when the decomposition starts and ends (``wiregrasp_batch.progress``).
     """
-    from wiregrasp_batch.physics.cache import decompose_part
-
     t0 = time.perf_counter()
     if placements is None:
         prep = _planned(path, config, on_plan, body)
@@ -331,8 +318,6 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
 
 
 def _planned(path, config: Config, on_plan, body) -> Prepared:
-    from wiregrasp_batch.planning.hooks import hook_poses
-
     t0 = time.perf_counter()
     if body is None:
         body = split_bodies(path, dataclasses.replace(
@@ -353,10 +338,6 @@ def _planned(path, config: Config, on_plan, body) -> Prepared:
 def _given(path, config: Config, placements) -> Prepared:
     """The whole file as the part of given placements: a file of one body as ``plan`` makes it
     (its crossing shells joined), else the file's triangles as they are."""
-    from wiregrasp_batch.planning.hooks import poses_from_placements
-    from wiregrasp_batch.planning.loading import read_stl
-    from wiregrasp_batch.planning.part import make_part
-
     bodies = split_bodies(path, config)
     tris = bodies[0].triangles if len(bodies) == 1 else read_stl(path).triangles
     part = make_part(tris, config.plan.units, config.plan.orientation)
@@ -368,8 +349,6 @@ def _given(path, config: Config, placements) -> Prepared:
 def validate(prepared: Prepared, config: Config, cache_dir=None, progress=None):
     """Lift every grasp of ``prepared`` (``physics.validate.validate_grasps``). Returns a
     ``Validation``. ``progress``: told of the compile and the grasps decided."""
-    from wiregrasp_batch.physics.validate import validate_grasps
-
     v = validate_grasps(prepared.part, prepared.poses, config, cache_dir, prepared.pieces,
                         progress=progress)
     if prepared.pieces is not None:
@@ -462,8 +441,6 @@ def rank(prepared: Prepared, nominal, config: Config, cache_dir=None, every: boo
 
     Returns None when the ranking is off (``--trials 0``).
     """
-    from wiregrasp_batch.physics import race, ranking
-
     tp, sim = config.trials, config.sim
     if tp.trials == 0:
         return None
@@ -504,9 +481,6 @@ def rank(prepared: Prepared, nominal, config: Config, cache_dir=None, every: boo
 def _trial_round(prepared, nominal, config, cache_dir, grasps, rnd, progress, number: int):
     """Lift trials ``rnd.first ..`` of ``grasps`` (indices among the validated grasps) in one
     validation. Returns its Validation."""
-    from wiregrasp_batch.physics import trials
-    from wiregrasp_batch.physics.validate import validate_grasps
-
     bounds = prepared.part.bounds_m
     draws = trials.draw_trials(config.trials, rnd.count, bounds[1] - bounds[0], rnd.first)
     centre = nominal.mjm.body_ipos[nominal.info.part_body][:2]

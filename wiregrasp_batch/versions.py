@@ -9,6 +9,8 @@ from __future__ import annotations
 import platform
 from importlib import metadata
 
+from wiregrasp_batch import __version__
+
 SCHEMA_VERSION = 1
 """Layout of plan.json, results.json and best_grasp.json (``docs/schema/``): raised when a key
 changes its meaning or disappears; new keys keep it."""
@@ -20,8 +22,6 @@ _PACKAGES = (("mujoco", "mujoco"), ("mujoco_warp", "mujoco-warp"), ("warp", "war
 
 def tool_version() -> str:
     """This package's version (``wiregrasp_batch.__version__``)."""
-    from wiregrasp_batch import __version__
-
     return __version__
 
 

@@ -16,6 +16,9 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from wiregrasp_batch.planning import contact
 
@@ -85,8 +88,6 @@ def merged_mesh(triangles):
     faces : (n, 3) int64
         One row per input triangle, in order.
     """
-    import trimesh
-
     tris = np.asarray(triangles, dtype=np.float64)
     mesh = trimesh.Trimesh(**trimesh.triangles.to_kwargs(tris), process=True)
     if len(mesh.faces) != len(tris):  # never expected: processing keeps every face
@@ -113,9 +114,6 @@ def shell_labels(vid) -> np.ndarray:
     (n,) int64
         Shell labels 0..k-1, numbered in order of first appearance.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     vid = np.asarray(vid, dtype=np.int64)
     nv = int(vid.max()) + 1
     # each triangle joins its three vertices: edges v0-v1, v1-v2

@@ -19,6 +19,8 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import fcl
+import manifold3d as m3
 import numpy as np
 
 log = logging.getLogger(__name__)
@@ -81,8 +83,6 @@ def box_pairs(lo, hi, gap: float) -> np.ndarray:
 
 
 def _fcl_object(vertices, faces):
-    import fcl
-
     m = fcl.BVHModel()
     m.beginModel(len(vertices), len(faces))
     m.addSubModel(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
@@ -92,8 +92,6 @@ def _fcl_object(vertices, faces):
 
 def surface_distance(obj_a, obj_b) -> float:
     """Smallest distance between two FCL triangle meshes (0 when their surfaces cross)."""
-    import fcl
-
     res = fcl.CollisionResult()
     if fcl.collide(obj_a, obj_b, fcl.CollisionRequest(), res) or res.is_collision:
         return 0.0
@@ -150,8 +148,6 @@ def union_closed(shells):
     ((v, 3) float64, (f, 3) int64) or None
         The union's vertices and faces.
     """
-    import manifold3d as m3
-
     solids = []
     for v, f in shells:
         used, inv = np.unique(np.asarray(f, np.int64), return_inverse=True)

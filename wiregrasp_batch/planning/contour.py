@@ -16,7 +16,9 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 log = logging.getLogger(__name__)
 
@@ -32,8 +34,6 @@ def outer_contour_px(mask: np.ndarray) -> np.ndarray:
     (n, 2) float64
         Pixel coordinates (column, row) of the contour pixels, in OpenCV's tracing order.
     """
-    import cv2
-
     contours, _ = cv2.findContours((mask > 0).astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -155,8 +155,6 @@ def smoothed_samples(contour_xy, n_points: int, sigma_m: float) -> np.ndarray:
     -------
     (n_points, 2) float64
     """
-    from scipy.ndimage import gaussian_filter1d
-
     p = np.asarray(contour_xy, dtype=np.float64)
     m = max(len(p), n_points)
     dense = resample_closed(p, m)

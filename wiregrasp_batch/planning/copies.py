@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 _MAX_TURNS = 64  # turns tried per pair of bodies with round second moments
 
@@ -145,8 +146,6 @@ def _turns(a: _Shape, b: _Shape) -> list:
 
 def _carries(a: _Shape, b: _Shape, turn: float) -> bool:
     """Whether turning ``a`` by ``turn`` about its reference lays it on ``b``."""
-    from scipy.spatial import cKDTree
-
     moved = a.points @ rot_z(turn).T
     dist, j = cKDTree(b.points).query(moved, distance_upper_bound=4 * max(a.tol, b.tol))
     if not np.all(np.isfinite(dist)) or len(np.unique(j)) != len(j):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 
 from wiregrasp_batch.params import TIP_REACH_MM
 
@@ -113,8 +114,6 @@ def hook_meshes(poses: HookPoses, grasp: int, wire_radius_m: float, wire_length_
     -------
     list of trimesh.Trimesh
     """
-    import trimesh
-
     meshes = []
     for t in poses.transforms(tip_z_m)[grasp]:
         wire = trimesh.creation.capsule(height=wire_length_m, radius=wire_radius_m, count=[12, 12])

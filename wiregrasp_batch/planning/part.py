@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +72,6 @@ class Part:
     watertight: bool
 
     def trimesh(self):
-        import trimesh
-
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
     @property
@@ -98,8 +98,6 @@ def make_part(triangles, units: str, orientation: str) -> Part:
     orientation : str
         'as-is' or 'flat' (largest stable face of the convex hull down).
     """
-    import trimesh
-
     tris = np.asarray(triangles, dtype=np.float64)
     if units == "auto":
         units = detect_units(np.ptp(tris.reshape(-1, 3), axis=0))
@@ -123,8 +121,6 @@ def flat_transform(mesh) -> np.ndarray:
     A hull face is stable when the centre of mass projects inside it; faces are tried by
     decreasing area.
     """
-    import trimesh
-
     hull = mesh.convex_hull
     com = mesh.center_mass if mesh.is_volume else hull.center_mass
     order = np.argsort(-np.asarray(hull.facets_area)) if len(hull.facets) else []
@@ -142,8 +138,6 @@ def flat_transform(mesh) -> np.ndarray:
 
 
 def _inside_convex(points_xy, p) -> bool:
-    from scipy.spatial import ConvexHull
-
     try:
         h = ConvexHull(points_xy)
     except Exception:

@@ -8,6 +8,7 @@ the part at all: the physics then says "unstable" or "fall", and these notes say
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from wiregrasp_batch.planning.silhouette import choose_frame, rasterize
@@ -39,8 +40,6 @@ def outline_distance(triangles_xy, xy, margin_m: float):
     inside : (k,) bool
         The point lies in the projected part.
     """
-    import cv2
-
     tris = np.asarray(triangles_xy, dtype=np.float64)
     pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     flat = tris.reshape(-1, 2)

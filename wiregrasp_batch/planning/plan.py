@@ -15,7 +15,8 @@ import numpy as np
 from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.params import PlanParams
 from wiregrasp_batch.planning import contour, quadruples, silhouette
-from wiregrasp_batch.planning.part import Part, make_part
+from wiregrasp_batch.planning.loading import read_stl
+from wiregrasp_batch.planning.part import UNIT_TO_M, Part, detect_units, make_part
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +44,6 @@ def check_scale(path: str, triangles, units: str) -> None:
     InputError
         The largest extent is outside ``MIN_PART_M`` .. ``MAX_PART_M`` in the chosen units.
     """
-    from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units
-
     with np.errstate(all="ignore"):  # float32 coordinates near their limit overflow ptp
         ext = np.ptp(np.asarray(triangles, dtype=np.float64).reshape(-1, 3), axis=0)
     size = float(ext.max())
@@ -266,8 +265,6 @@ def refine_candidates(outline_m, params: PlanParams, centroid, max_dist: float):
 
 def plan_file(path: str, params: PlanParams):
     """Read an STL file and plan it. Returns (RawMesh, Plan)."""
-    from wiregrasp_batch.planning.loading import read_stl
-
     t0 = time.perf_counter()
     raw = read_stl(path)
     t_read = time.perf_counter() - t0

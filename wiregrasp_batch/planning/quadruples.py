@@ -17,6 +17,7 @@ by a reproducible sample, so memory stays bounded for any number of points.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import comb
 
 import numpy as np
 
@@ -348,6 +349,4 @@ def select_subset(n: int, max_combinations: int | None, seed: int) -> np.ndarray
 
 def count_combinations_upper_bound(n_usable: int) -> int:
     """C(n_usable, 4): the most quadruples the filter can be asked to look at."""
-    from math import comb
-
     return comb(int(n_usable), 4)

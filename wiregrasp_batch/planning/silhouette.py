@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 _SHIFT = 4  # fixed-point bits for sub-pixel triangle vertices in cv2.fillPoly
@@ -88,8 +89,6 @@ def rasterize(triangles_xy, frame: BitmapFrame) -> np.ndarray:
     (H, W) uint8
         255 inside the silhouette, 0 outside.
     """
-    import cv2
-
     img = np.zeros((frame.height_px, frame.width_px), np.uint8)
     px = frame.to_px(np.asarray(triangles_xy, dtype=np.float64))
     pts = np.round(px * (1 << _SHIFT)).astype(np.int32)
@@ -119,8 +118,6 @@ def offset_silhouette(img: np.ndarray, offset_px: float, method: str = "exact") 
     (H, W) uint8
         255 inside the offset region.
     """
-    import cv2
-
     inside = img > 0
     if method == "iterative":
         n = int(round(offset_px))

@@ -117,7 +117,7 @@ CREATE TABLE IF NOT EXISTS combinations (
 );
 """
 
-# Each combination's trial scores (reporting.results.TRIAL_COLUMNS; rank 1 = the part's best),
+# Each combination's trial scores (reporting.combinations.TRIAL_COLUMNS; rank 1 = the part's best),
 # then its number (``grasp``: the plan's quadruple index, the one a user quotes), the last
 # columns of ``combinations``: added to a store made before they existed.
 TRIAL_COLUMNS = (("trials", "INTEGER"), ("successes", "INTEGER"),
