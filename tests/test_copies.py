@@ -217,6 +217,41 @@ def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
                                       (bodies[2].sha256, 2, 2)]
 
 
+def test_a_sweep_splits_a_file_once(tmp_path, monkeypatch):
+    """The driver splits a file of several bodies once; a worker plans a job's body as the
+    driver split it, checking only that the file still holds what was split (a file changed
+    since is found again)."""
+    import wiregrasp_batch.pipeline as pipeline
+    from wiregrasp_batch.params import SimParams
+    from wiregrasp_batch.planning.loading import file_sha256
+    from wiregrasp_batch.sweep import tasks
+    from wiregrasp_batch.sweep.jobs import file_parts
+    from wiregrasp_batch.sweep.store import Store
+
+    box = shapes.box((0, 0), (30, 20, 10))
+    stl = shapes.write_binary_stl(tmp_path / "three.stl", np.concatenate(
+        [box, box + [60, 0, 0], shapes.square(20) + [120, 0, 0]]))
+    calls = []
+    real = pipeline.split_bodies
+    monkeypatch.setattr(pipeline, "split_bodies", lambda *a, **k: calls.append(1) or real(*a, **k))
+    store = Store(str(tmp_path / "results.sqlite"))
+    try:
+        parts = file_parts(stl, file_sha256(stl), Config(), store, "params")
+    finally:
+        store.close()
+    assert len(calls) == 1 and [(p.index, p.own) for p in parts] == [(0, 0), (0, 1), (2, 2)]
+    assert parts[1].body is parts[0].body  # the copy's part is its first body
+    config = Config(sim=SimParams(max_combinations=2))
+    out = str(tmp_path / "out" / "parts" / "three_body_2")
+    ready = tasks.prepare_part(stl, config, None, out, parts[2].body, parts[2].sha256)
+    assert ready.error is None and ready.prepared.sha256 == parts[2].sha256
+    assert len(calls) == 1 and ready.prepared.n_grasps == 2
+    assert json.loads(open(os.path.join(out, "plan.json")).read())["body"]["index"] == 2
+    shapes.write_binary_stl(stl, shapes.square(44.0))  # the file changes after its split
+    assert tasks.prepare_part(stl, config, None, out, parts[2].body, parts[2].sha256).changed
+    assert len(calls) == 1
+
+
 def test_a_turned_copy_laid_flat_rests_on_the_first_ones_face(tmp_path):
     """--orientation flat: an L plate standing on its edge, and a copy turned by 37 degrees.
     The copy's part is its own triangles under its plan's orientation transform (the first's,

@@ -1,8 +1,8 @@
 """Command-line interface: ``python -m wiregrasp_batch {plan,run,validate,...}``.
 
-The parser (its options generated from the parameter dataclasses), the Config of the commands
-that plan or lift, and the dispatch to ``commands``, with Ctrl-C, SIGTERM and errors each ended
-in one line: bad input or bad parameters print ``error: <file>: <what is wrong>`` and exit 2.
+The parser (its options generated from the parameter dataclasses) and the dispatch to
+``commands.run_command``, with Ctrl-C, SIGTERM and errors each ended in one line: bad input or
+bad parameters print ``error: <file>: <what is wrong>`` and exit 2.
 Only the parser's modules load for ``--help``: ``commands`` (which loads the whole package) is
 imported once the options are parsed.
 """

@@ -1,1 +1,2 @@
-"""Reporting: result files, pictures, exported grasps and the HTML report of a sweep."""
+"""Reporting: one part's results written (``outcome``: validate, rank, write), its files,
+pictures, exported grasps, the grasp to send and the printed text."""
