@@ -17,7 +17,8 @@ from helpers import SHORT_ARGS, known_grasps, write_box
 
 pytest.importorskip("mujoco")
 
-from wiregrasp_batch.cli import NO_GRASP_EXIT, main  # noqa: E402
+from wiregrasp_batch.cli import main  # noqa: E402
+from wiregrasp_batch.commands import NO_GRASP_EXIT  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams, TrialParams  # noqa: E402
 from wiregrasp_batch.physics import race, ranking  # noqa: E402
 from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
@@ -396,7 +397,7 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     combination has no number."""
     import sqlite3
 
-    from wiregrasp_batch.reporting.report import best_grasps
+    from wiregrasp_batch.sweep.report import best_grasps
     from wiregrasp_batch.sweep.store import SCHEMA, Store
 
     new = ("  best_grasp INTEGER,\n  best_p_lower REAL,\n  robust INTEGER,\n",

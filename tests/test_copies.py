@@ -200,7 +200,7 @@ def test_a_copy_of_a_part_without_a_grasp_to_send_has_none(tmp_path, capsys):
 def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
     """The sweep keys a part by its mesh hash; a turned copy's hash differs, yet it is the
     first body's part (its row then lists the copy)."""
-    from wiregrasp_batch.sweep.driver import _file_parts
+    from wiregrasp_batch.sweep.jobs import file_parts
     from wiregrasp_batch.sweep.store import Store
 
     box = shapes.box((0, 0), (30, 20, 10))
@@ -208,13 +208,48 @@ def test_a_sweep_computes_a_turned_copy_as_its_first_body(tmp_path):
         [box, shapes.rotate_z(box, 30.0) + [60, 0, 0], shapes.square(20) + [120, 0, 0]]))
     store = Store(str(tmp_path / "results.sqlite"))
     try:
-        parts = _file_parts(stl, "filehash", Config(), store, "params")
+        parts = file_parts(stl, "filehash", Config(), store, "params")
     finally:
         store.close()
     bodies = split_bodies(stl, Config())
     assert bodies[1].sha256 != bodies[0].sha256 and bodies[1].copy_of == 0
-    assert parts == [(bodies[0].sha256, 0, 0), (bodies[0].sha256, 0, 1),
-                     (bodies[2].sha256, 2, 2)]
+    assert [p[:3] for p in parts] == [(bodies[0].sha256, 0, 0), (bodies[0].sha256, 0, 1),
+                                      (bodies[2].sha256, 2, 2)]
+
+
+def test_a_sweep_splits_a_file_once(tmp_path, monkeypatch):
+    """The driver splits a file of several bodies once; a worker plans a job's body as the
+    driver split it, checking only that the file still holds what was split (a file changed
+    since is found again)."""
+    import wiregrasp_batch.pipeline as pipeline
+    from wiregrasp_batch.params import SimParams
+    from wiregrasp_batch.planning.loading import file_sha256
+    from wiregrasp_batch.sweep import tasks
+    from wiregrasp_batch.sweep.jobs import file_parts
+    from wiregrasp_batch.sweep.store import Store
+
+    box = shapes.box((0, 0), (30, 20, 10))
+    stl = shapes.write_binary_stl(tmp_path / "three.stl", np.concatenate(
+        [box, box + [60, 0, 0], shapes.square(20) + [120, 0, 0]]))
+    calls = []
+    real = pipeline.split_bodies
+    monkeypatch.setattr(pipeline, "split_bodies", lambda *a, **k: calls.append(1) or real(*a, **k))
+    store = Store(str(tmp_path / "results.sqlite"))
+    try:
+        parts = file_parts(stl, file_sha256(stl), Config(), store, "params")
+    finally:
+        store.close()
+    assert len(calls) == 1 and [(p.index, p.own) for p in parts] == [(0, 0), (0, 1), (2, 2)]
+    assert parts[1].body is parts[0].body  # the copy's part is its first body
+    config = Config(sim=SimParams(max_combinations=2))
+    out = str(tmp_path / "out" / "parts" / "three_body_2")
+    ready = tasks.prepare_part(stl, config, None, out, parts[2].body, parts[2].sha256)
+    assert ready.error is None and ready.prepared.sha256 == parts[2].sha256
+    assert len(calls) == 1 and ready.prepared.n_grasps == 2
+    assert json.loads(open(os.path.join(out, "plan.json")).read())["body"]["index"] == 2
+    shapes.write_binary_stl(stl, shapes.square(44.0))  # the file changes after its split
+    assert tasks.prepare_part(stl, config, None, out, parts[2].body, parts[2].sha256).changed
+    assert len(calls) == 1
 
 
 def test_a_turned_copy_laid_flat_rests_on_the_first_ones_face(tmp_path):
