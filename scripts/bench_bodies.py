@@ -104,7 +104,7 @@ def cases():
     yield "open box on a plate", open_box_on_plate(), 1
     yield "two spheres of 20480 triangles, 0.05 mm apart", sphere_pair(), 1
     yield "300 cubes 5 mm apart", shapes.copies(300), 300
-    parts = os.path.join(ROOT, "wiregrasp_batch", "scenes", "parts")
+    parts = os.path.join(ROOT, "scenes", "parts")
     from wiregrasp_batch.planning.loading import read_stl
 
     for name in sorted(os.listdir(parts)):

@@ -7,7 +7,7 @@ RUN_A and RUN_B are `run --out` folders (their combinations.csv). Prints one lin
 also writes the numbers. For example, the solver-iterations check of docs/performance.md:
 
     for it in 20 8; do python -m wiregrasp_batch run \
-        wiregrasp_batch/scenes/parts/trimesh__octagonal_pocket.stl --out /tmp/it$it \
+        scenes/parts/trimesh__octagonal_pocket.stl --out /tmp/it$it \
         --max-combinations 200 --backend mujoco --solver-iterations $it; done
     python scripts/compare_runs.py /tmp/it20 /tmp/it8
 """

@@ -51,7 +51,7 @@ shapes.write_binary_stl(sys.argv[1], shapes.square(40.0, 10.0))" "$OUT/box.stl"
   ARGS=(--sizes 4 --nstep 101 --mujoco-nstep 20 --lift-s 1 --rule-combinations 6
         --mujoco-combinations 3)
 else
-  PARTS=(wiregrasp_batch/scenes/parts/trimesh__octagonal_pocket.stl wiregrasp_batch/scenes/parts/trimesh__torus.STL)
+  PARTS=(scenes/parts/trimesh__octagonal_pocket.stl scenes/parts/trimesh__torus.STL)
   ARGS=(--sizes 16384 --nstep 1001 --mujoco-nstep 200 --mujoco-combinations 2048)
 fi
 RULES=auto

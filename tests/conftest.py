@@ -13,7 +13,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 # The real parts inside this repository: the benchmark's (shipped as package data) and the
 # example, which is the benchmark's angle_block again (counted once).
-REAL_PART_DIRS = (os.path.join(ROOT, "wiregrasp_batch", "scenes", "parts"),
+REAL_PART_DIRS = (os.path.join(ROOT, "scenes", "parts"),
                   os.path.join(ROOT, "examples"))
 
 
@@ -40,7 +40,7 @@ def _decomposition_cache(tmp_path_factory):
 
 @pytest.fixture
 def real_parts():
-    """Paths of the distinct real STL parts in wiregrasp_batch/scenes/parts and examples/ (a
+    """Paths of the distinct real STL parts in scenes/parts and examples/ (a
     file whose bytes an earlier one has is left out), sorted by folder and name."""
     paths, seen = [], set()
     for d in REAL_PART_DIRS:

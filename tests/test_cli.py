@@ -402,21 +402,22 @@ def _pyproject():
 
 
 def _installed_packages() -> set:
-    """The packages ``pip install .`` installs: setuptools' discovery as pyproject.toml's
-    [tool.setuptools.packages.find] configures it."""
-    import setuptools
+    """The packages ``pip install .`` installs: pyproject.toml's [tool.setuptools] packages."""
+    return set(_pyproject()["packages"])
 
-    find = _pyproject()["packages"]["find"]
-    finder = (setuptools.find_namespace_packages if find.get("namespaces", True)
-              else setuptools.find_packages)
-    assert find.get("where", ["."]) == ["."]
-    return set(finder(ROOT, include=find["include"], exclude=find.get("exclude", ())))
+
+def _package_folder(package: str) -> str:
+    """Where ``package`` comes from: its package-dir mapping, or its own folder."""
+    mapped = _pyproject().get("package-dir", {}).get(package)
+    return os.path.join(ROOT, mapped) if mapped else os.path.join(ROOT, *package.split("."))
 
 
 def test_every_subpackage_is_installed():
     """``pip install .`` installs each folder of wiregrasp_batch/ with Python modules (its
-    kernels and scenes included), each with its __init__.py, and nothing else: no folder to
-    forget in a list."""
+    kernels included), each with its __init__.py, and scenes/ as wiregrasp_batch.scenes: the
+    list in pyproject.toml is what setuptools' discovery finds there, no folder forgotten."""
+    import setuptools
+
     found = set()
     for folder, dirs, files in os.walk(os.path.join(ROOT, "wiregrasp_batch")):
         dirs[:] = [d for d in dirs if d != "__pycache__"]
@@ -424,8 +425,12 @@ def test_every_subpackage_is_installed():
             rel = os.path.relpath(folder, ROOT)
             assert "__init__.py" in files, f"{rel} has modules but no __init__.py"
             found.add(rel.replace(os.sep, "."))
-    assert {"wiregrasp_batch.scenes", "wiregrasp_batch.sweep"} <= found
-    assert _installed_packages() == found
+    assert "wiregrasp_batch.sweep" in found
+    discovered = set(setuptools.find_packages(ROOT, include=["wiregrasp_batch",
+                                                             "wiregrasp_batch.*"]))
+    assert discovered == found
+    assert _installed_packages() == found | {"wiregrasp_batch.scenes"}
+    assert os.path.isfile(os.path.join(_package_folder("wiregrasp_batch.scenes"), "__init__.py"))
 
 
 def test_bench_default_part_is_shipped_package_data():
@@ -440,7 +445,7 @@ def test_bench_default_part_is_shipped_package_data():
     st = _pyproject()
     package = "wiregrasp_batch.scenes"
     assert package in _installed_packages()
-    folder = os.path.join(ROOT, *package.split("."))
+    folder = _package_folder(package)
     rel = os.path.relpath(os.path.join(folder, "parts", os.path.basename(path)), folder)
     assert os.path.isfile(os.path.join(folder, rel))
     assert any(fnmatch.fnmatch(rel, pattern) for pattern in st["package-data"][package]), rel

@@ -13,7 +13,7 @@ from wiregrasp_batch.planning.contour import CONVEX, classify, classify_at_scale
 from wiregrasp_batch.planning.plan import plan_part
 
 PARAMS = PlanParams(units="mm", bitmap_size_px=1000)
-SCENE_PARTS = os.path.join(os.path.dirname(__file__), "..", "wiregrasp_batch", "scenes", "parts")
+SCENE_PARTS = os.path.join(os.path.dirname(__file__), "..", "scenes", "parts")
 
 
 def plan(tris, **kw):

@@ -279,10 +279,13 @@ def rule_rows(part, prepared, backend: str, lift_s, cache_dir, n_combinations,
 
 
 def default_part() -> str:
-    """The benchmark's default part, angle_block, installed with the package as
-    ``wiregrasp_batch.scenes``."""
-    return str(importlib.resources.files("wiregrasp_batch.scenes") / "parts"
-               / "trimesh__angle_block.STL")
+    """The benchmark's default part, angle_block: installed with the package as
+    ``wiregrasp_batch.scenes``, or in ``scenes/`` beside the package in a source checkout."""
+    name = os.path.join("parts", "trimesh__angle_block.STL")
+    try:
+        return str(importlib.resources.files("wiregrasp_batch.scenes") / name)
+    except ModuleNotFoundError:  # running from a source checkout
+        return os.path.join(os.path.dirname(os.path.dirname(__file__)), "scenes", name)
 
 
 @dataclass(frozen=True)
