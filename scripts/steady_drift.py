@@ -81,7 +81,7 @@ def replay(chunks, vp, nworld, wire_z0):
     """The early success rule on recorded chunks. Returns per world the time of its first
     jump and of its decision (NaN: none), s. After a jump only the world's states from the
     stop on are judged, as the rule then simulates it from shortly before the stop."""
-    from wiregrasp_batch.physics.verdicts import VerdictTracker
+    from wiregrasp_batch.physics.tracker import VerdictTracker
 
     tr = VerdictTracker(nworld, vp, np.full(nworld, wire_z0))
     t_jump = np.full(nworld, np.nan)

@@ -1,10 +1,11 @@
 """What several test files share: the command line run in this process and its one error
-line, and the 40 x 40 x 10 mm box whose physics answers are known (its part, its three known
-grasps, its scene)."""
+line, the 40 x 40 x 10 mm box whose physics answers are known (its part, its three known
+grasps, its scene), and the Warp verdict kernels run over given part states."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import shapes
 
 # The box: outline offset = wire radius 0.4 mm + clearance 1.1 mm; hooks on the offset sides.
@@ -85,3 +86,40 @@ def box_scene(backend):
     pieces = [(part.vertices, part.faces.astype(np.int32))]
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
     return poses, cfg, mjm, info, verdict_params(cfg, info)
+
+
+def kernel_names(vp, nworld, nstep):
+    """The arguments of the verdict kernels over ``nworld`` worlds by name
+    (``lift_kernels.launch``): the part at qpos / qvel addresses 0, the world state at its
+    reset values (its wires at z = 0)."""
+    wp = pytest.importorskip("warp")
+    pytest.importorskip("mujoco_warp")
+    from wiregrasp_batch.physics.warp_batch import rule_args, world_arrays
+
+    names = {**rule_args(vp, nstep), "part_qposadr": 0, "part_dofadr": 0,
+             "qpos": wp.zeros((nworld, 7), dtype=float), "qvel": wp.zeros((nworld, 6), dtype=float),
+             "time": wp.zeros(nworld, dtype=float), "overflow": wp.zeros(nworld, dtype=int)}
+    names.update({f"world_{kind}": a for kind, a in world_arrays(nworld).items()})
+    return names
+
+
+def kernel_step(names, t, pos, quat, vel, overflow=None):
+    """One step of the verdict kernels (``verdict_step``, then ``steady_step``) from the
+    part's state after it: t (k,) s, pos (k, 3), quat (k, 4), vel (k, 6)."""
+    from wiregrasp_batch.physics import lift_kernels as lift
+
+    k = len(pos)
+    names["qpos"].assign(np.concatenate([pos, quat], axis=1).astype(np.float32))
+    names["qvel"].assign(np.asarray(vel, np.float32))
+    names["time"].assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
+    if overflow is not None:
+        names["overflow"].assign(np.asarray(overflow, np.int32))
+    lift.launch(lift.verdict_step, k, names)
+    lift.launch(lift.steady_step, k, names)
+
+
+def world_state(names, prefix="world"):
+    """The kernels' per-world (or per-grasp) state as host arrays, name -> (k, ...)."""
+    from wiregrasp_batch.physics import state
+
+    return state.unpack({kind: names[f"{prefix}_{kind}"].numpy() for kind in state.KINDS})

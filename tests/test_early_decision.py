@@ -1,18 +1,24 @@
 """The early success rule (a grasp proven steady is decided then), settling once per part and
-the world pool: NumPy twin against the kernel, both backends against the full lift on the box."""
+the world pool: the NumPy twin against the rule applied step by step and against the kernels,
+both backends against the full lift on the box."""
 
 import dataclasses
 import math
 
 import numpy as np
 import pytest
+from helpers import kernel_names, kernel_step, world_state
 
+from wiregrasp_batch.physics.state import NAMES
+from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.verdicts import (
     FALL,
-    NONE,
+    SUCCESS,
     TILT,
+    UNDECIDED,
+    Finish,
+    StepwiseTracker,
     VerdictParams,
-    VerdictTracker,
     jump_state,
     wire_rise,
     wire_speed,
@@ -75,7 +81,7 @@ def test_only_a_steady_lift_is_decided_and_in_any_chunking():
     picked = VPE.settle_s + (VPE.pickup_m + VPE.slack_m) / VPE.lift_speed_m_s  # on the tips
     assert np.allclose(ref.t_decided[[0, 8]], picked + VPE.steady_window_s, atol=2 * DT)
     assert ref.code[7] == FALL and ref.code[6] == TILT  # left on the bed; crossed 10 degrees
-    assert np.all(ref.code[[1, 2, 3, 4, 5]] == NONE)  # never proven, never failed: run on
+    assert np.all(ref.code[[1, 2, 3, 4, 5]] == UNDECIDED)  # never proven, never failed: run on
     rng = np.random.default_rng(1)
     for bounds in ([0, 1, 250, 251, 600], [0, *np.sort(rng.choice(599, 7, replace=False) + 1),
                                             600]):
@@ -93,7 +99,7 @@ def test_a_decided_world_is_frozen():
     quat[0, late, 1] = np.sin(math.radians(20) / 2)
     early = track(VPE, t, pos, quat, vel)
     full = track(dataclasses.replace(VPE, steady_steps=0), t, pos, quat, vel)
-    assert early.steady[0] and early.code[0] == NONE and early.max_tilt[0] < 1e-6
+    assert early.steady[0] and early.code[0] == UNDECIDED and early.max_tilt[0] < 1e-6
     assert full.code[0] == TILT
 
 
@@ -114,38 +120,20 @@ def test_a_steady_world_before_the_stop_jumps_to_it():
 
 
 def kernel_run(vp, t, pos, quat, vel):
-    """kernels.lift.verdict_step over the trajectories on Warp's CPU device. Returns the
-    arrays as NumPy and the time / height / step of each world after its step."""
+    """The verdict kernels (lift_kernels.verdict_step, steady_step) over the trajectories on
+    Warp's CPU device. Returns the world state as NumPy and the time / height / step of each
+    world after each step."""
     wp = pytest.importorskip("warp")
-    pytest.importorskip("mujoco_warp")
-    from wiregrasp_batch.kernels import lift
-    from wiregrasp_batch.physics.warp_batch import verdict_inputs
 
     k, n = pos.shape[:2]
     with wp.ScopedDevice("cpu"):
-        z = lambda dtype=float: wp.zeros(k, dtype=dtype)  # noqa: E731
-        st = {name: z() for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z",
-                                     "rise", "t_dec")}
-        code, overflow, d_overflow, finish, step = z(int), z(int), z(int), z(int), z(int)
-        ref_q = wp.array(np.tile([1, 0, 0, 0], (k, 1)).astype(np.float32), dtype=wp.vec4)
-        win_n, win_pos = wp.full(k, -1, dtype=int), wp.zeros(k, dtype=wp.vec3)
-        win_q, win_max = wp.zeros(k, dtype=wp.vec4), wp.zeros(k, dtype=wp.vec4)
-        qpos, qvel, time = wp.zeros((k, 7), dtype=float), wp.zeros((k, 6), dtype=float), z()
-        wz0, mly = z(), wp.zeros(k, dtype=wp.vec2)
+        names = kernel_names(vp, k, n)
         after = []
         for s in range(n):
-            qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
-            qvel.assign(vel[:, s].astype(np.float32))
-            time.assign(np.full(k, t[s], np.float32))
-            wp.launch(lift.verdict_step, dim=k,
-                      inputs=[0, 0, *verdict_inputs(vp, n), time, qpos, qvel, wz0, d_overflow],
-                      outputs=[code, st["t_fail"], st["max_tilt"], st["max_slip"], mly,
-                               st["ref_rel"], st["ref_z"], ref_q, st["rise"], overflow, finish,
-                               st["t_dec"], win_n, win_pos, win_q, win_max, step])
-            after.append((time.numpy().copy(), qpos.numpy()[:, 2].copy(), step.numpy().copy()))
-    out = {name: a.numpy() for name, a in st.items()}
-    out.update(code=code.numpy(), finish=finish.numpy(), step=step.numpy())
-    return out, after
+            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s])
+            after.append((names["time"].numpy().copy(), names["qpos"].numpy()[:, 2].copy(),
+                          world_state(names)["step"]))
+        return world_state(names), after
 
 
 def test_kernel_decides_as_the_numpy_twin():
@@ -155,14 +143,13 @@ def test_kernel_decides_as_the_numpy_twin():
     t, pos, quat, vel = lifts()
     ref = track(VPE, t, pos, quat, vel)
     k, _ = kernel_run(VPE, t, pos, quat, vel)
-    from wiregrasp_batch.kernels import lift
 
     assert np.array_equal(k["code"], ref.code)
-    assert ((k["finish"] == int(lift.STEADY)) == ref.steady).all()
-    ended = (ref.code == NONE) & ~ref.steady
-    assert ((k["finish"] == int(lift.ENDED)) == ended).all()
-    assert np.allclose(k["t_dec"][ref.steady], ref.t_decided[ref.steady], atol=1e-6)
-    fail = ref.code != NONE  # world 6 crosses 10 degrees at 5e-5 degree a step: one step apart
+    assert ((k["finish"] == Finish.STEADY) == ref.steady).all()
+    ended = (ref.code == UNDECIDED) & ~ref.steady
+    assert ((k["finish"] == Finish.ENDED) == ended).all()
+    assert np.allclose(k["t_decided"][ref.steady], ref.t_decided[ref.steady], atol=1e-6)
+    fail = ref.code != UNDECIDED  # world 6 crosses 10 degrees at 5e-5 degree a step: one step apart
     assert np.allclose(k["t_fail"][fail], ref.t_fail[fail], atol=DT + 1e-6)
     assert np.allclose(k["max_tilt"], ref.max_tilt, atol=1e-4)
     assert np.allclose(k["max_slip"], ref.max_slip, atol=2e-6)
@@ -210,8 +197,8 @@ def test_early_rule_keeps_the_box_verdicts(backend):
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
     early, full = box_run(backend), box_run(backend, early_success=False)
-    assert early.code.tolist() == full.code.tolist() == [NONE, early.code[1], FALL]
-    assert early.code[1] != NONE
+    assert early.code.tolist() == full.code.tolist() == [SUCCESS, early.code[1], FALL]
+    assert early.code[1] != SUCCESS
     stop = 0.05 + 0.04 / 0.1
     assert stop + 0.25 < early.t_decided_s[0] < 1.0 - 0.1  # after a window in the hold
     assert full.t_decided_s[0] == pytest.approx(1.0)
@@ -463,8 +450,8 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
             "pen_wire_m", "pen_bed_m", "untrusted")}
         assert sum(res.counts.values()) == n
     ref = out[(64, 0)]
-    assert {NONE, FALL} <= set(ref["code"].tolist()) and len(set(ref["code"].tolist())) >= 3
-    assert (ref["t_decided_s"][ref["code"] == NONE] < 0.5).all()  # the early rule decided them
+    assert {SUCCESS, FALL} <= set(ref["code"].tolist()) and len(set(ref["code"].tolist())) >= 3
+    assert (ref["t_decided_s"][ref["code"] == SUCCESS] < 0.5).all()  # the early rule decided them
     for key in ((4, 0), (4, n - 1)):
         for name, a in ref.items():
             assert np.array_equal(out[key][name], a), (key, name)
@@ -588,55 +575,17 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
     assert "--full-lift" in (tmp_path / "out0" / "bench" / "bench.md").read_text()
 
 
-def stepwise_rule(vp, t, pos, quat, vel):
-    """The kernel's rule applied one step at a time, one world at a time (plain Python):
-    per world (code, steady, t_decided, jump step index or -1)."""
-    from wiregrasp_batch.physics.verdicts import NONE as OK
-    from wiregrasp_batch.physics.verdicts import TILT as TL
-    from wiregrasp_batch.physics.verdicts import may_open, tilt_angle
-
-    out = []
-    tol = [vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s, vp.steady_spin_rad_s]
-    for w in range(len(pos)):
-        code, ref_rel, ref_z, ref_q, n, res = OK, 0.0, 0.0, None, -1, None
-        sample, m = None, None  # the window's sample (position, orientation) and maxima
-        for s in range(len(t)):
-            x, q, v = pos[w, s], quat[w, s], vel[w, s]
-            rel = x[2] - float(wire_rise(t[s], vp))
-            if t[s] <= vp.settle_s:
-                ref_rel, ref_z, ref_q = rel, x[2], q
-                continue
-            slip = max(ref_rel - rel - vp.slack_m, 0.0)
-            ang = float(tilt_angle(q, ref_q))
-            if rel - ref_rel > vp.fall_m or slip > vp.fall_m or ang > vp.tilt_rad:
-                code = FALL if slip > vp.fall_m else TL if ang > vp.tilt_rad else 3
-                break
-            count = s + 1
-            prel = np.array([x[0], x[1], rel])
-            vrel = float(np.linalg.norm(v[:3] - [0, 0, float(wire_speed(t[s], vp))]))
-            spin = float(np.linalg.norm(v[3:]))
-            if n >= 0:
-                n += 1
-                m = np.maximum(m, [np.linalg.norm(prel - sample[0]),
-                                   float(tilt_angle(q, sample[1])), vrel, spin])
-                if not (m <= tol).all():
-                    n = -1
-                elif n >= vp.steady_steps:
-                    rate = m[:2] / vp.steady_window_s
-                    rem = vp.t_end_s - t[s]
-                    if (slip + rate[0] * rem < vp.fall_m and rel - ref_rel + rate[0] * rem
-                            < vp.fall_m and ang + rate[1] * rem < vp.tilt_rad):
-                        if vp.stop_step == 0 or count - vp.steady_steps >= vp.stop_step:
-                            res = ("steady", t[s])
-                            break
-                        if count < vp.jump_step:
-                            res = ("jump", s)
-                            break
-                    n = -1
-            if n < 0 and x[2] - ref_z >= vp.pickup_m and may_open(count, vp):
-                n, sample, m = 0, (prel, q), np.array([0.0, 0.0, vrel, spin])
-        out.append((code, res))
-    return out
+def feed(tracker, bounds, t, pos, quat, vel):
+    """Chunks ``bounds`` of the trajectories into ``tracker``, a world jumping over its steady
+    rise no longer fed (the backend would continue it elsewhere). Returns each world's jump
+    step (-1: none)."""
+    jumped = np.full(len(pos), -1)
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        live = np.flatnonzero(jumped < 0)
+        tracker.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], worlds=live)
+        hit = live[tracker.jump_at[live] >= 0]
+        jumped[hit] = a + tracker.jump_at[hit]
+    return jumped
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -644,7 +593,8 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
     """Random lifts around the tolerances (noise in position, orientation and speed, slow
     drifts, speed spikes, a stop ahead for half of them): the tracker, which runs the windows
     event by event, decides, jumps and fails exactly where the rule applied step by step
-    does."""
+    (verdicts.StepwiseTracker) does, and leaves every bit of the state as it does, in any
+    chunking."""
     rng = np.random.default_rng(seed)
     k, nstep = 40, 700
     stop = 560
@@ -665,23 +615,26 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
         pos[w, :, 1] += rng.uniform(0, 2e-4) * np.maximum(t - 0.12, 0)  # a slow drift
     quat = np.zeros((k, nstep, 4))
     quat[..., 0], quat[..., 1] = np.cos(ang / 2), np.sin(ang / 2)
-    ref = stepwise_rule(vp, t, pos, quat, vel)
-    kinds = {r[1][0] if r[1] else "none" for r in ref}
+    ref = StepwiseTracker(k, vp, np.zeros(k))  # the rule, one step at a time
+    ref_jump = feed(ref, [0, nstep], t, pos, quat, vel)
+    kinds = {"steady" if ref.steady[w] else "jump" if ref_jump[w] >= 0 else "none"
+             for w in range(k)}
     assert {"none", "jump" if seed else "steady"} <= kinds  # the rule does each thing
     for bounds in ([0, nstep], [0, 100, 200, 333, 500, 501, nstep]):
         tr = VerdictTracker(k, vp, np.zeros(k))
-        jumped = np.full(k, -1)
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            live = np.flatnonzero(jumped < 0)
-            tr.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], worlds=live)
-            hit = live[tr.jump_at[live] >= 0]
-            jumped[hit] = a + tr.jump_at[hit]
-        for w, (code, res) in enumerate(ref):
-            assert tr.code[w] == code, w
-            assert tr.steady[w] == (res is not None and res[0] == "steady"), w
+        jumped = feed(tr, bounds, t, pos, quat, vel)
+        for w in range(k):
+            assert tr.code[w] == ref.code[w], w
+            assert tr.steady[w] == ref.steady[w], w
             if tr.steady[w]:
-                assert tr.t_decided[w] == res[1], w
-            assert jumped[w] == (res[1] if res is not None and res[0] == "jump" else -1), w
+                assert tr.t_decided[w] == ref.t_decided[w], w
+            assert jumped[w] == ref_jump[w], w
+        same = ref if len(bounds) == 2 else StepwiseTracker(k, vp, np.zeros(k))
+        if same is not ref:
+            assert np.array_equal(feed(same, bounds, t, pos, quat, vel), jumped)
+        for name in NAMES:  # every bit of the state, the windows' too, as the rule leaves it
+            assert np.array_equal(getattr(tr, name), getattr(same, name)), name
+        assert np.array_equal(tr.jump_by[jumped >= 0], same.jump_by[jumped >= 0])
 
 
 # ---- a real part ----
@@ -706,4 +659,4 @@ def test_early_rule_keeps_the_verdicts_of_a_chaotic_real_part():
     e, f = got[True], got[False]
     assert len(set(f.code.tolist())) >= 2  # not all the same verdict
     assert np.mean(e.code == f.code) >= 47 / 48
-    assert not np.any((e.code == NONE) & (f.code != NONE))
+    assert not np.any((e.code == SUCCESS) & (f.code != SUCCESS))

@@ -13,7 +13,7 @@ pytest.importorskip("mujoco_warp")
 
 from wiregrasp_batch.params import Config, SimParams  # noqa: E402
 from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
-from wiregrasp_batch.physics.verdicts import FALL, NONE, TILT, UNSTABLE  # noqa: E402
+from wiregrasp_batch.physics.verdicts import FALL, SUCCESS, TILT, UNSTABLE  # noqa: E402
 
 
 def run(backend, poses, **sim):
@@ -33,7 +33,7 @@ def mujoco_c():
 
 def test_box_known_answers_warp_cpu(warp_cpu):
     r = warp_cpu.result
-    assert r.code[0] == NONE  # inward at the midpoints: lifted level
+    assert r.code[0] == SUCCESS  # inward at the midpoints: lifted level
     assert r.code[1] in (FALL, TILT)  # all on one side
     assert r.code[2] == FALL  # tips outward: never picked up
     assert r.rise_m[0] > 0.02 and abs(r.rise_m[2]) < 1e-3
@@ -52,10 +52,11 @@ def test_penetration_is_measured_and_small(which, request):
 
 
 def test_warp_cpu_agrees_with_mujoco_c(warp_cpu, mujoco_c):
+    """The same verdict for each of the three grasps on both backends. The lifted and the
+    never-lifted worlds follow the same path; the one-sided one tumbles (chaotic: float32
+    against float64), so only its verdict is compared."""
     a, b = warp_cpu.result, mujoco_c.result
-    assert np.mean(a.code == b.code) >= 0.95
-    # The lifted and the never-lifted worlds follow the same path; the one-sided one tumbles
-    # (chaotic: float32 against float64), so only its verdict is compared.
+    assert a.code.tolist() == b.code.tolist()
     for w in (0, 2):
         assert abs(a.rise_m[w] - b.rise_m[w]) < 0.05e-3
         assert abs(a.max_tilt_rad[w] - b.max_tilt_rad[w]) < math.radians(0.1)
@@ -119,7 +120,7 @@ def test_part_thrown_by_over_stiff_contacts_is_unstable(backend):
 def test_overflow_reruns_with_larger_buffers():
     v = run("cpu", known_grasps(), nconmax=4, njmax=12)
     assert any("overflow" in n for n in v.notes)
-    assert v.result.code[0] == NONE and not v.result.untrusted.any()
+    assert v.result.code[0] == SUCCESS and not v.result.untrusted.any()
 
 
 def test_mujoco_c_results_do_not_depend_on_the_thread_count():
@@ -153,7 +154,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
                          cfg.sim.nstep, 2)
     ref = warp_cpu.result
-    assert res.code.tolist() == ref.code.tolist() == [NONE, res.code[1], FALL]
+    assert res.code.tolist() == ref.code.tolist() == [SUCCESS, res.code[1], FALL]
     assert res.counts == ref.counts
     assert abs(res.rise_m[0] - ref.rise_m[0]) < 0.05e-3
     assert abs(res.max_tilt_rad[0] - ref.max_tilt_rad[0]) < math.radians(0.1)
@@ -175,7 +176,7 @@ def test_batch_stops_once_every_verdict_is_decided():
         out[retire] = (b.run(cfg.sim.nstep), b.steps_done)
     (a, na), (k, nk) = out[True], out[False]
     assert nk == cfg.sim.nstep and na < cfg.sim.nstep // 2
-    assert np.all(a.code != NONE) and np.array_equal(a.code, k.code)
+    assert np.all(a.code != SUCCESS) and np.array_equal(a.code, k.code)
     assert np.allclose(a.t_fail_s, k.t_fail_s) and np.allclose(a.max_tilt_rad, k.max_tilt_rad)
 
 
@@ -215,7 +216,7 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
         b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192, retire=retire)
         out[retire] = b.run(cfg.sim.nstep)
         z = b.d.qpos.numpy()[:, info.part_qposadr + 2]
-        failed = out[retire].code != NONE
+        failed = out[retire].code != SUCCESS
         assert failed.tolist() == [False, True, True]
         assert np.allclose(z[failed], PARK_Z_M) == retire and np.all(z[~failed] < 1.0)
     a, b = out[False], out[True]

@@ -15,7 +15,7 @@ from wiregrasp_batch.cli import main  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams, TrialParams  # noqa: E402
 from wiregrasp_batch.physics import ranking, trials  # noqa: E402
 from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
-from wiregrasp_batch.physics.verdicts import FALL, NONE  # noqa: E402
+from wiregrasp_batch.physics.verdicts import FALL, SUCCESS  # noqa: E402
 from wiregrasp_batch.pipeline import Prepared, rank  # noqa: E402
 from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
 from wiregrasp_batch.planning.part import make_part  # noqa: E402
@@ -124,7 +124,7 @@ def test_wilson_interval_and_ranking_order():
 
 
 def test_scores_count_successes_and_take_margins_over_the_successes():
-    code = np.array([[NONE, NONE, FALL], [FALL, FALL, FALL]])
+    code = np.array([[SUCCESS, SUCCESS, FALL], [FALL, FALL, FALL]])
     tilt = np.radians([[1.0, 2.0, 30.0], [0.0, 0.0, 0.0]])
     slip = np.array([[1e-3, 0.5e-3, 6e-3], [6e-3, 6e-3, 6e-3]])
     s = ranking.score_trials([7, 9], code, tilt, slip, 5e-3, math.radians(10))
@@ -157,7 +157,7 @@ def test_ranges_at_zero_reproduce_the_nominal_verdicts_exactly():
     poses = grasps([(0.0215, 0.0, False), (0.0245, 0.006, False), (0.0215, 0.0, True)])
     cfg = config(trials=3, **ZERO)
     nominal, prep = nominal_and_prepared(poses, cfg)
-    assert nominal.result.code.tolist() == [NONE, NONE, FALL]
+    assert nominal.result.code.tolist() == [SUCCESS, SUCCESS, FALL]
     rk = rank(prep, nominal, cfg, every=True)
     r, t = nominal.result, rk.validation.result
     for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m"):
@@ -179,7 +179,7 @@ def box_ranking():
 def test_tips_well_under_the_part_rank_above_tips_at_its_edge(box_ranking):
     nominal, rk = box_ranking
     s = rk.scores
-    assert nominal.result.code.tolist() == [NONE, NONE, FALL]
+    assert nominal.result.code.tolist() == [SUCCESS, SUCCESS, FALL]
     assert s.grasp[s.order].tolist() == [0, 1, 2]
     assert s.successes[0] == 8
     assert 0 < s.successes[1] < 8  # the errors push the edge grasp's tips off the part
@@ -246,7 +246,7 @@ def test_run_ranks_only_the_top_nominal_successes():
     cfg = config(trials=2, rank_top=2)
     nominal, prep = nominal_and_prepared(poses, cfg)
     r = nominal.result
-    assert r.code.tolist() == [FALL, NONE, NONE, NONE]
+    assert r.code.tolist() == [FALL, SUCCESS, SUCCESS, SUCCESS]
     want = ranking.nominal_candidates(r.code, r.max_tilt_rad, r.max_slip_m, 5e-3,
                                       math.radians(10), 2)
     rk = rank(prep, nominal, cfg)
@@ -295,7 +295,7 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     # differs between trials by far more. Within 0.03 mm: the largest drop is the pick-up, an
     # impact at the lift speed (the hooks move), whose peak the two backends' collision codes
     # (float32 against float64, their own contact points) resolve a few micrometres apart.
-    both = (ra.code == NONE) & (rc.code == NONE)
+    both = (ra.code == SUCCESS) & (rc.code == SUCCESS)
     assert both.sum() >= 4
     assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=3e-5)
     assert np.ptp(rc.max_slip_m[both]) > 1e-4
@@ -428,7 +428,7 @@ def test_the_pinwheel_grasp_holds_as_often_as_the_midpoint_grasp():
     poses = grasps([(0.0215, 0.0, False), (0.0215, 0.01, False)])
     cfg = config(trials=8)
     nominal, prep = nominal_and_prepared(poses, cfg)
-    assert nominal.result.code.tolist() == [NONE, NONE]
+    assert nominal.result.code.tolist() == [SUCCESS, SUCCESS]
     rk = rank(prep, nominal, cfg, every=True)
     assert rk.scores.successes.tolist() == [8, 8] and rk.scores.trials.tolist() == [8, 8]
     assert np.degrees(rk.validation.result.max_yaw_rad).max() < 0.5  # not turned about z

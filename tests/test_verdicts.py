@@ -1,18 +1,23 @@
-"""The verdict rules: the vectorised NumPy tracker against the rules applied one step at a time,
-and the Warp kernels (on Warp's CPU device) against the tracker."""
+"""The verdict rules: the vectorised NumPy tracker against the rules applied one step at a time
+(verdicts.StepwiseTracker, the specification), and the Warp kernels (on Warp's CPU device)
+against the tracker."""
 
 import math
 
 import numpy as np
 import pytest
+from helpers import kernel_names, kernel_step, world_state
 
+from wiregrasp_batch.physics.state import NAMES
+from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.verdicts import (
     FALL,
-    NONE,
+    SUCCESS,
     TILT,
+    UNDECIDED,
     UNSTABLE,
+    StepwiseTracker,
     VerdictParams,
-    VerdictTracker,
     final_verdicts,
     lean_yaw,
     tilt_angle,
@@ -21,44 +26,6 @@ from wiregrasp_batch.physics.verdicts import (
 
 VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
                    fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0)
-
-
-def stepwise(tr: VerdictTracker, times, pos, quat, vel, pen):
-    """The module docstring's rules, one step at a time (the tracker before vectorising)."""
-    vp = tr.vp
-    for s in range(len(times)):
-        t = float(times[s])
-        live = tr.code == NONE
-        tr.pen_bed[live] = np.maximum(tr.pen_bed[live], pen[live, s, 0])
-        tr.pen_wire[live] = np.maximum(tr.pen_wire[live], pen[live, s, 1])
-        with np.errstate(invalid="ignore", over="ignore"):
-            finite = (np.isfinite(pos[:, s]).all(1) & np.isfinite(quat[:, s]).all(1)
-                      & np.isfinite(vel[:, s]).all(1))
-            speed = np.linalg.norm(np.where(finite[:, None], vel[:, s, :3], 0.0), axis=1)
-        ok = finite & (speed <= vp.max_speed_m_s)
-        new = live & ~ok
-        tr.code[new], tr.t_fail[new] = UNSTABLE, t
-        good = live & ok
-        z = np.where(good, pos[:, s, 2], 0.0)
-        rel = z - (tr.wire_z0 + wire_rise(t, vp))
-        if t <= vp.settle_s:
-            tr.ref_rel[good], tr.ref_z[good] = rel[good], z[good]
-            tr.ref_q[good] = quat[good, s]
-            continue
-        slip = np.maximum(tr.ref_rel - rel - vp.slack_m, 0.0)
-        ang = tilt_angle(np.where(good[:, None], quat[:, s], tr.ref_q), tr.ref_q)
-        tr.max_slip[good] = np.maximum(tr.max_slip[good], slip[good])
-        tr.max_tilt[good] = np.maximum(tr.max_tilt[good], ang[good])
-        lean, yaw = lean_yaw(np.where(good[:, None], quat[:, s], tr.ref_q), tr.ref_q)
-        tr.max_lean_yaw[good] = np.maximum(tr.max_lean_yaw[good],
-                                           np.stack([lean, yaw], axis=1)[good])
-        new = good & (rel - tr.ref_rel > vp.fall_m)
-        tr.code[new], tr.t_fail[new] = UNSTABLE, t
-        new = good & (tr.code == NONE) & (slip > vp.fall_m)
-        tr.code[new], tr.t_fail[new] = FALL, t
-        new = good & (tr.code == NONE) & (ang > vp.tilt_rad)
-        tr.code[new], tr.t_fail[new] = TILT, t
-        tr.rise[good] = z[good] - tr.ref_z[good]
 
 
 def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
@@ -98,17 +65,16 @@ def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
 def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
     t, pos, quat, vel, pen = trajectories(seed=seed)
     nw = pos.shape[0]
-    ref = VerdictTracker(nw, VP, np.zeros(nw))
-    stepwise(ref, t, pos, quat, vel, pen)
-    assert set(np.unique(ref.code)) == {NONE, FALL, TILT, UNSTABLE}  # every rule fires
+    ref = StepwiseTracker(nw, VP, np.zeros(nw))
+    ref.update(t, pos, quat, vel, pen)
+    assert set(np.unique(ref.code)) == {UNDECIDED, FALL, TILT, UNSTABLE}  # every rule fires
     rng = np.random.default_rng(seed)
     cuts = np.sort(rng.choice(np.arange(1, len(t)), 9, replace=False))
     for bounds in ([0, len(t)], [0, *cuts, len(t)], [0, 99, 100, 101, len(t)]):
         tr = VerdictTracker(nw, VP, np.zeros(nw))
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b])
-        for name in ("code", "t_fail", "max_tilt", "max_slip", "max_lean_yaw", "ref_rel",
-                     "ref_z", "ref_q", "rise", "pen_bed", "pen_wire"):
+        for name in NAMES:  # every field of the per-world state
             assert np.array_equal(getattr(tr, name), getattr(ref, name), equal_nan=True), name
 
 
@@ -126,10 +92,14 @@ def test_tracker_updates_only_the_worlds_it_is_given():
     part.update(t[200:], pos[sub, 200:], quat[sub, 200:], vel[sub, 200:], pen[sub, 200:],
                 worlds=sub)
     others = np.setdiff1d(np.arange(nw), sub)
+    fresh = VerdictTracker(nw, VP, np.zeros(nw))
+    assert fresh.code.tolist() == [UNDECIDED] * nw
     for name in ("code", "t_fail", "max_tilt", "max_slip", "rise", "pen_wire"):
         a, b = getattr(part, name), getattr(full, name)
         assert np.array_equal(a[sub], b[sub], equal_nan=True), name
-        assert not np.any(a[others]), name  # never touched: still zero
+        # never touched: still at the reset value (zero, the code undecided)
+        assert np.array_equal(a[others], getattr(fresh, name)[others]), name
+        assert name == "code" or not np.any(a[others]), name
 
 
 def test_lean_and_yaw_split_a_rotation_about_the_vertical():
@@ -182,73 +152,57 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
 
 def test_verdict_kernel_matches_numpy_reference():
     wp = pytest.importorskip("warp")
-    from wiregrasp_batch.kernels import lift
-    from wiregrasp_batch.physics.warp_batch import verdict_inputs
+    from wiregrasp_batch.physics import lift_kernels as lift
+    from wiregrasp_batch.physics import state
 
     t, pos, quat, vel = synthetic()
     nworld, nstep = pos.shape[:2]
-    wire_z0 = np.zeros(nworld)
-    ref = VerdictTracker(nworld, VP, wire_z0)
+    ref = VerdictTracker(nworld, VP, np.zeros(nworld))
     ref.update(t, pos, quat, vel)
     with wp.ScopedDevice("cpu"):
-        z = lambda dtype=float: wp.zeros(nworld, dtype=dtype)  # noqa: E731
-        code, t_fail, mtilt, mslip, rrel, rz, rise = z(int), z(), z(), z(), z(), z(), z()
-        rq = wp.array(np.tile([1, 0, 0, 0], (nworld, 1)).astype(np.float32), dtype=wp.vec4)
-        qpos = wp.zeros((nworld, 7), dtype=float)
-        qvel = wp.zeros((nworld, 6), dtype=float)
-        time = wp.zeros(nworld, dtype=float)
-        wz0 = wp.array(wire_z0.astype(np.float32), dtype=float)
-        d_overflow, overflow = z(int), z(int)
-        steady, t_dec, win_n = z(int), z(), wp.full(nworld, -1, dtype=int)
-        win_pos = wp.zeros(nworld, dtype=wp.vec3)
-        win_q, win_max = wp.zeros(nworld, dtype=wp.vec4), wp.zeros(nworld, dtype=wp.vec4)
-        step, mly = z(int), wp.zeros(nworld, dtype=wp.vec2)
+        names = kernel_names(VP, nworld, nstep)
         for s in range(nstep):
-            qpos.assign(np.concatenate([pos[:, s], quat[:, s]], axis=1).astype(np.float32))
-            qvel.assign(vel[:, s].astype(np.float32))
-            time.assign(np.full(nworld, t[s], np.float32))
             # world 4 overflows from the start; world 1 only at the last step, after its fall
-            d_overflow.assign(np.array([0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0], np.int32))
-            wp.launch(lift.verdict_step, dim=nworld,
-                      inputs=[0, 0, *verdict_inputs(VP, nstep), time, qpos, qvel, wz0, d_overflow],
-                      outputs=[code, t_fail, mtilt, mslip, mly, rrel, rz, rq, rise, overflow,
-                               steady, t_dec, win_n, win_pos, win_q, win_max, step])
-        counts = wp.zeros(4, dtype=int)
-        untrusted = z(int)
+            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s],
+                        [0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0])
+        k = world_state(names)
         t_end = float(t[-1])
         min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
-        pen = wp.array(np.array([0, 0, 0, 0, 0, 1e-3, 0], np.float32), dtype=float)  # world 5 deep
-        k_code_pre = code.numpy().copy()
         # overflow bits and metrics are frozen at the failure: world 1's late overflow is not
         # seen, world 2's tilt stops at the step that crossed 10 degrees (of its 20)
-        assert overflow.numpy().tolist() == [0, 0, 0, 0, 8, 0, 0]
+        assert k["overflow"].tolist() == [0, 0, 0, 0, 8, 0, 0]
         step_deg = 20.0 / (nstep - 1)
-        assert 10.0 < math.degrees(mtilt.numpy()[2]) <= 10.0 + step_deg + 1e-3
-        # each world's grasp collected (world w runs grasp w): final verdicts per grasp
-        res_ly = wp.zeros(nworld, dtype=wp.vec2)
-        slot, res = wp.array(np.arange(nworld, dtype=np.int32)), [z(int), z(), z(), z(), z(),
-                                                                  res_ly, z(), z(), z(),
-                                                                  untrusted, z(int)]
-        wp.launch(lift.collect, dim=nworld,
-                  inputs=[nworld, nstep, 1, 0, t_end, min_rise, 0.8e-3, 8, code, steady, step,
-                          t_fail, t_dec, mtilt, mslip, mly, rise, z(), pen, overflow],
-                  outputs=[slot, z(int), *res, counts, wp.zeros(2, dtype=int)])
-        code = res[0]
-    assert np.array_equal(k_code_pre, ref.code)
-    assert k_code_pre.tolist() == [NONE, FALL, TILT, UNSTABLE, FALL, NONE, UNSTABLE]
-    assert np.allclose(mtilt.numpy(), ref.max_tilt, atol=1e-4)
-    assert np.allclose(mly.numpy(), ref.max_lean_yaw, atol=1e-4)
-    assert np.allclose(res_ly.numpy(), ref.max_lean_yaw, atol=1e-4)  # collected per grasp
-    assert np.allclose(mslip.numpy(), ref.max_slip, atol=2e-6)
-    assert np.allclose(rise.numpy(), ref.rise, atol=2e-6)
-    fail = ref.code != NONE
-    assert np.allclose(t_fail.numpy()[fail], ref.t_fail[fail], atol=1e-6)
+        assert 10.0 < math.degrees(k["max_tilt"][2]) <= 10.0 + step_deg + 1e-3
+        # each world's grasp collected (world w runs grasp w): final verdicts per grasp; world
+        # 5 went deep into a wire
+        floats = names["world_float"].numpy()
+        floats[state.ROW["pen_wire"]] = [0, 0, 0, 0, 0, 1e-3, 0]
+        names["world_float"].assign(floats)
+        for kind in state.KINDS:
+            names[f"res_{kind}"] = wp.zeros_like(names[f"world_{kind}"])
+        names.update(res_untrusted=wp.zeros(nworld, dtype=int), counts=wp.zeros(4, dtype=int),
+                     progress=wp.zeros(2, dtype=int), reset=wp.zeros(nworld, dtype=int),
+                     slot=wp.array(np.arange(nworld, dtype=np.int32)), ngrasp=nworld,
+                     retire=1, flush=0, end_s=t_end, min_rise_m=min_rise, max_pen_m=0.8e-3,
+                     overflow_mask=8)
+        lift.launch(lift.collect, nworld, names)
+        res = world_state(names, "res")
+        counts = names["counts"].numpy()
+    assert np.array_equal(k["code"], ref.code)
+    assert k["code"].tolist() == [UNDECIDED, FALL, TILT, UNSTABLE, FALL, UNDECIDED, UNSTABLE]
+    assert np.allclose(k["max_tilt"], ref.max_tilt, atol=1e-4)
+    assert np.allclose(k["max_lean_yaw"], ref.max_lean_yaw, atol=1e-4)
+    assert np.allclose(res["max_lean_yaw"], ref.max_lean_yaw, atol=1e-4)  # collected per grasp
+    assert np.allclose(k["max_slip"], ref.max_slip, atol=2e-6)
+    assert np.allclose(k["rise"], ref.rise, atol=2e-6)
+    fail = ref.code != UNDECIDED
+    assert np.allclose(k["t_fail"][fail], ref.t_fail[fail], atol=1e-6)
     ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
                                  untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
-    assert np.array_equal(code.numpy(), ref_code)
-    assert code.numpy().tolist() == [NONE, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE,
-                                     UNSTABLE]
-    assert counts.numpy().tolist() == np.bincount(ref_code, minlength=4).tolist()
+    assert np.array_equal(res["code"], ref_code)
+    assert res["code"].tolist() == [SUCCESS, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE,
+                                    UNSTABLE]
+    assert counts.tolist() == np.bincount(ref_code, minlength=4).tolist()
 
 
 def test_not_lifted_is_a_fall_in_the_reference():

@@ -3,18 +3,26 @@
 Each decision is a small function of its own: the backend ``auto`` picks, whether a small run
 goes to MuJoCo C from the start, how many worlds fit the device memory and deterministic mode's
 workspace, settling once, the Warp pool with its overflow reruns, and the pool's tail finished
-on MuJoCo C.
+on MuJoCo C. The Warp pool (``warp_batch``, which imports warp and mujoco_warp) is imported
+where a Warp backend runs, so that MuJoCo C needs neither.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from wiregrasp_batch.physics.types import BatchResult
+from wiregrasp_batch.physics.codes import UNDECIDED
+from wiregrasp_batch.physics.mujoco_c import run_mujoco, settle_mujoco
+from wiregrasp_batch.physics.scene import buffer_sizes
+from wiregrasp_batch.physics.settle import (
+    displacement_bound_m,
+    part_radius_m,
+    settle_steps,
+    settled_start_holds,
+)
+from wiregrasp_batch.physics.types import RESULT_FIELDS, BatchResult
+from wiregrasp_batch.physics.verdicts import count_verdicts
 
-# The per-grasp arrays of a BatchResult that a rerun or a hand-over writes back.
-RESULT_FIELDS = ("code", "t_fail_s", "t_decided_s", "max_tilt_rad", "max_slip_m",
-                 "max_lean_rad", "max_yaw_rad", "rise_m", "pen_wire_m", "pen_bed_m", "untrusted")
 MAX_BUFFER_RETRIES = 2  # reruns of an overflowing batch, each with doubled buffers
 MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
 # Bytes of warp's deterministic sort-reduce workspace per world and constraint row (one
@@ -63,8 +71,6 @@ def worlds_in_memory_budget(mjm, info, sim, device: str, probe: int = 64) -> int
     import mujoco_warp as mjw
     import warp as wp
 
-    from wiregrasp_batch.physics.scene import buffer_sizes
-
     nconmax, njmax = buffer_sizes(info, sim, 2 ** MAX_BUFFER_RETRIES)
     dev = wp.get_device(device)
     with wp.ScopedDevice(device):
@@ -85,8 +91,6 @@ def deterministic_max_worlds(njmax: int) -> int:
 def warp_pool_size(mjm, info, sim, device: str, n: int, notes: list) -> int:
     """Worlds of the Warp pool for ``n`` grasps: ``--max-worlds``, capped by the device memory
     budget on a GPU and by deterministic mode's workspace; each cap that bites adds a note."""
-    from wiregrasp_batch.physics.scene import buffer_sizes
-
     chunk = sim.max_worlds
     if device != "cpu":
         chunk = min(chunk, worlds_in_memory_budget(mjm, info, sim, device))
@@ -106,14 +110,7 @@ def settled_start(live, code: int, mjm, info, tip_gap_m: float, notes: list):
     world may start from it, else None with a note (then every world settles on its own): the
     settling world failed or overflowed its buffers, or its part moved more than half the tip
     gap (``settle.settled_start_holds``: a hook might have touched it somewhere)."""
-    from wiregrasp_batch.physics.settle import (
-        displacement_bound_m,
-        part_radius_m,
-        settled_start_holds,
-    )
-    from wiregrasp_batch.physics.verdicts import NONE
-
-    if code != NONE or bool(live.untrusted[0]):
+    if code != UNDECIDED or bool(live.untrusted[0]):
         notes.append("settling once: the settling world failed or overflowed its buffers; "
                      "every world settles on its own")
         return None
@@ -134,18 +131,13 @@ def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, not
     grasps: one world settled on the backend that lifts them (MuJoCo C, or the Warp
     ``device``), as a one-world LiveState every world starts from; None where each world
     settles on its own (:func:`settled_start`)."""
-    from wiregrasp_batch.physics.settle import settle_steps
-
     if not sim.settle_once or len(poses.xy_m) < 2:
         return None
     nsettle = settle_steps(vp.settle_s, sim.timestep_s)
     xy, yaw = poses.xy_m[0], poses.yaw_rad[0]
     if backend == "mujoco":
-        from wiregrasp_batch.physics.mujoco_c import settle_mujoco
-
         live, code, _ = settle_mujoco(mjm, info, xy, yaw, vp, nsettle)
     else:
-        from wiregrasp_batch.physics.scene import buffer_sizes
         from wiregrasp_batch.physics.warp_batch import settle_warp
 
         live, code, _ = settle_warp(mjm, info, xy, yaw, vp, device, *buffer_sizes(info, sim),
@@ -165,8 +157,6 @@ def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handove
     progress (``WarpBatch.run``). ``variation``: each grasp's physics (trials; then one world
     per grasp, and no shared settled state). Returns (BatchResult of every grasp, LiveState or
     None: the running grasps handed over, to finish with :func:`finish_on_cpu`)."""
-    from wiregrasp_batch.physics.scene import buffer_sizes
-    from wiregrasp_batch.physics.verdicts import count_verdicts
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     todo, res, live = np.arange(len(xy)), None, None
@@ -217,9 +207,6 @@ def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread
     """Finish a batch's undecided worlds (``live``, a LiveState handed over by the GPU) on
     MuJoCo C and write their outcome into ``res``; counts are recounted. ``variation``: every
     grasp's physics (trials), or None."""
-    from wiregrasp_batch.physics.mujoco_c import run_mujoco
-    from wiregrasp_batch.physics.verdicts import count_verdicts
-
     w = live.worlds
     t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live,
                    variation=None if variation is None else variation.take(w))

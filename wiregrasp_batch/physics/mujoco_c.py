@@ -4,10 +4,11 @@ The reference in tests and the baseline in benchmarks. The hooks' bases are moca
 poses come in as (constant) controls; their slide joints' position and velocity are written
 into each rollout's start state (``drive.py``) and coast through it on their large armature, so
 a rollout never spans a change of the hooks' speed (``_groups``). Verdicts come from the NumPy
-twin of the Warp kernels (``verdicts.py``), penetration from contact sensors. Rolled out in time
-chunks so memory stays bounded for long lifts, and so that decided worlds (failed, or proven
-steady by the early success rule) drop out of the rollout. ``settle_mujoco`` settles one world,
-whose state every world can start from.
+twin of the Warp kernels (``tracker.VerdictTracker``), penetration from contact sensors. Rolled
+out in time chunks so memory stays bounded for long lifts, and so that decided worlds (failed,
+or proven steady by the early success rule) drop out of the rollout. ``settle_mujoco`` settles
+one world, whose state every world can start from. Imports mujoco where it runs, so that the
+commands that simulate nothing never load it.
 """
 
 from __future__ import annotations
@@ -20,10 +21,11 @@ import numpy as np
 
 from wiregrasp_batch.physics.drive import drive_state, speed_changes
 from wiregrasp_batch.physics.scene import PEN_SENSORS
-from wiregrasp_batch.physics.types import BatchResult
+from wiregrasp_batch.physics.tracker import VerdictTracker
+from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
+from wiregrasp_batch.physics.variations import host_models, tip_z
 from wiregrasp_batch.physics.verdicts import (
     VerdictParams,
-    VerdictTracker,
     count_verdicts,
     decision_times,
     final_verdicts,
@@ -85,12 +87,10 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     one ``mj_step`` at a time, so that its solver warm start is MuJoCo's own (what a rollout
     carries from step to step).
 
-    Returns (LiveState of the one world at step ``nsettle``, its verdict code: ``NONE``, or
-    ``UNSTABLE`` if it blew up while settling, with its failure time).
+    Returns (LiveState of the one world at step ``nsettle``, its verdict code:
+    ``UNDECIDED``, or ``UNSTABLE`` if it blew up while settling, with its failure time).
     """
     import mujoco
-
-    from wiregrasp_batch.physics.types import LiveState
 
     mjm = no_autoreset(mjm)
     dt = float(mjm.opt.timestep)
@@ -111,16 +111,8 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
     if nsettle:
         tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen)
-    live = LiveState(
-        worlds=np.zeros(1, np.int64), step=np.full(1, nsettle), time=np.full(1, d.time),
-        qpos=d.qpos[None].copy(),
-        qvel=d.qvel[None].copy(), qacc_warmstart=d.qacc_warmstart[None].copy(),
-        t_fail=tracker.t_fail, max_tilt=tracker.max_tilt, max_slip=tracker.max_slip,
-        max_lean_yaw=tracker.max_lean_yaw,
-        ref_rel=tracker.ref_rel, ref_z=tracker.ref_z, ref_quat=tracker.ref_q,
-        rise=tracker.rise, pen_bed=tracker.pen_bed, pen_wire=tracker.pen_wire,
-        untrusted=np.zeros(1, bool), win_n=tracker.win_n, win_pos=tracker.win_pos,
-        win_quat=tracker.win_q, win_max=tracker.win_max)
+    live = live_state(np.zeros(1, np.int64), np.full(1, d.time), d.qpos[None].copy(),
+                      d.qvel[None].copy(), d.qacc_warmstart[None].copy(), tracker.values())
     return live, int(tracker.code[0]), float(tracker.t_fail[0])
 
 
@@ -166,13 +158,13 @@ def _groups(step, nstep: int, breaks=()):
 
 class _Ctx:
     """What every rollout of ``_run`` reads and updates: the model, the hooks' start poses
-    (k, 4, 3) and quaternions (k, 4, 4), the tracker and each world's FULLPHYSICS state, step
-    count and warm start."""
+    (k, 4, 3) and quaternions (k, 4, 4), the tracker (with each world's step count) and each
+    world's FULLPHYSICS state and warm start."""
 
-    def __init__(self, mjm, info, vp, pos0, quat, tracker, state, step, warm, datas, on_chunk,
+    def __init__(self, mjm, info, vp, pos0, quat, tracker, state, warm, datas, on_chunk,
                  models=None, which=None):
         self.mjm, self.info, self.vp, self.pos0, self.quat = mjm, info, vp, pos0, quat
-        self.tracker, self.state, self.step, self.warm = tracker, state, step, warm
+        self.tracker, self.state, self.step, self.warm = tracker, state, tracker.step, warm
         self.datas, self.on_chunk = datas, on_chunk
         # per-world models (trials): the distinct ones and each world's, else None
         self.models, self.which = models, which
@@ -206,9 +198,8 @@ def _roll(r, c: _Ctx, run, n: int) -> None:
              traj[:, :, da:da + 6], pen)
     if c.on_chunk is not None:
         c.on_chunk(*chunk, run)
-    c.tracker.update(*chunk, worlds=run)
+    c.tracker.update(*chunk, worlds=run)  # counts the worlds' n steps
     c.state[run] = traj[:, -1]
-    c.step[run] += n
     _apply_jumps(c.tracker, run, traj, c.state, c.step, c.warm, before, n, qa, c.mjm, c.vp)
 
 
@@ -217,8 +208,6 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     import mujoco
     from mujoco import rollout
 
-    from wiregrasp_batch.physics.variations import host_models, tip_z
-
     t0 = time.perf_counter()
     nw = len(hook_xy)
     nthread = nthread or os.cpu_count() or 1
@@ -226,20 +215,18 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     pos0, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
     models, which = (None, None) if variation is None else host_models(mjm, info, variation)
     state = _initial_states(mjm, pos0, quat, dt, start)
-    step = np.zeros(nw, np.int64) if start is None else np.asarray(start.step, np.int64).copy()
     tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
     # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
     # step (mujoco.rollout otherwise starts every chunk cold).
     warm = np.zeros((nw, mjm.nv))
-    untrusted0 = np.zeros(nw, bool)
-    if start is not None:
+    if start is not None:  # each world's step count and verdict state go on
         tracker.load(start)
-        warm, untrusted0 = np.array(start.qacc_warmstart), np.asarray(start.untrusted, bool)
+        warm = np.array(start.qacc_warmstart)
+    step = tracker.step
     datas = [mujoco.MjData(mjm) for _ in range(nthread)]
     timings = {"allocate": time.perf_counter() - t0}
     t0 = time.perf_counter()
-    ctx = _Ctx(mjm, info, vp, pos0, quat, tracker, state, step, warm, datas, on_chunk, models,
-               which)
+    ctx = _Ctx(mjm, info, vp, pos0, quat, tracker, state, warm, datas, on_chunk, models, which)
     breaks = speed_changes(vp, dt, nstep)
     with rollout.Rollout(nthread=nthread) as r:
         while True:
@@ -254,18 +241,15 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     timings["step"] = time.perf_counter() - t0
     t_end = nstep * dt
     # Penetration deeper than the wire is thick (NaN included), or an earlier backend's overflow
-    untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m) | untrusted0
-    code, t_fail = final_verdicts(tracker.code, tracker.t_fail, tracker.rise, t_end, vp,
-                                  untrusted, tracker.steady, tracker.t_decided)
-    return BatchResult(code=code, t_fail_s=t_fail,
-                       t_decided_s=decision_times(code, t_fail, t_end, tracker.steady,
-                                                  tracker.t_decided),
-                       max_tilt_rad=tracker.max_tilt, max_slip_m=tracker.max_slip,
-                       max_lean_rad=tracker.max_lean_yaw[:, 0],
-                       max_yaw_rad=tracker.max_lean_yaw[:, 1],
-                       rise_m=tracker.rise, pen_wire_m=tracker.pen_wire,
-                       pen_bed_m=tracker.pen_bed, untrusted=untrusted,
-                       counts=count_verdicts(code), timings_s=timings)
+    untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m) | (tracker.overflow != 0)
+    values = tracker.values()
+    values["code"], values["t_fail"] = final_verdicts(
+        tracker.code, tracker.t_fail, tracker.rise, t_end, vp, untrusted, tracker.steady,
+        tracker.t_decided)
+    values["t_decided"] = decision_times(values["code"], values["t_fail"], t_end,
+                                         tracker.steady, tracker.t_decided)
+    return BatchResult(**result_arrays(values, untrusted), counts=count_verdicts(values["code"]),
+                       timings_s=timings)
 
 
 def _apply_jumps(tracker, run, traj, state, step, warm, before, n, qa, mjm, vp):

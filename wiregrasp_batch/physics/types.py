@@ -1,106 +1,106 @@
-"""Result types shared by the simulation backends (Warp and MuJoCo C). Pure data."""
+"""Result types shared by the simulation backends (Warp and MuJoCo C), their fields taken from
+the per-world state table (``state.FIELDS``). Pure data.
+
+:class:`LiveState`: the undecided worlds of a batch handed from one backend to another
+mid-lift: ``worlds``, the MuJoCo state of :data:`DATA_FIELDS` and every exported field of the
+table. :class:`BatchResult`: the per-grasp outcome of a batch: the table's result arrays
+(:data:`RESULT_FIELDS`), ``untrusted``, and the batch's counts, timings and notes.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
 
 import numpy as np
 
+from wiregrasp_batch.physics import state
 
-@dataclass
-class BatchResult:
-    """Per-world outcome of one batch (any backend).
+DATA_FIELDS = (
+    ("time", "(k,) float64", "Each world's time, s (``step * timestep`` up to the backend's "
+                             "rounding: MuJoCo C and Warp add the timestep step by step)."),
+    ("qpos", "(k, nq) float64", "Positions."),
+    ("qvel", "(k, nv) float64", "Velocities."),
+    ("qacc_warmstart", "(k, nv) float64", "The solver's warm start for the next step."),
+)
+"""The MuJoCo state a hand-over carries besides the verdict state: name, shape, meaning."""
 
-    Attributes
-    ----------
-    code : (n,) int32
-        Final verdict codes (verdicts.NONE/FALL/TILT/UNSTABLE).
-    t_fail_s, max_tilt_rad, max_slip_m, rise_m : (n,) float64
-        Failure time (s), largest tilt (rad) and slip (m) up to the decision (a failure, an
-        early success, or the end), and the part's rise at the last judged step (m).
-    max_lean_rad, max_yaw_rad : (n,) float64
-        The largest lean (tip of the vertical) and yaw (turn about it) of the part's rotation
-        since settling, up to the decision, rad (``verdicts.lean_yaw``; ``max_tilt_rad`` is the
-        paper's total rotation).
-    t_decided_s : (n,) float64
-        When the verdict was decided, s: the failure, the early success (steady state
-        proven), or the end of the lift.
-    pen_wire_m, pen_bed_m : (n,) float64 or None
-        Deepest part-wire and part-bed penetration, m (None where not measured).
-    untrusted : (n,) bool
-        Worlds whose simulation could not be trusted (overflow, deep penetration).
-    counts : dict
-        Verdict name -> count, reduced on the device.
-    """
-
-    code: np.ndarray
-    t_fail_s: np.ndarray
-    t_decided_s: np.ndarray
-    max_tilt_rad: np.ndarray
-    max_slip_m: np.ndarray
-    max_lean_rad: np.ndarray
-    max_yaw_rad: np.ndarray
-    rise_m: np.ndarray
-    pen_wire_m: np.ndarray | None
-    pen_bed_m: np.ndarray | None
-    untrusted: np.ndarray
-    counts: dict
-    timings_s: dict = field(default_factory=dict)
-    notes: list = field(default_factory=list)
+RESULT_FIELDS = tuple(name for f in state.FIELDS for name in f.result) + ("untrusted",)
+"""The per-grasp arrays of a BatchResult (those a rerun or a hand-over writes back)."""
 
 
-@dataclass
-class LiveState:
-    """The undecided worlds of a batch handed from one backend to another mid-lift.
+def _shape(f: state.Field, n: str = "k") -> str:
+    return f"({', '.join([n, *map(str, f.shape)])}{',' if not f.shape else ''})"
 
-    Attributes
-    ----------
-    worlds : (k,) int
-        Their indices in the batch (the grasps they run).
-    step : (k,) int
-        Steps of its lift each world has done.
-    time : (k,) float64
-        Each world's time, s (``step * timestep`` up to the backend's rounding: MuJoCo C and
-        Warp add the timestep step by step).
-    qpos, qvel, qacc_warmstart : (k, nq), (k, nv), (k, nv) float64
-    t_fail, max_tilt, max_slip, ref_rel, ref_z, rise, pen_bed, pen_wire : (k,) float64
-        Verdict state (as ``verdicts.VerdictTracker``), SI units.
-    max_lean_yaw : (k, 2) float64
-    ref_quat : (k, 4) float64
-    untrusted : (k,) bool
-        Already untrusted (a buffer overflowed) on the first backend.
-    win_n : (k,) int
-    win_pos : (k, 3) float64
-    win_quat, win_max : (k, 4) float64
-        The early success rule's window (as ``verdicts.VerdictTracker``).
-    """
 
-    worlds: np.ndarray
-    step: np.ndarray
-    time: np.ndarray
-    qpos: np.ndarray
-    qvel: np.ndarray
-    qacc_warmstart: np.ndarray
-    t_fail: np.ndarray
-    max_tilt: np.ndarray
-    max_slip: np.ndarray
-    max_lean_yaw: np.ndarray
-    ref_rel: np.ndarray
-    ref_z: np.ndarray
-    ref_quat: np.ndarray
-    rise: np.ndarray
-    pen_bed: np.ndarray
-    pen_wire: np.ndarray
-    untrusted: np.ndarray
-    win_n: np.ndarray
-    win_pos: np.ndarray
-    win_quat: np.ndarray
-    win_max: np.ndarray
+def _attributes(entries) -> str:
+    return "\n".join(f"    {name} : {shape}\n        {doc}" for name, shape, doc in entries)
 
-    def take(self, rows) -> LiveState:
-        """The state of some of these worlds (rows: indices into this state)."""
-        import dataclasses
 
-        rows = np.asarray(rows)
-        return LiveState(**{f.name: np.asarray(getattr(self, f.name))[rows]
-                            for f in dataclasses.fields(self)})
+def _take(self, rows):
+    """The state of some of these worlds (rows: indices into this state)."""
+    rows = np.asarray(rows)
+    return type(self)(**{f.name: np.asarray(getattr(self, f.name))[rows]
+                         for f in dataclasses.fields(self)})
+
+
+def _untrusted(self) -> np.ndarray:
+    """(k,) bool: already untrusted on the first backend (an overflow bit set)."""
+    return np.asarray(self.overflow) != 0
+
+
+_LIVE = [("worlds", "(k,) int", "Their indices in the batch (the grasps they run).")]
+_LIVE += list(DATA_FIELDS)
+_LIVE += [(f.name, _shape(f) + " " + ("int64" if f.kind == "int" else "float64"), f.doc)
+          for f in state.EXPORTED]
+
+LiveState = dataclasses.make_dataclass(
+    "LiveState", [(name, np.ndarray) for name, _, _ in _LIVE],
+    namespace={"__module__": __name__, "take": _take, "untrusted": property(_untrusted),
+               "__doc__": "The undecided worlds of a batch handed from one backend to another "
+                          "mid-lift.\n\n    Attributes\n    ----------\n" + _attributes(_LIVE)})
+
+
+def _result_entries():
+    out = []
+    for f in state.FIELDS:
+        for i, name in enumerate(f.result):
+            part = f" (component {i})" if len(f.result) > 1 else ""
+            dtype = "int32" if f.kind == "int" else "float64"
+            out.append((name, f"(n,) {dtype}", f.doc + part))
+    out.append(("untrusted", "(n,) bool", "Worlds whose simulation could not be trusted "
+                                          "(overflow, deep penetration): unstable."))
+    out.append(("counts", "dict", "Verdict name -> count, reduced on the device."))
+    out.append(("timings_s", "dict", "Seconds per phase of the backend."))
+    out.append(("notes", "list of str", "What a user should know (overflows, ...)."))
+    return out
+
+
+BatchResult = dataclasses.make_dataclass(
+    "BatchResult",
+    [(name, np.ndarray) for name in RESULT_FIELDS] + [
+        ("counts", dict), ("timings_s", dict, dataclasses.field(default_factory=dict)),
+        ("notes", list, dataclasses.field(default_factory=list))],
+    namespace={"__module__": __name__,
+               "__doc__": "Per-grasp outcome of one batch (any backend).\n\n    Attributes\n"
+                          "    ----------\n" + _attributes(_result_entries())})
+
+
+def live_state(worlds, time, qpos, qvel, qacc_warmstart, values: dict) -> LiveState:
+    """A LiveState of k worlds: their indices, MuJoCo state and ``values`` (name -> (k, ...)
+    array of at least every exported field)."""
+    return LiveState(worlds=worlds, time=time, qpos=qpos, qvel=qvel,
+                     qacc_warmstart=qacc_warmstart,
+                     **{f.name: values[f.name] for f in state.EXPORTED})
+
+
+def result_arrays(values: dict, untrusted) -> dict:
+    """The per-grasp arrays of a BatchResult (:data:`RESULT_FIELDS` -> array) from ``values``
+    (name -> (n, ...) array of every field with a result, final verdicts already applied):
+    codes int32, the rest float64, a vector split into its components."""
+    out = {}
+    for f in (f for f in state.FIELDS if f.result):
+        a = np.asarray(values[f.name], np.int32 if f.kind == "int" else np.float64)
+        for i, name in enumerate(f.result):
+            out[name] = a[:, i] if len(f.result) > 1 else a
+    out["untrusted"] = np.asarray(untrusted, bool)
+    return out

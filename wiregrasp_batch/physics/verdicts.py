@@ -1,4 +1,5 @@
-"""Grasp verdicts from part trajectories: the NumPy reference of the Warp kernels. Pure.
+"""Grasp verdicts from part trajectories: the rules, and :class:`StepwiseTracker`, their
+specification applied one step at a time. Pure.
 
 Per world and step, after the part has settled (t > settle_s):
 
@@ -18,9 +19,9 @@ Per world and step, after the part has settled (t > settle_s):
 The first failure decides a world: it is recorded with its time, and from then on the world is
 frozen: ``max_tilt``, ``max_slip``, its penetration and its overflow bits are those up to the
 failure, whatever the part does afterwards. So the backends may retire a failed world (park its
-part, see kernel ``park_failed``) without changing any verdict, and a grasp that plainly fell
-is reported as a fall even if the tumbling part later upsets the simulation. A world succeeds
-when nothing failed and the part rose by at least half the hooks' rise.
+part, kernel ``lift_kernels.park_failed``) without changing any verdict, and a grasp that
+plainly fell is reported as a fall even if the tumbling part later upsets the simulation. A
+world succeeds when nothing failed and the part rose by at least half the hooks' rise.
 
 **Early success** (``VerdictParams.steady_steps`` > 0): a world is also decided, as a success,
 once it is proven steady. It must have been picked up: the part rose above its settled height by
@@ -47,40 +48,25 @@ everything relative to the hooks unchanged, and it is simulated through the stop
 in the hold proves it steady (no window opens that would straddle the stop). A decided success
 is frozen like a failure: its metrics are those up to the decision, and the final rules count
 it a success without the half-rise.
+
+Three implementations apply these rules: :class:`StepwiseTracker` (here, one step at a time:
+the specification), ``tracker.VerdictTracker`` (its vectorised NumPy twin, the MuJoCo C
+backend's, tested against it bit for bit) and the Warp kernels of ``lift_kernels`` (float32,
+tested against the twin). The state they keep per world is ``state.FIELDS``; a world's code is
+``UNDECIDED`` until a failure rule fires, its ``finish`` ``Finish.STEADY`` once proven steady.
 """
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
 
+from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
+from wiregrasp_batch.physics.state import HostState
 
-class Verdict(enum.IntEnum):
-    """A grasp's verdict code, the same in the Warp kernels (``kernels.lift`` derives its
-    constants from this class), the NumPy twin and the MuJoCo C backend."""
-
-    SUCCESS = 0
-    """No failure. While the lift runs: not decided yet; after the final rules, a success."""
-    FALL = 1
-    """The part dropped below the wires by more than the fall threshold, or never rose."""
-    TILT = 2
-    """The part turned from its settled orientation by more than the tilt threshold."""
-    UNSTABLE = 3
-    """The simulation is not trustworthy for this world: NaN/Inf, runaway speed, part thrown
-    above the wires, a contact or constraint buffer overflow, or penetration deeper than the
-    wire is thick."""
-
-    @property
-    def label(self) -> str:
-        """The verdict's name in results files and summaries ('success', 'fall', ...)."""
-        return self.name.lower()
-
-
-# The kernels' names for the codes: NONE reads "no failure (yet)".
-NONE, FALL, TILT, UNSTABLE = Verdict.SUCCESS, Verdict.FALL, Verdict.TILT, Verdict.UNSTABLE
-PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (kernels.lift too)
+SUCCESS, FALL, TILT, UNSTABLE = Verdict.SUCCESS, Verdict.FALL, Verdict.TILT, Verdict.UNSTABLE
+PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (lift_kernels)
 JUMP_LEAD_S = 0.01  # a world jumping over its steady rise lands this long before the stop, s
 
 
@@ -213,8 +199,17 @@ def lean_yaw(q, q_ref):
     return lean, 2.0 * np.arctan2(np.abs(uz), np.abs(w))
 
 
-class VerdictTracker:
-    """Streaming verdicts over chunks of steps (the NumPy twin of kernel ``verdict_step``).
+
+
+class StepwiseTracker(HostState):
+    """The rules of the module docstring applied one step at a time: the specification of the
+    verdicts, written to be read (``tracker.VerdictTracker`` is its vectorised twin, the same
+    bits; the Warp kernels in ``lift_kernels`` apply the same rule in float32).
+
+    Each step of each world still undecided: its contacts count towards the penetration; a
+    NaN/Inf or runaway state is unstable; while settling, the state is the reference; after
+    settling the metrics grow, the failure rules decide (:meth:`_judge`), and the early success
+    rule's window takes the step (:meth:`_window`). Vectorised over the worlds only.
 
     Parameters
     ----------
@@ -225,22 +220,7 @@ class VerdictTracker:
 
     Attributes
     ----------
-    code : (nworld,) int32
-        Failure code (``NONE``: no failure so far).
-    max_lean_yaw : (nworld, 2) float
-        Largest lean and yaw (:func:`lean_yaw`) since settling, rad, up to the decision.
-    steady : (nworld,) bool
-        Decided a success by the early success rule (frozen from then on).
-    t_fail, t_decided : (nworld,) float
-        Time of the failure, of the early success decision, s.
-    win_n : (nworld,) int
-        Steps of the early success rule's open window since its sample (-1: no window open).
-    win_pos, win_q : (nworld, 3), (nworld, 4) float
-        The window's sample: position relative to the hooks (x, y, height relative to the
-        wires; m) and orientation.
-    win_max : (nworld, 4) float
-        Largest change of that position (m), rotation (rad), speed relative to the hooks (m/s)
-        and angular speed (rad/s) in the window so far.
+    (every field of ``state.FIELDS``, (nworld, ...) arrays; ``steady``: ``finish`` STEADY)
     jump_at, jump_by : (nworld,) int
         After ``update``: the chunk step (index along its step axis) at which a world jumped
         over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
@@ -248,329 +228,136 @@ class VerdictTracker:
         by :func:`jump_state`.
     """
 
-    STATE = ("code", "t_fail", "max_tilt", "max_slip", "max_lean_yaw", "ref_rel", "ref_z",
-             "ref_q", "rise", "pen_bed", "pen_wire", "steady", "t_decided", "win_n", "win_pos",
-             "win_q", "win_max")
-
     def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
+        super().__init__(nworld)
         self.vp = vp
-        self.wire_z0 = np.asarray(wire_z0, np.float64)
-        self.code = np.zeros(nworld, np.int32)
-        self.t_fail = np.zeros(nworld)
-        self.max_tilt = np.zeros(nworld)
-        self.max_slip = np.zeros(nworld)
-        self.max_lean_yaw = np.zeros((nworld, 2))
-        self.ref_rel = np.zeros(nworld)
-        self.ref_z = np.zeros(nworld)
-        self.ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (nworld, 1))
-        self.rise = np.zeros(nworld)
-        self.pen_bed = np.zeros(nworld)
-        self.pen_wire = np.zeros(nworld)
-        self.steady = np.zeros(nworld, bool)
-        self.t_decided = np.zeros(nworld)
-        self.win_n = np.full(nworld, -1, np.int64)
-        self.win_pos = np.zeros((nworld, 3))
-        self.win_q = np.zeros((nworld, 4))  # a closed window's state is all zeros
-        self.win_max = np.zeros((nworld, 4))
+        self.wire_z0[:] = wire_z0
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
 
     def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
-        """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
-        world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
+        """Fold in a chunk of steps: times (nstep,) or (k, nstep) s after each step, ascending
+        (per world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
         (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m, optional: the step's deepest
-        part-bed and part-wire penetration (kernel ``max_penetration``: counted up to and
-        including the step a world is decided in). ``worlds`` (k,) int: the tracker's worlds
-        these rows are (default: all, k = nworld); the others are left as they are.
-
-        Vectorised over the chunk's steps (the step-by-step rules of the module docstring, the
-        same bits as applying them one step at a time): the settling steps set the reference,
-        then each world's first failing step decides it and bounds its metrics. The early
-        success rule's window runs step by step, vectorised over the worlds.
-        """
+        part-bed and part-wire penetration. ``worlds`` (k,) int: the worlds these rows are
+        (default: all); the others are left as they are. Every given world's ``step`` counts
+        the chunk's steps, decided or not (as the Warp kernel counts them)."""
         pos = np.asarray(pos)
         k, n = pos.shape[:2]
         times = np.broadcast_to(np.asarray(times, np.float64), (k, n))
         worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
         self.jump_at[worlds] = -1
-        nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
-        for ks in np.unique(nset):  # worlds whose settling ends at the same step of the chunk
-            g = np.flatnonzero(nset == ks)
-            for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
-                if sl.stop > sl.start:
-                    self._segment(times[g, sl], pos[g, sl], quat[g, sl], vel[g, sl],
-                                  None if pen is None else pen[g, sl], settling, worlds[g],
-                                  sl.start)
+        for s in range(n):
+            self.step[worlds] += 1
+            live = ~self.decided()[worlds] & (self.jump_at[worlds] < 0)
+            jumped, by = self._step(worlds[live], times[live, s], pos[live, s], quat[live, s],
+                                    vel[live, s], None if pen is None else pen[live, s])
+            self.jump_at[jumped], self.jump_by[jumped] = s, by
 
-    def _segment(self, times, pos, quat, vel, pen, settling: bool, worlds, offset) -> None:
+    def _step(self, w, t, x, q, v, pen):
+        """One step of undecided worlds ``w``: time (k,), the part's position (k, 3),
+        orientation (k, 4), velocity (k, 6) and the step's penetration (k, 2) or None.
+        Returns the worlds that jump and by how many steps."""
         vp = self.vp
-        n = pos.shape[1]
-        r = np.flatnonzero((self.code[worlds] == NONE) & ~self.steady[worlds]  # not frozen
-                           & (self.jump_at[worlds] < 0))  # nor jumped earlier in the chunk
-        if len(r) == 0:
-            return
-        w = worlds[r]
-        times, pos, quat, vel = times[r], pos[r], quat[r], vel[r]
+        if pen is not None:  # the contacts of every step a world enters undecided count
+            self.pen_bed[w] = np.maximum(self.pen_bed[w], pen[:, 0])
+            self.pen_wire[w] = np.maximum(self.pen_wire[w], pen[:, 1])
         with np.errstate(invalid="ignore", over="ignore"):
-            finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
-                      & np.isfinite(vel).all(2))
-            speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
+            finite = np.isfinite(x).all(1) & np.isfinite(q).all(1) & np.isfinite(v).all(1)
+            speed = np.linalg.norm(np.where(finite[:, None], v[:, :3], 0.0), axis=1)
         ok = finite & (speed <= vp.max_speed_m_s)
-        z = np.where(ok, pos[..., 2], 0.0)
-        rel = z - (self.wire_z0[w, None] + wire_rise(times, vp))
-        rows = np.arange(len(w))
-        if settling:
-            fails = ~ok
-        else:
-            ref_rel, ref_q = self.ref_rel[w], self.ref_q[w]
-            slip = np.maximum(ref_rel[:, None] - rel - vp.slack_m, 0.0)
-            ang = tilt_angle(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
-            thrown = ok & (rel - ref_rel[:, None] > vp.fall_m)
-            fell = ok & (slip > vp.fall_m)
-            tilted = ok & (ang > vp.tilt_rad)
-            fails = ~ok | thrown | fell | tilted
-        failed = fails.any(axis=1)
-        first = np.where(failed, fails.argmax(axis=1), n)  # the failing step, n if none
-        # the steps the early success rule decides, or jumps at (n if none)
-        dec = jmp = np.full(len(w), n)
-        if not settling and vp.early:
-            prel = np.concatenate([np.where(ok[..., None], pos[..., :2], 0.0), rel[..., None]],
-                                  axis=2)  # position relative to the hooks
-            dec, jmp, by = self._windows(w, times, z, rel, prel, quat, vel, ok, slip, ang,
-                                         first)
-            jumped = jmp < n
-            self.jump_at[w[jumped]] = jmp[jumped] + offset
-            self.jump_by[w[jumped]] = by[jumped]
-        steady = dec < first
-        failed &= ~steady
-        stop = np.minimum(np.minimum(first, dec), jmp)  # the deciding step, n if none
-        fi = np.minimum(stop, n - 1)
-        # the last step judged good: the deciding one too, unless the state itself was bad
-        last = np.where(failed & ~ok[rows, fi], stop - 1, fi)
-        upto = np.arange(n)[None, :] <= last[:, None]  # good steps up to the decision
-        if pen is not None:  # every step the world entered undecided, the deciding one too
-            seen = np.arange(n)[None, :] <= fi[:, None]
-            pen = pen[r]
-            self.pen_bed[w] = np.maximum(self.pen_bed[w], np.where(seen, pen[..., 0],
-                                                                    -np.inf).max(axis=1))
-            self.pen_wire[w] = np.maximum(self.pen_wire[w], np.where(seen, pen[..., 1],
-                                                                      -np.inf).max(axis=1))
-        has = last >= 0
-        lg = np.maximum(last, 0)
-        if settling:
-            code = np.full(len(w), UNSTABLE, np.int32)
-            self.ref_rel[w[has]] = rel[rows, lg][has]
-            self.ref_z[w[has]] = z[rows, lg][has]
-            self.ref_q[w[has]] = quat[rows, lg][has]
-        else:
-            self.max_slip[w] = np.maximum(self.max_slip[w],
-                                          np.where(upto, slip, -np.inf).max(axis=1))
-            self.max_tilt[w] = np.maximum(self.max_tilt[w],
-                                          np.where(upto, ang, -np.inf).max(axis=1))
-            lean, yaw = lean_yaw(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
-            for i, a in enumerate((lean, yaw)):
-                self.max_lean_yaw[w, i] = np.maximum(self.max_lean_yaw[w, i],
-                                                     np.where(upto, a, -np.inf).max(axis=1))
-            self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
-            code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
-                             [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
-        self.code[w[failed]] = code[failed]
-        self.t_fail[w[failed]] = times[rows[failed], first[failed]]
-        self.steady[w[steady]] = True
-        self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
+        self._fail(w[~ok], UNSTABLE, t[~ok])  # NaN/Inf or runaway: not trustworthy
+        w, t, x, q, v = (a[ok] for a in (w, t, x, q, v))
+        rel = x[:, 2] - (self.wire_z0[w] + wire_rise(t, vp))  # height relative to the wires
+        settling = t <= vp.settle_s
+        ref = w[settling]  # the state at the end of settling is the reference
+        self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref] = (
+            rel[settling], x[settling, 2], q[settling])
+        on = ~settling
+        return self._judge(w[on], t[on], x[on], q[on], v[on], rel[on])
 
-    def _windows(self, w, times, z, rel, prel, quat, vel, ok, slip, ang, first):
-        """The early success rule's windows over a chunk (a world's steps from its failing
-        step ``first`` on are not seen). Updates the window state; returns per world the
-        deciding step and the jumping step (n if none) and the steps jumped.
-
-        Event by event rather than step by step, vectorised over the worlds and the chunk's
-        steps: each round takes every world to its next event (its window opens, leaves a
-        tolerance or completes; or the chunk ends), with the bits of the kernel's step-by-step
-        rule. A window opened where the speeds are out of tolerance leaves it at the next step
-        and opens again there: so after such steps the window that can last opens at the first
-        step where the part may be judged and its speeds are in tolerance.
-        """
+    def _judge(self, w, t, x, q, v, rel):
+        """The metrics and the failure rules of worlds ``w`` after settling, then the early
+        success rule for those still undecided. Returns the worlds that jump and by how much."""
         vp = self.vp
-        k, n = z.shape
-        hook_v = np.zeros(vel.shape[:2] + (3,))
-        hook_v[..., 2] = wire_speed(times, vp)
-        good = ok[..., None]
-        c = _Chunk(
-            times=times, count=np.rint(times / vp.timestep_s).astype(np.int64),  # steps done
-            prel=prel, quat=quat, slip=slip, up=rel - self.ref_rel[w, None], ang=ang,
-            vrel=np.linalg.norm(np.where(good, vel[..., :3] - hook_v, 0.0), axis=2),
-            spin=np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2),
-            lifted=ok & (z - self.ref_z[w, None] >= vp.pickup_m), limit=np.minimum(first, n))
-        c.can_open = c.lifted & may_open(c.count, vp)
-        tol = c.tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
-                                vp.steady_spin_rad_s])
-        c.good_open = c.can_open & (c.vrel <= tol[2]) & (c.spin <= tol[3])
-        st = _Windows(self.win_n[w].copy(), self.win_pos[w].copy(), self.win_q[w].copy(),
-                      self.win_max[w].copy(), n)
-        st.skip_to_last_bad_speed(c, vp)
-        while True:
-            live = st.live(c.limit)
-            closed = np.flatnonzero(live & (st.wn < 0))
-            if len(closed):
-                st.open(closed, c)
-            opened = np.flatnonzero(st.live(c.limit) & (st.wn >= 0))
-            if not len(opened) and not len(closed):
-                break
-            if len(opened):
-                st.advance(opened, c, vp)
-        closed = st.wn < 0  # a closed window's state is all zeros (as the kernel keeps it)
-        st.wpos[closed], st.wq[closed], st.wmax[closed] = 0.0, 0.0, 0.0
-        self.win_n[w], self.win_pos[w], self.win_q[w], self.win_max[w] = (
-            st.wn, st.wpos, st.wq, st.wmax)
-        return st.dec, st.jmp, st.by
+        slip = np.maximum(self.ref_rel[w] - rel - vp.slack_m, 0.0)
+        ang = tilt_angle(q, self.ref_quat[w])
+        lean, yaw = lean_yaw(q, self.ref_quat[w])
+        self.max_slip[w] = np.maximum(self.max_slip[w], slip)
+        self.max_tilt[w] = np.maximum(self.max_tilt[w], ang)
+        self.max_lean_yaw[w] = np.maximum(self.max_lean_yaw[w], np.stack([lean, yaw], axis=1))
+        up = rel - self.ref_rel[w]
+        code = np.select([up > vp.fall_m, slip > vp.fall_m, ang > vp.tilt_rad],
+                         [UNSTABLE, FALL, TILT], UNDECIDED)  # thrown up, fallen, tilted
+        failed = code != UNDECIDED
+        self._fail(w[failed], code[failed], t[failed])
+        self.rise[w] = x[:, 2] - self.ref_z[w]
+        if not vp.early:
+            return w[:0], np.zeros(0, np.int64)
+        go = ~failed
+        return self._window(w[go], t[go], x[go], q[go], v[go], rel[go], slip[go], up[go],
+                            ang[go])
 
-    def load(self, live) -> None:
-        """Continue from another backend's verdict state (a ``types.LiveState`` of
-        undecided worlds, in this tracker's world order)."""
-        for name in ("t_fail", "max_tilt", "max_slip", "ref_rel", "ref_z", "rise", "pen_bed",
-                     "pen_wire"):
-            getattr(self, name)[:] = getattr(live, name)
-        self.win_pos[:] = live.win_pos
-        self.max_lean_yaw[:] = live.max_lean_yaw
-        self.ref_q[:] = live.ref_quat
-        self.win_n[:] = live.win_n
-        self.win_q[:] = live.win_quat
-        self.win_max[:] = live.win_max
-        self.code[:] = NONE
-        self.steady[:] = False
-
-    def decided(self):
-        """(nworld,) bool: worlds whose verdict is decided (frozen from here on): failed, or
-        proven a success by the early success rule."""
-        return (self.code != NONE) | self.steady
-
-
-class _Chunk:
-    """A chunk's per-step arrays (k, n) for the early success rule's windows (``_Windows``)."""
-
-    def __init__(self, **arrays):
-        self.__dict__.update(arrays)
-
-
-class _Windows:
-    """The early success rule's window state of k worlds over a chunk of n steps, advanced
-    event by event (``VerdictTracker._windows``): ``wn``, ``wpos``, ``wq``, ``wmax`` as the
-    tracker's, ``cur`` each world's next step to judge, ``dec`` / ``jmp`` the step it was
-    decided / jumped at (n: none) and ``by`` the steps jumped."""
-
-    def __init__(self, wn, wpos, wq, wmax, n):
-        k = len(wn)
-        self.wn, self.wpos, self.wq, self.wmax, self.n = wn, wpos, wq, wmax, n
-        self.cur = np.zeros(k, np.int64)
-        self.dec = np.full(k, n)
-        self.jmp = np.full(k, n)
-        self.by = np.zeros(k, np.int64)
-
-    def skip_to_last_bad_speed(self, c: _Chunk, vp: VerdictParams) -> None:
-        """Start each world at its chunk's last step with a speed out of tolerance, closed: any
-        window open there leaves its tolerance there, so what went before cannot matter, unless
-        a window could complete before it (``steady_steps`` + 1 steps in a row with the speeds
-        in tolerance, or fewer for the window open at the chunk's start)."""
-        steps = np.arange(self.n)[None, :]
-        bad = (steps < c.limit[:, None]) & ~((c.vrel <= c.tol[2]) & (c.spin <= c.tol[3]))
-        has = bad.any(axis=1)
-        b = self.n - 1 - np.argmax(bad[:, ::-1], axis=1)
-        # the run of good steps up to each step (from the step after the last bad one)
-        run = steps - np.maximum.accumulate(np.where(bad, steps, -1), axis=1)
-        longest = np.where(~bad & (steps < b[:, None]), run, 0).max(axis=1)
-        first_bad = np.argmax(bad, axis=1)
-        carried = (self.wn >= 0) & (vp.steady_steps - self.wn <= first_bad)
-        skip = has & (longest <= vp.steady_steps) & ~carried
-        self.cur[skip] = b[skip]
-        self.wn[skip] = -1
-
-    def live(self, limit):
-        """Worlds with steps left to judge in the chunk (not decided, not jumped)."""
-        return (self.cur < limit) & (self.dec == self.n) & (self.jmp == self.n)
-
-    def open(self, rows, c: _Chunk) -> None:
-        """Open the windows of worlds ``rows`` (closed) at their first step from ``cur`` where
-        the part may be judged and its speeds are in tolerance; if there is none, a window
-        opened at the chunk's last step stays open into the next chunk (it is judged there),
-        else the window stays closed to the chunk's end."""
-        steps = np.arange(self.n)[None, :]
-        span = (steps >= self.cur[rows, None]) & (steps < c.limit[rows, None])
-        g = span & c.good_open[rows]
-        has = g.any(axis=1)
-        o = np.argmax(g, axis=1)
-        at = rows[has]
-        self._start(at, o[has], c)
-        self.cur[at] = o[has] + 1
-        rest = rows[~has]
-        last = span[~has] & c.can_open[rest]
-        ends = last[:, -1] & (c.limit[rest] == self.n)  # opens at the last step
-        self._start(rest[ends], np.full(int(ends.sum()), self.n - 1), c)
-        self.cur[rest] = c.limit[rest]
-
-    def _start(self, rows, at, c: _Chunk) -> None:
-        self.wn[rows] = 0
-        self.wpos[rows] = c.prel[rows, at]
-        self.wq[rows] = c.quat[rows, at]
-        self.wmax[rows] = np.stack([np.zeros(len(rows)), np.zeros(len(rows)),
-                                    c.vrel[rows, at], c.spin[rows, at]], axis=1)
-
-    def advance(self, rows, c: _Chunk, vp: VerdictParams) -> None:
-        """Run the open windows of worlds ``rows`` to their next event: the first step at which
-        a statistic leaves its tolerance (the window closes there, to open again) or the
-        window completes (decided, jumping, or closed to open again); else to the chunk's end
-        or the world's failing step."""
-        c0 = int(self.cur[rows].min())  # the steps from here on (columns j - c0)
-        steps = np.arange(c0, self.n)[None, :]
-        cur, limit = self.cur[rows, None], c.limit[rows, None]
-        span = (steps >= cur) & (steps < limit)
-        q = c.quat[rows, c0:]
-        dev = np.stack([np.linalg.norm(c.prel[rows, c0:] - self.wpos[rows, None], axis=2),
-                        tilt_angle(q, self.wq[rows, None]), c.vrel[rows, c0:],
-                        c.spin[rows, c0:]], axis=2)
-        run = np.maximum(self.wmax[rows, None], np.maximum.accumulate(
-            np.where(span[..., None], dev, 0.0), axis=1))  # (r, n - c0, 4) maxima so far
-        wn = self.wn[rows, None] + (steps - cur + 1)
-        out = span & (run > c.tol).any(axis=2)
-        whole = span & ~out & (wn >= vp.steady_steps)
-        ev = out | whole
-        has = ev.any(axis=1)
-        e = np.where(has, np.argmax(ev, axis=1), np.maximum(limit[:, 0] - 1 - c0, 0))
-        r = np.arange(len(rows))
-        moved = has | (limit[:, 0] > cur[:, 0])
-        self.wmax[rows] = np.where(moved[:, None], run[r, e], self.wmax[rows])
-        self.wn[rows] = np.where(moved, wn[r, e], self.wn[rows])
-        self.cur[rows] = np.where(has, e + c0, limit[:, 0])
-        judged = has & whole[r, e]
-        self._judge(rows[judged], e[judged] + c0, c, vp)
-        self.wn[rows[has & out[r, e]]] = -1  # left a tolerance: opens again from here
-
-    def _judge(self, rows, e, c: _Chunk, vp: VerdictParams) -> None:
-        """Windows of ``rows`` complete at steps ``e``: decide, jump, or close to open again."""
-        m = self.wmax[rows]
+    def _window(self, w, t, x, q, v, rel, slip, up, ang):
+        """The early success rule's window of worlds ``w`` at this step: an open window takes
+        the step, leaving it (to open again here) where a statistic leaves its tolerance; at
+        its last step it decides the world steady, jumps it over its steady rise, or closes to
+        open again here; a closed window opens where the part is picked up and a window may
+        start. Returns the worlds that jump and by how many steps."""
+        vp = self.vp
+        count = self.step[w]
+        prel = np.stack([x[:, 0], x[:, 1], rel], axis=1)  # position relative to the hooks
+        hook_v = np.zeros((len(w), 3))
+        hook_v[:, 2] = wire_speed(t, vp)
+        vrel = np.linalg.norm(v[:, :3] - hook_v, axis=1)
+        spin = np.linalg.norm(v[:, 3:6], axis=1)
+        tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
+                        vp.steady_spin_rad_s])
+        was_open = self.win_n[w] >= 0
+        n = self.win_n[w] + 1
+        m = np.maximum(self.win_max[w], np.stack([
+            np.linalg.norm(prel - self.win_pos[w], axis=1), tilt_angle(q, self.win_quat[w]),
+            vrel, spin], axis=1))
+        quiet = was_open & (m <= tol).all(axis=1)
+        whole = quiet & (n >= vp.steady_steps)
         rate = m[:, :2] / vp.steady_window_s  # drift per second: position, rotation
-        rem = vp.t_end_s - c.times[rows, e]
+        rem = vp.t_end_s - t  # the rest of the lift, s
         with np.errstate(invalid="ignore"):
-            proven = ((c.slip[rows, e] + rate[:, 0] * rem < vp.fall_m)
-                      & (c.up[rows, e] + rate[:, 0] * rem < vp.fall_m)
-                      & (c.ang[rows, e] + rate[:, 1] * rem < vp.tilt_rad))
-        cnt = c.count[rows, e]
-        # decide unless the hooks' stop lies ahead of the window (or within it)
-        done = proven & ((vp.stop_step == 0) | (cnt - vp.steady_steps >= vp.stop_step))
-        leap = proven & ~done & (cnt < vp.jump_step)  # jump over the steady rise
-        self.dec[rows[done]] = e[done]
-        self.jmp[rows[leap]] = e[leap]
-        self.by[rows[leap]] = vp.jump_step - cnt[leap]
-        self.wn[rows[~done]] = -1
+            proven = whole & ((slip + rate[:, 0] * rem < vp.fall_m)
+                              & (up + rate[:, 0] * rem < vp.fall_m)
+                              & (ang + rate[:, 1] * rem < vp.tilt_rad))
+        ahead = (vp.stop_step != 0) & (count - vp.steady_steps < vp.stop_step)  # the stop
+        steady = proven & ~ahead
+        jump = proven & ahead & (count < vp.jump_step)
+        self.finish[w[steady]] = Finish.STEADY
+        self.t_decided[w[steady]] = t[steady]
+        kept = (quiet & ~whole) | steady  # open on; a decided world keeps its last window
+        self.win_n[w[kept]], self.win_max[w[kept]] = n[kept], m[kept]
+        again = ~kept & ~jump
+        opens = again & (x[:, 2] - self.ref_z[w] >= vp.pickup_m) & may_open(count, vp)
+        shut = w[jump | (again & ~opens)]  # a closed window's state is all zeros
+        self.win_n[shut], self.win_pos[shut], self.win_quat[shut], self.win_max[shut] = (
+            -1, 0.0, 0.0, 0.0)
+        o = w[opens]  # the step's state is the new window's sample
+        self.win_n[o], self.win_pos[o], self.win_quat[o] = 0, prel[opens], q[opens]
+        self.win_max[o] = np.stack([np.zeros(len(o)), np.zeros(len(o)), vrel[opens],
+                                    spin[opens]], axis=1)
+        return w[jump], vp.jump_step - count[jump]
+
+    def _fail(self, w, code, t) -> None:
+        """Worlds ``w`` fail with ``code`` at times ``t``."""
+        self.code[w] = code
+        self.t_fail[w] = t
 
 
 def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None,
                    steady=None, t_decided=None):
-    """Final verdicts (the twin of kernel ``finalize``).
+    """Final verdicts of the trackers' worlds (the twin of kernel ``collect``'s).
 
-    An untrusted world (overflow, deep penetration) is unstable whatever it did; a world that
-    never failed, was not proven steady (``steady``, decided at ``t_decided``) and did not
-    rise by half the hooks' rise is a fall at ``t_end_s``.
+    ``code``: the trackers' codes (``UNDECIDED`` where no failure rule fired). An untrusted
+    world (overflow, deep penetration) is unstable whatever it did; an undecided world that
+    was not proven steady (``steady``, decided at ``t_decided``) and did not rise by half the
+    hooks' rise is a fall at ``t_end_s``; the other undecided worlds succeed.
 
     Returns (code, t_fail) copies.
     """
@@ -582,23 +369,25 @@ def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=N
     t_stop = np.full(code.shape, float(t_end_s))
     if t_decided is not None:
         t_stop = np.where(steady, t_decided, t_stop)
-    t_fail[bad & (code == NONE)] = t_stop[bad & (code == NONE)]
+    open_ = code == UNDECIDED
+    t_fail[bad & open_] = t_stop[bad & open_]
     code[bad] = UNSTABLE
     with np.errstate(invalid="ignore"):
-        not_lifted = ~bad & ~steady & (code == NONE) & ~(rise >= min_rise_m(t_end_s, vp))
+        not_lifted = ~bad & ~steady & open_ & ~(rise >= min_rise_m(t_end_s, vp))
     code[not_lifted] = FALL
     t_fail[not_lifted] = t_end_s
+    code[code == UNDECIDED] = SUCCESS
     return code, t_fail
 
 
 def decision_times(code, t_fail, t_end_s, steady=None, t_decided=None):
-    """When each world's final verdict was decided, s: its failure (``t_fail`` of a final
-    failure code), its early success (``t_decided`` where ``steady``), else the lift's end."""
+    """When each world's final verdict (``code``) was decided, s: its failure (``t_fail``),
+    its early success (``t_decided`` where ``steady``), else the lift's end."""
     code = np.asarray(code)
     t = np.full(code.shape, float(t_end_s))
     if steady is not None:
         t = np.where(np.asarray(steady, bool), t_decided, t)
-    return np.where(code != NONE, t_fail, t)
+    return np.where(code != SUCCESS, t_fail, t)
 
 
 def min_rise_m(t_end_s, vp: VerdictParams) -> float:

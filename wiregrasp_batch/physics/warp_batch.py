@@ -1,20 +1,31 @@
 """Batched lift simulation: a pool of mujoco_warp worlds fed by a queue of grasps.
 
-The only module (with ``kernels/``) that imports warp. Arrays are allocated once per pool, the
-step loop (hook motion, ``mjw.step``, the verdict and penetration kernels, collecting the grasps
-that are over and starting the next ones) is captured in a graph of ``chunk`` steps and replayed
-with one host read of the queue's progress per graph; the host copies results once per pool.
+Arrays are allocated once per pool: mujoco_warp's Data, the per-world state of ``state.FIELDS``
+(one (rows, nworld) array per kind, :func:`world_arrays`), the queue and the per-grasp results.
+The step loop (hook motion, ``mjw.step``, the verdict and penetration kernels of
+``lift_kernels``, collecting the grasps that are over and starting the next ones) is captured
+in a graph of ``chunk`` steps and replayed with one host read of the queue's progress per graph;
+the host copies results once per pool. Imports warp and mujoco_warp (with ``lift_kernels``):
+the other physics modules import this one only where a Warp backend runs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
+import mujoco_warp as mjw
 import numpy as np
+import warp as wp
 
-from wiregrasp_batch.physics.types import BatchResult, LiveState
-from wiregrasp_batch.physics.verdicts import VerdictParams
+from wiregrasp_batch.physics import lift_kernels as lift
+from wiregrasp_batch.physics import state
+from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
+from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
+from wiregrasp_batch.physics.variations import put_variation, tip_z
+from wiregrasp_batch.physics.verdicts import VerdictParams, min_rise_m
+from wiregrasp_batch.planning.hooks import mocap_pose
 
 log = logging.getLogger(__name__)
 
@@ -27,8 +38,6 @@ _GRAPH_CHUNK = {"cuda": 100, "cpu": 2}
 
 def resolve_device(backend: str) -> str:
     """Warp device for a backend: 'cuda' / 'cpu'; 'auto' picks CUDA when present."""
-    import warp as wp
-
     wp.config.log_level = logging.WARNING  # no "module ... load took" line per kernel
     wp.init()
     if backend == "cpu":
@@ -48,8 +57,6 @@ def overflow_mask() -> int:
     Solver and line-search iteration limits are not included: they leave a valid (if less
     converged) state, and are reported through the penetration and instability checks.
     """
-    import mujoco_warp as mjw
-
     t = mjw.OverflowType
     bits = t.NEFC | t.NJMAX_NNZ | t.BROADPHASE | t.NARROWPHASE | t.CCD | t.NVMAX | t.EPA_HORIZON
     return int(bits)
@@ -62,17 +69,33 @@ def overflow_mask() -> int:
 SOLVE_BLOCK_DIMS = {"update_gradient_JTDAJ_dense": 32, "update_gradient_cholesky": 32}
 
 
-def verdict_inputs(vp: VerdictParams, nstep: int) -> list:
-    """The Params arguments of kernel ``verdict_step`` (after the Model ones), in order, for a
-    lift of ``nstep`` steps."""
-    import warp as wp
+# Warp dtype of each kind of the per-world state (state.KINDS).
+_DTYPES = {"int": wp.int32, "float": wp.float32, "vec2": wp.vec2, "vec3": wp.vec3,
+           "vec4": wp.vec4}
 
-    tol = wp.vec4(vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
-                  vp.steady_spin_rad_s)
-    return [vp.settle_s, vp.lift_speed_m_s, vp.lift_height_m, vp.slack_m, vp.fall_m,
-            vp.tilt_rad, vp.max_speed_m_s, vp.t_end_s, vp.steady_steps,
-            max(vp.steady_window_s, 1e-9), tol, vp.timestep_s, vp.stop_step, vp.jump_step,
-            nstep]
+
+def _device_array(host, kind: str):
+    """A host array of one kind ((rows, ...) values) on the current Warp device."""
+    return wp.array(np.asarray(host, np.int32 if kind == "int" else np.float32),
+                    dtype=_DTYPES[kind])
+
+
+def world_arrays(nworld: int) -> dict:
+    """Kind -> (rows, nworld) device array of the per-world state (``world_<kind>`` of the
+    kernels), every world at its reset values."""
+    return {kind: _device_array(np.repeat(rows[:, None], nworld, axis=1), kind)
+            for kind, rows in state.start_values().items()}
+
+
+def rule_args(vp: VerdictParams, nstep: int) -> dict:
+    """The Params of kernels ``verdict_step`` and ``steady_step`` by name, for a lift of
+    ``nstep`` steps: the VerdictParams fields, the early success rule's tolerances as one
+    vector and its window's length kept above zero."""
+    args = {f.name: getattr(vp, f.name) for f in dataclasses.fields(vp)}
+    args.update(steady_tol=wp.vec4(vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
+                                   vp.steady_spin_rad_s),
+                steady_window_s=max(vp.steady_window_s, 1e-9), nstep=nstep)
+    return args
 
 
 def device_model(mjm, deterministic: bool = False):
@@ -85,8 +108,6 @@ def device_model(mjm, deterministic: bool = False):
     mujoco_warp's deterministic mode (sorted contacts, canonical constraint rows, ordered
     atomics).
     """
-    import mujoco_warp as mjw
-
     m = mjw.put_model(mjm)
     m.opt.warn_overflow = 0
     m.opt.disableflags = int(m.opt.disableflags) | int(mjw.DisableBit.SENSOR)
@@ -174,13 +195,6 @@ class WarpBatch:
     def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
                  nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False,
                  start: LiveState | None = None, nworld: int | None = None, variation=None):
-        import mujoco_warp as mjw
-        import warp as wp
-
-        from wiregrasp_batch.physics.variations import put_variation, tip_z
-        from wiregrasp_batch.physics.verdicts import Verdict
-        from wiregrasp_batch.planning.hooks import mocap_pose
-
         t0 = time.perf_counter()
         self.device = device
         self.info, self.vp, self.retire = info, vp, retire
@@ -189,7 +203,6 @@ class WarpBatch:
         if variation is not None and nw != ng:
             raise ValueError("per-grasp physics variations need one world per grasp")
         self.dt = float(mjm.opt.timestep)
-        self.nq, self.nv = int(mjm.nq), int(mjm.nv)
         self.live = None
         self.steps_done = 0
         with wp.ScopedDevice(device):
@@ -200,99 +213,71 @@ class WarpBatch:
             pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
             self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
             self.queue_quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
-            z = lambda n=nw, dtype=float: wp.zeros(n, dtype=dtype)  # noqa: E731
-            # per world: the grasp it runs (-1: idle), whether to start it, its hooks' start
-            self.slot, self.reset_flag = wp.array(np.arange(nw, dtype=np.int32)), z(dtype=int)
-            self.reset_flag.fill_(1)
-            self.wire_z0 = z()
-            # per world: the verdict state (VerdictTracker's)
-            self.code, self.t_fail = z(dtype=int), z()
-            self.max_tilt, self.max_slip, self.ref_rel, self.ref_z, self.rise = (
-                z(), z(), z(), z(), z())
-            self.ref_quat = wp.zeros(nw, dtype=wp.vec4)
-            self.max_lean_yaw = wp.zeros(nw, dtype=wp.vec2)
-            self.pen_bed, self.pen_wire = z(), z()
-            self.overflow = z(dtype=int)  # d.overflow bits up to each world's decision
-            # finish state (kernels.lift RUNNING, STEADY: an early success, ENDED) and the
-            # decision time, and the early success rule's window
-            self.finish, self.t_decided = z(dtype=int), z()
-            self.win_n = wp.full(nw, -1, dtype=int)
-            self.win_pos = wp.zeros(nw, dtype=wp.vec3)
-            self.win_quat = wp.zeros(nw, dtype=wp.vec4)
-            self.win_max = wp.zeros(nw, dtype=wp.vec4)
-            self.step = z(dtype=int)  # steps of its lift each world has done
-            # per grasp: the results; the queue's progress [handed out, collected]; counts
-            self.res = {name: z(ng, wp.vec2 if dtype == "vec2" else dtype)
-                        for name, dtype in RESULT_ARRAYS}
+            # per world: the grasp it runs (-1: idle), whether to start it, its state
+            self.slot = wp.array(np.arange(nw, dtype=np.int32))
+            self.reset_flag = wp.full(nw, 1, dtype=int)
+            world = world_arrays(nw)
+            self.world_int, self.world_float, self.world_vec2, self.world_vec3, \
+                self.world_vec4 = (world[kind] for kind in state.KINDS)
+            # per grasp: the results (its world's state at the end, finalised); the queue's
+            # progress [handed out, collected]; the verdict counts
+            self.res = {kind: _device_array(np.zeros((len(rows), ng) + rows.shape[1:]), kind)
+                        for kind, rows in state.start_values().items()}
+            self.res["untrusted"] = wp.zeros(ng, dtype=int)
             self.progress = wp.array(np.array([nw, 0], np.int32))
             self.counts = wp.zeros(len(Verdict), dtype=int)
-            self.start = self._start_state(mjm, start)
+            self.args = self._names(mjm, start)
             self._launch_reset()
         self.timings = {"allocate": time.perf_counter() - t0}
 
-    def _start_state(self, mjm, start):
-        """The device arrays and values every grasp starts from (kernel ``reset``)."""
-        import warp as wp
-
+    def _names(self, mjm, start) -> dict:
+        """Every kernel argument of the pool by name (``lift_kernels.launch``): the model's
+        addresses, mujoco_warp's Data, the per-world state, the pool, the results and the start
+        state every grasp starts from (kernel ``reset``: ``start``, or the model's initial
+        state at step 0)."""
+        info, d = self.info, self.d
         if start is None:
-            qpos, qvel, warm = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv)
-            values = dict(time=0.0, step=0, ref_rel=0.0, ref_z=0.0, ref_quat=(1, 0, 0, 0),
-                          pen_bed=0.0, pen_wire=0.0, overflow=0)
+            qpos, qvel, warm, t0 = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv), 0.0
         else:
-            qpos, qvel, warm = start.qpos[0], start.qvel[0], start.qacc_warmstart[0]
-            values = dict(time=float(start.time[0]), step=int(start.step[0]),
-                          ref_rel=float(start.ref_rel[0]), ref_z=float(start.ref_z[0]),
-                          ref_quat=tuple(float(x) for x in start.ref_quat[0]),
-                          pen_bed=float(start.pen_bed[0]), pen_wire=float(start.pen_wire[0]),
-                          overflow=overflow_mask() if start.untrusted[0] else 0)
-        arrays = [wp.array(np.asarray(x, np.float32), dtype=float) for x in (qpos, qvel, warm)]
-        return values, arrays
+            qpos, qvel = start.qpos[0], start.qvel[0]
+            warm, t0 = start.qacc_warmstart[0], float(start.time[0])
+        names = {
+            "nq": int(mjm.nq), "nv": int(mjm.nv), "opt_timestep": self.dt,
+            "part_qposadr": info.part_qposadr, "part_dofadr": info.part_dofadr,
+            "hook_qposadr": info.hook_qposadr, "hook_dofadr": info.hook_dofadr,
+            "bed_geom": info.bed_geom, "time": d.time, "qpos": d.qpos, "qvel": d.qvel,
+            "qacc_warmstart": d.qacc_warmstart, "mocap_pos": d.mocap_pos,
+            "mocap_quat": d.mocap_quat, "overflow": d.overflow, "nacon": d.nacon,
+            "contact_dist": d.contact.dist, "contact_geom": d.contact.geom,
+            "contact_worldid": d.contact.worldid, "slot": self.slot, "reset": self.reset_flag,
+            "queue_pos": self.queue_pos, "queue_quat": self.queue_quat,
+            "progress": self.progress, "counts": self.counts, "res_untrusted":
+            self.res["untrusted"], "ngrasp": self.ngrasp, "retire": int(self.retire),
+            "max_pen_m": 2.0 * info.wire_radius_m, "overflow_mask": overflow_mask(),
+            "start_time": t0, "start_warmstart": _device_array(warm, "float"),
+            "start_qpos": _device_array(qpos, "float"), "start_qvel": _device_array(qvel, "float"),
+        }
+        for kind, rows in state.start_values(start).items():
+            names[f"start_{kind}"] = _device_array(rows, kind)
+            names[f"world_{kind}"] = getattr(self, f"world_{kind}")
+            names[f"res_{kind}"] = self.res[kind]
+        return names
 
     def _launch_reset(self) -> None:
         """Kernel ``reset`` over the pool: starts the grasps ``collect`` handed out."""
-        import warp as wp
-
-        from wiregrasp_batch.kernels import lift
-
-        (v, (qpos, qvel, warm)), d = self.start, self.d
-        wp.launch(lift.reset, dim=self.nworld,
-                  inputs=[self.nq, self.nv, v["time"], v["step"], v["ref_rel"], v["ref_z"],
-                          wp.vec4(*v["ref_quat"]), v["pen_bed"], v["pen_wire"], v["overflow"],
-                          qpos, qvel, warm, self.queue_pos, self.queue_quat, self.slot],
-                  outputs=[self.reset_flag, self.code, self.finish, self.step, self.t_fail,
-                           self.t_decided, self.max_tilt, self.max_slip, self.max_lean_yaw,
-                           self.ref_rel,
-                           self.ref_z, self.ref_quat, self.rise, self.pen_bed, self.pen_wire,
-                           self.overflow, self.win_n, self.win_pos, self.win_quat,
-                           self.win_max, self.wire_z0, d.qpos,
-                           d.qvel, d.qacc_warmstart, d.time, d.mocap_pos, d.mocap_quat,
-                           d.overflow])
+        lift.launch(lift.reset, self.nworld, self.args)
 
     def _launch_collect(self, nstep: int, flush: bool = False) -> None:
         """Kernel ``collect`` over the pool, for a lift of ``nstep`` steps."""
-        import warp as wp
-
-        from wiregrasp_batch.kernels import lift
-        from wiregrasp_batch.physics.verdicts import min_rise_m
-
-        t_end = float(nstep * self.dt)
-        r = self.res
-        wp.launch(lift.collect, dim=self.nworld,
-                  inputs=[self.ngrasp, nstep, int(self.retire), int(flush), t_end,
-                          min_rise_m(t_end, self.vp), 2.0 * self.info.wire_radius_m,
-                          overflow_mask(), self.code, self.finish, self.step, self.t_fail,
-                          self.t_decided, self.max_tilt, self.max_slip, self.max_lean_yaw,
-                          self.rise, self.pen_bed,
-                          self.pen_wire, self.overflow],
-                  outputs=[self.slot, self.reset_flag] + [r[name] for name, _ in RESULT_ARRAYS]
-                  + [self.counts, self.progress])
+        end_s = float(nstep * self.dt)
+        lift.launch(lift.collect, self.nworld, {**self.args, "nstep": nstep, "flush": int(flush),
+                                                "end_s": end_s,
+                                                "min_rise_m": min_rise_m(end_s, self.vp)})
 
     def advance(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps (the settle of ``settle_warp``): on a GPU
         launched one by one (capturing a graph would cost more than the steps), on Warp's CPU
         device as a replayed graph of two steps (eager launches cost it far more)."""
-        import warp as wp
-
         with wp.ScopedDevice(self.device):
             self._steps(min(n, 1), nstep)  # loads (compiles) every module
             done = min(n, 1)
@@ -307,34 +292,16 @@ class WarpBatch:
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
         penetration and verdict kernels, then the pool's collect and reset."""
-        import mujoco_warp as mjw
-        import warp as wp
-
-        from wiregrasp_batch.kernels import lift
-
-        m, d, vp, info = self.m, self.d, self.vp, self.info
+        names = {**self.args, **rule_args(self.vp, nstep)}
+        nw = self.nworld
         for _ in range(n):
-            wp.launch(lift.hook_drive, dim=(self.nworld, 4),
-                      inputs=[info.hook_qposadr, info.hook_dofadr, vp.settle_s,
-                              vp.lift_speed_m_s, vp.lift_height_m, self.dt, d.time],
-                      outputs=[d.qpos, d.qvel])
+            lift.launch(lift.hook_drive, (nw, 4), names)
             if self.retire:
-                wp.launch(lift.park_failed, dim=self.nworld,
-                          inputs=[info.part_qposadr, info.part_dofadr, self.code, self.finish],
-                          outputs=[d.qpos, d.qvel])
-            mjw.step(m, d)
-            wp.launch(lift.max_penetration, dim=d.naconmax,
-                      inputs=[info.bed_geom, d.nacon, d.contact.dist, d.contact.geom,
-                              d.contact.worldid, self.code, self.finish],
-                      outputs=[self.pen_bed, self.pen_wire])
-            wp.launch(lift.verdict_step, dim=self.nworld,
-                      inputs=[info.part_qposadr, info.part_dofadr,
-                              *verdict_inputs(vp, nstep), d.time, d.qpos, d.qvel, self.wire_z0,
-                              d.overflow],
-                      outputs=[self.code, self.t_fail, self.max_tilt, self.max_slip,
-                               self.max_lean_yaw, self.ref_rel, self.ref_z, self.ref_quat,
-                               self.rise, self.overflow, self.finish, self.t_decided, self.win_n,
-                               self.win_pos, self.win_quat, self.win_max, self.step])
+                lift.launch(lift.park_failed, nw, names)
+            mjw.step(self.m, self.d)
+            lift.launch(lift.max_penetration, self.d.naconmax, names)
+            lift.launch(lift.verdict_step, nw, names)
+            lift.launch(lift.steady_step, nw, names)
             self._launch_collect(nstep)
             self._launch_reset()
 
@@ -349,8 +316,6 @@ class WarpBatch:
         ``on_steps(steps done, grasps collected)``, if given, is called after the first step
         (which loads the kernels) and after each graph, from the progress read anyway.
         """
-        import warp as wp
-
         with wp.ScopedDevice(self.device):
             t0 = time.perf_counter()
             self._steps(1, nstep)  # first step outside capture: loads (compiles) every module
@@ -364,8 +329,10 @@ class WarpBatch:
             t0 = time.perf_counter()
             done, what = self._replay(graph, chunk, nstep, handover_live, on_steps)
             if what == "handover":
-                live = np.flatnonzero(undecided_worlds(self.slot.numpy(), self.code.numpy(),
-                                                       self.finish.numpy()))
+                ints = self.world_int.numpy()
+                live = np.flatnonzero(undecided_worlds(self.slot.numpy(),
+                                                       ints[state.ROW["code"]],
+                                                       ints[state.ROW["finish"]]))
                 self.live = self._export(live)
                 self._launch_collect(nstep, flush=True)  # decided grasps still stepping
             wp.synchronize()
@@ -379,8 +346,6 @@ class WarpBatch:
 
     def _capture(self, chunk: int, nstep: int):
         """A CUDA (or CPU) graph of ``chunk`` steps."""
-        import warp as wp
-
         t0 = time.perf_counter()
         with wp.ScopedCapture() as cap:
             self._steps(chunk, nstep)
@@ -392,8 +357,6 @@ class WarpBatch:
         stop. With one world per grasp every lift ends by step ``nstep``: the last steps up to
         it run one by one, so that exactly ``nstep`` are simulated. Returns (steps done, what
         stopped it)."""
-        import warp as wp
-
         horizon = nstep if self.nworld == self.ngrasp else None
         rounds = -(-self.ngrasp // self.nworld)  # each world's lifts end within nstep steps
         limit = (rounds + 1) * nstep
@@ -417,6 +380,14 @@ class WarpBatch:
                                    f"{done} steps")
         return done, what
 
+    def world_state(self, worlds) -> dict:
+        """Name -> (k, ...) host array (int64 / float64): the state of pool ``worlds``
+        (indices); its overflow bits only those of :func:`overflow_mask`."""
+        values = state.unpack({kind: getattr(self, f"world_{kind}").numpy()[:, worlds]
+                               for kind in state.KINDS})
+        values["overflow"] &= overflow_mask()
+        return values
+
     def _export(self, worlds) -> LiveState:
         """The state of pool ``worlds`` (indices), as float64 host arrays; ``worlds`` of the
         LiveState are the grasps they run."""
@@ -425,40 +396,24 @@ class WarpBatch:
         def g(a):
             return a.numpy()[worlds].astype(np.float64)
 
-        return LiveState(
-            worlds=self.slot.numpy()[worlds].astype(np.int64),
-            step=self.step.numpy()[worlds].astype(np.int64), time=g(d.time), qpos=g(d.qpos),
-            qvel=g(d.qvel), qacc_warmstart=g(d.qacc_warmstart), t_fail=g(self.t_fail),
-            max_tilt=g(self.max_tilt), max_slip=g(self.max_slip),
-            max_lean_yaw=g(self.max_lean_yaw), ref_rel=g(self.ref_rel),
-            ref_z=g(self.ref_z), ref_quat=g(self.ref_quat), rise=g(self.rise),
-            pen_bed=g(self.pen_bed), pen_wire=g(self.pen_wire),
-            untrusted=(self.overflow.numpy()[worlds] & overflow_mask()) != 0,
-            win_n=self.win_n.numpy()[worlds].astype(np.int64), win_pos=g(self.win_pos),
-            win_quat=g(self.win_quat), win_max=g(self.win_max))
+        return live_state(self.slot.numpy()[worlds].astype(np.int64), g(d.time), g(d.qpos),
+                          g(d.qvel), g(d.qacc_warmstart), self.world_state(worlds))
 
     def _read(self) -> BatchResult:
-        from wiregrasp_batch.physics.verdicts import Verdict
-
-        r = {name: a.numpy() for name, a in self.res.items()}
+        values = state.unpack({kind: self.res[kind].numpy() for kind in state.KINDS})
         nacon, naconmax = int(self.d.nacon.numpy()[0]), int(self.d.naconmax)
         notes = []
         if nacon > naconmax:  # every world running then got the overflow bit: untrusted
             notes.append(f"contact pool overflow: {nacon} contacts for {naconmax} slots")
-        f64 = lambda name: r[name].astype(np.float64)  # noqa: E731
         return BatchResult(
-            code=r["code"].astype(np.int32), t_fail_s=f64("t_fail"),
-            t_decided_s=f64("t_decided"), max_tilt_rad=f64("max_tilt"),
-            max_slip_m=f64("max_slip"), max_lean_rad=f64("max_lean_yaw")[:, 0],
-            max_yaw_rad=f64("max_lean_yaw")[:, 1], rise_m=f64("rise"), pen_wire_m=f64("pen_wire"),
-            pen_bed_m=f64("pen_bed"), untrusted=r["untrusted"].astype(bool),
+            **result_arrays(values, self.res["untrusted"].numpy()),
             counts={v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)},
             notes=notes)
 
     def overflowed_grasps(self):
         """(k,) int: the collected grasps whose contacts or constraint rows overflowed before
         their decision (one host read)."""
-        return np.flatnonzero(self.res["overflow"].numpy() & overflow_mask())
+        return np.flatnonzero(self.res["int"].numpy()[state.ROW["overflow"]] & overflow_mask())
 
     def overflowed(self) -> bool:
         """Whether any grasp, collected or handed over, dropped contacts or constraints before
@@ -467,19 +422,11 @@ class WarpBatch:
                     or (self.live is not None and self.live.untrusted.any()))
 
 
-# The per-grasp result arrays of a pool (kernel ``collect``), name and dtype.
-RESULT_ARRAYS = (("code", int), ("t_fail", float), ("t_decided", float), ("max_tilt", float),
-                 ("max_slip", float), ("max_lean_yaw", "vec2"), ("rise", float),
-                 ("pen_bed", float), ("pen_wire", float), ("untrusted", int), ("overflow", int))
-
-
 def undecided_worlds(slot, code, finish):
     """(nworld,) bool: pool worlds running a grasp that is neither failed, nor proven a
     success, nor at its lift's end."""
-    from wiregrasp_batch.physics.verdicts import Verdict
-
-    return (np.asarray(slot) >= 0) & (np.asarray(code) == Verdict.SUCCESS) & (
-        np.asarray(finish) == 0)
+    return (np.asarray(slot) >= 0) & (np.asarray(code) == UNDECIDED) & (
+        np.asarray(finish) == Finish.RUNNING)
 
 
 def settle_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str, nconmax: int,
@@ -487,11 +434,10 @@ def settle_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str, nc
     """Settle one world (hooks ``hook_xy`` (4, 2), ``hook_yaw`` (4,)) on the device for
     ``nsettle`` steps of a lift of ``nstep``.
 
-    Returns (LiveState of the one world at step ``nsettle``, its verdict code: ``NONE``, or
-    ``UNSTABLE`` if it blew up while settling, with its failure time)."""
+    Returns (LiveState of the one world at step ``nsettle``, its verdict code: ``UNDECIDED``,
+    or ``UNSTABLE`` if it blew up while settling, with its failure time)."""
     b = WarpBatch(mjm, info, np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], vp, device,
                   nconmax, njmax, deterministic=deterministic)
     b.advance(nsettle, nstep)
     live = b._export(np.zeros(1, np.int64))
-    live.untrusted[:] = bool(b.overflow.numpy()[0] & overflow_mask())
-    return live, int(b.code.numpy()[0]), float(b.t_fail.numpy()[0])
+    return live, int(b.world_state([0])["code"][0]), float(live.t_fail[0])

@@ -1,1 +1,0 @@
-"""Warp kernels of the batched lift (imported only by the simulation module)."""

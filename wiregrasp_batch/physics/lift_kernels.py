@@ -1,0 +1,715 @@
+"""Warp kernels of one batched lift: the hooks' drive, per-step verdicts, penetration, and the
+world pool (each world's grasp collected when it is over, the next one of the queue started).
+
+Every kernel runs over worlds (or contacts) on the device, inside the captured step graph; the
+host reads the queue's progress once per graph and the results once per pool. The per-world
+state is ``state.FIELDS``, held as one (rows, nworld) array per kind (``world_int``,
+``world_float``, ``world_vec2``, ``world_vec3``, ``world_vec4``) whose rows the constants below
+name. ``verdict_step`` applies the rule of ``verdicts.StepwiseTracker`` (the specification;
+``tracker.VerdictTracker`` is its NumPy twin that the tests compare the kernels against), in
+small functions that take the values they need and return what they decide.
+
+Parameters are grouped and suffixed by role as in mujoco_warp: an ``_in`` array is only read,
+an ``_out`` array only written, and an in-place update passes one array as both. :func:`launch`
+binds every argument by that name, so each kernel's signature is its one argument list.
+"""
+
+import inspect
+
+import warp as wp
+
+from wiregrasp_batch.physics import state
+from wiregrasp_batch.physics.codes import UNDECIDED as _UNDECIDED
+from wiregrasp_batch.physics.codes import Finish, Verdict
+from wiregrasp_batch.physics.verdicts import PARK_Z_M as _PARK_Z_M
+
+# Codes (physics/codes.py) and the parking height (verdicts.PARK_Z_M).
+UNDECIDED = wp.constant(_UNDECIDED)
+SUCCESS = wp.constant(int(Verdict.SUCCESS))
+FALL = wp.constant(int(Verdict.FALL))
+TILT = wp.constant(int(Verdict.TILT))
+UNSTABLE = wp.constant(int(Verdict.UNSTABLE))
+RUNNING = wp.constant(int(Finish.RUNNING))
+STEADY = wp.constant(int(Finish.STEADY))
+ENDED = wp.constant(int(Finish.ENDED))
+PARK_Z_M = wp.constant(float(_PARK_Z_M))  # far above every hook and the bed, m
+
+# Rows of the per-world state (state.ROW) in its kind's array.
+CODE = wp.constant(state.ROW["code"])
+FINISH = wp.constant(state.ROW["finish"])
+STEP = wp.constant(state.ROW["step"])
+OVERFLOW = wp.constant(state.ROW["overflow"])
+WIN_N = wp.constant(state.ROW["win_n"])
+T_FAIL = wp.constant(state.ROW["t_fail"])
+T_DECIDED = wp.constant(state.ROW["t_decided"])
+MAX_TILT = wp.constant(state.ROW["max_tilt"])
+MAX_SLIP = wp.constant(state.ROW["max_slip"])
+RISE = wp.constant(state.ROW["rise"])
+PEN_WIRE = wp.constant(state.ROW["pen_wire"])
+PEN_BED = wp.constant(state.ROW["pen_bed"])
+REF_REL = wp.constant(state.ROW["ref_rel"])
+REF_Z = wp.constant(state.ROW["ref_z"])
+WIRE_Z0 = wp.constant(state.ROW["wire_z0"])
+MAX_LEAN_YAW = wp.constant(state.ROW["max_lean_yaw"])
+WIN_POS = wp.constant(state.ROW["win_pos"])
+REF_QUAT = wp.constant(state.ROW["ref_quat"])
+WIN_QUAT = wp.constant(state.ROW["win_quat"])
+WIN_MAX = wp.constant(state.ROW["win_max"])
+
+# What the early success rule does with a world's window at a step.
+_KEEP = wp.constant(0)  # the window is open and within tolerance: it goes on
+_OPEN = wp.constant(1)  # a window starts here, this step's state its sample
+_CLOSE = wp.constant(2)  # no window here (a closed window's state is all zeros)
+_DECIDE = wp.constant(3)  # proven steady: a success, the window kept as it stands
+_JUMP = wp.constant(4)  # proven steady with the hooks' stop ahead: jump to shortly before it
+
+
+def launch(kernel, dim, names: dict) -> None:
+    """Launch ``kernel`` over ``dim`` with each parameter taken from ``names`` by its name, or
+    by its name without an ``_in`` / ``_out`` suffix (so an in-place update gets one array
+    twice)."""
+    args = []
+    for p in inspect.signature(kernel.func).parameters:
+        base = p.rsplit("_", 1)[0] if p.endswith(("_in", "_out")) else p
+        key = p if p in names else base
+        if key not in names:
+            raise KeyError(f"kernel {kernel.key}: no value for parameter {p!r}")
+        args.append(names[key])
+    wp.launch(kernel, dim=dim, inputs=args)
+
+
+# ---- the part, the hooks, rotations ----
+
+
+@wp.func
+def _rise(t: float, settle_s: float, speed: float, height: float) -> float:
+    """The hooks' rise at time t, m (verdicts.wire_rise)."""
+    return wp.clamp(speed * (t - settle_s), 0.0, height)
+
+
+@wp.func
+def _hook_speed(t: float, settle_s: float, speed: float, height: float) -> float:
+    """The hooks' speed at time t: the lift speed while they rise, else 0 (verdicts.wire_speed)."""
+    r = speed * (t - settle_s)
+    if r > 0.0 and r < height:
+        return speed
+    return 0.0
+
+
+@wp.func
+def _step_speed(t: float, dt: float, settle_s: float, speed: float, height: float) -> float:
+    """The hooks' velocity over the step from t to t + dt (drive.step_speed): the lift speed
+    for a step wholly within the rise, else its mean speed over the step (0 at rest)."""
+    t_top = settle_s + height / speed
+    if t >= settle_s and t + dt <= t_top:
+        return speed
+    lo = wp.max(t, settle_s)
+    hi = wp.min(t + dt, t_top)
+    return speed * wp.max(hi - lo, 0.0) / dt
+
+
+@wp.func
+def _angle(q: wp.vec4, q_ref: wp.vec4) -> float:
+    """Angle of R(q) R(q_ref)^T, rad: 2 atan2(|vector part|, |scalar part|) of q q_ref^-1
+    (verdicts.tilt_angle; accurate for small angles in float32)."""
+    w = wp.dot(q, q_ref)
+    v = wp.vec3(q[1], q[2], q[3])
+    v_ref = wp.vec3(q_ref[1], q_ref[2], q_ref[3])
+    u = q_ref[0] * v - q[0] * v_ref - wp.cross(v, v_ref)
+    return 2.0 * wp.atan2(wp.length(u), wp.abs(w))
+
+
+@wp.func
+def _lean_yaw(q: wp.vec4, q_ref: wp.vec4) -> wp.vec2:
+    """(lean, yaw) of R(q) R(q_ref)^T, rad: its tip of the vertical and its turn about it
+    (verdicts.lean_yaw)."""
+    w = wp.dot(q, q_ref)
+    v = wp.vec3(q[1], q[2], q[3])
+    v_ref = wp.vec3(q_ref[1], q_ref[2], q_ref[3])
+    u = q_ref[0] * v - q[0] * v_ref - wp.cross(v, v_ref)
+    lean = 2.0 * wp.atan2(wp.sqrt(u[0] * u[0] + u[1] * u[1]), wp.sqrt(w * w + u[2] * u[2]))
+    return wp.vec2(lean, 2.0 * wp.atan2(wp.abs(u[2]), wp.abs(w)))
+
+
+@wp.func
+def _part(qpos_in: wp.array2d(dtype=float), qvel_in: wp.array2d(dtype=float), worldid: int,
+          qposadr: int, dofadr: int):
+    """A world's part: position, orientation (w, x, y, z), linear and angular velocity."""
+    x = wp.vec3(qpos_in[worldid, qposadr], qpos_in[worldid, qposadr + 1],
+                qpos_in[worldid, qposadr + 2])
+    q = wp.vec4(qpos_in[worldid, qposadr + 3], qpos_in[worldid, qposadr + 4],
+                qpos_in[worldid, qposadr + 5], qpos_in[worldid, qposadr + 6])
+    v = wp.vec3(qvel_in[worldid, dofadr], qvel_in[worldid, dofadr + 1],
+                qvel_in[worldid, dofadr + 2])
+    w = wp.vec3(qvel_in[worldid, dofadr + 3], qvel_in[worldid, dofadr + 4],
+                qvel_in[worldid, dofadr + 5])
+    return x, q, v, w
+
+
+@wp.func
+def _undecided(world_int_in: wp.array2d(dtype=int), worldid: int) -> bool:
+    """Whether a world's verdict is still open: no failure, neither steady nor ended."""
+    return world_int_in[CODE, worldid] == UNDECIDED and world_int_in[FINISH, worldid] == RUNNING
+
+
+# ---- the rules ----
+
+
+@wp.func
+def _trusted(x: wp.vec3, q: wp.vec4, v: wp.vec3, w: wp.vec3, max_speed_m_s: float) -> bool:
+    """The state is finite and the part no faster than ``max_speed_m_s`` (else: unstable)."""
+    for i in range(3):
+        if not wp.isfinite(x[i]) or not wp.isfinite(v[i]) or not wp.isfinite(w[i]):
+            return False
+    for i in range(4):
+        if not wp.isfinite(q[i]):
+            return False
+    return wp.length(v) <= max_speed_m_s
+
+
+@wp.func
+def _failure(up: float, slip: float, ang: float, fall_m: float, tilt_rad: float) -> int:
+    """The failure code of a judged step: thrown above the wires (not physical: unstable),
+    dropped below them, or turned too far; UNDECIDED if none."""
+    if up > fall_m:
+        return UNSTABLE
+    if slip > fall_m:
+        return FALL
+    if ang > tilt_rad:
+        return TILT
+    return UNDECIDED
+
+
+@wp.func
+def _against_reference(t: float, x: wp.vec3, q: wp.vec4, wire_z0: float, ref_rel: float,
+                       ref_quat: wp.vec4, settle_s: float, speed: float, height: float,
+                       slack_m: float):
+    """A judged step against the settled reference: the part's height relative to the wires
+    (m), its slip below them beyond the tip gap (m), its rise above them (m), its rotation
+    (rad)."""
+    rel = x[2] - (wire_z0 + _rise(t, settle_s, speed, height))
+    slip = wp.max(ref_rel - rel - slack_m, 0.0)
+    return rel, slip, rel - ref_rel, _angle(q, ref_quat)
+
+
+@wp.func
+def _widen(m: wp.vec4, prel: wp.vec3, q: wp.vec4, vrel: float, spin: float, win_pos: wp.vec3,
+           win_quat: wp.vec4) -> wp.vec4:
+    """An open window's maxima with this step: its change of position relative to the hooks
+    and of orientation from the window's sample, its speeds."""
+    return wp.vec4(wp.max(m[0], wp.length(prel - win_pos)), wp.max(m[1], _angle(q, win_quat)),
+                   wp.max(m[2], vrel), wp.max(m[3], spin))
+
+
+@wp.func
+def _within(m: wp.vec4, tol: wp.vec4) -> bool:
+    """Every statistic of a window within its tolerance."""
+    return m[0] <= tol[0] and m[1] <= tol[1] and m[2] <= tol[2] and m[3] <= tol[3]
+
+
+@wp.func
+def _proven(slip: float, up: float, ang: float, m: wp.vec4, rem_s: float, window_s: float,
+            fall_m: float, tilt_rad: float) -> bool:
+    """A complete window's drift, extrapolated at its rate over the rest of the lift
+    (``rem_s``), reaches no failure threshold."""
+    rate = m[0] / window_s
+    return (slip + rate * rem_s < fall_m and up + rate * rem_s < fall_m
+            and ang + m[1] / window_s * rem_s < tilt_rad)
+
+
+@wp.func
+def _proven_outcome(count: int, steady_steps: int, stop_step: int, jump_step: int) -> int:
+    """What a window proven steady at step count ``count`` does: decide, unless the hooks'
+    stop lies ahead of it (or within it); then jump, if the jump lands ahead; else start
+    again."""
+    if stop_step == 0 or count - steady_steps >= stop_step:
+        return _DECIDE
+    if count < jump_step:
+        return _JUMP
+    return _OPEN
+
+
+@wp.func
+def _may_open(count: int, steady_steps: int, stop_step: int, jump_step: int) -> bool:
+    """A window may start at step count ``count``: one straddling the hooks' stop could
+    neither decide nor jump (verdicts.may_open)."""
+    return stop_step == 0 or count >= stop_step or count + steady_steps < jump_step
+
+
+@wp.func
+def _outcome(n: int, m: wp.vec4, tol: wp.vec4, proven: bool, count: int, steady_steps: int,
+             stop_step: int, jump_step: int, can_open: bool) -> int:
+    """What the rule does with a world's window after this step: ``n`` its steps (-1: none
+    open), ``m`` its maxima with this step. A window out of tolerance, or complete and not
+    deciding, starts again here where one may open (``can_open``), as a closed one does."""
+    what = _OPEN
+    if n >= 0 and _within(m, tol):
+        what = _KEEP
+        if n >= steady_steps:
+            what = _OPEN
+            if proven:
+                what = _proven_outcome(count, steady_steps, stop_step, jump_step)
+    if what == _OPEN and not can_open:
+        what = _CLOSE
+    return what
+
+
+@wp.func
+def _next_window(what: int, n: int, m: wp.vec4, win_pos: wp.vec3, win_quat: wp.vec4,
+                 prel: wp.vec3, q: wp.vec4, vrel: float, spin: float):
+    """A world's window after the rule's ``what``: (steps, sample position, sample
+    orientation, maxima)."""
+    if what == _OPEN:
+        return 0, prel, q, wp.vec4(0.0, 0.0, vrel, spin)
+    if what == _CLOSE or what == _JUMP:
+        return -1, wp.vec3(0.0), wp.vec4(0.0), wp.vec4(0.0)
+    return n, win_pos, win_quat, m
+
+
+@wp.func
+def _fail(worldid: int, code: int, t: float, world_int_out: wp.array2d(dtype=int),
+          world_float_out: wp.array2d(dtype=float)):
+    world_int_out[CODE, worldid] = code
+    world_float_out[T_FAIL, worldid] = t
+
+
+@wp.func
+def _jump(worldid: int, count: int, t: float, z: float, qposadr: int, jump_step: int,
+          timestep_s: float, settle_s: float, speed: float, height: float,
+          time_out: wp.array(dtype=float), qpos_out: wp.array2d(dtype=float),
+          world_int_out: wp.array2d(dtype=int)):
+    """Jump a world over its steady rise to ``jump_step`` (verdicts.jump_state): its time
+    advances and its part rises with the wires, ahead of the next step."""
+    by = jump_step - count
+    t1 = t + float(by) * timestep_s
+    qpos_out[worldid, qposadr + 2] = z + (_rise(t1, settle_s, speed, height)
+                                          - _rise(t, settle_s, speed, height))
+    time_out[worldid] = t1
+    world_int_out[STEP, worldid] = jump_step
+
+
+# ---- kernels ----
+
+
+@wp.kernel
+def hook_drive(
+    # Model:
+    hook_qposadr: int,
+    hook_dofadr: int,
+    opt_timestep: float,
+    # Params:
+    settle_s: float,
+    lift_speed_m_s: float,
+    lift_height_m: float,
+    # Data in:
+    time_in: wp.array(dtype=float),
+    # Data out:
+    qpos_out: wp.array2d(dtype=float),
+    qvel_out: wp.array2d(dtype=float),
+):
+    """Prescribe every hook's slide joint for the step about to run (time t, before mjw.step):
+    its position the rise at t, its velocity the rise's over the step (physics/drive.py)."""
+    worldid, hookid = wp.tid()
+    t = time_in[worldid]
+    qpos_out[worldid, hook_qposadr + hookid] = _rise(t, settle_s, lift_speed_m_s, lift_height_m)
+    qvel_out[worldid, hook_dofadr + hookid] = _step_speed(t, opt_timestep, settle_s,
+                                                          lift_speed_m_s, lift_height_m)
+
+
+@wp.kernel
+def park_failed(
+    # Model:
+    part_qposadr: int,
+    part_dofadr: int,
+    # World state in:
+    world_int_in: wp.array2d(dtype=int),
+    # Data out:
+    qpos_out: wp.array2d(dtype=float),
+    qvel_out: wp.array2d(dtype=float),
+):
+    """Retire a world whose verdict is decided (failed, proven steady by the early success
+    rule, or at the end of its lift): its part is parked at rest at PARK_Z_M.
+
+    Its verdict and metrics are frozen at the decision (``verdict_step`` returns early), so
+    nothing it does from here on is read; parked, it has no contacts and no constraint rows,
+    so it costs the batch's collision and solver loops (which run to the slowest world)
+    nothing. Launched before each ``mjw.step``.
+    """
+    worldid = wp.tid()
+    if _undecided(world_int_in, worldid):
+        return
+    qpos_out[worldid, part_qposadr + 2] = PARK_Z_M
+    for i in range(6):
+        qvel_out[worldid, part_dofadr + i] = 0.0
+
+
+@wp.kernel
+def max_penetration(
+    # Model:
+    bed_geom: int,
+    # Data in:
+    nacon_in: wp.array(dtype=int),
+    contact_dist_in: wp.array(dtype=float),
+    contact_geom_in: wp.array(dtype=wp.vec2i),
+    contact_worldid_in: wp.array(dtype=int),
+    # World state in:
+    world_int_in: wp.array2d(dtype=int),
+    # World state out:
+    world_float_out: wp.array2d(dtype=float),
+):
+    """Deepest penetration per world until its verdict is decided, part-on-bed and
+    part-on-wire, m. Launched after ``mjw.step`` and before ``verdict_step``, so the contacts of
+    the step a world fails in still count."""
+    conid = wp.tid()
+    if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
+        return
+    worldid = contact_worldid_in[conid]
+    if not _undecided(world_int_in, worldid):
+        return
+    depth = -contact_dist_in[conid]
+    g = contact_geom_in[conid]
+    if g[0] == bed_geom or g[1] == bed_geom:
+        wp.atomic_max(world_float_out, PEN_BED, worldid, depth)
+    else:
+        wp.atomic_max(world_float_out, PEN_WIRE, worldid, depth)
+
+
+@wp.kernel
+def verdict_step(
+    # Model:
+    part_qposadr: int,
+    part_dofadr: int,
+    # Params (verdicts.VerdictParams):
+    settle_s: float,
+    lift_speed_m_s: float,
+    lift_height_m: float,
+    slack_m: float,
+    fall_m: float,
+    tilt_rad: float,
+    max_speed_m_s: float,
+    # Data in:
+    time_in: wp.array(dtype=float),
+    qpos_in: wp.array2d(dtype=float),
+    qvel_in: wp.array2d(dtype=float),
+    overflow_in: wp.array(dtype=int),
+    # World state in:
+    world_int_in: wp.array2d(dtype=int),
+    world_float_in: wp.array2d(dtype=float),
+    world_vec2_in: wp.array2d(dtype=wp.vec2),
+    world_vec4_in: wp.array2d(dtype=wp.vec4),
+    # World state out:
+    world_int_out: wp.array2d(dtype=int),
+    world_float_out: wp.array2d(dtype=float),
+    world_vec2_out: wp.array2d(dtype=wp.vec2),
+    world_vec4_out: wp.array2d(dtype=wp.vec4),
+):
+    """One step of a world's verdict from its state after the step: its step count, then for
+    an undecided world the failure rules and the metrics (verdicts.StepwiseTracker); the early
+    success rule follows in ``steady_step``.
+
+    A world whose verdict is decided (a failure, or its finish STEADY: an early success, or
+    ENDED: its steps done) is frozen: its metrics and its overflow bits are those up to the
+    decision, whatever it does afterwards (parked or not); only its step count goes on.
+    """
+    worldid = wp.tid()
+    count = world_int_in[STEP, worldid] + 1
+    world_int_out[STEP, worldid] = count
+    if not _undecided(world_int_in, worldid):
+        return
+    world_int_out[OVERFLOW, worldid] = world_int_in[OVERFLOW, worldid] | overflow_in[worldid]
+    t = time_in[worldid]
+    x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
+    if not _trusted(x, q, v, w, max_speed_m_s):
+        _fail(worldid, UNSTABLE, t, world_int_out, world_float_out)
+        return
+    ref_quat = world_vec4_in[REF_QUAT, worldid]
+    rel, slip, up, ang = _against_reference(
+        t, x, q, world_float_in[WIRE_Z0, worldid], world_float_in[REF_REL, worldid], ref_quat,
+        settle_s, lift_speed_m_s, lift_height_m, slack_m)
+    if t <= settle_s:  # settling: the state at its end is the reference
+        world_float_out[REF_REL, worldid] = rel
+        world_float_out[REF_Z, worldid] = x[2]
+        world_vec4_out[REF_QUAT, worldid] = q
+        return
+    world_float_out[MAX_SLIP, worldid] = wp.max(world_float_in[MAX_SLIP, worldid], slip)
+    world_float_out[MAX_TILT, worldid] = wp.max(world_float_in[MAX_TILT, worldid], ang)
+    ly = _lean_yaw(q, ref_quat)
+    m_ly = world_vec2_in[MAX_LEAN_YAW, worldid]
+    world_vec2_out[MAX_LEAN_YAW, worldid] = wp.vec2(wp.max(m_ly[0], ly[0]),
+                                                    wp.max(m_ly[1], ly[1]))
+    code = _failure(up, slip, ang, fall_m, tilt_rad)
+    if code != UNDECIDED:
+        _fail(worldid, code, t, world_int_out, world_float_out)
+    world_float_out[RISE, worldid] = x[2] - world_float_in[REF_Z, worldid]
+
+
+@wp.kernel
+def steady_step(
+    # Model:
+    part_qposadr: int,
+    part_dofadr: int,
+    # Params (verdicts.VerdictParams; steady_steps 0: the rule is off):
+    settle_s: float,
+    lift_speed_m_s: float,
+    lift_height_m: float,
+    slack_m: float,
+    fall_m: float,
+    tilt_rad: float,
+    t_end_s: float,
+    steady_steps: int,
+    steady_window_s: float,
+    steady_tol: wp.vec4,
+    timestep_s: float,
+    stop_step: int,
+    jump_step: int,
+    nstep: int,
+    # Data in:
+    time_in: wp.array(dtype=float),
+    qpos_in: wp.array2d(dtype=float),
+    qvel_in: wp.array2d(dtype=float),
+    # World state in:
+    world_int_in: wp.array2d(dtype=int),
+    world_float_in: wp.array2d(dtype=float),
+    world_vec3_in: wp.array2d(dtype=wp.vec3),
+    world_vec4_in: wp.array2d(dtype=wp.vec4),
+    # Data out (a world jumping over its steady rise: its time and its part's height):
+    time_out: wp.array(dtype=float),
+    qpos_out: wp.array2d(dtype=float),
+    # World state out:
+    world_int_out: wp.array2d(dtype=int),
+    world_float_out: wp.array2d(dtype=float),
+    world_vec3_out: wp.array2d(dtype=wp.vec3),
+    world_vec4_out: wp.array2d(dtype=wp.vec4),
+):
+    """The early success rule after ``verdict_step``, for each world it left undecided past
+    settling (verdicts.StepwiseTracker._window), then the end of a world's lift: undecided
+    after its ``nstep`` steps, its finish is ENDED.
+
+    The window state is ``win_*``; ``steady_tol``: the rule's tolerances (height change m,
+    rotation rad, speed relative to the hooks m/s, angular speed rad/s). A window proven steady
+    while the hooks' stop lies ahead makes the world jump over its steady rise to
+    ``jump_step``: its time and its part's height advance in place, ahead of the next step.
+    """
+    worldid = wp.tid()
+    if not _undecided(world_int_in, worldid):
+        return
+    count = world_int_in[STEP, worldid]
+    t = time_in[worldid]
+    what = _KEEP
+    if steady_steps > 0 and t > settle_s:
+        x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
+        rel, slip, up, ang = _against_reference(
+            t, x, q, world_float_in[WIRE_Z0, worldid], world_float_in[REF_REL, worldid],
+            world_vec4_in[REF_QUAT, worldid], settle_s, lift_speed_m_s, lift_height_m, slack_m)
+        prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
+        vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, lift_speed_m_s,
+                                                             lift_height_m)))
+        spin = wp.length(w)
+        n = world_int_in[WIN_N, worldid]
+        m = world_vec4_in[WIN_MAX, worldid]
+        win_pos = world_vec3_in[WIN_POS, worldid]
+        win_quat = world_vec4_in[WIN_QUAT, worldid]
+        if n >= 0:  # an open window takes the step
+            n += 1
+            m = _widen(m, prel, q, vrel, spin, win_pos, win_quat)
+        can_open = (world_float_in[RISE, worldid] >= fall_m + slack_m
+                    and _may_open(count, steady_steps, stop_step, jump_step))
+        what = _outcome(n, m, steady_tol, _proven(slip, up, ang, m, t_end_s - t,
+                                                  steady_window_s, fall_m, tilt_rad),
+                        count, steady_steps, stop_step, jump_step, can_open)
+        n, win_pos, win_quat, m = _next_window(what, n, m, win_pos, win_quat, prel, q, vrel,
+                                               spin)
+        world_int_out[WIN_N, worldid] = n
+        world_vec3_out[WIN_POS, worldid] = win_pos
+        world_vec4_out[WIN_QUAT, worldid] = win_quat
+        world_vec4_out[WIN_MAX, worldid] = m
+        if what == _DECIDE:
+            world_int_out[FINISH, worldid] = STEADY
+            world_float_out[T_DECIDED, worldid] = t
+        if what == _JUMP:
+            _jump(worldid, count, t, x[2], part_qposadr, jump_step, timestep_s, settle_s,
+                  lift_speed_m_s, lift_height_m, time_out, qpos_out, world_int_out)
+    if count >= nstep and what != _DECIDE:
+        world_int_out[FINISH, worldid] = ENDED
+
+
+@wp.func
+def _final(c: int, steady: bool, untrusted: bool, t_fail: float, t_decided: float,
+           rise: float, end_s: float, min_rise_m: float):
+    """A world's final verdict, failure time and decision time (verdicts.final_verdicts and
+    verdicts.decision_times): untrusted -> unstable; never failed, not proven steady and not
+    risen with the hooks -> fall at the lift's end; else undecided -> success."""
+    code = c
+    t_f = t_fail
+    t_stop = end_s
+    if steady:
+        t_stop = t_decided
+    if untrusted:
+        if code == UNDECIDED:
+            t_f = t_stop
+        code = UNSTABLE
+    elif code == UNDECIDED and not steady and not (rise >= min_rise_m):
+        code = FALL
+        t_f = end_s
+    if code == UNDECIDED:
+        code = SUCCESS
+    if code != SUCCESS:
+        t_stop = t_f
+    return code, t_f, t_stop
+
+
+@wp.func
+def _next_grasp(worldid: int, ngrasp: int, progress_out: wp.array(dtype=int),
+                slot_out: wp.array(dtype=int), reset_out: wp.array(dtype=int)):
+    """Hand a world the next grasp of the queue (kernel ``reset`` starts it), or none."""
+    k = wp.atomic_add(progress_out, 0, 1)
+    if k < ngrasp:
+        slot_out[worldid] = k
+        reset_out[worldid] = 1
+    else:
+        slot_out[worldid] = -1
+    wp.atomic_add(progress_out, 1, 1)
+
+
+@wp.kernel
+def collect(
+    # Params:
+    ngrasp: int,
+    nstep: int,
+    retire: int,
+    flush: int,
+    end_s: float,
+    min_rise_m: float,
+    max_pen_m: float,
+    overflow_mask: int,
+    # World state in:
+    world_int_in: wp.array2d(dtype=int),
+    world_float_in: wp.array2d(dtype=float),
+    world_vec2_in: wp.array2d(dtype=wp.vec2),
+    world_vec3_in: wp.array2d(dtype=wp.vec3),
+    world_vec4_in: wp.array2d(dtype=wp.vec4),
+    # Pool in/out (the grasp each world runs, -1: idle; whether kernel reset starts it):
+    slot_in: wp.array(dtype=int),
+    slot_out: wp.array(dtype=int),
+    reset_out: wp.array(dtype=int),
+    # Results out (per grasp: the world's state rows, the final verdict) and the queue's
+    # progress:
+    res_int_out: wp.array2d(dtype=int),
+    res_float_out: wp.array2d(dtype=float),
+    res_vec2_out: wp.array2d(dtype=wp.vec2),
+    res_vec3_out: wp.array2d(dtype=wp.vec3),
+    res_vec4_out: wp.array2d(dtype=wp.vec4),
+    res_untrusted_out: wp.array(dtype=int),
+    counts_out: wp.array(dtype=int),
+    progress_out: wp.array(dtype=int),
+):
+    """Collect every world whose grasp is over: its state goes to the grasp's results (its
+    rows of ``res_<kind>``), with its final verdict, failure and decision times (``_final``);
+    counts_out[verdict] += 1, and the world takes the next grasp of the queue or goes idle.
+
+    A grasp is over when its world is decided (failed, or proven steady) and ``retire`` (or
+    ``flush``: the pool stops), or when its ``nstep`` steps are done. ``progress_out``:
+    [grasps handed out (may count past ``ngrasp``), grasps collected], the host's one read per
+    graph of steps.
+    """
+    worldid = wp.tid()
+    g = slot_in[worldid]
+    if g < 0:
+        return
+    done = world_int_in[STEP, worldid] >= nstep
+    if not (done or (not _undecided(world_int_in, worldid) and (retire != 0 or flush != 0))):
+        return
+    for r in range(world_int_in.shape[0]):
+        res_int_out[r, g] = world_int_in[r, worldid]
+    for r in range(world_float_in.shape[0]):
+        res_float_out[r, g] = world_float_in[r, worldid]
+    for r in range(world_vec2_in.shape[0]):
+        res_vec2_out[r, g] = world_vec2_in[r, worldid]
+    for r in range(world_vec3_in.shape[0]):
+        res_vec3_out[r, g] = world_vec3_in[r, worldid]
+    for r in range(world_vec4_in.shape[0]):
+        res_vec4_out[r, g] = world_vec4_in[r, worldid]
+    untrusted = (world_int_in[OVERFLOW, worldid] & overflow_mask) != 0 or not (
+        world_float_in[PEN_WIRE, worldid] <= max_pen_m)
+    c, t_fail, t_dec = _final(world_int_in[CODE, worldid],
+                              world_int_in[FINISH, worldid] == STEADY, untrusted,
+                              world_float_in[T_FAIL, worldid], world_float_in[T_DECIDED, worldid],
+                              world_float_in[RISE, worldid], end_s, min_rise_m)
+    res_int_out[CODE, g] = c
+    res_float_out[T_FAIL, g] = t_fail
+    res_float_out[T_DECIDED, g] = t_dec
+    res_untrusted_out[g] = int(untrusted)
+    wp.atomic_add(counts_out, c, 1)
+    _next_grasp(worldid, ngrasp, progress_out, slot_out, reset_out)
+
+
+@wp.kernel
+def reset(
+    # Model:
+    nq: int,
+    nv: int,
+    # Start (the same for every grasp: the settled world, or the model's initial state) and
+    # each kind's start rows (state.start_values):
+    start_time: float,
+    start_qpos_in: wp.array(dtype=float),
+    start_qvel_in: wp.array(dtype=float),
+    start_warmstart_in: wp.array(dtype=float),
+    start_int_in: wp.array(dtype=int),
+    start_float_in: wp.array(dtype=float),
+    start_vec2_in: wp.array(dtype=wp.vec2),
+    start_vec3_in: wp.array(dtype=wp.vec3),
+    start_vec4_in: wp.array(dtype=wp.vec4),
+    # Queue in (per grasp):
+    queue_pos_in: wp.array2d(dtype=wp.vec3),
+    queue_quat_in: wp.array2d(dtype=wp.quat),
+    # Pool in/out:
+    slot_in: wp.array(dtype=int),
+    reset_in: wp.array(dtype=int),
+    reset_out: wp.array(dtype=int),
+    # Data out:
+    qpos_out: wp.array2d(dtype=float),
+    qvel_out: wp.array2d(dtype=float),
+    qacc_warmstart_out: wp.array2d(dtype=float),
+    time_out: wp.array(dtype=float),
+    mocap_pos_out: wp.array2d(dtype=wp.vec3),
+    mocap_quat_out: wp.array2d(dtype=wp.quat),
+    overflow_out: wp.array(dtype=int),
+    # World state out:
+    world_int_out: wp.array2d(dtype=int),
+    world_float_out: wp.array2d(dtype=float),
+    world_vec2_out: wp.array2d(dtype=wp.vec2),
+    world_vec3_out: wp.array2d(dtype=wp.vec3),
+    world_vec4_out: wp.array2d(dtype=wp.vec4),
+):
+    """Start the grasp ``slot_in`` in every world marked by ``collect`` (``reset_in``): the
+    part at the start state (positions, velocities, solver warm start, time), the grasp's hook
+    poses and mean wire height, its state at its start rows (step count and verdict
+    references: those of the settled world, or of the model's initial state; the rest at their
+    reset values), mujoco_warp's sticky overflow bits cleared."""
+    worldid = wp.tid()
+    if reset_in[worldid] == 0:
+        return
+    reset_out[worldid] = 0
+    g = slot_in[worldid]
+    for i in range(nq):
+        qpos_out[worldid, i] = start_qpos_in[i]
+    for i in range(nv):
+        qvel_out[worldid, i] = start_qvel_in[i]
+        qacc_warmstart_out[worldid, i] = start_warmstart_in[i]
+    time_out[worldid] = start_time
+    for h in range(4):
+        mocap_pos_out[worldid, h] = queue_pos_in[g, h]
+        mocap_quat_out[worldid, h] = queue_quat_in[g, h]
+    overflow_out[worldid] = 0
+    for r in range(start_int_in.shape[0]):
+        world_int_out[r, worldid] = start_int_in[r]
+    for r in range(start_float_in.shape[0]):
+        world_float_out[r, worldid] = start_float_in[r]
+    for r in range(start_vec2_in.shape[0]):
+        world_vec2_out[r, worldid] = start_vec2_in[r]
+    for r in range(start_vec3_in.shape[0]):
+        world_vec3_out[r, worldid] = start_vec3_in[r]
+    for r in range(start_vec4_in.shape[0]):
+        world_vec4_out[r, worldid] = start_vec4_in[r]
+    world_float_out[WIRE_Z0, worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
+                                                + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])

@@ -1,0 +1,359 @@
+"""The verdict rules of ``verdicts.py`` vectorised over a chunk of steps: the NumPy twin that
+the MuJoCo C backend judges its rollouts with. Pure.
+
+``VerdictTracker.update`` gives the bits of ``verdicts.StepwiseTracker.update`` (the rules one
+step at a time, the specification; tests/test_verdicts.py and tests/test_early_decision.py
+check it in any chunking) at a fraction of its cost: each world's first failing step is found
+over the whole chunk at once, and the early success rule's windows run event by event
+(:class:`_Windows`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wiregrasp_batch.physics.codes import Finish
+from wiregrasp_batch.physics.state import HostState
+from wiregrasp_batch.physics.verdicts import (
+    FALL,
+    TILT,
+    UNSTABLE,
+    VerdictParams,
+    lean_yaw,
+    may_open,
+    tilt_angle,
+    wire_rise,
+    wire_speed,
+)
+
+
+class VerdictTracker(HostState):
+    """Streaming verdicts over chunks of steps (the twin of ``verdicts.StepwiseTracker``).
+
+    Parameters
+    ----------
+    nworld : int
+    vp : VerdictParams
+    wire_z0 : (nworld,) float
+        Mean wire height at the start, m.
+
+    Attributes
+    ----------
+    (every field of ``state.FIELDS``, (nworld, ...) arrays; ``steady``: ``finish`` STEADY)
+    jump_at, jump_by : (nworld,) int
+        After ``update``: the chunk step (index along its step axis) at which a world jumped
+        over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
+        world are not judged, and the backend continues it from its state at that step, moved
+        by ``verdicts.jump_state``.
+    """
+
+    def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
+        super().__init__(nworld)
+        self.vp = vp
+        self.wire_z0[:] = wire_z0
+        self.jump_at = np.full(nworld, -1, np.int64)
+        self.jump_by = np.zeros(nworld, np.int64)
+
+    def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
+        """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
+        world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
+        (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m, optional: the step's deepest
+        part-bed and part-wire penetration (kernel ``max_penetration``: counted up to and
+        including the step a world is decided in). ``worlds`` (k,) int: the tracker's worlds
+        these rows are (default: all, k = nworld); the others are left as they are. Every
+        given world's ``step`` counts the chunk's steps, decided or not.
+
+        Vectorised over the chunk's steps (the step-by-step rules of the module docstring, the
+        same bits as applying them one step at a time): the settling steps set the reference,
+        then each world's first failing step decides it and bounds its metrics. The early
+        success rule's window runs step by step, vectorised over the worlds.
+        """
+        pos = np.asarray(pos)
+        k, n = pos.shape[:2]
+        times = np.broadcast_to(np.asarray(times, np.float64), (k, n))
+        worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
+        self.jump_at[worlds] = -1
+        self.step[worlds] += n
+        nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
+        for ks in np.unique(nset):  # worlds whose settling ends at the same step of the chunk
+            g = np.flatnonzero(nset == ks)
+            for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
+                if sl.stop > sl.start:
+                    self._segment(times[g, sl], pos[g, sl], quat[g, sl], vel[g, sl],
+                                  None if pen is None else pen[g, sl], settling, worlds[g],
+                                  sl.start)
+
+    def _segment(self, times, pos, quat, vel, pen, settling: bool, worlds, offset) -> None:
+        vp = self.vp
+        n = pos.shape[1]
+        r = np.flatnonzero(~self.decided()[worlds]  # not frozen
+                           & (self.jump_at[worlds] < 0))  # nor jumped earlier in the chunk
+        if len(r) == 0:
+            return
+        w = worlds[r]
+        times, pos, quat, vel = times[r], pos[r], quat[r], vel[r]
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
+                      & np.isfinite(vel).all(2))
+            speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
+        ok = finite & (speed <= vp.max_speed_m_s)
+        z = np.where(ok, pos[..., 2], 0.0)
+        rel = z - (self.wire_z0[w, None] + wire_rise(times, vp))
+        rows = np.arange(len(w))
+        if settling:
+            fails = ~ok
+        else:
+            ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
+            slip = np.maximum(ref_rel[:, None] - rel - vp.slack_m, 0.0)
+            ang = tilt_angle(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
+            thrown = ok & (rel - ref_rel[:, None] > vp.fall_m)
+            fell = ok & (slip > vp.fall_m)
+            tilted = ok & (ang > vp.tilt_rad)
+            fails = ~ok | thrown | fell | tilted
+        failed = fails.any(axis=1)
+        first = np.where(failed, fails.argmax(axis=1), n)  # the failing step, n if none
+        # the steps the early success rule decides, or jumps at (n if none)
+        dec = jmp = np.full(len(w), n)
+        if not settling and vp.early:
+            prel = np.concatenate([np.where(ok[..., None], pos[..., :2], 0.0), rel[..., None]],
+                                  axis=2)  # position relative to the hooks
+            dec, jmp, by = self._windows(w, times, z, rel, prel, quat, vel, ok, slip, ang,
+                                         first)
+            jumped = jmp < n
+            self.jump_at[w[jumped]] = jmp[jumped] + offset
+            self.jump_by[w[jumped]] = by[jumped]
+        steady = dec < first
+        failed &= ~steady
+        stop = np.minimum(np.minimum(first, dec), jmp)  # the deciding step, n if none
+        fi = np.minimum(stop, n - 1)
+        # the last step judged good: the deciding one too, unless the state itself was bad
+        last = np.where(failed & ~ok[rows, fi], stop - 1, fi)
+        upto = np.arange(n)[None, :] <= last[:, None]  # good steps up to the decision
+        if pen is not None:  # every step the world entered undecided, the deciding one too
+            seen = np.arange(n)[None, :] <= fi[:, None]
+            pen = pen[r]
+            self.pen_bed[w] = np.maximum(self.pen_bed[w], np.where(seen, pen[..., 0],
+                                                                    -np.inf).max(axis=1))
+            self.pen_wire[w] = np.maximum(self.pen_wire[w], np.where(seen, pen[..., 1],
+                                                                      -np.inf).max(axis=1))
+        has = last >= 0
+        lg = np.maximum(last, 0)
+        if settling:
+            code = np.full(len(w), UNSTABLE, np.int32)
+            self.ref_rel[w[has]] = rel[rows, lg][has]
+            self.ref_z[w[has]] = z[rows, lg][has]
+            self.ref_quat[w[has]] = quat[rows, lg][has]
+        else:
+            self.max_slip[w] = np.maximum(self.max_slip[w],
+                                          np.where(upto, slip, -np.inf).max(axis=1))
+            self.max_tilt[w] = np.maximum(self.max_tilt[w],
+                                          np.where(upto, ang, -np.inf).max(axis=1))
+            lean, yaw = lean_yaw(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
+            for i, a in enumerate((lean, yaw)):
+                self.max_lean_yaw[w, i] = np.maximum(self.max_lean_yaw[w, i],
+                                                     np.where(upto, a, -np.inf).max(axis=1))
+            self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
+            code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
+                             [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
+        self.code[w[failed]] = code[failed]
+        self.t_fail[w[failed]] = times[rows[failed], first[failed]]
+        self.finish[w[steady]] = Finish.STEADY
+        self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
+
+    def _windows(self, w, times, z, rel, prel, quat, vel, ok, slip, ang, first):
+        """The early success rule's windows over a chunk (a world's steps from its failing
+        step ``first`` on are not seen). Updates the window state; returns per world the
+        deciding step and the jumping step (n if none) and the steps jumped.
+
+        Event by event rather than step by step, vectorised over the worlds and the chunk's
+        steps: each round takes every world to its next event (its window opens, leaves a
+        tolerance or completes; or the chunk ends), with the bits of the kernel's step-by-step
+        rule. A window opened where the speeds are out of tolerance leaves it at the next step
+        and opens again there: so after such steps the window that can last opens at the first
+        step where the part may be judged and its speeds are in tolerance.
+        """
+        vp = self.vp
+        k, n = z.shape
+        hook_v = np.zeros(vel.shape[:2] + (3,))
+        hook_v[..., 2] = wire_speed(times, vp)
+        good = ok[..., None]
+        count = np.rint(times / vp.timestep_s).astype(np.int64)  # steps done
+        vrel = np.linalg.norm(np.where(good, vel[..., :3] - hook_v, 0.0), axis=2)
+        spin = np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2)
+        tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
+                        vp.steady_spin_rad_s])
+        can_open = ok & (z - self.ref_z[w, None] >= vp.pickup_m) & may_open(count, vp)
+        c = _Chunk(times=times, count=count, prel=prel, quat=quat, slip=slip,
+                   up=rel - self.ref_rel[w, None], ang=ang, vrel=vrel, spin=spin,
+                   limit=np.minimum(first, n), tol=tol, can_open=can_open,
+                   good_open=can_open & (vrel <= tol[2]) & (spin <= tol[3]))
+        st = _Windows(self.win_n[w].copy(), self.win_pos[w].copy(), self.win_quat[w].copy(),
+                      self.win_max[w].copy(), n)
+        st.skip_to_last_bad_speed(c, vp)
+        while True:
+            live = st.live(c.limit)
+            closed = np.flatnonzero(live & (st.wn < 0))
+            if len(closed):
+                st.open(closed, c)
+            opened = np.flatnonzero(st.live(c.limit) & (st.wn >= 0))
+            if not len(opened) and not len(closed):
+                break
+            if len(opened):
+                st.advance(opened, c, vp)
+        closed = st.wn < 0  # a closed window's state is all zeros (as the kernel keeps it)
+        st.wpos[closed], st.wq[closed], st.wmax[closed] = 0.0, 0.0, 0.0
+        self.win_n[w], self.win_pos[w], self.win_quat[w], self.win_max[w] = (
+            st.wn, st.wpos, st.wq, st.wmax)
+        return st.dec, st.jmp, st.by
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A chunk's per-step arrays (k, n) for the early success rule's windows (``_Windows``).
+
+    Attributes
+    ----------
+    times, count : (k, n) float, int
+        Time after each step, s, and the steps done then.
+    prel, quat : (k, n, 3), (k, n, 4) float
+        Position relative to the hooks (m) and orientation.
+    slip, up, ang : (k, n) float
+        Drop below the wires beyond the tip gap and rise above them (m), rotation (rad).
+    vrel, spin : (k, n) float
+        Speed relative to the hooks (m/s), angular speed (rad/s).
+    limit : (k,) int
+        Each world's failing step (n if none): its steps from there on are not seen.
+    tol : (4,) float
+        The rule's tolerances (drift m, rotation rad, speed m/s, spin rad/s).
+    can_open, good_open : (k, n) bool
+        Steps where a window may open (picked up, ``verdicts.may_open``), and of those the
+        ones with both speeds within tolerance.
+    """
+
+    times: np.ndarray
+    count: np.ndarray
+    prel: np.ndarray
+    quat: np.ndarray
+    slip: np.ndarray
+    up: np.ndarray
+    ang: np.ndarray
+    vrel: np.ndarray
+    spin: np.ndarray
+    limit: np.ndarray
+    tol: np.ndarray
+    can_open: np.ndarray
+    good_open: np.ndarray
+
+
+class _Windows:
+    """The early success rule's window state of k worlds over a chunk of n steps, advanced
+    event by event (``VerdictTracker._windows``): ``wn``, ``wpos``, ``wq``, ``wmax`` the
+    tracker's ``win_n``, ``win_pos``, ``win_quat``, ``win_max``; ``cur`` each world's next step
+    to judge, ``dec`` / ``jmp`` the step it was decided / jumped at (n: none) and ``by`` the
+    steps jumped."""
+
+    def __init__(self, wn, wpos, wq, wmax, n):
+        k = len(wn)
+        self.wn, self.wpos, self.wq, self.wmax, self.n = wn, wpos, wq, wmax, n
+        self.cur = np.zeros(k, np.int64)
+        self.dec = np.full(k, n)
+        self.jmp = np.full(k, n)
+        self.by = np.zeros(k, np.int64)
+
+    def skip_to_last_bad_speed(self, c: _Chunk, vp: VerdictParams) -> None:
+        """Start each world at its chunk's last step with a speed out of tolerance, closed: any
+        window open there leaves its tolerance there, so what went before cannot matter, unless
+        a window could complete before it (``steady_steps`` + 1 steps in a row with the speeds
+        in tolerance, or fewer for the window open at the chunk's start)."""
+        steps = np.arange(self.n)[None, :]
+        bad = (steps < c.limit[:, None]) & ~((c.vrel <= c.tol[2]) & (c.spin <= c.tol[3]))
+        has = bad.any(axis=1)
+        b = self.n - 1 - np.argmax(bad[:, ::-1], axis=1)
+        # the run of good steps up to each step (from the step after the last bad one)
+        run = steps - np.maximum.accumulate(np.where(bad, steps, -1), axis=1)
+        longest = np.where(~bad & (steps < b[:, None]), run, 0).max(axis=1)
+        first_bad = np.argmax(bad, axis=1)
+        carried = (self.wn >= 0) & (vp.steady_steps - self.wn <= first_bad)
+        skip = has & (longest <= vp.steady_steps) & ~carried
+        self.cur[skip] = b[skip]
+        self.wn[skip] = -1
+
+    def live(self, limit):
+        """Worlds with steps left to judge in the chunk (not decided, not jumped)."""
+        return (self.cur < limit) & (self.dec == self.n) & (self.jmp == self.n)
+
+    def open(self, rows, c: _Chunk) -> None:
+        """Open the windows of worlds ``rows`` (closed) at their first step from ``cur`` where
+        the part may be judged and its speeds are in tolerance; if there is none, a window
+        opened at the chunk's last step stays open into the next chunk (it is judged there),
+        else the window stays closed to the chunk's end."""
+        steps = np.arange(self.n)[None, :]
+        span = (steps >= self.cur[rows, None]) & (steps < c.limit[rows, None])
+        g = span & c.good_open[rows]
+        has = g.any(axis=1)
+        o = np.argmax(g, axis=1)
+        at = rows[has]
+        self._start(at, o[has], c)
+        self.cur[at] = o[has] + 1
+        rest = rows[~has]
+        last = span[~has] & c.can_open[rest]
+        ends = last[:, -1] & (c.limit[rest] == self.n)  # opens at the last step
+        self._start(rest[ends], np.full(int(ends.sum()), self.n - 1), c)
+        self.cur[rest] = c.limit[rest]
+
+    def _start(self, rows, at, c: _Chunk) -> None:
+        self.wn[rows] = 0
+        self.wpos[rows] = c.prel[rows, at]
+        self.wq[rows] = c.quat[rows, at]
+        self.wmax[rows] = np.stack([np.zeros(len(rows)), np.zeros(len(rows)),
+                                    c.vrel[rows, at], c.spin[rows, at]], axis=1)
+
+    def advance(self, rows, c: _Chunk, vp: VerdictParams) -> None:
+        """Run the open windows of worlds ``rows`` to their next event: the first step at which
+        a statistic leaves its tolerance (the window closes there, to open again) or the
+        window completes (decided, jumping, or closed to open again); else to the chunk's end
+        or the world's failing step."""
+        c0 = int(self.cur[rows].min())  # the steps from here on (columns j - c0)
+        steps = np.arange(c0, self.n)[None, :]
+        cur, limit = self.cur[rows, None], c.limit[rows, None]
+        span = (steps >= cur) & (steps < limit)
+        q = c.quat[rows, c0:]
+        dev = np.stack([np.linalg.norm(c.prel[rows, c0:] - self.wpos[rows, None], axis=2),
+                        tilt_angle(q, self.wq[rows, None]), c.vrel[rows, c0:],
+                        c.spin[rows, c0:]], axis=2)
+        run = np.maximum(self.wmax[rows, None], np.maximum.accumulate(
+            np.where(span[..., None], dev, 0.0), axis=1))  # (r, n - c0, 4) maxima so far
+        wn = self.wn[rows, None] + (steps - cur + 1)
+        out = span & (run > c.tol).any(axis=2)
+        whole = span & ~out & (wn >= vp.steady_steps)
+        ev = out | whole
+        has = ev.any(axis=1)
+        e = np.where(has, np.argmax(ev, axis=1), np.maximum(limit[:, 0] - 1 - c0, 0))
+        r = np.arange(len(rows))
+        moved = has | (limit[:, 0] > cur[:, 0])
+        self.wmax[rows] = np.where(moved[:, None], run[r, e], self.wmax[rows])
+        self.wn[rows] = np.where(moved, wn[r, e], self.wn[rows])
+        self.cur[rows] = np.where(has, e + c0, limit[:, 0])
+        judged = has & whole[r, e]
+        self._judge(rows[judged], e[judged] + c0, c, vp)
+        self.wn[rows[has & out[r, e]]] = -1  # left a tolerance: opens again from here
+
+    def _judge(self, rows, e, c: _Chunk, vp: VerdictParams) -> None:
+        """Windows of ``rows`` complete at steps ``e``: decide, jump, or close to open again."""
+        m = self.wmax[rows]
+        rate = m[:, :2] / vp.steady_window_s  # drift per second: position, rotation
+        rem = vp.t_end_s - c.times[rows, e]
+        with np.errstate(invalid="ignore"):
+            proven = ((c.slip[rows, e] + rate[:, 0] * rem < vp.fall_m)
+                      & (c.up[rows, e] + rate[:, 0] * rem < vp.fall_m)
+                      & (c.ang[rows, e] + rate[:, 1] * rem < vp.tilt_rad))
+        cnt = c.count[rows, e]
+        # decide unless the hooks' stop lies ahead of the window (or within it)
+        done = proven & ((vp.stop_step == 0) | (cnt - vp.steady_steps >= vp.stop_step))
+        leap = proven & ~done & (cnt < vp.jump_step)  # jump over the steady rise
+        self.dec[rows[done]] = e[done]
+        self.jmp[rows[leap]] = e[leap]
+        self.by[rows[leap]] = vp.jump_step - cnt[leap]
+        self.wn[rows[~done]] = -1
