@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from wiregrasp_batch.files import write_atomic
+from wiregrasp_batch.physics.decompose import decompose_isolated, mesh_key
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +72,6 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
     Returns (pieces, hit: bool). ``info``, if given, receives ``compute_s``: the CoACD wall
     time, s, of this call or, on a hit, of the call that made the entry (None if unknown).
     """
-    from wiregrasp_batch.physics.decompose import decompose_isolated, mesh_key
-
     key = mesh_key(vertices, faces, threshold, max_hull_vertices, max_pieces)
     cache_dir = cache_dir or default_cache_dir()
     pieces = load_pieces(cache_dir, key, info)

@@ -2,6 +2,8 @@
 
 Every piece is returned as its own convex hull with at most ``max_hull_vertices`` vertices, which
 is what MuJoCo collides anyway; capping them keeps the GJK/EPA narrow phase cheap on the GPU.
+CoACD, trimesh and scipy are imported where they are used: the command line imports this module,
+and its ``--help`` should not wait for them.
 """
 
 from __future__ import annotations
@@ -9,8 +11,13 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
+import os
+import subprocess
+import sys
 
 import numpy as np
+
+from wiregrasp_batch.children import child_env, die_with_parent_from_env
 
 log = logging.getLogger(__name__)
 
@@ -160,11 +167,6 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
     DecompositionError
         Every attempt failed (the message says how).
     """
-    import subprocess
-    import sys
-
-    from wiregrasp_batch.children import child_env
-
     v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
     if is_small_and_convex(v, f):  # no CoACD to run, hence no process to isolate it in
         return convex_decomposition(v, f, threshold, max_hull_vertices, max_pieces)
@@ -199,11 +201,6 @@ def _npz_bytes(**arrays) -> bytes:
 def _main(argv):
     """The child: the mesh (.npz) on stdin, the pieces (.npz) on stdout; anything CoACD
     prints goes to stderr."""
-    import os
-    import sys
-
-    from wiregrasp_batch.children import die_with_parent_from_env
-
     die_with_parent_from_env()  # a killed caller takes its CoACD run down with it
     result = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # C++ code printing to stdout cannot spoil the result
@@ -220,6 +217,4 @@ def _main(argv):
 
 
 if __name__ == "__main__":
-    import sys
-
     _main(sys.argv[1:])

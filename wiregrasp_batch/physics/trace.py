@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.physics.drive import drive_state
+from wiregrasp_batch.physics.mujoco_c import no_autoreset
 from wiregrasp_batch.physics.verdicts import VerdictParams
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -84,8 +85,6 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
         overwritten by the drive).
     """
     import mujoco
-
-    from wiregrasp_batch.physics.mujoco_c import no_autoreset
 
     mjm = no_autoreset(mjm)
     d = mujoco.MjData(mjm)

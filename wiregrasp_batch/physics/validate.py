@@ -2,7 +2,8 @@
 
 Returns one :class:`Validation` whatever the backend. Backend choice, batch sizing, overflow
 reruns and the hand-over live in ``backends.py``. Reads and writes no files except through the
-decomposition cache.
+decomposition cache. The Warp backends' modules (warp, mujoco_warp, ``warp_batch``) are imported
+where they run.
 """
 
 from __future__ import annotations
@@ -14,8 +15,13 @@ import platform
 import time
 from dataclasses import dataclass, field
 
+from wiregrasp_batch.errors import ParamError
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.physics import backends
+from wiregrasp_batch.physics.cache import decompose_part
+from wiregrasp_batch.physics.mujoco_c import run_mujoco
+from wiregrasp_batch.physics.scene import build_scene
+from wiregrasp_batch.physics.settle import broadcast
 from wiregrasp_batch.physics.types import BatchResult
 from wiregrasp_batch.physics.verdicts import VerdictParams, stop_steps
 from wiregrasp_batch.planning.hooks import HookPoses
@@ -80,8 +86,6 @@ def verdict_params(config: Config, info) -> VerdictParams:
 
 def check_lift_is_judgeable(config: Config) -> None:
     """The hooks must rise well past the fall threshold, or no verdict can be told apart."""
-    from wiregrasp_batch.errors import ParamError
-
     s = config.sim
     rise_mm = min(s.lift_speed_mm_s * (s.lift_s - s.settle_s), s.lift_height_mm)
     need = 2.0 * (s.fall_threshold_mm + config.scene.tip_gap_mm)
@@ -93,8 +97,6 @@ def check_lift_is_judgeable(config: Config) -> None:
 def build_part_scene(part, pieces, poses: HookPoses, config: Config):
     """The part's scene with its hooks at the first grasp (if any). Returns (MjModel,
     SceneInfo, MjSpec)."""
-    from wiregrasp_batch.physics.scene import build_scene
-
     first = len(poses.xy_m) > 0
     return build_scene(pieces, float(part.bounds_m[0, 2]), config.plan, config.scene, config.sim,
                        poses.xy_m[0] if first else None, poses.yaw_rad[0] if first else None)
@@ -166,8 +168,6 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         The progress stage of the grasps decided ('validate', or 'trials' for a ranking's
         trials) and its label.
     """
-    from wiregrasp_batch.physics.cache import decompose_part
-
     check_lift_is_judgeable(config)
     timings, notes = {}, []
     hit = True
@@ -213,9 +213,6 @@ def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes, report, vari
     """Every grasp on MuJoCo C, ``--max-worlds`` at a time, from one settled state where it
     holds (not with per-grasp physics, which settle each on their own). Returns (result,
     backend, device)."""
-    from wiregrasp_batch.physics.mujoco_c import run_mujoco
-    from wiregrasp_batch.physics.settle import broadcast
-
     device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
     n, step = len(poses.xy_m), sim.max_worlds
     settled = (None if variation is not None else

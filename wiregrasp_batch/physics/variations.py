@@ -19,6 +19,7 @@ variation, and the Warp fields are copied from those models: both backends run t
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,8 +78,6 @@ def _varied_model(mjm, info, key):
     """A copy of ``mjm`` with one world's model parameters (``key``, a row of
     :func:`model_keys`) and its derived constants recomputed. The scene's own parameters give
     an unchanged copy (no recomputation)."""
-    import copy
-
     import mujoco
 
     m = copy.copy(mjm)
