@@ -613,6 +613,10 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
         ang[w] = 10 ** rng.uniform(-6, -3.5) * rng.normal(size=nstep) * (rng.random(nstep) < 0.03)
         vel[w, rng.random(nstep) < 0.01, 0] += 2e-3  # speed spikes over the tolerance
         pos[w, :, 1] += rng.uniform(0, 2e-4) * np.maximum(t - 0.12, 0)  # a slow drift
+        if w % 8 == 7:  # tips over, a spike just before (a window opens there, then it fails)
+            s0 = int(rng.integers(300, nstep))
+            ang[w, s0:] += math.radians(11.0)
+            vel[w, s0 - 1, 0] += 2e-3
     quat = np.zeros((k, nstep, 4))
     quat[..., 0], quat[..., 1] = np.cos(ang / 2), np.sin(ang / 2)
     ref = StepwiseTracker(k, vp, np.zeros(k))  # the rule, one step at a time
@@ -620,6 +624,7 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
     kinds = {"steady" if ref.steady[w] else "jump" if ref_jump[w] >= 0 else "none"
              for w in range(k)}
     assert {"none", "jump" if seed else "steady"} <= kinds  # the rule does each thing
+    assert (ref.code == TILT).sum() >= 3
     for bounds in ([0, nstep], [0, 100, 200, 333, 500, 501, nstep]):
         tr = VerdictTracker(k, vp, np.zeros(k))
         jumped = feed(tr, bounds, t, pos, quat, vel)

@@ -5,15 +5,17 @@ Every kernel runs over worlds (or contacts) on the device, inside the captured s
 host reads the queue's progress once per graph and the results once per pool. The per-world
 state is ``state.FIELDS``, held as one (rows, nworld) array per kind (``world_int``,
 ``world_float``, ``world_vec2``, ``world_vec3``, ``world_vec4``) whose rows the constants below
-name. ``verdict_step`` applies the rule of ``verdicts.StepwiseTracker`` (the specification;
-``tracker.VerdictTracker`` is its NumPy twin that the tests compare the kernels against), in
-small functions that take the values they need and return what they decide.
+name. ``verdict_step`` (the failure rules) and ``steady_step`` (the early success rule) apply
+the rule of ``verdicts.StepwiseTracker``, the specification (``tracker.VerdictTracker`` is its
+NumPy twin, which the tests compare the kernels against), in small functions that take the
+values they need and return what they decide.
 
 Parameters are grouped and suffixed by role as in mujoco_warp: an ``_in`` array is only read,
 an ``_out`` array only written, and an in-place update passes one array as both. :func:`launch`
 binds every argument by that name, so each kernel's signature is its one argument list.
 """
 
+import functools
 import inspect
 
 import warp as wp
@@ -64,12 +66,18 @@ _DECIDE = wp.constant(3)  # proven steady: a success, the window kept as it stan
 _JUMP = wp.constant(4)  # proven steady with the hooks' stop ahead: jump to shortly before it
 
 
+@functools.cache
+def _parameters(kernel) -> tuple:
+    """A kernel's parameter names, in order."""
+    return tuple(inspect.signature(kernel.func).parameters)
+
+
 def launch(kernel, dim, names: dict) -> None:
     """Launch ``kernel`` over ``dim`` with each parameter taken from ``names`` by its name, or
     by its name without an ``_in`` / ``_out`` suffix (so an in-place update gets one array
     twice)."""
     args = []
-    for p in inspect.signature(kernel.func).parameters:
+    for p in _parameters(kernel):
         base = p.rsplit("_", 1)[0] if p.endswith(("_in", "_out")) else p
         key = p if p in names else base
         if key not in names:

@@ -22,7 +22,7 @@ SETTLE_MOVE_FRACTION = 0.5
 
 def settle_steps(settle_s: float, timestep_s: float) -> int:
     """Steps of the settle phase: those whose time after the step, ``(s + 1) * timestep``,
-    is at most ``settle_s`` (the rule ``VerdictTracker`` applies)."""
+    is at most ``settle_s`` (the verdict rule's, ``verdicts.StepwiseTracker``)."""
     t = (np.arange(int(settle_s / timestep_s) + 2) + 1) * timestep_s
     return int(np.count_nonzero(t <= settle_s))
 

@@ -125,7 +125,7 @@ class VerdictTracker(HostState):
             self.jump_at[w[jumped]] = jmp[jumped] + offset
             self.jump_by[w[jumped]] = by[jumped]
         steady = dec < first
-        failed &= ~steady
+        failed &= ~steady & (jmp >= first)  # a world that jumped first is judged no further
         stop = np.minimum(np.minimum(first, dec), jmp)  # the deciding step, n if none
         fi = np.minimum(stop, n - 1)
         # the last step judged good: the deciding one too, unless the state itself was bad
@@ -286,9 +286,11 @@ class _Windows:
 
     def open(self, rows, c: _Chunk) -> None:
         """Open the windows of worlds ``rows`` (closed) at their first step from ``cur`` where
-        the part may be judged and its speeds are in tolerance; if there is none, a window
-        opened at the chunk's last step stays open into the next chunk (it is judged there),
-        else the window stays closed to the chunk's end."""
+        the part may be judged and its speeds are in tolerance. If there is none, the window
+        the rule opens at each step where one may open leaves its tolerance at the next: what
+        remains is the one opened at the world's last judged step (the chunk's last, or the one
+        before its failure), if one may open there; it stays open (a next chunk judges it),
+        else the window stays closed."""
         steps = np.arange(self.n)[None, :]
         span = (steps >= self.cur[rows, None]) & (steps < c.limit[rows, None])
         g = span & c.good_open[rows]
@@ -298,9 +300,9 @@ class _Windows:
         self._start(at, o[has], c)
         self.cur[at] = o[has] + 1
         rest = rows[~has]
-        last = span[~has] & c.can_open[rest]
-        ends = last[:, -1] & (c.limit[rest] == self.n)  # opens at the last step
-        self._start(rest[ends], np.full(int(ends.sum()), self.n - 1), c)
+        last = c.limit[rest] - 1  # the last judged step
+        ends = (last >= self.cur[rest]) & c.can_open[rest, np.maximum(last, 0)]
+        self._start(rest[ends], last[ends], c)
         self.cur[rest] = c.limit[rest]
 
     def _start(self, rows, at, c: _Chunk) -> None:
