@@ -90,17 +90,17 @@ def box_scene(backend):
 
 def kernel_names(vp, nworld, nstep):
     """The arguments of the verdict kernels over ``nworld`` worlds by name
-    (``lift_kernels.launch``): the part at qpos / qvel addresses 0, the world state at its
-    reset values (its wires at z = 0)."""
+    (``lift_kernels.launch``): the part at qpos / qvel addresses 0, the world state
+    (``world``) at its reset values (its wires at z = 0)."""
     wp = pytest.importorskip("warp")
     pytest.importorskip("mujoco_warp")
+    from wiregrasp_batch.physics import lift_kernels as lift
     from wiregrasp_batch.physics.warp_batch import rule_args, world_arrays
 
-    names = {**rule_args(vp, nstep), "part_qposadr": 0, "part_dofadr": 0,
-             "qpos": wp.zeros((nworld, 7), dtype=float), "qvel": wp.zeros((nworld, 6), dtype=float),
-             "time": wp.zeros(nworld, dtype=float), "overflow": wp.zeros(nworld, dtype=int)}
-    names.update({f"world_{kind}": a for kind, a in world_arrays(nworld).items()})
-    return names
+    return {**rule_args(vp, nstep), "part_qposadr": 0, "part_dofadr": 0,
+            "qpos": wp.zeros((nworld, 7), dtype=float), "qvel": wp.zeros((nworld, 6), dtype=float),
+            "time": wp.zeros(nworld, dtype=float), "overflow": wp.zeros(nworld, dtype=int),
+            "world": lift.world(world_arrays(nworld))}
 
 
 def kernel_step(names, t, pos, quat, vel, overflow=None):
@@ -118,8 +118,10 @@ def kernel_step(names, t, pos, quat, vel, overflow=None):
     lift.launch(lift.steady_step, k, names)
 
 
-def world_state(names, prefix="world"):
-    """The kernels' per-world (or per-grasp) state as host arrays, name -> (k, ...)."""
+def world_state(w):
+    """A ``lift_kernels.World`` (the kernels' per-world state, or per-grasp results) as host
+    arrays, name -> (k, ...)."""
+    from wiregrasp_batch.physics import lift_kernels as lift
     from wiregrasp_batch.physics import state
 
-    return state.unpack({kind: names[f"{prefix}_{kind}"].numpy() for kind in state.KINDS})
+    return state.unpack({kind: getattr(w, m).numpy() for kind, m in lift.MEMBERS.items()})

@@ -132,8 +132,8 @@ def kernel_run(vp, t, pos, quat, vel):
         for s in range(n):
             kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s])
             after.append((names["time"].numpy().copy(), names["qpos"].numpy()[:, 2].copy(),
-                          world_state(names)["step"]))
-        return world_state(names), after
+                          world_state(names["world"])["step"]))
+        return world_state(names["world"]), after
 
 
 def test_kernel_decides_as_the_numpy_twin():

@@ -165,7 +165,7 @@ def test_verdict_kernel_matches_numpy_reference():
             # world 4 overflows from the start; world 1 only at the last step, after its fall
             kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s],
                         [0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0])
-        k = world_state(names)
+        k = world_state(names["world"])
         t_end = float(t[-1])
         min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
         # overflow bits and metrics are frozen at the failure: world 1's late overflow is not
@@ -175,18 +175,18 @@ def test_verdict_kernel_matches_numpy_reference():
         assert 10.0 < math.degrees(k["max_tilt"][2]) <= 10.0 + step_deg + 1e-3
         # each world's grasp collected (world w runs grasp w): final verdicts per grasp; world
         # 5 went deep into a wire
-        floats = names["world_float"].numpy()
+        floats = names["world"].floats.numpy()
         floats[state.ROW["pen_wire"]] = [0, 0, 0, 0, 0, 1e-3, 0]
-        names["world_float"].assign(floats)
-        for kind in state.KINDS:
-            names[f"res_{kind}"] = wp.zeros_like(names[f"world_{kind}"])
+        names["world"].floats.assign(floats)
+        names["res"] = lift.world({kind: wp.zeros_like(getattr(names["world"], m))
+                                   for kind, m in lift.MEMBERS.items()})
         names.update(res_untrusted=wp.zeros(nworld, dtype=int), counts=wp.zeros(4, dtype=int),
                      progress=wp.zeros(2, dtype=int), reset=wp.zeros(nworld, dtype=int),
                      slot=wp.array(np.arange(nworld, dtype=np.int32)), ngrasp=nworld,
                      retire=1, flush=0, end_s=t_end, min_rise_m=min_rise, max_pen_m=0.8e-3,
                      overflow_mask=8)
         lift.launch(lift.collect, nworld, names)
-        res = world_state(names, "res")
+        res = world_state(names["res"])
         counts = names["counts"].numpy()
     assert np.array_equal(k["code"], ref.code)
     assert k["code"].tolist() == [UNDECIDED, FALL, TILT, UNSTABLE, FALL, UNDECIDED, UNSTABLE]

@@ -3,12 +3,13 @@ world pool (each world's grasp collected when it is over, the next one of the qu
 
 Every kernel runs over worlds (or contacts) on the device, inside the captured step graph; the
 host reads the queue's progress once per graph and the results once per pool. The per-world
-state is ``state.FIELDS``, held as one (rows, nworld) array per kind (``world_int``,
-``world_float``, ``world_vec2``, ``world_vec3``, ``world_vec4``) whose rows the constants below
-name. ``verdict_step`` (the failure rules) and ``steady_step`` (the early success rule) apply
-the rule of ``verdicts.StepwiseTracker``, the specification (``tracker.VerdictTracker`` is its
-NumPy twin, which the tests compare the kernels against), in small functions that take the
-values they need and return what they decide.
+state is ``state.FIELDS``, held as one (rows, nworld) array per kind in a :class:`World`
+(``ints``, ``floats``, ``vec2s``, ``vec3s``, ``vec4s``) whose rows the constants below name;
+the per-grasp results and the start state are Worlds too. ``verdict_step`` (the failure
+rules) and ``steady_step`` (the early success rule) apply the rule of
+``verdicts.StepwiseTracker``, the specification (``tracker.VerdictTracker`` is its NumPy twin,
+which the tests compare the kernels against), in small functions that take the values they
+need and return what they decide.
 
 Parameters are grouped and suffixed by role as in mujoco_warp: an ``_in`` array is only read,
 an ``_out`` array only written, and an in-place update passes one array as both. :func:`launch`
@@ -86,6 +87,31 @@ def launch(kernel, dim, names: dict) -> None:
     wp.launch(kernel, dim=dim, inputs=args)
 
 
+@wp.struct
+class World:
+    """The per-world state of ``n`` worlds (a pool's, its per-grasp results, or the one start
+    state): one (rows, n) array per kind of ``state.KINDS``, its rows the kind's fields in
+    ``state.ROW`` order."""
+
+    ints: wp.array2d(dtype=int)
+    floats: wp.array2d(dtype=float)
+    vec2s: wp.array2d(dtype=wp.vec2)
+    vec3s: wp.array2d(dtype=wp.vec3)
+    vec4s: wp.array2d(dtype=wp.vec4)
+
+
+MEMBERS = {"int": "ints", "float": "floats", "vec2": "vec2s", "vec3": "vec3s", "vec4": "vec4s"}
+"""The World member of each kind."""
+
+
+def world(arrays: dict) -> World:
+    """A World of kind -> (rows, n) device arrays (``warp_batch.world_arrays``)."""
+    w = World()
+    for kind, member in MEMBERS.items():
+        setattr(w, member, arrays[kind])
+    return w
+
+
 # ---- the part, the hooks, rotations ----
 
 
@@ -155,9 +181,24 @@ def _part(qpos_in: wp.array2d(dtype=float), qvel_in: wp.array2d(dtype=float), wo
 
 
 @wp.func
-def _undecided(world_int_in: wp.array2d(dtype=int), worldid: int) -> bool:
+def _copy(src_in: World, i: int, dst_out: World, j: int):
+    """World ``i`` of ``src_in`` to world ``j`` of ``dst_out``, every row of every kind."""
+    for r in range(src_in.ints.shape[0]):
+        dst_out.ints[r, j] = src_in.ints[r, i]
+    for r in range(src_in.floats.shape[0]):
+        dst_out.floats[r, j] = src_in.floats[r, i]
+    for r in range(src_in.vec2s.shape[0]):
+        dst_out.vec2s[r, j] = src_in.vec2s[r, i]
+    for r in range(src_in.vec3s.shape[0]):
+        dst_out.vec3s[r, j] = src_in.vec3s[r, i]
+    for r in range(src_in.vec4s.shape[0]):
+        dst_out.vec4s[r, j] = src_in.vec4s[r, i]
+
+
+@wp.func
+def _undecided(world_in: World, worldid: int) -> bool:
     """Whether a world's verdict is still open: no failure, neither steady nor ended."""
-    return world_int_in[CODE, worldid] == UNDECIDED and world_int_in[FINISH, worldid] == RUNNING
+    return world_in.ints[CODE, worldid] == UNDECIDED and world_in.ints[FINISH, worldid] == RUNNING
 
 
 # ---- the rules ----
@@ -275,17 +316,15 @@ def _next_window(what: int, n: int, m: wp.vec4, win_pos: wp.vec3, win_quat: wp.v
 
 
 @wp.func
-def _fail(worldid: int, code: int, t: float, world_int_out: wp.array2d(dtype=int),
-          world_float_out: wp.array2d(dtype=float)):
-    world_int_out[CODE, worldid] = code
-    world_float_out[T_FAIL, worldid] = t
+def _fail(worldid: int, code: int, t: float, world_out: World):
+    world_out.ints[CODE, worldid] = code
+    world_out.floats[T_FAIL, worldid] = t
 
 
 @wp.func
 def _jump(worldid: int, count: int, t: float, z: float, qposadr: int, jump_step: int,
           timestep_s: float, settle_s: float, speed: float, height: float,
-          time_out: wp.array(dtype=float), qpos_out: wp.array2d(dtype=float),
-          world_int_out: wp.array2d(dtype=int)):
+          time_out: wp.array(dtype=float), qpos_out: wp.array2d(dtype=float), world_out: World):
     """Jump a world over its steady rise to ``jump_step`` (verdicts.jump_state): its time
     advances and its part rises with the wires, ahead of the next step."""
     by = jump_step - count
@@ -293,7 +332,7 @@ def _jump(worldid: int, count: int, t: float, z: float, qposadr: int, jump_step:
     qpos_out[worldid, qposadr + 2] = z + (_rise(t1, settle_s, speed, height)
                                           - _rise(t, settle_s, speed, height))
     time_out[worldid] = t1
-    world_int_out[STEP, worldid] = jump_step
+    world_out.ints[STEP, worldid] = jump_step
 
 
 # ---- kernels ----
@@ -330,7 +369,7 @@ def park_failed(
     part_qposadr: int,
     part_dofadr: int,
     # World state in:
-    world_int_in: wp.array2d(dtype=int),
+    world_in: World,
     # Data out:
     qpos_out: wp.array2d(dtype=float),
     qvel_out: wp.array2d(dtype=float),
@@ -344,7 +383,7 @@ def park_failed(
     nothing. Launched before each ``mjw.step``.
     """
     worldid = wp.tid()
-    if _undecided(world_int_in, worldid):
+    if _undecided(world_in, worldid):
         return
     qpos_out[worldid, part_qposadr + 2] = PARK_Z_M
     for i in range(6):
@@ -361,9 +400,9 @@ def max_penetration(
     contact_geom_in: wp.array(dtype=wp.vec2i),
     contact_worldid_in: wp.array(dtype=int),
     # World state in:
-    world_int_in: wp.array2d(dtype=int),
+    world_in: World,
     # World state out:
-    world_float_out: wp.array2d(dtype=float),
+    world_out: World,
 ):
     """Deepest penetration per world until its verdict is decided, part-on-bed and
     part-on-wire, m. Launched after ``mjw.step`` and before ``verdict_step``, so the contacts of
@@ -372,14 +411,14 @@ def max_penetration(
     if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
         return
     worldid = contact_worldid_in[conid]
-    if not _undecided(world_int_in, worldid):
+    if not _undecided(world_in, worldid):
         return
     depth = -contact_dist_in[conid]
     g = contact_geom_in[conid]
     if g[0] == bed_geom or g[1] == bed_geom:
-        wp.atomic_max(world_float_out, PEN_BED, worldid, depth)
+        wp.atomic_max(world_out.floats, PEN_BED, worldid, depth)
     else:
-        wp.atomic_max(world_float_out, PEN_WIRE, worldid, depth)
+        wp.atomic_max(world_out.floats, PEN_WIRE, worldid, depth)
 
 
 @wp.kernel
@@ -401,15 +440,9 @@ def verdict_step(
     qvel_in: wp.array2d(dtype=float),
     overflow_in: wp.array(dtype=int),
     # World state in:
-    world_int_in: wp.array2d(dtype=int),
-    world_float_in: wp.array2d(dtype=float),
-    world_vec2_in: wp.array2d(dtype=wp.vec2),
-    world_vec4_in: wp.array2d(dtype=wp.vec4),
+    world_in: World,
     # World state out:
-    world_int_out: wp.array2d(dtype=int),
-    world_float_out: wp.array2d(dtype=float),
-    world_vec2_out: wp.array2d(dtype=wp.vec2),
-    world_vec4_out: wp.array2d(dtype=wp.vec4),
+    world_out: World,
 ):
     """One step of a world's verdict from its state after the step: its step count, then for
     an undecided world the failure rules and the metrics (verdicts.StepwiseTracker); the early
@@ -420,35 +453,35 @@ def verdict_step(
     decision, whatever it does afterwards (parked or not); only its step count goes on.
     """
     worldid = wp.tid()
-    count = world_int_in[STEP, worldid] + 1
-    world_int_out[STEP, worldid] = count
-    if not _undecided(world_int_in, worldid):
+    count = world_in.ints[STEP, worldid] + 1
+    world_out.ints[STEP, worldid] = count
+    if not _undecided(world_in, worldid):
         return
-    world_int_out[OVERFLOW, worldid] = world_int_in[OVERFLOW, worldid] | overflow_in[worldid]
+    world_out.ints[OVERFLOW, worldid] = world_in.ints[OVERFLOW, worldid] | overflow_in[worldid]
     t = time_in[worldid]
     x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
     if not _trusted(x, q, v, w, max_speed_m_s):
-        _fail(worldid, UNSTABLE, t, world_int_out, world_float_out)
+        _fail(worldid, UNSTABLE, t, world_out)
         return
-    ref_quat = world_vec4_in[REF_QUAT, worldid]
+    ref_quat = world_in.vec4s[REF_QUAT, worldid]
     rel, slip, up, ang = _against_reference(
-        t, x, q, world_float_in[WIRE_Z0, worldid], world_float_in[REF_REL, worldid], ref_quat,
+        t, x, q, world_in.floats[WIRE_Z0, worldid], world_in.floats[REF_REL, worldid], ref_quat,
         settle_s, lift_speed_m_s, lift_height_m, slack_m)
     if t <= settle_s:  # settling: the state at its end is the reference
-        world_float_out[REF_REL, worldid] = rel
-        world_float_out[REF_Z, worldid] = x[2]
-        world_vec4_out[REF_QUAT, worldid] = q
+        world_out.floats[REF_REL, worldid] = rel
+        world_out.floats[REF_Z, worldid] = x[2]
+        world_out.vec4s[REF_QUAT, worldid] = q
         return
-    world_float_out[MAX_SLIP, worldid] = wp.max(world_float_in[MAX_SLIP, worldid], slip)
-    world_float_out[MAX_TILT, worldid] = wp.max(world_float_in[MAX_TILT, worldid], ang)
+    world_out.floats[MAX_SLIP, worldid] = wp.max(world_in.floats[MAX_SLIP, worldid], slip)
+    world_out.floats[MAX_TILT, worldid] = wp.max(world_in.floats[MAX_TILT, worldid], ang)
     ly = _lean_yaw(q, ref_quat)
-    m_ly = world_vec2_in[MAX_LEAN_YAW, worldid]
-    world_vec2_out[MAX_LEAN_YAW, worldid] = wp.vec2(wp.max(m_ly[0], ly[0]),
+    m_ly = world_in.vec2s[MAX_LEAN_YAW, worldid]
+    world_out.vec2s[MAX_LEAN_YAW, worldid] = wp.vec2(wp.max(m_ly[0], ly[0]),
                                                     wp.max(m_ly[1], ly[1]))
     code = _failure(up, slip, ang, fall_m, tilt_rad)
     if code != UNDECIDED:
-        _fail(worldid, code, t, world_int_out, world_float_out)
-    world_float_out[RISE, worldid] = x[2] - world_float_in[REF_Z, worldid]
+        _fail(worldid, code, t, world_out)
+    world_out.floats[RISE, worldid] = x[2] - world_in.floats[REF_Z, worldid]
 
 
 @wp.kernel
@@ -476,18 +509,12 @@ def steady_step(
     qpos_in: wp.array2d(dtype=float),
     qvel_in: wp.array2d(dtype=float),
     # World state in:
-    world_int_in: wp.array2d(dtype=int),
-    world_float_in: wp.array2d(dtype=float),
-    world_vec3_in: wp.array2d(dtype=wp.vec3),
-    world_vec4_in: wp.array2d(dtype=wp.vec4),
+    world_in: World,
     # Data out (a world jumping over its steady rise: its time and its part's height):
     time_out: wp.array(dtype=float),
     qpos_out: wp.array2d(dtype=float),
     # World state out:
-    world_int_out: wp.array2d(dtype=int),
-    world_float_out: wp.array2d(dtype=float),
-    world_vec3_out: wp.array2d(dtype=wp.vec3),
-    world_vec4_out: wp.array2d(dtype=wp.vec4),
+    world_out: World,
 ):
     """The early success rule after ``verdict_step``, for each world it left undecided past
     settling (verdicts.StepwiseTracker._window), then the end of a world's lift: undecided
@@ -499,46 +526,46 @@ def steady_step(
     ``jump_step``: its time and its part's height advance in place, ahead of the next step.
     """
     worldid = wp.tid()
-    if not _undecided(world_int_in, worldid):
+    if not _undecided(world_in, worldid):
         return
-    count = world_int_in[STEP, worldid]
+    count = world_in.ints[STEP, worldid]
     t = time_in[worldid]
     what = _KEEP
     if steady_steps > 0 and t > settle_s:
         x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
         rel, slip, up, ang = _against_reference(
-            t, x, q, world_float_in[WIRE_Z0, worldid], world_float_in[REF_REL, worldid],
-            world_vec4_in[REF_QUAT, worldid], settle_s, lift_speed_m_s, lift_height_m, slack_m)
+            t, x, q, world_in.floats[WIRE_Z0, worldid], world_in.floats[REF_REL, worldid],
+            world_in.vec4s[REF_QUAT, worldid], settle_s, lift_speed_m_s, lift_height_m, slack_m)
         prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
         vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, lift_speed_m_s,
                                                              lift_height_m)))
         spin = wp.length(w)
-        n = world_int_in[WIN_N, worldid]
-        m = world_vec4_in[WIN_MAX, worldid]
-        win_pos = world_vec3_in[WIN_POS, worldid]
-        win_quat = world_vec4_in[WIN_QUAT, worldid]
+        n = world_in.ints[WIN_N, worldid]
+        m = world_in.vec4s[WIN_MAX, worldid]
+        win_pos = world_in.vec3s[WIN_POS, worldid]
+        win_quat = world_in.vec4s[WIN_QUAT, worldid]
         if n >= 0:  # an open window takes the step
             n += 1
             m = _widen(m, prel, q, vrel, spin, win_pos, win_quat)
-        can_open = (world_float_in[RISE, worldid] >= fall_m + slack_m
+        can_open = (world_in.floats[RISE, worldid] >= fall_m + slack_m
                     and _may_open(count, steady_steps, stop_step, jump_step))
         what = _outcome(n, m, steady_tol, _proven(slip, up, ang, m, t_end_s - t,
                                                   steady_window_s, fall_m, tilt_rad),
                         count, steady_steps, stop_step, jump_step, can_open)
         n, win_pos, win_quat, m = _next_window(what, n, m, win_pos, win_quat, prel, q, vrel,
                                                spin)
-        world_int_out[WIN_N, worldid] = n
-        world_vec3_out[WIN_POS, worldid] = win_pos
-        world_vec4_out[WIN_QUAT, worldid] = win_quat
-        world_vec4_out[WIN_MAX, worldid] = m
+        world_out.ints[WIN_N, worldid] = n
+        world_out.vec3s[WIN_POS, worldid] = win_pos
+        world_out.vec4s[WIN_QUAT, worldid] = win_quat
+        world_out.vec4s[WIN_MAX, worldid] = m
         if what == _DECIDE:
-            world_int_out[FINISH, worldid] = STEADY
-            world_float_out[T_DECIDED, worldid] = t
+            world_out.ints[FINISH, worldid] = STEADY
+            world_out.floats[T_DECIDED, worldid] = t
         if what == _JUMP:
             _jump(worldid, count, t, x[2], part_qposadr, jump_step, timestep_s, settle_s,
-                  lift_speed_m_s, lift_height_m, time_out, qpos_out, world_int_out)
+                  lift_speed_m_s, lift_height_m, time_out, qpos_out, world_out)
     if count >= nstep and what != _DECIDE:
-        world_int_out[FINISH, worldid] = ENDED
+        world_out.ints[FINISH, worldid] = ENDED
 
 
 @wp.func
@@ -591,28 +618,20 @@ def collect(
     max_pen_m: float,
     overflow_mask: int,
     # World state in:
-    world_int_in: wp.array2d(dtype=int),
-    world_float_in: wp.array2d(dtype=float),
-    world_vec2_in: wp.array2d(dtype=wp.vec2),
-    world_vec3_in: wp.array2d(dtype=wp.vec3),
-    world_vec4_in: wp.array2d(dtype=wp.vec4),
+    world_in: World,
     # Pool in/out (the grasp each world runs, -1: idle; whether kernel reset starts it):
     slot_in: wp.array(dtype=int),
     slot_out: wp.array(dtype=int),
     reset_out: wp.array(dtype=int),
-    # Results out (per grasp: the world's state rows, the final verdict) and the queue's
+    # Results out (per grasp: its world's state, the final verdict) and the queue's
     # progress:
-    res_int_out: wp.array2d(dtype=int),
-    res_float_out: wp.array2d(dtype=float),
-    res_vec2_out: wp.array2d(dtype=wp.vec2),
-    res_vec3_out: wp.array2d(dtype=wp.vec3),
-    res_vec4_out: wp.array2d(dtype=wp.vec4),
+    res_out: World,
     res_untrusted_out: wp.array(dtype=int),
     counts_out: wp.array(dtype=int),
     progress_out: wp.array(dtype=int),
 ):
-    """Collect every world whose grasp is over: its state goes to the grasp's results (its
-    rows of ``res_<kind>``), with its final verdict, failure and decision times (``_final``);
+    """Collect every world whose grasp is over: its state goes to the grasp's results
+    (``res_out``), with its final verdict, failure and decision times (``_final``);
     counts_out[verdict] += 1, and the world takes the next grasp of the queue or goes idle.
 
     A grasp is over when its world is decided (failed, or proven steady) and ``retire`` (or
@@ -624,28 +643,19 @@ def collect(
     g = slot_in[worldid]
     if g < 0:
         return
-    done = world_int_in[STEP, worldid] >= nstep
-    if not (done or (not _undecided(world_int_in, worldid) and (retire != 0 or flush != 0))):
+    done = world_in.ints[STEP, worldid] >= nstep
+    if not (done or (not _undecided(world_in, worldid) and (retire != 0 or flush != 0))):
         return
-    for r in range(world_int_in.shape[0]):
-        res_int_out[r, g] = world_int_in[r, worldid]
-    for r in range(world_float_in.shape[0]):
-        res_float_out[r, g] = world_float_in[r, worldid]
-    for r in range(world_vec2_in.shape[0]):
-        res_vec2_out[r, g] = world_vec2_in[r, worldid]
-    for r in range(world_vec3_in.shape[0]):
-        res_vec3_out[r, g] = world_vec3_in[r, worldid]
-    for r in range(world_vec4_in.shape[0]):
-        res_vec4_out[r, g] = world_vec4_in[r, worldid]
-    untrusted = (world_int_in[OVERFLOW, worldid] & overflow_mask) != 0 or not (
-        world_float_in[PEN_WIRE, worldid] <= max_pen_m)
-    c, t_fail, t_dec = _final(world_int_in[CODE, worldid],
-                              world_int_in[FINISH, worldid] == STEADY, untrusted,
-                              world_float_in[T_FAIL, worldid], world_float_in[T_DECIDED, worldid],
-                              world_float_in[RISE, worldid], end_s, min_rise_m)
-    res_int_out[CODE, g] = c
-    res_float_out[T_FAIL, g] = t_fail
-    res_float_out[T_DECIDED, g] = t_dec
+    _copy(world_in, worldid, res_out, g)
+    untrusted = (world_in.ints[OVERFLOW, worldid] & overflow_mask) != 0 or not (
+        world_in.floats[PEN_WIRE, worldid] <= max_pen_m)
+    c, t_fail, t_dec = _final(world_in.ints[CODE, worldid],
+                              world_in.ints[FINISH, worldid] == STEADY, untrusted,
+                              world_in.floats[T_FAIL, worldid], world_in.floats[T_DECIDED, worldid],
+                              world_in.floats[RISE, worldid], end_s, min_rise_m)
+    res_out.ints[CODE, g] = c
+    res_out.floats[T_FAIL, g] = t_fail
+    res_out.floats[T_DECIDED, g] = t_dec
     res_untrusted_out[g] = int(untrusted)
     wp.atomic_add(counts_out, c, 1)
     _next_grasp(worldid, ngrasp, progress_out, slot_out, reset_out)
@@ -656,17 +666,13 @@ def reset(
     # Model:
     nq: int,
     nv: int,
-    # Start (the same for every grasp: the settled world, or the model's initial state) and
-    # each kind's start rows (state.start_values):
+    # Start (the same for every grasp: the settled world, or the model's initial state; its
+    # state one world, state.start_values):
     start_time: float,
     start_qpos_in: wp.array(dtype=float),
     start_qvel_in: wp.array(dtype=float),
     start_warmstart_in: wp.array(dtype=float),
-    start_int_in: wp.array(dtype=int),
-    start_float_in: wp.array(dtype=float),
-    start_vec2_in: wp.array(dtype=wp.vec2),
-    start_vec3_in: wp.array(dtype=wp.vec3),
-    start_vec4_in: wp.array(dtype=wp.vec4),
+    start_in: World,
     # Queue in (per grasp):
     queue_pos_in: wp.array2d(dtype=wp.vec3),
     queue_quat_in: wp.array2d(dtype=wp.quat),
@@ -683,11 +689,7 @@ def reset(
     mocap_quat_out: wp.array2d(dtype=wp.quat),
     overflow_out: wp.array(dtype=int),
     # World state out:
-    world_int_out: wp.array2d(dtype=int),
-    world_float_out: wp.array2d(dtype=float),
-    world_vec2_out: wp.array2d(dtype=wp.vec2),
-    world_vec3_out: wp.array2d(dtype=wp.vec3),
-    world_vec4_out: wp.array2d(dtype=wp.vec4),
+    world_out: World,
 ):
     """Start the grasp ``slot_in`` in every world marked by ``collect`` (``reset_in``): the
     part at the start state (positions, velocities, solver warm start, time), the grasp's hook
@@ -709,15 +711,6 @@ def reset(
         mocap_pos_out[worldid, h] = queue_pos_in[g, h]
         mocap_quat_out[worldid, h] = queue_quat_in[g, h]
     overflow_out[worldid] = 0
-    for r in range(start_int_in.shape[0]):
-        world_int_out[r, worldid] = start_int_in[r]
-    for r in range(start_float_in.shape[0]):
-        world_float_out[r, worldid] = start_float_in[r]
-    for r in range(start_vec2_in.shape[0]):
-        world_vec2_out[r, worldid] = start_vec2_in[r]
-    for r in range(start_vec3_in.shape[0]):
-        world_vec3_out[r, worldid] = start_vec3_in[r]
-    for r in range(start_vec4_in.shape[0]):
-        world_vec4_out[r, worldid] = start_vec4_in[r]
-    world_float_out[WIRE_Z0, worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
+    _copy(start_in, 0, world_out, worldid)
+    world_out.floats[WIRE_Z0, worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
                                                 + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.physics.codes import Finish
-from wiregrasp_batch.physics.state import HostState
 from wiregrasp_batch.physics.verdicts import (
     FALL,
     TILT,
     UNSTABLE,
+    Tracker,
     VerdictParams,
     lean_yaw,
     may_open,
@@ -29,32 +29,9 @@ from wiregrasp_batch.physics.verdicts import (
 )
 
 
-class VerdictTracker(HostState):
-    """Streaming verdicts over chunks of steps (the twin of ``verdicts.StepwiseTracker``).
-
-    Parameters
-    ----------
-    nworld : int
-    vp : VerdictParams
-    wire_z0 : (nworld,) float
-        Mean wire height at the start, m.
-
-    Attributes
-    ----------
-    (every field of ``state.FIELDS``, (nworld, ...) arrays; ``steady``: ``finish`` STEADY)
-    jump_at, jump_by : (nworld,) int
-        After ``update``: the chunk step (index along its step axis) at which a world jumped
-        over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
-        world are not judged, and the backend continues it from its state at that step, moved
-        by ``verdicts.jump_state``.
-    """
-
-    def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
-        super().__init__(nworld)
-        self.vp = vp
-        self.wire_z0[:] = wire_z0
-        self.jump_at = np.full(nworld, -1, np.int64)
-        self.jump_by = np.zeros(nworld, np.int64)
+class VerdictTracker(Tracker):
+    """Streaming verdicts over chunks of steps, vectorised (the twin of
+    ``verdicts.StepwiseTracker``; parameters and attributes as ``verdicts.Tracker``)."""
 
     def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
         """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
@@ -65,10 +42,10 @@ class VerdictTracker(HostState):
         these rows are (default: all, k = nworld); the others are left as they are. Every
         given world's ``step`` counts the chunk's steps, decided or not.
 
-        Vectorised over the chunk's steps (the step-by-step rules of the module docstring, the
-        same bits as applying them one step at a time): the settling steps set the reference,
-        then each world's first failing step decides it and bounds its metrics. The early
-        success rule's window runs step by step, vectorised over the worlds.
+        Vectorised over the chunk's steps (the rules of ``verdicts.py``, the same bits as
+        applying them one step at a time): the settling steps set the reference, then each
+        world's first failing step decides it and bounds its metrics. The early success rule's
+        windows run event by event (:class:`_Windows`), vectorised over the worlds.
         """
         pos = np.asarray(pos)
         k, n = pos.shape[:2]

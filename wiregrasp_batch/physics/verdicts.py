@@ -162,14 +162,10 @@ def wire_speed(t, vp: VerdictParams):
     return np.where((rise > 0.0) & (rise < vp.lift_height_m), vp.lift_speed_m_s, 0.0)
 
 
-def tilt_angle(q, q_ref):
-    """Angle (rad) of R(q) R(q_ref)^T; q, q_ref (..., 4) unit quats (w, x, y, z).
-
-    The relative rotation q q_ref^-1 has scalar part w = <q, q_ref> and vector part
-    u = w_ref v - w v_ref - v x v_ref, and angle = 2 atan2(|u|, |w|): accurate for small
-    angles too (an arccos of the trace loses them below ~0.02 degree in float32, where the
-    early success rule's rotation tolerance lies).
-    """
+def relative_rotation(q, q_ref):
+    """The relative rotation q q_ref^-1 of unit quats q, q_ref (..., 4) (w, x, y, z): its
+    scalar part w = <q, q_ref> and vector part u = w_ref v - w v_ref - v x v_ref, as
+    (w, ux, uy, uz), each (...,)."""
     q, q_ref = np.asarray(q, np.float64), np.asarray(q_ref, np.float64)
     w0, x0, y0, z0 = (q[..., i] for i in range(4))
     w1, x1, y1, z1 = (q_ref[..., i] for i in range(4))
@@ -177,6 +173,18 @@ def tilt_angle(q, q_ref):
     ux = w1 * x0 - w0 * x1 - (y0 * z1 - z0 * y1)
     uy = w1 * y0 - w0 * y1 - (z0 * x1 - x0 * z1)
     uz = w1 * z0 - w0 * z1 - (x0 * y1 - y0 * x1)
+    return w, ux, uy, uz
+
+
+def tilt_angle(q, q_ref):
+    """Angle (rad) of R(q) R(q_ref)^T; q, q_ref (..., 4) unit quats (w, x, y, z).
+
+    With the relative rotation's scalar part w and vector part u (:func:`relative_rotation`),
+    angle = 2 atan2(|u|, |w|): accurate for small angles too (an arccos of the trace loses
+    them below ~0.02 degree in float32, where the early success rule's rotation tolerance
+    lies).
+    """
+    w, ux, uy, uz = relative_rotation(q, q_ref)
     return 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy + uz * uz), np.abs(w))
 
 
@@ -188,28 +196,14 @@ def lean_yaw(q, q_ref):
     the relative quaternion about world z). The paper's total rotation (:func:`tilt_angle`,
     the tilt verdict) is at most their sum; a part turned on level tips is all yaw.
     """
-    q, q_ref = np.asarray(q, np.float64), np.asarray(q_ref, np.float64)
-    w0, x0, y0, z0 = (q[..., i] for i in range(4))
-    w1, x1, y1, z1 = (q_ref[..., i] for i in range(4))
-    w = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
-    ux = w1 * x0 - w0 * x1 - (y0 * z1 - z0 * y1)
-    uy = w1 * y0 - w0 * y1 - (z0 * x1 - x0 * z1)
-    uz = w1 * z0 - w0 * z1 - (x0 * y1 - y0 * x1)
+    w, ux, uy, uz = relative_rotation(q, q_ref)
     lean = 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy), np.sqrt(w * w + uz * uz))
     return lean, 2.0 * np.arctan2(np.abs(uz), np.abs(w))
 
-
-
-
-class StepwiseTracker(HostState):
-    """The rules of the module docstring applied one step at a time: the specification of the
-    verdicts, written to be read (``tracker.VerdictTracker`` is its vectorised twin, the same
-    bits; the Warp kernels in ``lift_kernels`` apply the same rule in float32).
-
-    Each step of each world still undecided: its contacts count towards the penetration; a
-    NaN/Inf or runaway state is unstable; while settling, the state is the reference; after
-    settling the metrics grow, the failure rules decide (:meth:`_judge`), and the early success
-    rule's window takes the step (:meth:`_window`). Vectorised over the worlds only.
+class Tracker(HostState):
+    """What both verdict trackers keep: the per-world state (``state.FIELDS``, (nworld, ...)
+    arrays; ``steady``: ``finish`` STEADY), the thresholds and the jumps of the last chunk.
+    Their ``update(times, pos, quat, vel, pen=None, worlds=None)`` folds in a chunk of steps.
 
     Parameters
     ----------
@@ -220,12 +214,11 @@ class StepwiseTracker(HostState):
 
     Attributes
     ----------
-    (every field of ``state.FIELDS``, (nworld, ...) arrays; ``steady``: ``finish`` STEADY)
     jump_at, jump_by : (nworld,) int
         After ``update``: the chunk step (index along its step axis) at which a world jumped
         over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
         world are not judged, and the backend continues it from its state at that step, moved
-        by :func:`jump_state`.
+        by :func:`jump_state` (its ``step`` too).
     """
 
     def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
@@ -234,6 +227,18 @@ class StepwiseTracker(HostState):
         self.wire_z0[:] = wire_z0
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
+
+
+class StepwiseTracker(Tracker):
+    """The rules of the module docstring applied one step at a time: the specification of the
+    verdicts, written to be read (``tracker.VerdictTracker`` is its vectorised twin, the same
+    bits; the Warp kernels in ``lift_kernels`` apply the same rule in float32).
+
+    Each step of each world still undecided: its contacts count towards the penetration; a
+    NaN/Inf or runaway state is unstable; while settling, the state is the reference; after
+    settling the metrics grow, the failure rules decide (:meth:`_judge`), and the early success
+    rule's window takes the step (:meth:`_window`). Vectorised over the worlds only.
+    """
 
     def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
         """Fold in a chunk of steps: times (nstep,) or (k, nstep) s after each step, ascending

@@ -1,7 +1,8 @@
 """Batched lift simulation: a pool of mujoco_warp worlds fed by a queue of grasps.
 
 Arrays are allocated once per pool: mujoco_warp's Data, the per-world state of ``state.FIELDS``
-(one (rows, nworld) array per kind, :func:`world_arrays`), the queue and the per-grasp results.
+(one (rows, nworld) array per kind, :func:`world_arrays`, the kernels' ``lift_kernels.World``),
+the queue and the per-grasp results.
 The step loop (hook motion, ``mjw.step``, the verdict and penetration kernels of
 ``lift_kernels``, collecting the grasps that are over and starting the next ones) is captured
 in a graph of ``chunk`` steps and replayed with one host read of the queue's progress per graph;
@@ -81,8 +82,8 @@ def _device_array(host, kind: str):
 
 
 def world_arrays(nworld: int) -> dict:
-    """Kind -> (rows, nworld) device array of the per-world state (``world_<kind>`` of the
-    kernels), every world at its reset values."""
+    """Kind -> (rows, nworld) device array of the per-world state (a ``lift_kernels.World``
+    of them is the kernels' ``world_in`` / ``world_out``), every world at its reset values."""
     return {kind: _device_array(np.repeat(rows[:, None], nworld, axis=1), kind)
             for kind, rows in state.start_values().items()}
 
@@ -257,10 +258,10 @@ class WarpBatch:
             "start_time": t0, "start_warmstart": _device_array(warm, "float"),
             "start_qpos": _device_array(qpos, "float"), "start_qvel": _device_array(qvel, "float"),
         }
-        for kind, rows in state.start_values(start).items():
-            names[f"start_{kind}"] = _device_array(rows, kind)
-            names[f"world_{kind}"] = getattr(self, f"world_{kind}")
-            names[f"res_{kind}"] = self.res[kind]
+        names["start"] = lift.world({kind: _device_array(rows[:, None], kind)  # one world
+                                     for kind, rows in state.start_values(start).items()})
+        names["world"] = lift.world({kind: getattr(self, f"world_{kind}") for kind in state.KINDS})
+        names["res"] = lift.world(self.res)
         return names
 
     def _launch_reset(self) -> None:
