@@ -214,12 +214,14 @@ class WarpBatch:
             pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
             self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
             self.queue_quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
-            # per world: the grasp it runs (-1: idle), whether to start it, its state
+            # per world: the grasp it runs (-1: idle), whether to start it, its state (an
+            # array per kind, world_<kind>: the kernels' World)
             self.slot = wp.array(np.arange(nw, dtype=np.int32))
             self.reset_flag = wp.full(nw, 1, dtype=int)
             world = world_arrays(nw)
-            self.world_int, self.world_float, self.world_vec2, self.world_vec3, \
-                self.world_vec4 = (world[kind] for kind in state.KINDS)
+            self.world_int, self.world_float = world["int"], world["float"]
+            self.world_vec2, self.world_vec3, self.world_vec4 = (world["vec2"], world["vec3"],
+                                                                 world["vec4"])
             # per grasp: the results (its world's state at the end, finalised); the queue's
             # progress [handed out, collected]; the verdict counts
             self.res = {kind: _device_array(np.zeros((len(rows), ng) + rows.shape[1:]), kind)
@@ -252,8 +254,9 @@ class WarpBatch:
             "contact_dist": d.contact.dist, "contact_geom": d.contact.geom,
             "contact_worldid": d.contact.worldid, "slot": self.slot, "reset": self.reset_flag,
             "queue_pos": self.queue_pos, "queue_quat": self.queue_quat,
-            "progress": self.progress, "counts": self.counts, "res_untrusted":
-            self.res["untrusted"], "ngrasp": self.ngrasp, "retire": int(self.retire),
+            "progress": self.progress, "counts": self.counts,
+            "res_untrusted": self.res["untrusted"], "ngrasp": self.ngrasp,
+            "retire": int(self.retire),
             "max_pen_m": 2.0 * info.wire_radius_m, "overflow_mask": overflow_mask(),
             "start_time": t0, "start_warmstart": _device_array(warm, "float"),
             "start_qpos": _device_array(qpos, "float"), "start_qvel": _device_array(qvel, "float"),
