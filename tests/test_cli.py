@@ -175,6 +175,18 @@ def test_help_and_the_package_load_no_heavy_module():
     assert r.stderr.strip() == "[] [] Config"
 
 
+def test_commands_that_run_no_warp_load_none_of_it():
+    """The commands (their module imports every command's code) and the MuJoCo C backend load
+    neither warp nor mujoco_warp (a few seconds a process): only a Warp lift or `bench` does."""
+    code = ("import sys\n"
+            "import wiregrasp_batch.commands, wiregrasp_batch.physics.mujoco_c\n"
+            "print(sorted(m for m in ('warp', 'mujoco_warp', 'ray') if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": ROOT})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+
+
 # ---- the options generated from the parameter dataclasses ----
 
 

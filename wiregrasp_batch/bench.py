@@ -38,10 +38,17 @@ from wiregrasp_batch.physics.validate import (
     check_lift_is_judgeable,
     verdict_params,
 )
-from wiregrasp_batch.physics.warp_batch import WarpBatch, resolve_device
 from wiregrasp_batch.pipeline import prepare, rank, validate
 from wiregrasp_batch.planning.plan import plan_file
 from wiregrasp_batch.planning.quadruples import select_subset
+
+
+def _warp_batch():
+    """``physics.warp_batch``, imported when a Warp row runs: it imports warp and mujoco_warp,
+    which a command that measures nothing on Warp (every command but bench) must not load."""
+    from wiregrasp_batch.physics import warp_batch
+
+    return warp_batch
 
 
 def _cpu_name() -> str:
@@ -126,7 +133,9 @@ def _tile(poses, n):
 def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
     """The Warp device, its buffers, the sizes that fit its memory budget, and the compile time
     of a small warm-up batch. Returns (device, (nconmax, njmax), sizes, compile s)."""
-    dev = resolve_device(config.sim.backend if config.sim.backend != "mujoco" else "auto")
+    warp_batch = _warp_batch()
+    dev = warp_batch.resolve_device(config.sim.backend if config.sim.backend != "mujoco"
+                                    else "auto")
     bufs = buffer_sizes(info, config.sim)
     if dev != "cpu":  # sizes past the memory budget are left out, with a line
         cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
@@ -134,7 +143,7 @@ def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
             print(f"bench: {n} worlds do not fit the device memory budget ({cap}), skipped",
                   flush=True)
         sizes = [n for n in sizes if n <= cap]
-    warm = WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, *bufs)
+    warm = warp_batch.WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, *bufs)
     t0 = time.perf_counter()
     warm.run(min(nstep, 2 * 100 + 1))
     return dev, bufs, sizes, time.perf_counter() - t0
@@ -145,7 +154,7 @@ def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
     wp = lazy.warp
     n = len(xy)
     free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
-    b = WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
+    b = _warp_batch().WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
     free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
     res = b.run(nstep)
     t = res.timings_s
@@ -393,7 +402,7 @@ def _machine(config: Config, backend: str):
            "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
            "lift_steps": config.sim.nstep, "parts": []}
     try:
-        dev = resolve_device(backend if backend != "mujoco" else "auto")
+        dev = _warp_batch().resolve_device(backend if backend != "mujoco" else "auto")
         doc["gpu"] = lazy.warp.get_device(dev).name if dev != "cpu" else None
         backend = "cpu" if dev == "cpu" else "cuda"
     except Exception:  # noqa: BLE001 - report what is there
