@@ -104,8 +104,8 @@ def kernel_names(vp, nworld, nstep):
 
 
 def kernel_step(names, t, pos, quat, vel, overflow=None):
-    """One step of the verdict kernels (``verdict_step``, then ``steady_step``) from the
-    part's state after it: t (k,) s, pos (k, 3), quat (k, 4), vel (k, 6)."""
+    """One step of the verdict kernel (``judge_step``) from the part's state after it: t (k,)
+    s, pos (k, 3), quat (k, 4), vel (k, 6)."""
     from wiregrasp_batch.physics import lift_kernels as lift
 
     k = len(pos)
@@ -114,8 +114,7 @@ def kernel_step(names, t, pos, quat, vel, overflow=None):
     names["time"].assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
     if overflow is not None:
         names["overflow"].assign(np.asarray(overflow, np.int32))
-    lift.launch(lift.verdict_step, k, names)
-    lift.launch(lift.steady_step, k, names)
+    lift.launch(lift.judge_step, k, names)
 
 
 def world_state(w):

@@ -120,7 +120,7 @@ def test_a_steady_world_before_the_stop_jumps_to_it():
 
 
 def kernel_run(vp, t, pos, quat, vel):
-    """The verdict kernels (lift_kernels.verdict_step, steady_step) over the trajectories on
+    """The verdict kernels (lift_kernels.judge_step) over the trajectories on
     Warp's CPU device. Returns the world state as NumPy and the time / height / step of each
     world after each step."""
     wp = pytest.importorskip("warp")
@@ -137,7 +137,7 @@ def kernel_run(vp, t, pos, quat, vel):
 
 
 def test_kernel_decides_as_the_numpy_twin():
-    """verdict_step (float32) against VerdictTracker (float64) on the synthetic lifts: the
+    """judge_step (float32) against VerdictTracker (float64) on the synthetic lifts: the
     same worlds decided, at the same step, the same failures, close metrics; undecided worlds
     are marked at the end of their lift (ENDED)."""
     t, pos, quat, vel = lifts()

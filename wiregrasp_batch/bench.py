@@ -43,14 +43,6 @@ from wiregrasp_batch.planning.plan import plan_file
 from wiregrasp_batch.planning.quadruples import select_subset
 
 
-def _warp_batch():
-    """``physics.warp_batch``, imported when a Warp row runs: it imports warp and mujoco_warp,
-    which a command that measures nothing on Warp (every command but bench) must not load."""
-    from wiregrasp_batch.physics import warp_batch
-
-    return warp_batch
-
-
 def _cpu_name() -> str:
     try:
         with open("/proc/cpuinfo") as f:
@@ -133,7 +125,7 @@ def _tile(poses, n):
 def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
     """The Warp device, its buffers, the sizes that fit its memory budget, and the compile time
     of a small warm-up batch. Returns (device, (nconmax, njmax), sizes, compile s)."""
-    warp_batch = _warp_batch()
+    warp_batch = lazy.warp_batch
     dev = warp_batch.resolve_device(config.sim.backend if config.sim.backend != "mujoco"
                                     else "auto")
     bufs = buffer_sizes(info, config.sim)
@@ -154,7 +146,7 @@ def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
     wp = lazy.warp
     n = len(xy)
     free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
-    b = _warp_batch().WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
+    b = lazy.warp_batch.WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
     free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
     res = b.run(nstep)
     t = res.timings_s
@@ -402,7 +394,7 @@ def _machine(config: Config, backend: str):
            "timestep_s": config.sim.timestep_s, "lift_s_default": config.sim.lift_s,
            "lift_steps": config.sim.nstep, "parts": []}
     try:
-        dev = _warp_batch().resolve_device(backend if backend != "mujoco" else "auto")
+        dev = lazy.warp_batch.resolve_device(backend if backend != "mujoco" else "auto")
         doc["gpu"] = lazy.warp.get_device(dev).name if dev != "cpu" else None
         backend = "cpu" if dev == "cpu" else "cuda"
     except Exception:  # noqa: BLE001 - report what is there

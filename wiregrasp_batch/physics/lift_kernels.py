@@ -5,11 +5,12 @@ Every kernel runs over worlds (or contacts) on the device, inside the captured s
 host reads the queue's progress once per graph and the results once per pool. The per-world
 state is ``state.FIELDS``, held as one (rows, nworld) array per kind in a :class:`World`
 (``ints``, ``floats``, ``vec2s``, ``vec3s``, ``vec4s``) whose rows the constants below name;
-the per-grasp results and the start state are Worlds too. ``verdict_step`` (the failure
-rules) and ``steady_step`` (the early success rule) apply the rule of
+the per-grasp results and the start state are Worlds too. ``judge_step`` applies the rule of
 ``verdicts.StepwiseTracker``, the specification (``tracker.VerdictTracker`` is its NumPy twin,
-which the tests compare the kernels against), in small functions that take the values they
-need and return what they decide.
+which the tests compare the kernels against): the failure rules, then the early success rule's
+window (``_window``), in small functions that take the values they need and return what they
+decide; the part's state and its comparison with the settled reference are computed once a
+step for both.
 
 Parameters are grouped and suffixed by role as in mujoco_warp: an ``_in`` array is only read,
 an ``_out`` array only written, and an in-place update passes one array as both. :func:`launch`
@@ -143,26 +144,30 @@ def _step_speed(t: float, dt: float, settle_s: float, speed: float, height: floa
 
 
 @wp.func
-def _angle(q: wp.vec4, q_ref: wp.vec4) -> float:
-    """Angle of R(q) R(q_ref)^T, rad: 2 atan2(|vector part|, |scalar part|) of q q_ref^-1
-    (verdicts.tilt_angle; accurate for small angles in float32)."""
-    w = wp.dot(q, q_ref)
+def _relative(q: wp.vec4, q_ref: wp.vec4) -> wp.vec4:
+    """The relative rotation q q_ref^-1 as (w, ux, uy, uz): its scalar part <q, q_ref> and
+    vector part q_ref_w v - q_w v_ref - v x v_ref (verdicts.relative_rotation)."""
     v = wp.vec3(q[1], q[2], q[3])
     v_ref = wp.vec3(q_ref[1], q_ref[2], q_ref[3])
     u = q_ref[0] * v - q[0] * v_ref - wp.cross(v, v_ref)
-    return 2.0 * wp.atan2(wp.length(u), wp.abs(w))
+    return wp.vec4(wp.dot(q, q_ref), u[0], u[1], u[2])
+
+
+@wp.func
+def _angle(q: wp.vec4, q_ref: wp.vec4) -> float:
+    """Angle of R(q) R(q_ref)^T, rad: 2 atan2(|vector part|, |scalar part|) of q q_ref^-1
+    (verdicts.tilt_angle; accurate for small angles in float32)."""
+    r = _relative(q, q_ref)
+    return 2.0 * wp.atan2(wp.length(wp.vec3(r[1], r[2], r[3])), wp.abs(r[0]))
 
 
 @wp.func
 def _lean_yaw(q: wp.vec4, q_ref: wp.vec4) -> wp.vec2:
     """(lean, yaw) of R(q) R(q_ref)^T, rad: its tip of the vertical and its turn about it
     (verdicts.lean_yaw)."""
-    w = wp.dot(q, q_ref)
-    v = wp.vec3(q[1], q[2], q[3])
-    v_ref = wp.vec3(q_ref[1], q_ref[2], q_ref[3])
-    u = q_ref[0] * v - q[0] * v_ref - wp.cross(v, v_ref)
-    lean = 2.0 * wp.atan2(wp.sqrt(u[0] * u[0] + u[1] * u[1]), wp.sqrt(w * w + u[2] * u[2]))
-    return wp.vec2(lean, 2.0 * wp.atan2(wp.abs(u[2]), wp.abs(w)))
+    r = _relative(q, q_ref)
+    lean = 2.0 * wp.atan2(wp.sqrt(r[1] * r[1] + r[2] * r[2]), wp.sqrt(r[0] * r[0] + r[3] * r[3]))
+    return wp.vec2(lean, 2.0 * wp.atan2(wp.abs(r[3]), wp.abs(r[0])))
 
 
 @wp.func
@@ -377,7 +382,7 @@ def park_failed(
     """Retire a world whose verdict is decided (failed, proven steady by the early success
     rule, or at the end of its lift): its part is parked at rest at PARK_Z_M.
 
-    Its verdict and metrics are frozen at the decision (``verdict_step`` returns early), so
+    Its verdict and metrics are frozen at the decision (``judge_step`` returns early), so
     nothing it does from here on is read; parked, it has no contacts and no constraint rows,
     so it costs the batch's collision and solver loops (which run to the slowest world)
     nothing. Launched before each ``mjw.step``.
@@ -405,7 +410,7 @@ def max_penetration(
     world_out: World,
 ):
     """Deepest penetration per world until its verdict is decided, part-on-bed and
-    part-on-wire, m. Launched after ``mjw.step`` and before ``verdict_step``, so the contacts of
+    part-on-wire, m. Launched after ``mjw.step`` and before ``judge_step``, so the contacts of
     the step a world fails in still count."""
     conid = wp.tid()
     if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
@@ -421,12 +426,54 @@ def max_penetration(
         wp.atomic_max(world_out.floats, PEN_WIRE, worldid, depth)
 
 
+@wp.func
+def _window(worldid: int, count: int, t: float, x: wp.vec3, q: wp.vec4, v: wp.vec3, w: wp.vec3,
+            rel: float, slip: float, up: float, ang: float, rise: float, settle_s: float,
+            lift_speed_m_s: float, lift_height_m: float, slack_m: float, fall_m: float,
+            tilt_rad: float, t_end_s: float, steady_steps: int, steady_window_s: float,
+            steady_tol: wp.vec4, stop_step: int, jump_step: int, world_in: World,
+            world_out: World) -> int:
+    """The early success rule's window of a world left undecided by the failure rules after
+    settling (verdicts.StepwiseTracker._window): the window takes the step, and decides the
+    world steady (its finish STEADY), opens, closes or asks for a jump. Returns what it did
+    (``_KEEP`` ... ``_JUMP``).
+
+    The window state is ``win_*``; ``steady_tol``: the rule's tolerances (height change m,
+    rotation rad, speed relative to the hooks m/s, angular speed rad/s); ``rise``: the part's
+    rise above its settled height after this step, m.
+    """
+    prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
+    vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, lift_speed_m_s,
+                                                         lift_height_m)))
+    spin = wp.length(w)
+    n = world_in.ints[WIN_N, worldid]
+    m = world_in.vec4s[WIN_MAX, worldid]
+    win_pos = world_in.vec3s[WIN_POS, worldid]
+    win_quat = world_in.vec4s[WIN_QUAT, worldid]
+    if n >= 0:  # an open window takes the step
+        n += 1
+        m = _widen(m, prel, q, vrel, spin, win_pos, win_quat)
+    can_open = rise >= fall_m + slack_m and _may_open(count, steady_steps, stop_step, jump_step)
+    what = _outcome(n, m, steady_tol, _proven(slip, up, ang, m, t_end_s - t, steady_window_s,
+                                              fall_m, tilt_rad),
+                    count, steady_steps, stop_step, jump_step, can_open)
+    n, win_pos, win_quat, m = _next_window(what, n, m, win_pos, win_quat, prel, q, vrel, spin)
+    world_out.ints[WIN_N, worldid] = n
+    world_out.vec3s[WIN_POS, worldid] = win_pos
+    world_out.vec4s[WIN_QUAT, worldid] = win_quat
+    world_out.vec4s[WIN_MAX, worldid] = m
+    if what == _DECIDE:
+        world_out.ints[FINISH, worldid] = STEADY
+        world_out.floats[T_DECIDED, worldid] = t
+    return what
+
+
 @wp.kernel
-def verdict_step(
+def judge_step(
     # Model:
     part_qposadr: int,
     part_dofadr: int,
-    # Params (verdicts.VerdictParams):
+    # Params (verdicts.VerdictParams; steady_steps 0: the early success rule is off):
     settle_s: float,
     lift_speed_m_s: float,
     lift_height_m: float,
@@ -434,6 +481,14 @@ def verdict_step(
     fall_m: float,
     tilt_rad: float,
     max_speed_m_s: float,
+    t_end_s: float,
+    steady_steps: int,
+    steady_window_s: float,
+    steady_tol: wp.vec4,
+    timestep_s: float,
+    stop_step: int,
+    jump_step: int,
+    nstep: int,
     # Data in:
     time_in: wp.array(dtype=float),
     qpos_in: wp.array2d(dtype=float),
@@ -441,16 +496,22 @@ def verdict_step(
     overflow_in: wp.array(dtype=int),
     # World state in:
     world_in: World,
+    # Data out (a world jumping over its steady rise: its time and its part's height):
+    time_out: wp.array(dtype=float),
+    qpos_out: wp.array2d(dtype=float),
     # World state out:
     world_out: World,
 ):
-    """One step of a world's verdict from its state after the step: its step count, then for
-    an undecided world the failure rules and the metrics (verdicts.StepwiseTracker); the early
-    success rule follows in ``steady_step``.
+    """One step of a world's verdict from its state after the step (verdicts.StepwiseTracker):
+    its step count; for an undecided world the failure rules and the metrics, then the early
+    success rule's window (:func:`_window`); a world undecided after its ``nstep`` steps is
+    ENDED.
 
     A world whose verdict is decided (a failure, or its finish STEADY: an early success, or
     ENDED: its steps done) is frozen: its metrics and its overflow bits are those up to the
-    decision, whatever it does afterwards (parked or not); only its step count goes on.
+    decision, whatever it does afterwards (parked or not); only its step count goes on. A window
+    proven steady while the hooks' stop lies ahead makes the world jump over its steady rise to
+    ``jump_step``: its time and its part's height advance in place, ahead of the next step.
     """
     worldid = wp.tid()
     count = world_in.ints[STEP, worldid] + 1
@@ -467,103 +528,32 @@ def verdict_step(
     rel, slip, up, ang = _against_reference(
         t, x, q, world_in.floats[WIRE_Z0, worldid], world_in.floats[REF_REL, worldid], ref_quat,
         settle_s, lift_speed_m_s, lift_height_m, slack_m)
+    what = _KEEP
     if t <= settle_s:  # settling: the state at its end is the reference
         world_out.floats[REF_REL, worldid] = rel
         world_out.floats[REF_Z, worldid] = x[2]
         world_out.vec4s[REF_QUAT, worldid] = q
-        return
-    world_out.floats[MAX_SLIP, worldid] = wp.max(world_in.floats[MAX_SLIP, worldid], slip)
-    world_out.floats[MAX_TILT, worldid] = wp.max(world_in.floats[MAX_TILT, worldid], ang)
-    ly = _lean_yaw(q, ref_quat)
-    m_ly = world_in.vec2s[MAX_LEAN_YAW, worldid]
-    world_out.vec2s[MAX_LEAN_YAW, worldid] = wp.vec2(wp.max(m_ly[0], ly[0]),
-                                                    wp.max(m_ly[1], ly[1]))
-    code = _failure(up, slip, ang, fall_m, tilt_rad)
-    if code != UNDECIDED:
-        _fail(worldid, code, t, world_out)
-    world_out.floats[RISE, worldid] = x[2] - world_in.floats[REF_Z, worldid]
-
-
-@wp.kernel
-def steady_step(
-    # Model:
-    part_qposadr: int,
-    part_dofadr: int,
-    # Params (verdicts.VerdictParams; steady_steps 0: the rule is off):
-    settle_s: float,
-    lift_speed_m_s: float,
-    lift_height_m: float,
-    slack_m: float,
-    fall_m: float,
-    tilt_rad: float,
-    t_end_s: float,
-    steady_steps: int,
-    steady_window_s: float,
-    steady_tol: wp.vec4,
-    timestep_s: float,
-    stop_step: int,
-    jump_step: int,
-    nstep: int,
-    # Data in:
-    time_in: wp.array(dtype=float),
-    qpos_in: wp.array2d(dtype=float),
-    qvel_in: wp.array2d(dtype=float),
-    # World state in:
-    world_in: World,
-    # Data out (a world jumping over its steady rise: its time and its part's height):
-    time_out: wp.array(dtype=float),
-    qpos_out: wp.array2d(dtype=float),
-    # World state out:
-    world_out: World,
-):
-    """The early success rule after ``verdict_step``, for each world it left undecided past
-    settling (verdicts.StepwiseTracker._window), then the end of a world's lift: undecided
-    after its ``nstep`` steps, its finish is ENDED.
-
-    The window state is ``win_*``; ``steady_tol``: the rule's tolerances (height change m,
-    rotation rad, speed relative to the hooks m/s, angular speed rad/s). A window proven steady
-    while the hooks' stop lies ahead makes the world jump over its steady rise to
-    ``jump_step``: its time and its part's height advance in place, ahead of the next step.
-    """
-    worldid = wp.tid()
-    if not _undecided(world_in, worldid):
-        return
-    count = world_in.ints[STEP, worldid]
-    t = time_in[worldid]
-    what = _KEEP
-    if steady_steps > 0 and t > settle_s:
-        x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
-        rel, slip, up, ang = _against_reference(
-            t, x, q, world_in.floats[WIRE_Z0, worldid], world_in.floats[REF_REL, worldid],
-            world_in.vec4s[REF_QUAT, worldid], settle_s, lift_speed_m_s, lift_height_m, slack_m)
-        prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
-        vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, lift_speed_m_s,
-                                                             lift_height_m)))
-        spin = wp.length(w)
-        n = world_in.ints[WIN_N, worldid]
-        m = world_in.vec4s[WIN_MAX, worldid]
-        win_pos = world_in.vec3s[WIN_POS, worldid]
-        win_quat = world_in.vec4s[WIN_QUAT, worldid]
-        if n >= 0:  # an open window takes the step
-            n += 1
-            m = _widen(m, prel, q, vrel, spin, win_pos, win_quat)
-        can_open = (world_in.floats[RISE, worldid] >= fall_m + slack_m
-                    and _may_open(count, steady_steps, stop_step, jump_step))
-        what = _outcome(n, m, steady_tol, _proven(slip, up, ang, m, t_end_s - t,
-                                                  steady_window_s, fall_m, tilt_rad),
-                        count, steady_steps, stop_step, jump_step, can_open)
-        n, win_pos, win_quat, m = _next_window(what, n, m, win_pos, win_quat, prel, q, vrel,
-                                               spin)
-        world_out.ints[WIN_N, worldid] = n
-        world_out.vec3s[WIN_POS, worldid] = win_pos
-        world_out.vec4s[WIN_QUAT, worldid] = win_quat
-        world_out.vec4s[WIN_MAX, worldid] = m
-        if what == _DECIDE:
-            world_out.ints[FINISH, worldid] = STEADY
-            world_out.floats[T_DECIDED, worldid] = t
-        if what == _JUMP:
-            _jump(worldid, count, t, x[2], part_qposadr, jump_step, timestep_s, settle_s,
-                  lift_speed_m_s, lift_height_m, time_out, qpos_out, world_out)
+    else:
+        world_out.floats[MAX_SLIP, worldid] = wp.max(world_in.floats[MAX_SLIP, worldid], slip)
+        world_out.floats[MAX_TILT, worldid] = wp.max(world_in.floats[MAX_TILT, worldid], ang)
+        ly = _lean_yaw(q, ref_quat)
+        m_ly = world_in.vec2s[MAX_LEAN_YAW, worldid]
+        world_out.vec2s[MAX_LEAN_YAW, worldid] = wp.vec2(wp.max(m_ly[0], ly[0]),
+                                                        wp.max(m_ly[1], ly[1]))
+        rise = x[2] - world_in.floats[REF_Z, worldid]
+        world_out.floats[RISE, worldid] = rise
+        code = _failure(up, slip, ang, fall_m, tilt_rad)
+        if code != UNDECIDED:
+            _fail(worldid, code, t, world_out)
+            return
+        if steady_steps > 0:
+            what = _window(worldid, count, t, x, q, v, w, rel, slip, up, ang, rise, settle_s,
+                           lift_speed_m_s, lift_height_m, slack_m, fall_m, tilt_rad, t_end_s,
+                           steady_steps, steady_window_s, steady_tol, stop_step, jump_step,
+                           world_in, world_out)
+            if what == _JUMP:
+                _jump(worldid, count, t, x[2], part_qposadr, jump_step, timestep_s, settle_s,
+                      lift_speed_m_s, lift_height_m, time_out, qpos_out, world_out)
     if count >= nstep and what != _DECIDE:
         world_out.ints[FINISH, worldid] = ENDED
 

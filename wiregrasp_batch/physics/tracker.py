@@ -21,8 +21,8 @@ from wiregrasp_batch.physics.verdicts import (
     UNSTABLE,
     Tracker,
     VerdictParams,
-    lean_yaw,
     may_open,
+    rotation_angles,
     tilt_angle,
     wire_rise,
     wire_speed,
@@ -47,11 +47,8 @@ class VerdictTracker(Tracker):
         world's first failing step decides it and bounds its metrics. The early success rule's
         windows run event by event (:class:`_Windows`), vectorised over the worlds.
         """
-        pos = np.asarray(pos)
-        k, n = pos.shape[:2]
-        times = np.broadcast_to(np.asarray(times, np.float64), (k, n))
-        worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
-        self.jump_at[worlds] = -1
+        pos, times, worlds = self._begin(times, pos, worlds)
+        n = pos.shape[1]
         self.step[worlds] += n
         nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
         for ks in np.unique(nset):  # worlds whose settling ends at the same step of the chunk
@@ -84,7 +81,8 @@ class VerdictTracker(Tracker):
         else:
             ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
             slip = np.maximum(ref_rel[:, None] - rel - vp.slack_m, 0.0)
-            ang = tilt_angle(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
+            ang, lean, yaw = rotation_angles(np.where(ok[..., None], quat, ref_q[:, None]),
+                                             ref_q[:, None])
             thrown = ok & (rel - ref_rel[:, None] > vp.fall_m)
             fell = ok & (slip > vp.fall_m)
             tilted = ok & (ang > vp.tilt_rad)
@@ -127,7 +125,6 @@ class VerdictTracker(Tracker):
                                           np.where(upto, slip, -np.inf).max(axis=1))
             self.max_tilt[w] = np.maximum(self.max_tilt[w],
                                           np.where(upto, ang, -np.inf).max(axis=1))
-            lean, yaw = lean_yaw(np.where(ok[..., None], quat, ref_q[:, None]), ref_q[:, None])
             for i, a in enumerate((lean, yaw)):
                 self.max_lean_yaw[w, i] = np.maximum(self.max_lean_yaw[w, i],
                                                      np.where(upto, a, -np.inf).max(axis=1))

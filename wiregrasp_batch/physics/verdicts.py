@@ -184,8 +184,7 @@ def tilt_angle(q, q_ref):
     them below ~0.02 degree in float32, where the early success rule's rotation tolerance
     lies).
     """
-    w, ux, uy, uz = relative_rotation(q, q_ref)
-    return 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy + uz * uz), np.abs(w))
+    return _angle(*relative_rotation(q, q_ref))
 
 
 def lean_yaw(q, q_ref):
@@ -196,9 +195,24 @@ def lean_yaw(q, q_ref):
     the relative quaternion about world z). The paper's total rotation (:func:`tilt_angle`,
     the tilt verdict) is at most their sum; a part turned on level tips is all yaw.
     """
-    w, ux, uy, uz = relative_rotation(q, q_ref)
+    return _lean_yaw(*relative_rotation(q, q_ref))
+
+
+def rotation_angles(q, q_ref):
+    """(:func:`tilt_angle`, lean, yaw) of :func:`lean_yaw`: the three of one relative
+    rotation, rad, each (...,)."""
+    r = relative_rotation(q, q_ref)
+    return (_angle(*r), *_lean_yaw(*r))
+
+
+def _angle(w, ux, uy, uz):
+    return 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy + uz * uz), np.abs(w))
+
+
+def _lean_yaw(w, ux, uy, uz):
     lean = 2.0 * np.arctan2(np.sqrt(ux * ux + uy * uy), np.sqrt(w * w + uz * uz))
     return lean, 2.0 * np.arctan2(np.abs(uz), np.abs(w))
+
 
 class Tracker(HostState):
     """What both verdict trackers keep: the per-world state (``state.FIELDS``, (nworld, ...)
@@ -228,6 +242,15 @@ class Tracker(HostState):
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
 
+    def _begin(self, times, pos, worlds):
+        """The start of ``update``: a chunk's times as (k, n) and its worlds (default all),
+        their jumps of the last chunk cleared. Returns (pos, times, worlds)."""
+        pos = np.asarray(pos)
+        times = np.broadcast_to(np.asarray(times, np.float64), pos.shape[:2])
+        worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
+        self.jump_at[worlds] = -1
+        return pos, times, worlds
+
 
 class StepwiseTracker(Tracker):
     """The rules of the module docstring applied one step at a time: the specification of the
@@ -247,12 +270,8 @@ class StepwiseTracker(Tracker):
         part-bed and part-wire penetration. ``worlds`` (k,) int: the worlds these rows are
         (default: all); the others are left as they are. Every given world's ``step`` counts
         the chunk's steps, decided or not (as the Warp kernel counts them)."""
-        pos = np.asarray(pos)
-        k, n = pos.shape[:2]
-        times = np.broadcast_to(np.asarray(times, np.float64), (k, n))
-        worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
-        self.jump_at[worlds] = -1
-        for s in range(n):
+        pos, times, worlds = self._begin(times, pos, worlds)
+        for s in range(pos.shape[1]):
             self.step[worlds] += 1
             live = ~self.decided()[worlds] & (self.jump_at[worlds] < 0)
             jumped, by = self._step(worlds[live], times[live, s], pos[live, s], quat[live, s],
@@ -286,8 +305,7 @@ class StepwiseTracker(Tracker):
         success rule for those still undecided. Returns the worlds that jump and by how much."""
         vp = self.vp
         slip = np.maximum(self.ref_rel[w] - rel - vp.slack_m, 0.0)
-        ang = tilt_angle(q, self.ref_quat[w])
-        lean, yaw = lean_yaw(q, self.ref_quat[w])
+        ang, lean, yaw = rotation_angles(q, self.ref_quat[w])
         self.max_slip[w] = np.maximum(self.max_slip[w], slip)
         self.max_tilt[w] = np.maximum(self.max_tilt[w], ang)
         self.max_lean_yaw[w] = np.maximum(self.max_lean_yaw[w], np.stack([lean, yaw], axis=1))

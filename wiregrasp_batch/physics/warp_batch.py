@@ -89,9 +89,9 @@ def world_arrays(nworld: int) -> dict:
 
 
 def rule_args(vp: VerdictParams, nstep: int) -> dict:
-    """The Params of kernels ``verdict_step`` and ``steady_step`` by name, for a lift of
-    ``nstep`` steps: the VerdictParams fields, the early success rule's tolerances as one
-    vector and its window's length kept above zero."""
+    """The Params of kernel ``judge_step`` by name, for a lift of ``nstep`` steps: the
+    VerdictParams fields, the early success rule's tolerances as one vector and its window's
+    length kept above zero."""
     args = {f.name: getattr(vp, f.name) for f in dataclasses.fields(vp)}
     args.update(steady_tol=wp.vec4(vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
                                    vp.steady_spin_rad_s),
@@ -206,6 +206,8 @@ class WarpBatch:
         self.dt = float(mjm.opt.timestep)
         self.live = None
         self.steps_done = 0
+        self._overflow = np.zeros(0, np.int64)  # the results' overflow bits (``_read``)
+        self._graphs = {}  # (steps, nstep) -> graph of ``advance`` on Warp's CPU device
         with wp.ScopedDevice(device):
             self.m = device_model(mjm, deterministic)
             if variation is not None:
@@ -230,7 +232,7 @@ class WarpBatch:
             self.progress = wp.array(np.array([nw, 0], np.int32))
             self.counts = wp.zeros(len(Verdict), dtype=int)
             self.args = self._names(mjm, start)
-            self._launch_reset()
+            lift.launch(lift.reset, nw, self.args)  # every world starts its grasp
         self.timings = {"allocate": time.perf_counter() - t0}
 
     def _names(self, mjm, start) -> dict:
@@ -267,16 +269,11 @@ class WarpBatch:
         names["res"] = lift.world(self.res)
         return names
 
-    def _launch_reset(self) -> None:
-        """Kernel ``reset`` over the pool: starts the grasps ``collect`` handed out."""
-        lift.launch(lift.reset, self.nworld, self.args)
-
-    def _launch_collect(self, nstep: int, flush: bool = False) -> None:
-        """Kernel ``collect`` over the pool, for a lift of ``nstep`` steps."""
+    def _collect_args(self, nstep: int, flush: bool = False) -> dict:
+        """The Params of kernel ``collect`` for a lift of ``nstep`` steps."""
         end_s = float(nstep * self.dt)
-        lift.launch(lift.collect, self.nworld, {**self.args, "nstep": nstep, "flush": int(flush),
-                                                "end_s": end_s,
-                                                "min_rise_m": min_rise_m(end_s, self.vp)})
+        return {"nstep": nstep, "flush": int(flush), "end_s": end_s,
+                "min_rise_m": min_rise_m(end_s, self.vp)}
 
     def advance(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps (the settle of ``settle_warp``): on a GPU
@@ -286,7 +283,9 @@ class WarpBatch:
             self._steps(min(n, 1), nstep)  # loads (compiles) every module
             done = min(n, 1)
             if self.device == "cpu" and n - done >= 2:
-                graph = self._capture(2, nstep)  # recorded, not run
+                graph = self._graphs.get((2, nstep))
+                if graph is None:  # recorded once (not run), replayed by every later call
+                    graph = self._graphs[(2, nstep)] = self._capture(2, nstep)
                 while n - done >= 2:
                     wp.capture_launch(graph)
                     done += 2
@@ -296,7 +295,7 @@ class WarpBatch:
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
         penetration and verdict kernels, then the pool's collect and reset."""
-        names = {**self.args, **rule_args(self.vp, nstep)}
+        names = {**self.args, **rule_args(self.vp, nstep), **self._collect_args(nstep)}
         nw = self.nworld
         for _ in range(n):
             lift.launch(lift.hook_drive, (nw, 4), names)
@@ -304,10 +303,9 @@ class WarpBatch:
                 lift.launch(lift.park_failed, nw, names)
             mjw.step(self.m, self.d)
             lift.launch(lift.max_penetration, self.d.naconmax, names)
-            lift.launch(lift.verdict_step, nw, names)
-            lift.launch(lift.steady_step, nw, names)
-            self._launch_collect(nstep)
-            self._launch_reset()
+            lift.launch(lift.judge_step, nw, names)
+            lift.launch(lift.collect, nw, names)
+            lift.launch(lift.reset, nw, names)
 
     def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0,
             on_steps=None) -> BatchResult:
@@ -338,7 +336,9 @@ class WarpBatch:
                                                        ints[state.ROW["code"]],
                                                        ints[state.ROW["finish"]]))
                 self.live = self._export(live)
-                self._launch_collect(nstep, flush=True)  # decided grasps still stepping
+                # decided grasps still stepping
+                lift.launch(lift.collect, self.nworld,
+                            {**self.args, **self._collect_args(nstep, flush=True)})
             wp.synchronize()
             self.timings["step"] = time.perf_counter() - t0
             self.steps_done = done
@@ -404,7 +404,10 @@ class WarpBatch:
                           g(d.qvel), g(d.qacc_warmstart), self.world_state(worlds))
 
     def _read(self) -> BatchResult:
+        """The per-grasp results, one copy to the host (their overflow bits kept for
+        :meth:`overflowed_grasps`)."""
         values = state.unpack({kind: self.res[kind].numpy() for kind in state.KINDS})
+        self._overflow = values["overflow"] & overflow_mask()
         nacon, naconmax = int(self.d.nacon.numpy()[0]), int(self.d.naconmax)
         notes = []
         if nacon > naconmax:  # every world running then got the overflow bit: untrusted
@@ -416,8 +419,8 @@ class WarpBatch:
 
     def overflowed_grasps(self):
         """(k,) int: the collected grasps whose contacts or constraint rows overflowed before
-        their decision (one host read)."""
-        return np.flatnonzero(self.res["int"].numpy()[state.ROW["overflow"]] & overflow_mask())
+        their decision (after ``run``: from the results it read)."""
+        return np.flatnonzero(self._overflow)
 
     def overflowed(self) -> bool:
         """Whether any grasp, collected or handed over, dropped contacts or constraints before
