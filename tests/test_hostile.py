@@ -335,6 +335,47 @@ def test_a_file_changed_mid_sweep_is_stored_under_what_was_read(tmp_path, monkey
     assert len(rows(db, "SELECT * FROM parts WHERE status='done'")) == 3
 
 
+HEADER_WORKER = '''
+import os
+
+from wiregrasp_batch.sweep.tasks import prepare_part
+
+def prepare(path, *args):
+    """Rewrite the file's 80-byte header (once) just before the first worker reads it: the
+    file's hash changes, its bodies do not."""
+    marker = path + ".swapped"
+    if not os.path.exists(marker):
+        with open(path, "r+b") as f:
+            f.write(b"rewritten".ljust(80, b" "))
+        open(marker, "w").close()
+    return prepare_part(path, *args)
+'''
+
+
+def test_a_file_of_several_bodies_changed_mid_sweep_keeps_every_body(tmp_path, monkeypatch):
+    """A file of two bodies whose header is rewritten while the sweep runs: each body is
+    found again and computed, none is dropped."""
+    from wiregrasp_batch.params import Config, SimParams, TrialParams
+    from wiregrasp_batch.sweep import driver, tasks
+
+    (tmp_path / "mod").mkdir()
+    (tmp_path / "mod" / "header_worker.py").write_text(HEADER_WORKER)
+    monkeypatch.syspath_prepend(str(tmp_path / "mod"))  # spawn passes sys.path on
+    import header_worker
+
+    monkeypatch.setattr(tasks, "prepare_part", header_worker.prepare)
+    src = tmp_path / "in"
+    src.mkdir()
+    two = shapes.write_binary_stl(src / "two.stl", np.concatenate(
+        [shapes.box((0, 0), (30, 20, 10)), shapes.box((80, 0), (24, 24, 10))]))
+    config = Config(sim=SimParams(backend="mujoco", lift_s=0.3, settle_s=0.05,
+                                  max_combinations=2), trials=TrialParams(trials=0))
+    res = driver.run_sweep([str(src)], str(out := tmp_path / "out"), config, workers=1)
+    assert os.path.exists(two + ".swapped")  # the file did change under the sweep
+    assert (res.done, res.failed) == (2, 0)
+    assert len(rows(out / "results.sqlite", "SELECT * FROM parts WHERE status='done'")) == 2
+
+
 # -- 4. bad grasp files and options ---------------------------------------------------------
 
 

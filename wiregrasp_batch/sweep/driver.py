@@ -199,6 +199,9 @@ class _Sink:
         n_jobs, n_bad = len(w.jobs), len(w.failed)
         log.info("%s changed while the sweep ran: its parts are found again",
                  as_text(job.path))
+        # this job's part is not computed: its content, if the file still holds it, is a new
+        # job (the file's other parts, each found changed by its own worker, likewise)
+        w.seen.pop(job.sha256, None)
         w.add_file(job.path, changes=job.changes + 1)
         new, bad = w.jobs[n_jobs:], w.failed[n_bad:]
         self.total += len(new) + len(bad)
