@@ -73,13 +73,15 @@ def test_nested_shells_and_slivers():
     assert find_bodies(hollow).n_shells.tolist() == [3]
 
 
-def test_one_body_with_slivers_is_the_whole_file(tmp_path):
+def test_one_body_with_slivers_is_the_whole_file(tmp_path, caplog):
+    """The slivers are part of the one body, so no "slivers ignored" warning either."""
     tris = np.concatenate([shapes.square(40.0), shapes.box((100, 0), (1, 1, 1))])
     stl = shapes.write_binary_stl(tmp_path / "one.stl", tris)
     for mode in ("split", "merged"):
         (body,) = split_bodies(stl, Config(plan=PlanParams(bodies=mode)))
         assert body.index is None and body.count == 1 and body.name == ""
         assert np.array_equal(body.triangles, np.asarray(tris, np.float32).astype(np.float64))
+    assert "slivers ignored" not in caplog.text
 
 
 def test_two_bodies_plan_each_alone_and_merged_gives_todays_answer(tmp_path, capsys):

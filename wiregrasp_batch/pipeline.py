@@ -125,9 +125,6 @@ def split_bodies(path: str, config: Config) -> list:
         units = detect_units(np.ptp(raw.triangles.reshape(-1, 3), axis=0))
     gap = config.plan.fuse_gap_mm * 1e-3 / UNIT_TO_M[units]
     split = bodies_mod.find_bodies(raw.triangles, gap=gap)
-    if split.slivers:
-        log.warning("%d slivers ignored (each below %g %% of the largest body's %s)",
-                    len(split.slivers), 100 * bodies_mod.MIN_BODY_FRACTION, split.measure)
     if len(split.bodies) <= 1:
         if not split.bodies:
             return [dataclasses.replace(whole, read_s=time.perf_counter() - t0)]
@@ -139,6 +136,9 @@ def split_bodies(path: str, config: Config) -> list:
                                     shells=tuple(split.shells[0]),
                                     contacts=tuple(split.contacts[0]), fused=split.fused[0],
                                     read_s=time.perf_counter() - t0)]
+    if split.slivers:  # with one body they are part of it (above)
+        log.warning("%d slivers ignored (each below %g %% of the largest body's %s)",
+                    len(split.slivers), 100 * bodies_mod.MIN_BODY_FRACTION, split.measure)
     parts = [raw.triangles[idx] if split.triangles[k] is None else split.triangles[k]
              for k, idx in enumerate(split.bodies)]
     copies = find_copies(parts)
