@@ -294,3 +294,23 @@ def test_bodies_json_says_which_shells_were_merged(tmp_path, capsys):
     assert [(r["shells"], r["fused"], r["n_shells"]) for r in rows] == [([0, 1], "union", 2),
                                                                        ([2], None, 1)]
     assert rows[0]["contacts"] == [{"shells": [0, 1], "kind": "cross", "distance_mm": 0.0}]
+
+
+def test_given_placements_take_the_whole_file_read_once(tmp_path, monkeypatch):
+    """Given placements (``validate --grasps``) validate the whole file: a file of two bodies
+    is its triangles as they are, a file of one body with crossing shells their union (as
+    ``plan`` makes it); the file is read once either way."""
+    import wiregrasp_batch.pipeline as pipeline
+
+    reads = []
+    real = pipeline.read_stl
+    monkeypatch.setattr(pipeline, "read_stl", lambda p: reads.append(p) or real(p))
+    hooks = (np.zeros((1, 4, 2)), np.tile([1.0, 0.0], (1, 4, 1)))
+    two = shapes.write_binary_stl(tmp_path / "two.stl", two_boxes())
+    prep = pipeline.prepare(two, Config(), placements=hooks, decompose=False)
+    assert len(reads) == 1 and len(prep.part.faces) == len(two_boxes())
+    crossing = np.concatenate([shapes.box((0, 0), BOX), shapes.box((10, 0), BOX)])
+    one = shapes.write_binary_stl(tmp_path / "one.stl", crossing)
+    prep = pipeline.prepare(one, Config(), placements=hooks, decompose=False)
+    # the union: 40 x 20 x 10 mm (the two boxes side by side would count their overlap twice)
+    assert len(reads) == 2 and prep.part.trimesh().volume == pytest.approx(8e-6, rel=1e-6)

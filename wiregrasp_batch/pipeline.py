@@ -103,7 +103,7 @@ class Body:
         return "" if self.index is None else f"body_{self.index}"
 
 
-def split_bodies(path: str, config: Config) -> list:
+def split_bodies(path: str, config: Config, whole_file: bool = False) -> list:
     """Read an STL file and return its parts: one :class:`Body` per body with
     ``config.plan.bodies == 'split'`` and several bodies, else the whole file as one.
 
@@ -111,7 +111,8 @@ def split_bodies(path: str, config: Config) -> list:
     crossing closed shells joined into one solid. Slivers (``planning.bodies.MIN_BODY_FRACTION``
     of the largest body) are no parts of their own; with one body left the whole file, slivers
     included, is the part. A body that is a copy of an earlier one says so (``copy_of``,
-    ``motion``).
+    ``motion``). ``whole_file``: a file of several bodies is one part too, its triangles as
+    they are (:func:`whole_part`).
     """
     t0 = time.perf_counter()
     raw = read_stl(path)
@@ -136,6 +137,8 @@ def split_bodies(path: str, config: Config) -> list:
                                     shells=tuple(split.shells[0]),
                                     contacts=tuple(split.contacts[0]), fused=split.fused[0],
                                     read_s=time.perf_counter() - t0)]
+    if whole_file:
+        return [dataclasses.replace(whole, read_s=time.perf_counter() - t0)]
     if split.slivers:  # with one body they are part of it (above)
         log.warning("%d slivers ignored (each below %g %% of the largest body's %s)",
                     len(split.slivers), 100 * bodies_mod.MIN_BODY_FRACTION, split.measure)
@@ -152,6 +155,13 @@ def split_bodies(path: str, config: Config) -> list:
                         contacts=tuple(split.contacts[k]), fused=split.fused[k],
                         copy_of=copies[k][0], motion=copies[k][1]))
     return out
+
+
+def whole_part(path: str, config: Config) -> Body:
+    """The whole file as one part: a file of one body as ``plan`` and ``run`` make it (its
+    crossing shells joined, :func:`split_bodies`), a file of several its triangles as they are
+    (as ``--bodies merged`` reads any file)."""
+    return split_bodies(path, config, whole_file=True)[0]
 
 
 def plan_body(body: Body, config: Config):
@@ -295,7 +305,8 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     on_plan : callable(Body, Plan), optional
         Called as soon as the plan exists (before the decomposition), e.g. to write plan.json.
     body : Body, optional
-        The part of the file to plan (from :func:`split_bodies`); default: the whole file.
+        The part of the file to plan (from :func:`split_bodies`); default: the whole file
+        (:func:`whole_part`).
     progress : callable(ProgressEvent), optional
         Told when the decomposition starts and ends (``wiregrasp_batch.progress``).
     """
@@ -318,10 +329,9 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
 
 
 def _planned(path, config: Config, on_plan, body) -> Prepared:
-    t0 = time.perf_counter()
     if body is None:
-        body = split_bodies(path, dataclasses.replace(
-            config, plan=dataclasses.replace(config.plan, bodies="merged")))[0]
+        body = whole_part(path, config)
+    t0 = time.perf_counter()
     p = plan_body(body, config)
     p.timings_s["total"] = time.perf_counter() - t0 + body.read_s
     if on_plan is not None:
@@ -336,12 +346,10 @@ def _planned(path, config: Config, on_plan, body) -> Prepared:
 
 
 def _given(path, config: Config, placements) -> Prepared:
-    """The whole file as the part of given placements: a file of one body as ``plan`` makes it
-    (its crossing shells joined), else the file's triangles as they are."""
-    bodies = split_bodies(path, config)
-    tris = bodies[0].triangles if len(bodies) == 1 else read_stl(path).triangles
-    part = make_part(tris, config.plan.units, config.plan.orientation)
-    given = Prepared(path=path, sha256=bodies[0].file_sha256, part=part,
+    """The whole file as the part of given placements (:func:`whole_part`)."""
+    whole = whole_part(path, config)
+    part = make_part(whole.triangles, config.plan.units, config.plan.orientation)
+    given = Prepared(path=path, sha256=whole.file_sha256, part=part,
                      poses=poses_from_placements(placements), n_valid=len(placements[0]))
     return given.subset(config.sim.max_combinations, config.sim.seed)
 
