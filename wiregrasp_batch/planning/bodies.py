@@ -119,10 +119,18 @@ def shell_labels(vid) -> np.ndarray:
     # each triangle joins its three vertices: edges v0-v1, v1-v2
     rows = np.concatenate([vid[:, 0], vid[:, 1]])
     cols = np.concatenate([vid[:, 1], vid[:, 2]])
-    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(nv, nv))
-    _, vlabel = connected_components(graph, directed=False)
-    label = vlabel[vid[:, 0]]
-    # renumber in order of first appearance, so that labels do not depend on vertex sorting
+    return _by_first_appearance(_components(nv, rows, cols)[vid[:, 0]])
+
+
+def _components(n: int, a, b) -> np.ndarray:
+    """(n,) component label of each of n nodes joined by the edges ``a[i]``-``b[i]``."""
+    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _by_first_appearance(label) -> np.ndarray:
+    """Labels renumbered 0..k-1 in order of first appearance (so that they do not depend on
+    how the components were numbered)."""
     _, first = np.unique(label, return_index=True)
     order = np.argsort(first)
     renum = np.empty(len(order), np.int64)
@@ -216,23 +224,13 @@ def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION,
             members[host].append(k)
     roots.sort()
 
-    # Roots in contact are one body (union-find over the contacts).
+    # Roots in contact are one body: the components of the contact graph.
     found = [] if gap is None else contact.find_contacts(
         [(verts, vid[shells[r]]) for r in roots], max(float(gap), 0.0))
-    parent = list(range(len(roots)))
-
-    def top(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for c in found:
-        parent[top(c.a)] = top(c.b)
-    groups = {}
-    for i in range(len(roots)):
-        groups.setdefault(top(i), []).append(i)
-    groups = list(groups.values())  # root positions, each group in increasing shell order
+    group = _by_first_appearance(_components(len(roots), [c.a for c in found],
+                                             [c.b for c in found]))
+    # root positions, each group in increasing shell order, groups by their first root
+    groups = [np.flatnonzero(group == g).tolist() for g in range(int(group.max()) + 1)]
 
     measure = "volume" if all(closed[r] for r in roots) else "area"
     size = _sizes(tris, [shells[r] for r in roots], measure)

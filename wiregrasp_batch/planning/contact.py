@@ -82,6 +82,13 @@ def box_pairs(lo, hi, gap: float) -> np.ndarray:
     return np.array(sorted(out), dtype=np.int64).reshape(-1, 2)
 
 
+def compact(vertices, faces):
+    """A shell on its own vertices: ((u, 3) float64 of the vertices its faces use, (f, 3)
+    int64 faces renumbered into them), from a mesh's shared vertex array."""
+    used, inv = np.unique(np.asarray(faces, np.int64), return_inverse=True)
+    return np.asarray(vertices, np.float64)[used], inv.reshape(-1, 3).astype(np.int64)
+
+
 def _fcl_object(vertices, faces):
     m = fcl.BVHModel()
     m.beginModel(len(vertices), len(faces))
@@ -116,8 +123,9 @@ def find_contacts(shells, gap: float) -> list:
     """
     if len(shells) < 2:
         return []
-    lo = np.array([np.min(v[np.unique(f)], axis=0) for v, f in shells])
-    hi = np.array([np.max(v[np.unique(f)], axis=0) for v, f in shells])
+    shells = [compact(v, f) for v, f in shells]  # each FCL tree holds its own vertices only
+    lo = np.array([v.min(axis=0) for v, _ in shells])
+    hi = np.array([v.max(axis=0) for v, _ in shells])
     pairs = box_pairs(lo, hi, gap)
     objects = {}
 
@@ -150,9 +158,8 @@ def union_closed(shells):
     """
     solids = []
     for v, f in shells:
-        used, inv = np.unique(np.asarray(f, np.int64), return_inverse=True)
-        mesh = m3.Mesh64(np.ascontiguousarray(np.asarray(v, np.float64)[used]),
-                         np.ascontiguousarray(inv.reshape(-1, 3).astype(np.uint64)))
+        v, f = compact(v, f)
+        mesh = m3.Mesh64(np.ascontiguousarray(v), np.ascontiguousarray(f.astype(np.uint64)))
         solid = m3.Manifold(mesh)
         if solid.status() != m3.Error.NoError or solid.volume() <= 0:
             return None
@@ -163,9 +170,3 @@ def union_closed(shells):
     out = u.to_mesh64()
     return (np.asarray(out.vert_properties, np.float64)[:, :3],
             np.asarray(out.tri_verts, np.int64))
-
-
-def volume(vertices, faces) -> float:
-    """Signed volume enclosed by a closed triangle mesh (outward faces: positive)."""
-    t = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
-    return float(np.einsum("ij,ij->", t[:, 0], np.cross(t[:, 1], t[:, 2])) / 6.0)
