@@ -111,3 +111,29 @@ def test_run_video_renders_the_grasp_to_send(tmp_path, capsys):
     video = tmp_path / "o" / f"lift_grasp_{best}.mp4"
     assert f"wrote {video} (grasp {best}, success" in out
     assert len(frames(video)) >= 5
+
+
+def test_run_video_of_a_copy_shows_the_lift_it_was_given(tmp_path, capsys):
+    """A file of a box and its copy: each body's video is rendered, the copy's on the first
+    body's convex pieces moved onto it (the lift its verdicts come from), so the run
+    decomposes the box once and never the copy."""
+    import shapes
+
+    render_or_skip()
+    box = shapes.box((0, 0), (30, 20, 10))
+    stl = shapes.write_binary_stl(tmp_path / "two.stl", np.concatenate([box, box + [60, 0, 0]]))
+    cache = tmp_path / "cache"
+    code, out, err = run_cli(capsys, "run", stl, "--out", tmp_path / "o", "--backend", "mujoco",
+                             "--max-combinations", "2", "--trials", "0", "--quiet", "--video",
+                             "--cache-dir", cache, *SHORT_ARGS)
+    assert code == 0, err
+    for body in ("body_0", "body_1"):
+        best = json.loads((tmp_path / "o" / body / "results.json").read_text())["best"]["grasp"]
+        video = tmp_path / "o" / body / f"lift_grasp_{best}.mp4"
+        assert f"wrote {video} (grasp {best}, success" in out
+        assert len(frames(video)) >= 5
+    assert len(list((cache / "coacd").iterdir())) == 1
+    code, out, err = run_cli(capsys, "replay", tmp_path / "o" / "body_1", "--seconds", "0.2",
+                             "--cache-dir", cache)
+    assert code == 0, err
+    assert len(list((cache / "coacd").iterdir())) == 1

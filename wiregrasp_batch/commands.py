@@ -29,7 +29,7 @@ from wiregrasp_batch.planning.placements import placement_notes
 from wiregrasp_batch.reporting import outcome, text
 from wiregrasp_batch.reporting.answer import choose_best
 from wiregrasp_batch.reporting.exports import export_grasp, export_poses
-from wiregrasp_batch.reporting.replay import gl_available, replay
+from wiregrasp_batch.reporting.replay import gl_available, render_grasp, replay
 from wiregrasp_batch.reporting.results import (
     body_row,
     write_bodies,
@@ -226,6 +226,7 @@ def cmd_run(a, config: Config) -> int:
     display = ProgressDisplay(a.quiet)
     bodies = pipeline.split_bodies(a.part, config)
     _print_units(config, bodies)
+    lifts = []  # each body's (Prepared, results.json, folder): its video's lift
 
     def first(body, out):
         t0 = time.perf_counter()
@@ -242,11 +243,13 @@ def cmd_run(a, config: Config) -> int:
                                             cache_dir=a.cache_dir, progress=display)
         if len(bodies) == 1:
             _print(text.validation_lines(_label(a, body), result.doc, out))
+        lifts.append((prep, result.doc, out))
         return _run_row(a, config, body, prep, result, out), (prep, result, out)
 
     def copy(body, out, first):
         display.prefix = f"{body.name}: "
         prep, result = _write_copy(a, config, body, first, out)
+        lifts.append((prep, result.doc, out))
         return _run_row(a, config, body, prep, result, out)
 
     try:
@@ -255,8 +258,8 @@ def cmd_run(a, config: Config) -> int:
         display.close()
     _finish_bodies(a, config, bodies, rows)
     if a.video:
-        for body in bodies:
-            _write_video(_out_dir(a, body), a.cache_dir)
+        for prep, doc, out in lifts:
+            _write_video(prep, doc, out)
     return 0 if all(r["best_grasp"] is not None for r in rows) else NO_GRASP_EXIT
 
 
@@ -345,12 +348,13 @@ def _check_video() -> None:
         raise ParamError(f"--video: {why}")
 
 
-def _write_video(out: str, cache_dir=None) -> None:
-    """The shown grasp of ``out``'s results.json rendered into ``out``/lift_grasp_N.mp4."""
-    if not os.path.isfile(os.path.join(out, "results.json")):
+def _write_video(prep, doc: dict, out: str) -> None:
+    """The shown grasp of a body's results.json ``doc`` lifted on the part and pieces it was
+    validated with (``prep``: a copy's are its first's, moved) into ``out``/lift_grasp_N.mp4."""
+    if prep.pieces is None:  # nothing validated
         return
     try:
-        r = replay(out, cache_dir=cache_dir)
+        r = render_grasp(prep.part, prep.pieces, doc, out)
     except ValueError:  # no combination: nothing to show
         return
     print(f"wrote {shown(r['path'])} (grasp {r['grasp']}, {r['verdict']}, {r['frames']} frames)")

@@ -164,6 +164,12 @@ def whole_part(path: str, config: Config) -> Body:
     return split_bodies(path, config, whole_file=True)[0]
 
 
+def body_part(body: Body, config: Config):
+    """The metric part (``planning.part.Part``) of a :class:`Body`, as :func:`plan_body` makes
+    it: its triangles in its units, in ``config.plan.orientation``."""
+    return make_part(body.triangles, body.units, config.plan.orientation)
+
+
 def plan_body(body: Body, config: Config):
     """Plan one part of a file (a :class:`Body`) at ``config.plan``. Returns the Plan."""
     params = config.plan
@@ -348,8 +354,7 @@ def _planned(path, config: Config, on_plan, body) -> Prepared:
 def _given(path, config: Config, placements) -> Prepared:
     """The whole file as the part of given placements (:func:`whole_part`)."""
     whole = whole_part(path, config)
-    part = make_part(whole.triangles, config.plan.units, config.plan.orientation)
-    given = Prepared(path=path, sha256=whole.file_sha256, part=part,
+    given = Prepared(path=path, sha256=whole.file_sha256, part=body_part(whole, config),
                      poses=poses_from_placements(placements), n_valid=len(placements[0]))
     return given.subset(config.sim.max_combinations, config.sim.seed)
 

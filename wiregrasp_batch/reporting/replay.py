@@ -22,10 +22,12 @@ import numpy as np
 
 from wiregrasp_batch.files import write_atomic
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
+from wiregrasp_batch.physics.cache import decompose_part
 from wiregrasp_batch.physics.scene import add_visuals
 from wiregrasp_batch.physics.trace import trace_mujoco
 from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
-from wiregrasp_batch.pipeline import prepare, split_bodies
+from wiregrasp_batch.pipeline import body_part, copy_motion, split_bodies, whole_part
+from wiregrasp_batch.planning.copies import move_part
 from wiregrasp_batch.planning.hooks import HookPoses, mocap_pose
 
 
@@ -168,26 +170,52 @@ def replay(run_dir: str, grasp: int | None = None, out: str | None = None,
     """Render a grasp of a `run` or `validate` output folder (its results.json) into an MP4.
 
     The part is read again from the STL that results.json names (with its body, for a file of
-    several), at the run's parameters; the grasp's hooks are results.json's. ``seconds``
-    defaults to the grasp's decision time plus 1 s (the whole lift at most). Returns
-    :func:`render_lift`'s dict with the grasp's number and verdict.
+    several), at the run's parameters (:func:`lifted_part`); then :func:`render_grasp`.
     """
     with open(os.path.join(run_dir, "results.json")) as f:
         doc = json.load(f)
+    chosen_grasp(doc, grasp)  # a grasp it does not hold is said before any work
+    part, pieces = lifted_part(doc, config_from_dict(doc.get("params") or {}), cache_dir)
+    return render_grasp(part, pieces, doc, run_dir, grasp, out, seconds, fps)
+
+
+def lifted_part(doc: dict, config: Config, cache_dir=None):
+    """The part and convex pieces that results.json ``doc``'s grasps were lifted on, from the
+    STL it names at ``config``: the whole file (``pipeline.whole_part``) or its body; for a
+    copy, the body it copies moved onto it, pieces too, as ``run`` validates a copy. The pieces
+    come from the decomposition cache where the run left them. Returns (Part, pieces)."""
+    path = doc["part"]
+    if doc.get("body"):
+        bodies = split_bodies(path, config)
+        body = next((b for b in bodies if b.index == doc["body"]["index"]), None)
+        if body is None:
+            raise ValueError(f"{path} no longer holds body {doc['body']['index']}")
+    else:
+        body = whole_part(path, config)
+    first = body if body.copy_of is None else bodies[body.copy_of]
+    part = body_part(first, config)
+    pieces, _ = decompose_part(part, config.scene, cache_dir)
+    if first is body:
+        return part, pieces
+    m = copy_motion(body, part)
+    return move_part(part, m), [(m.apply(v), f) for v, f in pieces]
+
+
+def render_grasp(part, pieces, doc: dict, run_dir: str, grasp: int | None = None,
+                 out: str | None = None, seconds: float | None = None,
+                 fps: float = 30.0) -> dict:
+    """Render grasp ``grasp`` of results.json ``doc`` (:func:`chosen_grasp`) lifted on
+    ``part`` with its convex ``pieces`` (as validated) at the run's parameters into ``out``
+    (default ``run_dir``/lift_grasp_N.mp4); its hooks are results.json's. ``seconds`` defaults
+    to the grasp's decision time plus 1 s (the whole lift at most). Returns
+    :func:`render_lift`'s dict with the grasp's number and verdict.
+    """
     config = config_from_dict(doc.get("params") or {})
     combo = chosen_grasp(doc, grasp)
-    body = None
-    if doc.get("body"):
-        body = next((b for b in split_bodies(doc["part"], config)
-                     if b.index == doc["body"]["index"]), None)
-        if body is None:
-            raise ValueError(f"{doc['part']} no longer holds body {doc['body']['index']}")
-    prep = prepare(doc["part"], config, cache_dir=cache_dir, body=body,
-                   placements=None if body is not None else _placements(combo))
     xy = np.array([[h["x_m"], h["y_m"]] for h in combo["hooks"]])
     yaw = np.array([h["yaw_rad"] for h in combo["hooks"]])
     poses = HookPoses(xy_m=xy[None], yaw_rad=yaw[None])
-    _, info, spec = build_part_scene(prep.part, prep.pieces, poses, config)
+    _, info, spec = build_part_scene(part, pieces, poses, config)
     add_visuals(spec)
     mjm = spec.compile()  # the same physics, lit, on a checkered bed
     vp = verdict_params(config, info)
@@ -198,10 +226,3 @@ def replay(run_dir: str, grasp: int | None = None, out: str | None = None,
     r = render_lift(mjm, info, xy, yaw, vp, seconds, out, verdict=combo["verdict"],
                     t_fail_s=combo.get("t_fail_s"), fps=fps)
     return {**r, "grasp": combo["grasp"], "verdict": combo["verdict"]}
-
-
-def _placements(combo: dict):
-    """A combination's hooks as ``prepare``'s placements: positions and unit directions."""
-    xy = np.array([[[h["x_m"], h["y_m"]] for h in combo["hooks"]]])
-    yaw = np.array([[h["yaw_rad"] for h in combo["hooks"]]])
-    return xy, np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
