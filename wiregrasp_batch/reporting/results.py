@@ -27,6 +27,13 @@ from wiregrasp_batch.reporting.figures import candidates_figure
 from wiregrasp_batch.versions import SCHEMA_VERSION, versions
 
 
+def _figures(x: float, digits: int = 6) -> float:
+    """``x`` to ``digits`` significant figures: a time or a rate as results.json holds it, as
+    precise for a 30 ms lift as for an hour's sweep (rounding to decimals lost a short one's
+    rate: 3 grasps in 0.03716 s rounded to 0.0372 s is 0.1 % off)."""
+    return float(f"{x:.{digits}g}")
+
+
 def write_image(path, img) -> None:
     """Encode ``img`` ((h, w, 3) uint8 BGR) by the file's extension and write it atomically.
 
@@ -184,11 +191,11 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         "success_rate": round(counts["success"] / n, 6) if n else None,
         "backend": val.backend, "device": val.device,
         "timestep_s": sim.timestep_s, "sim_seconds": sim.nstep * sim.timestep_s,
-        "wall_seconds": round(wall_s, 4),
-        "simulate_seconds": None if sim_s is None else round(sim_s, 4),
+        "wall_seconds": _figures(wall_s),
+        "simulate_seconds": None if sim_s is None else _figures(sim_s),
         # grasps validated per second of the lifts' simulation (planning, CoACD and the
         # ranking are in wall_seconds and timings_s)
-        "grasps_per_s": round(n / sim_s, 3) if sim_s else None,
+        "grasps_per_s": _figures(n / sim_s) if sim_s else None,
         "early_success": bool(sim.early_success),
         "n_success_decided_early": int(np.count_nonzero(
             (r.code == 0) & (r.t_decided_s < sim.nstep * sim.timestep_s - 0.5 * sim.timestep_s))),
