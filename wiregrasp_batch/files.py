@@ -172,6 +172,12 @@ def _create_temporary(folder: str, name: str):
     raise FileExistsError(f"no free temporary name in {folder}")
 
 
+def inside(path, folder) -> bool:
+    """Whether ``path``, links resolved, lies in ``folder`` (links resolved too)."""
+    base = os.path.realpath(folder)
+    return os.path.commonpath([os.path.realpath(path), base]) == base
+
+
 def make_dir(path, base) -> str:
     """Make the folder ``path`` inside ``base`` (``base`` too, if missing), refusing a symbolic
     link or anything else that is not a plain folder on the way from ``base`` down.

@@ -20,7 +20,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from wiregrasp_batch.files import write_atomic
+from wiregrasp_batch.files import copy_atomic
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
 from wiregrasp_batch.physics.cache import decompose_part
 from wiregrasp_batch.physics.scene import add_visuals
@@ -101,7 +101,7 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
     geoms = mjm.geom_bodyid == info.part_body
     cam.distance = float(4.0 * np.max(mjm.geom_rbound[geoms]) + 0.05)
     tmp = tempfile.TemporaryDirectory(prefix="wiregrasp-video-")
-    encoded = os.path.join(tmp.name, "lift.mp4")  # then written through files.write_atomic
+    encoded = os.path.join(tmp.name, "lift.mp4")  # then copied as files.write_atomic writes
     writer = cv2.VideoWriter(encoded, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
     if not writer.isOpened():
         tmp.cleanup()
@@ -119,8 +119,7 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
                 _caption(img, tr.t[k], verdict, t_fail_s)
                 writer.write(img)
         writer.release()
-        with open(encoded, "rb") as f:
-            write_atomic(path, f.read())
+        copy_atomic(encoded, path)
     finally:
         writer.release()
         tmp.cleanup()

@@ -7,6 +7,8 @@ import fnmatch
 import glob
 import os
 
+from wiregrasp_batch.files import inside
+
 
 def find_stl_files(inputs) -> list:
     """STL files under folders (recursively) or matching globs; case-insensitive extension.
@@ -101,8 +103,7 @@ def _outside(path: str, folder: str):
     """The problem of a link that leads out of ``folder``, or None."""
     if not os.path.islink(path) or not os.path.exists(path):
         return None  # a plain file, or a dangling link / loop that reading reports
-    target = os.path.realpath(path)
-    base = os.path.realpath(folder)
-    if os.path.commonpath([target, base]) == base:
+    if inside(path, folder):
         return None
-    return f"symbolic link to {target}, outside the input folder {folder}: not followed"
+    return (f"symbolic link to {os.path.realpath(path)}, outside the input folder {folder}: "
+            f"not followed")

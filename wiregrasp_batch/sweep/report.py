@@ -10,7 +10,7 @@ import os
 import re
 
 from wiregrasp_batch.errors import InputError
-from wiregrasp_batch.files import make_dir, write_atomic
+from wiregrasp_batch.files import copy_atomic, inside, make_dir, write_atomic
 from wiregrasp_batch.sweep.store import PART_COLUMNS, Store
 
 _CSS = """body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}
@@ -67,21 +67,18 @@ _VIDEOS = (".mp4", ".gif", ".webm")
 _SAFE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 
 
-def _inside(path: str, folder: str) -> bool:
-    """Whether ``path``, links resolved, lies in ``folder``."""
-    base = os.path.realpath(folder)
-    return os.path.commonpath([os.path.realpath(path), base]) == base
-
-
 def _report_dir(out: str) -> str:
     """OUT/report and OUT/report/img (made), refused if a link or anything but a plain folder
-    stands where they go, or if anything leads them out of OUT."""
+    stands where they go (``files.make_dir``: so nothing leads them out of OUT)."""
     rep = os.path.join(out, "report")
     make_dir(os.path.join(rep, "img"), out)
-    for d in (rep, os.path.join(rep, "img")):
-        if not _inside(d, out):
-            raise InputError(d, "leads outside the sweep folder; move it away")
     return rep
+
+
+def _plain_file(path: str, out: str) -> bool:
+    """Whether ``path`` is a plain file (not a link) that lies in OUT, its folders' links
+    resolved."""
+    return os.path.isfile(path) and not os.path.islink(path) and inside(path, out)
 
 
 def _part_name(part: dict) -> str | None:
@@ -107,7 +104,7 @@ def _part_links(out: str, part: dict) -> list:
     links = []
     for f in (*_FILES, *videos):
         path = os.path.join(folder, f)
-        if os.path.isfile(path) and not os.path.islink(path) and _inside(path, out):
+        if _plain_file(path, out):
             links.append(f'<a href="../parts/{name}/{f}">{f}</a>')
     return links
 
@@ -131,8 +128,7 @@ def _part_pictures(out: str, rep: str, part: dict) -> list:
         "utf-8", "backslashreplace")).hexdigest()[:16]
     links, missing = [], []
     grasps = isinstance(part["n_combinations"], int) and part["n_combinations"] > 0
-    found = {n for n, _ in _PICTURES
-             if os.path.isfile(os.path.join(folder, n)) and _inside(os.path.join(folder, n), out)}
+    found = {n for n, _ in _PICTURES if _plain_file(os.path.join(folder, n), out)}
     if done and "candidates.png" not in found:
         missing.append("candidates.png")
     if done and grasps and not found & {"best_grasp.png", "failures.png"}:
@@ -144,9 +140,11 @@ def _part_pictures(out: str, rep: str, part: dict) -> list:
         if src_name not in found:
             continue
         dst = f"img/{key}-{src_name}"
-        with open(src, "rb") as f:
-            data = f.read()
-        write_atomic(os.path.join(rep, dst), data)
+        try:
+            copy_atomic(src, os.path.join(rep, dst))  # never through a link put there since
+        except OSError:
+            missing.append(src_name)  # gone or replaced while the report was written
+            continue
         links.append(f'<a href="{dst}"><img class="thumb" src="{dst}" alt="{label}"></a>')
     if missing:
         links.append(_esc(f"(missing in parts/{name}: {', '.join(missing)})"))
