@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 import time
 
-import numpy as np
-
 from wiregrasp_batch.files import write_atomic
-from wiregrasp_batch.physics.decompose import decompose_isolated, mesh_key
+from wiregrasp_batch.physics.decompose import (
+    decompose_isolated,
+    mesh_key,
+    pieces_from_npz,
+    pieces_to_npz,
+)
 
 log = logging.getLogger(__name__)
 
@@ -34,13 +36,11 @@ def load_pieces(cache_dir: str, key: str, info: dict | None = None):
     if not os.path.exists(path):
         return None
     try:
-        with np.load(path) as z:
-            n = int(z["n"])
-            pieces = [(z[f"v{i}"].astype(np.float64), z[f"f{i}"].astype(np.int32))
-                      for i in range(n)]
-            if info is not None:
-                info["compute_s"] = float(z["compute_s"]) if "compute_s" in z.files else None
-            return pieces
+        extra = {}
+        pieces = pieces_from_npz(path, extra)
+        if info is not None:
+            info["compute_s"] = extra.get("compute_s")
+        return pieces
     except Exception as e:  # truncated by a kill, or an old format
         log.warning("dropping unreadable cache entry %s (%s)", path, e)
         os.unlink(path)
@@ -52,16 +52,9 @@ def save_pieces(cache_dir: str, key: str, pieces, compute_s: float | None = None
 
     ``compute_s``: the decomposition's wall time, s, kept with the entry (reported by bench).
     """
-    arrays = {"n": np.array(len(pieces))}
-    if compute_s is not None:
-        arrays["compute_s"] = np.array(float(compute_s))
-    for i, (v, f) in enumerate(pieces):
-        arrays[f"v{i}"] = v
-        arrays[f"f{i}"] = f
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    extra = {} if compute_s is None else {"compute_s": float(compute_s)}
     path = os.path.join(cache_dir, "coacd", key + ".npz")
-    write_atomic(path, buf.getvalue())
+    write_atomic(path, pieces_to_npz(pieces, **extra))
     return path
 
 

@@ -182,9 +182,7 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
             errors.append(f"timed out after {timeout_s:.0f} s")
             continue
         if r.returncode == 0 and r.stdout:
-            with np.load(io.BytesIO(r.stdout)) as z:
-                n = int(z["n"])
-                return [(z[f"v{i}"], z[f"f{i}"]) for i in range(n)]
+            return pieces_from_npz(r.stdout)
         stderr = r.stderr.decode(errors="replace")
         tail = (stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
         errors.append(tail[-160:])
@@ -198,6 +196,29 @@ def _npz_bytes(**arrays) -> bytes:
     return buf.getvalue()
 
 
+def pieces_to_npz(pieces, **extra) -> bytes:
+    """Convex pieces ``[(vertices (n, 3), faces (m, 3)), ...]`` as ``.npz`` bytes: ``n`` and
+    ``v{i}``, ``f{i}`` per piece, with the scalars of ``extra`` beside them (the child's reply
+    and the cache's entry are this one format)."""
+    arrays = {"n": np.array(len(pieces))}
+    arrays.update({k: np.array(x) for k, x in extra.items()})
+    for i, (v, f) in enumerate(pieces):
+        arrays[f"v{i}"], arrays[f"f{i}"] = v, f
+    return _npz_bytes(**arrays)
+
+
+def pieces_from_npz(data, extra: dict | None = None) -> list:
+    """The pieces of :func:`pieces_to_npz`'s bytes (or a path to them): vertices float64, faces
+    int32. ``extra``, if given, receives its other scalars (float)."""
+    with np.load(io.BytesIO(data) if isinstance(data, bytes) else data) as z:
+        pieces = [(z[f"v{i}"].astype(np.float64), z[f"f{i}"].astype(np.int32))
+                  for i in range(int(z["n"]))]
+        if extra is not None:
+            extra.update({k: float(z[k]) for k in z.files
+                          if k != "n" and not (k[0] in "vf" and k[1:].isdigit())})
+    return pieces
+
+
 def _main(argv):
     """The child: the mesh (.npz) on stdin, the pieces (.npz) on stdout; anything CoACD
     prints goes to stderr."""
@@ -209,10 +230,7 @@ def _main(argv):
         v, f = z["v"], z["f"]
     pieces = convex_decomposition(v, f, float(threshold), int(max_v), int(max_p), int(seed),
                                   preprocess)
-    arrays = {"n": np.array(len(pieces))}
-    for i, (pv, pf) in enumerate(pieces):
-        arrays[f"v{i}"], arrays[f"f{i}"] = pv, pf
-    result.write(_npz_bytes(**arrays))
+    result.write(pieces_to_npz(pieces))
     result.close()
 
 

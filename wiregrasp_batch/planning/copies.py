@@ -144,10 +144,11 @@ def _turns(a: _Shape, b: _Shape) -> list:
     return out
 
 
-def _carries(a: _Shape, b: _Shape, turn: float) -> bool:
-    """Whether turning ``a`` by ``turn`` about its reference lays it on ``b``."""
+def _carries(a: _Shape, b: _Shape, turn: float, tree: cKDTree) -> bool:
+    """Whether turning ``a`` by ``turn`` about its reference lays it on ``b`` (``tree``: a
+    cKDTree of ``b.points``)."""
     moved = a.points @ rot_z(turn).T
-    dist, j = cKDTree(b.points).query(moved, distance_upper_bound=4 * max(a.tol, b.tol))
+    dist, j = tree.query(moved, distance_upper_bound=4 * max(a.tol, b.tol))
     if not np.all(np.isfinite(dist)) or len(np.unique(j)) != len(j):
         return False
     return bool(np.array_equal(_canonical(j[a.faces]), b.faces))
@@ -161,8 +162,9 @@ def _same(a: _Shape, b: _Shape) -> float | None:
     if np.any(np.abs(a.invariants - b.invariants) > 1e-4 * np.r_[scale, scale ** 2, scale ** 2,
                                                                   scale] + 8 * a.tol):
         return None
+    tree = cKDTree(b.points)  # once for every turn tried
     for turn in _turns(a, b):
-        if _carries(a, b, turn):
+        if _carries(a, b, turn, tree):
             return math.remainder(turn, 2 * math.pi)
     return None
 

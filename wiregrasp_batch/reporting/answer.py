@@ -13,7 +13,7 @@ import numpy as np
 
 from wiregrasp_batch.physics import race
 from wiregrasp_batch.physics.ranking import trials_for_robust, wilson_interval
-from wiregrasp_batch.physics.verdicts import Verdict
+from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
 from wiregrasp_batch.reporting.combinations import TRIAL_COLUMNS
 from wiregrasp_batch.reporting.exports import grasp_hooks, placement_of
 from wiregrasp_batch.reporting.figures import failure_modes_figure, grasp_figure
@@ -55,8 +55,8 @@ def shown_grasp(val, ranking) -> int:
 
 def failure_counts(val) -> dict:
     """Grasps by failure mode: ``{"fall": n, "tilt": n, "unstable": n}``."""
-    code = val.result.code
-    return {m: int(np.count_nonzero(code == getattr(Verdict, m.upper()))) for m in FAILURE_MODES}
+    counts = count_verdicts(val.result.code)
+    return {m: counts[m] for m in FAILURE_MODES}
 
 
 def best_and_reason(val, rows, prep, ranking, config, summary) -> tuple:

@@ -13,6 +13,7 @@ from wiregrasp_batch.files import copy_atomic, write_atomic, write_json_atomic
 from wiregrasp_batch.params import SimParams
 from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
 from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals
+from wiregrasp_batch.physics.verdicts import count_verdicts
 from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
 from wiregrasp_batch.planning.contour import KIND_NAMES
 from wiregrasp_batch.planning.hooks import yaw_quat
@@ -23,6 +24,7 @@ from wiregrasp_batch.reporting.combinations import (
     rounded,
     validation_rows,
 )
+from wiregrasp_batch.reporting.exports import write_grasp_file
 from wiregrasp_batch.reporting.figures import candidates_figure
 from wiregrasp_batch.versions import SCHEMA_VERSION, versions
 
@@ -172,8 +174,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
     sim = config.sim
     r = val.result
     n = len(r.code)
-    counts = {k: int(np.count_nonzero(r.code == c)) for c, k in enumerate(
-        ("success", "fall", "tilt", "unstable"))}
+    counts = count_verdicts(r.code)
     pen_rest = None
     if r.pen_wire_m is not None:
         pen_rest = rounded(np.max(r.pen_wire_m[~r.untrusted]) if (~r.untrusted).any() else np.nan,
@@ -293,15 +294,14 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
         write_scene_xml(os.path.join(out_dir, "scene.xml"), val, k, moved_by, config.sim)
         picture = "best_grasp.png" if best is not None else FAILURE_PICTURE
         if figures_from is not None:
-            copy_atomic(os.path.join(figures_from, picture),
-                             os.path.join(out_dir, picture))
+            copy_atomic(os.path.join(figures_from, picture), os.path.join(out_dir, picture))
         elif best is not None:
             write_image(os.path.join(out_dir, picture), answer.best_figure(val, rows[k], k))
         else:
             write_image(os.path.join(out_dir, picture),
                         answer.failure_figure(val, rows, no_best))
         if best is not None:
-            write_json_atomic(os.path.join(out_dir, "best_grasp.json"), [best["hooks"]])
+            write_grasp_file(os.path.join(out_dir, "best_grasp.json"), best["hooks"])
     write_json_atomic(os.path.join(out_dir, "results.json"), doc)
     return doc
 
