@@ -6,8 +6,6 @@ bench.md. Speed is measured here, never asserted in tests.
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import importlib.metadata as md
 import importlib.resources
 import json
 import os
@@ -41,6 +39,7 @@ from wiregrasp_batch.physics.validate import (
 from wiregrasp_batch.pipeline import prepare, rank, validate
 from wiregrasp_batch.planning.plan import plan_file
 from wiregrasp_batch.planning.quadruples import select_subset
+from wiregrasp_batch.versions import package_version
 
 
 def _cpu_name() -> str:
@@ -55,16 +54,11 @@ def _cpu_name() -> str:
 
 
 def _versions() -> dict:
+    """bench.json's versions: Python's and the packages' by distribution name (None: not
+    installed; ``versions.package_version``)."""
     out = {"python": platform.python_version()}
-    for name in ("warp-lang", "mujoco", "mujoco-warp", "numpy", "coacd"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            mod = {"warp-lang": "warp", "mujoco-warp": "mujoco_warp"}.get(name, name)
-            try:
-                out[name] = getattr(importlib.import_module(mod), "__version__", "?")
-            except ImportError:
-                out[name] = None
+    out.update({name: package_version(name)
+                for name in ("warp-lang", "mujoco", "mujoco-warp", "numpy", "coacd")})
     return out
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import html
-import json
 import os
 import re
 
@@ -387,4 +386,4 @@ def write_report(out: str) -> dict:
 """
     write_atomic(os.path.join(rep, "index.html"), doc)
     return {"parts": len(parts), "done": n_done, "combinations": n_comb,
-            "index": os.path.join(rep, "index.html"), "params": json.dumps(None)}
+            "index": os.path.join(rep, "index.html")}
