@@ -44,6 +44,19 @@ def sphere_pair(subdivisions=5, gap_mm=0.05):
     return np.concatenate([t, t + [20.0 + gap_mm, 0, 0]])
 
 
+def cubes_on_plate_and_a_sphere(n=100, subdivisions=7):
+    """A 200 x 200 x 5 mm plate with ``n`` 5 mm cubes standing on it (each touching it), and
+    apart from them a 20 mm sphere of 20 x 4^subdivisions triangles (327,680): a file whose
+    one large shell must not make every small shell's contact test cost its size."""
+    import trimesh
+
+    plate = shapes.box((0, 0), (200, 200, 5))
+    cubes = [shapes.box((-90 + 18 * (k % 10), -90 + 18 * (k // 10)), (5, 5, 5)) + [0, 0, 5]
+             for k in range(n)]
+    s = trimesh.creation.icosphere(subdivisions, radius=10.0)
+    return np.concatenate([plate, *cubes, s.vertices[s.faces] + [150.0, 0, 10]])
+
+
 def open_box_on_plate():
     """A plate with an open box (its top missing) standing on it."""
     return np.concatenate([shapes.box((0, 0), (40, 40, 10)),
@@ -104,6 +117,8 @@ def cases():
     yield "open box on a plate", open_box_on_plate(), 1
     yield "two spheres of 20480 triangles, 0.05 mm apart", sphere_pair(), 1
     yield "300 cubes 5 mm apart", shapes.copies(300), 300
+    yield ("plate with 100 cubes on it, a sphere of 327680 triangles apart",
+           cubes_on_plate_and_a_sphere(), 2)
     parts = os.path.join(ROOT, "scenes", "parts")
     from wiregrasp_batch.planning.loading import read_stl
 
