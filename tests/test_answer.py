@@ -5,6 +5,7 @@ layout of the output files (checked against docs/schema)."""
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -264,6 +265,24 @@ def test_the_budget_ends_the_race_with_its_sentence(raced):
     msg = ranking_summary(rk, _config(trial_budget=20).trials)["message"]
     assert msg.startswith("no grasp reached robust within the budget; best p_lower = 0.76 "
                           "(grasp 0, 12/12 trials; --trial-budget 20 lifts spent)")
+
+
+def test_the_ranking_reports_every_round_s_backend_and_notes(raced):
+    """Each round is its own validation: the ranking's notes are every round's (a contact
+    buffer that overflowed in the second round is reported, named by its round), its backend
+    each round's."""
+    pytest.importorskip("mujoco_warp")
+    nominal, prep, _ = raced
+    cfg = dataclasses.replace(_config(trial_budget=20), sim=SimParams(
+        backend="cpu", lift_s=0.3, settle_s=0.05, nconmax=4, njmax=12))
+    rk = rank(prep, nominal, cfg, every=True)
+    from wiregrasp_batch.reporting.results import ranking_summary
+
+    s = ranking_summary(rk, cfg.trials)
+    assert len(rk.rounds) == 2 and s["backend"] == "cpu"
+    for k in (1, 2):
+        assert any(n.startswith(f"round {k}: ") and "overflow" in n for n in s["notes"]), k
+    assert len(s["notes"]) == sum(len(r.validation.notes) for r in rk.rounds)
 
 
 def _scores(successes, trials, ids=None):

@@ -141,7 +141,7 @@ def ranking_summary(ranking, trial_params) -> dict | None:
     sentence), the grasps ranked and robust, the order key, time and backend."""
     if ranking is None:
         return None
-    tp, sc, v = trial_params, ranking.scores, ranking.validation
+    tp, sc = trial_params, ranking.scores
     lead = None
     if len(sc):
         row = sc.order[0]
@@ -155,11 +155,25 @@ def ranking_summary(ranking, trial_params) -> dict | None:
            "n_robust": robust_count(sc, ranking.robust_p_lower),
            "outcome": ranking.outcome, "leader": lead, "order_key": ORDER_KEY,
            "wall_seconds": round(ranking.wall_s, 4),
-           "backend": None if v is None else v.backend,
-           "device": None if v is None else v.device,
-           "notes": [] if v is None else list(v.notes)}
+           **_rounds_ran_on(ranking.rounds)}
     out["message"] = answer.race_message(out)
     return out
+
+
+def _rounds_ran_on(rounds) -> dict:
+    """The ranking's ``backend`` and ``device`` (each round's, in order, joined with '+'
+    where they differ: ``auto`` can lift a small later round on MuJoCo C) and ``notes`` (every
+    round's, each named by its round when there were several; None and [] without a
+    round)."""
+    def joined(values):
+        values = [str(x) for x in values if x is not None]
+        return "+".join(dict.fromkeys(values)) if values else None
+
+    vals = [r.validation for r in rounds]
+    notes = [n if len(vals) == 1 else f"round {k}: {n}"
+             for k, v in enumerate(vals, 1) for n in v.notes]
+    return {"backend": joined([v.backend for v in vals]),
+            "device": joined([v.device for v in vals]), "notes": notes}
 
 
 def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
