@@ -29,7 +29,7 @@ def main(argv) -> int:
     poses = HookPoses(xy_m=np.stack([mid, one_side, mid]),
                       yaw_rad=np.stack([inward, np.zeros(4), inward + np.pi]))
     part = make_part(shapes.square(40.0, 10.0), "mm", "as-is")
-    lifts = {"full lift": dict(lift_s=0.3, settle_s=0.05, early_success=False),
+    lifts = {"full lift": dict(lift_s=0.35, settle_s=0.05, early_success=False),
              "early rule": dict(lift_s=1.0, settle_s=0.05, lift_height_mm=40.0)}
     doc, ok = {"backend": backend, "lifts": {}}, True
     for name, kw in lifts.items():

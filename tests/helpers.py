@@ -11,8 +11,9 @@ import shapes
 # The box: outline offset = wire radius 0.4 mm + clearance 1.1 mm; hooks on the offset sides.
 OFFSET = 1.5e-3
 H = 0.020 + OFFSET
-SHORT = dict(lift_s=0.3, settle_s=0.05)  # 25 mm of lift: enough to tell the verdicts apart
-SHORT_ARGS = ["--lift-s", "0.3", "--settle-s", "0.05"]  # the same on the command line
+# 23 mm of lift (the hooks speeding up over 20 ms): enough to tell the verdicts apart
+SHORT = dict(lift_s=0.3, settle_s=0.05, lift_ramp_s=0.02)
+SHORT_ARGS = ["--lift-s", "0.3", "--settle-s", "0.05", "--lift-ramp-s", "0.02"]  # the same
 
 
 def run_cli(capsys, *args):

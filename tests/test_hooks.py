@@ -85,21 +85,29 @@ def carried(request):
     return backend, info, vp, trace(backend, mjm, info, vp, cfg.sim.nstep, xy, yaw, tip_dz)
 
 
-def carry(tr, after_s=0.15):
-    """Records from ``after_s`` after the hooks start rising (the tips reached the part after
-    5 ms and the pick-up has died out) to the end."""
-    return tr.t >= SETTLE_S + after_s
+RAMP_S = SimParams().lift_ramp_s  # the hooks reach the lift speed this long after starting
+
+
+def carry(tr, after_s=0.1):
+    """Records from ``after_s`` after the hooks reach the lift speed (the tips reached the part
+    20-40 ms after the hooks started, and the pick-up has died out) to the end."""
+    return tr.t >= SETTLE_S + RAMP_S + after_s
 
 
 def test_the_hooks_move_with_their_velocity(carried):
     """The slide joints follow the rise and carry its speed: the contact solver sees the tips
     moving (a mocap hook has zero velocity there)."""
+    from wiregrasp_batch.physics.drive import step_speed
+    from wiregrasp_batch.physics.verdicts import wire_rise
+
     _, _, vp, traces = carried
     for tr in traces:
-        rising = tr.t > SETTLE_S + 1e-6
-        assert np.allclose(tr.hook_z, vp.lift_speed_m_s * np.maximum(tr.t - SETTLE_S, 0)[:, None],
-                           atol=1e-6)
-        assert np.allclose(tr.hook_vz[rising], vp.lift_speed_m_s, rtol=1e-4)
+        dt = vp.timestep_s
+        cruise = tr.t > SETTLE_S + vp.lift_ramp_s + dt
+        assert np.allclose(tr.hook_z, wire_rise(tr.t, vp)[:, None], atol=1e-6)
+        # each record: the velocity of the step just taken (speeding up, then the lift speed)
+        assert np.allclose(tr.hook_vz, step_speed(tr.t - dt, dt, vp)[:, None], atol=1e-5)
+        assert np.allclose(tr.hook_vz[cruise], vp.lift_speed_m_s, rtol=1e-4)
 
 
 def test_a_carried_box_rides_the_hooks_without_drifting(carried):
@@ -122,21 +130,75 @@ def test_a_carried_box_rides_the_hooks_without_drifting(carried):
 
 def test_carried_contacts_are_quiet(carried):
     """No on/off cycling while carried: the part-wire contacts found are the same number at
-    every record, and the part's angular velocity neither jumps from step to step (MuJoCo C,
-    traced every step) nor rises above a trickle. (Which of them act may change where a tip
-    touches with no load: the tilted box settles onto its fourth tip.)"""
+    every record (MuJoCo C), and the part's angular velocity neither jumps from step to step
+    (MuJoCo C, traced every step) nor rises above a trickle. (Which of them act may change
+    where a tip touches with no load: the tilted box settles onto its fourth tip.)"""
     backend, info, vp, traces = carried
     for tr in traces:
-        m = carry(tr, 0.25)
+        m = carry(tr, 0.15)
         found = wire_contacts(tr, info, acting=False)
         n = [len(d) for d, _ in np.asarray(found, dtype=object)[m]]
-        assert min(n) == max(n) > 0
+        assert min(n) > 0
         spin = np.linalg.norm(tr.vel[m, 3:], axis=1)
         if backend == "mujoco":
+            assert min(n) == max(n)
             assert spin.max() < 0.005
             assert np.abs(np.diff(tr.vel[m, 3:], axis=0)).max() < 0.005
-        else:  # float32: a tip touching with no load flickers; under the steady window's bound
-            assert spin.max() < vp.steady_spin_rad_s
+        else:
+            # float32 resolves heights to 4 nm at 5 cm: the tilted box's fourth tip, carrying
+            # 1.5 % of its weight about 10 nm deep, creeps out to zero depth, stops acting and
+            # is landed on again, turning the box at 0.02 rad/s for a step (traced); no contact
+            # comes and goes beside it, and the earlier settings' kicks reached 6 rad/s
+            assert max(n) - min(n) <= 1 and spin.max() < 0.05
+
+
+# A short rise whose top comes inside the traced lift: 20 mm, speeding up 0.05-0.15 s, braking
+# 0.25-0.35 s.
+RAMP_LIFT = dict(lift_s=0.45, lift_height_mm=20.0, lift_ramp_s=0.1)
+
+
+def tip_contact_records(tr, info):
+    """Per record: whether a tip or wire acts on the part (a contact within it)."""
+    return np.array([len(d) > 0 for d, _ in wire_contacts(tr, info)])
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_the_hooks_brake_to_rest_and_the_box_stays_on_its_tips(backend):
+    """At the top the hooks slow at a constant 1 m/s^2 (0.1 s from 0.1 m/s) to rest at the lift
+    height, each step's velocity the mean of the rise over it; the box, decelerated at a tenth
+    of gravity, stays on its tips through the stop and the hold: its height relative to the
+    hooks changes less than 0.02 mm and a tip touches it at every record."""
+    if backend == "cpu":
+        pytest.importorskip("mujoco_warp")
+    from wiregrasp_batch.physics.drive import step_speed
+    from wiregrasp_batch.physics.verdicts import top_time_s, wire_rise
+
+    cfg, mjm, info, vp = scene(**RAMP_LIFT)
+    assert top_time_s(vp) == pytest.approx(SETTLE_S + 0.3)
+    dt = cfg.sim.timestep_s
+    tr = trace(backend, mjm, info, vp, cfg.sim.nstep, MID[None], INWARD[None])[0]
+    assert np.allclose(tr.hook_z, wire_rise(tr.t, vp)[:, None], atol=1e-6)
+    assert tr.hook_z[-1] == pytest.approx(np.full(4, 0.02), abs=1e-6)
+    # the velocity of the step just taken, through the brake to rest
+    assert np.allclose(tr.hook_vz, step_speed(tr.t - dt, dt, vp)[:, None], atol=1e-5)
+    braking = (tr.t > top_time_s(vp) - 0.1 + dt) & (tr.t < top_time_s(vp))
+    assert 0.0 < tr.hook_vz[braking].min() < tr.hook_vz[braking].max() < vp.lift_speed_m_s
+    m = carry(tr)
+    rel = tr.pos[m, 2] - tr.hook_z[m].mean(axis=1)
+    assert np.abs(rel - rel[0]).max() < 0.02e-3
+    assert tip_contact_records(tr, info)[m].all()
+
+
+def test_hooks_that_stop_dead_throw_the_box_off_its_tips():
+    """With ``lift_ramp_s`` 0 the hooks stop within one step (200 m/s^2): the box, still moving
+    up at the lift speed, leaves the tips and flies up (v^2 / 2 g = 0.5 mm ballistic) before
+    it lands back; the jolt the braking takes out of every verdict."""
+    cfg, mjm, info, vp = scene(**{**RAMP_LIFT, "lift_ramp_s": 0.0})
+    tr = trace("mujoco", mjm, info, vp, cfg.sim.nstep, MID[None], INWARD[None])[0]
+    m = carry(tr)
+    rel = tr.pos[m, 2] - tr.hook_z[m].mean(axis=1)
+    assert (rel - rel[0]).max() > 0.3e-3
+    assert not tip_contact_records(tr, info)[m].all()
 
 
 @pytest.mark.parametrize("backend", ["mujoco", "cpu"])
@@ -159,7 +221,7 @@ def test_a_wire_the_part_leans_on_sees_no_friction_while_both_rise(backend):
     xy[0, 0] = 0.020 + info.wire_radius_m + 0.05e-3
     tr = trace(backend, mjm, info, vp, cfg.sim.nstep, xy[None], INWARD[None])[0]
     load = float(mjm.body_subtreemass[info.part_body]) * 9.81 * math.sin(tilt)
-    m = carry(tr, 0.3)  # the friction that helped pick the box up has relaxed
+    m = carry(tr, 0.2)  # the friction that helped pick the box up has relaxed
     normal, friction = [], []
     for c in np.asarray(tr.contacts, dtype=object)[m]:
         sel = (c["geom"] == wire0).any(axis=1) & (c["dist"] < 0)

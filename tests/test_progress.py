@@ -13,7 +13,7 @@ from wiregrasp_batch.params import Config, PlanParams, SimParams
 from wiregrasp_batch.pipeline import prepare, rank, validate
 from wiregrasp_batch.progress import ProgressEvent
 
-SHORT = dict(lift_s=0.3, settle_s=0.05, max_combinations=3)
+SHORT = dict(lift_s=0.3, settle_s=0.05, lift_ramp_s=0.02, max_combinations=3)
 
 
 def _events(tmp_path, backend, ranked=False):

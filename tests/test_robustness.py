@@ -23,8 +23,8 @@ from helpers import run_cli as run_main
 from wiregrasp_batch.cli import main
 
 # no ranking (--trials 0): what these tests check is the sweep, not the trials
-FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
-        "4", "--trials", "0", "--workers", "1", "--quiet"]
+FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--lift-ramp-s", "0.02",
+        "--max-combinations", "4", "--trials", "0", "--workers", "1", "--quiet"]
 RUN = FAST[:-3]  # run and validate take no --workers, --quiet
 GIB = 1 << 30
 

@@ -51,13 +51,14 @@ def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     spec.loader.exec_module(trace)
     stl = write_box(tmp_path)
     trace.main([str(stl), "--indices", "0", "20", "40", "60", "--lift-s", "0.3", "--every",
-                "100", "--", "--settle-s", "0.05"])
+                "100", "--", "--settle-s", "0.05", "--lift-ramp-s", "0.02"])
     lines = capsys.readouterr().out.splitlines()
     assert sum(ln.startswith("verdict ") for ln in lines) == 1
     steps = [ln for ln in lines if ln.startswith("t ")]
     assert len(steps) == 6  # 600 steps, every 100th
     assert "bed-" in steps[0] and "hooks   0.000 mm at 0.000 m/s" in steps[0]
-    assert "hooks   5.000 mm at 0.100 m/s" in steps[1]  # t 0.1 s: rising, with their speed
+    # t 0.1 s: rising at full speed (after 20 ms of speeding up), with their speed
+    assert "hooks   4.000 mm at 0.100 m/s" in steps[1]
 
 
 def test_rim_lift_lifts_seeded_grasps_of_a_refined_rim(capsys):

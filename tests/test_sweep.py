@@ -15,8 +15,8 @@ from helpers import assert_error_line, run_cli
 from wiregrasp_batch.cli import main
 
 # two trials per grasp, one round: the sweep's rows, not the race (tests/test_answer.py)
-FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--max-combinations",
-        "4", "--trials", "2", "--fixed-trials", "--workers", "1", "--quiet"]
+FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--lift-ramp-s", "0.02",
+        "--max-combinations", "4", "--trials", "2", "--fixed-trials", "--workers", "1", "--quiet"]
 
 
 def make_parts(folder, n=3, broken=True, duplicate=True):

@@ -20,7 +20,7 @@ from wiregrasp_batch.pipeline import Prepared, rank  # noqa: E402
 from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
 from wiregrasp_batch.planning.part import make_part  # noqa: E402
 
-SHORT = dict(lift_s=0.3, settle_s=0.05)  # 25 mm of lift: enough to tell the verdicts apart
+SHORT = dict(lift_s=0.3, settle_s=0.05, lift_ramp_s=0.02)  # 23 mm of lift: enough for the verdicts
 INWARD = np.array([np.pi, 0.0, -np.pi / 2, np.pi / 2])  # tips pointing at the box's centre
 # Every range at zero: the nominal tip gap (0.5 mm) and friction (0.8) as one-value ranges.
 ZERO = dict(hook_error_mm=0.0, tip_yaw_error_deg=0.0, part_yaw_error_deg=0.0,
@@ -311,7 +311,7 @@ def write_grasps_json(path, poses):
     return str(path)
 
 
-FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05"]
+FAST = ["--backend", "mujoco", "--lift-s", "0.3", "--settle-s", "0.05", "--lift-ramp-s", "0.02"]
 
 
 def test_validate_ranks_every_given_grasp_failing_ones_included(tmp_path, capsys):

@@ -294,6 +294,12 @@ class SimParams:
         Hook rise speed, mm/s.
     lift_height_mm : float
         Total hook rise, mm; then the hooks hold.
+    lift_ramp_s : float
+        Time the hooks take to speed up from rest to the lift speed, and to brake from it to
+        rest at the top, s: constant accelerations (1 m/s^2 at the defaults, a tenth of
+        gravity, so a carried part stays seated on the tips), each over
+        ``lift_speed x lift_ramp_s / 2`` of the rise (the two at most the whole rise). 0: they
+        start and stop within one timestep.
     lift_s : float
         Simulated seconds in all (settle + rise + hold), s.
     fall_threshold_mm : float
@@ -375,6 +381,9 @@ class SimParams:
     settle_s: float = option(0.1, "rest before the hooks start rising, s")
     lift_speed_mm_s: float = option(100.0, "hook rise speed, mm/s")
     lift_height_mm: float = option(800.0, "total hook rise, mm; then the hooks hold")
+    lift_ramp_s: float = option(0.1, "time the hooks take to speed up to the lift speed and to "
+                                     "brake from it to rest at the top, s (constant "
+                                     "accelerations; 0: within one timestep)")
     lift_s: float = option(10.0, "simulated seconds in all (settle + rise + hold)")
     fall_threshold_mm: float = option(5.0, "drop of the part relative to the wires that "
                                            "counts as a fall, mm")
@@ -427,6 +436,7 @@ class SimParams:
         _between(self, "settle_s", 0.0, 10.0)
         _between(self, "lift_speed_mm_s", 0.1, 10000.0)
         _between(self, "lift_height_mm", 0.1, 10000.0)
+        _between(self, "lift_ramp_s", 0.0, 100.0)
         _between(self, "lift_s", 0.01, 1000.0)
         _check(self, "lift_s", self.lift_s > self.settle_s,
                f"must be longer than {flag_of(SimParams, 'settle_s')}")

@@ -117,30 +117,51 @@ def world(arrays: dict) -> World:
 
 
 @wp.func
-def _rise(t: float, settle_s: float, speed: float, height: float) -> float:
-    """The hooks' rise at time t, m (verdicts.wire_rise)."""
-    return wp.clamp(speed * (t - settle_s), 0.0, height)
+def _rise(t: float, settle_s: float, speed: float, height: float, ramp: float) -> float:
+    """The hooks' rise at time t, m: from ``settle_s`` speeding up at a constant rate to
+    ``speed`` over ``ramp`` seconds, rising at it, braking at that rate to rest at ``height``
+    (verdicts.wire_rise)."""
+    if ramp <= 0.0:
+        return wp.clamp(speed * (t - settle_s), 0.0, height)
+    since = wp.max(t - settle_s, 0.0)  # time since the start
+    left = wp.max(settle_s + height / speed + ramp - t, 0.0)  # time to the top
+    if since < ramp:
+        return speed * since * since / (2.0 * ramp)
+    if left < ramp:
+        return height - speed * left * left / (2.0 * ramp)
+    return speed * (since - 0.5 * ramp)
 
 
 @wp.func
-def _hook_speed(t: float, settle_s: float, speed: float, height: float) -> float:
-    """The hooks' speed at time t: the lift speed while they rise, else 0 (verdicts.wire_speed)."""
-    r = speed * (t - settle_s)
-    if r > 0.0 and r < height:
-        return speed
+def _hook_speed(t: float, settle_s: float, speed: float, height: float, ramp: float) -> float:
+    """The hooks' speed at time t: rising linearly to the lift speed over the first ramp, the
+    lift speed, falling linearly to 0 over the braking, else 0 (verdicts.wire_speed)."""
+    since = t - settle_s
+    left = settle_s + height / speed + ramp - t
+    if since > 0.0 and left > 0.0:
+        if ramp <= 0.0:
+            return speed
+        return speed * wp.min(wp.min(since, left) / ramp, 1.0)
     return 0.0
 
 
 @wp.func
-def _step_speed(t: float, dt: float, settle_s: float, speed: float, height: float) -> float:
+def _step_speed(t: float, dt: float, settle_s: float, speed: float, height: float,
+                ramp: float) -> float:
     """The hooks' velocity over the step from t to t + dt (drive.step_speed): the lift speed
-    for a step wholly within the rise, else its mean speed over the step (0 at rest)."""
-    t_top = settle_s + height / speed
-    if t >= settle_s and t + dt <= t_top:
+    for a step wholly between the ramps, the mean speed for one wholly within a ramp (the
+    speed at mid-step: in a form float32 keeps exact), else its mean speed over the step from
+    the rise (0 at rest)."""
+    since = t - settle_s
+    left = settle_s + height / speed + ramp - t  # time to the top at t
+    if since >= ramp and left - dt >= ramp:
         return speed
-    lo = wp.max(t, settle_s)
-    hi = wp.min(t + dt, t_top)
-    return speed * wp.max(hi - lo, 0.0) / dt
+    if ramp > 0.0 and since >= 0.0 and since + dt <= ramp:
+        return speed * (since + 0.5 * dt) / ramp
+    if ramp > 0.0 and left <= ramp and left >= dt:
+        return speed * (left - 0.5 * dt) / ramp
+    return (_rise(t + dt, settle_s, speed, height, ramp)
+            - _rise(t, settle_s, speed, height, ramp)) / dt
 
 
 @wp.func
@@ -237,11 +258,11 @@ def _failure(up: float, slip: float, ang: float, fall_m: float, tilt_rad: float)
 @wp.func
 def _against_reference(t: float, x: wp.vec3, q: wp.vec4, wire_z0: float, ref_rel: float,
                        ref_quat: wp.vec4, settle_s: float, speed: float, height: float,
-                       slack_m: float):
+                       brake: float, slack_m: float):
     """A judged step against the settled reference: the part's height relative to the wires
     (m), its slip below them beyond the tip gap (m), its rise above them (m), its rotation
     (rad)."""
-    rel = x[2] - (wire_z0 + _rise(t, settle_s, speed, height))
+    rel = x[2] - (wire_z0 + _rise(t, settle_s, speed, height, brake))
     slip = wp.max(ref_rel - rel - slack_m, 0.0)
     return rel, slip, rel - ref_rel, _angle(q, ref_quat)
 
@@ -328,14 +349,14 @@ def _fail(worldid: int, code: int, t: float, world_out: World):
 
 @wp.func
 def _jump(worldid: int, count: int, t: float, z: float, qposadr: int, jump_step: int,
-          timestep_s: float, settle_s: float, speed: float, height: float,
+          timestep_s: float, settle_s: float, speed: float, height: float, brake: float,
           time_out: wp.array(dtype=float), qpos_out: wp.array2d(dtype=float), world_out: World):
     """Jump a world over its steady rise to ``jump_step`` (verdicts.jump_state): its time
     advances and its part rises with the wires, ahead of the next step."""
     by = jump_step - count
     t1 = t + float(by) * timestep_s
-    qpos_out[worldid, qposadr + 2] = z + (_rise(t1, settle_s, speed, height)
-                                          - _rise(t, settle_s, speed, height))
+    qpos_out[worldid, qposadr + 2] = z + (_rise(t1, settle_s, speed, height, brake)
+                                          - _rise(t, settle_s, speed, height, brake))
     time_out[worldid] = t1
     world_out.ints[STEP, worldid] = jump_step
 
@@ -348,24 +369,34 @@ def hook_drive(
     # Model:
     hook_qposadr: int,
     hook_dofadr: int,
+    hook_inertia_kg: float,
+    hook_weight_n: float,
     opt_timestep: float,
     # Params:
     settle_s: float,
     lift_speed_m_s: float,
     lift_height_m: float,
+    lift_ramp_s: float,
     # Data in:
     time_in: wp.array(dtype=float),
     # Data out:
     qpos_out: wp.array2d(dtype=float),
     qvel_out: wp.array2d(dtype=float),
+    qfrc_applied_out: wp.array2d(dtype=float),
 ):
     """Prescribe every hook's slide joint for the step about to run (time t, before mjw.step):
-    its position the rise at t, its velocity the rise's over the step (physics/drive.py)."""
+    its position the rise at t, its velocity the previous step's, and the force that changes it
+    to this step's within the step, with the hook's weight (physics/drive.py)."""
     worldid, hookid = wp.tid()
     t = time_in[worldid]
-    qpos_out[worldid, hook_qposadr + hookid] = _rise(t, settle_s, lift_speed_m_s, lift_height_m)
-    qvel_out[worldid, hook_dofadr + hookid] = _step_speed(t, opt_timestep, settle_s,
-                                                          lift_speed_m_s, lift_height_m)
+    dt = opt_timestep
+    before = _step_speed(t - dt, dt, settle_s, lift_speed_m_s, lift_height_m, lift_ramp_s)
+    now = _step_speed(t, dt, settle_s, lift_speed_m_s, lift_height_m, lift_ramp_s)
+    qpos_out[worldid, hook_qposadr + hookid] = _rise(t, settle_s, lift_speed_m_s, lift_height_m,
+                                                     lift_ramp_s)
+    qvel_out[worldid, hook_dofadr + hookid] = before
+    qfrc_applied_out[worldid, hook_dofadr + hookid] = (hook_inertia_kg * (now - before) / dt
+                                                       + hook_weight_n)
 
 
 @wp.kernel
@@ -429,7 +460,8 @@ def max_penetration(
 @wp.func
 def _window(worldid: int, count: int, t: float, x: wp.vec3, q: wp.vec4, v: wp.vec3, w: wp.vec3,
             rel: float, slip: float, up: float, ang: float, rise: float, settle_s: float,
-            lift_speed_m_s: float, lift_height_m: float, slack_m: float, fall_m: float,
+            lift_speed_m_s: float, lift_height_m: float, lift_ramp_s: float, slack_m: float,
+            fall_m: float,
             tilt_rad: float, t_end_s: float, steady_steps: int, steady_window_s: float,
             steady_tol: wp.vec4, stop_step: int, jump_step: int, world_in: World,
             world_out: World) -> int:
@@ -444,7 +476,7 @@ def _window(worldid: int, count: int, t: float, x: wp.vec3, q: wp.vec4, v: wp.ve
     """
     prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
     vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, lift_speed_m_s,
-                                                         lift_height_m)))
+                                                         lift_height_m, lift_ramp_s)))
     spin = wp.length(w)
     n = world_in.ints[WIN_N, worldid]
     m = world_in.vec4s[WIN_MAX, worldid]
@@ -477,6 +509,7 @@ def judge_step(
     settle_s: float,
     lift_speed_m_s: float,
     lift_height_m: float,
+    lift_ramp_s: float,
     slack_m: float,
     fall_m: float,
     tilt_rad: float,
@@ -527,7 +560,7 @@ def judge_step(
     ref_quat = world_in.vec4s[REF_QUAT, worldid]
     rel, slip, up, ang = _against_reference(
         t, x, q, world_in.floats[WIRE_Z0, worldid], world_in.floats[REF_REL, worldid], ref_quat,
-        settle_s, lift_speed_m_s, lift_height_m, slack_m)
+        settle_s, lift_speed_m_s, lift_height_m, lift_ramp_s, slack_m)
     what = _KEEP
     if t <= settle_s:  # settling: the state at its end is the reference
         world_out.floats[REF_REL, worldid] = rel
@@ -548,12 +581,13 @@ def judge_step(
             return
         if steady_steps > 0:
             what = _window(worldid, count, t, x, q, v, w, rel, slip, up, ang, rise, settle_s,
-                           lift_speed_m_s, lift_height_m, slack_m, fall_m, tilt_rad, t_end_s,
+                           lift_speed_m_s, lift_height_m, lift_ramp_s, slack_m, fall_m,
+                           tilt_rad, t_end_s,
                            steady_steps, steady_window_s, steady_tol, stop_step, jump_step,
                            world_in, world_out)
             if what == _JUMP:
                 _jump(worldid, count, t, x[2], part_qposadr, jump_step, timestep_s, settle_s,
-                      lift_speed_m_s, lift_height_m, time_out, qpos_out, world_out)
+                      lift_speed_m_s, lift_height_m, lift_ramp_s, time_out, qpos_out, world_out)
     if count >= nstep and what != _DECIDE:
         world_out.ints[FINISH, worldid] = ENDED
 

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from wiregrasp_batch.physics.drive import drive_state, speed_changes
+from wiregrasp_batch.physics.drive import drive_state, hook_forces
 from wiregrasp_batch.physics.scene import PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
@@ -103,8 +103,7 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     qvel = np.empty((1, nsettle, 6))
     pen = np.empty((1, nsettle, 2))
     for s in range(nsettle):  # the hooks hold still while settling
-        drive_state(d.qpos[None], d.qvel[None], [s], dt, vp, info.hook_qposadr,
-                    info.hook_dofadr)
+        drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
         pen[0, s] = -d.sensordata[sens[0]], -d.sensordata[sens[1:]].min()
@@ -135,20 +134,16 @@ def _initial_states(mjm, pos0, quat, dt, start):
     return state
 
 
-def _groups(step, nstep: int, breaks=()):
+def _groups(step, nstep: int):
     """The next rollouts for worlds at ``step`` (k,): (rows, steps) each. A world's rollouts end
     at multiples of ``_TIME_CHUNK`` of its own steps (and at its lift's end), wherever it
     started or jumped to, so that its warm start is carried across the same steps in every run
-    (``_last_qacc`` rounds it); worlds at the same phase roll out together. A rollout also ends
-    before each of ``breaks`` (step indices where the hooks' speed changes,
-    ``drive.speed_changes``), where the hooks' state is written anew. With more than
+    (``_last_qacc`` rounds it); worlds at the same phase roll out together. With more than
     ``_MAX_PHASES`` phases (a hand-over's worlds, each at its own step) all roll out together,
     up to the first of their ends."""
     step = np.asarray(step)
     phase = step % _TIME_CHUNK
     ends = np.minimum(_TIME_CHUNK - phase, nstep - step)
-    for b in breaks:
-        ends = np.where(step < b, np.minimum(ends, b - step), ends)
     phases = np.unique(phase)
     if len(phases) > _MAX_PHASES:
         return [(np.arange(len(step)), int(ends.min()))]
@@ -178,15 +173,21 @@ def _roll(r, c: _Ctx, run, n: int) -> None:
     them and carry their state, warm start and jumps over."""
     import mujoco
 
-    dt, k = float(c.mjm.opt.timestep), len(run)
+    dt, k, nv = float(c.mjm.opt.timestep), len(run), c.mjm.nv
     t_start = (c.step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
-    ctrl = np.concatenate([c.pos0[run].reshape(k, 1, 12), c.quat[run].reshape(k, 1, 16)], axis=2)
-    spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
+    # controls of every step: the hooks' drive force, their bases' poses
+    qfrc = np.zeros((k, n, nv))
+    da = c.info.hook_dofadr
+    qfrc[:, :, da:da + 4] = hook_forces(c.step[run], n, dt, c.vp, c.info)[:, :, None]
+    ctrl = np.concatenate([qfrc, np.broadcast_to(c.pos0[run].reshape(k, 1, 12), (k, n, 12)),
+                           np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, n, 16))], axis=2)
+    spec = (mujoco.mjtState.mjSTATE_QFRC_APPLIED | mujoco.mjtState.mjSTATE_MOCAP_POS
+            | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
     model = c.mjm if c.models is None else [c.models[i] for i in c.which[run]]
-    state = c.state[run]  # a copy: the hooks' drive for this rollout's first step goes in
+    state = c.state[run]  # a copy: the hooks' position and velocity at the rollout's start go in
     nq = c.mjm.nq
-    drive_state(state[:, 1:1 + nq], state[:, 1 + nq:1 + nq + c.mjm.nv], c.step[run], dt, c.vp,
-                c.info.hook_qposadr, c.info.hook_dofadr)
+    drive_state(state[:, 1:1 + nq], state[:, 1 + nq:1 + nq + nv], None, c.step[run], dt, c.vp,
+                c.info)
     traj, sd = r.rollout(model, c.datas, state, ctrl, control_spec=spec, nstep=n,
                          initial_warmstart=c.warm[run])
     before = c.warm[run]
@@ -227,14 +228,13 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     timings = {"allocate": time.perf_counter() - t0}
     t0 = time.perf_counter()
     ctx = _Ctx(mjm, info, vp, pos0, quat, tracker, state, warm, datas, on_chunk, models, which)
-    breaks = speed_changes(vp, dt, nstep)
     with rollout.Rollout(nthread=nthread) as r:
         while True:
             # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
             run = np.flatnonzero((step < nstep) & (~tracker.decided() if retire else True))
             if len(run) == 0:
                 break
-            for rows, n in _groups(step[run], nstep, breaks):
+            for rows, n in _groups(step[run], nstep):
                 _roll(r, ctx, run[rows], n)
             if on_steps is not None:
                 on_steps(int(min(step.max(), nstep)), int(np.count_nonzero(tracker.decided())))

@@ -38,6 +38,12 @@ CONTACT_SENSOR_MINDIST = [1 << 3, 1, 1]
 # a 100-step MuJoCo C rollout before its state is written again, its height by 1.25e-9 m; the
 # constraint solver's float32 Hessian (mujoco_warp) still resolves the part's rows beside it.
 HOOK_ARMATURE_KG = 1e6
+# The Newton solver's tolerance relative to the part's inertia. MuJoCo (C and Warp) scales the
+# solver's stopping test by the inverse trace of the whole inertia matrix, which the hooks'
+# armature (4e6 kg) dominates: 1e-8 as given would stop it after its first iteration whatever
+# the part's contacts (a box leaning on a wire then chatters against it, 0.1-6x its load);
+# ``compile_scene`` sets ``opt.tolerance`` to this times the part's share of that trace.
+SOLVER_TOLERANCE = 1e-8
 BED_TOUCH_M = 0.5e-3  # a piece whose lowest point is this close to the part's rests on the bed
 PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
 
@@ -65,6 +71,11 @@ class SceneInfo:
         Height of the tip axes at the start, m.
     wire_radius_m, tip_length_m : float
     part_mass_kg : float
+    hook_inertia_kg : float
+        A hook's inertia along its slide joint (armature and the hook's mass), kg: the force
+        that gives the hooks the drive's acceleration is this times it (``drive.py``).
+    hook_weight_n : float
+        A hook's weight, N (the drive's force carries it).
     """
 
     part_body: int
@@ -80,6 +91,8 @@ class SceneInfo:
     wire_radius_m: float
     tip_length_m: float
     part_mass_kg: float
+    hook_inertia_kg: float = HOOK_ARMATURE_KG
+    hook_weight_n: float = 0.0
 
 
 def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim: SimParams,
@@ -110,7 +123,7 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
     o.integrator = mujoco.mjtIntegrator.mjINT_EULER
     o.iterations = sim.solver_iterations
     o.ls_iterations = sim.ls_iterations
-    o.tolerance = 1e-8
+    o.tolerance = SOLVER_TOLERANCE  # rescaled to the part's inertia once compiled
     o.impratio = sim.impratio
     # No springs or dampers in this scene: skipping passive forces also saves kernel compiles.
     o.disableflags |= mujoco.mjtDisableBit.mjDSBL_SPRING | mujoco.mjtDisableBit.mjDSBL_DAMPER
@@ -218,10 +231,26 @@ def add_viewer_drive(spec, speed_m_s: float, height_m: float) -> None:
         a.biasprm[:3] = [kv * float(speed_m_s), 0.0, -kv]
 
 
+def _part_share_of_inertia(mjm) -> float:
+    """The part's share of the trace of the inertia matrix at the initial state (the rest is
+    the hooks' slide joints)."""
+    import mujoco
+
+    d = mujoco.MjData(mjm)
+    mujoco.mj_forward(mjm, d)
+    full = np.zeros((mjm.nv, mjm.nv))
+    mujoco.mj_fullM(mjm, d, full)
+    diag = np.diag(full)
+    part = mjm.body("part").id
+    dofs = mjm.dof_bodyid == part
+    return float(diag[dofs].sum() / diag.sum())
+
+
 def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float,
                   bed_pieces: int = 0):
     """Compile the spec; returns (MjModel, SceneInfo)."""
     mjm = spec.compile()
+    mjm.opt.tolerance = SOLVER_TOLERANCE * _part_share_of_inertia(mjm)
     part = mjm.body("part").id
     jnt = mjm.body_jntadr[part]
     wires = tuple(mjm.geom(f"hook{h}_{n}").id for h in range(4) for n in ("wire", "tip"))
@@ -234,7 +263,11 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
                      hook_qposadr=int(qadr[0]), hook_dofadr=int(vadr[0]), wire_geoms=wires,
                      npieces=npieces, bed_pieces=bed_pieces, tip_z_m=tip_z,
                      wire_radius_m=wire_radius_m, tip_length_m=tip_len,
-                     part_mass_kg=float(mjm.body_subtreemass[part]))
+                     part_mass_kg=float(mjm.body_subtreemass[part]),
+                     hook_inertia_kg=float(mjm.dof_armature[vadr[0]]
+                                           + mjm.body_mass[mjm.dof_bodyid[vadr[0]]]),
+                     hook_weight_n=float(-mjm.opt.gravity[2]
+                                         * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]))
     return mjm, info
 
 

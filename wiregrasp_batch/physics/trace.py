@@ -97,7 +97,7 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
     dt = float(mjm.opt.timestep)
     rec = {k: [] for k in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts")}
     for s in range(nstep):
-        drive_state(d.qpos[None], d.qvel[None], [s], dt, vp, ha, hv)
+        drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
         mujoco.mj_step(mjm, d)
         if (s + 1) % every:
             continue

@@ -39,13 +39,15 @@ decided there (``steady``, at ``t_decided``), else the next window starts at tha
 
 A part carried steadily while the wires rise a window's height is off the bed (every point of it
 rose by that height), and in the hooks' frame a lift at constant speed is a hold, so from then
-on nothing changes but the height, until the hooks stop at the top (``stop_step``): there the
-part, moving up at the lift speed, leaves the tips and lands back on them, a jolt that can tip a
-marginal grasp over. So a window proven steady while a stop lies ahead does not decide: the world
-**jumps** over the steady rise instead, to ``jump_step`` (shortly before the stop): its time
-advances and its part rises with the wires by the hooks' rise in between, its velocities and
-everything relative to the hooks unchanged, and it is simulated through the stop until a window
-in the hold proves it steady (no window opens that would straddle the stop). A decided success
+on nothing changes but the height, until the hooks brake to a stop at the top: they slow at a
+constant rate over ``lift_ramp_s`` (``brake_time_s`` to ``top_time_s``), a disturbance that can
+tip a marginal grasp over (and with ``lift_ramp_s`` 0 a jolt: the part, moving up at the lift
+speed, leaves the tips and lands back on them). So a window proven steady while the stop lies
+ahead does not decide: the world **jumps** over the steady rise instead, to ``jump_step``
+(shortly before the brake): its time advances and its part rises with the wires by the hooks'
+rise in between, its velocities and everything relative to the hooks unchanged, and it is
+simulated through the stop until a window in the hold (from ``stop_step``) proves it steady
+(no window opens that would straddle the stop). A decided success
 is frozen like a failure: its metrics are those up to the decision, and the final rules count
 it a success without the half-rise.
 
@@ -70,14 +72,26 @@ PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (lift_
 JUMP_LEAD_S = 0.01  # a world jumping over its steady rise lands this long before the stop, s
 
 
-def stop_steps(settle_s, lift_speed_m_s, lift_height_m, timestep_s, nstep, steady_steps):
+def stop_steps(settle_s, lift_speed_m_s, lift_height_m, timestep_s, nstep, steady_steps,
+               lift_ramp_s=0.0):
     """(stop_step, jump_step) of ``VerdictParams``: the first step count at whose end the
-    hooks are at the top, and that less the jump's lead (``JUMP_LEAD_S``, at least one step);
-    (0, 0) if the hooks stop no earlier than the lift's end or the rule is off."""
-    stop = int(np.ceil((settle_s + lift_height_m / lift_speed_m_s) / timestep_s - 1e-9))
-    if steady_steps <= 0 or stop >= nstep:
+    hooks are at the top (at most ``nstep``), and the step at which they start braking less the
+    jump's lead (``JUMP_LEAD_S``, at least one step); (0, 0) if they start braking no earlier
+    than the lift's end or the rule is off. ``lift_ramp_s``: the ramps' time, as
+    ``VerdictParams.lift_ramp_s`` holds it (:func:`ramp_time`)."""
+    top = settle_s + lift_height_m / lift_speed_m_s + lift_ramp_s
+    brake = int(np.ceil((top - lift_ramp_s) / timestep_s - 1e-9))
+    if steady_steps <= 0 or brake >= nstep:
         return 0, 0
-    return stop, stop - max(1, int(round(JUMP_LEAD_S / timestep_s)))
+    stop = min(int(np.ceil(top / timestep_s - 1e-9)), nstep)
+    return stop, brake - max(1, int(round(JUMP_LEAD_S / timestep_s)))
+
+
+def ramp_time(lift_ramp_s: float, lift_speed_m_s: float, lift_height_m: float) -> float:
+    """The time of each of the hooks' ramps, s: ``lift_ramp_s``, or less where the two ramps
+    at the rate it gives would not fit in the rise (``lift_height_m / lift_speed_m_s``: the
+    hooks then turn from speeding up to braking halfway, at the lift speed)."""
+    return min(float(lift_ramp_s), lift_height_m / lift_speed_m_s)
 
 
 def count_verdicts(code) -> dict:
@@ -105,6 +119,11 @@ class VerdictParams:
     max_speed_m_s: float
     t_end_s: float = 0.0
     """End of the lift, s (for the early success rule's extrapolation)."""
+    lift_ramp_s: float = 0.0
+    """The time the hooks take to speed up from rest to ``lift_speed_m_s`` and to brake from it
+    to rest at the top, s (constant accelerations, each over ``lift_speed_m_s * lift_ramp_s /
+    2`` of the rise; 0: instantly; at most ``lift_height_m / lift_speed_m_s``,
+    :func:`ramp_time`)."""
     steady_steps: int = 0
     """Steps of the early success rule's window; 0 turns the rule off."""
     steady_window_s: float = 0.0
@@ -120,10 +139,11 @@ class VerdictParams:
     timestep_s: float = 0.0
     """The physics timestep, s (step counts from times)."""
     stop_step: int = 0
-    """The first step at whose end the hooks have stopped at the top, if that comes before
-    the lift's end; 0: no stop ahead in the lift."""
+    """The first step at whose end the hooks have stopped at the top (at most the lift's
+    steps), if they start braking before the lift's end; 0: no stop ahead in the lift."""
     jump_step: int = 0
-    """The step a world proven steady before the stop jumps to (``stop_step`` less a lead)."""
+    """The step a world proven steady before the stop jumps to (the brake's first step less a
+    lead)."""
 
     @property
     def early(self) -> bool:
@@ -136,9 +156,42 @@ class VerdictParams:
         return self.fall_m + self.slack_m
 
 
+def brake_time_s(vp: VerdictParams) -> float:
+    """When the hooks start braking, s."""
+    return vp.settle_s + vp.lift_height_m / vp.lift_speed_m_s
+
+
+def top_time_s(vp: VerdictParams) -> float:
+    """When the hooks reach the top of their rise and stop, s."""
+    return vp.settle_s + vp.lift_height_m / vp.lift_speed_m_s + vp.lift_ramp_s
+
+
 def wire_rise(t, vp: VerdictParams):
-    """Hook rise above the start height at time t (s), m: 0 while settling, then v t, capped."""
-    return np.clip(vp.lift_speed_m_s * (np.asarray(t) - vp.settle_s), 0.0, vp.lift_height_m)
+    """Hook rise above the start height at time t (s), m: 0 while settling, then speeding up at
+    the constant rate v / lift_ramp_s to v, rising at v, and braking at that rate to rest at
+    lift_height_m (``lift_kernels._rise`` the same in float32)."""
+    t = np.asarray(t, np.float64)
+    v, h, ramp = vp.lift_speed_m_s, vp.lift_height_m, vp.lift_ramp_s
+    if ramp <= 0.0:
+        return np.clip(v * (t - vp.settle_s), 0.0, h)
+    since = np.maximum(t - vp.settle_s, 0.0)  # time since the start
+    left = np.maximum(top_time_s(vp) - t, 0.0)  # time to the top
+    cruise = v * (since - 0.5 * ramp)
+    return np.where(since < ramp, v * since * since / (2.0 * ramp),
+                    np.where(left < ramp, h - v * left * left / (2.0 * ramp), cruise))
+
+
+def wire_speed(t, vp: VerdictParams):
+    """Hook speed at time t (s), m/s: rising linearly from 0 to the lift speed over the first
+    ramp, the lift speed, falling linearly to 0 over the braking, 0 at rest
+    (``lift_kernels._hook_speed``)."""
+    t = np.asarray(t, np.float64)
+    v, ramp = vp.lift_speed_m_s, vp.lift_ramp_s
+    since, left = t - vp.settle_s, top_time_s(vp) - t
+    rising = (since > 0.0) & (left > 0.0)
+    if ramp <= 0.0:
+        return np.where(rising, v, 0.0)
+    return np.where(rising, v * np.minimum(np.minimum(since, left) / ramp, 1.0), 0.0)
 
 
 def may_open(count, vp: VerdictParams):
@@ -154,12 +207,6 @@ def jump_state(qpos_z, t_s, by: int, vp: VerdictParams):
     rise from height ``qpos_z`` at time ``t_s``: the part rises with the wires."""
     t1 = t_s + by * vp.timestep_s
     return qpos_z + float(wire_rise(t1, vp) - wire_rise(t_s, vp)), t1
-
-
-def wire_speed(t, vp: VerdictParams):
-    """Hook speed at time t (s), m/s: the lift speed while the hooks rise, else 0."""
-    rise = vp.lift_speed_m_s * (np.asarray(t) - vp.settle_s)
-    return np.where((rise > 0.0) & (rise < vp.lift_height_m), vp.lift_speed_m_s, 0.0)
 
 
 def relative_rotation(q, q_ref):

@@ -250,6 +250,8 @@ class WarpBatch:
             "nq": int(mjm.nq), "nv": int(mjm.nv), "opt_timestep": self.dt,
             "part_qposadr": info.part_qposadr, "part_dofadr": info.part_dofadr,
             "hook_qposadr": info.hook_qposadr, "hook_dofadr": info.hook_dofadr,
+            "hook_inertia_kg": info.hook_inertia_kg, "hook_weight_n": info.hook_weight_n,
+            "qfrc_applied": d.qfrc_applied,
             "bed_geom": info.bed_geom, "time": d.time, "qpos": d.qpos, "qvel": d.qvel,
             "qacc_warmstart": d.qacc_warmstart, "mocap_pos": d.mocap_pos,
             "mocap_quat": d.mocap_quat, "overflow": d.overflow, "nacon": d.nacon,
