@@ -211,3 +211,32 @@ def test_not_lifted_is_a_fall_in_the_reference():
     # World 4 stays on the bed: its slip passes the threshold once the hooks are 5.5 mm up.
     ref.update(t, pos, quat, vel)
     assert ref.code[4] == FALL
+
+
+@pytest.mark.parametrize("height_m, ramp_s", [(0.8, 0.1), (0.02, 0.1), (0.005, 0.1), (0.8, 0.0)])
+def test_the_hooks_rise_ramps_and_stops_at_the_lift_height(height_m, ramp_s):
+    """The rise on the timestep grid: it ends at the lift height, each step's velocity carries
+    the hooks from one grid point to the next, the speed never exceeds the lift speed, and the
+    acceleration stays at lift speed / ramp time (ramps that would not fit in the rise are
+    shortened: a 5 mm rise at 0.1 m/s speeds up for 50 ms to the lift speed, reached only at
+    that instant, and brakes for 50 ms)."""
+    from wiregrasp_batch.physics.drive import hook_state, step_speed
+    from wiregrasp_batch.physics.verdicts import ramp_time, top_time_s
+
+    v = 0.1
+    ramp = ramp_time(ramp_s, v, height_m)
+    assert ramp == pytest.approx(min(ramp_s, height_m / v))
+    vp = VerdictParams(settle_s=0.05, lift_speed_m_s=v, lift_height_m=height_m, slack_m=5e-4,
+                       fall_m=5e-3, tilt_rad=0.17, max_speed_m_s=20.0, lift_ramp_s=ramp)
+    dt = 0.0005
+    t = np.arange(int(round((top_time_s(vp) + 0.05) / dt))) * dt
+    z, s = wire_rise(t, vp), step_speed(t, dt, vp)
+    assert z[0] == 0.0 and z[-1] == height_m
+    assert np.abs(z[1:] - (z[:-1] + s[:-1] * dt)).max() < 1e-12
+    # the fastest step: the lift speed, or its mean over a step of the peak (50 um/s less)
+    assert s.min() == 0.0 and v - 0.5 * v * dt / max(ramp, dt) <= s.max() <= v + 1e-12
+    accel = np.abs(hook_state(t, dt, vp)[2])
+    if ramp > 0:
+        assert accel.max() == pytest.approx(v / ramp, rel=1e-6)
+    else:  # within one step
+        assert accel.max() == pytest.approx(v / dt)

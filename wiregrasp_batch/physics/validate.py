@@ -67,11 +67,11 @@ class Validation:
 def verdict_params(config: Config, info) -> VerdictParams:
     """The verdict thresholds of a run, SI units."""
     s = config.sim
-    brake = ramp_time(s.lift_ramp_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3)
+    ramp = ramp_time(s.lift_ramp_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3)
     stop, jump = stop_steps(s.settle_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3,
-                            s.timestep_s, s.nstep, s.steady_steps, brake)
+                            s.timestep_s, s.nstep, s.steady_steps, ramp)
     return VerdictParams(settle_s=s.settle_s, lift_speed_m_s=s.lift_speed_mm_s * 1e-3,
-                         lift_height_m=s.lift_height_mm * 1e-3, lift_ramp_s=brake,
+                         lift_height_m=s.lift_height_mm * 1e-3, lift_ramp_s=ramp,
                          slack_m=config.scene.tip_gap_mm * 1e-3,
                          fall_m=s.fall_threshold_mm * 1e-3,
                          tilt_rad=math.radians(s.tilt_threshold_deg),
