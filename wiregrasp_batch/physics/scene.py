@@ -38,11 +38,13 @@ CONTACT_SENSOR_MINDIST = [1 << 3, 1, 1]
 # a 100-step MuJoCo C rollout before its state is written again, its height by 1.25e-9 m; the
 # constraint solver's float32 Hessian (mujoco_warp) still resolves the part's rows beside it.
 HOOK_ARMATURE_KG = 1e6
-# The Newton solver's tolerance relative to the part's inertia. MuJoCo (C and Warp) scales the
-# solver's stopping test by the inverse trace of the whole inertia matrix, which the hooks'
-# armature (4e6 kg) dominates: 1e-8 as given would stop it after its first iteration whatever
-# the part's contacts (a box leaning on a wire then chatters against it, 0.1-6x its load);
-# ``compile_scene`` sets ``opt.tolerance`` to this times the part's share of that trace.
+# The Newton solver's tolerance relative to the part's inertia. MuJoCo C and mujoco_warp scale
+# the solver's stopping test by the inverse trace of the whole inertia matrix, which the hooks'
+# armature (4e6 kg) dominates: 1e-8 as given stops it after one iteration or two whatever the
+# part's contacts (a box leaning on a wire then chatters against it, 0.1-6x its load);
+# ``compile_scene`` sets ``opt.tolerance`` to this times the part's share of that trace (about
+# 5e-16: in float32 mujoco_warp then stops early only where the warm start already solves the
+# step, else at ``--solver-iterations``).
 SOLVER_TOLERANCE = 1e-8
 BED_TOUCH_M = 0.5e-3  # a piece whose lowest point is this close to the part's rests on the bed
 PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
