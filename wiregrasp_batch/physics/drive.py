@@ -24,7 +24,7 @@ um deep in them hops off at every step of the braking.)
 
 The backends prescribe it: the Warp kernel ``hook_drive`` writes each hook's position, velocity
 and force before every step; MuJoCo C writes the position and velocity at the start of each
-rollout and the force of every step as a control (``hook_forces``). The hooks speed up from rest
+rollout and the force of every step as a control. The hooks speed up from rest
 and brake to rest at the top at a constant rate, each over ``lift_ramp_s``, as a motion
 controller moves an axis: stopping dead in one step is a deceleration of the lift speed per
 timestep (200 m/s^2 at 0.1 m/s and 0.5 ms), which throws a carried part off the tips and twice
@@ -62,13 +62,6 @@ def hook_force(accel, info):
     """The force on a slide joint (N, along +z) that gives a hook the acceleration ``accel``
     (m/s^2) and carries its weight (``scene.SceneInfo.hook_inertia_kg``, ``hook_weight_n``)."""
     return info.hook_inertia_kg * np.asarray(accel) + info.hook_weight_n
-
-
-def hook_forces(step, n: int, dt: float, vp: VerdictParams, info) -> np.ndarray:
-    """(k, n) N: the slide joints' force for each of the ``n`` steps from each world's ``step``
-    (k,) on: a MuJoCo C rollout's controls."""
-    t = (np.asarray(step, np.float64)[:, None] + np.arange(n)[None, :]) * dt
-    return hook_force(hook_state(t, dt, vp)[2], info)
 
 
 def drive_state(qpos, qvel, qfrc, step, dt: float, vp: VerdictParams, info):

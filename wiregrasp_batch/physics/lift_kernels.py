@@ -258,11 +258,11 @@ def _failure(up: float, slip: float, ang: float, fall_m: float, tilt_rad: float)
 @wp.func
 def _against_reference(t: float, x: wp.vec3, q: wp.vec4, wire_z0: float, ref_rel: float,
                        ref_quat: wp.vec4, settle_s: float, speed: float, height: float,
-                       brake: float, slack_m: float):
+                       ramp: float, slack_m: float):
     """A judged step against the settled reference: the part's height relative to the wires
     (m), its slip below them beyond the tip gap (m), its rise above them (m), its rotation
     (rad)."""
-    rel = x[2] - (wire_z0 + _rise(t, settle_s, speed, height, brake))
+    rel = x[2] - (wire_z0 + _rise(t, settle_s, speed, height, ramp))
     slip = wp.max(ref_rel - rel - slack_m, 0.0)
     return rel, slip, rel - ref_rel, _angle(q, ref_quat)
 
@@ -349,14 +349,14 @@ def _fail(worldid: int, code: int, t: float, world_out: World):
 
 @wp.func
 def _jump(worldid: int, count: int, t: float, z: float, qposadr: int, jump_step: int,
-          timestep_s: float, settle_s: float, speed: float, height: float, brake: float,
+          timestep_s: float, settle_s: float, speed: float, height: float, ramp: float,
           time_out: wp.array(dtype=float), qpos_out: wp.array2d(dtype=float), world_out: World):
     """Jump a world over its steady rise to ``jump_step`` (verdicts.jump_state): its time
     advances and its part rises with the wires, ahead of the next step."""
     by = jump_step - count
     t1 = t + float(by) * timestep_s
-    qpos_out[worldid, qposadr + 2] = z + (_rise(t1, settle_s, speed, height, brake)
-                                          - _rise(t, settle_s, speed, height, brake))
+    qpos_out[worldid, qposadr + 2] = z + (_rise(t1, settle_s, speed, height, ramp)
+                                          - _rise(t, settle_s, speed, height, ramp))
     time_out[worldid] = t1
     world_out.ints[STEP, worldid] = jump_step
 

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from wiregrasp_batch.physics.drive import drive_state, hook_forces
+from wiregrasp_batch.physics.drive import drive_state, hook_force, hook_state
 from wiregrasp_batch.physics.scene import PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
@@ -175,12 +175,17 @@ def _roll(r, c: _Ctx, run, n: int) -> None:
 
     dt, k, nv = float(c.mjm.opt.timestep), len(run), c.mjm.nv
     t_start = (c.step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
-    # controls of every step: the hooks' drive force, their bases' poses
-    qfrc = np.zeros((k, n, nv))
+    # controls: the hooks' drive force of every step (one row for the rollout where it does not
+    # change, as between the ramps), their bases' poses
+    force = hook_force(hook_state(t_start, dt, c.vp)[2], c.info)  # (k, n)
+    if np.all(force == force[:, :1]):
+        force = force[:, :1]
+    m = force.shape[1]
+    qfrc = np.zeros((k, m, nv))
     da = c.info.hook_dofadr
-    qfrc[:, :, da:da + 4] = hook_forces(c.step[run], n, dt, c.vp, c.info)[:, :, None]
-    ctrl = np.concatenate([qfrc, np.broadcast_to(c.pos0[run].reshape(k, 1, 12), (k, n, 12)),
-                           np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, n, 16))], axis=2)
+    qfrc[:, :, da:da + 4] = force[:, :, None]
+    ctrl = np.concatenate([qfrc, np.broadcast_to(c.pos0[run].reshape(k, 1, 12), (k, m, 12)),
+                           np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, m, 16))], axis=2)
     spec = (mujoco.mjtState.mjSTATE_QFRC_APPLIED | mujoco.mjtState.mjSTATE_MOCAP_POS
             | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
     model = c.mjm if c.models is None else [c.models[i] for i in c.which[run]]

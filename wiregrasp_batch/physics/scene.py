@@ -234,18 +234,9 @@ def add_viewer_drive(spec, speed_m_s: float, height_m: float) -> None:
 
 
 def _part_share_of_inertia(mjm) -> float:
-    """The part's share of the trace of the inertia matrix at the initial state (the rest is
-    the hooks' slide joints)."""
-    import mujoco
-
-    d = mujoco.MjData(mjm)
-    mujoco.mj_forward(mjm, d)
-    full = np.zeros((mjm.nv, mjm.nv))
-    mujoco.mj_fullM(mjm, d, full)
-    diag = np.diag(full)
-    part = mjm.body("part").id
-    dofs = mjm.dof_bodyid == part
-    return float(diag[dofs].sum() / diag.sum())
+    """The part's share of the trace of the inertia matrix at the initial state (``dof_M0``;
+    the rest is the hooks' slide joints)."""
+    return float(mjm.dof_M0[mjm.dof_bodyid == mjm.body("part").id].sum() / mjm.dof_M0.sum())
 
 
 def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float,
@@ -266,8 +257,7 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
                      npieces=npieces, bed_pieces=bed_pieces, tip_z_m=tip_z,
                      wire_radius_m=wire_radius_m, tip_length_m=tip_len,
                      part_mass_kg=float(mjm.body_subtreemass[part]),
-                     hook_inertia_kg=float(mjm.dof_armature[vadr[0]]
-                                           + mjm.body_mass[mjm.dof_bodyid[vadr[0]]]),
+                     hook_inertia_kg=float(mjm.dof_M0[vadr[0]]),
                      hook_weight_n=float(-mjm.opt.gravity[2]
                                          * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]))
     return mjm, info
