@@ -52,7 +52,7 @@ def read_reference(run_dir: str):
 
 def record(config, mjm, info, poses, success, t_fail):
     """Roll the grasps out without the early success rule; returns the tracker's chunks, each
-    (times, pos, quat, vel, pen, worlds) in float32 with the grasps' indices."""
+    (times, pos, quat, vel, pen, bed, worlds) in float32 with the grasps' indices."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
     from wiregrasp_batch.physics.validate import verdict_params
 
@@ -68,9 +68,9 @@ def record(config, mjm, info, poses, success, t_fail):
         if not len(worlds):
             continue
 
-        def keep(times, pos, quat, vel, pen, rows, g=worlds):
-            chunks.append(tuple(np.asarray(x, np.float32) for x in (times, pos, quat, vel, pen))
-                          + (g[rows],))
+        def keep(times, pos, quat, vel, pen, bed, rows, g=worlds):
+            chunks.append(tuple(np.asarray(x, np.float32)
+                                for x in (times, pos, quat, vel, pen, bed)) + (g[rows],))
 
         run_mujoco(mjm, info, poses.xy_m[worlds], poses.yaw_rad[worlds], vp, nstep,
                    on_chunk=keep)
@@ -86,8 +86,8 @@ def replay(chunks, vp, nworld, wire_z0):
     tr = VerdictTracker(nworld, vp, np.full(nworld, wire_z0))
     t_jump = np.full(nworld, np.nan)
     t_stop = vp.stop_step * vp.timestep_s if vp.stop_step else np.inf
-    for times, pos, quat, vel, pen, worlds in chunks:
-        f = [np.asarray(x, np.float64) for x in (times, pos, quat, vel, pen)]
+    for times, pos, quat, vel, pen, bed, worlds in chunks:
+        f = [np.asarray(x, np.float64) for x in (times, pos, quat, vel, pen, bed)]
         times = np.broadcast_to(f[0], pos.shape[:2])
         jumped = np.isfinite(t_jump[worlds])
         k0 = np.where(jumped, np.argmax(times >= t_stop - 1e-9, axis=1), 0)
@@ -96,7 +96,8 @@ def replay(chunks, vp, nworld, wire_z0):
             rows = np.flatnonzero(k0 == start)
             if start < times.shape[1]:
                 tr.update(times[rows, start:], f[1][rows, start:], f[2][rows, start:],
-                          f[3][rows, start:], f[4][rows, start:], worlds=worlds[rows])
+                          f[3][rows, start:], f[4][rows, start:], f[5][rows, start:],
+                          worlds=worlds[rows])
                 new = rows[(tr.jump_at[worlds[rows]] >= 0) & ~jumped[rows]]
                 t_jump[worlds[new]] = times[new, start + tr.jump_at[worlds[new]]]
     return t_jump, np.where(tr.steady, tr.t_decided, np.nan)
@@ -105,7 +106,7 @@ def replay(chunks, vp, nworld, wire_z0):
 def series(chunks, w):
     """Grasp ``w``'s recorded steps: times (n,), pos (n, 3), quat (n, 4), vel (n, 6), float64;
     None if it was not recorded."""
-    parts = [(c, np.flatnonzero(c[5] == w)) for c in chunks]
+    parts = [(c, np.flatnonzero(c[6] == w)) for c in chunks]
     parts = [(c, r[0]) for c, r in parts if len(r)]
     if not parts:
         return None

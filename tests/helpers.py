@@ -75,24 +75,31 @@ def known_placements():
     return g.xy_m, np.stack([np.cos(g.yaw_rad), np.sin(g.yaw_rad)], axis=-1)
 
 
-def box_scene(backend):
+def box_scene(backend, bed="powder"):
     """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps, the
-    box being its own single convex piece, with a short lift on ``backend``."""
-    from wiregrasp_batch.params import Config, SimParams
+    box being its own single convex piece, with a short lift on ``backend`` from ``bed``."""
+    from wiregrasp_batch.params import Config, SceneParams, SimParams
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.validate import verdict_params
 
     part, poses = box_part(), known_grasps()
-    cfg = Config(sim=SimParams(backend=backend, **SHORT))
+    cfg = Config(scene=SceneParams(bed=bed), sim=SimParams(backend=backend, **SHORT))
     pieces = [(part.vertices, part.faces.astype(np.int32))]
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
     return poses, cfg, mjm, info, verdict_params(cfg, info)
 
 
+def bed_load(pos, weight_n=1.0):
+    """A synthetic lift's bed load on the part, (k, n) N: ``weight_n`` while the part is at its
+    start height (within 1 um), 0 once it rose above it. ``pos`` (k, n, 3) m."""
+    z = np.asarray(pos)[..., 2]
+    return np.where(z - z[:, :1] < 1e-6, weight_n, 0.0)
+
+
 def kernel_names(vp, nworld, nstep):
     """The arguments of the verdict kernels over ``nworld`` worlds by name
     (``lift_kernels.launch``): the part at qpos / qvel addresses 0, the world state
-    (``world``) at its reset values (its wires at z = 0)."""
+    (``world``) at its reset values (its wires at z = 0), no powder."""
     wp = pytest.importorskip("warp")
     pytest.importorskip("mujoco_warp")
     from wiregrasp_batch.physics import lift_kernels as lift
@@ -101,17 +108,20 @@ def kernel_names(vp, nworld, nstep):
     return {**rule_args(vp, nstep), "part_qposadr": 0, "part_dofadr": 0,
             "qpos": wp.zeros((nworld, 7), dtype=float), "qvel": wp.zeros((nworld, 6), dtype=float),
             "time": wp.zeros(nworld, dtype=float), "overflow": wp.zeros(nworld, dtype=int),
+            "bed_load": wp.zeros(nworld, dtype=float), "powder_eq": -1,
+            "eq_active": wp.zeros((nworld, 1), dtype=bool),
             "world": lift.world(world_arrays(nworld))}
 
 
-def kernel_step(names, t, pos, quat, vel, overflow=None):
+def kernel_step(names, t, pos, quat, vel, bed, overflow=None):
     """One step of the verdict kernel (``judge_step``) from the part's state after it: t (k,)
-    s, pos (k, 3), quat (k, 4), vel (k, 6)."""
+    s, pos (k, 3), quat (k, 4), vel (k, 6), the bed's load on it (k,) N."""
     from wiregrasp_batch.physics import lift_kernels as lift
 
     k = len(pos)
     names["qpos"].assign(np.concatenate([pos, quat], axis=1).astype(np.float32))
     names["qvel"].assign(np.asarray(vel, np.float32))
+    names["bed_load"].assign(np.asarray(bed, np.float32))
     names["time"].assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
     if overflow is not None:
         names["overflow"].assign(np.asarray(overflow, np.int32))

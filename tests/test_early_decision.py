@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import kernel_names, kernel_step, world_state
+from helpers import bed_load, kernel_names, kernel_step, world_state
 
 from wiregrasp_batch.physics.state import NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker
@@ -31,7 +31,7 @@ VPE = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_
                     fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, t_end_s=0.3,
                     steady_steps=100, steady_window_s=100 * DT, steady_drift_m=1e-5,
                     steady_rot_rad=math.radians(0.01), steady_speed_m_s=1e-3,
-                    steady_spin_rad_s=math.radians(1.0), timestep_s=DT)
+                    steady_spin_rad_s=math.radians(1.0), timestep_s=DT, never_m=0.0101)
 KINDS = ("steady", "sinks 1 mm/s", "turns 1 deg/s", "jitters 5 mm/s", "slides 1 mm/s sideways",
          "spins", "near the tilt limit, turning 0.1 deg/s", "left on the bed", "noisy steady")
 
@@ -65,8 +65,9 @@ def lifts(nstep=600, vp=VPE, seed=0):
 def track(vp, t, pos, quat, vel, bounds=None):
     tr = VerdictTracker(len(pos), vp, np.zeros(len(pos)))
     bounds = bounds or [0, len(t)]
+    bed = bed_load(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b])
+        tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], None, bed[:, a:b])
     return tr
 
 
@@ -78,7 +79,7 @@ def test_only_a_steady_lift_is_decided_and_in_any_chunking():
     t, pos, quat, vel = lifts()
     ref = track(VPE, t, pos, quat, vel)
     assert ref.steady.tolist() == [True] + [False] * 7 + [True]
-    picked = VPE.settle_s + (VPE.pickup_m + VPE.slack_m) / VPE.lift_speed_m_s  # on the tips
+    picked = VPE.settle_s + (VPE.clear_m + VPE.slack_m) / VPE.lift_speed_m_s  # on the tips
     assert np.allclose(ref.t_decided[[0, 8]], picked + VPE.steady_window_s, atol=2 * DT)
     assert ref.code[7] == FALL and ref.code[6] == TILT  # left on the bed; crossed 10 degrees
     assert np.all(ref.code[[1, 2, 3, 4, 5]] == UNDECIDED)  # never proven, never failed: run on
@@ -126,11 +127,12 @@ def kernel_run(vp, t, pos, quat, vel):
     wp = pytest.importorskip("warp")
 
     k, n = pos.shape[:2]
+    bed = bed_load(pos)
     with wp.ScopedDevice("cpu"):
         names = kernel_names(vp, k, n)
         after = []
         for s in range(n):
-            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s])
+            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s], bed[:, s])
             after.append((names["time"].numpy().copy(), names["qpos"].numpy()[:, 2].copy(),
                           world_state(names["world"])["step"]))
         return world_state(names["world"]), after
@@ -354,25 +356,31 @@ def test_settling_once_gives_the_bits_of_settling_each_world(backend):
 def test_a_part_that_moves_while_settling_settles_in_every_world(backend):
     """The settled state stands for every world only if the part moved less than half the tip
     gap while settling. The box at rest: one world's state, its references those of every
-    world. The rig tilted by 0.05 rad on a slippery bed (friction 0.02): the box slides while
-    settling, so every world settles on its own, with a note."""
+    world. The rig tilted by 0.05 rad on a slippery bed (friction 0.02): in powder the box is
+    held where it was printed, on a bare plate it slides while settling, so every world
+    settles on its own, with a note."""
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
     from helpers import box_scene
 
     from wiregrasp_batch.physics import backends
 
-    poses, cfg, mjm, info, vp = box_scene(backend)
     device = None if backend == "mujoco" else "cpu"
-    notes = []
-    live = backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes)
-    assert live is not None and not notes
-    assert live.step.tolist() == [int(round(cfg.sim.settle_s / cfg.sim.timestep_s))]
-    assert abs(live.qpos[0, 2]) < 1e-6 and abs(live.ref_z[0] - live.qpos[0, 2]) < 1e-6
-    mjm.opt.gravity[:] = (9.81 * math.sin(0.05), 0.0, -9.81 * math.cos(0.05))
-    mjm.geom_friction[:, 0] = 0.02
-    assert backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes) is None
-    assert len(notes) == 1 and "every world settles on its own" in notes[0]
+    for bed in ("powder", "plate"):
+        poses, cfg, mjm, info, vp = box_scene(backend, bed)
+        notes = []
+        live = backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes)
+        assert live is not None and not notes
+        assert live.step.tolist() == [int(round(cfg.sim.settle_s / cfg.sim.timestep_s))]
+        assert abs(live.qpos[0, 2]) < 1e-6 and abs(live.ref_z[0] - live.qpos[0, 2]) < 1e-6
+        mjm.opt.gravity[:] = (9.81 * math.sin(0.05), 0.0, -9.81 * math.cos(0.05))
+        mjm.geom_friction[:, 0] = 0.02
+        live = backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes)
+        if bed == "powder":
+            assert live is not None and not notes and abs(live.qpos[0, 0]) < 0.05e-3
+        else:
+            assert live is None
+            assert len(notes) == 1 and "every world settles on its own" in notes[0]
 
 
 def test_settle_helpers():
@@ -580,9 +588,11 @@ def feed(tracker, bounds, t, pos, quat, vel):
     rise no longer fed (the backend would continue it elsewhere). Returns each world's jump
     step (-1: none)."""
     jumped = np.full(len(pos), -1)
+    bed = bed_load(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         live = np.flatnonzero(jumped < 0)
-        tracker.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], worlds=live)
+        tracker.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], None,
+                       bed[live, a:b], worlds=live)
         hit = live[tracker.jump_at[live] >= 0]
         jumped[hit] = a + tracker.jump_at[hit]
     return jumped

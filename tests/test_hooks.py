@@ -36,11 +36,12 @@ def yawed(xy, yaw):
     return xy @ np.array([[c, s], [-s, c]])
 
 
-def scene(pieces=None, z_min=None, **sim):
+def scene(pieces=None, z_min=None, bed="powder", **sim):
     part = box_part()
     pieces = pieces or [(part.vertices, part.faces.astype(np.int32))]
     z_min = float(part.bounds_m[0, 2]) if z_min is None else z_min
-    cfg = Config(sim=SimParams(**{"backend": "mujoco", "settle_s": SETTLE_S, **sim}))
+    cfg = Config(scene=SceneParams(bed=bed),
+                 sim=SimParams(**{"backend": "mujoco", "settle_s": SETTLE_S, **sim}))
     mjm, info, _ = build_scene(pieces, z_min, cfg.plan, cfg.scene, cfg.sim)
     return cfg, mjm, info, verdict_params(cfg, info)
 
@@ -258,15 +259,16 @@ def rough_box():
 
 @pytest.mark.parametrize("backend", ["mujoco", "cpu"])
 def test_a_part_resting_on_the_bed_stays_put(backend):
-    """The rough box rests on the bed, the hooks far below it: after landing it moves less
-    than 0.01 mm and turns less than 0.01 degree, its bed contacts neither come nor go, and
-    its angular velocity does not jump (its hull's near-coplanar vertices are merged, its
+    """The rough box rests bare on a plate, the hooks far below it: after landing it moves
+    less than 0.01 mm and turns less than 0.01 degree, its bed contacts neither come nor go,
+    and its angular velocity does not jump (its hull's near-coplanar vertices are merged, its
     contacts found within the contact gap)."""
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
     v, f, z_min = rough_box()
     rest_s = 1.0 if backend == "mujoco" else 0.5
-    cfg, mjm, info, vp = scene([(v, f)], z_min, lift_s=rest_s + 0.1, settle_s=rest_s + 0.05)
+    cfg, mjm, info, vp = scene([(v, f)], z_min, bed="plate", lift_s=rest_s + 0.1,
+                               settle_s=rest_s + 0.05)
     nstep = int(round(rest_s / cfg.sim.timestep_s))
     tip_dz = np.full((1, 4), -5e-3)  # the tips 5 mm lower than they start a lift
     tr = trace(backend, mjm, info, vp, nstep, MID[None], INWARD[None], tip_dz)[0]
@@ -282,9 +284,10 @@ def test_a_part_resting_on_the_bed_stays_put(backend):
 
 def test_without_hull_merging_and_contact_gap_the_resting_contacts_chatter():
     """What the two are for, on MuJoCo C: the same rough box with ``hull_tolerance_mm`` and
-    ``contact_gap_mm`` 0 loses and finds its bed contacts over and over, kicked every time."""
+    ``contact_gap_mm`` 0, bare on a plate, loses and finds its bed contacts over and over,
+    kicked every time."""
     v, f, z_min = rough_box()
-    cfg = Config(scene=SceneParams(hull_tolerance_mm=0.0, contact_gap_mm=0.0),
+    cfg = Config(scene=SceneParams(hull_tolerance_mm=0.0, contact_gap_mm=0.0, bed="plate"),
                  sim=SimParams(backend="mujoco", settle_s=1.05, lift_s=1.1))
     mjm, info, _ = build_scene([(v, f)], z_min, cfg.plan, cfg.scene, cfg.sim)
     vp = verdict_params(cfg, info)

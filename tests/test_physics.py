@@ -148,7 +148,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
     res = b.run(cfg.sim.nstep, handover_live=handover_live)
     assert b.live is not None and len(b.live.worlds) <= handover_live
-    assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep // 2))  # each world's
+    assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep))  # each world's
     if handover_live == 1:
         assert b.live.worlds.tolist() == [0]
     res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
@@ -175,7 +175,8 @@ def test_batch_stops_once_every_verdict_is_decided():
         b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", 64, 192, retire=retire)
         out[retire] = (b.run(cfg.sim.nstep), b.steps_done)
     (a, na), (k, nk) = out[True], out[False]
-    assert nk == cfg.sim.nstep and na < cfg.sim.nstep // 2
+    last = int(round(a.t_fail_s.max() / cfg.sim.timestep_s))  # the step the last one failed at
+    assert nk == cfg.sim.nstep and last <= na <= last + 2 < nk
     assert np.all(a.code != SUCCESS) and np.array_equal(a.code, k.code)
     assert np.allclose(a.t_fail_s, k.t_fail_s) and np.allclose(a.max_tilt_rad, k.max_tilt_rad)
 

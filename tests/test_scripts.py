@@ -164,7 +164,7 @@ def test_model_cost_times_variants_side_by_side(tmp_path, monkeypatch):
     res = json.loads((tmp_path / "c.json").read_text())["results"]
     assert set(res) == {"default", "soft"}
     for r in res.values():
-        assert r["nv"] == 10  # the free part and four hook slides
+        assert r["nv"] == 11  # the free part, four hook slides, the powder's carrier
         assert len(r["all"]["warp_world_steps_per_s@2"]) == 2
         assert r["median"]["mujoco_world_steps_per_cpu_s@2"] > 0
     assert res["default"]["ratio_to_default"]["mujoco_world_steps_per_s@2"] == 1.0

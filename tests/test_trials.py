@@ -291,14 +291,16 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     c = rank(prep, nominal, config("mujoco", trials=4), every=True)
     ra, rc = a.validation.result, c.validation.result
     assert np.mean(ra.code == rc.code) >= 0.9
-    # Where both lifted the part, its drop follows each world's tip gaps alike, while it
-    # differs between trials by far more. Within 0.03 mm: the largest drop is the pick-up, an
-    # impact at the lift speed (the hooks move), whose peak the two backends' collision codes
-    # (float32 against float64, their own contact points) resolve a few micrometres apart.
+    # Where both lifted the part, how far the wires closed in before carrying it follows each
+    # world's tip gaps alike, while it differs between trials by far more; so does its drop
+    # after the pick-up, as it settles onto the last tip. Within 0.03 and 0.05 mm: the pick-up
+    # is an impact at the lift speed (the hooks move), whose peak the two backends' collision
+    # codes (float32 against float64, their own contact points) resolve a few micrometres apart.
     both = (ra.code == SUCCESS) & (rc.code == SUCCESS)
     assert both.sum() >= 4
-    assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=3e-5)
-    assert np.ptp(rc.max_slip_m[both]) > 1e-4
+    assert np.allclose(ra.pickup_height_m[both], rc.pickup_height_m[both], atol=3e-5)
+    assert np.ptp(rc.pickup_height_m[both]) > 1e-4
+    assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=5e-5)
 
 
 # --- commands ------------------------------------------------------------------------------
@@ -329,10 +331,13 @@ def test_validate_ranks_every_given_grasp_failing_ones_included(tmp_path, capsys
     assert combos[0]["successes"] == 0 and combos[2]["successes"] == 4
     for c in combos:
         assert c["p_lower"] <= c["success_probability"] <= c["p_upper"]
-    assert [e["grasp"] for e in doc["ranking"]] == [2, 1]  # the 2 best (--ranking-size)
-    assert doc["best"]["grasp"] == 2 and doc["summary"]["ranking"]["n_ranked"] == 3
+    # the 2 best (--ranking-size): the two that lift the box, 4 of 4 each, in margin order
+    ranked = [e["grasp"] for e in doc["ranking"]]
+    assert sorted(ranked) == [1, 2] and doc["ranking"][0]["margin"] >= doc["ranking"][1]["margin"]
+    best = ranked[0]
+    assert doc["best"]["grasp"] == best and doc["summary"]["ranking"]["n_ranked"] == 3
     assert "robust successes (lower bound >= 0.9)  0 of 3 ranked" in printed
-    assert ("no grasp reached robust within the budget; best p_lower = 0.51 (grasp 2, 4/4 "
+    assert (f"no grasp reached robust within the budget; best p_lower = 0.51 (grasp {best}, 4/4 "
             "trials; --fixed-trials: 4 trials give at most 0.51, --trials 35 can reach 0.9)"
             in printed)
     header = (out / "combinations.csv").read_text().splitlines()[0].split(",")

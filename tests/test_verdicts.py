@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import kernel_names, kernel_step, world_state
+from helpers import bed_load, kernel_names, kernel_step, world_state
 
 from wiregrasp_batch.physics.state import NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker
@@ -25,12 +25,13 @@ from wiregrasp_batch.physics.verdicts import (
 )
 
 VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
-                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0)
+                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, never_m=0.0101)
 
 
 def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
     """Random mixes of following the wires, sliding, tilting, blowing up (NaN or fast, also
-    while settling), being thrown up, and noise; penetrations with a few NaN."""
+    while settling), being thrown up, never picked up (the bed keeps its load), and noise;
+    penetrations with a few NaN; the bed's load (1 N on the bed, 0 once lifted)."""
     rng = np.random.default_rng(seed)
     t = (np.arange(nstep) + 1) * dt
     rise = wire_rise(t, VP)
@@ -58,22 +59,25 @@ def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
     quat = np.concatenate([np.cos(ang / 2)[..., None], np.sin(ang / 2)[..., None] * axis], 2)
     pen = np.abs(rng.normal(0, 3e-5, (nworld, nstep, 2)))
     pen[rng.random((nworld, nstep)) < 0.001] = np.nan
-    return t, pos, quat, vel, pen
+    bed = bed_load(pos)
+    bed[6::7] = 1.0  # hooks that never get under the part
+    return t, pos, quat, vel, pen, bed
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
-    t, pos, quat, vel, pen = trajectories(seed=seed)
+    t, pos, quat, vel, pen, bed = trajectories(seed=seed)
     nw = pos.shape[0]
     ref = StepwiseTracker(nw, VP, np.zeros(nw))
-    ref.update(t, pos, quat, vel, pen)
+    ref.update(t, pos, quat, vel, pen, bed)
     assert set(np.unique(ref.code)) == {UNDECIDED, FALL, TILT, UNSTABLE}  # every rule fires
+    assert (ref.t_pickup[6::7] < 0).all() and (ref.code[6::7] != UNDECIDED).all()
     rng = np.random.default_rng(seed)
     cuts = np.sort(rng.choice(np.arange(1, len(t)), 9, replace=False))
     for bounds in ([0, len(t)], [0, *cuts, len(t)], [0, 99, 100, 101, len(t)]):
         tr = VerdictTracker(nw, VP, np.zeros(nw))
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b])
+            tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b], bed[:, a:b])
         for name in NAMES:  # every field of the per-world state
             assert np.array_equal(getattr(tr, name), getattr(ref, name), equal_nan=True), name
 
@@ -81,25 +85,25 @@ def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
 def test_tracker_updates_only_the_worlds_it_is_given():
     """``worlds=``: rows of a subset (as MuJoCo C rolls out only undecided worlds) give the
     same state as the full arrays; the other worlds are untouched."""
-    t, pos, quat, vel, pen = trajectories(seed=4)
+    t, pos, quat, vel, pen, bed = trajectories(seed=4)
     nw = pos.shape[0]
     full = VerdictTracker(nw, VP, np.zeros(nw))
-    full.update(t, pos, quat, vel, pen)
+    full.update(t, pos, quat, vel, pen, bed)
     sub = np.arange(0, nw, 3)
     part = VerdictTracker(nw, VP, np.zeros(nw))
     part.update(t[:200], pos[sub, :200], quat[sub, :200], vel[sub, :200], pen[sub, :200],
-                worlds=sub)
+                bed[sub, :200], worlds=sub)
     part.update(t[200:], pos[sub, 200:], quat[sub, 200:], vel[sub, 200:], pen[sub, 200:],
-                worlds=sub)
+                bed[sub, 200:], worlds=sub)
     others = np.setdiff1d(np.arange(nw), sub)
     fresh = VerdictTracker(nw, VP, np.zeros(nw))
     assert fresh.code.tolist() == [UNDECIDED] * nw
-    for name in ("code", "t_fail", "max_tilt", "max_slip", "rise", "pen_wire"):
+    for name in ("code", "t_fail", "max_tilt", "max_slip", "rise", "pen_wire", "t_pickup"):
         a, b = getattr(part, name), getattr(full, name)
         assert np.array_equal(a[sub], b[sub], equal_nan=True), name
         # never touched: still at the reset value (zero, the code undecided)
         assert np.array_equal(a[others], getattr(fresh, name)[others]), name
-        assert name == "code" or not np.any(a[others]), name
+        assert name in ("code", "t_pickup") or not np.any(a[others]), name
 
 
 def test_lean_and_yaw_split_a_rotation_about_the_vertical():
@@ -129,7 +133,7 @@ def test_lean_and_yaw_split_a_rotation_about_the_vertical():
 
 def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
     """Part trajectories: follows the wires, slips, tilts, blows up, never lifted, noisy,
-    thrown up off the wires."""
+    thrown up off the wires; and the bed's load on them."""
     rng = np.random.default_rng(seed)
     t = (np.arange(nstep) + 1) * dt
     rise = np.clip(VP.lift_speed_m_s * (t - VP.settle_s), 0, VP.lift_height_m)
@@ -147,7 +151,7 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
     pos[4, :, 2] = 0.005  # never lifted
     pos[5] += rng.normal(0, 1e-5, pos[5].shape)
     pos[6, 250:, 2] += np.linspace(0, 0.03, nstep - 250)  # flies 30 mm up, slower than 20 m/s
-    return t, pos, quat, vel
+    return t, pos, quat, vel, bed_load(pos)
 
 
 def test_verdict_kernel_matches_numpy_reference():
@@ -155,15 +159,15 @@ def test_verdict_kernel_matches_numpy_reference():
     from wiregrasp_batch.physics import lift_kernels as lift
     from wiregrasp_batch.physics import state
 
-    t, pos, quat, vel = synthetic()
+    t, pos, quat, vel, bed = synthetic()
     nworld, nstep = pos.shape[:2]
     ref = VerdictTracker(nworld, VP, np.zeros(nworld))
-    ref.update(t, pos, quat, vel)
+    ref.update(t, pos, quat, vel, None, bed)
     with wp.ScopedDevice("cpu"):
         names = kernel_names(VP, nworld, nstep)
         for s in range(nstep):
             # world 4 overflows from the start; world 1 only at the last step, after its fall
-            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s],
+            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s], bed[:, s],
                         [0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0])
         k = world_state(names["world"])
         t_end = float(t[-1])
@@ -197,6 +201,9 @@ def test_verdict_kernel_matches_numpy_reference():
     assert np.allclose(k["rise"], ref.rise, atol=2e-6)
     fail = ref.code != UNDECIDED
     assert np.allclose(k["t_fail"][fail], ref.t_fail[fail], atol=1e-6)
+    assert np.allclose(k["t_pickup"], ref.t_pickup, atol=1e-6)
+    assert np.allclose(k["pickup_height"], ref.pickup_height, atol=2e-6)
+    assert np.allclose(k["fail_speed"], ref.fail_speed, rtol=1e-4, atol=1e-6)
     ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
                                  untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
     assert np.array_equal(res["code"], ref_code)
@@ -205,12 +212,17 @@ def test_verdict_kernel_matches_numpy_reference():
     assert counts.tolist() == np.bincount(ref_code, minlength=4).tolist()
 
 
-def test_not_lifted_is_a_fall_in_the_reference():
-    t, pos, quat, vel = synthetic()
+def test_a_part_never_picked_up_is_a_fall_once_no_tip_can_reach_under_it():
+    """World 4 stays on the bed, its load never taken: it is a fall once the hooks rose by
+    ``never_m``, at the hooks' speed; the others were picked up as they left the bed."""
+    t, pos, quat, vel, bed = synthetic()
     ref = VerdictTracker(len(pos), VP, np.zeros(len(pos)))
-    # World 4 stays on the bed: its slip passes the threshold once the hooks are 5.5 mm up.
-    ref.update(t, pos, quat, vel)
-    assert ref.code[4] == FALL
+    ref.update(t, pos, quat, vel, None, bed)
+    assert ref.code[4] == FALL and ref.t_pickup[4] == -1
+    assert wire_rise(ref.t_fail[4], VP) == pytest.approx(VP.never_m, abs=VP.lift_speed_m_s * 6e-4)
+    assert ref.fail_speed[4, 1] == pytest.approx(VP.lift_speed_m_s)
+    lifted = [0, 1, 2, 5]
+    assert np.all(ref.t_pickup[lifted] > VP.settle_s)
 
 
 @pytest.mark.parametrize("height_m, ramp_s", [(0.8, 0.1), (0.02, 0.1), (0.005, 0.1), (0.8, 0.0)])

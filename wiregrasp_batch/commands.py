@@ -300,7 +300,8 @@ def _export_run(a, config: Config, prep, result, out: str) -> None:
     n_quads = len(prep.plan.quadruples)
     val = result.validation
     for k in a.export_grasp:
-        best = None if val is None or k != "best" else choose_best(val, result.ranking)
+        best = (None if val is None or k != "best"
+                else choose_best(val, result.ranking, config.sim))
         if best is not None:
             paths = export_poses(out, prep.part, config.plan, config.scene, prep.poses,
                                  best, "best", int(prep.ids[best]))

@@ -19,6 +19,7 @@ UNITS = ("auto", "mm", "m", "in")
 ORIENTATIONS = ("as-is", "flat")
 DILATIONS = ("exact", "iterative")
 BODIES = ("split", "merged")
+BEDS = ("powder", "plate")
 
 TIP_REACH_MM = 3.0
 """How far the default bent tip reaches under the part beyond the offset contour, mm: the
@@ -246,6 +247,14 @@ class SceneParams:
         a few steps, kicks of 0.06-0.3 rad/s). 0.05 mm, 1/16 of the wire's thickness, keeps
         every contact of the shipped parts steady at rest and while carried (docs/performance.md,
         "Contacts"); contacts that do not touch cost contact slots, not constraint rows.
+    bed : str
+        What the part rests in before the hooks take it. 'powder' (the printer's build box, the
+        paper's setting): the loose powder around the part holds it in its printed pose,
+        neither tipping nor sliding (its orientation and its position in the plane pinned, its
+        height free, resting on the bed below), until the tips carry ``SimParams.pickup_share``
+        of its weight; then it is released and free. 'plate': the part lies bare on a plate or
+        tray and rests in whatever pose it settles to (``--orientation flat`` puts it on its
+        largest stable face); a part that still moves while settling gets a note.
     """
 
     coacd_threshold: float = option(0.05, "CoACD concavity threshold (smaller: more pieces)")
@@ -262,8 +271,12 @@ class SceneParams:
                                             "are merged, mm (0: as decomposed)")
     contact_gap_mm: float = option(0.05, "contacts with bed and wires are looked for this "
                                          "far apart and act once touching, mm")
+    bed: str = option("powder", "powder: the part is held in its printed pose until the tips "
+                                "carry it (the printer's build box); plate: it rests bare on "
+                                "a plate in the pose it settles to", choices=BEDS)
 
     def __post_init__(self):
+        _one_of(self, "bed")
         _check(self, "coacd_threshold", 0.01 <= self.coacd_threshold <= 1.0,
                f"must be between 0.01 and 1, got {self.coacd_threshold}")
         _between(self, "max_hull_vertices", 4, 256)
@@ -303,11 +316,24 @@ class SimParams:
     lift_s : float
         Simulated seconds in all (settle + rise + hold), s.
     fall_threshold_mm : float
-        Slip of the part relative to the mean wire height that counts as a fall, mm.
+        Drop of the part relative to the mean wire height after the pick-up that counts as a
+        fall, mm.
+    pickup_share : float
+        Share of the part's resting weight the tips must carry for it to count as picked up:
+        the bed's load on it has fallen to ``1 - pickup_share`` of what it was at the end of
+        settling. Falls are measured from there; in powder the part is released there.
     tilt_threshold_deg : float
         Rotation from the initial orientation that counts as a tilt, degrees.
     max_speed_m_s : float
         Any body speed above this marks the world unstable (runaway), m/s.
+    marginal_tilt_deg, marginal_slip_mm : float
+        A success whose largest tilt came within this of the tilt threshold (degrees), or
+        whose largest drop since the pick-up within this of the fall threshold (mm), is
+        marginal (``physics/marginal.py``).
+    marginal_spin_deg_s, marginal_drop_mm_s : float
+        A tilt that crossed its threshold turning slower than this (degrees/s), a fall after
+        the pick-up that crossed it sliding down slower than this relative to the wires
+        (mm/s), is marginal.
     max_worlds : int
         Most worlds stepped at once, before the memory budget: the Warp pool's size (the
         grasps stream through it), MuJoCo C's batch.
@@ -385,11 +411,21 @@ class SimParams:
                                      "brake from it to rest at the top, s (constant "
                                      "accelerations; 0: within one timestep)")
     lift_s: float = option(10.0, "simulated seconds in all (settle + rise + hold)")
-    fall_threshold_mm: float = option(5.0, "drop of the part relative to the wires that "
-                                           "counts as a fall, mm")
+    fall_threshold_mm: float = option(5.0, "drop of the part relative to the wires, once they "
+                                           "carry it, that counts as a fall, mm")
+    pickup_share: float = option(0.9, "share of the part's weight the tips must carry for it "
+                                      "to count as picked up (in powder: released)")
     tilt_threshold_deg: float = option(10.0, "rotation from the settled orientation that "
                                              "counts as a tilt, degrees")
     max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s")
+    marginal_tilt_deg: float = option(1.0, "a success whose tilt came this near the tilt "
+                                           "threshold is marginal, degrees")
+    marginal_slip_mm: float = option(1.0, "a success whose drop came this near the fall "
+                                          "threshold is marginal, mm")
+    marginal_spin_deg_s: float = option(10.0, "a tilt that crossed its threshold turning slower "
+                                              "than this is marginal, degrees/s")
+    marginal_drop_mm_s: float = option(10.0, "a fall that crossed its threshold sliding slower "
+                                             "than this is marginal, mm/s")
     max_worlds: int = option(16384, "most worlds stepped at once (the Warp pool's size)")
     max_combinations: int | None = option(None, "validate a reproducible random subset of "
                                                 "this many quadruples (default: all)")
@@ -441,8 +477,13 @@ class SimParams:
         _check(self, "lift_s", self.lift_s > self.settle_s,
                f"must be longer than {flag_of(SimParams, 'settle_s')}")
         _between(self, "fall_threshold_mm", 0.01, 1000.0)
+        _between(self, "pickup_share", 0.01, 1.0)
         _between(self, "tilt_threshold_deg", 0.01, 180.0)
         _between(self, "max_speed_m_s", 0.01, 1e4)
+        _between(self, "marginal_tilt_deg", 0.0, self.tilt_threshold_deg)
+        _between(self, "marginal_slip_mm", 0.0, self.fall_threshold_mm)
+        _between(self, "marginal_spin_deg_s", 0.0, 1e5)
+        _between(self, "marginal_drop_mm_s", 0.0, 1e5)
         _between(self, "max_worlds", 1, 1 << 22)
         _between(self, "cpu_tail_worlds", 0, 1 << 22)
         if self.gpu_min_worlds is not None:
@@ -618,7 +659,10 @@ class TrialParams:
 #    shells joined), copies of a body moved from its first, refined samples on toothed rims;
 #    the ranking races its grasps (trials per grasp differ), combinations carry their grasp
 #    number (the plan's quadruple index) and their worst successful trial's tilt and slip.
-RESULTS_VERSION = 7
+# 8: the part rests in powder by default (held in its printed pose until the tips carry it;
+#    --bed plate: bare), falls measured from the pick-up and "never picked up", the pick-up's
+#    time and height, the failures' speeds and marginal verdicts per combination.
+RESULTS_VERSION = 8
 
 
 @dataclass(frozen=True)

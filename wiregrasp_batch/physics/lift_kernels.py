@@ -53,6 +53,10 @@ PEN_WIRE = wp.constant(state.ROW["pen_wire"])
 PEN_BED = wp.constant(state.ROW["pen_bed"])
 REF_REL = wp.constant(state.ROW["ref_rel"])
 REF_Z = wp.constant(state.ROW["ref_z"])
+REF_BED = wp.constant(state.ROW["ref_bed"])
+T_PICKUP = wp.constant(state.ROW["t_pickup"])
+PICKUP_HEIGHT = wp.constant(state.ROW["pickup_height"])
+FAIL_SPEED = wp.constant(state.ROW["fail_speed"])
 WIRE_Z0 = wp.constant(state.ROW["wire_z0"])
 MAX_LEAN_YAW = wp.constant(state.ROW["max_lean_yaw"])
 WIN_POS = wp.constant(state.ROW["win_pos"])
@@ -243,28 +247,18 @@ def _trusted(x: wp.vec3, q: wp.vec4, v: wp.vec3, w: wp.vec3, max_speed_m_s: floa
 
 
 @wp.func
-def _failure(up: float, slip: float, ang: float, fall_m: float, tilt_rad: float) -> int:
+def _failure(up: float, slip: float, never: bool, ang: float, fall_m: float,
+             tilt_rad: float) -> int:
     """The failure code of a judged step: thrown above the wires (not physical: unstable),
-    dropped below them, or turned too far; UNDECIDED if none."""
+    dropped below them since the pick-up or never picked up, or turned too far; UNDECIDED if
+    none."""
     if up > fall_m:
         return UNSTABLE
-    if slip > fall_m:
+    if slip > fall_m or never:
         return FALL
     if ang > tilt_rad:
         return TILT
     return UNDECIDED
-
-
-@wp.func
-def _against_reference(t: float, x: wp.vec3, q: wp.vec4, wire_z0: float, ref_rel: float,
-                       ref_quat: wp.vec4, settle_s: float, speed: float, height: float,
-                       ramp: float, slack_m: float):
-    """A judged step against the settled reference: the part's height relative to the wires
-    (m), its slip below them beyond the tip gap (m), its rise above them (m), its rotation
-    (rad)."""
-    rel = x[2] - (wire_z0 + _rise(t, settle_s, speed, height, ramp))
-    slip = wp.max(ref_rel - rel - slack_m, 0.0)
-    return rel, slip, rel - ref_rel, _angle(q, ref_quat)
 
 
 @wp.func
@@ -342,9 +336,12 @@ def _next_window(what: int, n: int, m: wp.vec4, win_pos: wp.vec3, win_quat: wp.v
 
 
 @wp.func
-def _fail(worldid: int, code: int, t: float, world_out: World):
+def _fail(worldid: int, code: int, t: float, speeds: wp.vec2, world_out: World):
+    """A world fails with ``code`` at time t, at ``speeds`` (angular, downwards relative to
+    the hooks: verdicts.failure_speeds)."""
     world_out.ints[CODE, worldid] = code
     world_out.floats[T_FAIL, worldid] = t
+    world_out.vec2s[FAIL_SPEED, worldid] = speeds
 
 
 @wp.func
@@ -404,23 +401,27 @@ def park_failed(
     # Model:
     part_qposadr: int,
     part_dofadr: int,
+    powder_eq: int,
     # World state in:
     world_in: World,
     # Data out:
     qpos_out: wp.array2d(dtype=float),
     qvel_out: wp.array2d(dtype=float),
+    eq_active_out: wp.array2d(dtype=bool),
 ):
     """Retire a world whose verdict is decided (failed, proven steady by the early success
     rule, or at the end of its lift): its part is parked at rest at PARK_Z_M.
 
     Its verdict and metrics are frozen at the decision (``judge_step`` returns early), so
-    nothing it does from here on is read; parked, it has no contacts and no constraint rows,
-    so it costs the batch's collision and solver loops (which run to the slowest world)
-    nothing. Launched before each ``mjw.step``.
+    nothing it does from here on is read; parked, it has no contacts and no constraint rows
+    (the powder's weld, if still on, is released), so it costs the batch's collision and
+    solver loops (which run to the slowest world) nothing. Launched before each ``mjw.step``.
     """
     worldid = wp.tid()
     if _undecided(world_in, worldid):
         return
+    if powder_eq >= 0:
+        eq_active_out[worldid, powder_eq] = False
     qpos_out[worldid, part_qposadr + 2] = PARK_Z_M
     for i in range(6):
         qvel_out[worldid, part_dofadr + i] = 0.0
@@ -457,9 +458,44 @@ def max_penetration(
         wp.atomic_max(world_out.floats, PEN_WIRE, worldid, depth)
 
 
+@wp.kernel
+def bed_load(
+    # Model:
+    bed_geom: int,
+    # Data in:
+    nacon_in: wp.array(dtype=int),
+    contact_geom_in: wp.array(dtype=wp.vec2i),
+    contact_worldid_in: wp.array(dtype=int),
+    contact_efc_address_in: wp.array2d(dtype=int),
+    efc_force_in: wp.array2d(dtype=float),
+    # World state in:
+    world_in: World,
+    # Out (per world, summed: kernel judge_step reads it and clears it for the next step):
+    bed_load_out: wp.array(dtype=float),
+):
+    """The bed's load on the part per undecided world, N: the normal force of its contacts
+    with the bed (the first constraint row of an elliptic-cone contact; a contact in the gap,
+    not yet touching, has none), as MuJoCo C's netforce contact sensor ``scene.BED_LOAD_SENSOR``
+    gives it (the bed is a plane, its normal vertical). Launched after ``mjw.step``: the forces
+    of the step just taken."""
+    conid = wp.tid()
+    if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
+        return
+    worldid = contact_worldid_in[conid]
+    if not _undecided(world_in, worldid):
+        return
+    g = contact_geom_in[conid]
+    if g[0] != bed_geom and g[1] != bed_geom:
+        return
+    adr = contact_efc_address_in[conid, 0]
+    if adr < 0 or adr >= efc_force_in.shape[1]:
+        return
+    wp.atomic_add(bed_load_out, worldid, efc_force_in[worldid, adr])
+
+
 @wp.func
 def _window(worldid: int, count: int, t: float, x: wp.vec3, q: wp.vec4, v: wp.vec3, w: wp.vec3,
-            rel: float, slip: float, up: float, ang: float, rise: float, settle_s: float,
+            rel: float, slip: float, up: float, ang: float, clear: bool, settle_s: float,
             lift_speed_m_s: float, lift_height_m: float, lift_ramp_s: float, slack_m: float,
             fall_m: float,
             tilt_rad: float, t_end_s: float, steady_steps: int, steady_window_s: float,
@@ -471,8 +507,8 @@ def _window(worldid: int, count: int, t: float, x: wp.vec3, q: wp.vec4, v: wp.ve
     (``_KEEP`` ... ``_JUMP``).
 
     The window state is ``win_*``; ``steady_tol``: the rule's tolerances (height change m,
-    rotation rad, speed relative to the hooks m/s, angular speed rad/s); ``rise``: the part's
-    rise above its settled height after this step, m.
+    rotation rad, speed relative to the hooks m/s, angular speed rad/s); ``clear``: the part
+    is picked up and clear of the bed after this step (a window may open).
     """
     prel = wp.vec3(x[0], x[1], rel)  # position relative to the hooks
     vrel = wp.length(v - wp.vec3(0.0, 0.0, _hook_speed(t, settle_s, lift_speed_m_s,
@@ -485,7 +521,7 @@ def _window(worldid: int, count: int, t: float, x: wp.vec3, q: wp.vec4, v: wp.ve
     if n >= 0:  # an open window takes the step
         n += 1
         m = _widen(m, prel, q, vrel, spin, win_pos, win_quat)
-    can_open = rise >= fall_m + slack_m and _may_open(count, steady_steps, stop_step, jump_step)
+    can_open = clear and _may_open(count, steady_steps, stop_step, jump_step)
     what = _outcome(n, m, steady_tol, _proven(slip, up, ang, m, t_end_s - t, steady_window_s,
                                               fall_m, tilt_rad),
                     count, steady_steps, stop_step, jump_step, can_open)
@@ -505,6 +541,7 @@ def judge_step(
     # Model:
     part_qposadr: int,
     part_dofadr: int,
+    powder_eq: int,
     # Params (verdicts.VerdictParams; steady_steps 0: the early success rule is off):
     settle_s: float,
     lift_speed_m_s: float,
@@ -514,6 +551,8 @@ def judge_step(
     fall_m: float,
     tilt_rad: float,
     max_speed_m_s: float,
+    pickup_share: float,
+    never_m: float,
     t_end_s: float,
     steady_steps: int,
     steady_window_s: float,
@@ -527,18 +566,22 @@ def judge_step(
     qpos_in: wp.array2d(dtype=float),
     qvel_in: wp.array2d(dtype=float),
     overflow_in: wp.array(dtype=int),
+    bed_load_in: wp.array(dtype=float),
     # World state in:
     world_in: World,
-    # Data out (a world jumping over its steady rise: its time and its part's height):
+    # Data out (a world jumping over its steady rise: its time and its part's height; the
+    # powder released at the pick-up; the bed's load cleared for the next step):
     time_out: wp.array(dtype=float),
     qpos_out: wp.array2d(dtype=float),
+    eq_active_out: wp.array2d(dtype=bool),
+    bed_load_out: wp.array(dtype=float),
     # World state out:
     world_out: World,
 ):
     """One step of a world's verdict from its state after the step (verdicts.StepwiseTracker):
-    its step count; for an undecided world the failure rules and the metrics, then the early
-    success rule's window (:func:`_window`); a world undecided after its ``nstep`` steps is
-    ENDED.
+    its step count; for an undecided world the pick-up (in powder, the part released from the
+    next step on), the failure rules and the metrics, then the early success rule's window
+    (:func:`_window`); a world undecided after its ``nstep`` steps is ENDED.
 
     A world whose verdict is decided (a failure, or its finish STEADY: an early success, or
     ENDED: its steps done) is frozen: its metrics and its overflow bits are those up to the
@@ -547,6 +590,8 @@ def judge_step(
     ``jump_step``: its time and its part's height advance in place, ahead of the next step.
     """
     worldid = wp.tid()
+    bed = bed_load_in[worldid]
+    bed_load_out[worldid] = 0.0
     count = world_in.ints[STEP, worldid] + 1
     world_out.ints[STEP, worldid] = count
     if not _undecided(world_in, worldid):
@@ -555,18 +600,35 @@ def judge_step(
     t = time_in[worldid]
     x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
     if not _trusted(x, q, v, w, max_speed_m_s):
-        _fail(worldid, UNSTABLE, t, world_out)
+        _fail(worldid, UNSTABLE, t, wp.vec2(0.0), world_out)
         return
     ref_quat = world_in.vec4s[REF_QUAT, worldid]
-    rel, slip, up, ang = _against_reference(
-        t, x, q, world_in.floats[WIRE_Z0, worldid], world_in.floats[REF_REL, worldid], ref_quat,
-        settle_s, lift_speed_m_s, lift_height_m, lift_ramp_s, slack_m)
+    ref_rel = world_in.floats[REF_REL, worldid]
+    rel = x[2] - (world_in.floats[WIRE_Z0, worldid]
+                  + _rise(t, settle_s, lift_speed_m_s, lift_height_m, lift_ramp_s))
     what = _KEEP
     if t <= settle_s:  # settling: the state at its end is the reference
         world_out.floats[REF_REL, worldid] = rel
         world_out.floats[REF_Z, worldid] = x[2]
         world_out.vec4s[REF_QUAT, worldid] = q
+        world_out.floats[REF_BED, worldid] = bed
     else:
+        t_pickup = world_in.floats[T_PICKUP, worldid]
+        height = world_in.floats[PICKUP_HEIGHT, worldid]
+        if t_pickup < 0.0 and bed <= (1.0 - pickup_share) * world_in.floats[REF_BED, worldid]:
+            t_pickup = t
+            height = ref_rel - rel
+            world_out.floats[T_PICKUP, worldid] = t_pickup
+            world_out.floats[PICKUP_HEIGHT, worldid] = height
+            if powder_eq >= 0:  # the tips carry it: out of the powder
+                eq_active_out[worldid, powder_eq] = False
+        picked = t_pickup >= 0.0
+        base = ref_rel - height  # rel at the pick-up (before it: the settled one)
+        slip = wp.where(picked, wp.max(base - rel, 0.0), 0.0)
+        up = rel - base
+        never = not picked and _rise(t, settle_s, lift_speed_m_s, lift_height_m,
+                                     lift_ramp_s) > never_m
+        ang = _angle(q, ref_quat)
         world_out.floats[MAX_SLIP, worldid] = wp.max(world_in.floats[MAX_SLIP, worldid], slip)
         world_out.floats[MAX_TILT, worldid] = wp.max(world_in.floats[MAX_TILT, worldid], ang)
         ly = _lean_yaw(q, ref_quat)
@@ -575,12 +637,15 @@ def judge_step(
                                                         wp.max(m_ly[1], ly[1]))
         rise = x[2] - world_in.floats[REF_Z, worldid]
         world_out.floats[RISE, worldid] = rise
-        code = _failure(up, slip, ang, fall_m, tilt_rad)
+        code = _failure(up, slip, never, ang, fall_m, tilt_rad)
         if code != UNDECIDED:
-            _fail(worldid, code, t, world_out)
+            hook_v = _hook_speed(t, settle_s, lift_speed_m_s, lift_height_m, lift_ramp_s)
+            _fail(worldid, code, t, wp.vec2(wp.length(w), wp.max(hook_v - v[2], 0.0)),
+                  world_out)
             return
         if steady_steps > 0:
-            what = _window(worldid, count, t, x, q, v, w, rel, slip, up, ang, rise, settle_s,
+            clear = picked and rise >= fall_m + slack_m
+            what = _window(worldid, count, t, x, q, v, w, rel, slip, up, ang, clear, settle_s,
                            lift_speed_m_s, lift_height_m, lift_ramp_s, slack_m, fall_m,
                            tilt_rad, t_end_s,
                            steady_steps, steady_window_s, steady_tol, stop_step, jump_step,
@@ -690,12 +755,15 @@ def reset(
     # Model:
     nq: int,
     nv: int,
+    nbody: int,
+    powder_eq: int,
     # Start (the same for every grasp: the settled world, or the model's initial state; its
     # state one world, state.start_values):
     start_time: float,
     start_qpos_in: wp.array(dtype=float),
     start_qvel_in: wp.array(dtype=float),
     start_warmstart_in: wp.array(dtype=float),
+    start_cvel_in: wp.array(dtype=wp.spatial_vector),
     start_in: World,
     # Queue in (per grasp):
     queue_pos_in: wp.array2d(dtype=wp.vec3),
@@ -708,18 +776,21 @@ def reset(
     qpos_out: wp.array2d(dtype=float),
     qvel_out: wp.array2d(dtype=float),
     qacc_warmstart_out: wp.array2d(dtype=float),
+    cvel_out: wp.array2d(dtype=wp.spatial_vector),
     time_out: wp.array(dtype=float),
     mocap_pos_out: wp.array2d(dtype=wp.vec3),
     mocap_quat_out: wp.array2d(dtype=wp.quat),
     overflow_out: wp.array(dtype=int),
+    eq_active_out: wp.array2d(dtype=bool),
     # World state out:
     world_out: World,
 ):
     """Start the grasp ``slot_in`` in every world marked by ``collect`` (``reset_in``): the
-    part at the start state (positions, velocities, solver warm start, time), the grasp's hook
-    poses and mean wire height, its state at its start rows (step count and verdict
-    references: those of the settled world, or of the model's initial state; the rest at their
-    reset values), mujoco_warp's sticky overflow bits cleared."""
+    part at the start state (positions, velocities, solver warm start, the bodies' com-based
+    velocities, time), held by the powder if the scene has it, the grasp's hook poses and mean
+    wire height, its state at its start rows (step count and verdict references: those of the
+    settled world, or of the model's initial state; the rest at their reset values),
+    mujoco_warp's sticky overflow bits cleared."""
     worldid = wp.tid()
     if reset_in[worldid] == 0:
         return
@@ -730,11 +801,15 @@ def reset(
     for i in range(nv):
         qvel_out[worldid, i] = start_qvel_in[i]
         qacc_warmstart_out[worldid, i] = start_warmstart_in[i]
+    for b in range(nbody):  # read by mujoco_warp's weld rows before the step computes them
+        cvel_out[worldid, b] = start_cvel_in[b]
     time_out[worldid] = start_time
     for h in range(4):
         mocap_pos_out[worldid, h] = queue_pos_in[g, h]
         mocap_quat_out[worldid, h] = queue_quat_in[g, h]
     overflow_out[worldid] = 0
+    if powder_eq >= 0:
+        eq_active_out[worldid, powder_eq] = True
     _copy(start_in, 0, world_out, worldid)
     world_out.floats[WIRE_Z0, worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
                                                 + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])

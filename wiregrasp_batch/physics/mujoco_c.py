@@ -4,7 +4,11 @@ The reference in tests and the baseline in benchmarks. The hooks' bases are moca
 poses come in as (constant) controls; their slide joints' position and velocity are written
 into each rollout's start state (``drive.py``) and coast through it on their large armature, so
 a rollout never spans a change of the hooks' speed (``_groups``). Verdicts come from the NumPy
-twin of the Warp kernels (``tracker.VerdictTracker``), penetration from contact sensors. Rolled
+twin of the Warp kernels (``tracker.VerdictTracker``), penetration and the bed's load from
+contact sensors. The powder's weld (``scene.py``) is a control too (``eq_active``): a world
+picked up within a rollout is rolled out again from the rollout's start with the weld switched
+off from the step after its pick-up, the same steps up to it (MuJoCo C repeats a rollout bit for
+bit), so that its release comes at the step the rule says, as on the Warp backends. Rolled
 out in time chunks so memory stays bounded for long lifts, and so that decided worlds (failed,
 or proven steady by the early success rule) drop out of the rollout. ``settle_mujoco`` settles
 one world, whose state every world can start from. Imports mujoco where it runs, so that the
@@ -20,7 +24,7 @@ import time
 import numpy as np
 
 from wiregrasp_batch.physics.drive import drive_state, hook_force, hook_state
-from wiregrasp_batch.physics.scene import PEN_SENSORS
+from wiregrasp_batch.physics.scene import BED_LOAD_SENSOR, PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
 from wiregrasp_batch.physics.variations import host_models, tip_z
@@ -98,20 +102,23 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     d = mujoco.MjData(mjm)
     d.mocap_pos[:], d.mocap_quat[:] = pos0[0], quat[0]
     qa, da = info.part_qposadr, info.part_dofadr
-    sens = _pen_sensor_adr(mjm)
+    sens = contact_sensors(mjm)
     qpos = np.empty((1, nsettle, 7))
     qvel = np.empty((1, nsettle, 6))
     pen = np.empty((1, nsettle, 2))
+    bed = np.empty((1, nsettle))
     for s in range(nsettle):  # the hooks hold still while settling
         drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
-        pen[0, s] = -d.sensordata[sens[0]], -d.sensordata[sens[1:]].min()
+        pen[0, s], bed[0, s] = contact_readings(d.sensordata, sens)
     tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
     if nsettle:
-        tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen)
+        tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen,
+                       bed)
     live = live_state(np.zeros(1, np.int64), np.full(1, d.time), d.qpos[None].copy(),
-                      d.qvel[None].copy(), d.qacc_warmstart[None].copy(), tracker.values())
+                      d.qvel[None].copy(), d.qacc_warmstart[None].copy(), d.cvel[None].copy(),
+                      tracker.values())
     return live, int(tracker.code[0]), float(tracker.t_fail[0])
 
 
@@ -161,52 +168,89 @@ class _Ctx:
         self.mjm, self.info, self.vp, self.pos0, self.quat = mjm, info, vp, pos0, quat
         self.tracker, self.state, self.step, self.warm = tracker, state, tracker.step, warm
         self.datas, self.on_chunk = datas, on_chunk
+        # per world: the powder still holds its part (not yet picked up)
+        self.held = info.powder & (tracker.t_pickup < 0)
         # per-world models (trials): the distinct ones and each world's, else None
         self.models, self.which = models, which
         self.qa = 1 + info.part_qposadr
         self.da = 1 + mjm.nq + info.part_dofadr
-        self.sens = _pen_sensor_adr(mjm)
+        self.sens = contact_sensors(mjm)
 
 
 def _roll(r, c: _Ctx, run, n: int) -> None:
     """Roll worlds ``run`` out for ``n`` steps (their hooks' poses as mocap controls), judge
-    them and carry their state, warm start and jumps over."""
+    them and carry their state, warm start and jumps over; a part the tips picked up within the
+    rollout (still held by the powder at its start) is rolled out again, released from the
+    step after the pick-up."""
+    dt = float(c.mjm.opt.timestep)
+    t_start = (c.step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
+    before = c.warm[run]
+    traj, sd = _rollout(r, c, run, n, t_start)
+    snap = c.tracker.snapshot(run) if c.info.powder else None
+    c.tracker.update(*_chunk(c, t_start, traj, sd), worlds=run)  # counts the worlds' n steps
+    if c.info.powder:
+        at = c.tracker.pickup_at[run]
+        again = np.flatnonzero(c.held[run] & (at >= 0) & (at < n - 1))
+        if len(again):
+            rows = run[again]
+            c.tracker.restore(rows, {k: v[again] for k, v in snap.items()})
+            traj[again], sd[again] = _rollout(r, c, rows, n, t_start[again], at[again])
+            c.tracker.update(*_chunk(c, t_start[again], traj[again], sd[again]), worlds=rows)
+        c.held[run] &= c.tracker.t_pickup[run] < 0
+    if c.on_chunk is not None:
+        c.on_chunk(*_chunk(c, t_start, traj, sd), run)
+    c.warm[run] = _last_qacc(traj, c.mjm, dt, before)
+    c.state[run] = traj[:, -1]
+    _apply_jumps(c.tracker, run, traj, c.state, c.step, c.warm, before, n, c.qa, c.mjm, c.vp)
+
+
+def _rollout(r, c: _Ctx, run, n: int, t_start, release=None):
+    """One rollout of worlds ``run`` for ``n`` steps from their state; ``t_start`` (k, n) each
+    step's start time. Controls: the hooks' drive force of every step (one row for the
+    rollout where nothing changes, as between the ramps), the powder's weld (on while it holds
+    the part; ``release`` (k,): off from the step after that chunk step on), the hooks' bases'
+    poses. Returns (trajectories (k, n, nstate), sensordata (k, n, nsensor))."""
     import mujoco
 
     dt, k, nv = float(c.mjm.opt.timestep), len(run), c.mjm.nv
-    t_start = (c.step[run, None] + np.arange(n)[None, :]) * dt  # (k, n)
-    # controls: the hooks' drive force of every step (one row for the rollout where it does not
-    # change, as between the ramps), their bases' poses
     force = hook_force(hook_state(t_start, dt, c.vp)[2], c.info)  # (k, n)
-    if np.all(force == force[:, :1]):
-        force = force[:, :1]
+    held = np.broadcast_to(c.held[run, None], (k, n)).astype(np.float64)
+    if release is not None:
+        held = held * (np.arange(n)[None, :] <= np.asarray(release)[:, None])
+    if np.all(force == force[:, :1]) and np.all(held == held[:, :1]):
+        force, held = force[:, :1], held[:, :1]
     m = force.shape[1]
     qfrc = np.zeros((k, m, nv))
     da = c.info.hook_dofadr
     qfrc[:, :, da:da + 4] = force[:, :, None]
-    ctrl = np.concatenate([qfrc, np.broadcast_to(c.pos0[run].reshape(k, 1, 12), (k, m, 12)),
-                           np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, m, 16))], axis=2)
-    spec = (mujoco.mjtState.mjSTATE_QFRC_APPLIED | mujoco.mjtState.mjSTATE_MOCAP_POS
-            | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
+    # the controls in mjtState's order: applied forces, equalities' activity, mocap poses
+    parts = [qfrc]
+    spec = mujoco.mjtState.mjSTATE_QFRC_APPLIED
+    if c.mjm.neq:
+        eq = np.broadcast_to(c.mjm.eq_active0.astype(np.float64), (k, m, c.mjm.neq)).copy()
+        if c.info.powder:
+            eq[:, :, c.info.powder_eq] = held
+        parts.append(eq)
+        spec |= mujoco.mjtState.mjSTATE_EQ_ACTIVE
+    parts += [np.broadcast_to(c.pos0[run].reshape(k, 1, 12), (k, m, 12)),
+              np.broadcast_to(c.quat[run].reshape(k, 1, 16), (k, m, 16))]
+    spec |= mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
     model = c.mjm if c.models is None else [c.models[i] for i in c.which[run]]
     state = c.state[run]  # a copy: the hooks' position and velocity at the rollout's start go in
     nq = c.mjm.nq
     drive_state(state[:, 1:1 + nq], state[:, 1 + nq:1 + nq + nv], None, c.step[run], dt, c.vp,
                 c.info)
-    traj, sd = r.rollout(model, c.datas, state, ctrl, control_spec=spec, nstep=n,
-                         initial_warmstart=c.warm[run])
-    before = c.warm[run]
-    c.warm[run] = _last_qacc(traj, c.mjm, dt, before)
-    # Deepest contact per step: -dist of the bed sensor, and of the deepest hook.
-    pen = np.stack([-sd[:, :, c.sens[0]], -sd[:, :, c.sens[1:]].min(axis=2)], axis=2)
+    return r.rollout(model, c.datas, state, np.concatenate(parts, axis=2), control_spec=spec,
+                     nstep=n, initial_warmstart=c.warm[run])
+
+
+def _chunk(c: _Ctx, t_start, traj, sd):
+    """A rollout's steps as ``VerdictTracker.update`` takes them: times after each step, the
+    part's position, orientation and velocity, the deepest contacts and the bed's load."""
     qa, da = c.qa, c.da
-    chunk = (t_start + dt, traj[:, :, qa:qa + 3], traj[:, :, qa + 3:qa + 7],
-             traj[:, :, da:da + 6], pen)
-    if c.on_chunk is not None:
-        c.on_chunk(*chunk, run)
-    c.tracker.update(*chunk, worlds=run)  # counts the worlds' n steps
-    c.state[run] = traj[:, -1]
-    _apply_jumps(c.tracker, run, traj, c.state, c.step, c.warm, before, n, qa, c.mjm, c.vp)
+    pen, bed = contact_readings(sd, c.sens)
+    return (t_start + float(c.mjm.opt.timestep), traj[:, :, qa:qa + 3],
+            traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, bed)
 
 
 def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chunk,
@@ -286,10 +330,19 @@ def _last_qacc(traj, mjm, dt, prev):
     return (traj[:, -1, va:va + mjm.nv] - traj[:, -2, va:va + mjm.nv]) / dt
 
 
-def _pen_sensor_adr(mjm):
-    """sensordata addresses of the penetration sensors (scene.PEN_SENSORS: bed, 4 hooks)."""
+def contact_sensors(mjm):
+    """sensordata addresses of the contact sensors: the penetration sensors
+    (scene.PEN_SENSORS: bed, 4 hooks), then the bed's load (its vertical component)."""
     try:
-        return np.array([mjm.sensor_adr[mjm.sensor(n).id] for n in PEN_SENSORS])
+        pen = [mjm.sensor_adr[mjm.sensor(n).id] for n in PEN_SENSORS]
+        return np.array(pen + [mjm.sensor_adr[mjm.sensor(BED_LOAD_SENSOR).id] + 2])
     except KeyError as e:
-        raise ValueError("the scene has no penetration sensors (build it with "
+        raise ValueError("the scene has no contact sensors (build it with "
                          "scene.build_scene)") from e
+
+
+def contact_readings(sd, adr):
+    """From sensordata (..., nsensor): the deepest contact per step, (..., 2) m (-dist of the
+    bed sensor, and of the deepest hook), and the bed's load on the part, (...,) N."""
+    pen = np.stack([-sd[..., adr[0]], -sd[..., adr[1:5]].min(axis=-1)], axis=-1)
+    return pen, np.abs(sd[..., adr[5]])

@@ -15,6 +15,16 @@ wire-bed and wire-wire never do, so the tips start buried in the bed just under 
 The part's geoms carry the contact gap (``SceneParams.contact_gap_mm``): its contacts are found
 within that distance and act only once touching, so a resting or carried contact keeps its
 identity from step to step.
+
+**The powder** (``SceneParams.bed`` 'powder', the printer's build box): the loose powder around a
+green part holds it in its printed pose until the tips lift it out. The scene models it as a weld
+(equality ``powder``) between the part and a massless, weightless carrier on a vertical slide
+joint: the part's orientation and its position in the plane are pinned, its height is free (it
+rests on the bed, and rises when the tips carry it). The weld is active at the start; the
+backends switch it off (``eq_active``, per world) from the step after the tips carry
+``SimParams.pickup_share`` of the part's weight (``verdicts.py``, the pick-up), and the part is
+free from then on. A weld, not a per-step reset of the part's pose, so that the contact solver
+sees the powder's forces beside the tips' and the bed's. On a 'plate' there is no weld.
 """
 
 from __future__ import annotations
@@ -48,6 +58,17 @@ HOOK_ARMATURE_KG = 1e6
 SOLVER_TOLERANCE = 1e-8
 BED_TOUCH_M = 0.5e-3  # a piece whose lowest point is this close to the part's rests on the bed
 PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
+# Contact sensor parameters: data = force (1 << mjCONDATA_FORCE), reduce = netforce: the net
+# force of the bed on the part in the world frame, N (its z the bed's load on the part).
+CONTACT_SENSOR_NETFORCE = [1 << 1, 3, 1]
+BED_LOAD_SENSOR = "bed_load"
+POWDER_EQ = "powder"
+# The powder carrier's mass as a share of the part's: it rides with the part while the weld
+# holds (the part 0.1 % heavier in z), touching nothing, and falls away once released. (Gravity
+# compensation would need the passive forces the scene switches off.) The weld's rows that hold
+# the part (in the plane, its rotation) involve the part alone, so their softness is scaled by
+# the part's inertia whatever the carrier weighs.
+CARRIER_MASS_SHARE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -78,6 +99,10 @@ class SceneInfo:
         that gives the hooks the drive's acceleration is this times it (``drive.py``).
     hook_weight_n : float
         A hook's weight, N (the drive's force carries it).
+    powder_eq : int
+        Id of the powder's weld (equality ``POWDER_EQ``), -1 on a plate.
+    part_height_m : float
+        Height of the part's convex pieces, m.
     """
 
     part_body: int
@@ -95,6 +120,13 @@ class SceneInfo:
     part_mass_kg: float
     hook_inertia_kg: float = HOOK_ARMATURE_KG
     hook_weight_n: float = 0.0
+    powder_eq: int = -1
+    part_height_m: float = 0.0
+
+    @property
+    def powder(self) -> bool:
+        """Whether the part starts held by the powder (``SceneParams.bed`` 'powder')."""
+        return self.powder_eq >= 0
 
 
 def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim: SimParams,
@@ -171,20 +203,67 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
                            size=[r, 0, 0], rgba=[0.8, 0.25, 0.15, 1])
             g.fromto = fromto
             g.contype, g.conaffinity = WIRE_BITS
-    # Contact sensors for the MuJoCo C backend's penetration check (mujoco.rollout returns
-    # sensor data, not contacts): the deepest contact of the part with the bed and with each
-    # hook. The Warp backends read the contacts themselves and switch sensors off.
+    if scene.bed == "powder":
+        _add_powder(spec, pieces, scene, sim)
+    # Contact sensors for the MuJoCo C backend (mujoco.rollout returns sensor data, not
+    # contacts): the deepest contact of the part with the bed and with each hook (the
+    # penetration check), and the bed's load on the part (the pick-up). The Warp backends read
+    # the contacts themselves and switch sensors off.
     for name, reftype, ref in [("pen_bed", mujoco.mjtObj.mjOBJ_GEOM, "bed")] + [
             (f"pen_hook{h}", mujoco.mjtObj.mjOBJ_BODY, f"hook{h}") for h in range(4)]:
         spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_CONTACT,
                         objtype=mujoco.mjtObj.mjOBJ_BODY, objname="part", reftype=reftype,
                         refname=ref, intprm=CONTACT_SENSOR_MINDIST)
+    spec.add_sensor(name=BED_LOAD_SENSOR, type=mujoco.mjtSensor.mjSENS_CONTACT,
+                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname="part",
+                    reftype=mujoco.mjtObj.mjOBJ_GEOM, refname="bed",
+                    intprm=CONTACT_SENSOR_NETFORCE)
     for g in spec.geoms:
         g.solref = solref
         g.solimp = solimp
         g.margin = 0.0
         g.friction = friction
     return spec, tip_z, tip_len
+
+
+def _add_powder(spec, pieces, scene: SceneParams, sim: SimParams) -> None:
+    """The powder's hold on the part (module docstring): a light carrier on a vertical slide
+    joint, welded to the part in its printed pose."""
+    import mujoco
+
+    volume = sum(_hull_volume(v, f) for v, f in pieces)
+    mass = max(CARRIER_MASS_SHARE * scene.density_kg_m3 * volume, 1e-9)
+    carrier = spec.worldbody.add_body(name="powder", pos=[0, 0, 0], mass=mass,
+                                      inertia=[mass * 1e-4] * 3)
+    carrier.explicitinertial = True
+    carrier.add_joint(name="powder_z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1])
+    # As stiff as the contacts and as damped: the powder yields no more than the bed does.
+    spec.add_equality(name=POWDER_EQ, type=mujoco.mjtEq.mjEQ_WELD, name1="part", name2="powder",
+                      objtype=mujoco.mjtObj.mjOBJ_BODY, active=True,
+                      solref=[sim.solref_timeconst_s, sim.solref_dampratio],
+                      solimp=[0.99, 0.999, 0.0005, 0.5, 2.0],
+                      # anchor 0, relative pose's quaternion 0: taken from the initial pose,
+                      # torque scale 1
+                      data=[0.0] * 10 + [1.0, 0.0])
+
+
+def remove_powder(spec) -> None:
+    """Take the powder's weld and its carrier out of ``spec`` (if it has them), for a scene
+    stepped in a viewer, where no rule releases the part at its pick-up: it rests bare on the
+    bed there."""
+    for eq in list(spec.equalities):
+        if eq.name == POWDER_EQ:
+            spec.delete(eq)
+    for body in list(spec.worldbody.bodies):
+        if body.name == "powder":
+            spec.delete(body)
+
+
+def _hull_volume(v, f) -> float:
+    """Volume of a closed triangle mesh (a convex piece), m^3."""
+    v, f = np.asarray(v, np.float64), np.asarray(f, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
 
 
 def add_visuals(spec) -> None:
@@ -240,7 +319,7 @@ def _part_share_of_inertia(mjm) -> float:
 
 
 def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_m: float,
-                  bed_pieces: int = 0):
+                  bed_pieces: int = 0, part_height_m: float = 0.0):
     """Compile the spec; returns (MjModel, SceneInfo)."""
     mjm = spec.compile()
     mjm.opt.tolerance = SOLVER_TOLERANCE * _part_share_of_inertia(mjm)
@@ -259,8 +338,16 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
                      part_mass_kg=float(mjm.body_subtreemass[part]),
                      hook_inertia_kg=float(mjm.dof_M0[vadr[0]]),
                      hook_weight_n=float(-mjm.opt.gravity[2]
-                                         * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]))
+                                         * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]),
+                     powder_eq=_equality_id(mjm, POWDER_EQ), part_height_m=part_height_m)
     return mjm, info
+
+
+def _equality_id(mjm, name: str) -> int:
+    """Id of equality ``name``, -1 if the model has none of that name."""
+    import mujoco
+
+    return int(mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_EQUALITY, name))
 
 
 def build_scene(pieces, z_min_m, plan: PlanParams, scene: SceneParams, sim: SimParams, hook_xy=None,
@@ -268,8 +355,9 @@ def build_scene(pieces, z_min_m, plan: PlanParams, scene: SceneParams, sim: SimP
     """Build and compile. Returns (MjModel, SceneInfo, MjSpec)."""
     spec, tip_z, tip_len = build_spec(pieces, z_min_m, plan, scene, sim, hook_xy, hook_yaw)
     bed = sum(float(np.min(np.asarray(v)[:, 2])) <= z_min_m + BED_TOUCH_M for v, _ in pieces)
+    z = np.concatenate([np.asarray(v)[:, 2] for v, _ in pieces])
     mjm, info = compile_scene(spec, tip_z, tip_len, len(pieces),
-                              plan.wire_radius_m, int(bed))
+                              plan.wire_radius_m, int(bed), float(z.max() - z.min()))
     return mjm, info, spec
 
 

@@ -87,7 +87,16 @@ FIELDS = (
     Field("max_tilt", "float", result=("max_tilt_rad",),
           doc="Largest rotation from the settled orientation up to the decision, rad."),
     Field("max_slip", "float", result=("max_slip_m",),
-          doc="Largest drop below the wires beyond the tip gap up to the decision, m."),
+          doc="Largest drop below the wires since the pick-up, up to the decision, m."),
+    Field("t_pickup", "float", -1.0, result=("t_pickup_s",),
+          doc="Time of the pick-up (the tips carry the part, verdicts.py), s; -1: not picked "
+              "up (up to the decision)."),
+    Field("pickup_height", "float", result=("pickup_height_m",),
+          doc="How far the wires closed in on the part before they carried it (its height "
+              "relative to them at the end of settling less that at the pick-up), m."),
+    Field("fail_speed", "vec2", result=("fail_spin_rad_s", "fail_drop_m_s"),
+          doc="At the failure: the part's angular speed (rad/s) and its speed downwards "
+              "relative to the hooks (m/s); 0 without a failure."),
     Field("max_lean_yaw", "vec2", result=("max_lean_rad", "max_yaw_rad"),
           doc="Largest lean (tip of the vertical) and yaw (turn about it) of that rotation "
               "(verdicts.lean_yaw) up to the decision, rad."),
@@ -100,6 +109,8 @@ FIELDS = (
     Field("ref_rel", "float", from_start=True,
           doc="Height of the part relative to the wires at the end of settling, m."),
     Field("ref_z", "float", from_start=True, doc="The part's height at the end of settling, m."),
+    Field("ref_bed", "float", from_start=True,
+          doc="The bed's load on the part at the end of settling, N."),
     Field("ref_quat", "vec4", (1.0, 0.0, 0.0, 0.0), from_start=True,
           doc="The part's orientation at the end of settling (w, x, y, z)."),
     Field("overflow", "int", 0, from_start=True,

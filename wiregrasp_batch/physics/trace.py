@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.physics.drive import drive_state
-from wiregrasp_batch.physics.mujoco_c import no_autoreset
+from wiregrasp_batch.physics.mujoco_c import contact_readings, contact_sensors, no_autoreset
+from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.verdicts import VerdictParams
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -37,6 +38,9 @@ class Trace:
         Per record: ``geom`` (c, 2) int, ``dist`` (c,) m, ``force`` (c, 3) N in the contact
         frame (normal, then the two tangential components), ``frame`` (c, 3, 3) (rows: normal,
         tangents).
+    held : (n,) bool
+        Whether the powder still held the part after the step (``scene.py``; False on a
+        plate).
     """
 
     t: np.ndarray
@@ -46,6 +50,7 @@ class Trace:
     hook_z: np.ndarray
     hook_vz: np.ndarray
     contacts: list
+    held: np.ndarray
 
     def contact_count(self, geoms) -> np.ndarray:
         """(n,) int: contacts per record that touch any of ``geoms``."""
@@ -72,7 +77,9 @@ def _record_contacts(mjm, d):
 
 def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, every: int = 1,
                  tip_z=None, start=None) -> Trace:
-    """Lift one grasp on MuJoCo C for ``nstep`` steps, recording every ``every`` steps.
+    """Lift one grasp on MuJoCo C for ``nstep`` steps, recording every ``every`` steps. The
+    verdict rule follows it step by step, so that the powder releases the part at the step
+    after its pick-up, as in a batch.
 
     Parameters
     ----------
@@ -95,12 +102,21 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
         d.qpos[:], d.qvel[:] = start
     qa, da, ha, hv = info.part_qposadr, info.part_dofadr, info.hook_qposadr, info.hook_dofadr
     dt = float(mjm.opt.timestep)
-    rec = {k: [] for k in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts")}
+    rule = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
+    sens = contact_sensors(mjm)
+    rec = {k: [] for k in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts", "held")}
     for s in range(nstep):
         drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
         mujoco.mj_step(mjm, d)
+        pen, bed = contact_readings(d.sensordata[None, None], sens)
+        q = d.qpos[None, None]
+        rule.update([(s + 1) * dt], q[..., qa:qa + 3], q[..., qa + 3:qa + 7],
+                    d.qvel[None, None, da:da + 6], pen, bed)
+        if info.powder and rule.t_pickup[0] >= 0:
+            d.eq_active[info.powder_eq] = 0
         if (s + 1) % every:
             continue
+        rec["held"].append(bool(info.powder and d.eq_active[info.powder_eq]))
         rec["t"].append((s + 1) * dt)
         rec["pos"].append(d.qpos[qa:qa + 3].copy())
         rec["quat"].append(d.qpos[qa + 3:qa + 7].copy())
@@ -128,7 +144,7 @@ def trace_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ever
     k = len(hook_xy)
     qa, da, ha, hv = info.part_qposadr, info.part_dofadr, info.hook_qposadr, info.hook_dofadr
     dt = float(mjm.opt.timestep)
-    rec = [{n: [] for n in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts")}
+    rec = [{n: [] for n in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts", "held")}
            for _ in range(k)]
     force = wp.zeros(b.d.naconmax, dtype=wp.spatial_vectorf, device="cpu")
     ids = wp.array(np.arange(b.d.naconmax, dtype=np.int32), device="cpu")
@@ -146,9 +162,12 @@ def trace_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ever
         cd = b.d.contact.dist.numpy()[:nacon]
         cf = force.numpy()[:nacon, :3]
         fr = b.d.contact.frame.numpy()[:nacon]
+        held = (b.d.eq_active.numpy()[:, info.powder_eq] if info.powder
+                else np.zeros(k, bool))
         for w in range(k):
             r = rec[w]
             sel = cw == w
+            r["held"].append(bool(held[w]))
             r["t"].append(done * dt)
             r["pos"].append(qpos[w, qa:qa + 3].astype(np.float64))
             r["quat"].append(qpos[w, qa + 3:qa + 7].astype(np.float64))

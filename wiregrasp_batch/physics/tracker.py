@@ -21,6 +21,7 @@ from wiregrasp_batch.physics.verdicts import (
     UNSTABLE,
     Tracker,
     VerdictParams,
+    failure_speeds,
     may_open,
     rotation_angles,
     tilt_angle,
@@ -33,21 +34,23 @@ class VerdictTracker(Tracker):
     """Streaming verdicts over chunks of steps, vectorised (the twin of
     ``verdicts.StepwiseTracker``; parameters and attributes as ``verdicts.Tracker``)."""
 
-    def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
+    def update(self, times, pos, quat, vel, pen, bed, worlds=None) -> None:
         """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
         world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
-        (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m, optional: the step's deepest
+        (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m or None: the step's deepest
         part-bed and part-wire penetration (kernel ``max_penetration``: counted up to and
-        including the step a world is decided in). ``worlds`` (k,) int: the tracker's worlds
-        these rows are (default: all, k = nworld); the others are left as they are. Every
-        given world's ``step`` counts the chunk's steps, decided or not.
+        including the step a world is decided in); bed (k, nstep) N: the bed's load on the
+        part at each step. ``worlds`` (k,) int: the tracker's worlds these rows are (default:
+        all, k = nworld); the others are left as they are. Every given world's ``step`` counts
+        the chunk's steps, decided or not.
 
         Vectorised over the chunk's steps (the rules of ``verdicts.py``, the same bits as
         applying them one step at a time): the settling steps set the reference, then each
         world's first failing step decides it and bounds its metrics. The early success rule's
         windows run event by event (:class:`_Windows`), vectorised over the worlds.
         """
-        pos, times, worlds = self._begin(times, pos, worlds)
+        pos, times, worlds = self._begin(times, pos, bed, worlds)
+        bed = np.asarray(bed, np.float64)
         n = pos.shape[1]
         self.step[worlds] += n
         nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
@@ -56,10 +59,11 @@ class VerdictTracker(Tracker):
             for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
                 if sl.stop > sl.start:
                     self._segment(times[g, sl], pos[g, sl], quat[g, sl], vel[g, sl],
-                                  None if pen is None else pen[g, sl], settling, worlds[g],
-                                  sl.start)
+                                  None if pen is None else pen[g, sl], bed[g, sl], settling,
+                                  worlds[g], sl.start)
 
-    def _segment(self, times, pos, quat, vel, pen, settling: bool, worlds, offset) -> None:
+    def _segment(self, times, pos, quat, vel, pen, bed, settling: bool, worlds,
+                 offset) -> None:
         vp = self.vp
         n = pos.shape[1]
         r = np.flatnonzero(~self.decided()[worlds]  # not frozen
@@ -67,7 +71,7 @@ class VerdictTracker(Tracker):
         if len(r) == 0:
             return
         w = worlds[r]
-        times, pos, quat, vel = times[r], pos[r], quat[r], vel[r]
+        times, pos, quat, vel, bed = times[r], pos[r], quat[r], vel[r], bed[r]
         with np.errstate(invalid="ignore", over="ignore"):
             finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
                       & np.isfinite(vel).all(2))
@@ -80,11 +84,15 @@ class VerdictTracker(Tracker):
             fails = ~ok
         else:
             ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
-            slip = np.maximum(ref_rel[:, None] - rel - vp.slack_m, 0.0)
+            picked, height, pick = self._pickup(w, rel, bed, ok)
+            base = ref_rel[:, None] - height  # rel at the pick-up (before it: the settled one)
+            slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
+            up = rel - base
+            never = ~picked & (wire_rise(times, vp) > vp.never_m)
             ang, lean, yaw = rotation_angles(np.where(ok[..., None], quat, ref_q[:, None]),
                                              ref_q[:, None])
-            thrown = ok & (rel - ref_rel[:, None] > vp.fall_m)
-            fell = ok & (slip > vp.fall_m)
+            thrown = ok & (up > vp.fall_m)
+            fell = ok & ((slip > vp.fall_m) | never)
             tilted = ok & (ang > vp.tilt_rad)
             fails = ~ok | thrown | fell | tilted
         failed = fails.any(axis=1)
@@ -94,8 +102,8 @@ class VerdictTracker(Tracker):
         if not settling and vp.early:
             prel = np.concatenate([np.where(ok[..., None], pos[..., :2], 0.0), rel[..., None]],
                                   axis=2)  # position relative to the hooks
-            dec, jmp, by = self._windows(w, times, z, rel, prel, quat, vel, ok, slip, ang,
-                                         first)
+            dec, jmp, by = self._windows(w, times, z, prel, quat, vel, ok, slip, up, ang,
+                                         picked, first)
             jumped = jmp < n
             self.jump_at[w[jumped]] = jmp[jumped] + offset
             self.jump_by[w[jumped]] = by[jumped]
@@ -120,6 +128,8 @@ class VerdictTracker(Tracker):
             self.ref_rel[w[has]] = rel[rows, lg][has]
             self.ref_z[w[has]] = z[rows, lg][has]
             self.ref_quat[w[has]] = quat[rows, lg][has]
+            self.ref_bed[w[has]] = bed[rows, lg][has]
+            self.fail_speed[w[failed]] = 0.0
         else:
             self.max_slip[w] = np.maximum(self.max_slip[w],
                                           np.where(upto, slip, -np.inf).max(axis=1))
@@ -131,12 +141,39 @@ class VerdictTracker(Tracker):
             self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
             code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
                              [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
+            # picked up at a step the world still judged (up to its decision)
+            got = (pick < n) & (pick <= stop)
+            self.t_pickup[w[got]] = times[rows[got], pick[got]]
+            self.pickup_height[w[got]] = height[rows[got], pick[got]]
+            self.pickup_at[w[got]] = pick[got] + offset
+            judged = failed & ok[rows, fi]  # a bad state fails at no speed
+            self.fail_speed[w[judged]] = failure_speeds(
+                vel[rows[judged], fi[judged]], wire_speed(times[rows[judged], fi[judged]], vp))
         self.code[w[failed]] = code[failed]
         self.t_fail[w[failed]] = times[rows[failed], first[failed]]
         self.finish[w[steady]] = Finish.STEADY
         self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
 
-    def _windows(self, w, times, z, rel, prel, quat, vel, ok, slip, ang, first):
+    def _pickup(self, w, rel, bed, ok):
+        """The pick-up over a chunk after settling: per step (k, n) whether the world is
+        picked up by then, and the ``pickup_height`` the rules use then (0 before it); per
+        world the chunk step of a new pick-up (n if none: already picked up, or not in this
+        chunk). A step with a bad state picks nothing up (it fails the world first)."""
+        k, n = rel.shape
+        before = self.t_pickup[w] >= 0
+        load = (1.0 - self.vp.pickup_share) * self.ref_bed[w, None]
+        hit = ok & (bed <= load) & ~before[:, None]
+        has = hit.any(axis=1)
+        pick = np.where(has, hit.argmax(axis=1), n)
+        steps = np.arange(n)[None, :]
+        picked = before[:, None] | (steps >= pick[:, None])
+        rows = np.arange(k)
+        new = self.ref_rel[w] - rel[rows, np.minimum(pick, n - 1)]  # the spec's arithmetic
+        height = np.where(before[:, None], self.pickup_height[w, None],
+                          np.where(steps >= pick[:, None], new[:, None], 0.0))
+        return picked, height, pick
+
+    def _windows(self, w, times, z, prel, quat, vel, ok, slip, up, ang, picked, first):
         """The early success rule's windows over a chunk (a world's steps from its failing
         step ``first`` on are not seen). Updates the window state; returns per world the
         deciding step and the jumping step (n if none) and the steps jumped.
@@ -158,9 +195,10 @@ class VerdictTracker(Tracker):
         spin = np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2)
         tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
                         vp.steady_spin_rad_s])
-        can_open = ok & (z - self.ref_z[w, None] >= vp.pickup_m) & may_open(count, vp)
+        can_open = (ok & picked & (z - self.ref_z[w, None] >= vp.clear_m)
+                    & may_open(count, vp))
         c = _Chunk(times=times, count=count, prel=prel, quat=quat, slip=slip,
-                   up=rel - self.ref_rel[w, None], ang=ang, vrel=vrel, spin=spin,
+                   up=up, ang=ang, vrel=vrel, spin=spin,
                    limit=np.minimum(first, n), tol=tol, can_open=can_open,
                    good_open=can_open & (vrel <= tol[2]) & (spin <= tol[3]))
         st = _Windows(self.win_n[w].copy(), self.win_pos[w].copy(), self.win_quat[w].copy(),

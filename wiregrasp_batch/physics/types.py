@@ -21,6 +21,9 @@ DATA_FIELDS = (
     ("qpos", "(k, nq) float64", "Positions."),
     ("qvel", "(k, nv) float64", "Velocities."),
     ("qacc_warmstart", "(k, nv) float64", "The solver's warm start for the next step."),
+    ("cvel", "(k, nbody, 6) float64", "The bodies' com-based velocities (angular, linear) "
+                                      "after the last step: mujoco_warp's weld rows read them "
+                                      "at the next step, before it computes them anew."),
 )
 """The MuJoCo state a hand-over carries besides the verdict state: name, shape, meaning."""
 
@@ -85,11 +88,11 @@ BatchResult = dataclasses.make_dataclass(
                           "    ----------\n" + _attributes(_result_entries())})
 
 
-def live_state(worlds, time, qpos, qvel, qacc_warmstart, values: dict) -> LiveState:
+def live_state(worlds, time, qpos, qvel, qacc_warmstart, cvel, values: dict) -> LiveState:
     """A LiveState of k worlds: their indices, MuJoCo state and ``values`` (name -> (k, ...)
     array of at least every exported field)."""
     return LiveState(worlds=worlds, time=time, qpos=qpos, qvel=qvel,
-                     qacc_warmstart=qacc_warmstart,
+                     qacc_warmstart=qacc_warmstart, cvel=cvel,
                      **{f.name: values[f.name] for f in state.EXPORTED})
 
 

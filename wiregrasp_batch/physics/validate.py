@@ -65,17 +65,21 @@ class Validation:
 
 
 def verdict_params(config: Config, info) -> VerdictParams:
-    """The verdict thresholds of a run, SI units."""
+    """The verdict thresholds of a run, SI units. A part not picked up by the time the hooks
+    rose past its height, the tip gap, the tip's thickness and the fall threshold is never
+    picked up: no tip can still reach under it."""
     s = config.sim
+    slack, fall = config.scene.tip_gap_mm * 1e-3, s.fall_threshold_mm * 1e-3
     ramp = ramp_time(s.lift_ramp_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3)
     stop, jump = stop_steps(s.settle_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3,
                             s.timestep_s, s.nstep, s.steady_steps, ramp)
     return VerdictParams(settle_s=s.settle_s, lift_speed_m_s=s.lift_speed_mm_s * 1e-3,
                          lift_height_m=s.lift_height_mm * 1e-3, lift_ramp_s=ramp,
-                         slack_m=config.scene.tip_gap_mm * 1e-3,
-                         fall_m=s.fall_threshold_mm * 1e-3,
+                         slack_m=slack, fall_m=fall,
                          tilt_rad=math.radians(s.tilt_threshold_deg),
                          max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
+                         pickup_share=s.pickup_share,
+                         never_m=info.part_height_m + slack + 2.0 * info.wire_radius_m + fall,
                          steady_steps=s.steady_steps,
                          steady_window_s=s.steady_steps * s.timestep_s,
                          steady_drift_m=s.steady_drift_mm * 1e-3,

@@ -3,18 +3,31 @@ specification applied one step at a time. Pure.
 
 Per world and step, after the part has settled (t > settle_s):
 
-* **fall**: the part's height relative to the mean wire height, ``rel = z_part - z_wire``, has
-  dropped by more than ``fall_m`` below its value at the end of settling, beyond the initial
-  gap between tip and part (``slack_m``). The paper's per-step rule bounds the per-step change
-  of ``rel``; summing those changes since pick-up gives this cumulative rule, which also catches
-  a slow slide that never exceeds the per-step threshold, and a part the wires never picked up.
+* **pick-up**: the part counts as picked up at the first step where the bed carries no more than
+  ``1 - pickup_share`` of the load it carried at the end of settling (the tips, and whatever
+  else touches it, carry the rest: 90 % of its weight at the defaults); the bed's load is the
+  normal force of its contacts with the part, an input per step (``bed``). In powder
+  (``scene.py``) the part is released there. ``pickup_height``: how far the wires closed in on
+  the part before they carried it, ``ref_rel - rel`` then (the tip gap, plus the height of the
+  underside above the tips' start where it is curved or chamfered).
+* **fall**: after the pick-up, the part's height relative to the mean wire height, ``rel =
+  z_part - z_wire``, dropped by more than ``fall_m`` below its value at the pick-up (``slip``;
+  the paper's per-step differential summed since the pick-up, so a slow slide that never
+  exceeds a per-step threshold is caught too); or, not yet picked up, the hooks have risen by
+  more than ``never_m`` (the part's height plus the tip gap and the fall threshold: no tip can
+  still reach under it), **never picked up**.
 * **tilt**: the angle of R_current R_ref^T (``tilt_angle``) exceeds the threshold; R_ref is the
-  settled orientation.
+  settled orientation (in powder, the printed one).
 * **unstable**: NaN/Inf in the state, a speed above ``max_speed_m_s``, or the part thrown up:
-  ``rel`` more than ``fall_m`` *above* its settled value. Hooks rising at a steady speed can
+  ``rel`` more than ``fall_m`` *above* its value at the pick-up (before it: at the end of
+  settling). Hooks rising at a steady speed can
   carry a part or drop it, never lift it faster than themselves, so that is energy the
   simulation made up (seen with over-stiff contacts), never a success. The MuJoCo C backend
   runs with MuJoCo's auto-reset off, so a blow-up stays in the state and is seen here.
+
+A failure records how fast it came (``fail_speed``): the part's angular speed (rad/s) and its
+speed downwards relative to the hooks (m/s) at the failing step, so that a grasp that crept
+past a threshold can be told from one that toppled or dropped (``marginal.py``).
 
 The first failure decides a world: it is recorded with its time, and from then on the world is
 frozen: ``max_tilt``, ``max_slip``, its penetration and its overflow bits are those up to the
@@ -24,8 +37,8 @@ plainly fell is reported as a fall even if the tumbling part later upsets the si
 world succeeds when nothing failed and the part rose by at least half the hooks' rise.
 
 **Early success** (``VerdictParams.steady_steps`` > 0): a world is also decided, as a success,
-once it is proven steady. It must have been picked up: the part rose above its settled height by
-more than the fall threshold plus the tip gap (a part left on the bed is a fall by then). From
+once it is proven steady. It must have been picked up and be clear of the bed: the part rose
+above its settled height by more than the fall threshold plus the tip gap (``clear_m``). From
 the first such step a window of ``steady_steps`` steps opens, its first state the window's
 sample. Over the window the part's position relative to the hooks (its x, y and its height
 relative to the wires, ``rel``) and its orientation must stay within ``steady_drift_m`` and
@@ -119,6 +132,10 @@ class VerdictParams:
     max_speed_m_s: float
     t_end_s: float = 0.0
     """End of the lift, s (for the early success rule's extrapolation)."""
+    pickup_share: float = 0.9
+    """Share of the bed's load at the end of settling the tips take at the pick-up."""
+    never_m: float = np.inf
+    """The hooks' rise beyond which a part not yet picked up is a fall, m."""
     lift_ramp_s: float = 0.0
     """The time the hooks take to speed up from rest to ``lift_speed_m_s`` and to brake from it
     to rest at the top, s (constant accelerations, each over ``lift_speed_m_s * lift_ramp_s /
@@ -151,8 +168,9 @@ class VerdictParams:
         return self.steady_steps > 0
 
     @property
-    def pickup_m(self) -> float:
-        """Rise above the settled height from which a part counts as picked up, m."""
+    def clear_m(self) -> float:
+        """Rise above the settled height from which a picked-up part is clear of the bed (the
+        early success rule's windows may open), m."""
         return self.fall_m + self.slack_m
 
 
@@ -264,7 +282,7 @@ def _lean_yaw(w, ux, uy, uz):
 class Tracker(HostState):
     """What both verdict trackers keep: the per-world state (``state.FIELDS``, (nworld, ...)
     arrays; ``steady``: ``finish`` STEADY), the thresholds and the jumps of the last chunk.
-    Their ``update(times, pos, quat, vel, pen=None, worlds=None)`` folds in a chunk of steps.
+    Their ``update(times, pos, quat, vel, pen, bed, worlds=None)`` folds in a chunk of steps.
 
     Parameters
     ----------
@@ -280,6 +298,9 @@ class Tracker(HostState):
         over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
         world are not judged, and the backend continues it from its state at that step, moved
         by :func:`jump_state` (its ``step`` too).
+    pickup_at : (nworld,) int
+        After ``update``: the chunk step at which a world was picked up (-1: not in this
+        chunk); in powder the backend releases it from the next step on.
     """
 
     def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
@@ -288,15 +309,29 @@ class Tracker(HostState):
         self.wire_z0[:] = wire_z0
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
+        self.pickup_at = np.full(nworld, -1, np.int64)
 
-    def _begin(self, times, pos, worlds):
+    def _begin(self, times, pos, bed, worlds):
         """The start of ``update``: a chunk's times as (k, n) and its worlds (default all),
-        their jumps of the last chunk cleared. Returns (pos, times, worlds)."""
+        their jumps and pick-ups of the last chunk cleared. Returns (pos, times, worlds)."""
+        if bed is None:
+            raise ValueError("the verdicts need the bed's load on the part at every step")
         pos = np.asarray(pos)
         times = np.broadcast_to(np.asarray(times, np.float64), pos.shape[:2])
         worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
         self.jump_at[worlds] = -1
+        self.pickup_at[worlds] = -1
         return pos, times, worlds
+
+    def snapshot(self, worlds) -> dict:
+        """Copies of every field of ``worlds`` (indices), for :meth:`restore`."""
+        return {name: np.array(a[worlds]) for name, a in self.values().items()}
+
+    def restore(self, worlds, snap: dict) -> None:
+        """Put back the fields of ``worlds`` from a :meth:`snapshot` of them (a chunk judged
+        again, as MuJoCo C does for a part released within it)."""
+        for name, a in self.values().items():
+            a[worlds] = snap[name]
 
 
 class StepwiseTracker(Tracker):
@@ -310,25 +345,31 @@ class StepwiseTracker(Tracker):
     rule's window takes the step (:meth:`_window`). Vectorised over the worlds only.
     """
 
-    def update(self, times, pos, quat, vel, pen=None, worlds=None) -> None:
+    def update(self, times, pos, quat, vel, pen, bed, worlds=None) -> None:
         """Fold in a chunk of steps: times (nstep,) or (k, nstep) s after each step, ascending
         (per world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
-        (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m, optional: the step's deepest
-        part-bed and part-wire penetration. ``worlds`` (k,) int: the worlds these rows are
+        (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m or None: the step's deepest
+        part-bed and part-wire penetration; bed (k, nstep) N: the bed's load on the part at the
+        step (the normal force of its contacts). ``worlds`` (k,) int: the worlds these rows are
         (default: all); the others are left as they are. Every given world's ``step`` counts
         the chunk's steps, decided or not (as the Warp kernel counts them)."""
-        pos, times, worlds = self._begin(times, pos, worlds)
+        pos, times, worlds = self._begin(times, pos, bed, worlds)
+        bed = np.asarray(bed)
         for s in range(pos.shape[1]):
             self.step[worlds] += 1
             live = ~self.decided()[worlds] & (self.jump_at[worlds] < 0)
+            picked = self.t_pickup[worlds] >= 0
             jumped, by = self._step(worlds[live], times[live, s], pos[live, s], quat[live, s],
-                                    vel[live, s], None if pen is None else pen[live, s])
+                                    vel[live, s], None if pen is None else pen[live, s],
+                                    bed[live, s])
             self.jump_at[jumped], self.jump_by[jumped] = s, by
+            now = worlds[~picked & (self.t_pickup[worlds] >= 0)]
+            self.pickup_at[now] = s
 
-    def _step(self, w, t, x, q, v, pen):
+    def _step(self, w, t, x, q, v, pen, bed):
         """One step of undecided worlds ``w``: time (k,), the part's position (k, 3),
-        orientation (k, 4), velocity (k, 6) and the step's penetration (k, 2) or None.
-        Returns the worlds that jump and by how many steps."""
+        orientation (k, 4), velocity (k, 6), the step's penetration (k, 2) or None and the
+        bed's load (k,). Returns the worlds that jump and by how many steps."""
         vp = self.vp
         if pen is not None:  # the contacts of every step a world enters undecided count
             self.pen_bed[w] = np.maximum(self.pen_bed[w], pen[:, 0])
@@ -337,43 +378,51 @@ class StepwiseTracker(Tracker):
             finite = np.isfinite(x).all(1) & np.isfinite(q).all(1) & np.isfinite(v).all(1)
             speed = np.linalg.norm(np.where(finite[:, None], v[:, :3], 0.0), axis=1)
         ok = finite & (speed <= vp.max_speed_m_s)
-        self._fail(w[~ok], UNSTABLE, t[~ok])  # NaN/Inf or runaway: not trustworthy
-        w, t, x, q, v = (a[ok] for a in (w, t, x, q, v))
+        self._fail(w[~ok], UNSTABLE, t[~ok], np.zeros((np.count_nonzero(~ok), 2)))
+        w, t, x, q, v, bed = (a[ok] for a in (w, t, x, q, v, bed))
         rel = x[:, 2] - (self.wire_z0[w] + wire_rise(t, vp))  # height relative to the wires
         settling = t <= vp.settle_s
         ref = w[settling]  # the state at the end of settling is the reference
-        self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref] = (
-            rel[settling], x[settling, 2], q[settling])
+        self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref], self.ref_bed[ref] = (
+            rel[settling], x[settling, 2], q[settling], bed[settling])
         on = ~settling
-        return self._judge(w[on], t[on], x[on], q[on], v[on], rel[on])
+        return self._judge(w[on], t[on], x[on], q[on], v[on], rel[on], bed[on])
 
-    def _judge(self, w, t, x, q, v, rel):
-        """The metrics and the failure rules of worlds ``w`` after settling, then the early
-        success rule for those still undecided. Returns the worlds that jump and by how much."""
+    def _judge(self, w, t, x, q, v, rel, bed):
+        """The pick-up, the metrics and the failure rules of worlds ``w`` after settling, then
+        the early success rule for those still undecided. Returns the worlds that jump and by
+        how much."""
         vp = self.vp
-        slip = np.maximum(self.ref_rel[w] - rel - vp.slack_m, 0.0)
+        new = (self.t_pickup[w] < 0) & (bed <= (1.0 - vp.pickup_share) * self.ref_bed[w])
+        self.t_pickup[w[new]] = t[new]
+        self.pickup_height[w[new]] = self.ref_rel[w[new]] - rel[new]
+        picked = self.t_pickup[w] >= 0
+        base = self.ref_rel[w] - self.pickup_height[w]  # rel at the pick-up (the settled one)
+        slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
+        up = rel - base
+        never = ~picked & (wire_rise(t, vp) > vp.never_m)
         ang, lean, yaw = rotation_angles(q, self.ref_quat[w])
         self.max_slip[w] = np.maximum(self.max_slip[w], slip)
         self.max_tilt[w] = np.maximum(self.max_tilt[w], ang)
         self.max_lean_yaw[w] = np.maximum(self.max_lean_yaw[w], np.stack([lean, yaw], axis=1))
-        up = rel - self.ref_rel[w]
-        code = np.select([up > vp.fall_m, slip > vp.fall_m, ang > vp.tilt_rad],
+        code = np.select([up > vp.fall_m, (slip > vp.fall_m) | never, ang > vp.tilt_rad],
                          [UNSTABLE, FALL, TILT], UNDECIDED)  # thrown up, fallen, tilted
         failed = code != UNDECIDED
-        self._fail(w[failed], code[failed], t[failed])
+        self._fail(w[failed], code[failed], t[failed],
+                   failure_speeds(v[failed], wire_speed(t[failed], vp)))
         self.rise[w] = x[:, 2] - self.ref_z[w]
         if not vp.early:
             return w[:0], np.zeros(0, np.int64)
         go = ~failed
         return self._window(w[go], t[go], x[go], q[go], v[go], rel[go], slip[go], up[go],
-                            ang[go])
+                            ang[go], picked[go])
 
-    def _window(self, w, t, x, q, v, rel, slip, up, ang):
+    def _window(self, w, t, x, q, v, rel, slip, up, ang, picked):
         """The early success rule's window of worlds ``w`` at this step: an open window takes
         the step, leaving it (to open again here) where a statistic leaves its tolerance; at
         its last step it decides the world steady, jumps it over its steady rise, or closes to
-        open again here; a closed window opens where the part is picked up and a window may
-        start. Returns the worlds that jump and by how many steps."""
+        open again here; a closed window opens where the part is picked up and clear of the
+        bed and a window may start. Returns the worlds that jump and by how many steps."""
         vp = self.vp
         count = self.step[w]
         prel = np.stack([x[:, 0], x[:, 1], rel], axis=1)  # position relative to the hooks
@@ -404,7 +453,8 @@ class StepwiseTracker(Tracker):
         kept = (quiet & ~whole) | steady  # open on; a decided world keeps its last window
         self.win_n[w[kept]], self.win_max[w[kept]] = n[kept], m[kept]
         again = ~kept & ~jump
-        opens = again & (x[:, 2] - self.ref_z[w] >= vp.pickup_m) & may_open(count, vp)
+        opens = (again & picked & (x[:, 2] - self.ref_z[w] >= vp.clear_m)
+                 & may_open(count, vp))
         shut = w[jump | (again & ~opens)]  # a closed window's state is all zeros
         self.win_n[shut], self.win_pos[shut], self.win_quat[shut], self.win_max[shut] = (
             -1, 0.0, 0.0, 0.0)
@@ -414,10 +464,21 @@ class StepwiseTracker(Tracker):
                                     spin[opens]], axis=1)
         return w[jump], vp.jump_step - count[jump]
 
-    def _fail(self, w, code, t) -> None:
-        """Worlds ``w`` fail with ``code`` at times ``t``."""
+    def _fail(self, w, code, t, speeds) -> None:
+        """Worlds ``w`` fail with ``code`` at times ``t``, at ``speeds`` (k, 2)
+        (:func:`failure_speeds`)."""
         self.code[w] = code
         self.t_fail[w] = t
+        self.fail_speed[w] = speeds
+
+
+def failure_speeds(v, hook_speed):
+    """How fast a failure came: (k, 2) the part's angular speed (rad/s) and its speed
+    downwards relative to the hooks (m/s, 0 if rising faster), from its velocity ``v``
+    (k, 6) (linear, angular) and the hooks' speed (k,) m/s at the failing step."""
+    v = np.asarray(v, np.float64).reshape(-1, 6)
+    drop = np.maximum(np.asarray(hook_speed, np.float64) - v[:, 2], 0.0)
+    return np.stack([np.linalg.norm(v[:, 3:6], axis=1), drop], axis=1)
 
 
 def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None,

@@ -230,6 +230,7 @@ class WarpBatch:
                         for kind, rows in state.start_values().items()}
             self.res["untrusted"] = wp.zeros(ng, dtype=int)
             self.progress = wp.array(np.array([nw, 0], np.int32))
+            self.bed_load = wp.zeros(nw, dtype=float)  # per world, each step (bed_load)
             self.counts = wp.zeros(len(Verdict), dtype=int)
             self.args = self._names(mjm, start)
             lift.launch(lift.reset, nw, self.args)  # every world starts its grasp
@@ -243,15 +244,19 @@ class WarpBatch:
         info, d = self.info, self.d
         if start is None:
             qpos, qvel, warm, t0 = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv), 0.0
+            cvel = np.zeros((mjm.nbody, 6))
         else:
             qpos, qvel = start.qpos[0], start.qvel[0]
             warm, t0 = start.qacc_warmstart[0], float(start.time[0])
+            cvel = start.cvel[0]
         names = {
             "nq": int(mjm.nq), "nv": int(mjm.nv), "opt_timestep": self.dt,
             "part_qposadr": info.part_qposadr, "part_dofadr": info.part_dofadr,
             "hook_qposadr": info.hook_qposadr, "hook_dofadr": info.hook_dofadr,
             "hook_inertia_kg": info.hook_inertia_kg, "hook_weight_n": info.hook_weight_n,
-            "qfrc_applied": d.qfrc_applied,
+            "qfrc_applied": d.qfrc_applied, "powder_eq": info.powder_eq,
+            "eq_active": d.eq_active, "bed_load": self.bed_load,
+            "contact_efc_address": d.contact.efc_address, "efc_force": d.efc.force,
             "bed_geom": info.bed_geom, "time": d.time, "qpos": d.qpos, "qvel": d.qvel,
             "qacc_warmstart": d.qacc_warmstart, "mocap_pos": d.mocap_pos,
             "mocap_quat": d.mocap_quat, "overflow": d.overflow, "nacon": d.nacon,
@@ -264,6 +269,8 @@ class WarpBatch:
             "max_pen_m": 2.0 * info.wire_radius_m, "overflow_mask": overflow_mask(),
             "start_time": t0, "start_warmstart": _device_array(warm, "float"),
             "start_qpos": _device_array(qpos, "float"), "start_qvel": _device_array(qvel, "float"),
+            "nbody": int(mjm.nbody), "cvel": d.cvel,
+            "start_cvel": wp.array(np.asarray(cvel, np.float32), dtype=wp.spatial_vector),
         }
         names["start"] = lift.world({kind: _device_array(rows[:, None], kind)  # one world
                                      for kind, rows in state.start_values(start).items()})
@@ -296,7 +303,7 @@ class WarpBatch:
 
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
-        penetration and verdict kernels, then the pool's collect and reset."""
+        penetration, bed load and verdict kernels, then the pool's collect and reset."""
         names = {**self.args, **rule_args(self.vp, nstep), **self._collect_args(nstep)}
         nw = self.nworld
         for _ in range(n):
@@ -305,6 +312,7 @@ class WarpBatch:
                 lift.launch(lift.park_failed, nw, names)
             mjw.step(self.m, self.d)
             lift.launch(lift.max_penetration, self.d.naconmax, names)
+            lift.launch(lift.bed_load, self.d.naconmax, names)
             lift.launch(lift.judge_step, nw, names)
             lift.launch(lift.collect, nw, names)
             lift.launch(lift.reset, nw, names)
@@ -403,7 +411,8 @@ class WarpBatch:
             return a.numpy()[worlds].astype(np.float64)
 
         return live_state(self.slot.numpy()[worlds].astype(np.int64), g(d.time), g(d.qpos),
-                          g(d.qvel), g(d.qacc_warmstart), self.world_state(worlds))
+                          g(d.qvel), g(d.qacc_warmstart),
+                          d.cvel.numpy()[worlds].astype(np.float64), self.world_state(worlds))
 
     def _read(self) -> BatchResult:
         """The per-grasp results, one copy to the host (their overflow bits kept for

@@ -3,18 +3,21 @@ pictures. Pure (the pictures are arrays; ``results.write_validation`` writes the
 
 The grasp to send is the best-ranked grasp that succeeded in the nominal lift (the ranking's
 order, ``physics.ranking.ORDER_KEY``); without a ranking (``--trials 0``) the nominal success
-with the least tilt + slip. A part where no grasp succeeded nominally has none: its ``best`` is
-None and ``no_best`` counts the failures by mode.
+with the least tilt + slip that is not marginal (``physics/marginal.py``: a marginal success is
+sent only once trials have tested it). A part where no grasp succeeded nominally has none: its
+``best`` is None and ``no_best`` counts the failures by mode; so has a part without a ranking
+whose every success is marginal.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from wiregrasp_batch.params import SimParams
 from wiregrasp_batch.physics import race
 from wiregrasp_batch.physics.ranking import trials_for_robust, wilson_interval
 from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
-from wiregrasp_batch.reporting.combinations import TRIAL_COLUMNS
+from wiregrasp_batch.reporting.combinations import TRIAL_COLUMNS, marginal_verdicts
 from wiregrasp_batch.reporting.exports import grasp_hooks, placement_of
 from wiregrasp_batch.reporting.figures import failure_modes_figure, grasp_figure
 
@@ -30,10 +33,11 @@ def _least_tilt_and_slip(val, among) -> int:
     return int(among[np.argmin(score[among])])
 
 
-def choose_best(val, ranking) -> int | None:
+def choose_best(val, ranking, sim=None) -> int | None:
     """Index (among the validated grasps) of the grasp to send: the best-ranked nominal
-    success, else (no ranking) the nominal success with the least tilt + slip; None when no
-    grasp succeeded nominally."""
+    success, else (no ranking) the nominal success with the least tilt + slip whose verdict
+    is not marginal at ``sim``'s bands (``params.SimParams``, default the defaults); None when
+    there is none."""
     ok = np.flatnonzero(val.result.code == Verdict.SUCCESS)
     if not len(ok):
         return None
@@ -43,13 +47,15 @@ def choose_best(val, ranking) -> int | None:
         good = ranked[np.isin(ranked, ok)]
         if len(good):
             return int(good[0])
-    return _least_tilt_and_slip(val, ok)
+    flags, _ = marginal_verdicts(val.result, sim or SimParams())
+    sure = ok[~flags[ok]]
+    return _least_tilt_and_slip(val, sure) if len(sure) else None
 
 
-def shown_grasp(val, ranking) -> int:
+def shown_grasp(val, ranking, sim=None) -> int:
     """The grasp scene.xml shows: the one to send, else the one with the least tilt + slip of
-    all (a failure)."""
-    best = choose_best(val, ranking)
+    all."""
+    best = choose_best(val, ranking, sim)
     return best if best is not None else _least_tilt_and_slip(val, np.arange(len(val.result.code)))
 
 
@@ -83,10 +89,15 @@ def best_and_reason(val, rows, prep, ranking, config, summary) -> tuple:
     if val is None:
         return None, {"reason": f"no valid quadruple: {summary['no_grasp_reason']}",
                       "counts": dict.fromkeys(FAILURE_MODES, 0)}
-    k = choose_best(val, ranking)
+    k = choose_best(val, ranking, config.sim)
     if k is None:
         counts = failure_counts(val)
         n = len(val.result.code)
+        ok = int(np.count_nonzero(val.result.code == Verdict.SUCCESS))
+        if ok:
+            return None, {"reason": f"each of the {ok} nominal successes is marginal (near a "
+                                    f"threshold): rank them with trials (--trials) before "
+                                    f"sending one", "counts": counts}
         return None, {"reason": f"none of the {n} grasps validated succeeded in the nominal "
                                 f"lift ({_counts_text(counts)})", "counts": counts}
     row = rows[k]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiregrasp_batch.params import SimParams
+from wiregrasp_batch.physics.marginal import Bands, marginal
 from wiregrasp_batch.physics.verdicts import Verdict
 
 
@@ -39,12 +41,23 @@ def trial_scores(n: int, ranking) -> list:
     return out
 
 
-def validation_rows(val, prep, ranking=None) -> list:
+def marginal_verdicts(result, sim):
+    """(flags (n,) bool, reasons) of a validation's verdicts at ``sim``'s thresholds and
+    bands (``physics.marginal``)."""
+    return marginal(result.code, result.max_tilt_rad, result.max_slip_m, result.fail_spin_rad_s,
+                    result.fail_drop_m_s, result.t_pickup_s,
+                    np.radians(sim.tilt_threshold_deg), sim.fall_threshold_mm * 1e-3,
+                    Bands.of(sim))
+
+
+def validation_rows(val, prep, ranking=None, sim=None) -> list:
     """One dict per grasp, in input order (the ``combinations`` of results.json): its number
-    (``grasp``: ``prep.ids``), contour indices, verdict, metrics, hook poses and, where
+    (``grasp``: ``prep.ids``), contour indices, verdict, whether it is marginal (at ``sim``'s
+    bands, default the defaults) and why, metrics, the pick-up, hook poses and, where
     ``ranking`` (``pipeline.Ranking``) ranked it, its trial scores."""
     r, p = val.result, val.poses
     scores = trial_scores(len(r.code), ranking)
+    flags, why = marginal_verdicts(r, sim or SimParams())
     ids, indices = prep.ids, prep.indices
     rows = []
     for k in range(len(r.code)):
@@ -56,12 +69,22 @@ def validation_rows(val, prep, ranking=None) -> list:
             "indices": None if indices is None else [int(i) for i in indices[k]],
             "hooks": hooks,
             "verdict": Verdict(code).label,
+            "marginal": bool(flags[k]),
+            "marginal_reason": why[k],
             "t_fail_s": None if code == Verdict.SUCCESS else rounded(r.t_fail_s[k]),
             "t_decided_s": rounded(r.t_decided_s[k]),
             "max_tilt_deg": rounded(np.degrees(r.max_tilt_rad[k])),
             "max_lean_deg": rounded(np.degrees(r.max_lean_rad[k])),
             "max_yaw_deg": rounded(np.degrees(r.max_yaw_rad[k])),
             "max_slip_mm": rounded(r.max_slip_m[k], 1e3),
+            "picked_up": bool(r.t_pickup_s[k] >= 0),
+            "t_pickup_s": rounded(r.t_pickup_s[k]) if r.t_pickup_s[k] >= 0 else None,
+            "pickup_height_mm": (rounded(r.pickup_height_m[k], 1e3) if r.t_pickup_s[k] >= 0
+                                 else None),
+            "fail_spin_deg_s": (None if code in (Verdict.SUCCESS, Verdict.UNSTABLE)
+                                else rounded(np.degrees(r.fail_spin_rad_s[k]))),
+            "fail_drop_mm_s": (None if code in (Verdict.SUCCESS, Verdict.UNSTABLE)
+                               else rounded(r.fail_drop_m_s[k], 1e3)),
             "max_penetration_mm": None if r.pen_wire_m is None else rounded(r.pen_wire_m[k], 1e3),
             "trusted": not bool(r.untrusted[k]),
             **scores[k],

@@ -12,14 +12,15 @@ import numpy as np
 from wiregrasp_batch.files import copy_atomic, write_atomic, write_json_atomic
 from wiregrasp_batch.params import SimParams
 from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
-from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals
-from wiregrasp_batch.physics.verdicts import count_verdicts
+from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals, remove_powder
+from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
 from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
 from wiregrasp_batch.planning.contour import KIND_NAMES
 from wiregrasp_batch.planning.hooks import yaw_quat
 from wiregrasp_batch.reporting import answer
 from wiregrasp_batch.reporting.combinations import (
     TRIAL_COLUMNS,
+    marginal_verdicts,
     ranking_entries,
     rounded,
     validation_rows,
@@ -195,6 +196,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
                         1e3)
     sim_s = val.timings_s.get("simulate")
     timings = {**prep.timings_s, **val.timings_s}
+    flags, _ = marginal_verdicts(r, sim)
     if ranking is not None:
         timings["ranking"] = ranking.wall_s
     return {
@@ -204,6 +206,10 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         "n_fall": counts["fall"], "n_tilt": counts["tilt"], "n_unstable": counts["unstable"],
         "n_success": counts["success"],
         "success_rate": round(counts["success"] / n, 6) if n else None,
+        "bed": config.scene.bed,
+        "n_never_picked_up": int(np.count_nonzero((r.code == Verdict.FALL) & (r.t_pickup_s < 0))),
+        "n_marginal": int(np.count_nonzero(flags)),
+        "n_marginal_success": int(np.count_nonzero(flags & (r.code == Verdict.SUCCESS))),
         "backend": val.backend, "device": val.device,
         "timestep_s": sim.timestep_s, "sim_seconds": sim.nstep * sim.timestep_s,
         "wall_seconds": _figures(wall_s),
@@ -248,6 +254,8 @@ def no_grasp_summary(prep, wall_s: float, config, reason: str) -> dict:
         "n_candidates": None if prep.n_candidates is None else int(prep.n_candidates),
         "n_combinations": 0, "n_valid_combinations": 0,
         "n_fall": 0, "n_tilt": 0, "n_unstable": 0, "n_success": 0, "success_rate": None,
+        "bed": config.scene.bed, "n_never_picked_up": 0, "n_marginal": 0,
+        "n_marginal_success": 0,
         "backend": None, "device": None, "timestep_s": sim.timestep_s,
         "sim_seconds": sim.nstep * sim.timestep_s, "wall_seconds": round(wall_s, 4),
         "simulate_seconds": None, "grasps_per_s": None, "early_success": bool(sim.early_success),
@@ -291,7 +299,7 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     moved_by : planning.copies.PartMotion, optional
     figures_from : str, optional
     """
-    rows = [] if val is None else validation_rows(val, prep, ranking)
+    rows = [] if val is None else validation_rows(val, prep, ranking, config.sim)
     tp = config.trials
     best, no_best = answer.best_and_reason(val, rows, prep, ranking, config, summary)
     doc = {"schema_version": SCHEMA_VERSION, "versions": versions(),
@@ -304,7 +312,7 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     _write_csv(out_dir, rows)
     _remove(out_dir, (*ANSWER_FILES, FAILURE_PICTURE))
     if len(rows):
-        k = answer.shown_grasp(val, ranking)
+        k = answer.shown_grasp(val, ranking, config.sim)
         write_scene_xml(os.path.join(out_dir, "scene.xml"), val, k, moved_by, config.sim)
         picture = "best_grasp.png" if best is not None else FAILURE_PICTURE
         if figures_from is not None:
@@ -335,7 +343,7 @@ def _write_csv(out_dir, rows) -> None:
         w = csv.writer(f)
         w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
                     "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
-                    "trusted"] +
+                    "trusted", "marginal", "picked_up", "pickup_height_mm"] +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                    list(TRIAL_COLUMNS))
         for row in rows:
@@ -343,7 +351,9 @@ def _write_csv(out_dir, rows) -> None:
                         "" if row["indices"] is None else " ".join(map(str, row["indices"])),
                         row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
                         row["max_lean_deg"], row["max_yaw_deg"], row["max_slip_mm"],
-                        row["max_penetration_mm"], row["trusted"]] +
+                        row["max_penetration_mm"], row["trusted"], row["marginal"],
+                        row["picked_up"],
+                        "" if row["pickup_height_mm"] is None else row["pickup_height_mm"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
 
@@ -380,8 +390,10 @@ def write_scene_xml(path, val, k: int, moved_by=None, sim=None) -> None:
     (``physics.scene.add_viewer_drive``) to the lift speed of ``sim`` (``params.SimParams``;
     default the defaults) and stopped at the lift height. ``moved_by`` (a copy's
     ``copies.PartMotion``): the scene is the first copy's, its part and bed carried by it to the
-    copy, where ``val``'s moved hooks are."""
+    copy, where ``val``'s moved hooks are. The viewer has no pick-up rule to release the part
+    from the powder, so the part rests bare on the bed there."""
     spec = val.spec.copy()  # the validation's own spec stays as it was
+    remove_powder(spec)
     sim = sim or SimParams()
     add_viewer_drive(spec, sim.lift_speed_mm_s * 1e-3, sim.lift_height_mm * 1e-3)
     add_visuals(spec)

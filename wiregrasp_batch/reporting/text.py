@@ -24,7 +24,8 @@ def summary_lines(name: str, summary: dict) -> list:
              if summary.get("n_valid_combinations") in (None, summary["n_combinations"])
              else f"{summary['n_valid_combinations']} ({summary['n_combinations']} validated: "
                   f"a seeded subset)"),
-            ("number of cases falling", summary["n_fall"]),
+            ("number of cases falling", summary["n_fall"] if not summary.get("n_never_picked_up")
+             else f"{summary['n_fall']} ({summary['n_never_picked_up']} never picked up)"),
             ("number of cases tilting", summary["n_tilt"]),
             ("number of cases unstable", summary["n_unstable"]),
             ("number of success combinations", summary["n_success"]
@@ -32,14 +33,15 @@ def summary_lines(name: str, summary: dict) -> list:
              f"{summary['n_success']} ({summary['n_success_decided_early']} proven steady "
              f"before the lift's end)"),
             ("success rate", "-" if summary["success_rate"] is None
-             else f"{100 * summary['success_rate']:.1f} %")]
+             else f"{100 * summary['success_rate']:.1f} %" + _marginal_text(summary))]
     r = summary.get("ranking")
     if r:
         rows.append((f"robust successes (lower bound >= {r['robust_p_lower']:g})",
                      f"{r['n_robust']} of {r['n_ranked']} ranked"))
     width = max(len(k) for k, _ in rows)
     rate, sim_s = summary.get("grasps_per_s"), summary.get("simulate_seconds")
-    lines = [f"{name}  ({summary['backend']} on {summary['device']}, "
+    bed = f"from {summary['bed']}, " if summary.get("bed") else ""
+    lines = [f"{name}  ({bed}{summary['backend']} on {summary['device']}, "
              f"{summary['sim_seconds']:g} s simulated at dt {summary['timestep_s']:g} s, "
              f"{summary['wall_seconds']:.1f} s wall"
              + ("" if rate is None else
@@ -52,6 +54,17 @@ def summary_lines(name: str, summary: dict) -> list:
                      f"the part at pick-up; untrusted above {lim:g})")
     lines += [f"  note: {n}" for n in summary["notes"]]
     return lines
+
+
+def _marginal_text(summary: dict) -> str:
+    """', 6.3 % of the grasps marginal (2.1 % successes)' after the success rate, where any
+    verdict is marginal (``physics/marginal.py``)."""
+    n, m = summary["n_combinations"], summary.get("n_marginal") or 0
+    if not n or not m:
+        return ""
+    ms = summary.get("n_marginal_success") or 0
+    return (f", {100 * m / n:.1f} % of the grasps marginal ({100 * ms / n:.1f} % successes, "
+            f"{100 * (m - ms) / n:.1f} % failures)")
 
 
 def ranking_lines(summary: dict, ranking: list, n_show: int = 3) -> list:
