@@ -59,7 +59,7 @@ def test_without_trials_the_answer_is_no_marginal_success(tmp_path, capsys):
     grasps = [[{"x_m": float(xy[k, h, 0]), "y_m": float(xy[k, h, 1]), "dir": d[k, h].tolist()}
                for h in range(4)] for k in range(len(xy))]
     (tmp_path / "g.json").write_text(json.dumps(grasps))
-    for band, sent in (("1", True), ("4.999", False)):
+    for band, sent in (("1", True), ("5", False)):  # a band as wide as the threshold
         out = tmp_path / f"o{band}"
         code, _, err = run_cli(capsys, "validate", stl, "--grasps", tmp_path / "g.json", "--out",
                                out, "--trials", "0", "--backend", "mujoco", "--quiet",

@@ -307,3 +307,24 @@ def test_public_api_plans_prepares_and_validates_the_box(tmp_path, mujoco_c):
     assert g.result.code.tolist() == ref.code.tolist()
     assert g.result.code[0] == wg.Verdict.SUCCESS and g.result.code[2] == wg.Verdict.FALL
     assert np.allclose(g.result.rise_m, ref.rise_m, atol=1e-9)
+
+
+def test_a_pool_the_device_cannot_allocate_is_halved(warp_cpu, monkeypatch):
+    """Where the device fails to allocate a pool (deterministic mode's workspace, another
+    process on the GPU), the pool is halved until it fits, with a note, and gives the verdicts
+    of the pool that fitted at once."""
+    from wiregrasp_batch.physics import warp_batch
+
+    real = warp_batch.WarpBatch.run
+
+    def run_small_only(self, *a, **k):
+        if self.nworld > 1:
+            raise RuntimeError(f"Failed to allocate 237666303 bytes on device 'cuda:0' "
+                               f"({self.nworld} worlds)")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(warp_batch.WarpBatch, "run", run_small_only)
+    v = run("cpu", known_grasps(), max_worlds=4)
+    assert v.result.code.tolist() == warp_cpu.result.code.tolist()
+    said = [n for n in v.notes if "could not allocate" in n]
+    assert len(said) == 1 and "a pool of 3 worlds" in said[0] and said[0].endswith("a pool of 1")

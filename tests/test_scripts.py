@@ -100,14 +100,19 @@ def test_model_check_compares_variants_of_the_same_grasps(tmp_path):
     stl = write_box(tmp_path)
     out = tmp_path / "mc"
     args = ["--parts", str(stl), "--grasps", "2", "--lift-s", "0.3", "--out", str(out),
-            "--variants", "default", "full-lift", "--", "--settle-s", "0.05"]
+            "--variants", "default", "full-lift", "--pairs", "full-lift:default", "--",
+            "--settle-s", "0.05"]
     mc.main(args)
     doc = json.loads((out / "model_check.json").read_text())
     part = doc["parts"]["box.stl"]
     assert part["grasps"] == 2 and sum(part["variants"]["default"]["counts"]) == 2
     fl = part["variants"]["full-lift"]
-    assert 0.0 <= fl["equal"] <= 1.0 and fl["early_successes_failing"] <= fl["early_successes"]
-    assert "| box.stl |" in (out / "model_check.md").read_text()
+    # the box's grasps: the same verdicts whether or not a success is decided early
+    assert fl["equal"] == 1.0 and fl["changed"] == [] and fl["early_successes_failing"] == 0
+    assert part["pairs"]["full-lift:default"]["equal"] == 1.0
+    assert fl["marginal"] == part["variants"]["default"]["marginal"] == 0.0
+    md = (out / "model_check.md").read_text()
+    assert "| box.stl |" in md and "full-lift:default equal" in md
     stamp = (out / "box.stl" / "default" / "results.json").stat().st_mtime_ns
     mc.main(args)
     assert (out / "box.stl" / "default" / "results.json").stat().st_mtime_ns == stamp

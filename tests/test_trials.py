@@ -303,6 +303,34 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=5e-5)
 
 
+def test_a_small_pool_streams_trials_with_the_bits_of_one_world_per_trial():
+    """Trials through a pool of 2 worlds: each world takes its trial's friction, masses, centre
+    of mass and tip heights as it starts it, so 8 trials of two grasps give every bit of the
+    pool of 8 worlds, one per trial."""
+    pytest.importorskip("mujoco_warp")
+    from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    poses = grasps([(0.0215, 0.0, False), (0.0215, 0.0, True)])  # one lifts, one cannot
+    cfg = config("cpu", trials=4)
+    nominal, _ = nominal_and_prepared(poses, cfg)
+    d = trials.draw_trials(cfg.trials, 4, np.full(3, 0.04))
+    var = trials.trial_variation(d, 2, 0.5e-3)
+    xy, yaw = (np.repeat(a, 4, axis=0) for a in (poses.xy_m, poses.yaw_rad))
+    mjm, info = nominal.mjm, nominal.info
+    vp = verdict_params(cfg, info)
+    out = {}
+    for nworld in (8, 2):
+        b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", *buffer_sizes(info, cfg.sim),
+                      nworld=nworld, variation=var)
+        out[nworld] = b.run(cfg.sim.nstep)
+    assert len(set(out[8].code.tolist())) >= 2  # the trials differ
+    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "t_pickup_s",
+                 "pickup_height_m", "pen_wire_m"):
+        assert np.array_equal(getattr(out[2], name), getattr(out[8], name)), name
+
+
 # --- commands ------------------------------------------------------------------------------
 
 def write_grasps_json(path, poses):

@@ -25,7 +25,8 @@ from wiregrasp_batch.physics.verdicts import (
 )
 
 VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
-                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, never_m=0.0101)
+                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, never_m=0.0101,
+                   pickup_steps=3)
 
 
 def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
@@ -60,6 +61,7 @@ def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
     pen = np.abs(rng.normal(0, 3e-5, (nworld, nstep, 2)))
     pen[rng.random((nworld, nstep)) < 0.001] = np.nan
     bed = bed_load(pos)
+    bed[rng.random(bed.shape) < 0.02] = 0.0  # kicks of a step or two: no pick-up
     bed[6::7] = 1.0  # hooks that never get under the part
     return t, pos, quat, vel, pen, bed
 
@@ -204,6 +206,7 @@ def test_verdict_kernel_matches_numpy_reference():
     assert np.allclose(k["t_pickup"], ref.t_pickup, atol=1e-6)
     assert np.allclose(k["pickup_height"], ref.pickup_height, atol=2e-6)
     assert np.allclose(k["fail_speed"], ref.fail_speed, rtol=1e-4, atol=1e-6)
+    assert np.allclose(k["max_spin"], ref.max_spin, rtol=1e-4, atol=1e-6)
     ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
                                  untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
     assert np.array_equal(res["code"], ref_code)
@@ -252,3 +255,22 @@ def test_the_hooks_rise_ramps_and_stops_at_the_lift_height(height_m, ramp_s):
         assert accel.max() == pytest.approx(v / ramp, rel=1e-6)
     else:  # within one step
         assert accel.max() == pytest.approx(v / dt)
+
+
+def test_a_kick_of_the_bed_load_is_no_pick_up():
+    """With ``pickup_steps`` 3, the bed's load dropping for two steps (a wire touching the
+    part as the hooks start) is no pick-up; its dropping for good is, on its third step, the
+    twin and the kernel agreeing."""
+    nstep = 400
+    t = (np.arange(nstep) + 1) * 0.0005
+    pos = np.zeros((1, nstep, 3))
+    quat = np.zeros((1, nstep, 4))
+    quat[..., 0] = 1.0
+    vel = np.zeros((1, nstep, 6))
+    bed = np.ones((1, nstep))
+    bed[0, 150:152] = 0.0
+    bed[0, 300:] = 0.05
+    for tr in (StepwiseTracker(1, VP, np.zeros(1)), VerdictTracker(1, VP, np.zeros(1))):
+        tr.update(t, pos, quat, vel, None, bed)
+        assert tr.t_pickup[0] == t[302]
+        assert tr.pickup_run[0] == 3

@@ -321,7 +321,12 @@ class SimParams:
     pickup_share : float
         Share of the part's resting weight the tips must carry for it to count as picked up:
         the bed's load on it has fallen to ``1 - pickup_share`` of what it was at the end of
-        settling. Falls are measured from there; in powder the part is released there.
+        settling, and stayed there for ``pickup_hold_s``. Falls are measured from there; in
+        powder the part is released there.
+    pickup_hold_s : float
+        How long the bed's load must stay that low, s: a kick of a step or two (a wire
+        touching a piece as the hooks start) is not a pick-up. 2 ms: the contacts' time
+        constant; the tips rise 0.2 mm meanwhile, carrying the part.
     tilt_threshold_deg : float
         Rotation from the initial orientation that counts as a tilt, degrees.
     max_speed_m_s : float
@@ -415,6 +420,8 @@ class SimParams:
                                            "carry it, that counts as a fall, mm")
     pickup_share: float = option(0.9, "share of the part's weight the tips must carry for it "
                                       "to count as picked up (in powder: released)")
+    pickup_hold_s: float = option(0.002, "how long the tips must carry that share for the "
+                                         "part to count as picked up, s")
     tilt_threshold_deg: float = option(10.0, "rotation from the settled orientation that "
                                              "counts as a tilt, degrees")
     max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s")
@@ -478,6 +485,7 @@ class SimParams:
                f"must be longer than {flag_of(SimParams, 'settle_s')}")
         _between(self, "fall_threshold_mm", 0.01, 1000.0)
         _between(self, "pickup_share", 0.01, 1.0)
+        _between(self, "pickup_hold_s", 0.0, 1.0)
         _between(self, "tilt_threshold_deg", 0.01, 180.0)
         _between(self, "max_speed_m_s", 0.01, 1e4)
         _between(self, "marginal_tilt_deg", 0.0, self.tilt_threshold_deg)
@@ -513,6 +521,11 @@ class SimParams:
     def nstep(self) -> int:
         """Number of physics steps of one lift."""
         return max(1, int(round(self.lift_s / self.timestep_s)))
+
+    @property
+    def pickup_steps(self) -> int:
+        """Steps in a row the tips must carry the part for its pick-up (at least one)."""
+        return max(1, int(round(self.pickup_hold_s / self.timestep_s)))
 
     @property
     def steady_steps(self) -> int:

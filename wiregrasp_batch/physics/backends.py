@@ -154,20 +154,17 @@ def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handove
     ``settled``: the one-world state every grasp starts from (:func:`settle_once`), or None.
     ``handover_live`` > 0: the first pool stops once at most that many grasps are running and
     the queue is empty. ``on_steps(steps done, grasps collected)`` is told the first pool's
-    progress (``WarpBatch.run``). ``variation``: each grasp's physics (trials; then one world
-    per grasp, and no shared settled state). Returns (BatchResult of every grasp, LiveState or
+    progress (``WarpBatch.run``). ``variation``: each grasp's physics (trials; then no shared
+    settled state). Returns (BatchResult of every grasp, LiveState or
     None: the running grasps handed over, to finish with :func:`finish_on_cpu`)."""
-    from wiregrasp_batch.physics.warp_batch import WarpBatch
-
     todo, res, live = np.arange(len(xy)), None, None
     for attempt in range(MAX_BUFFER_RETRIES + 1):
         nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
         var = None if variation is None else variation.take(todo)
-        pool = WarpBatch(mjm, info, xy[todo], yaw[todo], vp, device, nconmax, njmax,
-                         sim.retire_failed, sim.deterministic, settled,
-                         nworld if var is None else len(todo), var)
-        got = pool.run(sim.nstep, handover_live=handover_live if attempt == 0 else 0,
-                       on_steps=on_steps if attempt == 0 else None)
+        pool, got, nworld = _pool_that_fits(
+            (mjm, info, xy[todo], yaw[todo], vp, device, nconmax, njmax, sim.retire_failed,
+             sim.deterministic, settled), nworld, var, sim.nstep,
+            handover_live if attempt == 0 else 0, on_steps if attempt == 0 else None, notes)
         bad = pool.overflowed_grasps()
         if attempt == 0:
             res, live = got, pool.live
@@ -183,6 +180,38 @@ def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handove
         todo = todo[bad]
     res.counts = count_verdicts(res.code)
     return res, live
+
+
+def allocation_failed(error: Exception) -> bool:
+    """Whether ``error`` is Warp's (or the CUDA driver's) failure to allocate device memory."""
+    text = str(error).lower()
+    return "failed to allocate" in text or "out of memory" in text
+
+
+def _pool_that_fits(args: tuple, nworld: int, variation, nstep: int, handover_live: int,
+                    on_steps, notes: list):
+    """A Warp pool (``WarpBatch(*args, nworld, variation)``) run for ``nstep`` steps; where the
+    device cannot allocate it (a pool the memory estimate let through: deterministic mode's sort
+    workspace, another process on the GPU), the pool is halved and run again, with a note,
+    down to one world. Returns (the pool, its BatchResult, the worlds it had)."""
+    import gc
+
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    nworld = max(1, min(nworld, len(args[2])))
+    while True:
+        try:
+            pool = WarpBatch(*args, nworld, variation)
+            return pool, pool.run(nstep, handover_live=handover_live, on_steps=on_steps), nworld
+        except RuntimeError as e:
+            if not (nworld > 1 and allocation_failed(e)):
+                raise
+            pool = None
+            gc.collect()
+            half = nworld // 2
+            notes.append(f"the device could not allocate a pool of {nworld} worlds "
+                         f"({' '.join(str(e).split())[:120]}): a pool of {half}")
+            nworld = half
 
 
 def _keep_trusted(live, bad):

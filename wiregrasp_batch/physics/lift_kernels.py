@@ -56,9 +56,11 @@ REF_Z = wp.constant(state.ROW["ref_z"])
 REF_BED = wp.constant(state.ROW["ref_bed"])
 T_PICKUP = wp.constant(state.ROW["t_pickup"])
 PICKUP_HEIGHT = wp.constant(state.ROW["pickup_height"])
+PICKUP_RUN = wp.constant(state.ROW["pickup_run"])
 FAIL_SPEED = wp.constant(state.ROW["fail_speed"])
 WIRE_Z0 = wp.constant(state.ROW["wire_z0"])
 MAX_LEAN_YAW = wp.constant(state.ROW["max_lean_yaw"])
+MAX_SPIN = wp.constant(state.ROW["max_spin"])
 WIN_POS = wp.constant(state.ROW["win_pos"])
 REF_QUAT = wp.constant(state.ROW["ref_quat"])
 WIN_QUAT = wp.constant(state.ROW["win_quat"])
@@ -552,6 +554,7 @@ def judge_step(
     tilt_rad: float,
     max_speed_m_s: float,
     pickup_share: float,
+    pickup_steps: int,
     never_m: float,
     t_end_s: float,
     steady_steps: int,
@@ -615,13 +618,18 @@ def judge_step(
     else:
         t_pickup = world_in.floats[T_PICKUP, worldid]
         height = world_in.floats[PICKUP_HEIGHT, worldid]
-        if t_pickup < 0.0 and bed <= (1.0 - pickup_share) * world_in.floats[REF_BED, worldid]:
-            t_pickup = t
-            height = ref_rel - rel
-            world_out.floats[T_PICKUP, worldid] = t_pickup
-            world_out.floats[PICKUP_HEIGHT, worldid] = height
-            if powder_eq >= 0:  # the tips carry it: out of the powder
-                eq_active_out[worldid, powder_eq] = False
+        if t_pickup < 0.0:
+            run = 0
+            if bed <= (1.0 - pickup_share) * world_in.floats[REF_BED, worldid]:
+                run = world_in.ints[PICKUP_RUN, worldid] + 1
+            world_out.ints[PICKUP_RUN, worldid] = run
+            if run >= pickup_steps:
+                t_pickup = t
+                height = ref_rel - rel
+                world_out.floats[T_PICKUP, worldid] = t_pickup
+                world_out.floats[PICKUP_HEIGHT, worldid] = height
+                if powder_eq >= 0:  # the tips carry it: out of the powder
+                    eq_active_out[worldid, powder_eq] = False
         picked = t_pickup >= 0.0
         base = ref_rel - height  # rel at the pick-up (before it: the settled one)
         slip = wp.where(picked, wp.max(base - rel, 0.0), 0.0)
@@ -635,6 +643,9 @@ def judge_step(
         m_ly = world_in.vec2s[MAX_LEAN_YAW, worldid]
         world_out.vec2s[MAX_LEAN_YAW, worldid] = wp.vec2(wp.max(m_ly[0], ly[0]),
                                                         wp.max(m_ly[1], ly[1]))
+        if picked:
+            world_out.floats[MAX_SPIN, worldid] = wp.max(world_in.floats[MAX_SPIN, worldid],
+                                                         wp.length(w))
         rise = x[2] - world_in.floats[REF_Z, worldid]
         world_out.floats[RISE, worldid] = rise
         code = _failure(up, slip, never, ang, fall_m, tilt_rad)
@@ -748,6 +759,35 @@ def collect(
     res_untrusted_out[g] = int(untrusted)
     wp.atomic_add(counts_out, c, 1)
     _next_grasp(worldid, ngrasp, progress_out, slot_out, reset_out)
+
+
+def _reset_rows(dtype):
+    """The kernel by which a world starting a grasp takes the grasp's row of a per-world Model
+    field of ``dtype`` (the trials' friction, masses, centre of mass:
+    ``variations.grasp_fields``), launched before :func:`reset`, which clears the flag. One
+    kernel per dtype: a generic (``Any``) one copied vector rows wrongly when replayed from a
+    graph on Warp's CPU device."""
+
+    def kernel(
+        # Pool in (the grasp each world runs; whether kernel reset starts it this step):
+        slot_in: wp.array(dtype=int),
+        reset_in: wp.array(dtype=int),
+        # In (a per-grasp Model field, one row per grasp):
+        rows_in: wp.array2d(dtype=dtype),
+        # Model out (the same field, one row per world):
+        field_out: wp.array2d(dtype=dtype),
+    ):
+        worldid, col = wp.tid()
+        if reset_in[worldid] == 0:
+            return
+        field_out[worldid, col] = rows_in[slot_in[worldid], col]
+
+    kernel.__name__ = kernel.__qualname__ = f"reset_rows_{dtype.__name__}"
+    return wp.kernel(kernel, module="unique")
+
+
+RESET_ROWS = {dtype: _reset_rows(dtype) for dtype in (wp.float32, wp.vec2, wp.vec3)}
+"""The row-copying kernel of each per-world Model field dtype (``variations.FIELDS``)."""
 
 
 @wp.kernel

@@ -88,9 +88,15 @@ FIELDS = (
           doc="Largest rotation from the settled orientation up to the decision, rad."),
     Field("max_slip", "float", result=("max_slip_m",),
           doc="Largest drop below the wires since the pick-up, up to the decision, m."),
+    Field("max_spin", "float", result=("max_spin_rad_s",),
+          doc="Largest angular speed of the part since the pick-up, up to the decision, "
+              "rad/s (a part caught after tipping spun fast)."),
     Field("t_pickup", "float", -1.0, result=("t_pickup_s",),
           doc="Time of the pick-up (the tips carry the part, verdicts.py), s; -1: not picked "
               "up (up to the decision)."),
+    Field("pickup_run", "int", 0,
+          doc="Steps in a row the bed has carried no more than the pick-up's share of its "
+              "resting load, up to the pick-up."),
     Field("pickup_height", "float", result=("pickup_height_m",),
           doc="How far the wires closed in on the part before they carried it (its height "
               "relative to them at the end of settling less that at the pick-up), m."),

@@ -84,7 +84,7 @@ class VerdictTracker(Tracker):
             fails = ~ok
         else:
             ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
-            picked, height, pick = self._pickup(w, rel, bed, ok)
+            picked, height, pick, run = self._pickup(w, rel, bed, ok)
             base = ref_rel[:, None] - height  # rel at the pick-up (before it: the settled one)
             slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
             up = rel - base
@@ -138,9 +138,18 @@ class VerdictTracker(Tracker):
             for i, a in enumerate((lean, yaw)):
                 self.max_lean_yaw[w, i] = np.maximum(self.max_lean_yaw[w, i],
                                                      np.where(upto, a, -np.inf).max(axis=1))
+            spin = np.where(picked, np.linalg.norm(np.where(ok[..., None], vel[..., 3:6], 0.0),
+                                                   axis=2), 0.0)
+            self.max_spin[w] = np.maximum(self.max_spin[w],
+                                          np.where(upto, spin, -np.inf).max(axis=1))
             self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
             code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
                              [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
+            # the run as the world's last judged step left it (frozen from the pick-up on)
+            waiting = self.t_pickup[w] < 0
+            upto_run = np.minimum(pick, last)
+            keep = waiting & (upto_run >= 0)
+            self.pickup_run[w[keep]] = run[rows[keep], upto_run[keep]]
             # picked up at a step the world still judged (up to its decision)
             got = (pick < n) & (pick <= stop)
             self.t_pickup[w[got]] = times[rows[got], pick[got]]
@@ -156,22 +165,25 @@ class VerdictTracker(Tracker):
 
     def _pickup(self, w, rel, bed, ok):
         """The pick-up over a chunk after settling: per step (k, n) whether the world is
-        picked up by then, and the ``pickup_height`` the rules use then (0 before it); per
-        world the chunk step of a new pick-up (n if none: already picked up, or not in this
-        chunk). A step with a bad state picks nothing up (it fails the world first)."""
+        picked up by then, the ``pickup_height`` the rules use then (0 before it) and the run
+        of steps with the bed's load light enough (``pickup_run``: from the last chunk's on);
+        per world the chunk step of a new pick-up (n if none: already picked up, or not in
+        this chunk). A step with a bad state picks nothing up (it fails the world first)."""
         k, n = rel.shape
         before = self.t_pickup[w] >= 0
-        load = (1.0 - self.vp.pickup_share) * self.ref_bed[w, None]
-        hit = ok & (bed <= load) & ~before[:, None]
+        light = ok & (bed <= (1.0 - self.vp.pickup_share) * self.ref_bed[w, None])
+        steps = np.arange(n)[None, :]
+        heavy = np.maximum.accumulate(np.where(light, -1, steps), axis=1)  # last heavy step
+        run = np.where(heavy >= 0, steps - heavy, self.pickup_run[w, None] + steps + 1)
+        hit = light & (run >= self.vp.pickup_steps) & ~before[:, None]
         has = hit.any(axis=1)
         pick = np.where(has, hit.argmax(axis=1), n)
-        steps = np.arange(n)[None, :]
         picked = before[:, None] | (steps >= pick[:, None])
         rows = np.arange(k)
         new = self.ref_rel[w] - rel[rows, np.minimum(pick, n - 1)]  # the spec's arithmetic
         height = np.where(before[:, None], self.pickup_height[w, None],
                           np.where(steps >= pick[:, None], new[:, None], 0.0))
-        return picked, height, pick
+        return picked, height, pick, run
 
     def _windows(self, w, times, z, prel, quat, vel, ok, slip, up, ang, picked, first):
         """The early success rule's windows over a chunk (a world's steps from its failing

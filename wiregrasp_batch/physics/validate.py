@@ -78,7 +78,7 @@ def verdict_params(config: Config, info) -> VerdictParams:
                          slack_m=slack, fall_m=fall,
                          tilt_rad=math.radians(s.tilt_threshold_deg),
                          max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
-                         pickup_share=s.pickup_share,
+                         pickup_share=s.pickup_share, pickup_steps=s.pickup_steps,
                          never_m=info.part_height_m + slack + 2.0 * info.wire_radius_m + fall,
                          steady_steps=s.steady_steps,
                          steady_window_s=s.steady_steps * s.timestep_s,
@@ -235,8 +235,8 @@ def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes, report, vari
 def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report, variation=None):
     """Every grasp through one pool of worlds on a Warp device; with ``auto`` on a GPU the
     pool's last running grasps finish on MuJoCo C on all cores. With per-grasp physics
-    (``variation``) the grasps run in pools of one world each, as many as fit, each settling
-    on its own. Returns (result, backend, device)."""
+    (``variation``, the trials) each grasp settles on its own, its world taking the grasp's
+    physics as it starts it. Returns (result, backend, device)."""
     import warp as wp
 
     from wiregrasp_batch.physics.warp_batch import resolve_device
@@ -247,20 +247,16 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report, variat
     tail = backends.tail_worlds(sim, backend)
     n = len(poses.xy_m)
     nworld = backends.warp_pool_size(mjm, info, sim, dev, n, notes)
-    step = n if variation is None else nworld
     settled = (None if variation is not None else
                backends.settle_once(mjm, info, poses, vp, sim, backend, dev, notes))
-    results, handed = [], 0
-    for s in range(0, n, step):
-        rows = slice(s, s + step)
-        xy, yaw, var = poses.xy_m[rows], poses.yaw_rad[rows], _part(variation, rows)
-        res, live = backends.run_warp_pool(mjm, info, xy, yaw, vp, dev, sim, nworld, tail, notes,
-                                           settled, report.batch(s, len(xy)), var)
-        if live is not None:
-            backends.finish_on_cpu(res, live, mjm, info, xy, yaw, vp, sim.nstep, nthread, var)
-            handed += len(live.worlds)
-        results.append(res)
-    result = backends.concat_results(results)
+    result, live = backends.run_warp_pool(mjm, info, poses.xy_m, poses.yaw_rad, vp, dev, sim,
+                                          nworld, tail, notes, settled, report.batch(0, n),
+                                          variation)
+    handed = 0
+    if live is not None:
+        backends.finish_on_cpu(result, live, mjm, info, poses.xy_m, poses.yaw_rad, vp, sim.nstep,
+                               nthread, variation)
+        handed = len(live.worlds)
     if not handed:
         return result, backend, device
     notes.append(f"the last {handed} running grasps finished on MuJoCo C "

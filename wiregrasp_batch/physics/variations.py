@@ -5,7 +5,9 @@ A variation is data (:class:`WorldVariation`, NumPy). MuJoCo C gets one ``MjMode
 variation (:func:`host_models`); the Warp backends get the same numbers as per-world fields of
 the device model (:func:`put_variation`): mujoco_warp reads each batched Model field (those whose
 shape starts with ``*``) as ``field[worldid % field.shape[0]]``, so an (nworld, ...) array gives
-every world its own value, in one Model and one batch. The tips' start heights are per-world
+every world its own value, in one Model and one batch. A pool that streams more grasps than it
+has worlds keeps every grasp's values apart (:func:`grasp_fields`) and gives a world its grasp's
+when it starts it (``lift_kernels.RESET_ROWS``). The tips' start heights are per-grasp
 mocap poses (:func:`tip_z`), not model fields.
 
 Friction: MuJoCo (C and Warp) gives a contact the larger of its two geoms' friction. The part's
@@ -118,12 +120,25 @@ def variation_fields(mjm, info, variation: WorldVariation) -> dict:
     return {name: np.stack([getattr(m, name) for m in models])[which] for name in FIELDS}
 
 
-def put_variation(m, mjm, info, variation: WorldVariation) -> None:
-    """Give every world of the mujoco_warp Model ``m`` its own :data:`FIELDS` (arrays of
-    ``len(variation)`` worlds on the current Warp device), replacing the shared ones. Call it
-    before the batch's graph is captured."""
+def grasp_fields(m, mjm, info, variation: WorldVariation) -> dict:
+    """The per-grasp values of :data:`FIELDS` on the current Warp device: name -> (n, ...)
+    array of the mujoco_warp Model ``m``'s dtype, one row per grasp of ``variation``."""
     import warp as wp
 
-    for name, values in variation_fields(mjm, info, variation).items():
-        old = getattr(m, name)
-        setattr(m, name, wp.array(values.astype(np.float32), dtype=old.dtype))
+    return {name: wp.array(values.astype(np.float32), dtype=getattr(m, name).dtype)
+            for name, values in variation_fields(mjm, info, variation).items()}
+
+
+def put_variation(m, fields: dict, nworld: int) -> dict:
+    """Give each of ``nworld`` worlds of the mujoco_warp Model ``m`` its own :data:`FIELDS`
+    (arrays of ``nworld`` rows on the current Warp device, at first the first grasps' of
+    ``fields``: :func:`grasp_fields`), replacing the shared ones. Call it before the batch's
+    graph is captured. Returns name -> (the grasps' values, the worlds' field)."""
+    import warp as wp
+
+    out = {}
+    for name, per_grasp in fields.items():
+        rows = per_grasp.numpy()[np.arange(nworld) % per_grasp.shape[0]]
+        setattr(m, name, wp.array(rows, dtype=per_grasp.dtype))
+        out[name] = (per_grasp, getattr(m, name))
+    return out

@@ -3,9 +3,10 @@ specification applied one step at a time. Pure.
 
 Per world and step, after the part has settled (t > settle_s):
 
-* **pick-up**: the part counts as picked up at the first step where the bed carries no more than
-  ``1 - pickup_share`` of the load it carried at the end of settling (the tips, and whatever
-  else touches it, carry the rest: 90 % of its weight at the defaults); the bed's load is the
+* **pick-up**: the part counts as picked up at the step where the bed has carried no more than
+  ``1 - pickup_share`` of the load it carried at the end of settling for ``pickup_steps`` steps
+  in a row (the tips, and whatever else touches it, carry the rest: 90 % of its weight at the
+  defaults; the run, ``pickup_run``, lets a one-step kick not count); the bed's load is the
   normal force of its contacts with the part, an input per step (``bed``). In powder
   (``scene.py``) the part is released there. ``pickup_height``: how far the wires closed in on
   the part before they carried it, ``ref_rel - rel`` then (the tip gap, plus the height of the
@@ -134,6 +135,8 @@ class VerdictParams:
     """End of the lift, s (for the early success rule's extrapolation)."""
     pickup_share: float = 0.9
     """Share of the bed's load at the end of settling the tips take at the pick-up."""
+    pickup_steps: int = 1
+    """Steps in a row the bed must carry no more than ``1 - pickup_share`` of it."""
     never_m: float = np.inf
     """The hooks' rise beyond which a part not yet picked up is a fall, m."""
     lift_ramp_s: float = 0.0
@@ -393,7 +396,10 @@ class StepwiseTracker(Tracker):
         the early success rule for those still undecided. Returns the worlds that jump and by
         how much."""
         vp = self.vp
-        new = (self.t_pickup[w] < 0) & (bed <= (1.0 - vp.pickup_share) * self.ref_bed[w])
+        waiting = self.t_pickup[w] < 0
+        light = bed <= (1.0 - vp.pickup_share) * self.ref_bed[w]
+        self.pickup_run[w[waiting]] = np.where(light, self.pickup_run[w] + 1, 0)[waiting]
+        new = waiting & (self.pickup_run[w] >= vp.pickup_steps)
         self.t_pickup[w[new]] = t[new]
         self.pickup_height[w[new]] = self.ref_rel[w[new]] - rel[new]
         picked = self.t_pickup[w] >= 0
@@ -405,6 +411,8 @@ class StepwiseTracker(Tracker):
         self.max_slip[w] = np.maximum(self.max_slip[w], slip)
         self.max_tilt[w] = np.maximum(self.max_tilt[w], ang)
         self.max_lean_yaw[w] = np.maximum(self.max_lean_yaw[w], np.stack([lean, yaw], axis=1))
+        self.max_spin[w] = np.maximum(self.max_spin[w],
+                                      np.where(picked, np.linalg.norm(v[:, 3:6], axis=1), 0.0))
         code = np.select([up > vp.fall_m, (slip > vp.fall_m) | never, ang > vp.tilt_rad],
                          [UNSTABLE, FALL, TILT], UNDECIDED)  # thrown up, fallen, tilted
         failed = code != UNDECIDED

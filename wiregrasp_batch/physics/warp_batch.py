@@ -24,7 +24,7 @@ from wiregrasp_batch.physics import lift_kernels as lift
 from wiregrasp_batch.physics import state
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
 from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
-from wiregrasp_batch.physics.variations import put_variation, tip_z
+from wiregrasp_batch.physics.variations import grasp_fields, put_variation, tip_z
 from wiregrasp_batch.physics.verdicts import VerdictParams, min_rise_m
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -180,7 +180,8 @@ class WarpBatch:
         Worlds of the pool (default: one per grasp).
     variation : variations.WorldVariation, optional
         Each grasp's friction, density, centre of mass and tip start heights (trials). The
-        model fields are per world, so a pool with a variation has one world per grasp.
+        model fields are per world: a world starting a grasp takes the grasp's (kernel
+        ``reset_rows``), so a pool of any size streams them.
 
     Attributes
     ----------
@@ -201,8 +202,6 @@ class WarpBatch:
         self.info, self.vp, self.retire = info, vp, retire
         self.ngrasp = ng = len(hook_xy)
         self.nworld = nw = max(1, min(nworld or ng, ng))
-        if variation is not None and nw != ng:
-            raise ValueError("per-grasp physics variations need one world per grasp")
         self.dt = float(mjm.opt.timestep)
         self.live = None
         self.steps_done = 0
@@ -210,8 +209,9 @@ class WarpBatch:
         self._graphs = {}  # (steps, nstep) -> graph of ``advance`` on Warp's CPU device
         with wp.ScopedDevice(device):
             self.m = device_model(mjm, deterministic)
-            if variation is not None:
-                put_variation(self.m, mjm, info, variation)
+            # per-grasp Model fields (trials): name -> (each grasp's row, each world's)
+            self.varied = ({} if variation is None else
+                           put_variation(self.m, grasp_fields(self.m, mjm, info, variation), nw))
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
             self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
@@ -233,7 +233,7 @@ class WarpBatch:
             self.bed_load = wp.zeros(nw, dtype=float)  # per world, each step (bed_load)
             self.counts = wp.zeros(len(Verdict), dtype=int)
             self.args = self._names(mjm, start)
-            lift.launch(lift.reset, nw, self.args)  # every world starts its grasp
+            self._reset()  # every world starts its grasp
         self.timings = {"allocate": time.perf_counter() - t0}
 
     def _names(self, mjm, start) -> dict:
@@ -315,7 +315,16 @@ class WarpBatch:
             lift.launch(lift.bed_load, self.d.naconmax, names)
             lift.launch(lift.judge_step, nw, names)
             lift.launch(lift.collect, nw, names)
-            lift.launch(lift.reset, nw, names)
+            self._reset(names)
+
+    def _reset(self, names=None) -> None:
+        """Start the grasps of the worlds marked to start one: their per-grasp Model fields
+        (trials), then kernel ``reset``."""
+        names = names or self.args
+        for rows, field in self.varied.values():
+            wp.launch(lift.RESET_ROWS[field.dtype], dim=(self.nworld, field.shape[1]),
+                      inputs=[self.slot, self.reset_flag, rows], outputs=[field])
+        lift.launch(lift.reset, self.nworld, names)
 
     def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0,
             on_steps=None) -> BatchResult:

@@ -77,6 +77,7 @@ def validation_rows(val, prep, ranking=None, sim=None) -> list:
             "max_lean_deg": rounded(np.degrees(r.max_lean_rad[k])),
             "max_yaw_deg": rounded(np.degrees(r.max_yaw_rad[k])),
             "max_slip_mm": rounded(r.max_slip_m[k], 1e3),
+            "max_spin_deg_s": rounded(np.degrees(r.max_spin_rad_s[k])),
             "picked_up": bool(r.t_pickup_s[k] >= 0),
             "t_pickup_s": rounded(r.t_pickup_s[k]) if r.t_pickup_s[k] >= 0 else None,
             "pickup_height_mm": (rounded(r.pickup_height_m[k], 1e3) if r.t_pickup_s[k] >= 0
