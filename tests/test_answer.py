@@ -14,12 +14,12 @@ import os
 import numpy as np
 import pytest
 import shapes
-from helpers import SHORT_ARGS, known_grasps, write_box
+from helpers import SHORT_ARGS, assert_error_line, known_grasps, write_box
 
 pytest.importorskip("mujoco")
 
 from wiregrasp_batch.cli import main  # noqa: E402
-from wiregrasp_batch.commands import NO_GRASP_EXIT  # noqa: E402
+from wiregrasp_batch.commands import NO_GRASP_EXIT, NOT_ROBUST_EXIT  # noqa: E402
 from wiregrasp_batch.params import Config, SimParams, TrialParams  # noqa: E402
 from wiregrasp_batch.physics import race, ranking  # noqa: E402
 from wiregrasp_batch.physics.validate import validate_grasps  # noqa: E402
@@ -86,17 +86,19 @@ def test_one_grasp_number_everywhere(box_run):
 
 def test_export_and_validate_round_trip(box_run, tmp_path):
     """run -> its grasp number -> --export-grasp N (the same hooks as best_grasp.json) ->
-    validate best_grasp.json: the same nominal verdict and hooks."""
+    validate best_grasp.json: the same nominal verdict and hooks, and the grasp keeps its
+    number."""
     stl, out, _, cache = box_run
     doc = load(out / "results.json")
     n = doc["best"]["grasp"]
     code, printed, _ = call("plan", stl, "--out", tmp_path / "p", "--export-grasp", n)
     assert code == 0
     exported, best = load(tmp_path / "p" / f"grasp_{n}.json"), load(out / "best_grasp.json")
-    assert len(exported) == len(best) == 1
-    for a, b in zip(exported[0], best[0], strict=True):
+    assert len(exported["grasps"]) == len(best["grasps"]) == 1
+    for a, b in zip(exported["grasps"][0]["hooks"], best["grasps"][0]["hooks"], strict=True):
         assert (a["x_m"], a["y_m"], a["dir"], a["grasp"]) == (b["x_m"], b["y_m"], b["dir"], n)
         assert a["stl"] == b["stl"]
+    assert exported["grasps"][0]["robust"] is None  # plan runs no trials
     code, printed, err = call("validate", stl, "--grasps", out / "best_grasp.json", "--out",
                               tmp_path / "v", "--trials", 0, "--cache-dir", cache, *FAST)
     assert code == 0, err
@@ -104,31 +106,49 @@ def test_export_and_validate_round_trip(box_run, tmp_path):
     (combo,) = again["combinations"]
     nominal = next(c for c in doc["combinations"] if c["grasp"] == n)
     assert combo["verdict"] == nominal["verdict"] == "success"
-    assert combo["grasp"] == 0  # given grasps are numbered by their place in the file
+    assert combo["grasp"] == n  # the grasp file's number
     for h, g in zip(combo["hooks"], nominal["hooks"], strict=True):
         assert (h["x_m"], h["y_m"]) == (g["x_m"], g["y_m"])
         turn = (h["yaw_rad"] - g["yaw_rad"] + math.pi) % (2 * math.pi) - math.pi
         assert abs(turn) < 1e-12
-    assert again["best"]["grasp"] == 0 and "send grasp 0 (not ranked" in printed
+    assert again["best"]["grasp"] == n and f"send grasp {n} (not ranked" in printed
+
+
+def test_the_grasp_file_carries_what_a_cell_needs(box_run):
+    """best_grasp.json on its own: the grasp's trials and robustness, the part's file, sha256
+    and units, its placement and the tool's version."""
+    stl, out, _, _ = box_run
+    doc, best = load(out / "results.json"), load(out / "best_grasp.json")
+    (g,) = best["grasps"]
+    assert (g["grasp"], g["robust"], g["p_lower"], g["successes"], g["trials"]) == (
+        doc["best"]["grasp"], True, doc["best"]["p_lower"], 35, 35)
+    assert best["part"]["sha256"] == doc["sha256"] and best["part"]["units"] == "mm"
+    assert best["part"]["file"] == os.path.abspath(stl)
+    assert best["placement"] == doc["best"]["placement"]
+    assert best["placement"]["orientation"] == "as-is"
+    assert best["versions"]["wiregrasp_batch"] == doc["versions"]["wiregrasp_batch"]
 
 
 def test_hooks_in_the_stl_frame_as_printed(box_run):
     """As printed, the STL's frame is the part frame in file units: mm for the box; the bends
-    sit 0.9 mm (tip gap 0.5 + wire radius 0.4) under its bottom face."""
+    sit 0.9 mm (tip gap 0.5 + wire radius 0.4) under its bottom face, which lies on the bed
+    (z = 0 there)."""
     _, out, printed, _ = box_run
     best = load(out / "results.json")["best"]
     assert best["placement"]["orientation"] == "as-is"
     assert best["placement"]["stl_down"] == [0.0, 0.0, -1.0]
+    assert best["placement"]["pose_on_bed"]["position_m"] == [0.0, 0.0, 0.0]
     for h in best["hooks"]:
         s = h["stl"]
         assert s["units"] == "mm"
         assert (s["x"], s["y"]) == pytest.approx((1e3 * h["x_m"], 1e3 * h["y_m"]), abs=1e-8)
-        assert s["z"] == pytest.approx(-0.9)
+        assert s["z"] == pytest.approx(-0.9) and h["z_m"] == pytest.approx(-0.9e-3)
         assert s["dir"] == pytest.approx([h["dir"][0], h["dir"][1], 0.0], abs=1e-12)
         # on the offset outline (1.5 mm out from the 40 mm sides), the tip pointing inward
         assert max(abs(s["x"]), abs(s["y"])) == pytest.approx(21.5, abs=0.05)
         assert np.dot(s["dir"][:2], [s["x"], s["y"]]) < 0
-        assert f"{h['hook']:<5}{s['x']:>10.3f}{s['y']:>10.3f}{s['z']:>10.3f}" in printed
+        assert (f"{h['hook']:<5}{s['x']:>10.2f}{s['y']:>10.2f}{s['z']:>10.2f}" in printed)
+        assert f"|{1e3 * h['x_m']:>10.2f}{1e3 * h['y_m']:>10.2f}     -0.90  (" in printed
 
 
 def test_flat_placement_maps_back_to_the_stl(tmp_path, capsys):
@@ -145,7 +165,7 @@ def test_flat_placement_maps_back_to_the_stl(tmp_path, capsys):
                      "--export-grasp", "0"])
         capsys.readouterr()
         assert code == 0
-        (hooks,) = load(out / "grasp_0.json")
+        hooks = load(out / "grasp_0.json")["grasps"][0]["hooks"]
         t = np.array(load(out / "plan.json")["orientation_transform"])
         rows[unit] = hooks
         for h in hooks:
@@ -159,6 +179,101 @@ def test_flat_placement_maps_back_to_the_stl(tmp_path, capsys):
     for a, b in zip(rows["mm"], rows["m"], strict=True):
         assert a["x_m"] == pytest.approx(b["x_m"], abs=1e-9)
         assert a["stl"]["x"] * 1e-3 == pytest.approx(b["stl"]["x"], abs=1e-9)
+
+
+def test_one_frame_story_on_a_part_laid_flat(tmp_path, capsys):
+    """The 40 x 10 x 30 mm box (its corner at the STL's origin, so that the STL's origin is
+    not under the part) laid flat: the pose on the bed maps the STL's vertices onto the bed
+    (lowest point at z = 0, the 10 mm side up), its quaternion is its matrix's rotation, and
+    it maps each hook's STL-frame bend and tip direction onto its bed-frame ones (x_m, y_m,
+    z_m = -0.9 mm, dir); the printed table gives both in mm to 0.01 mm, and the exported
+    meshes are named for the bed frame, in which they lie."""
+    import trimesh
+
+    tris = shapes.box((20.0, 5.0), (40.0, 10.0, 30.0))
+    stl = shapes.write_binary_stl(tmp_path / "b.stl", tris)
+    out = tmp_path / "o"
+    code, printed, err = call("plan", stl, "--out", out, "--units", "mm", "--orientation",
+                              "flat", "--export-grasp", "0")
+    assert code == 0, err
+    doc = load(out / "grasp_0.json")
+    place = doc["placement"]
+    pose = np.array(place["pose_on_bed"]["matrix"])
+    assert pose[:3, 3] == pytest.approx(place["pose_on_bed"]["position_m"])
+    q = np.array(place["pose_on_bed"]["quat_wxyz"])
+    assert np.linalg.norm(q) == pytest.approx(1.0) and q[0] >= 0
+    assert trimesh.transformations.quaternion_matrix(q)[:3, :3] == pytest.approx(pose[:3, :3])
+    on_bed = trimesh.transform_points(tris.reshape(-1, 3) * 1e-3, pose)
+    assert on_bed[:, 2].min() == pytest.approx(0.0, abs=1e-12)
+    assert on_bed[:, 2].max() == pytest.approx(0.010, abs=1e-9)
+    assert sorted(place["size_mm"]) == pytest.approx([10.0, 30.0, 40.0])
+    for h in doc["grasps"][0]["hooks"]:
+        s = h["stl"]
+        bend = trimesh.transform_points([np.array([s["x"], s["y"], s["z"]]) * 1e-3], pose)[0]
+        assert bend == pytest.approx([h["x_m"], h["y_m"], h["z_m"]], abs=1e-12)
+        assert h["z_m"] == pytest.approx(-0.9e-3)
+        assert pose[:3, :3] @ s["dir"] == pytest.approx([*h["dir"], 0.0], abs=1e-9)
+    assert doc["frame"].startswith("bed frame")
+    lines = printed.splitlines()
+    assert not any("send grasp" in ln for ln in lines)  # plan chooses no grasp
+    assert (out / "grasp_0_bed.glb").is_file() and (out / "grasp_0_bed.stl").is_file()
+    mesh = trimesh.load(out / "grasp_0_bed.stl")
+    assert mesh.bounds[0, 2] == pytest.approx(-0.9e-3 - 0.4e-3, abs=1e-5)  # the tips, buried
+    from wiregrasp_batch.reporting.exports import hooks_table
+
+    table = hooks_table(doc["grasps"][0]["hooks"], place)
+    assert table[0].startswith("placement: laid flat (--orientation flat)")
+    assert "the STL's origin at (" in table[1] and "(w, x, y, z)" in table[1]
+    h0 = doc["grasps"][0]["hooks"][0]
+    assert f"{h0['stl']['x']:>10.2f}" in table[3] and f"{1e3 * h0['x_m']:>10.2f}" in table[3]
+    assert "     -0.90  (" in table[3]
+
+
+def test_validate_takes_the_placement_from_the_grasp_file(tmp_path):
+    """A grasp file made laid flat: validate without --orientation lays the part flat as the
+    file says and keeps the grasp's number; with --orientation as-is it refuses in one line
+    (exit 2) before any work, as it does for another --units."""
+    stl = shapes.write_binary_stl(tmp_path / "b.stl", shapes.box(size=(40.0, 10.0, 30.0)))
+    assert call("plan", stl, "--out", tmp_path / "p", "--orientation", "flat",
+                "--export-grasp", 7)[0] == 0
+    grasps = tmp_path / "p" / "grasp_7.json"
+    code, printed, err = call("validate", stl, "--grasps", grasps, "--out", tmp_path / "v",
+                              "--trials", 0, *FAST)
+    assert code == 0, err
+    doc = load(tmp_path / "v" / "results.json")
+    assert doc["params"]["plan"]["orientation"] == "flat"
+    assert doc["combinations"][0]["verdict"] == "success"
+    assert doc["combinations"][0]["grasp"] == 7 == doc["best"]["grasp"]
+    assert "lies inside the part's outline" not in err
+    for option, value, was in (("--orientation", "as-is", "flat"), ("--units", "in", "mm")):
+        code, _, err = call("validate", stl, "--grasps", grasps, "--out", tmp_path / "w",
+                            option, value, *FAST)
+        said = assert_error_line(code, err, grasps)
+        assert said.startswith(f"its grasps were made with {option} {was}, not {option} "
+                               f"{value}")
+        assert not (tmp_path / "w").exists()
+    # the same option as the file's is no mismatch
+    assert call("validate", stl, "--grasps", grasps, "--out", tmp_path / "x", "--orientation",
+                "flat", "--trials", 0, *FAST)[0] == 0
+
+
+def test_a_grasp_that_is_not_robust_exits_4_and_says_what_to_do(tmp_path):
+    """The box's grasps succeed in every trial, but 4 trials bound the probability at 0.51
+    only (--max-trials 4): exit status 4, best_grasp.json says not robust, and the last line
+    says what to try; the same part raced to robust exits 0 (box_run)."""
+    stl = write_box(tmp_path)
+    out = tmp_path / "o"
+    code, printed, err = call("run", stl, "--out", out, "--max-combinations", 2, "--trials", 4,
+                              "--max-trials", 4, *FAST)
+    assert code == NOT_ROBUST_EXIT == 4, err
+    assert NOT_ROBUST_EXIT not in (0, 1, 2, NO_GRASP_EXIT)
+    (g,) = load(out / "best_grasp.json")["grasps"]
+    assert g["robust"] is False and g["p_lower"] == pytest.approx(0.51, abs=0.01)
+    assert (g["successes"], g["trials"]) == (4, 4)
+    last = printed.splitlines()[-1]
+    assert last.startswith(f"not robust: grasp {g['grasp']} succeeded in 4 of 4 trials")
+    assert "--max-trials 8" in last and "--orientation flat" in last
+    assert f"grasp found, NOT robust: grasp {g['grasp']}" in printed
 
 
 # --- the race -----------------------------------------------------------------------------
@@ -352,7 +467,7 @@ def test_no_success_has_no_best_grasp(failing_run):
     assert f"no grasp to send: {nb['reason']}" in printed
     assert "note: no grasp to export as grasp_best" in printed
     assert (out / "failures.png").stat().st_size > 1000
-    for gone in ("best_grasp.png", "best_grasp.json", "grasp_best.glb"):
+    for gone in ("best_grasp.png", "best_grasp.json", "grasp_best_bed.glb"):
         assert not (out / gone).exists(), gone
     assert "send grasp" not in printed and "best_grasp" not in printed.split("wrote")[-1]
 
@@ -375,7 +490,7 @@ def test_version_names_the_physics_packages():
 def test_results_carry_versions_rates_and_the_decomposition(box_run, tmp_path):
     stl, out, _, cache = box_run
     doc = load(out / "results.json")
-    assert doc["schema_version"] == load(out / "plan.json")["schema_version"] == 1
+    assert doc["schema_version"] == load(out / "plan.json")["schema_version"] == 2
     assert doc["versions"]["wiregrasp_batch"] and doc["versions"]["mujoco"]
     s = doc["summary"]
     # grasps/s over the lifts' simulation, the wall time apart
@@ -402,6 +517,7 @@ def test_output_files_follow_their_schemas(box_run, failing_run):
         jsonschema.validate(load(out / "results.json"), schema["results"])
         jsonschema.validate(load(out / "plan.json"), schema["plan"])
     jsonschema.validate(load(box_run[1] / "best_grasp.json"), schema["grasps"])
+    jsonschema.validate([[{"x_m": 0.0, "y_m": 0.0, "dir": [1.0, 0.0]}] * 4], schema["grasps"])
     # the schema holds the answer to what it says: a results.json without its best is refused
     broken = load(box_run[1] / "results.json")
     del broken["best"]

@@ -52,7 +52,7 @@ def test_plan_json_and_figure(tmp_path, capsys):
                                                                                   abs=1e-4)
     assert doc["params"]["plan"]["n_target"] == 80
     assert all(len(q) == 4 for q in doc["quadruples"]) and doc["quadruples"]
-    for f in ("candidates.png", "grasp_0.glb", "grasp_0.stl"):
+    for f in ("candidates.png", "grasp_0_bed.glb", "grasp_0_bed.stl"):
         assert os.path.getsize(tmp_path / "o" / f) > 1000
     # The exported hooks have the simulated geometry: tip axis 0.5 mm + 0.4 mm under the part,
     # tips reaching offset + 3 mm = 4.5 mm from the wire axis.
@@ -62,7 +62,7 @@ def test_plan_json_and_figure(tmp_path, capsys):
 
     g = hook_geometry(PlanParams(), SceneParams(), 0.0)
     assert g.tip_z_m == pytest.approx(-0.9e-3) and g.tip_length_m == pytest.approx(4.5e-3)
-    merged = trimesh.load(tmp_path / "o" / "grasp_0.stl")
+    merged = trimesh.load(tmp_path / "o" / "grasp_0_bed.stl")
     assert merged.bounds[0, 2] == pytest.approx(g.tip_z_m - g.wire_radius_m, abs=1e-5)
 
 

@@ -161,7 +161,9 @@ def test_run_validates_a_turned_copy_once_and_moves_its_results(tmp_path, capsys
         assert [hb["stl"]["x"], hb["stl"]["y"]] == pytest.approx(
             [1e3 * hb["x_m"], 1e3 * hb["y_m"]], abs=1e-6)
         assert hb["stl"]["x"] > 30  # the copy stands at x ~ 60 mm in the file
-    assert json.loads((out / "body_1" / "best_grasp.json").read_text()) == [b["best"]["hooks"]]
+    sent = json.loads((out / "body_1" / "best_grasp.json").read_text())
+    assert sent["grasps"][0]["hooks"] == b["best"]["hooks"]
+    assert sent["part"]["body"]["name"] == "body_1"
     check_schemas(out / "body_1")
 
 

@@ -134,8 +134,8 @@ def test_run_replaces_links_planted_in_its_out_folder(tmp_path, capsys):
     out.mkdir()
     victims = {}
     for name in ("scene.xml", "results.json", "plan.json", "combinations.csv",
-                 "best_grasp.png", "candidates.png", "best_grasp.json", "grasp_0.glb",
-                 "grasp_0.stl", "grasp_0.json"):
+                 "best_grasp.png", "candidates.png", "best_grasp.json", "grasp_0_bed.glb",
+                 "grasp_0_bed.stl", "grasp_0.json"):
         victims[name] = tmp_path / f"victim-{name}"
         victims[name].write_text("precious")
         (out / name).symlink_to(victims[name])
@@ -453,7 +453,7 @@ def test_validate_honours_max_combinations_and_notes_hooks_off_the_part(tmp_path
         assert [int(r["grasp"]) for r in csv.DictReader(f)] == numbers
     # the answer: the known level grasp, the file's grasp 2, and best_grasp.json holds it
     assert doc["best"]["grasp"] == 2
-    (sent,) = json.loads((tmp_path / "o" / "best_grasp.json").read_text())
+    sent = json.loads((tmp_path / "o" / "best_grasp.json").read_text())["grasps"][0]["hooks"]
     assert [[h["x_m"], h["y_m"]] for h in sent] == given_xy[2].tolist()
     assert {h["grasp"] for h in sent} == {2}
     warned = [ln for ln in err.splitlines() if ln.startswith("warning: ")]

@@ -320,7 +320,7 @@ def test_validate_ranks_every_given_grasp_failing_ones_included(tmp_path, capsys
         [(0.0215, 0.0, True), (0.0245, 0.0, False), (0.0215, 0.0, False)]))
     out = tmp_path / "o"
     assert main(["validate", stl, "--grasps", gj, "--out", str(out), "--trials", "4",
-                 "--fixed-trials", "--ranking-size", "2", *FAST]) == 0
+                 "--fixed-trials", "--ranking-size", "2", *FAST]) == 4  # 4 trials: not robust
     printed = capsys.readouterr().out
     doc = json.loads((out / "results.json").read_text())
     combos = doc["combinations"]
@@ -349,11 +349,12 @@ def test_run_with_trials_off_and_export_of_the_best(tmp_path, capsys):
     doc = json.loads((out / "results.json").read_text())
     assert doc["ranking"] is None and doc["summary"]["ranking"] is None
     assert all(c["trials"] is None and c["p_lower"] is None for c in doc["combinations"])
-    assert (out / "grasp_best.glb").stat().st_size > 1000
+    assert (out / "grasp_best_bed.glb").stat().st_size > 1000
     assert "robust" not in capsys.readouterr().out
     out2 = tmp_path / "o2"
+    # 2 trials cannot make a grasp robust: exit status 4
     assert main(["run", stl, "--out", str(out2), "--max-combinations", "3", "--trials", "2",
-                 "--fixed-trials", "--rank-top", "2", "--export-grasp", "best", *FAST]) == 0
+                 "--fixed-trials", "--rank-top", "2", "--export-grasp", "best", *FAST]) == 4
     doc = json.loads((out2 / "results.json").read_text())
     ranked = [c for c in doc["combinations"] if c["rank"] is not None]
     assert len(ranked) == 2 and len(doc["ranking"]) == 2

@@ -60,18 +60,24 @@ def add_param_options(parser, cls, title: str, given_grasps: bool = False) -> No
             action = "store_false" if f.default else "store_true"
             g.add_argument(flag_of(cls, f.name), dest=f.name, action=action, help=help_text)
             continue
-        if f.default is not None:
+        default = f.default
+        if given_grasps and md.get("from_grasps"):  # None: not given (params_from_args)
+            help_text += f" (default: the grasp file's placement, else {f.default})"
+            default = None
+        elif f.default is not None:
             help_text += f" (default: {f.default})"
         flag = flag_of(cls, f.name)
-        g.add_argument(flag, dest=f.name, type=kind, default=f.default, choices=md.get("choices"),
+        g.add_argument(flag, dest=f.name, type=kind, default=default, choices=md.get("choices"),
                        metavar=None if md.get("choices") else flag[2:].upper().replace("-", "_"),
                        help=help_text)
 
 
 def params_from_args(cls, a):
-    """An instance of ``cls`` from the parsed options (fields without an option: defaults)."""
+    """An instance of ``cls`` from the parsed options (fields without an option, and options
+    not given that take their value from elsewhere (None): defaults)."""
     return cls(**{f.name: getattr(a, f.name) for f in dataclasses.fields(cls)
-                  if hasattr(a, f.name)})
+                  if hasattr(a, f.name) and not (getattr(a, f.name) is None
+                                                 and f.metadata.get("from_grasps"))})
 
 
 def config_from_args(a) -> Config:
@@ -134,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "trials. Writes plan.json, candidates.png, results.json, "
                                     "combinations.csv, scene.xml, and best_grasp.png and "
                                     "best_grasp.json (the grasp to send) or failures.png (none "
-                                    "succeeded). Exit status 3: no grasp to send.")
+                                    "succeeded). Exit status 3: no grasp to send; 4: a "
+                                    "grasp, but not robust.")
     rn.add_argument("part", help="STL file (binary or ASCII)")
     rn.add_argument("--out", required=True, help="output folder (with several bodies: "
                                                    "OUT/bodies.json and OUT/body_K/)")
@@ -153,10 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_physics_options(rn)
 
     va = sub.add_parser("validate", help="validate given hook placements on a part",
-                        description="Lift given grasps. GRASPS.json: a list of grasps, each a "
-                                    "list of four {x_m, y_m, dir: [dx, dy]} in the part frame of "
-                                    "plan.json (best_grasp.json is one); a grasp's number is "
-                                    "its index in the file. Exit status 3: no grasp succeeded.")
+                        description="Lift given grasps. GRASPS.json: a grasp file "
+                                    "(best_grasp.json, grasp_K.json: its grasps keep their "
+                                    "numbers, its placement gives --units and --orientation), "
+                                    "or a list of grasps, each a list of four {x_m, y_m, dir: "
+                                    "[dx, dy]} in the bed frame (numbered by their place). "
+                                    "Exit status 3: no grasp succeeded; 4: none robust.")
     va.add_argument("part", help="STL file")
     va.add_argument("--grasps", required=True, help="GRASPS.json")
     va.add_argument("--out", required=True, help="output folder")

@@ -24,7 +24,7 @@ from wiregrasp_batch.params import Config, PlanParams, check_range
 from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 from wiregrasp_batch.planning.hooks import hook_geometry
 from wiregrasp_batch.planning.loading import read_grasps
-from wiregrasp_batch.planning.part import detect_units
+from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units
 from wiregrasp_batch.planning.placements import placement_notes
 from wiregrasp_batch.reporting import outcome, text
 from wiregrasp_batch.reporting.answer import choose_best
@@ -46,6 +46,25 @@ NO_GRASP_EXIT = 3
 to send: no valid quadruple, or no grasp that succeeded in the nominal lift. The results are
 written; the status tells a script not to send anything."""
 
+NOT_ROBUST_EXIT = 4
+"""Exit status of ``run`` and ``validate`` when the part (or every body of the file) has a
+grasp, but one (of a body, at least) did not reach the robust level in its trials: it lifted
+in the nominal lift and in some trials, and a cell should not send it unattended. The results
+and best_grasp.json (``robust: false``) are written; the summary's last line says what to try.
+A grasp not ranked (``--trials 0``, the user's choice) is not counted here."""
+
+
+def exit_status(answers) -> int:
+    """The exit status of ``run`` or ``validate`` from each part's answer (``answers``: dicts
+    with ``grasp`` (None: no grasp to send) and ``robust`` (True, False, or None: not
+    ranked)): 0, :data:`NO_GRASP_EXIT` where any has no grasp, else :data:`NOT_ROBUST_EXIT`
+    where any is not robust."""
+    if any(a["grasp"] is None for a in answers):
+        return NO_GRASP_EXIT
+    if any(a["robust"] is False for a in answers):
+        return NOT_ROBUST_EXIT
+    return 0
+
 
 LIFTING = ("run", "validate", "sweep")
 """The commands that lift grasps: their Config is checked to judge a grasp before any work."""
@@ -59,9 +78,38 @@ def command_config(a) -> Config | None:
         return Config(plan=params_from_args(PlanParams, a))
     if a.command not in LIFTING:
         return None
-    config = config_from_args(a)
+    config = config_from_args(a)  # the options checked before any file is read
+    if a.command == "validate":
+        a.given = read_grasps(a.grasps)
+        a.units, a.orientation = given_placement(a, a.given)
+        config = config_from_args(a)
     check_lift_is_judgeable(config)
     return config
+
+
+def given_placement(a, given) -> tuple:
+    """``validate``'s (units, orientation): those of the grasp file's placement, where it has
+    one and the options are not given, else the options' (their defaults where not given).
+
+    Raises
+    ------
+    InputError
+        ``--units`` or ``--orientation`` given, and other than the grasp file's placement.
+    """
+    place = given.placement
+    chosen = []
+    for name, default in (("units", PlanParams().units), ("orientation",
+                                                          PlanParams().orientation)):
+        option = getattr(a, name)
+        if place is None:
+            chosen.append(default if option is None else option)
+        elif option is None or option == place[name]:
+            chosen.append(place[name])
+        else:
+            raise InputError(a.grasps, f"its grasps were made with --{name} {place[name]}, "
+                                       f"not --{name} {option}: leave --{name} out (the file's "
+                                       f"placement is taken) or plan the part again")
+    return tuple(chosen)
 
 
 def run_command(a) -> int:
@@ -139,8 +187,8 @@ def _print_units(config: Config, bodies) -> None:
     if config.plan.units != "auto":
         return
     ext = np.ptp(np.concatenate([b.triangles.reshape(-1, 3) for b in bodies]), axis=0)
-    print(text.units_line(bodies[0].units if bodies[0].units != "auto" else detect_units(ext),
-                          ext))
+    unit = bodies[0].units if bodies[0].units != "auto" else detect_units(ext)
+    print(text.units_line(unit, ext, UNIT_TO_M[unit]))
 
 
 def _warn_not_watertight(plan, body) -> None:
@@ -167,6 +215,9 @@ def _finish_bodies(a, config: Config, bodies, rows) -> None:
     _print(text.bodies_lines(shown(os.path.basename(a.part)), rows,
                              sum(b.copy_of is not None for b in bodies)))
     print(f"wrote {shown(os.path.join(a.out, 'bodies.json'))} and a folder per body")
+    weak = [r for r in rows if r.get("robust") is False]
+    if weak:
+        print(text.bodies_advice(weak, config.plan.orientation))
 
 
 # ---- plan ----
@@ -206,7 +257,7 @@ def _write_plan(a, config: Config, body, out: str, p, t0: float, figures_from=No
     n_quads = len(p.quadruples)
     for k in a.export_grasp:  # the whole file must have quadruple K; a body is noted
         if 0 <= k < n_quads:
-            export_grasp(out, p, k, config.scene)
+            export_grasp(out, p, k, config.scene, a.part, body.file_sha256, body)
         elif body.index is not None:
             print(f"  note: {body.name} has {n_quads} quadruples: no grasp_{k}")
     print(text.plan_line(_label(a, body), p, body.copy_of))
@@ -260,7 +311,7 @@ def cmd_run(a, config: Config) -> int:
     if a.video:
         for prep, doc, out in lifts:
             _write_video(prep, doc, out)
-    return 0 if all(r["best_grasp"] is not None for r in rows) else NO_GRASP_EXIT
+    return exit_status([{"grasp": r["best_grasp"], "robust": r["robust"]} for r in rows])
 
 
 def _run_row(a, config: Config, body, prep, result, out: str) -> dict:
@@ -299,13 +350,25 @@ def _export_run(a, config: Config, prep, result, out: str) -> None:
     to send ('best'); a part or body without it is noted."""
     n_quads = len(prep.plan.quadruples)
     val = result.validation
+    body = prep.body
+    source = {"part_path": a.part, "sha256": result.doc["sha256"], "body": body}
+    rows = {c["grasp"]: c for c in result.doc["combinations"]}
+    level = config.trials.robust_p_lower
     for k in a.export_grasp:
         best = None if val is None or k != "best" else choose_best(val, result.ranking)
         if best is not None:
+            n = int(prep.ids[best])
             paths = export_poses(out, prep.part, config.plan, config.scene, prep.poses,
-                                 best, "best", int(prep.ids[best]))
+                                 best, "best", n, scores=rows.get(n), robust_p_lower=level,
+                                 **source)
         elif k != "best" and 0 <= k < n_quads:
-            paths = export_grasp(out, prep.plan, k, config.scene)
+            g = np.flatnonzero(prep.ids == k)  # a quadruple validated: its trials too
+            if len(g):
+                paths = export_poses(out, prep.part, config.plan, config.scene, prep.poses,
+                                     int(g[0]), str(k), k, scores=rows.get(k),
+                                     robust_p_lower=level, **source)
+            else:
+                paths = export_grasp(out, prep.plan, k, config.scene, **source)
         elif k == "best":
             why = (result.doc.get("no_best") or {}).get("reason", "no grasp")
             print(f"  note: no grasp to export as grasp_best ({why})")
@@ -317,19 +380,43 @@ def _export_run(a, config: Config, prep, result, out: str) -> None:
               f"{os.path.basename(paths[2])}")
 
 
+def _check_given_placement(a, given, part, sha256: str) -> list:
+    """The grasp file's placement against the part as laid here: a rotation other than the
+    file's is refused (its hooks' coordinates would mean other places); other content than
+    the file was made for is a note. Returns the notes."""
+    place = given.placement
+    if place is None:
+        return []
+    turn = np.asarray(part.transform, np.float64)[:3, :3].T @ np.asarray(place["rotation"])
+    angle = float(np.degrees(np.arccos(np.clip(0.5 * (np.trace(turn) - 1.0), -1.0, 1.0))))
+    if angle > 1e-3:
+        raise InputError(a.grasps, f"its placement ({place['orientation']}) lays the part "
+                                   f"{angle:.3g} deg otherwise than {shown(a.part)} lies here: "
+                                   f"the grasps were made for another part")
+    made_for = (given.part or {}).get("sha256")
+    if made_for and made_for != sha256:
+        return [f"the grasps were made for a file of sha256 {made_for[:12]}..., "
+                f"{shown(os.path.basename(a.part))} is {sha256[:12]}..."]
+    return []
+
+
 def cmd_validate(a, config: Config) -> int:
     """Lift the grasps of GRASPS.json on the whole file, rank every one, write the results."""
     check_out_dir(a.out)
-    placements = read_grasps(a.grasps)
+    given = getattr(a, "given", None) or read_grasps(a.grasps)
+    placements = given.placements
     t0 = time.perf_counter()
+    whole = pipeline.whole_part(a.part, config)  # checked before any decomposition
+    notes = _check_given_placement(a, given, pipeline.body_part(whole, config),
+                                   whole.file_sha256)
     display = ProgressDisplay(a.quiet)
     try:
         prep = pipeline.prepare(a.part, config, placements=placements, cache_dir=a.cache_dir,
-                                progress=display)
+                                progress=display, grasp_ids=given.ids)
         tip = hook_geometry(config.plan, config.scene,
                             float(prep.part.bounds_m[0, 2])).tip_length_m
-        notes = placement_notes(prep.part.vertices[prep.part.faces][:, :, :2], placements[0],
-                                tip)
+        notes += placement_notes(prep.part.vertices[prep.part.faces][:, :, :2], placements[0],
+                                 tip)
         for n in notes:
             log.warning("%s", n)
         result = outcome.validate_and_write(prep, config, a.out, a.part, t0,
@@ -338,7 +425,8 @@ def cmd_validate(a, config: Config) -> int:
         _print(text.validation_lines(shown(os.path.basename(a.part)), result.doc, a.out))
     finally:
         display.close()
-    return 0 if result.best is not None else NO_GRASP_EXIT
+    best = result.best or {"grasp": None, "robust": None}
+    return exit_status([best])
 
 
 def _check_video() -> None:

@@ -29,7 +29,7 @@ BACKENDS = ("auto", "cuda", "cpu", "mujoco")
 
 
 def option(default, help: str, *, flag: str | None = None, choices=None,
-           invert: str | None = None, validate: bool = True):
+           invert: str | None = None, validate: bool = True, from_grasps: bool = False):
     """A dataclass field with its command-line option.
 
     Parameters
@@ -47,9 +47,13 @@ def option(default, help: str, *, flag: str | None = None, choices=None,
         ``--keep-failed`` for ``retire_failed``).
     validate : bool
         Whether ``validate`` (given placements, no planning) offers the option too.
+    from_grasps : bool
+        ``validate`` takes the value from the grasp file's placement unless the option is
+        given (and then refuses a file made otherwise).
     """
     return field(default=default, metadata={"help": help, "flag": flag, "choices": choices,
-                                            "invert": invert, "validate": validate})
+                                            "invert": invert, "validate": validate,
+                                            "from_grasps": from_grasps})
 
 
 def flag_of(cls, name: str) -> str:
@@ -133,9 +137,10 @@ class PlanParams:
     """
 
     units: str = option("auto", "unit of the STL coordinates (auto: decided from the extents, "
-                                "and printed)", choices=UNITS)
+                                "and printed; refused where two units are plausible)",
+                        choices=UNITS, from_grasps=True)
     orientation: str = option("as-is", "as printed, or resting flat on its largest stable "
-                                       "hull face", choices=ORIENTATIONS)
+                                       "hull face", choices=ORIENTATIONS, from_grasps=True)
     bitmap_size_px: int = option(2500, "silhouette bitmap width = height, px",
                                  flag="--bitmap-size", validate=False)
     pixels_per_mm: float | None = option(None, "bitmap scale, px/mm (default: the part plus "

@@ -291,7 +291,8 @@ def plan(path: str, config: Config):
 
 
 def prepare(path: str, config: Config, placements=None, cache_dir=None, decompose: bool = True,
-            on_plan=None, body: Body | None = None, progress=None) -> Prepared:
+            on_plan=None, body: Body | None = None, progress=None,
+            grasp_ids=None) -> Prepared:
     """Plan ``path`` (or one body of it) and get its grasps ready to validate.
 
     Parameters
@@ -315,12 +316,14 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
         (:func:`whole_part`).
     progress : callable(ProgressEvent), optional
         Told when the decomposition starts and ends (``wiregrasp_batch.progress``).
+    grasp_ids : (k,) int, optional
+        The given placements' numbers (a grasp file's own; default: their place, 0..k-1).
     """
     t0 = time.perf_counter()
     if placements is None:
         prep = _planned(path, config, on_plan, body)
     else:
-        prep = _given(path, config, placements)
+        prep = _given(path, config, placements, grasp_ids)
     timings = {"plan": time.perf_counter() - t0}
     if not decompose or prep.n_grasps == 0:
         return dataclasses.replace(prep, timings_s=timings)
@@ -351,11 +354,13 @@ def _planned(path, config: Config, on_plan, body) -> Prepared:
     return everything.subset(config.sim.max_combinations, config.sim.seed)
 
 
-def _given(path, config: Config, placements) -> Prepared:
-    """The whole file as the part of given placements (:func:`whole_part`)."""
+def _given(path, config: Config, placements, grasp_ids=None) -> Prepared:
+    """The whole file as the part of given placements (:func:`whole_part`), numbered
+    ``grasp_ids`` (None: by their place)."""
     whole = whole_part(path, config)
     given = Prepared(path=path, sha256=whole.file_sha256, part=body_part(whole, config),
-                     poses=poses_from_placements(placements), n_valid=len(placements[0]))
+                     poses=poses_from_placements(placements), n_valid=len(placements[0]),
+                     grasp_ids=None if grasp_ids is None else np.asarray(grasp_ids, np.int64))
     return given.subset(config.sim.max_combinations, config.sim.seed)
 
 

@@ -11,7 +11,7 @@ from importlib import metadata
 
 from wiregrasp_batch import __version__
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Layout of plan.json, results.json and best_grasp.json (``docs/schema/``): raised when a key
 changes its meaning or disappears; new keys keep it."""
 

@@ -246,8 +246,53 @@ def _parse_ascii(path, data: bytes) -> np.ndarray:
     return v.reshape(-1, 3, 3)
 
 
-def read_grasps(path):
-    """GRASPS.json -> (positions (k, 4, 2), unit directions (k, 4, 2)); InputError if malformed.
+GRASP_FILE_FORMAT = "wiregrasp_batch grasps"
+"""The ``format`` of a grasp file this tool writes (``best_grasp.json``, ``grasp_K.json``)."""
+
+_ORIENTATIONS = ("as-is", "flat")
+_UNITS = ("mm", "m", "in")
+
+
+@dataclass(frozen=True)
+class GivenGrasps:
+    """The grasps of a GRASPS.json.
+
+    Attributes
+    ----------
+    xy_m : (k, 4, 2) float64
+        Hook positions, part frame (the bed frame's x and y), m.
+    dirs : (k, 4, 2) float64
+        Unit tip directions.
+    ids : (k,) int64 or None
+        Each grasp's number as the file gives it (None: numbered by their place in the file).
+    placement : dict or None
+        The placement the grasps were made for (a grasp file of this tool's): its
+        ``orientation``, ``units`` and ``rotation`` at least; None for a plain list.
+    part : dict or None
+        The part they were made for (``file``, ``sha256``, ``units``, ``body``).
+    """
+
+    xy_m: np.ndarray
+    dirs: np.ndarray
+    ids: np.ndarray | None = None
+    placement: dict | None = None
+    part: dict | None = None
+
+    @property
+    def placements(self):
+        """(positions, directions), as ``pipeline.prepare`` takes them."""
+        return self.xy_m, self.dirs
+
+
+def read_grasps(path) -> GivenGrasps:
+    """GRASPS.json -> :class:`GivenGrasps`; InputError if malformed.
+
+    Two forms are read: a plain list of grasps, each a list of four hooks ``{x_m, y_m, dir}``;
+    or a grasp file of this tool's (``format`` :data:`GRASP_FILE_FORMAT`): an object whose
+    ``grasps`` each hold their ``grasp`` number and ``hooks``, beside the ``placement`` they
+    were made for. A grasp's number is the file's where every grasp has one of its own (in a
+    plain list: the same ``grasp`` on its four hooks) and no two share it, else its place in
+    the file.
 
     Only a regular file of at most ``MAX_GRASPS_BYTES`` is read, of at most ``MAX_GRASPS``
     grasps; coordinates must be JSON numbers (no strings, no booleans), finite. A hook may
@@ -258,29 +303,80 @@ def read_grasps(path):
         raise InputError(path, f"holds more than the {MAX_GRASPS} grasps a grasps file may "
                                f"hold; split it into several files")
     doc = _grasps_json(path, data)
-    xy = np.empty((len(doc), 4, 2))
-    d = np.empty((len(doc), 4, 2))
-    for k, g in enumerate(doc):
+    place = part = None
+    if isinstance(doc, dict):
+        place, part = _placement(path, doc.get("placement")), doc.get("part")
+        entries = doc["grasps"]
+        hooks = [e.get("hooks") if isinstance(e, dict) else None for e in entries]
+        numbers = [e.get("grasp") if isinstance(e, dict) else None for e in entries]
+    else:
+        hooks = doc
+        numbers = [_list_number(g) for g in doc]
+    xy = np.empty((len(hooks), 4, 2))
+    d = np.empty((len(hooks), 4, 2))
+    for k, g in enumerate(hooks):
         if not isinstance(g, list) or len(g) != 4:
             raise InputError(path, f"grasp {k}: must be a list of four hooks")
         for h, hook in enumerate(g):
             xy[k, h], d[k, h] = _hook(path, k, h, hook)
-    return xy, d
+    ids = None
+    if all(_index(n) for n in numbers) and len(set(numbers)) == len(numbers):
+        ids = np.asarray(numbers, np.int64)
+    return GivenGrasps(xy, d, ids, place, part if isinstance(part, dict) else None)
 
 
-def _grasps_json(path, data: bytes) -> list:
-    """The grasps file's list of grasps (parsed, not yet checked grasp by grasp)."""
+def _index(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 1 << 62
+
+
+def _list_number(grasp):
+    """A plain list's grasp number: the ``grasp`` its four hooks share, else None."""
+    if not isinstance(grasp, list):
+        return None
+    numbers = {h.get("grasp") if isinstance(h, dict) else None for h in grasp}
+    return numbers.pop() if len(numbers) == 1 else None
+
+
+def _placement(path, place) -> dict:
+    """A grasp file's ``placement``, checked: ``orientation``, ``units`` and a (3, 3)
+    ``rotation`` of numbers."""
+    if not isinstance(place, dict):
+        raise InputError(path, "a grasp file needs its placement (orientation, units, "
+                               "rotation)")
+    if place.get("orientation") not in _ORIENTATIONS:
+        raise InputError(path, f"placement.orientation must be one of "
+                               f"{', '.join(_ORIENTATIONS)}")
+    if place.get("units") not in _UNITS:
+        raise InputError(path, f"placement.units must be one of {', '.join(_UNITS)}")
+    rot = place.get("rotation")
+    if not (isinstance(rot, list) and len(rot) == 3 and all(
+            isinstance(r, list) and len(r) == 3 and all(map(_number, r)) for r in rot)):
+        raise InputError(path, "placement.rotation must be a 3 x 3 list of numbers")
+    return place
+
+
+def _grasps_json(path, data: bytes):
+    """The grasps file's document (parsed, not yet checked grasp by grasp): a non-empty list
+    of grasps, or a grasp file's object with a non-empty ``grasps``."""
     try:
         doc = json.loads(data)
     except RecursionError:
         raise InputError(path, "not valid JSON (nested too deeply)") from None
     except ValueError as e:
         raise InputError(path, f"not valid JSON ({e})") from None
-    if not isinstance(doc, list) or not doc:
+    if isinstance(doc, dict):
+        if doc.get("format") != GRASP_FILE_FORMAT or not isinstance(doc.get("grasps"), list) \
+                or not doc["grasps"]:
+            raise InputError(path, f"must be a non-empty list of grasps, or a grasp file "
+                                   f"(format '{GRASP_FILE_FORMAT}' with its grasps)")
+        grasps = doc["grasps"]
+    elif isinstance(doc, list) and doc:
+        grasps = doc
+    else:
         raise InputError(path, "must be a non-empty list of grasps")
-    if len(doc) > MAX_GRASPS:
-        raise InputError(path, f"holds {len(doc)} grasps, more than the {MAX_GRASPS} a grasps "
-                               f"file may hold; split it into several files")
+    if len(grasps) > MAX_GRASPS:
+        raise InputError(path, f"holds {len(grasps)} grasps, more than the {MAX_GRASPS} a "
+                               f"grasps file may hold; split it into several files")
     return doc
 
 

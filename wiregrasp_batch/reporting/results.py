@@ -24,7 +24,12 @@ from wiregrasp_batch.reporting.combinations import (
     rounded,
     validation_rows,
 )
-from wiregrasp_batch.reporting.exports import write_grasp_file
+from wiregrasp_batch.reporting.exports import (
+    grasp_document,
+    grasp_entry,
+    placement_of,
+    write_grasp_file,
+)
 from wiregrasp_batch.reporting.figures import candidates_figure
 from wiregrasp_batch.versions import SCHEMA_VERSION, versions
 
@@ -271,8 +276,8 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     """results.json, combinations.csv, scene.xml and the answer's files.
 
     With a grasp to send (``reporting.answer.choose_best``): ``best_grasp.png`` and
-    ``best_grasp.json`` (its hooks as ``validate --grasps`` input, with the STL-frame
-    coordinates); without one (no nominal success): ``failures.png``, the failure modes.
+    ``best_grasp.json`` (its grasp file: ``exports.grasp_document``, ``validate --grasps``
+    input); without one (no nominal success): ``failures.png``, the failure modes.
     results.json's ``best`` is that grasp (None without one, ``no_best`` saying why), its
     ``ranking`` the ``--ranking-size`` best ranked grasps. ``val`` None: a part without grasps
     (``no_grasp_summary``), results.json and an empty combinations.csv only.
@@ -297,7 +302,7 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     doc = {"schema_version": SCHEMA_VERSION, "versions": versions(),
            "part": None if part_path is None else os.path.abspath(part_path), "sha256": sha256,
            "body": body_to_dict(body), "summary": summary, "params": config.to_dict(),
-           "best": best, "no_best": no_best,
+           "placement": placement_of(prep.part, config.plan), "best": best, "no_best": no_best,
            "combinations": rows,
            "ranking": None if ranking is None else ranking_entries(
                ranking, rows, tp.ranking_size, tp.robust_p_lower)}
@@ -315,7 +320,10 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
             write_image(os.path.join(out_dir, picture),
                         answer.failure_figure(val, rows, no_best))
         if best is not None:
-            write_grasp_file(os.path.join(out_dir, "best_grasp.json"), best["hooks"])
+            write_grasp_file(os.path.join(out_dir, "best_grasp.json"), grasp_document(
+                part_path, sha256, body, best["placement"],
+                [grasp_entry(best["grasp"], best["hooks"], best, tp.robust_p_lower
+                             if best["p_lower"] is not None else None)]))
     write_json_atomic(os.path.join(out_dir, "results.json"), doc)
     return doc
 

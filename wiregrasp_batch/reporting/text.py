@@ -81,26 +81,73 @@ def ranking_lines(summary: dict, ranking: list, n_show: int = 3) -> list:
     return lines
 
 
+def robust_text(robust, p_lower=None, trials=None) -> str:
+    """'robust', 'not robust' or 'not ranked', with the lower bound and trials where
+    ranked."""
+    word = {True: "robust", False: "not robust", None: "not ranked"}[robust]
+    if p_lower is None:
+        return word
+    return word + f", p_lower {p_lower:.2f}" + ("" if trials is None else
+                                                 f" after {trials} trials")
+
+
 def answer_lines(doc: dict) -> list:
-    """The answer: the grasp to send with its four hooks in the STL's frame (and, laid flat,
-    the bed's), or why there is none (``doc``: results.json)."""
+    """The answer: the grasp (robust or not) with its four hooks in the STL's frame and on the
+    bed, or why there is none (``doc``: results.json)."""
     best = doc.get("best")
     if best is None:
         reason = (doc.get("no_best") or {}).get("reason", "no grasp")
         return [f"  no grasp to send: {reason}"]
-    robust = {True: "robust", False: "not robust", None: "not ranked"}[best["robust"]]
-    head = (f"  send grasp {best['grasp']} ({robust}"
-            + ("" if best["p_lower"] is None else
-               f", p_lower {best['p_lower']:.2f} after {best['trials']} trials")
-            + f"): its hooks, the wire's axis at the bend and the tip's direction, in the "
-              f"STL's frame ({best['placement']['units']}); {best['file']} holds them")
+    verb = "grasp found, NOT robust:" if best["robust"] is False else "send"
+    how = robust_text(best["robust"], best["p_lower"], best["trials"])
+    head = (f"  {verb} grasp {best['grasp']} ({how}): its hooks, the wire's axis at the bend "
+            f"and the tip's direction; {best['file']} holds them")
     return [head] + ["    " + line for line in hooks_table(best["hooks"], best["placement"])]
 
 
-def units_line(unit: str, extents) -> str:
-    """The unit ``--units auto`` chose, from the whole file's extents (3,) (file units)."""
+def _other_orientation(orientation: str) -> str:
+    return "as-is" if orientation == "flat" else "flat"
+
+
+def advice_line(doc: dict) -> str | None:
+    """What to do about a grasp that is not robust (``doc``: results.json; None for a robust
+    or unranked grasp, or none): try more trials where they can still reach the robust level
+    (the option that ended the race), else another orientation."""
+    best = doc.get("best")
+    if best is None or best["robust"] is not False:
+        return None
+    r = doc["summary"].get("ranking") or {}
+    level = r.get("robust_p_lower", 0.9)
+    more = {"max_trials": f"more trials (--max-trials {2 * r.get('max_trials', 256)})",
+            "budget": f"more trials (--trial-budget {2 * r.get('trial_budget', 16000)})",
+            "fixed": "the race instead of --fixed-trials (or --trials 35 or more)"}.get(
+        r.get("outcome"))
+    orient = _other_orientation((doc.get("params") or {}).get("plan", {}).get("orientation",
+                                                                              "as-is"))
+    tries = (f"try {more}, or another orientation (--orientation {orient})" if more else
+             f"more trials cannot reach {level:g}: try another orientation (--orientation "
+             f"{orient}) or more grasps in the race (--rank-top)")
+    return (f"not robust: grasp {best['grasp']} succeeded in {best['successes']} of "
+            f"{best['trials']} trials (p_lower {best['p_lower']:.2f} < {level:g}), exit status "
+            f"4: do not send it unattended; {tries}")
+
+
+def bodies_advice(rows: list, orientation: str) -> str:
+    """The last line of a file whose bodies' grasps are not all robust (``rows``: bodies.json's
+    rows of those)."""
+    names = ", ".join(f"{r['dir']} (p_lower {r['best_p_lower']:.2f})" for r in rows)
+    return (f"not robust: {names}, exit status 4: do not send them unattended; see each "
+            f"body's summary in its results.json, try more trials (--max-trials) or another "
+            f"orientation (--orientation {_other_orientation(orientation)})")
+
+
+def units_line(unit: str, extents, scale_to_m: float) -> str:
+    """The unit ``--units auto`` chose, from the whole file's extents (3,) (file units), and
+    the size it gives (``scale_to_m``: that unit's)."""
     e = extents
-    return f"units: auto -> {unit} (extents {e[0]:.4g} x {e[1]:.4g} x {e[2]:.4g} in file units)"
+    mm = " x ".join(f"{1e3 * scale_to_m * v:.2f}" for v in e)
+    return (f"units: auto -> {unit} (extents {e[0]:.4g} x {e[1]:.4g} x {e[2]:.4g} in file "
+            f"units: {mm} mm; --units says otherwise)")
 
 
 def _quads_text(plan) -> str:
@@ -149,7 +196,8 @@ def validation_lines(label: str, doc: dict, out_dir: str) -> list:
         files = (", scene.xml, best_grasp.png, best_grasp.json" if doc["best"] is not None
                  else f", scene.xml, {FAILURE_PICTURE}")
     path = as_text(os.path.join(out_dir, "results.json"))
-    return lines + [f"wrote {path}, combinations.csv{files}"]
+    advice = advice_line(doc)
+    return lines + [f"wrote {path}, combinations.csv{files}"] + ([advice] if advice else [])
 
 
 def bodies_lines(name: str, rows: list, n_copies: int) -> list:
@@ -167,6 +215,7 @@ def bodies_lines(name: str, rows: list, n_copies: int) -> list:
                      f"({100 * (rate or 0):.1f} %)")
         if "best_grasp" in r:
             what += ("; no grasp to send" if r["best_grasp"] is None else
-                     f"; send grasp {r['best_grasp']}" + (" (robust)" if r["robust"] else ""))
+                     f"; {'NOT robust' if r['robust'] is False else 'send'} grasp "
+                     f"{r['best_grasp']} ({robust_text(r['robust'], r['best_p_lower'])})")
         lines.append(f"  {r['dir']}{copy}: {what}")
     return lines
