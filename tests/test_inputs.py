@@ -136,9 +136,64 @@ def test_non_watertight_mesh_is_accepted_with_a_warning(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("size,unit", [(45.7, "mm"), (304.8, "mm"), (11.4, "mm"), (0.041, "m"),
-                                       (0.2286, "m"), (1.3386, "in"), (2.999, "in"), (5.0, "in")])
+                                       (0.2286, "m"), (0.35, "m"), (1.3386, "in"), (2.999, "in"),
+                                       (5.0, "in"), (1.2, "in")])
 def test_unit_detection(size, unit):
+    """The shipped parts' sizes (and a 350 mm metre file, a 30 mm inch file) read in their
+    units, none ambiguous."""
+    from wiregrasp_batch.planning.part import ambiguous_units
+
     assert detect_units([size, size / 2, size / 3]) == unit
+    assert ambiguous_units([size, size / 2, size / 3]) is None
+
+
+def test_the_shipped_parts_read_in_their_units():
+    """Every part of scenes/parts (copies of the project's real parts) and the example, by
+    --units auto:
+    the unit SOURCES.md and examples/README.md give (metres, inches, millimetres)."""
+    from wiregrasp_batch.planning.loading import read_stl
+
+    root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+    folder = os.path.join(root, "scenes", "parts")
+    want = {"trimesh__angle_block.STL": "in", "trimesh__octagonal_pocket.stl": "m",
+            "pybullet__quadruped_microtaur_fr12_h101.stl": "m",
+            "pybullet__quadruped_microtaur_fr13_s102.stl": "mm",
+            "pybullet__differential_diff_carrier.stl": "mm",
+            "pybullet__differential_diff_side.stl": "mm", "trimesh__plate_holes.STL": "mm",
+            "trimesh__torus.STL": "in", "trimesh__idler_riser.STL": "in",
+            "trimesh__featuretype.STL": "in"}
+    files = {f: os.path.join(folder, f) for f in os.listdir(folder)}
+    files["angle_block.stl"] = os.path.join(root, "examples", "angle_block.stl")
+    want["angle_block.stl"] = "in"
+    assert set(want) <= set(files)
+    for name, unit in want.items():
+        tris = read_stl(files[name]).triangles
+        assert detect_units(np.ptp(tris.reshape(-1, 3), axis=0)) == unit, name
+
+
+def test_ambiguous_units_are_refused_naming_both_readings(tmp_path, capsys):
+    """An 812 mm plate written in metres reads as 20.6 mm in inches too: plan and run refuse
+    it in one line with both readings (exit 2) unless --units says which; a sweep gives that
+    file an error row saying why and goes on."""
+    plate = shapes.box(size=(0.8119, 0.4, 0.02))
+    path = shapes.write_binary_stl(tmp_path / "plate.stl", plate)
+    for command in ("plan", "run"):
+        code, out, err = run_cli(capsys, command, path, "--out", tmp_path / "o")
+        said = assert_error_line(code, err, path)
+        assert said == ("--units auto is ambiguous: the part is 0.8119 across in file units, "
+                        "20.6 mm in inches or 811.9 mm in metres; give --units in or --units m")
+        assert not (tmp_path / "o").exists()
+    code, out, err = run_cli(capsys, "plan", path, "--out", tmp_path / "o", "--units", "m")
+    assert code == 0, err
+    assert json.load(open(tmp_path / "o" / "plan.json"))["units"] == "m"
+    folder = tmp_path / "in"
+    folder.mkdir()
+    shapes.write_binary_stl(folder / "plate.stl", plate)
+    code, out, err = run_cli(capsys, "sweep", folder, "--out", tmp_path / "s", "--quiet",
+                             "--workers", "1")
+    assert code == 1
+    assert "plate.stl ERROR --units auto is ambiguous: the part is 0.8119 across" in " ".join(
+        out.split())
 
 
 def test_units_are_applied(tmp_path, capsys):

@@ -14,15 +14,49 @@ log = logging.getLogger(__name__)
 
 UNIT_TO_M = {"mm": 1e-3, "m": 1.0, "in": 0.0254}
 
-# Unit detection: binder-jet parts are a few mm to a few hundred mm across. Each unit's reading
-# of the largest extent is scored by its log-distance to a typical 50 mm part; millimetres, the
-# most common STL unit, get a bonus so that ambiguous sizes (10-20) read as mm.
+PLAUSIBLE_MM = (10.0, 1000.0)
+"""Sizes a part's largest extent plausibly has, mm: from the smallest part a four-wire gripper
+holds (each tip reaches 3 mm under the part, from both sides) to the largest binder-jet build
+boxes (about 0.8 m)."""
+
+# Where no unit gives a plausible size, the unit whose reading is closest (in log) to a typical
+# 50 mm part; millimetres, the most common STL unit, get a bonus.
 _TYPICAL_MM = 50.0
 _MM_BONUS = 0.7
 
 
+def unit_readings(extents) -> dict:
+    """The part's largest extent read in each unit, mm: ``{'mm': ..., 'in': ..., 'm': ...}``.
+
+    Parameters
+    ----------
+    extents : (3,) float
+        Bounding-box size in file units.
+    """
+    size = float(np.max(extents))
+    return {unit: size * UNIT_TO_M[unit] * 1e3 for unit in ("mm", "in", "m")}
+
+
+def plausible_units(extents) -> list:
+    """The units in which the part's size is plausible (:data:`PLAUSIBLE_MM`), mm first."""
+    lo, hi = PLAUSIBLE_MM
+    return [u for u, mm in unit_readings(extents).items() if lo <= mm <= hi]
+
+
+def ambiguous_units(extents) -> tuple | None:
+    """The units ``--units auto`` cannot choose between, or None: inches and metres where both
+    give a plausible size and millimetres do not (a file 0.39 to 1.0 across: 10-25 mm in
+    inches, 0.39-1 m in metres)."""
+    units = plausible_units(extents)
+    return tuple(units) if "mm" not in units and len(units) > 1 else None
+
+
 def detect_units(extents) -> str:
     """Guess the unit of STL coordinates from the part's extents.
+
+    Millimetres where they give a plausible size (STL's customary unit), else the one unit
+    that does; where none does, the one closest to a typical part; where inches and metres both
+    do (:func:`ambiguous_units`, refused by ``plan.check_scale``), the closer of them.
 
     Parameters
     ----------
@@ -34,10 +68,13 @@ def detect_units(extents) -> str:
     str
         'mm', 'm' or 'in'.
     """
-    size = float(np.max(extents))
+    units = plausible_units(extents)
+    if "mm" in units or len(units) == 1:
+        return units[0]
     best, best_score = "mm", math.inf
-    for unit in ("mm", "in", "m"):
-        size_mm = size * UNIT_TO_M[unit] * 1e3
+    for unit, size_mm in unit_readings(extents).items():
+        if units and unit not in units:
+            continue
         score = abs(math.log(size_mm / _TYPICAL_MM)) - (_MM_BONUS if unit == "mm" else 0.0)
         if score < best_score:
             best, best_score = unit, score

@@ -16,11 +16,20 @@ from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.params import PlanParams
 from wiregrasp_batch.planning import contour, quadruples, silhouette
 from wiregrasp_batch.planning.loading import read_stl
-from wiregrasp_batch.planning.part import UNIT_TO_M, Part, detect_units, make_part
+from wiregrasp_batch.planning.part import (
+    UNIT_TO_M,
+    Part,
+    ambiguous_units,
+    detect_units,
+    make_part,
+    unit_readings,
+)
 
 log = logging.getLogger(__name__)
 
 MIN_OUTLINE_PX = 8.0  # an outline this small in the bitmap cannot give n_target+1 points
+
+_UNIT_WORDS = {"mm": "millimetres", "in": "inches", "m": "metres"}
 
 MIN_PART_M, MAX_PART_M = 1e-4, 100.0
 """Smallest and largest part accepted, m across: beyond them the file's scale is wrong (and
@@ -42,12 +51,21 @@ def check_scale(path: str, triangles, units: str) -> None:
     Raises
     ------
     InputError
-        The largest extent is outside ``MIN_PART_M`` .. ``MAX_PART_M`` in the chosen units.
+        ``units`` is 'auto' and the size is plausible in two units (``part.ambiguous_units``),
+        or the largest extent is outside ``MIN_PART_M`` .. ``MAX_PART_M`` in the chosen units.
     """
     with np.errstate(all="ignore"):  # float32 coordinates near their limit overflow ptp
         ext = np.ptp(np.asarray(triangles, dtype=np.float64).reshape(-1, 3), axis=0)
     size = float(ext.max())
     unit = units
+    if unit == "auto" and np.isfinite(size) and size > 0:
+        both = ambiguous_units(ext)
+        if both is not None:
+            readings = unit_readings(ext)
+            said = " or ".join(f"{readings[u]:.1f} mm in {_UNIT_WORDS[u]}" for u in both)
+            raise InputError(path, f"--units auto is ambiguous: the part is {size:.4g} across "
+                                   f"in file units, {said}; give --units "
+                                   f"{' or --units '.join(both)}")
     if unit == "auto":
         unit = detect_units(ext) if np.isfinite(size) and size > 0 else "m"
     size_m = size * UNIT_TO_M[unit]
