@@ -130,9 +130,10 @@ def race_message(r: dict) -> str:
             f"(grasp {lead['grasp']}, {lead['successes']}/{lead['trials']} trials; {why})")
 
 
-def best_figure(val, row: dict, k: int):
-    """best_grasp.png: top and side views of validated grasp ``k`` (``row``: its row of
-    results.json), titled with its number, nominal and worst-trial tilt and slip, trials."""
+def best_figure(val, part, row: dict, k: int):
+    """best_grasp.png: top and side views of validated grasp ``k`` on ``part`` (``row``: its
+    row of results.json), titled with its number, nominal and worst-trial tilt and slip,
+    trials."""
     note = None
     if row["rank"] is not None:
         worst = ("" if row["worst_trial_tilt_deg"] is None else
@@ -141,11 +142,12 @@ def best_figure(val, row: dict, k: int):
         note = (f"rank {row['rank']}: {row['successes']}/{row['trials']} trials succeeded, p = "
                 f"{row['success_probability']:.2f} (95 % interval {row['p_lower']:.2f}-"
                 f"{row['p_upper']:.2f}){worst}")
-    return grasp_figure(val, k, note=note, grasp_id=row["grasp"], title_prefix="best grasp")
+    return grasp_figure(val, k, part, note=note, grasp_id=row["grasp"],
+                        title_prefix="best grasp")
 
 
-def failure_figure(val, rows, no_best: dict):
+def failure_figure(val, part, rows, no_best: dict):
     """failures.png: every validated grasp's hooks on the part's top view, coloured by its
     failure mode, and the counts; no grasp is called best."""
-    return failure_modes_figure(val, [r["verdict"] for r in rows], no_best["counts"],
+    return failure_modes_figure(val, part, [r["verdict"] for r in rows], no_best["counts"],
                                 f"no grasp to send: {no_best['reason']}")

@@ -315,10 +315,11 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
         if figures_from is not None:
             copy_atomic(os.path.join(figures_from, picture), os.path.join(out_dir, picture))
         elif best is not None:
-            write_image(os.path.join(out_dir, picture), answer.best_figure(val, rows[k], k))
+            write_image(os.path.join(out_dir, picture),
+                        answer.best_figure(val, prep.part, rows[k], k))
         else:
             write_image(os.path.join(out_dir, picture),
-                        answer.failure_figure(val, rows, no_best))
+                        answer.failure_figure(val, prep.part, rows, no_best))
         if best is not None:
             write_grasp_file(os.path.join(out_dir, "best_grasp.json"), grasp_document(
                 part_path, sha256, body, best["placement"],

@@ -147,7 +147,7 @@ def units_line(unit: str, extents, scale_to_m: float) -> str:
     e = extents
     mm = " x ".join(f"{1e3 * scale_to_m * v:.2f}" for v in e)
     return (f"units: auto -> {unit} (extents {e[0]:.4g} x {e[1]:.4g} x {e[2]:.4g} in file "
-            f"units: {mm} mm; --units says otherwise)")
+            f"units: {mm} mm)")
 
 
 def _quads_text(plan) -> str:
