@@ -85,16 +85,111 @@ class _Terminal(io.StringIO):
 
 
 def _feed(display):
-    for ev in [ProgressEvent("decompose", 0, 1), ProgressEvent("decompose", 1, 1),
+    """The events of a run, as the library sends them: each stepping stage's end reported
+    twice (by its last batch, then as done)."""
+    for ev in [ProgressEvent("decompose", 0, 1),
+               ProgressEvent("decompose", 0, 1, label="round 2: splitting 4 pieces"),
+               ProgressEvent("decompose", 1, 1, label="32 pieces"),
                ProgressEvent("compile", 0, 1), ProgressEvent("compile", 1, 1),
                ProgressEvent("validate", 0, 8, 0.0), ProgressEvent("validate", 3, 8, 0.5),
-               ProgressEvent("validate", 8, 8, 1.0),
+               ProgressEvent("validate", 8, 8, 1.0), ProgressEvent("validate", 8, 8, 1.0),
                ProgressEvent("trials", 0, 64, 0.0, "round 1"),
                ProgressEvent("trials", 64, 64, 1.0, "round 1"),
+               ProgressEvent("trials", 64, 64, 1.0, "round 1"),
                ProgressEvent("trials", 5, 54, 0.2, "round 2"),
+               ProgressEvent("trials", 54, 54, 1.0, "round 2"),
                ProgressEvent("trials", 54, 54, 1.0, "round 2")]:
         display(ev)
     display.close()
+
+
+def screen(text: str) -> list:
+    """The lines a terminal shows after ``text`` (carriage returns overwrite the line, cursor
+    ups go back a line, erase-to-end clears)."""
+    import re
+
+    lines, row, col = [""], 0, 0
+    for tok in re.split(r"(\x1b\[\d*[A-Za-z]|\r|\n)", text):
+        if tok == "\n":
+            row, col = row + 1, 0
+            lines += [""] * (row + 1 - len(lines))
+        elif tok == "\r":
+            col = 0
+        elif tok.startswith("\x1b["):
+            n = int(tok[2:-1] or 1)
+            if tok.endswith("A"):
+                row = max(0, row - n)
+            elif tok.endswith("K"):
+                lines[row] = lines[row][:col]
+        else:
+            line = lines[row].ljust(col)
+            lines[row] = line[:col] + tok + line[col + len(tok):]
+            col += len(tok)
+    return [ln.rstrip() for ln in lines if ln.strip()]
+
+
+def test_the_display_leaves_one_line_per_stage():
+    """Decomposition, compile, validation and the ranking (both rounds in one bar) end as one
+    line each, whatever reports a stage's end again; the ranking's line counts every round's
+    trials."""
+    term = _Terminal()
+    _feed(ProgressDisplay(stream=term))
+    shown = screen(term.getvalue())
+    assert len(shown) == 4, shown
+    decompose, compile_, validate_, trials = shown
+    assert decompose.startswith("convex decomposition (CoACD): 00:0")
+    assert decompose.endswith("32 pieces")
+    assert compile_.startswith("compiling the kernels")
+    assert validate_.startswith("validating: 100%") and "8/8 grasps decided" in validate_
+    assert trials.startswith("ranking: trials (round 2): 100%")
+    assert "118/118 trials decided" in trials
+
+
+def test_coacd_s_search_is_told_in_words():
+    """CoACD's info log, round by round: the pool it splits, the share started (its threads
+    report out of order: the largest counts)."""
+    from wiregrasp_batch.physics.decompose import search_progress
+
+    state = {}
+    log = ["[2026-12-22 10:18:13.717] [CoACD] [info] # Points: 352",
+           "[2026-12-22 10:18:19.575] [CoACD] [info] iter 3 ---- waiting pool: 8",
+           "[2026-12-22 10:18:19.576] [CoACD] [info] Processing [50.0%]",
+           "[2026-12-22 10:18:19.580] [CoACD] [info] Processing [0.0%]"]
+    said = [search_progress(line, state) for line in log]
+    assert said == [None, "round 4: splitting 8 pieces",
+                    "round 4: splitting 8 pieces, 50 % started",
+                    "round 4: splitting 8 pieces, 50 % started"]
+
+
+def test_a_coacd_run_reports_its_rounds(tmp_path):
+    """An L-shaped block is not convex: CoACD runs, in its child process, and its rounds
+    come back as they happen."""
+    pytest.importorskip("coacd")
+    from wiregrasp_batch.physics.decompose import decompose_isolated
+
+    tris = shapes.l_shape(30.0, 10.0, 8.0) * 1e-3
+    v, f = tris.reshape(-1, 3), np.arange(3 * len(tris)).reshape(-1, 3)
+    said = []
+    pieces = decompose_isolated(v, f, 0.05, 64, 32, on_progress=said.append)
+    assert len(pieces) >= 2
+    assert said and said[0] == "round 1: splitting 1 pieces"
+
+
+def test_a_cpu_run_prints_no_cuda_warning():
+    """Without a CUDA driver, starting Warp (for --backend cpu) prints nothing about it."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("warp")
+    from wiregrasp_batch.physics.backends import cuda_driver_present
+
+    if cuda_driver_present():
+        pytest.skip("a CUDA driver is present here: Warp has nothing to warn about")
+    r = subprocess.run([sys.executable, "-c", "from wiregrasp_batch.physics.warp_batch import "
+                        "resolve_device; print(resolve_device('auto'))"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "cpu", r.stderr
+    assert "CUDA driver" not in r.stderr
 
 
 def test_the_display_draws_on_a_terminal_only_and_not_when_quiet():
@@ -104,7 +199,7 @@ def test_the_display_draws_on_a_terminal_only_and_not_when_quiet():
     for what in ("convex decomposition (CoACD)", "compiling the kernels", "validating",
                  "3/8 grasps decided", "8/8 grasps decided", "100%",
                  "ranking: trials (round 1)", "64/64 trials decided",
-                 "ranking: trials (round 2)", "5/54 trials decided"):
+                 "ranking: trials (round 2)", "69/118 trials decided"):
         assert what in text
     for quiet, stream in ((True, _Terminal()), (False, io.StringIO())):
         _feed(ProgressDisplay(quiet=quiet, stream=stream))

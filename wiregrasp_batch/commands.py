@@ -292,6 +292,7 @@ def cmd_run(a, config: Config) -> int:
                                 body=body, progress=display)
         result = outcome.validate_and_write(prep, config, out, a.part, t0,
                                             cache_dir=a.cache_dir, progress=display)
+        display.close()  # the ranking's bar ends before anything is printed
         if len(bodies) == 1:
             _print(text.validation_lines(_label(a, body), result.doc, out))
         lifts.append((prep, result.doc, out))
@@ -422,6 +423,7 @@ def cmd_validate(a, config: Config) -> int:
         result = outcome.validate_and_write(prep, config, a.out, a.part, t0,
                                             cache_dir=a.cache_dir, progress=display,
                                             every=True, notes=notes)
+        display.close()
         _print(text.validation_lines(shown(os.path.basename(a.part)), result.doc, a.out))
     finally:
         display.close()

@@ -1,10 +1,11 @@
 """The command line's progress display: ``ProgressEvent``s drawn as tqdm bars on stderr.
 
 Only the CLI creates one. It draws nothing when stderr is not a terminal or with ``--quiet``,
-so logs and pipes get the printed results alone. One bar per stage (decomposition, the Warp
-kernels' compile, validation with grasps decided, each ranking round with trials decided, a
-sweep's parts); a stage without steps of its own (CoACD, a kernel compile) shows its running
-time, refreshed by a timer thread.
+so logs and pipes get the printed results alone. One bar per stage, each left as one line when
+done (decomposition, the Warp kernels' compile, validation with grasps decided, the ranking's
+trials decided over all its rounds, a sweep's parts): a report that a finished stage is
+finished draws nothing more. A stage without steps of its own (a kernel compile) shows its
+running time, refreshed by a timer thread, and CoACD what it told of its search.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ class ProgressDisplay:
         self._bar = None
         self._stage = None
         self._label = ""
+        self._finished = None  # (prefix, stage, label) of the last stage that finished
+        self._before = 0  # the ranking's trials of its earlier rounds
         self._lock = threading.Lock()
         self._stop = threading.Event()
 
@@ -53,16 +56,32 @@ class ProgressDisplay:
         if not self.enabled:
             return
         with self._lock:
-            if (ev.stage != self._stage or self._bar is None
+            complete = ev.total is not None and ev.done >= ev.total
+            if complete and self._finished == (self.prefix, ev.stage, ev.label):
+                return  # that stage's bar is drawn and closed already
+            if ev.stage == "trials" and self._stage == "trials" and ev.label != self._label:
+                self._next_round(ev)  # the ranking's next round: the same bar goes on
+            elif (ev.stage != self._stage or self._bar is None
                     or (ev.stage in _UNITS and ev.label != self._label)):
                 self._open(ev)
             self._update(ev)
-            if ev.total is not None and ev.done >= ev.total and ev.stage not in _UNITS:
+            if complete and ev.stage not in _UNITS:
+                self._finished = (self.prefix, ev.stage, ev.label)
                 self._close()
+
+    def _next_round(self, ev) -> None:
+        """The ranking's next round (``ev``: its first report): its trials join the bar's."""
+        bar = self._bar
+        self._before = bar.total
+        self._label = ev.label
+        bar.total = self._before + (ev.total or 0)
+        bar.set_description_str(self.prefix + f"{_TITLES['trials']} ({ev.label})",
+                                refresh=False)
 
     def _open(self, ev) -> None:
         self._close()
         self._stage, self._label = ev.stage, ev.label
+        self._finished, self._before = None, 0
         desc = self.prefix + _TITLES.get(ev.stage, ev.stage)
         if ev.label and ev.stage in _UNITS:
             desc += f" ({ev.label})"
@@ -76,18 +95,22 @@ class ProgressDisplay:
                              leave=True, dynamic_ncols=True)
         else:  # one long call: show how long it has run
             self._bar = tqdm(total=None, desc=desc, file=self.stream, leave=True,
-                             bar_format="{desc}: {elapsed} {postfix}")
+                             bar_format="{desc}: {elapsed}{postfix}")
             self._start_timer()
 
     def _update(self, ev) -> None:
         bar = self._bar
         if ev.stage in _UNITS:
             work = ev.fraction if ev.fraction is not None else ev.done / max(ev.total or 1, 1)
-            bar.n = min(int(round(work * (ev.total or 0))), ev.total or 0)
-            bar.bar_format = _validate_format(ev.done, ev.total, _UNITS[ev.stage])
+            total = ev.total or 0
+            bar.n = self._before + min(int(round(work * total)), total)
+            bar.bar_format = _validate_format(self._before + ev.done, bar.total,
+                                              _UNITS[ev.stage])
             bar.refresh()
             if ev.total is not None and ev.done >= ev.total:
-                self._close()
+                self._finished = (self.prefix, ev.stage, ev.label)
+                if ev.stage != "trials":  # the ranking's next round may follow
+                    self._close()
         elif ev.stage == "part":
             bar.n = ev.done
             if ev.label:
@@ -112,7 +135,7 @@ class ProgressDisplay:
         self._stop.set()  # the timer, waiting for the lock held here, then stops
         if self._bar is not None:
             self._bar.close()
-        self._bar, self._stage = None, None
+        self._bar, self._stage, self._before = None, None, 0
 
     def close(self) -> None:
         """Close the open bar, if any."""

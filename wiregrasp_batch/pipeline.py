@@ -315,7 +315,8 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
         The part of the file to plan (from :func:`split_bodies`); default: the whole file
         (:func:`whole_part`).
     progress : callable(ProgressEvent), optional
-        Told when the decomposition starts and ends (``wiregrasp_batch.progress``).
+        Told when the decomposition starts and ends, and how CoACD's search goes
+        (``wiregrasp_batch.progress``).
     grasp_ids : (k,) int, optional
         The given placements' numbers (a grasp file's own; default: their place, 0..k-1).
     """
@@ -330,8 +331,11 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     t0 = time.perf_counter()
     info = {}
     emit(progress, "decompose", 0, 1)
-    pieces, hit = decompose_part(prep.part, config.scene, cache_dir, info)
-    emit(progress, "decompose", 1, 1, label="cached" if hit else "")
+    said = None if progress is None else (
+        lambda text: emit(progress, "decompose", 0, 1, label=text))
+    pieces, hit = decompose_part(prep.part, config.scene, cache_dir, info, said)
+    emit(progress, "decompose", 1, 1,
+         label=f"{len(pieces)} pieces" + (" from the cache" if hit else ""))
     timings["decompose"] = time.perf_counter() - t0
     return dataclasses.replace(prep, pieces=pieces, decomposition_cached=hit,
                                decompose_cold_s=info.get("compute_s"), timings_s=timings)

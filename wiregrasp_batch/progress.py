@@ -19,7 +19,8 @@ class ProgressEvent:
     Attributes
     ----------
     stage : str
-        'decompose' (CoACD: 0 of 1 at the start, 1 of 1 at the end), 'compile' (on Warp the
+        'decompose' (CoACD: 0 of 1 at the start, labelled with its search's progress while it
+        runs, 1 of 1 at the end), 'compile' (on Warp the
         first step, which loads or compiles the kernels: 0 then 1 of 1; MuJoCo C compiles
         nothing), 'validate' (``done`` grasps decided of ``total``), 'trials' (a ranking
         round: ``done`` trials decided of ``total``, labelled with the round) or 'part' (a
@@ -33,7 +34,8 @@ class ProgressEvent:
         'validate' and 'trials', the simulated steps of every grasp (a grasp is decided early
         when it fails or is proven steady), which is what the time goes into.
     label : str
-        What is being worked on: a part's or a body's name, 'cached', a ranking's round.
+        What is being worked on: a part's or a body's name, 'cached', a ranking's round,
+        CoACD's round of splitting.
     """
 
     stage: str

@@ -9,6 +9,8 @@ where a Warp backend runs, so that MuJoCo C needs neither.
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 
 from wiregrasp_batch.physics.codes import UNDECIDED
@@ -32,11 +34,26 @@ MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
 DET_BYTES_PER_WORLD_ROW = 1293
 
 
+def cuda_driver_present() -> bool:
+    """Whether the NVIDIA driver's library loads here, as Warp looks for it: without it there
+    is no CUDA device (and starting Warp prints a warning saying so)."""
+    for name in ("libcuda.so", "libcuda.so.1", "nvcuda.dll"):
+        try:
+            ctypes.CDLL(name)
+        except OSError:
+            continue
+        return True
+    return False
+
+
 def resolve_backend(backend: str) -> str:
     """'auto' -> 'cuda' where a CUDA device is present, else 'mujoco' (MuJoCo C on all cores:
-    2-4x Warp CPU's speed on the same cores, measured by ``bench``); others unchanged."""
+    2-4x Warp CPU's speed on the same cores, measured by ``bench``); others unchanged. Without
+    a CUDA driver Warp is not even started."""
     if backend != "auto":
         return backend
+    if not cuda_driver_present():
+        return "mujoco"
     try:
         from wiregrasp_batch.physics.warp_batch import resolve_device
 

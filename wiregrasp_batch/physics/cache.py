@@ -59,11 +59,13 @@ def save_pieces(cache_dir: str, key: str, pieces, compute_s: float | None = None
 
 
 def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=32,
-                     cache_dir=None, info: dict | None = None):
+                     cache_dir=None, info: dict | None = None, on_progress=None):
     """Convex pieces from the cache, or computed with CoACD and stored.
 
     Returns (pieces, hit: bool). ``info``, if given, receives ``compute_s``: the CoACD wall
     time, s, of this call or, on a hit, of the call that made the entry (None if unknown).
+    ``on_progress``: told CoACD's search step by step, in words
+    (``decompose.search_progress``).
     """
     key = mesh_key(vertices, faces, threshold, max_hull_vertices, max_pieces)
     cache_dir = cache_dir or default_cache_dir()
@@ -71,7 +73,8 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
     if pieces is not None:
         return pieces, True
     t0 = time.perf_counter()
-    pieces = decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces)
+    pieces = decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces,
+                                on_progress=on_progress)
     compute_s = time.perf_counter() - t0
     if info is not None:
         info["compute_s"] = compute_s
@@ -82,7 +85,7 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
     return pieces, False
 
 
-def decompose_part(part, scene, cache_dir=None, info: dict | None = None):
+def decompose_part(part, scene, cache_dir=None, info: dict | None = None, on_progress=None):
     """A part's convex pieces at the scene's CoACD settings, through the cache.
 
     Parameters
@@ -92,7 +95,8 @@ def decompose_part(part, scene, cache_dir=None, info: dict | None = None):
     scene : params.SceneParams
         ``coacd_threshold``, ``max_hull_vertices`` and ``max_pieces`` are used.
 
-    Returns (pieces, hit) as :func:`decompose_cached`.
+    Returns (pieces, hit) as :func:`decompose_cached` (``on_progress`` too).
     """
     return decompose_cached(part.vertices, part.faces, scene.coacd_threshold,
-                            scene.max_hull_vertices, scene.max_pieces, cache_dir, info)
+                            scene.max_hull_vertices, scene.max_pieces, cache_dir, info,
+                            on_progress)

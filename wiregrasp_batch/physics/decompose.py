@@ -12,8 +12,10 @@ import hashlib
 import io
 import logging
 import os
+import re
 import subprocess
 import sys
+import threading
 
 import numpy as np
 
@@ -33,7 +35,8 @@ def mesh_key(vertices, faces, threshold: float, max_hull_vertices: int, max_piec
 
 
 def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vertices: int = 64,
-                         max_pieces: int = 32, seed: int = 0, preprocess: str = "auto"):
+                         max_pieces: int = 32, seed: int = 0, preprocess: str = "auto",
+                         log_level: str = "error"):
     """Decompose a mesh into convex pieces.
 
     Parameters
@@ -48,6 +51,9 @@ def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vert
         Cap on the vertices of each piece's hull.
     max_pieces : int
         Cap on the number of pieces (CoACD's max_convex_hull, merging beyond it).
+    log_level : str
+        CoACD's ('info': it tells each round of its search on stdout, :func:`search_progress`
+        reads them).
 
     Returns
     -------
@@ -63,7 +69,7 @@ def convex_decomposition(vertices, faces, threshold: float = 0.05, max_hull_vert
     else:
         import coacd
 
-        coacd.set_log_level("error")
+        coacd.set_log_level(log_level)
         parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=threshold, decimate=True,
                                 max_ch_vertex=max_hull_vertices, max_convex_hull=max_pieces,
                                 seed=seed, preprocess_mode=preprocess)
@@ -154,13 +160,82 @@ class DecompositionError(RuntimeError):
 _ATTEMPTS = (("auto", 0), ("on", 1))
 
 
+_ROUND = re.compile(r"\[CoACD\] \[info\] iter (\d+) ---- waiting pool: (\d+)")
+_SHARE = re.compile(r"\[CoACD\] \[info\] Processing \[([0-9.]+)%\]")
+_INFO = "[CoACD] [info]"
+
+
+def search_progress(line: str, state: dict) -> str | None:
+    """What one line of CoACD's info log says of its search, for a person, or None: each
+    round splits the pieces still too concave (``iter K ---- waiting pool: N``), and within
+    it reports the share of them started (``Processing [P%]``, from parallel threads: out of
+    order, the largest counts). ``state`` keeps the round."""
+    m = _ROUND.search(line)
+    if m:
+        state["round"], state["pool"], state["share"] = int(m[1]) + 1, int(m[2]), 0.0
+        return f"round {state['round']}: splitting {state['pool']} pieces"
+    m = _SHARE.search(line)
+    if m and "round" in state:
+        state["share"] = max(state["share"], float(m[1]))
+        return (f"round {state['round']}: splitting {state['pool']} pieces, "
+                f"{state['share']:.0f} % started")
+    return None
+
+
+def _run_child(cmd, mesh: bytes, timeout_s: float, on_progress):
+    """Run the child ``cmd`` with ``mesh`` on its stdin; returns (exit status, stdout bytes,
+    its stderr's lines other than CoACD's info log), or None when it ran past ``timeout_s``.
+    Each info line it writes is told to ``on_progress`` (:func:`search_progress`) as it
+    comes."""
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=child_env())
+    other, state = [], {}
+
+    def read_stderr():
+        for raw in proc.stderr:
+            line = raw.decode(errors="replace").rstrip("\n")
+            if _INFO not in line:
+                other.append(line)
+                continue
+            said = search_progress(line, state)
+            if said is not None and on_progress is not None:
+                on_progress(said)
+
+    expired = threading.Event()
+
+    def kill():
+        expired.set()
+        proc.kill()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    timer = threading.Timer(timeout_s, kill)
+    timer.start()
+    try:
+        try:
+            proc.stdin.write(mesh)  # the child reads all of it before it writes anything
+            proc.stdin.close()
+        except BrokenPipeError:  # it died first: its exit status and stderr say why
+            pass
+        out = proc.stdout.read()
+        code = proc.wait()
+        reader.join()
+    finally:
+        timer.cancel()
+        if proc.poll() is None:  # interrupted here (Ctrl-C): the child goes too
+            proc.kill()
+            proc.wait()
+    return None if expired.is_set() else (code, out, other)
+
+
 def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces,
-                       timeout_s: float = 1800.0):
+                       timeout_s: float = 1800.0, on_progress=None):
     """:func:`convex_decomposition` in a child process, so a CoACD abort cannot kill the caller.
 
     A mesh that is convex already needs no CoACD, and no child. The mesh goes to the child on
     its stdin and the pieces come back on its stdout (NumPy ``.npz`` bytes): no temporary
-    file, so a process killed at any moment leaves nothing behind.
+    file, so a process killed at any moment leaves nothing behind. ``on_progress``, if given,
+    is told each step of CoACD's search in words (:func:`search_progress`).
 
     Raises
     ------
@@ -174,17 +249,16 @@ def decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces
     mesh = _npz_bytes(v=v, f=f)
     for preprocess, seed in _ATTEMPTS:
         cmd = [sys.executable, "-m", "wiregrasp_batch.physics.decompose", repr(threshold),
-               str(max_hull_vertices), str(max_pieces), str(seed), preprocess]
-        try:
-            r = subprocess.run(cmd, input=mesh, capture_output=True, timeout=timeout_s,
-                               env=child_env())
-        except subprocess.TimeoutExpired:
+               str(max_hull_vertices), str(max_pieces), str(seed), preprocess,
+               "info" if on_progress is not None else "error"]
+        r = _run_child(cmd, mesh, timeout_s, on_progress)
+        if r is None:
             errors.append(f"timed out after {timeout_s:.0f} s")
             continue
-        if r.returncode == 0 and r.stdout:
-            return pieces_from_npz(r.stdout)
-        stderr = r.stderr.decode(errors="replace")
-        tail = (stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
+        code, out, stderr = r
+        if code == 0 and out:
+            return pieces_from_npz(out)
+        tail = ([ln for ln in stderr if ln.strip()] or [f"exit status {code}"])[-1]
         errors.append(tail[-160:])
         log.info("CoACD attempt (preprocess=%s, seed=%d) failed: %s", preprocess, seed, tail)
     raise DecompositionError("CoACD convex decomposition failed: " + "; ".join(errors))
@@ -225,11 +299,11 @@ def _main(argv):
     die_with_parent_from_env()  # a killed caller takes its CoACD run down with it
     result = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # C++ code printing to stdout cannot spoil the result
-    threshold, max_v, max_p, seed, preprocess = argv
+    threshold, max_v, max_p, seed, preprocess, log_level = argv
     with np.load(io.BytesIO(sys.stdin.buffer.read())) as z:
         v, f = z["v"], z["f"]
     pieces = convex_decomposition(v, f, float(threshold), int(max_v), int(max_p), int(seed),
-                                  preprocess)
+                                  preprocess, log_level)
     result.write(pieces_to_npz(pieces))
     result.close()
 
