@@ -535,7 +535,8 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     from wiregrasp_batch.sweep.report import best_grasps
     from wiregrasp_batch.sweep.store import SCHEMA, Store
 
-    new = ("  best_grasp INTEGER,\n  best_p_lower REAL,\n  robust INTEGER,\n",
+    new = ("  best_grasp INTEGER,\n  best_p_lower REAL,\n  robust INTEGER,\n  units TEXT,\n"
+           "  orientation TEXT,\n  size_x_mm REAL,\n  size_y_mm REAL,\n  size_z_mm REAL,\n",
            "  worst_trial_tilt_deg REAL,\n  worst_trial_slip_mm REAL,\n  grasp INTEGER,\n")
     old = SCHEMA
     for cols in new:
@@ -557,6 +558,7 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     with sqlite3.connect(db) as c:
         parts = [r[1] for r in c.execute("PRAGMA table_info(parts)")]
         combos = [r[1] for r in c.execute("PRAGMA table_info(combinations)")]
-        assert parts[-3:] == ["best_grasp", "best_p_lower", "robust"]
+        assert parts[-8:] == ["best_grasp", "best_p_lower", "robust", "units", "orientation",
+                              "size_x_mm", "size_y_mm", "size_z_mm"]
         assert combos[-3:] == ["worst_trial_tilt_deg", "worst_trial_slip_mm", "grasp"]
         assert best_grasps(c, "a", "p")[0]["grasp"] == 5

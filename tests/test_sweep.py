@@ -146,11 +146,13 @@ def _chromium():
     return None
 
 
-def _dump_dom(chromium, url, profile):
-    """The page's DOM after its scripts ran, as headless Chromium sees it (no network)."""
+def _dump_dom(chromium, url, profile, size=(1400, 1000)):
+    """The page's DOM after its scripts ran, as headless Chromium sees it (no network) in a
+    window of ``size`` px."""
     r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                         "--no-first-run", "--disable-background-networking",
                         "--disable-component-update", "--disable-sync",
+                        f"--window-size={size[0]},{size[1]}", "--hide-scrollbars",
                         f"--user-data-dir={profile}", "--virtual-time-budget=5000",
                         "--dump-dom", url], capture_output=True, text=True, timeout=120)
     return r.stdout
@@ -193,9 +195,9 @@ def test_report_opens_in_headless_chromium(tmp_path, capsys):
     for col in ("best_grasp", "p_lower", "robust", "files"):
         assert f'data-col="{col}"' in dom
     for name in ("box0.stl", "box1.stl"):
-        row = re.search(rf'<tr data-part="{name}">(.*?)</tr>', dom, re.S).group(1)
+        row = re.search(rf'<tr[^>]* data-part="{name}">(.*?)</tr>', dom, re.S).group(1)
         assert f">{table[name]['best_grasp']}</td>" in row
-        assert (">yes</td>" if table[name]["robust"] == "1" else ">no</td>") in row
+        assert (">yes</td>" if table[name]["robust"] == "1" else ">no</span></td>") in row
         # links to the part's files, relative to the report, to files that exist
         links = re.findall(r'href="(\.\./parts/[^"]+)"', row)
         assert {os.path.basename(h) for h in links} >= {"results.json", "scene.xml",
@@ -210,6 +212,49 @@ def test_report_opens_in_headless_chromium(tmp_path, capsys):
     assert 'data-sorted="-part"' in dom
     assert re.findall(r'<tr[^>]* data-part="([^"]+)"', dom) == ["broken.stl", "box1.stl",
                                                                "box0.stl"]
+
+
+def test_the_report_fits_a_1400_px_window(tmp_path, capsys):
+    """A sweep of a part with a 150-character name, a box laid flat and a part without a
+    successful grasp, in headless Chromium at 1400 x 1000: the table (units, orientation and
+    size columns, a not-robust row and a no-grasp row marked, thumbnails that open full size)
+    ends inside the window and the page scrolls no wider than it."""
+    import re
+
+    folder = tmp_path / "in"
+    folder.mkdir()
+    long_name = "bracket_" + "x" * 140 + ".stl"
+    shapes.write_binary_stl(folder / long_name, shapes.square(30.0, 8.0))
+    shapes.write_binary_stl(folder / "slab.stl", shapes.box(size=(40.0, 8.0, 30.0)))
+    out = tmp_path / "out"
+    assert main(["sweep", str(folder), "--out", str(out), *FAST, "--orientation", "flat"]) == 0
+    nogrip = tmp_path / "in2"
+    nogrip.mkdir()
+    shapes.write_binary_stl(nogrip / "short_tips.stl", shapes.square(34.0, 8.0))
+    assert main(["sweep", str(nogrip), "--out", str(out), *FAST, "--tip-length-mm", "0.2"]) == 0
+    assert main(["report", str(out)]) == 0
+    capsys.readouterr()
+    page = (out / "report" / "index.html").read_text()
+    for col in ("units", "orientation", "size", "robust", "p_lower"):
+        assert f'data-col="{col}"' in page
+    slab = re.search(r'<tr([^>]*) data-part="slab.stl">(.*?)</tr>', page, re.S)
+    assert slab.group(1) == ' class="weak"'  # 2 fixed trials: not robust
+    assert ">mm</td>" in slab.group(2) and ">flat</td>" in slab.group(2)
+    size = re.search(r'<td data-v="([0-9.]+)">([0-9. x]+)</td>', slab.group(2))
+    dims = [float(v) for v in size.group(2).split(" x ")]
+    assert dims[2] == 8.0 and sorted(dims[:2]) == [30.0, 40.0]  # laid on its 40 x 30 face
+    assert float(size.group(1)) == 40.0
+    assert '<tr class="nogrip" data-part="short_tips.stl">' in page
+    assert 'target="_blank" title="Fig. 4: click to enlarge"' in page
+    chromium = _chromium()
+    if chromium is None:
+        pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium)")
+    dom = _dump_dom(chromium, (out / "report" / "index.html").as_uri(), tmp_path / "chrome")
+    fits = re.search(r'data-fits="(\d+) (\d+) (\d+)"', dom)
+    assert fits, dom[:500]
+    window, page_w, right = map(int, fits.groups())
+    assert window == 1400
+    assert page_w <= window and right <= window, (window, page_w, right)
 
 
 def test_report_has_an_explicit_row_for_a_part_without_a_successful_grasp(tmp_path, capsys):

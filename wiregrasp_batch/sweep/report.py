@@ -12,10 +12,18 @@ from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.files import copy_atomic, inside, make_dir, write_atomic
 from wiregrasp_batch.sweep.store import PART_COLUMNS, Store
 
-_CSS = """body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}
-td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}td.l,th.l{text-align:left}
-th{cursor:pointer;background:#eee}th[aria-sort]{background:#dde}
-tr.error{background:#fdd}tr.nogrip{background:#fec}img.thumb{height:80px}"""
+# The table fits the window (fixed layout over its whole width: columns of set shares, every
+# cell's text wrapping, thumbnails scaled to their column), whatever the parts' names and notes.
+_CSS = """body{font-family:sans-serif;margin:1em 1.5em;font-size:14px}
+table{border-collapse:collapse;width:100%;table-layout:fixed}
+td,th{border:1px solid #bbb;padding:3px 5px;text-align:right;vertical-align:top;
+overflow-wrap:anywhere;word-break:break-word}td.l,th.l{text-align:left}
+th{cursor:pointer;background:#eee;font-size:13px}th[aria-sort]{background:#dde}
+tr.error{background:#fdd}tr.nogrip{background:#fec}tr.weak{background:#fff3c8}
+td .flag{font-weight:bold;color:#b00}td a.file{display:block}
+img.thumb{width:100%;max-width:220px;height:auto;display:block;margin-bottom:4px;
+border:1px solid #ccc}svg#chart{max-width:100%;height:auto}
+.legend span{display:inline-block;padding:1px 6px;margin-right:6px;border:1px solid #bbb}"""
 
 # Sorts the table by a column: click its header (again: the other way), or open the page as
 # index.html#sort=COLUMN (#sort=-COLUMN: descending). Cells sort by their data-v (numbers
@@ -44,10 +52,17 @@ for(var k=0;k<heads.length;k++)(function(h){h.addEventListener('click',function(
 var m=/sort=(-?)([A-Za-z_]+)/.exec(location.hash);if(m)sort(m[2],m[1]==='-');})();
 </script>"""
 
-# Counts images that loaded or failed, so a headless browser can check them from the DOM.
+# Counts images that loaded or failed, and measures whether the page fits the window's width
+# (``data-fits``: window width, page width, table's right edge, px), so that a headless browser
+# can check both from the DOM.
 _SCRIPT = """<script>
 (function(){var imgs=document.images,ok=0,bad=0,n=imgs.length;
-function done(){document.body.setAttribute('data-images',ok+'/'+n+' loaded, '+bad+' failed');}
+function fits(){var t=document.getElementById('parts');
+ var right=t?Math.ceil(t.getBoundingClientRect().right):0;
+ document.body.setAttribute('data-fits',window.innerWidth+' '+
+  document.documentElement.scrollWidth+' '+right);}
+function done(){document.body.setAttribute('data-images',ok+'/'+n+' loaded, '+bad+' failed');
+ fits();}
 if(!n){done();return;}
 for(var i=0;i<n;i++){var im=imgs[i];
  if(im.complete){if(im.naturalWidth>0)ok++;else bad++;}
@@ -104,7 +119,7 @@ def _part_links(out: str, part: dict) -> list:
     for f in (*_FILES, *videos):
         path = os.path.join(folder, f)
         if _plain_file(path, out):
-            links.append(f'<a href="../parts/{name}/{f}">{f}</a>')
+            links.append(f'<a class="file" href="../parts/{name}/{f}">{f}</a>')
     return links
 
 
@@ -144,7 +159,8 @@ def _part_pictures(out: str, rep: str, part: dict) -> list:
         except OSError:
             missing.append(src_name)  # gone or replaced while the report was written
             continue
-        links.append(f'<a href="{dst}"><img class="thumb" src="{dst}" alt="{label}"></a>')
+        links.append(f'<a href="{dst}" target="_blank" title="{label}: click to enlarge">'
+                     f'<img class="thumb" src="{dst}" alt="{label}"></a>')
     if missing:
         links.append(_esc(f"(missing in parts/{name}: {', '.join(missing)})"))
     return links
@@ -206,20 +222,41 @@ def _data(value) -> str:
 
 def _robust_text(part: dict) -> str:
     r = part.get("robust")
-    return {1: "yes", 0: "no"}.get(r, "") if isinstance(r, int) else ""
+    if not isinstance(r, int) or part.get("best_grasp") is None:
+        return ""
+    return "yes" if r == 1 else '<span class="flag">no</span>' if r == 0 else ""
 
 
-# The report's columns: (data-col name, header, numeric, left-aligned).
-_COLUMNS = (("part", "part", False, True), ("status", "status", False, True),
-            ("candidates", "candidates", True, False),
-            ("combinations", "combinations", True, False),
-            ("success_rate", "success rate", True, False),
-            ("modes", "failure modes", False, True),
-            ("best_grasp", "grasp to send", True, False),
-            ("p_lower", "p_lower", True, False), ("robust", "robust", False, True),
-            ("best", "best grasps: trials succeeded, p (95 % interval)", False, True),
-            ("time", "time s", True, False), ("note", "error or no grasp", False, True),
-            ("files", "files", False, True), ("pictures", "pictures", False, True))
+def _not_robust(part: dict) -> bool:
+    """A done part whose grasp to send did not reach the robust level (``run`` exits 4)."""
+    return part["status"] == "done" and part.get("best_grasp") is not None \
+        and part.get("robust") == 0
+
+
+def _size(part: dict):
+    """The part's extents on the bed as text ('a x b x c', mm) and its largest (the cell's
+    sort value), or ('', None) where unknown."""
+    dims = [part.get(f"size_{a}_mm") for a in "xyz"]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in dims):
+        return "", None
+    return " x ".join(f"{v:.1f}" for v in dims), max(dims)
+
+
+# The report's columns: (data-col name, header, numeric, left-aligned, share of the width %).
+_COLUMNS = (("part", "part", False, True, 9), ("status", "status", False, True, 3.5),
+            ("units", "units", False, True, 3.5),
+            ("orientation", "orien&shy;tation", False, True, 4.5),
+            ("size", "size on the bed, mm", True, False, 6),
+            ("candidates", "candi&shy;dates", True, False, 4.5),
+            ("combinations", "combi&shy;nations", True, False, 4.5),
+            ("success_rate", "success rate", True, False, 4.5),
+            ("modes", "failure modes", False, True, 6),
+            ("best_grasp", "grasp to send", True, False, 4.5),
+            ("p_lower", "p_lower", True, False, 4), ("robust", "robust", False, True, 4),
+            ("best", "best grasps: trials succeeded, p (95 % interval)", False, True, 9),
+            ("time", "time s", True, False, 3.5), ("note", "error or no grasp", False, True, 8),
+            ("files", "files", False, True, 8),
+            ("pictures", "pictures (click to enlarge)", False, True, 13))
 
 
 def _row_html(part: dict, links: list, best=(), files=()) -> str:
@@ -236,9 +273,17 @@ def _row_html(part: dict, links: list, best=(), files=()) -> str:
         note = (f"no successful grasp: none of {_esc(part['n_combinations'])} succeeded "
                 f"(fall {_esc(part['n_fall'])}, tilt {_esc(part['n_tilt'])}, unstable "
                 f"{_esc(part['n_unstable'])})")
+    weak = _not_robust(part)
+    if weak and not note:
+        note = (f"not robust: p_lower {_num(part.get('best_p_lower'), '.2f')} below the robust "
+                f"level (run exits 4: more trials or another orientation)")
     send = ("none" if nogrip else "") if part.get("best_grasp") is None else _esc(
         part["best_grasp"])
+    size, largest = _size(part)
     values = {"part": (_esc(name), None), "status": (_esc(part["status"]), None),
+              "units": (_esc(part.get("units")), None),
+              "orientation": (_esc(part.get("orientation")), None),
+              "size": (size, largest),
               "candidates": (_esc(part["n_candidates"]), part["n_candidates"]),
               "combinations": (_esc(part["n_combinations"]), part["n_combinations"]),
               "success_rate": (rate, part["success_rate"]), "modes": (modes, None),
@@ -249,23 +294,33 @@ def _row_html(part: dict, links: list, best=(), files=()) -> str:
               "note": (note, None),
               "files": (" ".join(files), None), "pictures": (" ".join(links), None)}
     tds = []
-    for col, _, numeric, left in _COLUMNS:
+    for col, _, numeric, left, _ in _COLUMNS:
         text, v = values[col]
         attrs = (' class="l"' if left else "") + (f' data-v="{_data(v)}"' if numeric else "")
         tds.append(f"<td{attrs}>{text}</td>")
-    cls = ' class="error"' if not done else (' class="nogrip"' if nogrip else "")
+    cls = (' class="error"' if not done else ' class="nogrip"' if nogrip
+           else ' class="weak"' if weak else "")
     return f'<tr{cls} data-part="{_esc(file_name)}">{"".join(tds)}</tr>'
 
 
 def _header_html() -> str:
-    return "".join(f'<th data-col="{col}"' + (' data-type="num"' if numeric else "")
-                   + (' class="l"' if left else "") + f">{_esc(title)}</th>"
-                   for col, title, numeric, left in _COLUMNS)
+    """The table's column widths and its header row (titles are trusted text: ``&shy;``
+    breaks a long word)."""
+    cols = "".join(f'<col style="width:{share}%">' for *_, share in _COLUMNS)
+    heads = "".join(f'<th data-col="{col}"' + (' data-type="num"' if numeric else "")
+                    + (' class="l"' if left else "") + f">{title}</th>"
+                    for col, title, numeric, left, _ in _COLUMNS)
+    return f"<colgroup>{cols}</colgroup><thead><tr>{heads}</tr></thead>"
 
 
 # Colours of the chart's verdicts (success, then the failure modes).
 _CHART = (("success", "n_success", "#3a3"), ("fall", "n_fall", "#d33"),
           ("tilt", "n_tilt", "#e92"), ("unstable", "n_unstable", "#939"))
+
+
+_CHART_CHARS = 96
+"""Longest part name the chart shows whole; a longer one loses its middle (the full name is
+its tooltip)."""
 
 
 def _chart_svg(parts) -> str:
@@ -277,16 +332,22 @@ def _chart_svg(parts) -> str:
     rows = [("whole sweep", total)] + [
         (os.path.basename(str(p["path"])) + (f" {p['body']}" if p.get("body") else ""),
          {key: _count(p.get(key)) for _, key, _ in _CHART}) for p in done]
-    label_w, bar_w, h = 260, 420, 18
+    # the labels' column as wide as the longest name (7 px a character at 12 px), the whole
+    # chart scaled down to the page where it is wider (viewBox)
+    label_w = 10 + 7 * min(max(len(name) for name, _ in rows), _CHART_CHARS)
+    bar_w, h = 420, 18
     height = 30 + h * len(rows) + 30
+    width = label_w + bar_w + 200
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" id="chart" data-chart="verdicts" '
-           f'width="{label_w + bar_w + 200}" height="{height}" role="img" '
+           f'width="{width}" height="{height}" viewBox="0 0 {width} {height}" role="img" '
            f'aria-label="grasps by verdict, per part">']
     for i, (name, c) in enumerate(rows):
         y = 10 + i * h
         n = sum(c.values())
+        shown = name if len(name) <= _CHART_CHARS else (
+            name[:_CHART_CHARS // 2 - 1] + "\u2026" + name[-(_CHART_CHARS // 2):])
         out.append(f'<text x="{label_w - 6}" y="{y + 13}" text-anchor="end" '
-                   f'font-size="12">{_esc(name[:40])}</text>')
+                   f'font-size="12">{_esc(shown)}<title>{_esc(name)}</title></text>')
         rate = ("no combination" if n == 0 else
                 f"{n} grasps, {100 * c['n_success'] / n:.0f} % success")
         out.append(f'<text x="{label_w + bar_w + 6}" y="{y + 13}" font-size="12">{rate}</text>')
@@ -367,17 +428,22 @@ def write_report(out: str) -> dict:
     n_done = sum(p["status"] == "done" for p in parts)
     n_none = sum(_no_success(p) for p in parts)
     n_robust = sum(p.get("robust") == 1 for p in parts)
+    n_weak = sum(_not_robust(p) for p in parts)
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>wiregrasp_batch report
 </title><style>{_CSS}</style></head><body>
 <h1>wiregrasp_batch sweep report</h1>
 <p>{len(parts)} parts: {n_done} done, {len(parts) - n_done} failed; {n_comb} combinations;
-{n_done - n_none} with a grasp to send ({n_robust} robust), {n_none} without a successful grasp.
+{n_done - n_none} with a grasp to send ({n_robust} robust, {n_weak} not robust),
+{n_none} without a successful grasp.
 <a href="parts.csv">parts.csv</a>, <a href="combinations.csv">combinations.csv</a></p>
 <h2>Grasps by verdict</h2>
 {_chart_svg(parts)}
 <h2>Parts</h2>
-<p>Click a column's header to sort by it (again: the other way).</p>
-<table id="parts"><thead><tr>{_header_html()}</tr></thead><tbody>
+<p>Click a column's header to sort by it (again: the other way). A thumbnail opens its picture
+full size.</p>
+<p class="legend"><span class="weak" style="background:#fff3c8">a grasp, not robust</span><span
+style="background:#fec">no successful grasp</span><span style="background:#fdd">error</span></p>
+<table id="parts">{_header_html()}<tbody>
 {chr(10).join(rows)}
 </tbody></table>
 {_SCRIPT}

@@ -56,6 +56,11 @@ class PartRow:
     best_grasp: int | None = None
     best_p_lower: float | None = None
     robust: int | None = None
+    units: str | None = None
+    orientation: str | None = None
+    size_x_mm: float | None = None
+    size_y_mm: float | None = None
+    size_z_mm: float | None = None
     copies: int = 1
 
     @classmethod
@@ -63,6 +68,8 @@ class PartRow:
         """The row of ``job`` (a ``jobs.Job``) validated into ``outcome``
         (``reporting.outcome.Outcome``)."""
         s, best = outcome.summary, outcome.best
+        place = outcome.doc.get("placement") or {}
+        size = place.get("size_mm") or (None, None, None)
         counts = ("n_candidates", "n_combinations", "n_success", "n_fall", "n_tilt",
                   "n_unstable", "success_rate", "backend", "device", "no_grasp_reason")
         return cls(sha256=job.sha256, params_hash=params_hash, path=job.path, status="done",
@@ -72,7 +79,9 @@ class PartRow:
                    best_grasp=None if best is None else best["grasp"],
                    best_p_lower=None if best is None else best["p_lower"],
                    robust=None if best is None or best["robust"] is None
-                   else int(best["robust"]))
+                   else int(best["robust"]), units=place.get("units"),
+                   orientation=place.get("orientation"), size_x_mm=size[0],
+                   size_y_mm=size[1], size_z_mm=size[2])
 
     @classmethod
     def failed(cls, job, params_hash: str, message: str) -> PartRow:

@@ -6,7 +6,9 @@ parts
     One row per (content sha256, params_hash): status 'done' | 'error', counts, timing. A body
     of a file of several bodies has its own row, keyed by its own mesh hash, with ``body``
     naming it ('body_K'; NULL for a whole file); ``no_grasp_reason`` says why a done part has
-    no combination; ``best_grasp``, ``best_p_lower`` and ``robust`` name the grasp to send.
+    no combination; ``best_grasp``, ``best_p_lower`` and ``robust`` name the grasp to send;
+    ``units``, ``orientation`` and ``size_x_mm`` .. ``size_z_mm`` say how the part was read
+    and laid on the bed, and how large it is there.
 part_paths
     Every path seen with that content (duplicates are computed once).
 combinations
@@ -84,6 +86,11 @@ CREATE TABLE IF NOT EXISTS parts (
   best_grasp INTEGER,
   best_p_lower REAL,
   robust INTEGER,
+  units TEXT,
+  orientation TEXT,
+  size_x_mm REAL,
+  size_y_mm REAL,
+  size_z_mm REAL,
   PRIMARY KEY (sha256, params_hash)
 );
 CREATE TABLE IF NOT EXISTS part_paths (
@@ -131,12 +138,13 @@ COMBINATION_COLUMNS = (("part_sha256", "params_hash", "idx", "indices", "verdict
                        + ("grasp",))
 
 # ``best_grasp``, ``best_p_lower``, ``robust``: the grasp to send (NULL: none), its lower bound
-# and whether it reached the robust level (NULL: not ranked).
+# and whether it reached the robust level (NULL: not ranked); ``units``, ``orientation`` and
+# ``size_*_mm``: how the part was read and laid, and its extents on the bed (NULL: an error).
 PART_COLUMNS = ("sha256", "params_hash", "path", "status", "error", "n_candidates",
                 "n_combinations", "n_success", "n_fall", "n_tilt", "n_unstable", "success_rate",
                 "backend", "device", "wall_s", "started_at", "finished_at", "out_dir",
                 "summary_json", "body", "no_grasp_reason", "best_grasp", "best_p_lower",
-                "robust")
+                "robust", "units", "orientation", "size_x_mm", "size_y_mm", "size_z_mm")
 
 
 def now() -> str:
