@@ -76,14 +76,19 @@ def red_caption(frame) -> bool:
 
 
 def test_replay_writes_a_playable_video_with_the_failure_marked(validated, capsys):
+    """An H.264 video (what browsers play; the codec read back from the file), 1280 x 720,
+    one frame per 1/20 s."""
     render_or_skip()
+    from wiregrasp_batch.reporting.replay import video_codec
+
     code, out, err = run_cli(capsys, "replay", validated, "--grasp", "2", "--seconds", "0.3",
                              "--fps", "20")
     assert code == 0, err
     video = validated / "lift_grasp_2.mp4"
     assert f"wrote {video}: grasp 2 (fall)" in out
+    assert video_codec(str(video)) == "h264"
     f = frames(video)
-    assert len(f) == 6 and f[0].shape == (480, 640, 3)
+    assert len(f) == 6 and f[0].shape == (720, 1280, 3)
     doc = json.loads((validated / "results.json").read_text())
     t_fail = next(c["t_fail_s"] for c in doc["combinations"] if c["grasp"] == 2)
     assert 0.1 < t_fail < 0.25  # the hooks rose past the slack and the part stayed
@@ -98,6 +103,45 @@ def test_replay_names_what_is_wrong_in_one_line(validated, tmp_path, capsys):
     code, _, err = run_cli(capsys, "replay", validated, "--grasp", "7")
     said = assert_error_line(code, err, validated / "results.json")
     assert said.startswith("results.json holds no grasp 7")
+    # 0.05 s at 10 fps is no frame at all: refused, nothing written
+    code, _, err = run_cli(capsys, "replay", validated, "--grasp", "1", "--seconds", "0.05",
+                           "--fps", "10")
+    said = assert_error_line(code, err, validated / "results.json")
+    assert said.startswith("--seconds 0.05 at --fps 10 gives 0 frame(s): a video needs 2")
+    assert not (validated / "lift_grasp_1.mp4").exists()
+
+
+def test_the_video_draws_the_part_s_real_mesh():
+    """A ring's one convex 'piece' is its hull: the rendered scene shows the ring (its mesh,
+    a visual geom that weighs nothing) and hides the piece, unless asked for; the piece's
+    triangles are wound outward. The physics is the same (the model's masses)."""
+    import shapes
+
+    from wiregrasp_batch.params import PlanParams, SceneParams, SimParams
+    from wiregrasp_batch.physics.scene import build_spec
+    from wiregrasp_batch.planning.part import make_part
+    from wiregrasp_batch.reporting.replay import PIECES_GROUP, add_part_mesh, outward_faces
+
+    part = make_part(shapes.ring(20.0, 12.0, 6.0), "mm", "as-is")
+    hull = part.trimesh().convex_hull
+    faces = np.asarray(hull.faces)[:, [0, 2, 1]]  # every triangle wound inward
+    fixed = outward_faces(hull.vertices, faces)
+    assert (fixed == np.asarray(hull.faces)).all()
+    pieces = [(np.asarray(hull.vertices), faces.astype(np.int32))]
+    masses = []
+    for show in (None, False, True):
+        spec = build_spec(pieces, 0.0, PlanParams(), SceneParams(), SimParams())[0]
+        if show is not None:
+            add_part_mesh(spec, part, show)
+        m = spec.compile()
+        masses.append(float(m.body_mass[m.body("part").id]))
+        if show is None:
+            continue
+        shape = m.geom("part_shape")
+        assert (shape.contype, shape.conaffinity, shape.group) == (0, 0, 0)
+        assert m.mesh("part_shape").facenum == len(part.faces)
+        assert m.geom("piece0").group == (0 if show else PIECES_GROUP)
+    assert masses[1] == masses[0] == masses[2]
 
 
 def test_run_video_renders_the_grasp_to_send(tmp_path, capsys):

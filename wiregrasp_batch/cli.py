@@ -231,7 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     rl = sub.add_parser("replay", help="render a grasp's lift from a run's output as a video",
                         description="Lift one grasp of a run or validate output folder again "
                                     "(its results.json: the part, the parameters, the hooks) "
-                                    "and render it offscreen into an MP4, the camera following "
+                                    "and render it offscreen into an H.264 MP4, the camera "
+                                    "following "
                                     "the part, the failure marked. Needs offscreen OpenGL: EGL "
                                     "(MUJOCO_GL=egl, the default) or OSMesa (MUJOCO_GL=osmesa).")
     rl.add_argument("dir", metavar="DIR", help="a run or validate --out folder (or its body_K)")
@@ -242,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated seconds to show (default: until 1 s after the grasp's "
                          "decision)")
     rl.add_argument("--fps", type=float, default=30.0, help="frames per simulated second")
+    rl.add_argument("--pieces", action="store_true",
+                    help="also draw the convex pieces the physics collides, translucent over "
+                         "the part's mesh")
     rl.add_argument("--cache-dir", default=None, help="decomposition cache")
 
     rp = sub.add_parser("report", help="HTML report and CSVs of a sweep",

@@ -464,7 +464,7 @@ def cmd_replay(a) -> int:
         raise InputError(a.dir, "no results.json here (a run or validate --out folder)")
     _check_video()
     try:
-        r = replay(a.dir, a.grasp, a.out, a.seconds, a.fps, a.cache_dir)
+        r = replay(a.dir, a.grasp, a.out, a.seconds, a.fps, a.cache_dir, a.pieces)
     except ValueError as e:
         raise InputError(os.path.join(a.dir, "results.json"), str(e)) from None
     print(f"wrote {shown(r['path'])}: grasp {r['grasp']} ({r['verdict']}), {r['frames']} frames "
