@@ -15,8 +15,15 @@ The public API::
     ranking = wg.rank(prepared, validation, config)  # perturbed trials of the successes
     ranking.scores.p_lower[ranking.scores.order]     # success probabilities' lower bounds
 
+    doc = wg.grasp_file(prepared, validation, ranking, config)   # best_grasp.json's document
+    wg.write_grasp_file("best_grasp.json", doc)
+    given = wg.read_grasps("best_grasp.json")          # its grasps, numbers and placement
+    again = wg.prepare("part.stl", config, placements=given.placements, grasp_ids=given.ids)
+
     for body in wg.split_bodies("plate.stl", config):    # a file of several bodies
         prepared = wg.prepare("plate.stl", config, body=body, progress=print)
+
+docs/api.md has all of it with an example that runs.
 """
 
 import importlib
@@ -39,6 +46,10 @@ _PUBLIC = {
     "plan_body": "pipeline", "prepare": "pipeline", "rank": "pipeline",
     "split_bodies": "pipeline", "validate": "pipeline",
     "ProgressEvent": "progress",
+    "GivenGrasps": "planning.loading", "read_grasps": "planning.loading",
+    "Part": "planning.part", "placement": "planning.placement",
+    "grasp_file": "reporting.answer", "choose_best": "reporting.answer",
+    "write_grasp_file": "reporting.exports",
 }
 
 __all__ = sorted(_PUBLIC)

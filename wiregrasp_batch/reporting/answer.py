@@ -15,7 +15,12 @@ from wiregrasp_batch.physics import race
 from wiregrasp_batch.physics.ranking import trials_for_robust, wilson_interval
 from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
 from wiregrasp_batch.reporting.combinations import TRIAL_COLUMNS
-from wiregrasp_batch.reporting.exports import grasp_hooks, placement_of
+from wiregrasp_batch.reporting.exports import (
+    grasp_document,
+    grasp_entry,
+    grasp_hooks,
+    placement_of,
+)
 from wiregrasp_batch.reporting.figures import failure_modes_figure, grasp_figure
 
 FAILURE_MODES = ("fall", "tilt", "unstable")
@@ -100,6 +105,48 @@ def best_and_reason(val, rows, prep, ranking, config, summary) -> tuple:
             "robust": robust,
             "placement": placement_of(prep.part, config.plan), "hooks": hooks,
             "file": "best_grasp.json"}, None
+
+
+def grasp_file(prep, val, ranking, config, k: int | None = None) -> dict:
+    """The grasp file (``best_grasp.json``'s document, ``exports.grasp_document``) of validated
+    grasp ``k`` of ``prep`` (default: the grasp to send, :func:`choose_best`), with its trials
+    from ``ranking`` (None: not ranked).
+
+    Parameters
+    ----------
+    prep : pipeline.Prepared
+    val : physics.validate.Validation
+        ``prep``'s nominal lifts.
+    ranking : pipeline.Ranking or None
+    config : params.Config
+    k : int, optional
+        The grasp's index among the validated ones (not its number: ``prep.ids[k]`` is).
+
+    Raises
+    ------
+    ValueError
+        ``k`` not given and no grasp succeeded nominally.
+    """
+    if k is None:
+        k = choose_best(val, ranking)
+        if k is None:
+            raise ValueError("no grasp succeeded in the nominal lift: none to write")
+    number = int(prep.ids[k])
+    hooks = grasp_hooks(prep.part, config.plan, config.scene, val.poses.xy_m[k],
+                        val.poses.yaw_rad[k], number)
+    scores, level = None, None
+    if ranking is not None and len(ranking.scores):
+        sc = ranking.scores
+        rows = np.flatnonzero(sc.grasp == k)
+        if len(rows):
+            r = int(rows[0])
+            scores = {"p_lower": round(float(sc.p_lower[r]), 6),
+                      "successes": int(sc.successes[r]), "trials": int(sc.trials[r])}
+            level = ranking.robust_p_lower
+    body = prep.body
+    sha = prep.sha256 if body is None else body.file_sha256
+    return grasp_document(prep.path, sha, body, placement_of(prep.part, config.plan),
+                          [grasp_entry(number, hooks, scores, level)])
 
 
 def _counts_text(counts) -> str:
