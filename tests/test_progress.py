@@ -161,18 +161,25 @@ def test_coacd_s_search_is_told_in_words():
                     "round 4: splitting 8 pieces, 50 % started"]
 
 
-def test_a_coacd_run_reports_its_rounds(tmp_path):
-    """An L-shaped block is not convex: CoACD runs, in its child process, and its rounds
-    come back as they happen."""
-    pytest.importorskip("coacd")
-    from wiregrasp_batch.physics.decompose import decompose_isolated
+def test_the_decomposition_child_s_log_comes_back_as_it_runs():
+    """The child's stderr is read as it comes: CoACD's info lines become progress, in order,
+    its other lines stay for the error message, and its stdout is the result (a child that
+    prints as CoACD does and echoes its stdin)."""
+    import sys
 
-    tris = shapes.l_shape(30.0, 10.0, 8.0) * 1e-3
-    v, f = tris.reshape(-1, 3), np.arange(3 * len(tris)).reshape(-1, 3)
+    from wiregrasp_batch.physics.decompose import _run_child
+
+    child = ("import sys\n"
+             "sys.stderr.write('[t] [CoACD] [info] iter 0 ---- waiting pool: 1\\n')\n"
+             "sys.stderr.write('[t] [CoACD] [info] Processing [100.0%]\\n')\n"
+             "sys.stderr.write('something else\\n')\n"
+             "sys.stdout.buffer.write(sys.stdin.buffer.read()[::-1])\n")
     said = []
-    pieces = decompose_isolated(v, f, 0.05, 64, 32, on_progress=said.append)
-    assert len(pieces) >= 2
-    assert said and said[0] == "round 1: splitting 1 pieces"
+    code, out, other = _run_child([sys.executable, "-c", child], b"pieces", 60.0, said.append)
+    assert (code, out, other) == (0, b"seceip", ["something else"])
+    assert said == ["round 1: splitting 1 pieces", "round 1: splitting 1 pieces, 100 % started"]
+    assert _run_child([sys.executable, "-c", "import time; time.sleep(30)"], b"", 0.5,
+                      None) is None  # past its time: killed
 
 
 def test_a_cpu_run_prints_no_cuda_warning():
@@ -185,10 +192,11 @@ def test_a_cpu_run_prints_no_cuda_warning():
 
     if cuda_driver_present():
         pytest.skip("a CUDA driver is present here: Warp has nothing to warn about")
-    r = subprocess.run([sys.executable, "-c", "from wiregrasp_batch.physics.warp_batch import "
-                        "resolve_device; print(resolve_device('auto'))"],
+    r = subprocess.run([sys.executable, "-c", "import warp\n"
+                        "from wiregrasp_batch.physics.backends import start_warp\n"
+                        "start_warp(); print(warp.is_cuda_available())"],
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and r.stdout.strip() == "cpu", r.stderr
+    assert r.returncode == 0 and r.stdout.strip() == "False", r.stderr
     assert "CUDA driver" not in r.stderr
 
 

@@ -9,7 +9,11 @@ where a Warp backend runs, so that MuJoCo C needs neither.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import logging
+import os
+import sys
 
 import numpy as np
 
@@ -44,6 +48,35 @@ def cuda_driver_present() -> bool:
             continue
         return True
     return False
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced(silence: bool):
+    """File descriptor 2 on /dev/null while ``silence`` (what native code prints to stderr
+    goes nowhere), restored after."""
+    if not silence:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
+def start_warp() -> None:
+    """Start Warp (``wp.init``), quietly: no line per kernel loaded, and where no CUDA driver
+    exists no warning that it found none (a run on the CPU needs none)."""
+    import warp as wp
+
+    wp.config.log_level = logging.WARNING  # no "module ... load took" line per kernel
+    with _native_stderr_silenced(not cuda_driver_present()):
+        wp.init()
 
 
 def resolve_backend(backend: str) -> str:

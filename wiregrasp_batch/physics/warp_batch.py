@@ -12,11 +12,8 @@ the other physics modules import this one only where a Warp backend runs.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
-import os
-import sys
 import time
 
 import mujoco_warp as mjw
@@ -25,7 +22,7 @@ import warp as wp
 
 from wiregrasp_batch.physics import lift_kernels as lift
 from wiregrasp_batch.physics import state
-from wiregrasp_batch.physics.backends import cuda_driver_present
+from wiregrasp_batch.physics.backends import start_warp
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
 from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
 from wiregrasp_batch.physics.variations import put_variation, tip_z
@@ -41,32 +38,11 @@ log = logging.getLogger(__name__)
 _GRAPH_CHUNK = {"cuda": 100, "cpu": 2}
 
 
-@contextlib.contextmanager
-def _native_stderr_silenced(silence: bool):
-    """File descriptor 2 on /dev/null while ``silence`` (what native code prints to stderr
-    goes nowhere), restored after."""
-    if not silence:
-        yield
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
 def resolve_device(backend: str) -> str:
     """Warp device for a backend: 'cuda' / 'cpu'; 'auto' picks CUDA when present. Where no
     CUDA driver exists, Warp's start-up warning that it found none is not printed: a run on
     the CPU needs none."""
-    wp.config.log_level = logging.WARNING  # no "module ... load took" line per kernel
-    with _native_stderr_silenced(not cuda_driver_present()):
-        wp.init()
+    start_warp()
     if backend == "cpu":
         return "cpu"
     if backend in ("cuda", "auto"):
