@@ -356,7 +356,8 @@ def _export_run(a, config: Config, prep, result, out: str) -> None:
     rows = {c["grasp"]: c for c in result.doc["combinations"]}
     level = config.trials.robust_p_lower
     for k in a.export_grasp:
-        best = None if val is None or k != "best" else choose_best(val, result.ranking)
+        best = (None if val is None or k != "best"
+                else choose_best(val, result.ranking, config.sim))
         if best is not None:
             n = int(prep.ids[best])
             paths = export_poses(out, prep.part, config.plan, config.scene, prep.poses,
