@@ -9,6 +9,12 @@ where a Warp backend runs, so that MuJoCo C needs neither.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import logging
+import os
+import sys
+
 import numpy as np
 
 from wiregrasp_batch.physics.codes import UNDECIDED
@@ -32,11 +38,55 @@ MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
 DET_BYTES_PER_WORLD_ROW = 1293
 
 
+def cuda_driver_present() -> bool:
+    """Whether the NVIDIA driver's library loads here, as Warp looks for it: without it there
+    is no CUDA device (and starting Warp prints a warning saying so)."""
+    for name in ("libcuda.so", "libcuda.so.1", "nvcuda.dll"):
+        try:
+            ctypes.CDLL(name)
+        except OSError:
+            continue
+        return True
+    return False
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced(silence: bool):
+    """File descriptor 2 on /dev/null while ``silence`` (what native code prints to stderr
+    goes nowhere), restored after."""
+    if not silence:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
+def start_warp() -> None:
+    """Start Warp (``wp.init``), quietly: no line per kernel loaded, and where no CUDA driver
+    exists no warning that it found none (a run on the CPU needs none)."""
+    import warp as wp
+
+    wp.config.log_level = logging.WARNING  # no "module ... load took" line per kernel
+    with _native_stderr_silenced(not cuda_driver_present()):
+        wp.init()
+
+
 def resolve_backend(backend: str) -> str:
     """'auto' -> 'cuda' where a CUDA device is present, else 'mujoco' (MuJoCo C on all cores:
-    2-4x Warp CPU's speed on the same cores, measured by ``bench``); others unchanged."""
+    2-4x Warp CPU's speed on the same cores, measured by ``bench``); others unchanged. Without
+    a CUDA driver Warp is not even started."""
     if backend != "auto":
         return backend
+    if not cuda_driver_present():
+        return "mujoco"
     try:
         from wiregrasp_batch.physics.warp_batch import resolve_device
 

@@ -22,6 +22,7 @@ import warp as wp
 
 from wiregrasp_batch.physics import lift_kernels as lift
 from wiregrasp_batch.physics import state
+from wiregrasp_batch.physics.backends import start_warp
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
 from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
 from wiregrasp_batch.physics.variations import grasp_fields, put_variation, tip_z
@@ -38,9 +39,10 @@ _GRAPH_CHUNK = {"cuda": 100, "cpu": 2}
 
 
 def resolve_device(backend: str) -> str:
-    """Warp device for a backend: 'cuda' / 'cpu'; 'auto' picks CUDA when present."""
-    wp.config.log_level = logging.WARNING  # no "module ... load took" line per kernel
-    wp.init()
+    """Warp device for a backend: 'cuda' / 'cpu'; 'auto' picks CUDA when present. Where no
+    CUDA driver exists, Warp's start-up warning that it found none is not printed: a run on
+    the CPU needs none."""
+    start_warp()
     if backend == "cpu":
         return "cpu"
     if backend in ("cuda", "auto"):

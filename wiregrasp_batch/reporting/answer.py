@@ -18,7 +18,12 @@ from wiregrasp_batch.physics import race
 from wiregrasp_batch.physics.ranking import trials_for_robust, wilson_interval
 from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
 from wiregrasp_batch.reporting.combinations import TRIAL_COLUMNS, marginal_verdicts
-from wiregrasp_batch.reporting.exports import grasp_hooks, placement_of
+from wiregrasp_batch.reporting.exports import (
+    grasp_document,
+    grasp_entry,
+    grasp_hooks,
+    placement_of,
+)
 from wiregrasp_batch.reporting.figures import failure_modes_figure, grasp_figure
 
 FAILURE_MODES = ("fall", "tilt", "unstable")
@@ -113,6 +118,49 @@ def best_and_reason(val, rows, prep, ranking, config, summary) -> tuple:
             "file": "best_grasp.json"}, None
 
 
+def grasp_file(prep, val, ranking, config, k: int | None = None) -> dict:
+    """The grasp file (``best_grasp.json``'s document, ``exports.grasp_document``) of validated
+    grasp ``k`` of ``prep`` (default: the grasp to send, :func:`choose_best`), with its trials
+    from ``ranking`` (None: not ranked).
+
+    Parameters
+    ----------
+    prep : pipeline.Prepared
+    val : physics.validate.Validation
+        ``prep``'s nominal lifts.
+    ranking : pipeline.Ranking or None
+    config : params.Config
+    k : int, optional
+        The grasp's index among the validated ones (not its number: ``prep.ids[k]`` is).
+
+    Raises
+    ------
+    ValueError
+        ``k`` not given and no grasp succeeded nominally.
+    """
+    if k is None:
+        k = choose_best(val, ranking, config.sim)
+        if k is None:
+            raise ValueError("no grasp to send (none succeeded in the nominal lift, or every "
+                             "success is marginal and not ranked): none to write")
+    number = int(prep.ids[k])
+    hooks = grasp_hooks(prep.part, config.plan, config.scene, val.poses.xy_m[k],
+                        val.poses.yaw_rad[k], number)
+    scores, level = None, None
+    if ranking is not None and len(ranking.scores):
+        sc = ranking.scores
+        rows = np.flatnonzero(sc.grasp == k)
+        if len(rows):
+            r = int(rows[0])
+            scores = {"p_lower": round(float(sc.p_lower[r]), 6),
+                      "successes": int(sc.successes[r]), "trials": int(sc.trials[r])}
+            level = ranking.robust_p_lower
+    body = prep.body
+    sha = prep.sha256 if body is None else body.file_sha256
+    return grasp_document(prep.path, sha, body, placement_of(prep.part, config.plan),
+                          [grasp_entry(number, hooks, scores, level)], config.scene.bed)
+
+
 def _counts_text(counts) -> str:
     return ", ".join(f"{m} {counts[m]}" for m in FAILURE_MODES)
 
@@ -141,9 +189,10 @@ def race_message(r: dict) -> str:
             f"(grasp {lead['grasp']}, {lead['successes']}/{lead['trials']} trials; {why})")
 
 
-def best_figure(val, row: dict, k: int):
-    """best_grasp.png: top and side views of validated grasp ``k`` (``row``: its row of
-    results.json), titled with its number, nominal and worst-trial tilt and slip, trials."""
+def best_figure(val, part, row: dict, k: int):
+    """best_grasp.png: top and side views of validated grasp ``k`` on ``part`` (``row``: its
+    row of results.json), titled with its number, nominal and worst-trial tilt and slip,
+    trials."""
     note = None
     if row["rank"] is not None:
         worst = ("" if row["worst_trial_tilt_deg"] is None else
@@ -152,11 +201,12 @@ def best_figure(val, row: dict, k: int):
         note = (f"rank {row['rank']}: {row['successes']}/{row['trials']} trials succeeded, p = "
                 f"{row['success_probability']:.2f} (95 % interval {row['p_lower']:.2f}-"
                 f"{row['p_upper']:.2f}){worst}")
-    return grasp_figure(val, k, note=note, grasp_id=row["grasp"], title_prefix="best grasp")
+    return grasp_figure(val, k, part, note=note, grasp_id=row["grasp"],
+                        title_prefix="best grasp")
 
 
-def failure_figure(val, rows, no_best: dict):
+def failure_figure(val, part, rows, no_best: dict):
     """failures.png: every validated grasp's hooks on the part's top view, coloured by its
     failure mode, and the counts; no grasp is called best."""
-    return failure_modes_figure(val, [r["verdict"] for r in rows], no_best["counts"],
+    return failure_modes_figure(val, part, [r["verdict"] for r in rows], no_best["counts"],
                                 f"no grasp to send: {no_best['reason']}")
