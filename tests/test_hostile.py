@@ -662,3 +662,98 @@ def test_report_notes_deleted_part_folders_and_a_read_only_out(tmp_path, capsys,
         assert code == 1 and err == f"error: {ro / 'report'}: Read-only file system\n", err
     finally:
         subprocess.run(["umount", "-l", str(ro)], capture_output=True)
+
+
+# -- 7. one line for everything --------------------------------------------------------------
+
+
+def test_bench_says_what_a_part_that_is_no_file_is(tmp_path, capsys):
+    for part, message in (("/dev/zero", "is a character device, not a regular file"),
+                          (tmp_path, "is a folder, not an STL file")):
+        code, _, err = run_cli(capsys, "bench", "--parts", part, "--out", tmp_path / "b")
+        assert assert_error_line(code, err, part) == message
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_librarys_lines_and_warnings_end_in_one_line(tmp_path, capfd, monkeypatch):
+    """A library's message of several lines (MuJoCo's compiler) is one line; NumPy's
+    RuntimeWarnings and MuJoCo C's warnings, which each print lines of their own format
+    (MuJoCo's on stdout), are counted and said in one line before the command's end."""
+    import mujoco
+
+    from wiregrasp_batch import commands
+
+    stl = write_box(tmp_path)
+
+    def compile_error(a, config):
+        raise ValueError("Error: mesh 'x' not found in geom 0\nElement name '', id 0, line 1")
+
+    monkeypatch.setattr(commands, "cmd_plan", compile_error)
+    code, out, err = run_cli(capfd, "plan", stl, "--out", tmp_path / "o")
+    assert code == 1 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"error: {stl}: internal error: ValueError: Error: mesh 'x' not "
+                          f"found in geom 0; Element name '', id 0, line 1 ")
+
+    def warns(a, config):
+        with np.errstate(over="warn"):
+            np.float64(1e300) * np.float64(1e300)
+        m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom "
+                                           "size='.1'/></body></worldbody></mujoco>")
+        d = mujoco.MjData(m)
+        d.qvel[:] = 1e300
+        mujoco.mj_step(m, d)
+        print("planned")
+        return 0
+
+    monkeypatch.setattr(commands, "cmd_plan", warns)
+    code, out, err = run_cli(capfd, "plan", stl, "--out", tmp_path / "o")
+    assert code == 0 and out == "planned\n", out
+    (line,) = err.splitlines()
+    assert line.startswith(f"warning: {stl}: 2 warnings from the libraries (RuntimeWarning 1, "
+                           f"MuJoCo 1); the first: RuntimeWarning: overflow"), line
+
+
+def test_replays_lines_name_its_folder(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "replay", tmp_path, "--fps", "0")
+    assert assert_error_line(code, err, tmp_path).startswith("--fps must be between")
+
+
+def _blocked_writing(pid: int) -> bool:
+    """Whether process ``pid`` waits to write into a full pipe."""
+    with contextlib.suppress(OSError):
+        with open(f"/proc/{pid}/wchan") as f:
+            return "pipe_write" in f.read()
+    return False
+
+
+def test_a_signal_as_the_process_ends_still_gives_its_line_and_status(tmp_path):
+    """A Ctrl-C or SIGTERM after the command finished, while the process ends (here: held
+    where it writes its output, into a full pipe), is still one line and 130 or 143, never
+    an exit 0 as if nothing had happened."""
+    import fcntl
+
+    stl = write_box(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # written at the end
+    procs = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        r, w = os.pipe()
+        fcntl.fcntl(w, 1031, 4096)  # F_SETPIPE_SZ: one page
+        os.write(w, b"x" * fcntl.fcntl(w, 1032))  # full: the process's first write waits
+        proc = subprocess.Popen([sys.executable, "-m", "wiregrasp_batch", "plan", stl, "--out",
+                                 str(tmp_path / f"o{signum}"), "--units", "mm"], stdout=w,
+                                stderr=subprocess.PIPE, text=True, env=env)
+        os.close(w)
+        procs[signum] = (proc, r)
+    for signum, (proc, r) in procs.items():
+        deadline = time.monotonic() + 120
+        while not _blocked_writing(proc.pid):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.01)
+        proc.send_signal(signum)
+        with os.fdopen(r, "rb") as f:
+            printed = f.read()
+        err = proc.stderr.read()
+        proc.wait(timeout=60)
+        what = "interrupted" if signum == signal.SIGINT else "terminated"
+        assert (proc.returncode, err) == (128 + signum, f"error: {stl}: {what}\n"), err
+        assert printed.startswith(b"x" * 4096)  # held at its output: the command had finished

@@ -16,8 +16,15 @@ import os
 import signal
 import sys
 import threading
+import warnings
 
-from wiregrasp_batch.errors import InputError, OutputError, ParamError, SimulationError
+from wiregrasp_batch.errors import (
+    InputError,
+    OutputError,
+    ParamError,
+    SimulationError,
+    one_line,
+)
 from wiregrasp_batch.files import as_text
 from wiregrasp_batch.params import (
     BACKENDS,
@@ -34,11 +41,19 @@ from wiregrasp_batch.versions import version_line
 log = logging.getLogger("wiregrasp_batch")
 
 
+def say(kind: str, path, message) -> None:
+    """Write one line ``<kind>: <path>: <message>`` to stderr: the message's own lines joined
+    (``errors.one_line``), a line break in the file's name written as ``\\n``."""
+    where = as_text(os.fspath(path) if isinstance(path, os.PathLike) else str(path))
+    where = where.replace("\r", "\\r").replace("\n", "\\n")
+    sys.stderr.write(f"{kind}: {where}: {one_line(message)}\n")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors and exit status 2."""
 
     def error(self, message):
-        sys.stderr.write(f"error: {self.prog}: {message}\n")
+        say("error", self.prog, message)
         sys.exit(2)
 
 
@@ -249,7 +264,40 @@ class _OneLineLog(logging.Handler):
         self.path = path
 
     def emit(self, record):
-        sys.stderr.write(f"{record.levelname.lower()}: {self.path}: {record.getMessage()}\n")
+        say(record.levelname.lower(), self.path, record.getMessage())
+
+
+class ForeignWarnings:
+    """The warnings of the libraries while a command runs (Python's ``warnings``: NumPy's
+    RuntimeWarnings among them; MuJoCo C's, through :meth:`mujoco`), counted by source and
+    said in one line at its end (:meth:`summary`), never printed as they come: a library's
+    warning is several lines of its own format, repeated."""
+
+    def __init__(self):
+        self.counts = {}  # source -> warnings
+        self.first = None  # the first one, "source: text"
+
+    def add(self, source: str, text) -> None:
+        self.counts[source] = self.counts.get(source, 0) + 1
+        if self.first is None:
+            self.first = f"{source}: {one_line(text)}"
+
+    def python(self, message, category, filename, lineno, file=None, line=None) -> None:
+        """A ``warnings.showwarning`` that counts instead of printing."""
+        self.add(category.__name__, message)
+
+    def mujoco(self, text) -> None:
+        """MuJoCo C's warning callback (``mujoco.set_mju_user_warning``)."""
+        self.add("MuJoCo", text)
+
+    def summary(self) -> str | None:
+        """The one line of what was caught (None: nothing)."""
+        n = sum(self.counts.values())
+        if not n:
+            return None
+        by = ", ".join(f"{k} {v}" for k, v in self.counts.items())
+        return f"{n} warning{'s' if n > 1 else ''} from the libraries ({by}); the first: " \
+               f"{self.first}"
 
 
 class Terminated(KeyboardInterrupt):
@@ -279,13 +327,23 @@ class _Signals:
 
 
 def _interrupted(path, term: bool) -> int:
-    sys.stderr.write(f"error: {path}: {'terminated' if term else 'interrupted'}\n")
+    say("error", path, "terminated" if term else "interrupted")
     return 128 + (signal.SIGTERM if term else signal.SIGINT)
 
 
-def main(argv=None) -> int:
+def subject(a) -> str:
+    """What a command's lines name: its part, its folder (``replay DIR``, ``report OUT``), or
+    its ``--out``."""
+    return (getattr(a, "part", None) or getattr(a, "dir", None) or getattr(a, "out", None)
+            or "wiregrasp_batch")
+
+
+def main(argv=None, where=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns its exit status.
+    ``where``: a one-item list given the name the command's lines use (:func:`subject`), for
+    a line said after this returns (``__main__``: a signal as the process exits)."""
     signals = _Signals()
-    where = ["wiregrasp_batch"]  # what the lines name: the part, or --out (set once parsed)
+    where = where if where is not None else ["wiregrasp_batch"]
     try:
         try:
             return _run(argv, signals, where)
@@ -297,17 +355,24 @@ def main(argv=None) -> int:
 
 def _run(argv, signals: _Signals, where: list) -> int:
     a = build_parser().parse_args(argv)
-    path = (getattr(a, "part", None) or getattr(a, "out", None) or "wiregrasp_batch")
+    path = subject(a)
     where[0] = path
     level = logging.INFO if a.verbose else logging.WARNING
     handler = _OneLineLog(path, level)
     log.addHandler(handler)
     log.setLevel(level)
     log.propagate = False
+    caught = ForeignWarnings()
     try:
-        from wiregrasp_batch import commands  # loads the whole package: not for --help
+        try:
+            from wiregrasp_batch import commands  # loads the whole package: not for --help
 
-        code = commands.run_command(a)
+            with warnings.catch_warnings():  # restores showwarning after the command
+                warnings.showwarning = caught.python
+                code = commands.run_command(a, caught.mujoco)
+        finally:  # before the line that ends the command, if one does
+            if caught.summary() is not None:
+                say("warning", path, caught.summary())
     except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (after the sweep's workers are gone)
         return _interrupted(path, isinstance(e, Terminated))
     except Exception as e:
@@ -326,19 +391,19 @@ def _error_line(a, path, e: Exception) -> int:
     or parameters; 1: an output that cannot be written, a failed decomposition or simulation,
     an internal error)."""
     if isinstance(e, InputError):
-        sys.stderr.write(f"error: {e.path}: {e.message}\n")
+        say("error", e.path, e.message)
         return 2
     if isinstance(e, ParamError):
-        sys.stderr.write(f"error: {path}: {e}\n")
+        say("error", path, e)
         return 2
     if isinstance(e, OutputError):  # a full disk, a read-only folder: what failed, in its words
-        sys.stderr.write(f"error: {e.path}: {e.message}\n")
+        say("error", e.path, e.message)
         return 1
     if isinstance(e, (DecompositionError, SimulationError)):
-        sys.stderr.write(f"error: {path}: {e}\n")
+        say("error", path, e)
         return 1
     if isinstance(e, OSError) and e.filename is not None and not a.debug:
-        sys.stderr.write(f"error: {as_text(os.fsdecode(e.filename))}: {e.strerror}\n")
+        say("error", os.fsdecode(e.filename), e.strerror)
         return 1
     return _internal(a, path, e)
 
@@ -347,6 +412,6 @@ def _internal(a, path, e) -> int:
     """An internal error: one line unless --debug."""
     if a.debug:
         raise e
-    sys.stderr.write(f"error: {path}: internal error: {type(e).__name__}: {e} "
-                     f"(rerun with --debug for the traceback)\n")
+    say("error", path, f"internal error: {type(e).__name__}: {e} (rerun with --debug for the "
+                       f"traceback)")
     return 1

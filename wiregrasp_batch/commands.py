@@ -13,6 +13,7 @@ import os
 import tempfile
 import time
 
+import mujoco
 import numpy as np
 
 from wiregrasp_batch import bench, pipeline
@@ -23,7 +24,7 @@ from wiregrasp_batch.files import as_text, make_dir
 from wiregrasp_batch.params import Config, PlanParams, check_range
 from wiregrasp_batch.physics.validate import check_lift_is_judgeable
 from wiregrasp_batch.planning.hooks import hook_geometry
-from wiregrasp_batch.planning.loading import read_grasps
+from wiregrasp_batch.planning.loading import check_regular_file, read_grasps
 from wiregrasp_batch.planning.part import detect_units
 from wiregrasp_batch.planning.placements import placement_notes
 from wiregrasp_batch.reporting import outcome, text
@@ -64,12 +65,19 @@ def command_config(a) -> Config | None:
     return config
 
 
-def run_command(a) -> int:
+def run_command(a, on_mujoco_warning=None) -> int:
     """Run the parsed command ``a.command`` (``cmd_<name>``, with its Config where it has
-    one); returns its exit status."""
+    one); returns its exit status. ``on_mujoco_warning(text)``: told MuJoCo C's warnings
+    meanwhile, instead of MuJoCo printing them."""
     command = globals()[f"cmd_{a.command}"]
-    config = command_config(a)
-    return command(a) if config is None else command(a, config)
+    old = mujoco.get_mju_user_warning()
+    if on_mujoco_warning is not None:
+        mujoco.set_mju_user_warning(on_mujoco_warning)
+    try:
+        config = command_config(a)
+        return command(a) if config is None else command(a, config)
+    finally:
+        mujoco.set_mju_user_warning(old)
 
 
 def shown(path) -> str:
@@ -386,8 +394,7 @@ def cmd_bench(a) -> int:
     """Measure and write bench.json and bench.md; print bench.md."""
     parts = a.parts or [bench.default_part()]
     for p in parts:
-        if not os.path.isfile(p):
-            raise InputError(p, "no such file")
+        check_regular_file(p)  # a folder, a device: said as what it is, before any work
     check_out_dir(a.out)
     options = bench.BenchOptions(
         sizes=None if a.sizes is None else tuple(a.sizes), nstep=a.nstep,

@@ -1,6 +1,12 @@
 """Errors that reach the user as one line: ``error: <file>: <what is wrong>``."""
 
 
+def one_line(text) -> str:
+    """``text`` as one line: the lines of a library's message (SQLite's integrity check,
+    MuJoCo's compiler, Ray) joined by '; ', blank ones dropped."""
+    return "; ".join(ln.strip() for ln in str(text).splitlines() if ln.strip())
+
+
 class InputError(Exception):
     """Bad input file or bad parameter; the CLI prints one line and exits with status 2.
 
@@ -13,6 +19,7 @@ class InputError(Exception):
     """
 
     def __init__(self, path, message):
+        message = one_line(message)
         super().__init__(f"{path}: {message}")
         self.path = str(path)
         self.message = message
@@ -31,6 +38,7 @@ class OutputError(Exception):
     """
 
     def __init__(self, path, message):
+        message = one_line(message)
         super().__init__(f"{path}: {message}")
         self.path = str(path)
         self.message = message

@@ -152,6 +152,12 @@ def open_regular(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL"):
     return f
 
 
+def check_regular_file(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL") -> None:
+    """Refuse, reading nothing, what :func:`open_regular` refuses (a missing file, a folder, a
+    device, a FIFO, a file over ``max_bytes``), with its reason."""
+    open_regular(path, max_bytes, what).close()
+
+
 def read_regular_file(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL") -> bytes:
     """The bytes of a regular file (see :func:`open_regular`); at most ``max_bytes``, even if
     the file grows while it is read."""
