@@ -399,6 +399,9 @@ def test_bad_grasp_files_are_one_line_before_any_work(tmp_path, capsys, monkeypa
         "huge.json": ('[[{"x_m": 1' + "0" * 400 + ', "y_m": 0, "dir": [1, 0]}' +
                       ', {"x_m": 0, "y_m": 0, "dir": [1, 0]}' * 3 + "]]",
                       "grasp 0 hook 0: non-finite position or zero direction"),
+        "far.json": (json.dumps([[{**hook, "y_m": 1e300}] + good[0][1:]]),
+                     "grasp 0 hook 0: 1e+300 m from the part frame's origin, beyond the 1000 m "
+                     "of any hook"),
         "many.json": (json.dumps(good * 2), "holds more than the 5 grasps a grasps file "
                                             "may hold; split it into several files"),
         "long.json": (json.dumps([[]] * 6), "holds 6 grasps, more than the 5 a grasps file "
@@ -757,3 +760,173 @@ def test_a_signal_as_the_process_ends_still_gives_its_line_and_status(tmp_path):
         what = "interrupted" if signum == signal.SIGINT else "terminated"
         assert (proc.returncode, err) == (128 + signum, f"error: {stl}: {what}\n"), err
         assert printed.startswith(b"x" * 4096)  # held at its output: the command had finished
+
+
+# -- 8. replay reads results.json as hostile --------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def validated_run(tmp_path_factory):
+    """`validate` of the box's three known grasps (short lifts on MuJoCo C): a folder replay
+    reads."""
+    import io
+
+    from wiregrasp_batch.cli import main
+
+    d = tmp_path_factory.mktemp("validated")
+    stl = write_box(d)
+    (d / "g.json").write_text(json.dumps(_hooks(*known_placements())))
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["validate", stl, "--grasps", str(d / "g.json"), "--out", str(d / "o"),
+                     *RUN]) == 0
+    return d / "o"
+
+
+def _bad_results():
+    """(name, change of results.json (or its whole text), what the line says)."""
+    def combo(**kw):
+        def change(doc):
+            doc["combinations"][0].update(kw)
+        return change
+
+    def hook(**kw):
+        def change(doc):
+            doc["combinations"][1]["hooks"][2].update(kw)
+        return change
+
+    def escape(doc):
+        doc["best"]["grasp"] = doc["combinations"][0]["grasp"] = "/../../escaped_by_replay"
+
+    def setter(*keys, value):
+        def change(doc):
+            d = doc
+            for k in keys[:-1]:
+                d = d[k]
+            d[keys[-1]] = value
+        return change
+
+    return [
+        ("list", "[]", "not a results file of wiregrasp_batch: a JSON object expected, got a "
+                       "list"),
+        ("deep", "[" * 100000, "not valid JSON (nested too deeply)"),
+        ("text", "hello", "not valid JSON (Expecting value: line 1 column 1 (char 0))"),
+        ("no part", lambda doc: doc.pop("part"), "part: missing"),
+        ("fifo", os.mkfifo, "is a FIFO (named pipe), not a regular file"),
+        ("folder", os.mkdir, "is a folder, not a results file"),
+        ("part", setter("part", value=7), "part: must be the STL file's name, got 7"),
+        ("escape", escape, "best.grasp: must be a grasp number (an integer from 0 to "
+                           "2147483647), got '/../../escaped_by_replay'"),
+        ("float grasp", combo(grasp=1.5), "combinations[0].grasp: must be a grasp number (an "
+                                          "integer from 0 to 2147483647), got 1.5"),
+        ("negative", combo(grasp=-1), "combinations[0].grasp: must be a grasp number (an "
+                                      "integer from 0 to 2147483647), got -1"),
+        ("hooks string", combo(hooks="abc"), "combinations[0].hooks: must be a list of four "
+                                             "hooks, got 'abc'"),
+        ("three hooks", lambda doc: doc["combinations"][0]["hooks"].pop(),
+         "combinations[0].hooks: must be a list of four hooks, got a list of 3"),
+        ("nan hook", hook(x_m=float("nan")), "combinations[1].hooks[2].x_m: must be a finite "
+                                             "number, got nan"),
+        ("far hook", hook(y_m=1e300), "combinations[1].hooks[2].y_m: 1e+300 m from the part "
+                                      "frame's origin, beyond the 1000 m of any hook"),
+        ("bool yaw", hook(yaw_rad=True), "combinations[1].hooks[2].yaw_rad: must be a finite "
+                                         "number, got True"),
+        ("verdict", combo(verdict="boom"), "combinations[0].verdict: must be one of success, "
+                                           "fall, tilt, unstable, got 'boom'"),
+        ("t_fail", combo(t_fail_s="late"), "combinations[0].t_fail_s: must be a finite "
+                                           "number or null, got 'late'"),
+        ("combinations", setter("combinations", value={}), "combinations: must be a list, "
+                                                           "got {}"),
+        ("body", setter("body", value={"index": "x"}), "body.index: must be an integer of 0 "
+                                                       "or more, got 'x'"),
+        ("param type", setter("params", "sim", "lift_s", value="long"),
+         "params.sim.lift_s: must be a number, got 'long'"),
+        ("param range", setter("params", "sim", "lift_s", value=-1.0),
+         "params: --lift-s must be between"),
+    ]
+
+
+@pytest.mark.parametrize("change, message", [pytest.param(c, m, id=n)
+                                             for n, c, m in _bad_results()])
+def test_replay_refuses_a_hostile_results_file_in_one_line_writing_nothing(
+        validated_run, tmp_path, capsys, change, message):
+    """results.json is checked, field by field as its schema has them, before replay uses
+    any: a malformed one, a grasp number that is a path, hooks that are no numbers or lie
+    1e300 m away, parameters of the wrong type each end in one line and exit 2, nothing
+    written anywhere (no video, no temporary file, inside or outside the folder)."""
+    run = tmp_path / "a" / "run"
+    (run / "lift_grasp_").mkdir(parents=True)  # where a grasp "/../../x" would lead out
+    doc = json.loads((validated_run / "results.json").read_text())
+    if change in (os.mkfifo, os.mkdir):
+        change(run / "results.json")
+    else:
+        if callable(change):
+            change(doc)
+        (run / "results.json").write_text(change if isinstance(change, str) else
+                                          json.dumps(doc))
+    before = tree(tmp_path)
+    code, _, err = run_cli(capsys, "replay", run, "--seconds", "0.05")
+    said = assert_error_line(code, err, run / "results.json")
+    assert said.startswith(message), said
+    assert tree(tmp_path) == before
+
+
+def test_the_checks_refuse_what_the_schema_refuses(validated_run):
+    """Where docs/schema/results.schema.json can say it, the schema refuses each hostile
+    results.json too (the checks follow it); the others (NaN, 1e300 m, the parameters, which
+    the schema leaves open) go beyond it. The run's own file passes both."""
+    jsonschema = pytest.importorskip("jsonschema")
+    root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+    with open(os.path.join(root, "docs", "schema", "results.schema.json")) as f:
+        schema = json.load(f)
+    from wiregrasp_batch.reporting.recorded import check_results
+
+    good = json.loads((validated_run / "results.json").read_text())
+    jsonschema.validate(good, schema)
+    check_results(good)
+    beyond = {"nan hook", "far hook", "param type", "param range"}
+    for name, change, _ in _bad_results():
+        if not callable(change) or change in (os.mkfifo, os.mkdir) or name in beyond:
+            continue
+        doc = json.loads(json.dumps(good))
+        change(doc)
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(doc, schema)
+
+
+def test_a_replayed_video_and_its_temporary_files_stay_in_the_folder(validated_run, tmp_path,
+                                                                    capsys, monkeypatch):
+    """replay's video goes to DIR/lift_grasp_N.mp4, the name made from a checked grasp
+    number (``files.output_path``: a name of content, one folder down at most); its
+    temporary files go to DIR itself, never to the system's temporary folder."""
+    import shutil
+    import tempfile
+
+    from wiregrasp_batch.files import output_path
+
+    pytest.importorskip("cv2")
+    from wiregrasp_batch.reporting.replay import gl_available
+
+    for name in ("../x.mp4", "/x.mp4", "..", "", "a\0b", "a/b"):
+        with pytest.raises(ValueError):
+            output_path(tmp_path, name)
+    assert output_path(tmp_path, "lift_grasp_3.mp4") == str(tmp_path / "lift_grasp_3.mp4")
+    if gl_available() is not None:
+        pytest.skip(gl_available())
+    run = tmp_path / "run"
+    shutil.copytree(validated_run, run)
+    systemp = tmp_path / "systemp"
+    systemp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(systemp))
+    made = []
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*args, **kw):
+        made.append(real(*args, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(tempfile, "mkdtemp", mkdtemp)
+    code, out, err = run_cli(capsys, "replay", run, "--grasp", "0", "--seconds", "0.05")
+    assert code == 0, err
+    assert (run / "lift_grasp_0.mp4").stat().st_size > 0
+    assert made and all(os.path.dirname(m) == str(run) for m in made), made
+    assert os.listdir(systemp) == [] and not any(os.path.exists(m) for m in made)

@@ -378,7 +378,7 @@ def cmd_replay(a) -> int:
     if a.seconds is not None:
         check_range("--seconds", a.seconds, 0.001, 1000.0)
     check_range("--fps", a.fps, 1.0, 240.0)
-    if not os.path.isfile(os.path.join(a.dir, "results.json")):
+    if not os.path.lexists(os.path.join(a.dir, "results.json")):  # anything else: said by
         raise InputError(a.dir, "no results.json here (a run or validate --out folder)")
     _check_video()
     try:

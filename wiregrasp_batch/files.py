@@ -178,6 +178,26 @@ def inside(path, folder) -> bool:
     return os.path.commonpath([os.path.realpath(path), base]) == base
 
 
+def output_path(folder, name) -> str:
+    """``folder``/``name``, for an output whose name is made from what a file holds (a grasp's
+    number in results.json): refused unless ``name`` is a plain file name and the path, links
+    resolved, lies in ``folder``.
+
+    Raises
+    ------
+    ValueError
+        ``name`` is empty, '.', '..', holds a separator or a NUL, or leads out of ``folder``.
+    """
+    folder, name = os.fspath(folder), os.fspath(name)
+    seps = [s for s in (os.sep, os.altsep, "\0") if s]
+    if name in ("", os.curdir, os.pardir) or any(s in name for s in seps):
+        raise ValueError(f"{name!r} is not a file's name")
+    path = os.path.join(folder, name)
+    if not inside(os.path.dirname(path), folder):
+        raise ValueError(f"{path} does not lie in {folder}")
+    return path
+
+
 def make_dir(path, base) -> str:
     """Make the folder ``path`` inside ``base`` (``base`` too, if missing), refusing a symbolic
     link or anything else that is not a plain folder on the way from ``base`` down.

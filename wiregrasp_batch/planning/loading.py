@@ -37,6 +37,11 @@ trials)."""
 MAX_GRASPS_BYTES = 64 << 20
 """Largest GRASPS.json read, bytes (checked before parsing): 100000 grasps take ~35 MB."""
 
+MAX_HOOK_M = 1000.0
+"""Farthest a hook's coordinate may lie from the part frame's origin, m: no part is 100 m across
+(``plan.MAX_PART_M``) nor lies a kilometre from its file's origin. Beyond, the position is
+absurd (1e300 m would overflow the simulation), refused before any work."""
+
 _NOT_REGULAR = ((stat.S_ISDIR, "is a folder, not an STL file"),
                 (stat.S_ISFIFO, "is a FIFO (named pipe), not a regular file"),
                 (stat.S_ISCHR, "is a character device, not a regular file"),
@@ -309,4 +314,8 @@ def _hook(path, k: int, h: int, hook):
     n = float(np.hypot(*v))
     if not (np.all(np.isfinite(p)) and np.isfinite(n) and n > 0):
         raise InputError(path, f"grasp {k} hook {h}: non-finite position or zero direction")
+    far = next((c for c in p if abs(c) > MAX_HOOK_M), None)
+    if far is not None:
+        raise InputError(path, f"grasp {k} hook {h}: {far:g} m from the part frame's origin, "
+                               f"beyond the {MAX_HOOK_M:g} m of any hook")
     return p, [v[0] / n, v[1] / n]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import tempfile
 
@@ -20,7 +19,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from wiregrasp_batch.files import copy_atomic
+from wiregrasp_batch.files import copy_atomic, output_path
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
 from wiregrasp_batch.physics.cache import decompose_part
 from wiregrasp_batch.physics.scene import add_visuals
@@ -29,6 +28,7 @@ from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
 from wiregrasp_batch.pipeline import body_part, copy_motion, split_bodies, whole_part
 from wiregrasp_batch.planning.copies import move_part
 from wiregrasp_batch.planning.hooks import HookPoses, mocap_pose
+from wiregrasp_batch.reporting.recorded import read_results
 
 
 def _gl_backend() -> str:
@@ -100,7 +100,9 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
     cam.azimuth, cam.elevation = 135.0, -25.0
     geoms = mjm.geom_bodyid == info.part_body
     cam.distance = float(4.0 * np.max(mjm.geom_rbound[geoms]) + 0.05)
-    tmp = tempfile.TemporaryDirectory(prefix="wiregrasp-video-")
+    # in the video's own folder: nothing made elsewhere, above it or in the system's
+    tmp = tempfile.TemporaryDirectory(prefix=".wiregrasp-video-",
+                                      dir=os.path.dirname(os.path.abspath(path)))
     encoded = os.path.join(tmp.name, "lift.mp4")  # then copied as files.write_atomic writes
     writer = cv2.VideoWriter(encoded, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
     if not writer.isOpened():
@@ -171,10 +173,9 @@ def replay(run_dir: str, grasp: int | None = None, out: str | None = None,
     The part is read again from the STL that results.json names (with its body, for a file of
     several), at the run's parameters (:func:`lifted_part`); then :func:`render_grasp`.
     """
-    with open(os.path.join(run_dir, "results.json")) as f:
-        doc = json.load(f)
+    doc, config = read_results(run_dir)  # every field it uses checked: nothing taken unseen
     chosen_grasp(doc, grasp)  # a grasp it does not hold is said before any work
-    part, pieces = lifted_part(doc, config_from_dict(doc.get("params") or {}), cache_dir)
+    part, pieces = lifted_part(doc, config, cache_dir)
     return render_grasp(part, pieces, doc, run_dir, grasp, out, seconds, fps)
 
 
@@ -221,7 +222,7 @@ def render_grasp(part, pieces, doc: dict, run_dir: str, grasp: int | None = None
     t_end = config.sim.nstep * config.sim.timestep_s
     if seconds is None:
         seconds = min(t_end, float(combo.get("t_decided_s") or t_end) + 1.0)
-    out = out or os.path.join(run_dir, f"lift_grasp_{combo['grasp']}.mp4")
+    out = out or output_path(run_dir, f"lift_grasp_{int(combo['grasp'])}.mp4")
     r = render_lift(mjm, info, xy, yaw, vp, seconds, out, verdict=combo["verdict"],
                     t_fail_s=combo.get("t_fail_s"), fps=fps)
     return {**r, "grasp": combo["grasp"], "verdict": combo["verdict"]}
