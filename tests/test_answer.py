@@ -417,7 +417,7 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     import sqlite3
 
     from wiregrasp_batch.sweep.report import best_grasps
-    from wiregrasp_batch.sweep.store import SCHEMA, Store
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, SCHEMA, Store
 
     new = ("  best_grasp INTEGER,\n  best_p_lower REAL,\n  robust INTEGER,\n",
            "  worst_trial_tilt_deg REAL,\n  worst_trial_slip_mm REAL,\n  grasp INTEGER,\n")
@@ -428,6 +428,7 @@ def test_a_store_without_the_answer_columns_gets_them(tmp_path):
     db = tmp_path / "results.sqlite"
     with sqlite3.connect(db) as c:
         c.executescript(old)
+        c.execute(f"PRAGMA application_id={APPLICATION_ID}")
         c.execute("INSERT INTO parts (sha256, params_hash, path, status) "
                   "VALUES ('a', 'p', 'a.stl', 'done')")
         c.execute("INSERT INTO combinations (part_sha256, params_hash, idx, verdict, rank) "

@@ -249,18 +249,20 @@ def test_another_programs_database_is_refused_byte_for_byte_untouched(tmp_path, 
     assert sorted(os.listdir(out)) == [".sweep.lock", "results.sqlite"]  # no journal, no report
 
 
-def test_an_empty_file_is_initialised_and_an_older_store_adopted(tmp_path):
-    from wiregrasp_batch.sweep.store import APPLICATION_ID, SCHEMA, Store
+def test_an_empty_file_or_database_is_initialised_and_nothing_rewritten(tmp_path):
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, Store
 
     (tmp_path / "empty.sqlite").write_bytes(b"")
-    with contextlib.closing(sqlite3.connect(tmp_path / "old.sqlite")) as c:  # no id, version 0
-        c.executescript(SCHEMA)
-    for name in ("empty.sqlite", "old.sqlite"):
+    with contextlib.closing(sqlite3.connect(tmp_path / "blank.sqlite")) as c:  # no entry
+        c.execute("CREATE TABLE x (a)")
+        c.execute("DROP TABLE x")
+        c.commit()
+    for name in ("empty.sqlite", "blank.sqlite"):
         Store(str(tmp_path / name)).close()
         assert rows(tmp_path / name, "PRAGMA application_id") == [(APPLICATION_ID,)], name
-    before = digest(tmp_path / "old.sqlite")
-    Store(str(tmp_path / "old.sqlite")).close()  # nothing to change: nothing written
-    assert digest(tmp_path / "old.sqlite") == before
+        before = digest(tmp_path / name)
+        Store(str(tmp_path / name)).close()  # nothing to change: nothing written
+        assert digest(tmp_path / name) == before
 
 
 # -- 3. a file changed while the sweep runs -------------------------------------------------
@@ -930,3 +932,161 @@ def test_a_replayed_video_and_its_temporary_files_stay_in_the_folder(validated_r
     assert (run / "lift_grasp_0.mp4").stat().st_size > 0
     assert made and all(os.path.dirname(m) == str(run) for m in made), made
     assert os.listdir(systemp) == [] and not any(os.path.exists(m) for m in made)
+
+
+# -- 9. the store: hard links, foreign schema entries, a log deleted mid-sweep -----------------
+
+
+def test_hard_links_at_the_store_and_its_journals_are_refused(tmp_path, capsys, swept):
+    """A hard link at OUT/results.sqlite (to another sweep's store, or to an empty file
+    outside OUT) or at its -wal, -shm or -journal file is refused like a symbolic link: the
+    file it shares its data with is left byte for byte as it was."""
+    import shutil
+
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    other = tmp_path / "other.sqlite"
+    shutil.copy(swept[0] / "results.sqlite", other)
+    empty = tmp_path / "empty"
+    empty.write_bytes(b"")
+    precious = tmp_path / "precious"
+    precious.write_text("precious\n")
+    for k, (name, target) in enumerate((("results.sqlite", other), ("results.sqlite", empty),
+                                        ("results.sqlite-wal", precious),
+                                        ("results.sqlite-shm", precious),
+                                        ("results.sqlite-journal", precious))):
+        out = tmp_path / f"out{k}"
+        out.mkdir()
+        os.link(target, out / name)
+        before = digest(target)
+        for argv in (["sweep", tmp_path / "in", "--out", out, *FAST], ["report", out]):
+            if argv[0] == "report" and name != "results.sqlite":
+                continue
+            code, _, err = run_cli(capsys, *argv)
+            assert "has other hard links" in assert_error_line(code, err, out / name), argv
+            assert digest(target) == before and not (out / "parts").exists()
+
+
+def _entries_of_another_program(c) -> None:
+    c.execute("CREATE TABLE t (x)")
+    c.execute("CREATE VIEW v AS SELECT 1")
+
+
+@pytest.mark.parametrize("what, make, said", [
+    ("views only", lambda c: c.execute("CREATE VIEW v AS SELECT 1"),
+     "a database of another program (views v)"),
+    ("a parts table", lambda c: c.execute("CREATE TABLE parts (sha256, params_hash, status, x)"),
+     "a database of another program (tables parts)"),
+    ("our tables, no id", lambda c: c.executescript(__import__(
+        "wiregrasp_batch.sweep.store", fromlist=["SCHEMA"]).SCHEMA),
+     "a database of another program (tables combinations, part_paths, parts)"),
+    ("a trigger", "trigger", "holds entries the store never made (trigger t_parts)"),
+    ("an index", "index", "holds entries the store never made (index i_parts)"),
+    ("a view", "view", "holds entries the store never made (view v_parts)"),
+])
+def test_a_database_with_any_entry_the_store_did_not_make_is_foreign(tmp_path, capsys, what,
+                                                                      make, said):
+    """Only the store's own application id (or an empty file) is a store, and only with the
+    tables it made: a view, a trigger, an index of anyone else's, or another program's
+    ``parts`` table, is refused untouched (read without a byte or a file written)."""
+    from wiregrasp_batch.sweep.store import Store
+
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    db = out / "results.sqlite"
+    if callable(make):
+        with contextlib.closing(sqlite3.connect(db)) as c:
+            make(c)
+            c.commit()
+    else:
+        Store(str(db)).close()
+        with contextlib.closing(sqlite3.connect(db)) as c:
+            c.execute({"trigger": "CREATE TRIGGER t_parts AFTER INSERT ON parts BEGIN "
+                                  "DELETE FROM part_paths; END",
+                       "index": "CREATE INDEX i_parts ON parts (path)",
+                       "view": "CREATE VIEW v_parts AS SELECT * FROM parts"}[make])
+            c.commit()
+    before = tree(out)
+    for argv in (["sweep", tmp_path / "in", "--out", out, *FAST], ["report", out]):
+        code, _, err = run_cli(capsys, *argv)
+        assert said in assert_error_line(code, err, db), err
+        assert tree(out) == {**before, **{k: v for k, v in tree(out).items()
+                                          if k.endswith(".sweep.lock")}}
+
+
+def test_a_refused_wal_database_gets_no_file_beside_it(tmp_path, capsys):
+    """Another program's database in WAL mode, its log still pending (that program is
+    running, or was killed): refused with nothing made beside it, no -shm, and its files
+    byte for byte as they were."""
+    import shutil
+
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    live = tmp_path / "live.sqlite"
+    c = sqlite3.connect(live)
+    c.execute("PRAGMA journal_mode=WAL")
+    c.execute("PRAGMA wal_autocheckpoint=0")
+    c.execute("CREATE TABLE users (name)")
+    c.execute("INSERT INTO users VALUES ('ada')")
+    c.commit()
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(live, out / "results.sqlite")
+    shutil.copy(str(live) + "-wal", out / "results.sqlite-wal")
+    c.close()
+    before = tree(out)
+    code, _, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
+    assert "a database of another program" in assert_error_line(code, err,
+                                                                out / "results.sqlite")
+    assert sorted(os.listdir(out)) == [".sweep.lock", "results.sqlite", "results.sqlite-wal"]
+    assert {k: v for k, v in tree(out).items() if not k.endswith(".lock")} == before
+
+
+def test_a_damaged_store_is_said_in_one_line(tmp_path, capsys):
+    """SQLite's integrity check says what is damaged in several lines: one line here."""
+    from wiregrasp_batch.sweep.store import Store
+
+    db = tmp_path / "results.sqlite"
+    store = Store(str(db))
+    for k in range(200):
+        store.write_part({"sha256": f"{k:064d}", "params_hash": "p", "path": f"/{k}.stl",
+                          "status": "done", "n_combinations": 0})
+    store.close()
+    with open(db, "r+b") as f:  # a leaf page of parts' header: its free space past the end
+        f.seek(8 * 4096)
+        f.write(b"\x0d\x00\x00\x00\x05\x00\x10")
+    with contextlib.closing(sqlite3.connect(db)) as c:
+        assert "\n" in c.execute("PRAGMA quick_check").fetchone()[0]  # SQLite's own: 2 lines
+    code, _, err = run_cli(capsys, "report", tmp_path)
+    assert "the database is damaged (*** in database main ***; Page 9" in assert_error_line(
+        code, err, db), err
+
+
+def test_journal_links_planted_while_the_store_is_open_are_not_followed(tmp_path):
+    """The store's rollback journal is made for each part's transaction: a symbolic link
+    planted there meanwhile makes that write fail (SQLite never opens a journal through a
+    link), a hard link is never written through; every part stored before is kept."""
+    from wiregrasp_batch.errors import OutputError
+    from wiregrasp_batch.sweep.store import Store
+
+    victim = tmp_path / "victim"
+    victim.write_text("precious\n" * 100)
+    store = Store(str(tmp_path / "results.sqlite"))
+
+    def part(k):
+        return {"sha256": f"{k:064d}", "params_hash": "p", "path": f"/{k}.stl",
+                "status": "done", "n_combinations": 0}
+
+    store.write_part(part(0))
+    journal = tmp_path / "results.sqlite-journal"
+    journal.symlink_to(victim)
+    with pytest.raises(OutputError):
+        store.write_part(part(1))
+    journal.unlink()
+    os.link(victim, journal)
+    store.write_part(part(2))
+    assert victim.read_text() == "precious\n" * 100
+    assert [p["sha256"] for p in store.parts()] == [f"{k:064d}" for k in (0, 2)]
+    store.close()

@@ -418,7 +418,7 @@ def test_store_layout_and_damage_are_found_before_any_part_is_computed(tmp_path,
 
 
 def test_an_older_store_layout_is_migrated_before_computing(tmp_path, capsys):
-    from wiregrasp_batch.sweep.store import SCHEMA
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, SCHEMA
 
     (tmp_path / "in").mkdir()
     box(tmp_path / "in" / "box.stl")
@@ -428,6 +428,7 @@ def test_an_older_store_layout_is_migrated_before_computing(tmp_path, capsys):
     assert old != SCHEMA
     with sqlite3.connect(out / "results.sqlite") as c:
         c.executescript(old)
+        c.execute(f"PRAGMA application_id={APPLICATION_ID}")  # a store: only its id says so
         c.execute("INSERT INTO part_paths VALUES ('abc', '/old/part.stl')")
     code, _, err = run_main(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
     assert code == 0, err

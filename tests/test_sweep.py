@@ -1,5 +1,6 @@
 """Sweeps: resume after SIGKILL, broken files, duplicates, parameter changes, Ray, report."""
 
+import contextlib
 import os
 import shutil
 import signal
@@ -77,9 +78,12 @@ def test_broken_file_duplicates_resume_and_params(tmp_path, capsys):
 
 
 def test_sigkill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
+    """Killed once a part is stored, its write-ahead log deleted first: every stored part is
+    in the database itself (checkpointed as it is stored), nothing half written."""
     parts = make_parts(tmp_path / "in", n=4, broken=False, duplicate=False)
     out = tmp_path / "out"
     db = out / "results.sqlite"
+    wal = out / "results.sqlite-wal"
     cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(parts), "--out", str(out),
            *FAST]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -92,12 +96,17 @@ def test_sigkill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
                 done = rows(db, "SELECT COUNT(*) FROM parts WHERE status='done'")[0][0]
             except sqlite3.OperationalError:
                 done = 0
-            if done >= 1:
+            # a part stored, and its log emptied into the database
+            if done >= 1 and (not wal.exists() or wal.stat().st_size == 0):
                 break
         time.sleep(0.05)
     assert proc.poll() is None, "the sweep finished before it could be killed"
+    for name in ("results.sqlite-wal", "results.sqlite-shm"):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(out / name)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    assert rows(db, "PRAGMA quick_check") == [("ok",)]
     kept = rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
     assert 1 <= len(kept) < 4
     n_comb_kept = rows(db, "SELECT COUNT(*) FROM combinations")[0][0]

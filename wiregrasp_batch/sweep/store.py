@@ -16,15 +16,23 @@ combinations
     number (``grasp``, the plan's quadruple index; ``idx`` is its row among the part's).
 
 Opening checks the file before a sweep computes anything. Only the store's own databases are
-opened: its ``PRAGMA application_id`` (:data:`APPLICATION_ID`), or an older store's tables and
-nothing else; a new path or an empty file is made a store. Another program's database, a
-damaged file or one written by a newer version (``PRAGMA user_version`` above
-``SCHEMA_VERSION``, or columns this version does not know) is refused with one line and left
-byte for byte as it was; an older layout that lacks nullable columns gets them added. A link at
-the database or its journal files is never followed. A write that fails (a full disk) rolls its
-transaction back and raises :class:`~wiregrasp_batch.errors.OutputError` with SQLite's own
-words, keeping every part stored before. Text is stored as UTF-8: a file name that is not
-(bytes of another encoding) is stored with those bytes as ``\\xNN`` escapes.
+opened: its ``PRAGMA application_id`` (:data:`APPLICATION_ID`) and nothing in its schema but the
+tables it makes (and their keys' indexes), or an empty file (or an empty database), which is
+made a store. Anything else, another program's database (views, triggers or indexes of its own
+count too), a damaged file or one written by a newer version (``PRAGMA user_version`` above
+``SCHEMA_VERSION``, or columns this version does not know), is refused with one line, after
+being read as an immutable file (``mode=ro&immutable=1``: no lock, no journal, no byte written,
+no file made beside it); an older layout that lacks nullable columns gets them added. A link,
+symbolic or hard, at the database or its journal files is never followed nor written through
+(SQLite itself opens its journals without following links). The store keeps a rollback
+journal (``journal_mode=DELETE``, ``synchronous=FULL``): each part is in the database file
+once its transaction commits, so a kill at any moment loses at most the part in flight, and no
+write-ahead log is left to lose (about 44 ms a stored part of 256 combinations on a 2-core
+machine's disk, against 7 ms in WAL mode, 24 ms with a checkpoint after each part). A write
+that fails (a full disk) rolls its transaction back and raises
+:class:`~wiregrasp_batch.errors.OutputError` with SQLite's own words, keeping every part stored
+before. Text is stored as UTF-8: a file name that is not (bytes of another encoding) is stored
+with those bytes as ``\\xNN`` escapes.
 """
 
 from __future__ import annotations
@@ -34,7 +42,10 @@ import datetime
 import json
 import logging
 import os
+import shutil
 import sqlite3
+import stat
+import tempfile
 import urllib.parse
 
 from wiregrasp_batch.errors import InputError, OutputError
@@ -47,15 +58,15 @@ SCHEMA_VERSION = 1
 versioned, adopted on open)."""
 
 APPLICATION_ID = int.from_bytes(b"WGrB", "big")
-"""``PRAGMA application_id`` of a store: a database without it is opened only if it is empty
-or holds this layout's tables and no other (a store made before the id was set)."""
+"""``PRAGMA application_id`` of a store: a database without it is opened only if it is
+empty."""
 
-_KEYS = {"parts": {"sha256", "params_hash", "status"}, "part_paths": {"sha256", "path"},
-         "combinations": {"part_sha256", "params_hash", "idx", "verdict"}}
-"""The columns by which an older store of this package's (without the application id) is
-recognised: each of its tables is one of these, with these columns."""
+_TABLES = frozenset({"parts", "part_paths", "combinations"})
+"""The tables of a store; with the indexes of their primary keys (``sqlite_autoindex_*``)
+everything its schema holds."""
 
-_TABLES = frozenset(_KEYS)
+JOURNALS = ("-wal", "-shm", "-journal")
+"""The files SQLite keeps beside a database."""
 
 
 SCHEMA = """
@@ -165,18 +176,25 @@ class Store:
 
     def __init__(self, path: str, create: bool = True, readonly: bool = False):
         self.path = path
-        _refuse_links(path)
-        exists = os.path.exists(path)
-        if not exists and (not create or readonly):
+        checked = _refuse_links(path)
+        if checked is None and (not create or readonly):
             raise InputError(path, "no such results database")
-        fresh = not exists or os.path.getsize(path) == 0
-        if not fresh:
+        if checked is not None and checked.st_size > 0:
             _recognise(path)
         try:
             self.conn = self._connect(readonly)
             self.columns = _columns(self.conn)
         except sqlite3.Error as e:
             raise _open_error(path, e, readonly) from None
+        try:
+            # opened by SQLite through their names: the same files, still of one name each
+            now_ = _refuse_links(path)
+            if checked is not None and (now_.st_dev, now_.st_ino) != (checked.st_dev,
+                                                                     checked.st_ino):
+                raise InputError(path, "was replaced while it was opened; move it away")
+        except BaseException:
+            self.conn.close()
+            raise
         if not _TABLES <= set(self.columns):  # read-only: an empty file or database
             self.conn.close()
             raise InputError(path, "holds no results yet (run a sweep into this folder)")
@@ -209,10 +227,7 @@ class Store:
         if check != ["ok"]:
             raise InputError(self.path, f"the database is damaged ({check[0]}); move it away "
                                         f"or use another folder")
-        version = c.execute("PRAGMA user_version").fetchone()[0]
-        if version > SCHEMA_VERSION:
-            raise InputError(self.path, f"written by a newer wiregrasp_batch (layout {version}, "
-                                        f"this one reads {SCHEMA_VERSION})")
+        _judge(self.path, *_identity_of(c))  # as read with its log, if one was pending
 
     def _migrate(self, c) -> None:
         """Add what an older layout or a new file lacks (nothing is written if nothing
@@ -221,9 +236,9 @@ class Store:
         added = _missing_columns(c, self.path)
         tables = set(_columns(c))
         app = c.execute("PRAGMA application_id").fetchone()[0]
-        if c.execute("PRAGMA journal_mode").fetchone()[0].lower() != "wal":
-            c.execute("PRAGMA journal_mode=WAL")
-        c.execute("PRAGMA synchronous=NORMAL")
+        if c.execute("PRAGMA journal_mode").fetchone()[0].lower() != "delete":
+            c.execute("PRAGMA journal_mode=DELETE")  # a store of a WAL layout: its log merged
+        c.execute("PRAGMA synchronous=FULL")
         if not added and tables >= _TABLES and app == APPLICATION_ID \
                 and version == SCHEMA_VERSION:
             return  # nothing to change: nothing written
@@ -321,12 +336,38 @@ def _transaction(conn, path: str):
         raise
 
 
-def _refuse_links(path: str) -> None:
-    """InputError if the database or one of its journal files is a symbolic link."""
-    for name in (path, path + "-wal", path + "-shm", path + "-journal"):
-        if os.path.islink(name):
-            raise InputError(name, "is a symbolic link; the results database is never opened "
-                                   "through one: move it away")
+def _refuse_links(path: str):
+    """InputError if the database or one of its journal files is a symbolic link, has other
+    hard links (the data of a file elsewhere, another sweep's store), or is not a regular
+    file. Each is looked at from its folder's descriptor, never through a link. Returns the
+    database's ``os.stat_result`` (None: there is none)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    name = os.path.basename(path)
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | getattr(os, "O_CLOEXEC", 0))
+    except OSError as e:
+        raise OutputError(folder, f"cannot open the folder ({e.strerror})") from None
+    try:
+        found = None
+        for suffix in ("", *JOURNALS):
+            try:
+                st = os.stat(name + suffix, dir_fd=fd, follow_symlinks=False)
+            except FileNotFoundError:
+                continue
+            where = path + suffix
+            if stat.S_ISLNK(st.st_mode):
+                raise InputError(where, "is a symbolic link; the results database is never "
+                                        "opened through one: move it away")
+            if not stat.S_ISREG(st.st_mode):
+                raise InputError(where, "is not a regular file; move it away")
+            if st.st_nlink > 1:
+                raise InputError(where, "has other hard links; the results database is never "
+                                        "written through one: move it away")
+            if not suffix:
+                found = st
+        return found
+    finally:
+        os.close(fd)
 
 
 def _uri(path: str, query: str = "") -> str:
@@ -334,16 +375,83 @@ def _uri(path: str, query: str = "") -> str:
     return "file:" + urllib.parse.quote(os.fsencode(os.path.abspath(path))) + query
 
 
-def _identity(path: str, query: str):
-    """(application_id, user_version, {table: columns}) of the database file, read without
-    writing anything (``query``: the URI's options)."""
-    conn = sqlite3.connect(_uri(path, query), uri=True)
-    try:
-        app = conn.execute("PRAGMA application_id").fetchone()[0]
-        version = conn.execute("PRAGMA user_version").fetchone()[0]
-        return app, version, _columns(conn, all_tables=True)
-    finally:
-        conn.close()
+def _identity_of(conn):
+    """(application_id, user_version, [(type, name, table) of every schema entry]) of the
+    database of ``conn``."""
+    app = conn.execute("PRAGMA application_id").fetchone()[0]
+    version = conn.execute("PRAGMA user_version").fetchone()[0]
+    entries = conn.execute("SELECT type, name, tbl_name FROM sqlite_master").fetchall()
+    return app, version, entries
+
+
+def _identity(path: str):
+    """:func:`_identity_of` the database file, read without a byte or a file written beside
+    it: as an immutable file (no lock, no journal, no shared-memory file). Where a journal is
+    pending beside it (a rollback journal of a write killed halfway, or a write-ahead log,
+    which may hold the header and schema alone), the file and that journal are read from a
+    private copy in the system's temporary folder, as SQLite would read them."""
+    pending = [j for j in ("-journal", "-wal") if os.path.exists(path + j)
+               and os.path.getsize(path + j) > 0]
+    if not pending:
+        conn = sqlite3.connect(_uri(path, "?mode=ro&immutable=1"), uri=True)
+        try:
+            return _identity_of(conn)
+        finally:
+            conn.close()
+    with tempfile.TemporaryDirectory(prefix="wiregrasp-store-") as tmp:
+        copy = os.path.join(tmp, "results.sqlite")
+        for suffix in ("", *pending):
+            shutil.copyfile(path + suffix, copy + suffix)
+        conn = sqlite3.connect(_uri(copy))
+        try:
+            return _identity_of(conn)
+        finally:
+            conn.close()
+
+
+def _ours(entry) -> bool:
+    """Whether a schema entry (type, name, table) is one the store makes: its tables and the
+    indexes of their primary keys."""
+    kind, name, table = entry
+    return (kind == "table" and name in _TABLES) or (
+        kind == "index" and table in _TABLES and name.startswith(f"sqlite_autoindex_{table}_"))
+
+
+def _judge(path: str, app: int, version: int, entries) -> None:
+    """Refuse a database that is not a store of this package, or an empty one, by its
+    identity (:func:`_identity_of`).
+
+    Raises
+    ------
+    InputError
+        Another program's database, one with schema entries the store never made, or a newer
+        layout.
+    """
+    if app == 0 and version == 0 and not entries:
+        return  # an empty database: made a store
+    if app != APPLICATION_ID:
+        kinds = {}
+        for kind, name, _ in entries:
+            if not name.startswith("sqlite_autoindex_"):  # a table's key: said by its table
+                kinds.setdefault(kind, []).append(name)
+        plural = {"table": "tables", "view": "views", "trigger": "triggers", "index": "indexes"}
+        what = (f"application id {app}" if app else
+                "; ".join(f"{plural.get(k, k)} {', '.join(sorted(kinds[k]))}"
+                          for k in sorted(kinds, key=lambda k: list(plural).index(k)
+                                          if k in plural else len(plural)))
+                or f"user_version {version}")
+        raise InputError(path, f"a database of another program ({what}), not a results "
+                               f"database of wiregrasp_batch; left as it is: use another "
+                               f"folder")
+    if version > SCHEMA_VERSION:
+        raise InputError(path, f"written by a newer wiregrasp_batch (layout {version}, this "
+                               f"one reads {SCHEMA_VERSION})")
+    foreign = sorted(f"{kind} {name}" for kind, name, table in entries
+                     if not _ours((kind, name, table)))
+    if foreign:
+        raise InputError(path, f"holds entries the store never made ({', '.join(foreign)}): "
+                               f"another program's, or changed by one; left as it is: use "
+                               f"another folder")
 
 
 def _recognise(path: str) -> None:
@@ -355,35 +463,22 @@ def _recognise(path: str) -> None:
         Not an SQLite file, another program's database, a newer layout, or a damaged file.
     """
     try:
-        with open(path, "rb") as f:
-            head = f.read(16)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
+                     | getattr(os, "O_CLOEXEC", 0))
+        try:
+            head = os.read(fd, 16)
+        finally:
+            os.close(fd)
     except OSError as e:
         raise InputError(path, f"cannot read it ({e.strerror})") from None
     if head != b"SQLite format 3\0":
         raise InputError(path, "not a results database (not an SQLite file); left as it is: "
                                "move it away or use another folder")
-    wal = path + "-wal"
     try:
-        # Without a write-ahead log pending, the file alone is the database: read it as
-        # immutable (no lock, no journal made beside it); with one, read it with its log.
-        pending = os.path.exists(wal) and os.path.getsize(wal) > 0
-        app, version, tables = _identity(path, "?mode=ro" if pending else
-                                         "?mode=ro&immutable=1")
+        identity = _identity(path)
     except sqlite3.Error as e:
         raise _open_error(path, e) from None
-    if app == APPLICATION_ID:
-        if version > SCHEMA_VERSION:
-            raise InputError(path, f"written by a newer wiregrasp_batch (layout {version}, "
-                                   f"this one reads {SCHEMA_VERSION})")
-        return
-    ours = (app == 0 and version <= SCHEMA_VERSION and set(tables) <= _TABLES
-            and all(_KEYS[t] <= set(cols) for t, cols in tables.items()))
-    if ours and (tables or version == 0):
-        return  # an empty database, or an older layout of this package's
-    what = (f"application id {app}" if app else
-            f"tables {', '.join(sorted(tables))}" if tables else f"user_version {version}")
-    raise InputError(path, f"a database of another program ({what}), not a results database "
-                           f"of wiregrasp_batch; left as it is: use another folder")
+    _judge(path, *identity)
 
 
 def _open_error(path: str, e: sqlite3.Error, readonly: bool = False) -> Exception:
@@ -399,12 +494,11 @@ def _open_error(path: str, e: sqlite3.Error, readonly: bool = False) -> Exceptio
                             f"another folder")
 
 
-def _columns(conn, all_tables: bool = False) -> dict:
-    """{table: [column names]} of the store's tables in ``conn`` (every table with
-    ``all_tables``)."""
+def _columns(conn) -> dict:
+    """{table: [column names]} of the store's tables in ``conn``."""
     names = [r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")]
     return {t: [r[1] for r in conn.execute(f'PRAGMA table_info("{t}")')]
-            for t in names if all_tables or t in _TABLES}
+            for t in names if t in _TABLES}
 
 
 def _missing_columns(conn, path: str) -> list:
