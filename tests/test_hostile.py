@@ -1090,3 +1090,34 @@ def test_journal_links_planted_while_the_store_is_open_are_not_followed(tmp_path
     assert victim.read_text() == "precious\n" * 100
     assert [p["sha256"] for p in store.parts()] == [f"{k:064d}" for k in (0, 2)]
     store.close()
+
+
+# -- 10. folders walked by their descriptors ----------------------------------------------------
+
+
+def test_a_folder_swapped_for_a_link_while_it_is_made_is_never_followed(tmp_path, monkeypatch):
+    """make_dir walks OUT's folders by their descriptors (each opened without following a
+    link, the next made inside it): a folder replaced by a link to elsewhere between two
+    steps (after it was checked, before its sub-folder is made) leads nothing outside, and
+    the walk says the folder changed."""
+    from wiregrasp_batch.errors import InputError
+    from wiregrasp_batch.files import make_dir
+
+    base, outside = tmp_path / "out", tmp_path / "outside"
+    outside.mkdir()
+    real_mkdir = os.mkdir
+    swapped = []
+
+    def mkdir(path, *args, **kw):
+        if os.fspath(path).endswith("b") and not swapped:  # "a" made and checked: swap it
+            os.rename(base / "a", base / "a_moved")
+            (base / "a").symlink_to(outside)
+            swapped.append(True)
+        return real_mkdir(path, *args, **kw)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    with pytest.raises(InputError) as e:
+        make_dir(base / "a" / "b" / "c", base)
+    monkeypatch.undo()
+    assert swapped and os.listdir(outside) == []
+    assert e.value.path == str(base / "a") and "symbolic link" in e.value.message

@@ -3,10 +3,12 @@
 A file is written to a temporary file in its own folder and renamed over the target, so a kill
 never leaves half a file, and a symbolic link planted at the target is replaced, never written
 through. The temporary file is created with ``O_EXCL | O_NOFOLLOW`` and mode 0666 less the
-user's umask (0644 by default), as ``open`` would create it. :func:`make_dir` makes the folders
-the package owns inside an output folder, refusing a link among them; :func:`open_lock` opens
-the lock file of a sweep without following a link; :func:`write_json_atomic` writes JSON
-through :func:`write_atomic`. An ``OSError`` raised here names the file
+user's umask (0644 by default), as ``open`` would create it, and it and the rename are made in
+the one folder opened (by its descriptor). :func:`make_dir` makes the folders the package owns
+inside an output folder, walking them by their descriptors and refusing a link among them;
+:func:`open_lock` opens the lock file of a sweep without following a link;
+:func:`output_path` checks a name made from a file's content; :func:`write_json_atomic` writes
+JSON through :func:`write_atomic`. An ``OSError`` raised here names the file
 (``e.filename``), so that a full disk says where it happened. :func:`as_text` is a file name
 as text that can be printed and stored.
 """
@@ -25,6 +27,7 @@ from wiregrasp_batch.errors import InputError
 
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 _CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+_DIRECTORY = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | _CLOEXEC
 
 
 def as_text(value):
@@ -39,9 +42,11 @@ def as_text(value):
     return raw.decode("utf-8", "backslashreplace")
 
 
-def _naming(e: OSError, path: str) -> OSError:
-    """``e`` with ``path`` as its file name (a write on a descriptor has none)."""
-    return OSError(e.errno, e.strerror, e.filename or path)
+def _naming(e: OSError, path: str, *own) -> OSError:
+    """``e`` with ``path`` as its file name where it has none (a write on a descriptor), or
+    has one of ``own`` (a name relative to a folder's descriptor)."""
+    named = e.filename is not None and e.filename not in own
+    return OSError(e.errno, e.strerror, e.filename if named else path)
 
 
 def write_atomic(path, content, text: bool = False) -> None:
@@ -64,30 +69,35 @@ def write_atomic(path, content, text: bool = False) -> None:
     """
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
+    name = os.path.basename(path)
     try:
         os.makedirs(folder, exist_ok=True)
+        dir_fd = os.open(folder, _DIRECTORY)
     except OSError as e:
         raise _naming(e, folder) from None
-    fd, tmp = _create_temporary(folder, os.path.basename(path))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            if callable(content):
-                if text:
-                    t = io.TextIOWrapper(f, encoding="utf-8", newline="")
-                    content(t)
-                    t.flush()
-                    t.detach()  # ``f`` is closed by its own ``with``
+    try:  # the temporary file and the rename in the one folder opened
+        fd, tmp = _create_temporary(dir_fd, folder, name)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                if callable(content):
+                    if text:
+                        t = io.TextIOWrapper(f, encoding="utf-8", newline="")
+                        content(t)
+                        t.flush()
+                        t.detach()  # ``f`` is closed by its own ``with``
+                    else:
+                        content(f)
                 else:
-                    content(f)
-            else:
-                f.write(content.encode("utf-8") if isinstance(content, str) else content)
-        os.replace(tmp, path)
-    except BaseException as e:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(e, OSError):
-            raise _naming(e, path) from None
-        raise
+                    f.write(content.encode("utf-8") if isinstance(content, str) else content)
+            os.replace(tmp, name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
+        except BaseException as e:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp, dir_fd=dir_fd)
+            if isinstance(e, OSError):
+                raise _naming(e, path, tmp, name) from None
+            raise
+    finally:
+        os.close(dir_fd)
 
 
 def write_json_atomic(path, obj) -> None:
@@ -158,16 +168,18 @@ def copy_atomic(src, dst) -> None:
         write_atomic(dst, lambda f: shutil.copyfileobj(g, f))
 
 
-def _create_temporary(folder: str, name: str):
-    """(descriptor, path) of a new empty file in ``folder``, never a link's target."""
+def _create_temporary(dir_fd: int, folder: str, name: str):
+    """(descriptor, name) of a new empty file in the folder ``dir_fd`` (``folder``: its path,
+    for the messages), never a link's target."""
     for _ in range(100):
-        tmp = os.path.join(folder, f".{name[:48]}.{secrets.token_hex(6)}.tmp")
+        tmp = f".{name[:48]}.{secrets.token_hex(6)}.tmp"
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, 0o666)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, 0o666,
+                         dir_fd=dir_fd)
         except FileExistsError:
             continue
         except OSError as e:
-            raise _naming(e, os.path.join(folder, name)) from None
+            raise _naming(e, os.path.join(folder, name), tmp) from None
         return fd, tmp
     raise FileExistsError(f"no free temporary name in {folder}")
 
@@ -202,6 +214,11 @@ def make_dir(path, base) -> str:
     """Make the folder ``path`` inside ``base`` (``base`` too, if missing), refusing a symbolic
     link or anything else that is not a plain folder on the way from ``base`` down.
 
+    The folders are walked by their descriptors: each is opened without following a link
+    (``O_DIRECTORY | O_NOFOLLOW``) and the next made and opened inside it (``dir_fd``), so a
+    folder checked is the folder used, whatever is renamed meanwhile; at the end the path
+    itself must still lead to the folder walked (no link swapped in on the way).
+
     Returns
     -------
     str
@@ -210,7 +227,8 @@ def make_dir(path, base) -> str:
     Raises
     ------
     InputError
-        A component below ``base`` is a link or not a folder (it names it: move it away).
+        A component below ``base`` is a link or not a folder (it names it: move it away), or
+        was replaced while the folders were made.
     OSError
         A folder cannot be made.
     """
@@ -224,23 +242,66 @@ def make_dir(path, base) -> str:
         return path
     if rel.startswith(os.pardir):
         raise ValueError(f"{path} is not inside {base}")
+    try:
+        fd = os.open(base, _DIRECTORY)  # the caller's folder: a link to it is its choice
+    except OSError as e:
+        raise _naming(e, base) from None
+    try:
+        at = base
+        for part in rel.split(os.sep):
+            at = os.path.join(at, part)
+            try:
+                os.mkdir(part, dir_fd=fd)
+            except FileExistsError:
+                pass
+            except OSError as e:
+                raise _naming(e, at, part) from None
+            child = _open_folder(part, fd, at)
+            os.close(fd)
+            fd = child
+        _same_folder(path, base, fd)
+    finally:
+        os.close(fd)
+    return path
+
+
+def _open_folder(name: str, dir_fd: int, at: str) -> int:
+    """The descriptor of the folder ``name`` in the folder ``dir_fd`` (``at``: its path, for
+    the message), never through a link."""
+    try:
+        return os.open(name, _DIRECTORY | _NOFOLLOW, dir_fd=dir_fd)
+    except OSError as e:
+        try:
+            st = os.stat(name, dir_fd=dir_fd, follow_symlinks=False)
+        except OSError:
+            raise _naming(e, at, name) from None
+        _refuse_component(at, st)
+        raise _naming(e, at, name) from None
+
+
+def _refuse_component(at: str, st: os.stat_result) -> None:
+    if stat.S_ISLNK(st.st_mode):
+        raise InputError(at, "is a symbolic link where the output folder was to be; it is "
+                             "not followed: move it away")
+    if not stat.S_ISDIR(st.st_mode):
+        raise InputError(at, "is not a folder; move it away")
+
+
+def _same_folder(path: str, base: str, fd: int) -> None:
+    """InputError unless ``path`` (from ``base`` down) still leads, without a link, to the
+    folder of descriptor ``fd``."""
     at = base
-    for part in rel.split(os.sep):
+    for part in os.path.relpath(path, base).split(os.sep):
         at = os.path.join(at, part)
         try:
-            os.mkdir(at)
-            continue
-        except FileExistsError:
-            pass
-        except OSError as e:
-            raise _naming(e, at) from None
-        st = os.lstat(at)
-        if stat.S_ISLNK(st.st_mode):
-            raise InputError(at, "is a symbolic link where the output folder was to be; "
-                                 "it is not followed: move it away")
-        if not stat.S_ISDIR(st.st_mode):
-            raise InputError(at, "is not a folder; move it away")
-    return path
+            _refuse_component(at, os.lstat(at))
+        except OSError:
+            raise InputError(at, "was moved while the output folders were made; move it "
+                                 "back or use another folder") from None
+    walked, now = os.fstat(fd), os.stat(path)
+    if (walked.st_dev, walked.st_ino) != (now.st_dev, now.st_ino):
+        raise InputError(path, "was replaced while the output folders were made; use another "
+                               "folder")
 
 
 def open_lock(path) -> int:
@@ -255,13 +316,22 @@ def open_lock(path) -> int:
     """
     path = os.fspath(path)
     flags = os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC | os.O_NONBLOCK
+    name = os.path.basename(path)
     try:
-        fd = os.open(path, flags, 0o666)
+        dir_fd = os.open(os.path.dirname(os.path.abspath(path)), _DIRECTORY)
     except OSError as e:
-        if os.path.islink(path):
-            raise InputError(path, "is a symbolic link; a lock file is never opened through "
-                                   "one: move it away") from None
         raise InputError(path, f"cannot create the lock file ({e.strerror})") from None
+    try:
+        try:
+            fd = os.open(name, flags, 0o666, dir_fd=dir_fd)
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                if stat.S_ISLNK(os.stat(name, dir_fd=dir_fd, follow_symlinks=False).st_mode):
+                    raise InputError(path, "is a symbolic link; a lock file is never opened "
+                                           "through one: move it away") from None
+            raise InputError(path, f"cannot create the lock file ({e.strerror})") from None
+    finally:
+        os.close(dir_fd)
     st = os.fstat(fd)
     problem = ("is not a regular file" if not stat.S_ISREG(st.st_mode) else
                "has other hard links" if st.st_nlink > 1 else None)
