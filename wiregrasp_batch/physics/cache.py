@@ -1,10 +1,23 @@
-"""On-disk cache of convex decompositions, keyed by mesh sha256 + parameters. Does file I/O."""
+"""On-disk cache of convex decompositions, keyed by mesh sha256 + parameters. Does file I/O.
+
+An entry is only trusted once read and checked: it is opened as a regular file only
+(non-blocking, without following a link, at most :data:`MAX_ENTRY_BYTES`: a FIFO cannot hang a
+run nor a device fill its memory) and its pieces are checked (:func:`check_pieces`: finite, at
+least one, faces on their vertices, within the part's bounds). Anything else is said in one
+line and computed again (a regular file is replaced; a folder or FIFO there is left as it is,
+and the pieces are not cached).
+"""
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
+import stat
 import time
+import zipfile
+
+import numpy as np
 
 from wiregrasp_batch.files import write_atomic
 from wiregrasp_batch.physics.decompose import (
@@ -16,6 +29,26 @@ from wiregrasp_batch.physics.decompose import (
 
 log = logging.getLogger(__name__)
 
+MAX_ENTRY_BYTES = 256 << 20
+"""Largest cache entry read, bytes: 512 pieces of 256 vertices take under 4 MB."""
+
+BOUNDS_TOLERANCE = 0.02
+"""How far a cached piece may reach beyond the part's bounding box, as a share of the part's
+largest extent (CoACD's pieces of the shipped parts stay within 1e-8 of it)."""
+
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISSOCK, "a socket"))
+
+
+class EntryError(Exception):
+    """A cache entry that cannot be used: why (``str``), and whether the cache may replace
+    it (``replaceable``: a regular file or a link; not a folder or FIFO)."""
+
+    def __init__(self, why: str, replaceable: bool = True):
+        super().__init__(why)
+        self.replaceable = replaceable
+
 
 def default_cache_dir() -> str:
     """``$WIREGRASP_CACHE_DIR``, else ``$XDG_CACHE_HOME/wiregrasp_batch``, else ~/.cache/..."""
@@ -26,25 +59,113 @@ def default_cache_dir() -> str:
     return os.path.join(base, "wiregrasp_batch")
 
 
-def load_pieces(cache_dir: str, key: str, info: dict | None = None):
-    """Cached pieces for ``key``, or None. A corrupt entry is removed and treated as a miss.
+def _entry_path(cache_dir: str, key: str) -> str:
+    return os.path.join(cache_dir, "coacd", key + ".npz")
+
+
+def read_entry(path: str) -> bytes | None:
+    """The bytes of the cache entry ``path`` (None: there is none), read as a regular file.
+
+    Raises
+    ------
+    EntryError
+        Not a regular file (a folder, FIFO, device, link), too large, or unreadable.
+    """
+    flags = (os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0))
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise EntryError("a symbolic link, not a regular file") from None
+        if e.errno == errno.EISDIR:
+            raise EntryError("a folder, not a regular file", replaceable=False) from None
+        raise EntryError(f"unreadable ({e.strerror})", replaceable=False) from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        what = next((w for test, w in _KINDS if test(st.st_mode)), "something else")
+        raise EntryError(f"{what}, not a regular file", replaceable=False)
+    with os.fdopen(fd, "rb") as f:
+        if st.st_size > MAX_ENTRY_BYTES:
+            raise EntryError(f"{st.st_size} bytes, more than the {MAX_ENTRY_BYTES} of any "
+                             f"entry")
+        try:
+            return f.read(MAX_ENTRY_BYTES + 1)
+        except OSError as e:
+            raise EntryError(f"unreadable ({e.strerror})") from None
+
+
+def check_pieces(pieces, bounds=None) -> None:
+    """Refuse convex pieces that cannot be the part's.
+
+    Parameters
+    ----------
+    pieces : list of ((n, 3) float, (m, 3) int)
+    bounds : (2, 3) float, optional
+        The part's bounding box, m: every piece must lie within it, grown by
+        :data:`BOUNDS_TOLERANCE` of its largest extent.
+
+    Raises
+    ------
+    EntryError
+        No piece, a piece with too few vertices or NaN/Inf ones, faces that are not
+        (m, 3) indices of its vertices, or one that reaches beyond the bounds.
+    """
+    if not pieces:
+        raise EntryError("holds no convex piece")
+    for k, (v, f) in enumerate(pieces):
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
+            raise EntryError(f"piece {k} has {len(v)} vertices of shape {v.shape}, not a solid")
+        if not np.all(np.isfinite(v)):
+            raise EntryError(f"piece {k} has NaN or infinite vertices")
+        if f.ndim != 2 or f.shape[1] != 3 or (f.size and (f.min() < 0 or f.max() >= len(v))):
+            raise EntryError(f"piece {k} has faces on vertices it lacks")
+    if bounds is None:
+        return
+    lo, hi = np.asarray(bounds, np.float64)
+    tol = BOUNDS_TOLERANCE * float(np.max(hi - lo))
+    for k, (v, _) in enumerate(pieces):
+        beyond = float(max(np.max(lo - v.min(axis=0)), np.max(v.max(axis=0) - hi)))
+        if beyond > tol:
+            raise EntryError(f"piece {k} reaches {beyond:.3g} m beyond the part's bounds (more "
+                           f"than {tol:.3g} m)")
+
+
+def load_pieces(cache_dir: str, key: str, info: dict | None = None, bounds=None):
+    """Cached pieces for ``key``, or None (a miss).
 
     ``info``, if given, receives ``compute_s``: how long the decomposition took when the entry
-    was made, s (None for entries written before it was recorded).
+    was made, s (None for entries written before it was recorded). ``bounds``: the part's
+    bounding box (2, 3), m, that the pieces must lie in (:func:`check_pieces`).
+
+    Raises
+    ------
+    EntryError
+        The entry cannot be used (see :func:`read_entry`, :func:`check_pieces`): a regular
+        file is removed first.
     """
-    path = os.path.join(cache_dir, "coacd", key + ".npz")
-    if not os.path.exists(path):
+    path = _entry_path(cache_dir, key)
+    data = read_entry(path)
+    if data is None:
         return None
     try:
+        if not data.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+            raise EntryError("not an .npz file")
         extra = {}
-        pieces = pieces_from_npz(path, extra)
-        if info is not None:
-            info["compute_s"] = extra.get("compute_s")
-        return pieces
-    except Exception as e:  # truncated by a kill, or an old format
-        log.warning("dropping unreadable cache entry %s (%s)", path, e)
-        os.unlink(path)
-        return None
+        try:
+            pieces = pieces_from_npz(data, extra)
+        except (ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as e:
+            raise EntryError(f"unreadable ({e})") from None
+        check_pieces(pieces, bounds)
+    except EntryError:
+        os.unlink(path)  # a regular file of the cache's: the computed entry replaces it
+        raise
+    if info is not None:
+        info["compute_s"] = extra.get("compute_s")
+    return pieces
 
 
 def save_pieces(cache_dir: str, key: str, pieces, compute_s: float | None = None) -> str:
@@ -67,7 +188,16 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
     """
     key = mesh_key(vertices, faces, threshold, max_hull_vertices, max_pieces)
     cache_dir = cache_dir or default_cache_dir()
-    pieces = load_pieces(cache_dir, key, info)
+    v = np.asarray(vertices, np.float64)
+    store = True
+    try:
+        pieces = load_pieces(cache_dir, key, info, bounds=(v.min(axis=0), v.max(axis=0)))
+    except EntryError as e:
+        store = e.replaceable
+        log.warning("the decomposition cache entry %s: %s; %s", _entry_path(cache_dir, key), e,
+                    "dropped, computed again" if store else
+                    "left as it is, computed again and not cached")
+        pieces = None
     if pieces is not None:
         return pieces, True
     t0 = time.perf_counter()
@@ -76,7 +206,8 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
     if info is not None:
         info["compute_s"] = compute_s
     try:
-        save_pieces(cache_dir, key, pieces, compute_s)
+        if store:
+            save_pieces(cache_dir, key, pieces, compute_s)
     except OSError as e:
         log.warning("could not write the decomposition cache in %s (%s)", cache_dir, e)
     return pieces, False
