@@ -1121,3 +1121,19 @@ def test_a_folder_swapped_for_a_link_while_it_is_made_is_never_followed(tmp_path
     monkeypatch.undo()
     assert swapped and os.listdir(outside) == []
     assert e.value.path == str(base / "a") and "symbolic link" in e.value.message
+
+
+def test_a_bad_ray_address_is_one_line_before_out_is_made(tmp_path, capsys):
+    """--ray's address is checked before OUT is made or a file read: its form (auto,
+    HOST:PORT, ray://HOST:PORT) and that something answers there, in one line, exit 2."""
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    out = tmp_path / "out"
+    for address, said in (("nonsense", "--ray nonsense: not an address (auto, HOST:PORT or "
+                                       "ray://HOST:PORT)"),
+                          ("127.0.0.1:99999", "--ray 127.0.0.1:99999: not an address"),
+                          ("127.0.0.1:1", "--ray 127.0.0.1:1: nothing answers there")):
+        code, _, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *FAST, "--ray",
+                               address)
+        assert assert_error_line(code, err, out).startswith(said), err
+        assert not out.exists()

@@ -38,6 +38,7 @@ from wiregrasp_batch.reporting.results import (
     write_validation,
 )
 from wiregrasp_batch.sweep.driver import run_sweep
+from wiregrasp_batch.sweep.pool import check_ray_address
 from wiregrasp_batch.sweep.report import write_report
 
 log = logging.getLogger("wiregrasp_batch")
@@ -412,6 +413,8 @@ def cmd_sweep(a, config: Config) -> int:
     """Sweep the inputs into OUT/results.sqlite; print a line per part computed."""
     if a.workers is not None:
         check_range("--workers", a.workers, 1, 256)
+    if a.ray is not None:
+        check_ray_address(a.ray)  # before OUT is made: Ray would wait minutes
     check_out_dir(a.out)
     display = ProgressDisplay(a.quiet)
     try:

@@ -15,13 +15,17 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import importlib.util
+import logging
 import multiprocessing
 import os
 import signal
+import socket
 import sys
 
 from wiregrasp_batch import lazy
 from wiregrasp_batch.children import die_with_parent
+from wiregrasp_batch.errors import ParamError
 from wiregrasp_batch.sweep.store import now
 
 QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
@@ -145,18 +149,45 @@ def _finish(done, inflight, pending, on_result, on_lost) -> bool:
     return broken
 
 
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse a ``--ray`` address before any work: Ray not installed, an address of another
+    form than 'auto', HOST:PORT or ray://HOST:PORT, or one where nothing takes a connection
+    within ``timeout_s`` (Ray itself would wait minutes, printing its own lines).
+
+    Raises
+    ------
+    ParamError
+        What is wrong, naming the option and the address.
+    """
+    flag = f"--ray {address}"
+    if importlib.util.find_spec("ray") is None:
+        raise ParamError(f"{flag}: Ray is not installed (pip install 'wiregrasp_batch[ray]')")
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")  # an IPv6 address
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ParamError(f"{flag}: not an address (auto, HOST:PORT or ray://HOST:PORT)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        why = e.strerror or str(e) or type(e).__name__
+        raise ParamError(f"{flag}: nothing answers there ({why})") from None
+
+
 def _connect_ray(address: str) -> None:
     """Join the Ray cluster at ``address`` ('auto': the running one, else a local one)."""
     ray = lazy.ray
     if ray.is_initialized():
         return
+    quiet = {"log_to_driver": False, "logging_level": logging.ERROR}  # its lines not ours
     if address != "auto":
-        ray.init(address=address, log_to_driver=False)
+        ray.init(address=address, **quiet)
         return
     try:
-        ray.init(address="auto", log_to_driver=False)
+        ray.init(address="auto", **quiet)
     except (ConnectionError, RuntimeError):
-        ray.init(log_to_driver=False)  # no cluster running: start a local one
+        ray.init(**quiet)  # no cluster running: start a local one
 
 
 def run_ray(jobs: list, task, on_result, on_failed, address: str) -> None:
