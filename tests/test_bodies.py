@@ -304,7 +304,7 @@ def test_given_placements_take_the_whole_file_read_once(tmp_path, monkeypatch):
 
     reads = []
     real = pipeline.read_stl
-    monkeypatch.setattr(pipeline, "read_stl", lambda p: reads.append(p) or real(p))
+    monkeypatch.setattr(pipeline, "read_stl", lambda p, *a: reads.append(p) or real(p, *a))
     hooks = (np.zeros((1, 4, 2)), np.tile([1.0, 0.0], (1, 4, 1)))
     two = shapes.write_binary_stl(tmp_path / "two.stl", two_boxes())
     prep = pipeline.prepare(two, Config(), placements=hooks, decompose=False)

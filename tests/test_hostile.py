@@ -1137,3 +1137,42 @@ def test_a_bad_ray_address_is_one_line_before_out_is_made(tmp_path, capsys):
                                address)
         assert assert_error_line(code, err, out).startswith(said), err
         assert not out.exists()
+
+
+# -- 11. a memory cap ---------------------------------------------------------------------
+
+
+def test_a_part_over_the_memory_cap_is_refused_with_the_estimate_before_the_work(tmp_path,
+                                                                                 capsys):
+    """Planning memory is estimated from the triangles (a binary STL's header: before the
+    file is read) and then the shells (before the work on them) and refused over
+    --max-triangles in one line that says the estimate: here with the cap lowered to the
+    box's size, as a 5-million-triangle file meets the default."""
+    from wiregrasp_batch.planning.budget import mesh_bytes, planning_bytes
+
+    assert planning_bytes(5_000_000) > 5e9 > planning_bytes(2_000_000)  # the default's reach
+    assert mesh_bytes(100, 10) > mesh_bytes(100, 1) > mesh_bytes(99, 1)
+    stl = write_box(tmp_path)  # 12 triangles in 1 shell
+    for argv in (["plan", stl], ["run", stl, *RUN], ["sweep", tmp_path, *FAST]):
+        out = tmp_path / f"o_{argv[0]}"
+        code, _, err = run_cli(capsys, *argv, "--out", out, "--max-triangles", "11")
+        if argv[0] == "sweep":  # the part's error row; the line counts it
+            assert code == 1 and "Traceback" not in err, err
+            (said,), = rows(out / "results.sqlite", "SELECT error FROM parts")
+        else:
+            said = assert_error_line(code, err, stl)
+            assert not out.exists()
+        assert said == ("12 triangles: planning would take about 300 MB of memory, 16 kB of "
+                        "it for the mesh (1 kB a triangle, 4 kB a shell), more than the 15 kB "
+                        "of --max-triangles 11; raise it where the memory is there, or "
+                        "simplify the mesh"), said
+    many = shapes.write_binary_stl(tmp_path / "many.stl", np.concatenate(
+        [shapes.box((40 * k, 0), (10, 10, 5)) for k in range(40)]))  # 480 triangles, 40 shells
+    code, _, err = run_cli(capsys, "plan", many, "--out", tmp_path / "m", "--max-triangles",
+                           "500")
+    assert assert_error_line(code, err, many).startswith(
+        "480 triangles in 40 shells: planning would take about 301 MB of memory, 640 kB of it "
+        "for the mesh"), err
+    code, _, err = run_cli(capsys, "plan", many, "--out", tmp_path / "m", "--max-triangles",
+                           "700", "--units", "mm")
+    assert code == 0, err

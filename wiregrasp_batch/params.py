@@ -124,6 +124,11 @@ class PlanParams:
         (``contour.classify_at_scale``). None: the default bent tip's length, offset +
         ``TIP_REACH_MM`` (4.5 mm at the defaults), the span the tip bridges. 0: the paper's
         classification exactly.
+    max_triangles : int
+        The cap on a part's planning memory, in triangles of one shell: a file whose estimate
+        (``planning.budget``: about 1 kB a triangle and 4 kB a shell) exceeds what this many
+        would take is refused before the work. The default, 2 GB or so, leaves room for a
+        sweep's workers on a 16 GB machine.
     max_quadruples : int
         Most valid quadruples a plan keeps; beyond, a reproducible uniform sample of this many
         (``quadruples.find_quadruples``). Each kept one costs about 200 bytes at the plan's peak
@@ -165,6 +170,9 @@ class PlanParams:
                                                   "points, mm (default: the bent tip's length, "
                                                   "offset + 3 mm; 0: the paper's rule)",
                                             validate=False)
+    max_triangles: int = option(2_000_000, "the cap on a part's planning memory, as the "
+                                           "triangles of one shell (about 1 kB each, a shell "
+                                           "4 kB): a file over it is refused before the work")
     max_quadruples: int = option(1_000_000, "most valid quadruples kept (beyond: a reproducible "
                                             "random sample of this many; each costs ~200 B of "
                                             "memory)", validate=False)
@@ -186,6 +194,7 @@ class PlanParams:
         if self.feature_scale_mm is not None:
             _between(self, "feature_scale_mm", 0.0, 1000.0)
         _between(self, "max_quadruples", 1, 1 << 28)
+        _between(self, "max_triangles", 1, 20_000_000)
 
     @property
     def feature_scale_m(self) -> float:
@@ -641,6 +650,7 @@ class Config:
                 "gpu_min_worlds", "settle_once")
         d["sim"] = {k: v for k, v in d["sim"].items() if k not in same}
         d["trials"].pop("ranking_size")  # how many results.json lists, not what they are
+        d["plan"].pop("max_triangles")  # which files are planned, not their results
         d["results_version"] = RESULTS_VERSION
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]

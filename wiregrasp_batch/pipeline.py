@@ -23,6 +23,7 @@ from wiregrasp_batch.physics import race, ranking, trials
 from wiregrasp_batch.physics.cache import decompose_part
 from wiregrasp_batch.physics.validate import validate_grasps
 from wiregrasp_batch.planning import bodies as bodies_mod
+from wiregrasp_batch.planning.budget import check_budget
 from wiregrasp_batch.planning.copies import find_copies, move_plan, move_poses, part_motion
 from wiregrasp_batch.planning.hooks import HookPoses, hook_poses, poses_from_placements
 from wiregrasp_batch.planning.loading import read_stl
@@ -115,7 +116,8 @@ def split_bodies(path: str, config: Config, whole_file: bool = False) -> list:
     they are (:func:`whole_part`).
     """
     t0 = time.perf_counter()
-    raw = read_stl(path)
+    cap = config.plan.max_triangles
+    raw = read_stl(path, cap)  # a binary file over the cap: from its header, unread
     check_scale(path, raw.triangles, config.plan.units)  # before any mesh work
     whole = Body(path=path, index=None, count=1, sha256=raw.sha256, file_sha256=raw.sha256,
                  triangles=raw.triangles, units=config.plan.units, encoding=raw.encoding)
@@ -125,7 +127,8 @@ def split_bodies(path: str, config: Config, whole_file: bool = False) -> list:
     if units == "auto":
         units = detect_units(np.ptp(raw.triangles.reshape(-1, 3), axis=0))
     gap = config.plan.fuse_gap_mm * 1e-3 / UNIT_TO_M[units]
-    split = bodies_mod.find_bodies(raw.triangles, gap=gap)
+    split = bodies_mod.find_bodies(raw.triangles, gap=gap, check=lambda n, shells: (
+        check_budget(path, n, shells, cap)))  # the shells counted, before the work on them
     if len(split.bodies) <= 1:
         if not split.bodies:
             return [dataclasses.replace(whole, read_s=time.perf_counter() - t0)]

@@ -183,7 +183,7 @@ def _inside(outer_tris, lo, hi, inner_tris, tol) -> bool:
 
 
 def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION,
-                gap: float | None = None) -> BodySplit:
+                gap: float | None = None, check=None) -> BodySplit:
     """Split a mesh into bodies: shells in contact (surfaces crossing or within ``gap``) are
     one body, with the shells nested inside them; slivers below ``min_fraction`` of the
     largest body set apart.
@@ -197,10 +197,15 @@ def find_bodies(triangles, min_fraction: float = MIN_BODY_FRACTION,
     gap : float, optional
         The fuse gap, file units: shells whose surfaces come this close are one body. None:
         shells in contact are not joined (every shell with its nested ones is a body).
+    check : callable(n_triangles, n_shells), optional
+        Called once the shells are counted, before the work that grows with them (it may
+        raise: ``budget.check_budget``).
     """
     tris = np.asarray(triangles, dtype=np.float64)
     verts, vid = merged_mesh(tris)
     label = shell_labels(vid)
+    if check is not None:
+        check(len(tris), int(label.max()) + 1)
     shells = [np.flatnonzero(label == k) for k in range(int(label.max()) + 1)]
     closed = [_closed(vid[s]) for s in shells]
     lo = np.array([tris[s].reshape(-1, 3).min(axis=0) for s in shells])

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.errors import InputError
+from wiregrasp_batch.planning.budget import check_budget
 
 log = logging.getLogger(__name__)
 
@@ -76,22 +77,40 @@ class RawMesh:
     encoding: str
 
 
-def read_stl(path) -> RawMesh:
+def read_stl(path, max_triangles: int | None = None) -> RawMesh:
     """Read and validate an STL file (binary or ASCII).
+
+    ``max_triangles``: the cap on planning memory (``budget.check_budget``), checked on a
+    binary STL's header before the rest is read, on an ASCII one once parsed (None: only the
+    absurd counts are refused).
 
     Raises
     ------
     InputError
         Missing file, not a regular file (folder, FIFO, device, socket), dangling link or
         link loop, over ``MAX_FILE_BYTES``, empty file, not an STL, truncated binary STL,
-        absurd triangle count, NaN/Inf coordinates, no triangles, or only degenerate triangles.
+        absurd triangle count, over the memory cap, NaN/Inf coordinates, no triangles, or only
+        degenerate triangles.
     """
     path = os.fspath(path)
-    data = read_regular_file(path)
+    with open_regular(path) as f:
+        try:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(84)
+            n = int.from_bytes(head[80:84], "little") if len(head) == 84 else -1
+            if max_triangles is not None and n > 0 and size == 84 + 50 * n:  # binary, whole
+                check_budget(path, n, None, max_triangles)
+            data = head + f.read(MAX_FILE_BYTES + 1 - len(head))
+        except OSError as e:
+            raise InputError(path, f"cannot read file ({e.strerror})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise InputError(path, f"file grew past {MAX_FILE_BYTES} bytes while being read")
     if not data:
         raise InputError(path, "file is empty")
     sha = hashlib.sha256(data).hexdigest()
     tris, enc = _parse(path, data)
+    if max_triangles is not None:
+        check_budget(path, len(tris), None, max_triangles)
     if len(tris) == 0:
         raise InputError(path, "STL holds no triangles")
     if not np.all(np.isfinite(tris)):

@@ -266,7 +266,7 @@ def refine_candidates(outline_m, params: PlanParams, centroid, max_dist: float):
 def plan_file(path: str, params: PlanParams):
     """Read an STL file and plan it. Returns (RawMesh, Plan)."""
     t0 = time.perf_counter()
-    raw = read_stl(path)
+    raw = read_stl(path, params.max_triangles)
     t_read = time.perf_counter() - t0
     plan = plan_part(path, raw.triangles, params)
     plan.timings_s["read"] = t_read
