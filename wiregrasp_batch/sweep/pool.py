@@ -22,10 +22,11 @@ import os
 import signal
 import socket
 import sys
+import warnings
 
 from wiregrasp_batch import lazy
 from wiregrasp_batch.children import die_with_parent
-from wiregrasp_batch.errors import ParamError
+from wiregrasp_batch.errors import ParamError, one_line
 from wiregrasp_batch.sweep.store import now
 
 QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
@@ -37,12 +38,18 @@ multiprocessing builds from ``sys.warnoptions`` when it starts it."""
 
 def _worker_init(parent_pid: int) -> None:
     """Runs first in every worker: ignore Ctrl-C (the driver takes the workers down), take
-    SIGTERM again (blocked while the driver started it) and die with the driver, however it
-    dies."""
+    SIGTERM again (blocked while the driver started it), die with the driver, however it
+    dies, and say a library's warning (NumPy's RuntimeWarnings) in one line, not Python's
+    two."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     die_with_parent(parent_pid)
+    warnings.showwarning = _one_line_warning
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    sys.stderr.write(f"warning: {category.__name__}: {one_line(message)}\n")
 
 
 @contextlib.contextmanager
