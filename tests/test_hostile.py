@@ -1049,11 +1049,12 @@ def test_a_damaged_store_is_said_in_one_line(tmp_path, capsys):
     from wiregrasp_batch.sweep.store import Store
 
     db = tmp_path / "results.sqlite"
-    store = Store(str(db))
-    for k in range(200):
-        store.write_part({"sha256": f"{k:064d}", "params_hash": "p", "path": f"/{k}.stl",
-                          "status": "done", "n_combinations": 0})
-    store.close()
+    Store(str(db)).close()
+    with contextlib.closing(sqlite3.connect(db)) as c:  # 200 parts, in one transaction
+        c.executemany("INSERT INTO parts (sha256, params_hash, path, status, n_combinations) "
+                      "VALUES (?, 'p', ?, 'done', 0)",
+                      [(f"{k:064d}", f"/{k}.stl") for k in range(200)])
+        c.commit()
     with open(db, "r+b") as f:  # a leaf page of parts' header: its free space past the end
         f.seek(8 * 4096)
         f.write(b"\x0d\x00\x00\x00\x05\x00\x10")
