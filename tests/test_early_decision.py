@@ -286,12 +286,14 @@ def test_a_store_from_before_gains_the_decision_time(tmp_path):
     opened; rows written then keep it."""
     import sqlite3
 
-    from wiregrasp_batch.sweep.store import SCHEMA, Store
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, SCHEMA, Store
 
     path = str(tmp_path / "results.sqlite")
     old = SCHEMA.replace("  t_decided_s REAL,\n", "")
     conn = sqlite3.connect(path)
     conn.executescript(old)
+    conn.execute(f"PRAGMA application_id={APPLICATION_ID}")  # a store: its id says so
+    conn.commit()
     conn.close()
     st = Store(path)
     hooks = [{"x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.0}] * 4

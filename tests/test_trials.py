@@ -369,7 +369,7 @@ def test_plan_cannot_export_the_best_grasp(tmp_path, capsys):
 
 
 def test_sweep_stores_the_probabilities_and_the_report_shows_the_best(tmp_path, capsys):
-    from wiregrasp_batch.sweep.store import Store
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, Store
 
     folder = tmp_path / "in"
     folder.mkdir()
@@ -394,6 +394,7 @@ def test_sweep_stores_the_probabilities_and_the_report_shows_the_best(tmp_path, 
                   "NULL, idx INTEGER NOT NULL, indices TEXT, verdict TEXT NOT NULL, t_fail_s "
                   "REAL, max_tilt_deg REAL, max_slip_mm REAL, max_penetration_mm REAL, trusted "
                   f"INTEGER, {hooks}, PRIMARY KEY (part_sha256, params_hash, idx))")
+        c.execute(f"PRAGMA application_id={APPLICATION_ID}")  # a store: its id says so
     Store(str(old)).close()
     with sqlite3.connect(old) as c:
         cols = [r[1] for r in c.execute("PRAGMA table_info(combinations)")]

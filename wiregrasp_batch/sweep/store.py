@@ -188,9 +188,9 @@ class Store:
             raise _open_error(path, e, readonly) from None
         try:
             # opened by SQLite through their names: the same files, still of one name each
-            now_ = _refuse_links(path)
-            if checked is not None and (now_.st_dev, now_.st_ino) != (checked.st_dev,
-                                                                     checked.st_ino):
+            opened = _refuse_links(path)
+            if opened is None or (checked is not None and (opened.st_dev, opened.st_ino)
+                                  != (checked.st_dev, checked.st_ino)):
                 raise InputError(path, "was replaced while it was opened; move it away")
         except BaseException:
             self.conn.close()
