@@ -249,18 +249,20 @@ def test_another_programs_database_is_refused_byte_for_byte_untouched(tmp_path, 
     assert sorted(os.listdir(out)) == [".sweep.lock", "results.sqlite"]  # no journal, no report
 
 
-def test_an_empty_file_is_initialised_and_an_older_store_adopted(tmp_path):
-    from wiregrasp_batch.sweep.store import APPLICATION_ID, SCHEMA, Store
+def test_an_empty_file_or_database_is_initialised_and_nothing_rewritten(tmp_path):
+    from wiregrasp_batch.sweep.store import APPLICATION_ID, Store
 
     (tmp_path / "empty.sqlite").write_bytes(b"")
-    with contextlib.closing(sqlite3.connect(tmp_path / "old.sqlite")) as c:  # no id, version 0
-        c.executescript(SCHEMA)
-    for name in ("empty.sqlite", "old.sqlite"):
+    with contextlib.closing(sqlite3.connect(tmp_path / "blank.sqlite")) as c:  # no entry
+        c.execute("CREATE TABLE x (a)")
+        c.execute("DROP TABLE x")
+        c.commit()
+    for name in ("empty.sqlite", "blank.sqlite"):
         Store(str(tmp_path / name)).close()
         assert rows(tmp_path / name, "PRAGMA application_id") == [(APPLICATION_ID,)], name
-    before = digest(tmp_path / "old.sqlite")
-    Store(str(tmp_path / "old.sqlite")).close()  # nothing to change: nothing written
-    assert digest(tmp_path / "old.sqlite") == before
+        before = digest(tmp_path / name)
+        Store(str(tmp_path / name)).close()  # nothing to change: nothing written
+        assert digest(tmp_path / name) == before
 
 
 # -- 3. a file changed while the sweep runs -------------------------------------------------
@@ -399,6 +401,9 @@ def test_bad_grasp_files_are_one_line_before_any_work(tmp_path, capsys, monkeypa
         "huge.json": ('[[{"x_m": 1' + "0" * 400 + ', "y_m": 0, "dir": [1, 0]}' +
                       ', {"x_m": 0, "y_m": 0, "dir": [1, 0]}' * 3 + "]]",
                       "grasp 0 hook 0: non-finite position or zero direction"),
+        "far.json": (json.dumps([[{**hook, "y_m": 1e300}] + good[0][1:]]),
+                     "grasp 0 hook 0: 1e+300 m from the part frame's origin, beyond the 1000 m "
+                     "of any hook"),
         "many.json": (json.dumps(good * 2), "holds more than the 5 grasps a grasps file "
                                             "may hold; split it into several files"),
         "long.json": (json.dumps([[]] * 6), "holds 6 grasps, more than the 5 a grasps file "
@@ -662,3 +667,513 @@ def test_report_notes_deleted_part_folders_and_a_read_only_out(tmp_path, capsys,
         assert code == 1 and err == f"error: {ro / 'report'}: Read-only file system\n", err
     finally:
         subprocess.run(["umount", "-l", str(ro)], capture_output=True)
+
+
+# -- 7. one line for everything --------------------------------------------------------------
+
+
+def test_bench_says_what_a_part_that_is_no_file_is(tmp_path, capsys):
+    for part, message in (("/dev/zero", "is a character device, not a regular file"),
+                          (tmp_path, "is a folder, not an STL file")):
+        code, _, err = run_cli(capsys, "bench", "--parts", part, "--out", tmp_path / "b")
+        assert assert_error_line(code, err, part) == message
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_librarys_lines_and_warnings_end_in_one_line(tmp_path, capfd, monkeypatch):
+    """A library's message of several lines (MuJoCo's compiler) is one line; NumPy's
+    RuntimeWarnings and MuJoCo C's warnings, which each print lines of their own format
+    (MuJoCo's on stdout), are counted and said in one line before the command's end."""
+    import mujoco
+
+    from wiregrasp_batch import commands
+
+    stl = write_box(tmp_path)
+
+    def compile_error(a, config):
+        raise ValueError("Error: mesh 'x' not found in geom 0\nElement name '', id 0, line 1")
+
+    monkeypatch.setattr(commands, "cmd_plan", compile_error)
+    code, out, err = run_cli(capfd, "plan", stl, "--out", tmp_path / "o")
+    assert code == 1 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"error: {stl}: internal error: ValueError: Error: mesh 'x' not "
+                          f"found in geom 0; Element name '', id 0, line 1 ")
+
+    def warns(a, config):
+        with np.errstate(over="warn"):
+            np.float64(1e300) * np.float64(1e300)
+        m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom "
+                                           "size='.1'/></body></worldbody></mujoco>")
+        d = mujoco.MjData(m)
+        d.qvel[:] = 1e300
+        mujoco.mj_step(m, d)
+        print("planned")
+        return 0
+
+    monkeypatch.setattr(commands, "cmd_plan", warns)
+    code, out, err = run_cli(capfd, "plan", stl, "--out", tmp_path / "o")
+    assert code == 0 and out == "planned\n", out
+    (line,) = err.splitlines()
+    assert line.startswith(f"warning: {stl}: 2 warnings from the libraries (RuntimeWarning 1, "
+                           f"MuJoCo 1); the first: RuntimeWarning: overflow"), line
+
+
+def test_replays_lines_name_its_folder(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "replay", tmp_path, "--fps", "0")
+    assert assert_error_line(code, err, tmp_path).startswith("--fps must be between")
+
+
+def _blocked_writing(pid: int) -> bool:
+    """Whether process ``pid`` waits to write into a full pipe."""
+    with contextlib.suppress(OSError):
+        with open(f"/proc/{pid}/wchan") as f:
+            return "pipe_write" in f.read()
+    return False
+
+
+def test_a_signal_as_the_process_ends_still_gives_its_line_and_status(tmp_path):
+    """A Ctrl-C or SIGTERM after the command finished, while the process ends (here: held
+    where it writes its output, into a full pipe), is still one line and 130 or 143, never
+    an exit 0 as if nothing had happened."""
+    import fcntl
+
+    stl = write_box(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # written at the end
+    procs = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        r, w = os.pipe()
+        fcntl.fcntl(w, 1031, 4096)  # F_SETPIPE_SZ: one page
+        os.write(w, b"x" * fcntl.fcntl(w, 1032))  # full: the process's first write waits
+        proc = subprocess.Popen([sys.executable, "-m", "wiregrasp_batch", "plan", stl, "--out",
+                                 str(tmp_path / f"o{signum}"), "--units", "mm"], stdout=w,
+                                stderr=subprocess.PIPE, text=True, env=env)
+        os.close(w)
+        procs[signum] = (proc, r)
+    for signum, (proc, r) in procs.items():
+        deadline = time.monotonic() + 120
+        while not _blocked_writing(proc.pid):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.01)
+        proc.send_signal(signum)
+        with os.fdopen(r, "rb") as f:
+            printed = f.read()
+        err = proc.stderr.read()
+        proc.wait(timeout=60)
+        what = "interrupted" if signum == signal.SIGINT else "terminated"
+        assert (proc.returncode, err) == (128 + signum, f"error: {stl}: {what}\n"), err
+        assert printed.startswith(b"x" * 4096)  # held at its output: the command had finished
+
+
+# -- 8. replay reads results.json as hostile --------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def validated_run(tmp_path_factory):
+    """`validate` of the box's three known grasps (short lifts on MuJoCo C): a folder replay
+    reads."""
+    import io
+
+    from wiregrasp_batch.cli import main
+
+    d = tmp_path_factory.mktemp("validated")
+    stl = write_box(d)
+    (d / "g.json").write_text(json.dumps(_hooks(*known_placements())))
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["validate", stl, "--grasps", str(d / "g.json"), "--out", str(d / "o"),
+                     *RUN]) == 0
+    return d / "o"
+
+
+def _bad_results():
+    """(name, change of results.json (or its whole text), what the line says)."""
+    def combo(**kw):
+        def change(doc):
+            doc["combinations"][0].update(kw)
+        return change
+
+    def hook(**kw):
+        def change(doc):
+            doc["combinations"][1]["hooks"][2].update(kw)
+        return change
+
+    def escape(doc):
+        doc["best"]["grasp"] = doc["combinations"][0]["grasp"] = "/../../escaped_by_replay"
+
+    def setter(*keys, value):
+        def change(doc):
+            d = doc
+            for k in keys[:-1]:
+                d = d[k]
+            d[keys[-1]] = value
+        return change
+
+    return [
+        ("list", "[]", "not a results file of wiregrasp_batch: a JSON object expected, got a "
+                       "list"),
+        ("deep", "[" * 100000, "not valid JSON (nested too deeply)"),
+        ("text", "hello", "not valid JSON (Expecting value: line 1 column 1 (char 0))"),
+        ("no part", lambda doc: doc.pop("part"), "part: missing"),
+        ("fifo", os.mkfifo, "is a FIFO (named pipe), not a regular file"),
+        ("folder", os.mkdir, "is a folder, not a results file"),
+        ("part", setter("part", value=7), "part: must be the STL file's name, got 7"),
+        ("escape", escape, "best.grasp: must be a grasp number (an integer from 0 to "
+                           "2147483647), got '/../../escaped_by_replay'"),
+        ("float grasp", combo(grasp=1.5), "combinations[0].grasp: must be a grasp number (an "
+                                          "integer from 0 to 2147483647), got 1.5"),
+        ("negative", combo(grasp=-1), "combinations[0].grasp: must be a grasp number (an "
+                                      "integer from 0 to 2147483647), got -1"),
+        ("hooks string", combo(hooks="abc"), "combinations[0].hooks: must be a list of four "
+                                             "hooks, got 'abc'"),
+        ("three hooks", lambda doc: doc["combinations"][0]["hooks"].pop(),
+         "combinations[0].hooks: must be a list of four hooks, got a list of 3"),
+        ("nan hook", hook(x_m=float("nan")), "combinations[1].hooks[2].x_m: must be a finite "
+                                             "number, got nan"),
+        ("far hook", hook(y_m=1e300), "combinations[1].hooks[2].y_m: 1e+300 m from the part "
+                                      "frame's origin, beyond the 1000 m of any hook"),
+        ("bool yaw", hook(yaw_rad=True), "combinations[1].hooks[2].yaw_rad: must be a finite "
+                                         "number, got True"),
+        ("verdict", combo(verdict="boom"), "combinations[0].verdict: must be one of success, "
+                                           "fall, tilt, unstable, got 'boom'"),
+        ("t_fail", combo(t_fail_s="late"), "combinations[0].t_fail_s: must be a finite "
+                                           "number or null, got 'late'"),
+        ("combinations", setter("combinations", value={}), "combinations: must be a list, "
+                                                           "got {}"),
+        ("body", setter("body", value={"index": "x"}), "body.index: must be an integer of 0 "
+                                                       "or more, got 'x'"),
+        ("param type", setter("params", "sim", "lift_s", value="long"),
+         "params.sim.lift_s: must be a number, got 'long'"),
+        ("param range", setter("params", "sim", "lift_s", value=-1.0),
+         "params: --lift-s must be between"),
+    ]
+
+
+@pytest.mark.parametrize("change, message", [pytest.param(c, m, id=n)
+                                             for n, c, m in _bad_results()])
+def test_replay_refuses_a_hostile_results_file_in_one_line_writing_nothing(
+        validated_run, tmp_path, capsys, change, message):
+    """results.json is checked, field by field as its schema has them, before replay uses
+    any: a malformed one, a grasp number that is a path, hooks that are no numbers or lie
+    1e300 m away, parameters of the wrong type each end in one line and exit 2, nothing
+    written anywhere (no video, no temporary file, inside or outside the folder)."""
+    run = tmp_path / "a" / "run"
+    (run / "lift_grasp_").mkdir(parents=True)  # where a grasp "/../../x" would lead out
+    doc = json.loads((validated_run / "results.json").read_text())
+    if change in (os.mkfifo, os.mkdir):
+        change(run / "results.json")
+    else:
+        if callable(change):
+            change(doc)
+        (run / "results.json").write_text(change if isinstance(change, str) else
+                                          json.dumps(doc))
+    before = tree(tmp_path)
+    code, _, err = run_cli(capsys, "replay", run, "--seconds", "0.05")
+    said = assert_error_line(code, err, run / "results.json")
+    assert said.startswith(message), said
+    assert tree(tmp_path) == before
+
+
+def test_the_checks_refuse_what_the_schema_refuses(validated_run):
+    """Where docs/schema/results.schema.json can say it, the schema refuses each hostile
+    results.json too (the checks follow it); the others (NaN, 1e300 m, the parameters, which
+    the schema leaves open) go beyond it. The run's own file passes both."""
+    jsonschema = pytest.importorskip("jsonschema")
+    root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+    with open(os.path.join(root, "docs", "schema", "results.schema.json")) as f:
+        schema = json.load(f)
+    from wiregrasp_batch.reporting.recorded import check_results
+
+    good = json.loads((validated_run / "results.json").read_text())
+    jsonschema.validate(good, schema)
+    check_results(good)
+    beyond = {"nan hook", "far hook", "param type", "param range"}
+    for name, change, _ in _bad_results():
+        if not callable(change) or change in (os.mkfifo, os.mkdir) or name in beyond:
+            continue
+        doc = json.loads(json.dumps(good))
+        change(doc)
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(doc, schema)
+
+
+def test_a_replayed_video_and_its_temporary_files_stay_in_the_folder(validated_run, tmp_path,
+                                                                    capsys, monkeypatch):
+    """replay's video goes to DIR/lift_grasp_N.mp4, the name made from a checked grasp
+    number (``files.output_path``: a name of content, one folder down at most); its
+    temporary files go to DIR itself, never to the system's temporary folder."""
+    import shutil
+    import tempfile
+
+    from wiregrasp_batch.files import output_path
+
+    pytest.importorskip("cv2")
+    from wiregrasp_batch.reporting.replay import gl_available
+
+    for name in ("../x.mp4", "/x.mp4", "..", "", "a\0b", "a/b"):
+        with pytest.raises(ValueError):
+            output_path(tmp_path, name)
+    assert output_path(tmp_path, "lift_grasp_3.mp4") == str(tmp_path / "lift_grasp_3.mp4")
+    if gl_available() is not None:
+        pytest.skip(gl_available())
+    run = tmp_path / "run"
+    shutil.copytree(validated_run, run)
+    systemp = tmp_path / "systemp"
+    systemp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(systemp))
+    made = []
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*args, **kw):
+        made.append(real(*args, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(tempfile, "mkdtemp", mkdtemp)
+    code, out, err = run_cli(capsys, "replay", run, "--grasp", "0", "--seconds", "0.1")
+    assert code == 0, err
+    assert (run / "lift_grasp_0.mp4").stat().st_size > 0
+    assert made and all(os.path.dirname(m) == str(run) for m in made), made
+    assert os.listdir(systemp) == [] and not any(os.path.exists(m) for m in made)
+
+
+# -- 9. the store: hard links, foreign schema entries, a log deleted mid-sweep -----------------
+
+
+def test_hard_links_at_the_store_and_its_journals_are_refused(tmp_path, capsys, swept):
+    """A hard link at OUT/results.sqlite (to another sweep's store, or to an empty file
+    outside OUT) or at its -wal, -shm or -journal file is refused like a symbolic link: the
+    file it shares its data with is left byte for byte as it was."""
+    import shutil
+
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    other = tmp_path / "other.sqlite"
+    shutil.copy(swept[0] / "results.sqlite", other)
+    empty = tmp_path / "empty"
+    empty.write_bytes(b"")
+    precious = tmp_path / "precious"
+    precious.write_text("precious\n")
+    for k, (name, target) in enumerate((("results.sqlite", other), ("results.sqlite", empty),
+                                        ("results.sqlite-wal", precious),
+                                        ("results.sqlite-shm", precious),
+                                        ("results.sqlite-journal", precious))):
+        out = tmp_path / f"out{k}"
+        out.mkdir()
+        os.link(target, out / name)
+        before = digest(target)
+        for argv in (["sweep", tmp_path / "in", "--out", out, *FAST], ["report", out]):
+            if argv[0] == "report" and name != "results.sqlite":
+                continue
+            code, _, err = run_cli(capsys, *argv)
+            assert "has other hard links" in assert_error_line(code, err, out / name), argv
+            assert digest(target) == before and not (out / "parts").exists()
+
+
+def _entries_of_another_program(c) -> None:
+    c.execute("CREATE TABLE t (x)")
+    c.execute("CREATE VIEW v AS SELECT 1")
+
+
+@pytest.mark.parametrize("what, make, said", [
+    ("views only", lambda c: c.execute("CREATE VIEW v AS SELECT 1"),
+     "a database of another program (views v)"),
+    ("a parts table", lambda c: c.execute("CREATE TABLE parts (sha256, params_hash, status, x)"),
+     "a database of another program (tables parts)"),
+    ("our tables, no id", lambda c: c.executescript(__import__(
+        "wiregrasp_batch.sweep.store", fromlist=["SCHEMA"]).SCHEMA),
+     "a database of another program (tables combinations, part_paths, parts)"),
+    ("a trigger", "trigger", "holds entries the store never made (trigger t_parts)"),
+    ("an index", "index", "holds entries the store never made (index i_parts)"),
+    ("a view", "view", "holds entries the store never made (view v_parts)"),
+])
+def test_a_database_with_any_entry_the_store_did_not_make_is_foreign(tmp_path, capsys, what,
+                                                                      make, said):
+    """Only the store's own application id (or an empty file) is a store, and only with the
+    tables it made: a view, a trigger, an index of anyone else's, or another program's
+    ``parts`` table, is refused untouched (read without a byte or a file written)."""
+    from wiregrasp_batch.sweep.store import Store
+
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    db = out / "results.sqlite"
+    if callable(make):
+        with contextlib.closing(sqlite3.connect(db)) as c:
+            make(c)
+            c.commit()
+    else:
+        Store(str(db)).close()
+        with contextlib.closing(sqlite3.connect(db)) as c:
+            c.execute({"trigger": "CREATE TRIGGER t_parts AFTER INSERT ON parts BEGIN "
+                                  "DELETE FROM part_paths; END",
+                       "index": "CREATE INDEX i_parts ON parts (path)",
+                       "view": "CREATE VIEW v_parts AS SELECT * FROM parts"}[make])
+            c.commit()
+    before = tree(out)
+    for argv in (["sweep", tmp_path / "in", "--out", out, *FAST], ["report", out]):
+        code, _, err = run_cli(capsys, *argv)
+        assert said in assert_error_line(code, err, db), err
+        assert tree(out) == {**before, **{k: v for k, v in tree(out).items()
+                                          if k.endswith(".sweep.lock")}}
+
+
+def test_a_refused_wal_database_gets_no_file_beside_it(tmp_path, capsys):
+    """Another program's database in WAL mode, its log still pending (that program is
+    running, or was killed): refused with nothing made beside it, no -shm, and its files
+    byte for byte as they were."""
+    import shutil
+
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    live = tmp_path / "live.sqlite"
+    c = sqlite3.connect(live)
+    c.execute("PRAGMA journal_mode=WAL")
+    c.execute("PRAGMA wal_autocheckpoint=0")
+    c.execute("CREATE TABLE users (name)")
+    c.execute("INSERT INTO users VALUES ('ada')")
+    c.commit()
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(live, out / "results.sqlite")
+    shutil.copy(str(live) + "-wal", out / "results.sqlite-wal")
+    c.close()
+    before = tree(out)
+    code, _, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *FAST)
+    assert "a database of another program" in assert_error_line(code, err,
+                                                                out / "results.sqlite")
+    assert sorted(os.listdir(out)) == [".sweep.lock", "results.sqlite", "results.sqlite-wal"]
+    assert {k: v for k, v in tree(out).items() if not k.endswith(".lock")} == before
+
+
+def test_a_damaged_store_is_said_in_one_line(tmp_path, capsys):
+    """SQLite's integrity check says what is damaged in several lines: one line here."""
+    from wiregrasp_batch.sweep.store import Store
+
+    db = tmp_path / "results.sqlite"
+    Store(str(db)).close()
+    with contextlib.closing(sqlite3.connect(db)) as c:  # 200 parts, in one transaction
+        c.executemany("INSERT INTO parts (sha256, params_hash, path, status, n_combinations) "
+                      "VALUES (?, 'p', ?, 'done', 0)",
+                      [(f"{k:064d}", f"/{k}.stl") for k in range(200)])
+        c.commit()
+    with open(db, "r+b") as f:  # a leaf page of parts' header: its free space past the end
+        f.seek(8 * 4096)
+        f.write(b"\x0d\x00\x00\x00\x05\x00\x10")
+    with contextlib.closing(sqlite3.connect(db)) as c:
+        assert "\n" in c.execute("PRAGMA quick_check").fetchone()[0]  # SQLite's own: 2 lines
+    code, _, err = run_cli(capsys, "report", tmp_path)
+    assert "the database is damaged (*** in database main ***; Page 9" in assert_error_line(
+        code, err, db), err
+
+
+def test_journal_links_planted_while_the_store_is_open_are_not_followed(tmp_path):
+    """The store's rollback journal is made for each part's transaction: a symbolic link
+    planted there meanwhile makes that write fail (SQLite never opens a journal through a
+    link), a hard link is never written through; every part stored before is kept."""
+    from wiregrasp_batch.errors import OutputError
+    from wiregrasp_batch.sweep.store import Store
+
+    victim = tmp_path / "victim"
+    victim.write_text("precious\n" * 100)
+    store = Store(str(tmp_path / "results.sqlite"))
+
+    def part(k):
+        return {"sha256": f"{k:064d}", "params_hash": "p", "path": f"/{k}.stl",
+                "status": "done", "n_combinations": 0}
+
+    store.write_part(part(0))
+    journal = tmp_path / "results.sqlite-journal"
+    journal.symlink_to(victim)
+    with pytest.raises(OutputError):
+        store.write_part(part(1))
+    journal.unlink()
+    os.link(victim, journal)
+    store.write_part(part(2))
+    assert victim.read_text() == "precious\n" * 100
+    assert [p["sha256"] for p in store.parts()] == [f"{k:064d}" for k in (0, 2)]
+    store.close()
+
+
+# -- 10. folders walked by their descriptors ----------------------------------------------------
+
+
+def test_a_folder_swapped_for_a_link_while_it_is_made_is_never_followed(tmp_path, monkeypatch):
+    """make_dir walks OUT's folders by their descriptors (each opened without following a
+    link, the next made inside it): a folder replaced by a link to elsewhere between two
+    steps (after it was checked, before its sub-folder is made) leads nothing outside, and
+    the walk says the folder changed."""
+    from wiregrasp_batch.errors import InputError
+    from wiregrasp_batch.files import make_dir
+
+    base, outside = tmp_path / "out", tmp_path / "outside"
+    outside.mkdir()
+    real_mkdir = os.mkdir
+    swapped = []
+
+    def mkdir(path, *args, **kw):
+        if os.fspath(path).endswith("b") and not swapped:  # "a" made and checked: swap it
+            os.rename(base / "a", base / "a_moved")
+            (base / "a").symlink_to(outside)
+            swapped.append(True)
+        return real_mkdir(path, *args, **kw)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    with pytest.raises(InputError) as e:
+        make_dir(base / "a" / "b" / "c", base)
+    monkeypatch.undo()
+    assert swapped and os.listdir(outside) == []
+    assert e.value.path == str(base / "a") and "symbolic link" in e.value.message
+
+
+def test_a_bad_ray_address_is_one_line_before_out_is_made(tmp_path, capsys):
+    """--ray's address is checked before OUT is made or a file read: its form (auto,
+    HOST:PORT, ray://HOST:PORT) and that something answers there, in one line, exit 2."""
+    (tmp_path / "in").mkdir()
+    write_box(tmp_path / "in")
+    out = tmp_path / "out"
+    for address, said in (("nonsense", "--ray nonsense: not an address (auto, HOST:PORT or "
+                                       "ray://HOST:PORT)"),
+                          ("127.0.0.1:99999", "--ray 127.0.0.1:99999: not an address"),
+                          ("127.0.0.1:1", "--ray 127.0.0.1:1: nothing answers there")):
+        code, _, err = run_cli(capsys, "sweep", tmp_path / "in", "--out", out, *FAST, "--ray",
+                               address)
+        assert assert_error_line(code, err, out).startswith(said), err
+        assert not out.exists()
+
+
+# -- 11. a memory cap ---------------------------------------------------------------------
+
+
+def test_a_part_over_the_memory_cap_is_refused_with_the_estimate_before_the_work(tmp_path,
+                                                                                 capsys):
+    """Planning memory is estimated from the triangles (a binary STL's header: before the
+    file is read) and then the shells (before the work on them) and refused over
+    --max-triangles in one line that says the estimate: here with the cap lowered to the
+    box's size, as a 5-million-triangle file meets the default."""
+    from wiregrasp_batch.planning.budget import mesh_bytes, planning_bytes
+
+    assert planning_bytes(5_000_000) > 5e9 > planning_bytes(2_000_000)  # the default's reach
+    assert mesh_bytes(100, 10) > mesh_bytes(100, 1) > mesh_bytes(99, 1)
+    stl = write_box(tmp_path)  # 12 triangles in 1 shell
+    for argv in (["plan", stl], ["run", stl, *RUN], ["sweep", tmp_path, *FAST]):
+        out = tmp_path / f"o_{argv[0]}"
+        code, _, err = run_cli(capsys, *argv, "--out", out, "--max-triangles", "11")
+        if argv[0] == "sweep":  # the part's error row; the line counts it
+            assert code == 1 and "Traceback" not in err, err
+            (said,), = rows(out / "results.sqlite", "SELECT error FROM parts")
+        else:
+            said = assert_error_line(code, err, stl)
+            assert not out.exists()
+        assert said == ("12 triangles: planning would take about 300 MB of memory, 16 kB of "
+                        "it for the mesh (1 kB a triangle, 4 kB a shell), more than the 15 kB "
+                        "of --max-triangles 11; raise it where the memory is there, or "
+                        "simplify the mesh"), said
+    many = shapes.write_binary_stl(tmp_path / "many.stl", np.concatenate(
+        [shapes.box((40 * k, 0), (10, 10, 5)) for k in range(40)]))  # 480 triangles, 40 shells
+    code, _, err = run_cli(capsys, "plan", many, "--out", tmp_path / "m", "--max-triangles",
+                           "500")
+    assert assert_error_line(code, err, many).startswith(
+        "480 triangles in 40 shells: planning would take about 301 MB of memory, 640 kB of it "
+        "for the mesh"), err
+    code, _, err = run_cli(capsys, "plan", many, "--out", tmp_path / "m", "--max-triangles",
+                           "700", "--units", "mm")
+    assert code == 0, err

@@ -22,6 +22,7 @@ import numpy as np
 
 from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.params import BEDS
+from wiregrasp_batch.planning.budget import check_budget
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,11 @@ trials)."""
 
 MAX_GRASPS_BYTES = 64 << 20
 """Largest GRASPS.json read, bytes (checked before parsing): 100000 grasps take ~35 MB."""
+
+MAX_HOOK_M = 1000.0
+"""Farthest a hook's coordinate may lie from the part frame's origin, m: no part is 100 m across
+(``plan.MAX_PART_M``) nor lies a kilometre from its file's origin. Beyond, the position is
+absurd (1e300 m would overflow the simulation), refused before any work."""
 
 _NOT_REGULAR = ((stat.S_ISDIR, "is a folder, not an STL file"),
                 (stat.S_ISFIFO, "is a FIFO (named pipe), not a regular file"),
@@ -72,22 +78,40 @@ class RawMesh:
     encoding: str
 
 
-def read_stl(path) -> RawMesh:
+def read_stl(path, max_triangles: int | None = None) -> RawMesh:
     """Read and validate an STL file (binary or ASCII).
+
+    ``max_triangles``: the cap on planning memory (``budget.check_budget``), checked on a
+    binary STL's header before the rest is read, on an ASCII one once parsed (None: only the
+    absurd counts are refused).
 
     Raises
     ------
     InputError
         Missing file, not a regular file (folder, FIFO, device, socket), dangling link or
         link loop, over ``MAX_FILE_BYTES``, empty file, not an STL, truncated binary STL,
-        absurd triangle count, NaN/Inf coordinates, no triangles, or only degenerate triangles.
+        absurd triangle count, over the memory cap, NaN/Inf coordinates, no triangles, or only
+        degenerate triangles.
     """
     path = os.fspath(path)
-    data = read_regular_file(path)
+    with open_regular(path) as f:
+        try:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(84)
+            n = int.from_bytes(head[80:84], "little") if len(head) == 84 else -1
+            if max_triangles is not None and n > 0 and size == 84 + 50 * n:  # binary, whole
+                check_budget(path, n, None, max_triangles)
+            data = head + f.read(MAX_FILE_BYTES + 1 - len(head))
+        except OSError as e:
+            raise InputError(path, f"cannot read file ({e.strerror})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise InputError(path, f"file grew past {MAX_FILE_BYTES} bytes while being read")
     if not data:
         raise InputError(path, "file is empty")
     sha = hashlib.sha256(data).hexdigest()
     tris, enc = _parse(path, data)
+    if max_triangles is not None:
+        check_budget(path, len(tris), None, max_triangles)
     if len(tris) == 0:
         raise InputError(path, "STL holds no triangles")
     if not np.all(np.isfinite(tris)):
@@ -151,6 +175,12 @@ def open_regular(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL"):
         f.close()
         raise
     return f
+
+
+def check_regular_file(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL") -> None:
+    """Refuse, reading nothing, what :func:`open_regular` refuses (a missing file, a folder, a
+    device, a FIFO, a file over ``max_bytes``), with its reason."""
+    open_regular(path, max_bytes, what).close()
 
 
 def read_regular_file(path, max_bytes: int = MAX_FILE_BYTES, what: str = "STL") -> bytes:
@@ -407,4 +437,8 @@ def _hook(path, k: int, h: int, hook):
     n = float(np.hypot(*v))
     if not (np.all(np.isfinite(p)) and np.isfinite(n) and n > 0):
         raise InputError(path, f"grasp {k} hook {h}: non-finite position or zero direction")
+    far = next((c for c in p if abs(c) > MAX_HOOK_M), None)
+    if far is not None:
+        raise InputError(path, f"grasp {k} hook {h}: {far:g} m from the part frame's origin, "
+                               f"beyond the {MAX_HOOK_M:g} m of any hook")
     return p, [v[0] / n, v[1] / n]
