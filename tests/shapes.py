@@ -224,6 +224,32 @@ def _rim_args(teeth, pitch_mm, depth_mm):
     return {"teeth": teeth, "r_tip": teeth * pitch_mm / (2 * np.pi), "depth": depth_mm}
 
 
+def toothed_ring(teeth=24, pitch_mm=6.5, depth_mm=4.0, r_in_mm=20.0, height=4.0,
+                 root_frac=0.4, tip_frac=0.25):
+    """A ring gear: ``teeth`` trapezoidal teeth of circular pitch ``pitch_mm`` at the tip
+    circle, ``depth_mm`` deep (:func:`gear_outline`'s, spanning ``root_frac`` of the pitch at
+    the root and ``tip_frac`` at the tip), around a bore of radius ``r_in_mm`` (the tests'
+    toothed ring: 24 teeth, 49.7 mm across, 4 mm thick, gaps 3.3 mm wide at the root, where
+    the planner puts the hooks). CoACD's 32 pieces of it bridge some of the gaps, so that a
+    wire at a tooth root starts inside them. Triangles (n, 3, 3), mm: the annulus between the
+    outline and the bore meshed quad by quad at the outline's angles."""
+    out = gear_outline(**_rim_args(teeth, pitch_mm, depth_mm), tip_frac=tip_frac,
+                       root_frac=root_frac)
+    angle = np.arctan2(out[:, 1], out[:, 0])
+    inner = r_in_mm * np.stack([np.cos(angle), np.sin(angle)], 1)
+    n, tris = len(out), []
+    for k in range(n):
+        a, b = out[k], out[(k + 1) % n]
+        c, d = inner[k], inner[(k + 1) % n]
+        for z, up in ((height, True), (0.0, False)):
+            for t in ((a, b, d), (a, d, c)):
+                t3 = [[*q, z] for q in t]
+                tris.append(t3 if up else t3[::-1])
+        tris += [[[*a, 0], [*b, 0], [*b, height]], [[*a, 0], [*b, height], [*a, height]]]
+        tris += [[[*c, 0], [*d, height], [*d, 0]], [[*c, 0], [*c, height], [*d, height]]]
+    return np.asarray(tris)
+
+
 def copies(n=300, size_mm=5.0, spacing_mm=10.0, per_row=20):
     """``n`` identical ``size_mm`` cubes on a grid ``spacing_mm`` apart (exact translated
     copies: every coordinate a multiple of 0.5 mm). Triangles, mm."""

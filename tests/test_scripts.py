@@ -168,3 +168,34 @@ def test_model_cost_times_variants_side_by_side(tmp_path, monkeypatch):
         assert len(r["all"]["warp_world_steps_per_s@2"]) == 2
         assert r["median"]["mujoco_world_steps_per_cpu_s@2"] > 0
     assert res["default"]["ratio_to_default"]["mujoco_world_steps_per_s@2"] == 1.0
+
+
+def test_collider_check_tabulates_a_box(tmp_path, capsys):
+    """scripts/collider_check.py on the box (its own one piece): at the bed and at every
+    candidate point the pieces are the part before and after, nothing is done; the markdown
+    row says so, the JSON holds the figures, and resting it does not move."""
+    import json
+
+    import pytest
+
+    pytest.importorskip("mujoco")
+    from helpers import write_box
+
+    spec = importlib.util.spec_from_file_location(
+        "collider_check", os.path.join(HERE, "..", "scripts", "collider_check.py"))
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    stl = write_box(tmp_path)
+    out = tmp_path / "c.json"
+    doc = check.main([str(stl), "--rest-s", "0.2", "--json", str(out), "--markdown",
+                      str(tmp_path / "c.md"), "--", "--units", "mm"])
+    (row,) = doc["rows"]
+    assert row["bed"]["before"]["deviation_mm"] == row["bed"]["after"]["deviation_mm"] == 0.0
+    assert row["points"]["before"]["n_failing"] == row["points"]["after"]["n_failing"] == 0
+    assert row["pieces"] == {"before": 1, "after": 1} and row["method"] == "none needed"
+    assert row["quadruples_inside"] == {"before": 0, "after": 0} and row["n_points"] > 0
+    assert row["rest"]["after"]["moved_mm"] < 0.01 and row["rest"]["after"]["turned_deg"] < 0.01
+    assert json.loads(out.read_text())["rows"] == doc["rows"]
+    table = (tmp_path / "c.md").read_text().splitlines()
+    assert len(table) == 3 and table[2].startswith("| box.stl | as-is |")
+    assert "1 -> 1" in table[2] and "none" not in capsys.readouterr().err

@@ -236,6 +236,21 @@ class SceneParams:
         vertices on their faces and edges, between which MuJoCo C's plane-mesh collision
         switches the contacts of a face resting on the bed, rocking the part. 0: the pieces as
         they are. 0.01 mm is 1/80 of the wire's thickness.
+    collider_tolerance_mm : float
+        How far the convex pieces may bulge past the part's true surface near a hook (within 2
+        mm of its wire or tip), mm; beyond it, or where a wire or tip starts inside a piece,
+        the pieces are refined there (``physics.colliders``). 0.1 mm is 1/8 of the wire's
+        thickness and a third of a trial's hook error.
+    bed_tolerance_mm : float
+        Where the part meets the bed, its convex pieces must meet it to within this, mm; else
+        they are corrected (the part's resting vertices added to the nearest pieces). 0.05 mm
+        is the contact gap: a part resting on its pieces then rests as on its true face.
+    refine_pieces : int
+        Most convex pieces the refinement at the hooks may add (0: the pieces are checked,
+        not refined).
+    refine_s : float
+        Most seconds the refinement may take per part (a refinement stopped by it is not
+        cached).
     contact_gap_mm : float
         Contacts of the part with the bed and the wires are looked for this far apart (MuJoCo's
         geom ``gap``: found, but acting only once the surfaces touch), mm. Found only once
@@ -262,6 +277,13 @@ class SceneParams:
                                             "are merged, mm (0: as decomposed)")
     contact_gap_mm: float = option(0.05, "contacts with bed and wires are looked for this "
                                          "far apart and act once touching, mm")
+    collider_tolerance_mm: float = option(0.1, "convex pieces may bulge this far past the part "
+                                               "near a hook before they are refined there, mm")
+    bed_tolerance_mm: float = option(0.05, "convex pieces meet the bed within this where the "
+                                           "part does, else they are corrected, mm")
+    refine_pieces: int = option(32, "most convex pieces added by refining them at the hooks "
+                                    "(0: check only)")
+    refine_s: float = option(120.0, "most seconds the refinement at the hooks takes per part")
 
     def __post_init__(self):
         _check(self, "coacd_threshold", 0.01 <= self.coacd_threshold <= 1.0,
@@ -276,6 +298,10 @@ class SceneParams:
         _between(self, "wire_length_mm", 1.0, 2000.0)
         _between(self, "contact_gap_mm", 0.0, 5.0)
         _between(self, "hull_tolerance_mm", 0.0, 1.0)
+        _between(self, "collider_tolerance_mm", 0.001, 10.0)
+        _between(self, "bed_tolerance_mm", 0.001, 10.0)
+        _between(self, "refine_pieces", 0, 1024)
+        _between(self, "refine_s", 0.0, 86400.0)
 
 
 @dataclass(frozen=True)

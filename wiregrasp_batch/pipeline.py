@@ -20,11 +20,17 @@ import numpy as np
 
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.physics import race, ranking, trials
-from wiregrasp_batch.physics.cache import decompose_part
+from wiregrasp_batch.physics.cache import decompose_part, true_colliders
+from wiregrasp_batch.physics.colliders import Hooks, unique_hooks
 from wiregrasp_batch.physics.validate import validate_grasps
 from wiregrasp_batch.planning import bodies as bodies_mod
 from wiregrasp_batch.planning.copies import find_copies, move_plan, move_poses, part_motion
-from wiregrasp_batch.planning.hooks import HookPoses, hook_poses, poses_from_placements
+from wiregrasp_batch.planning.hooks import (
+    HookPoses,
+    hook_geometry,
+    hook_poses,
+    poses_from_placements,
+)
 from wiregrasp_batch.planning.loading import read_stl
 from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units, make_part
 from wiregrasp_batch.planning.plan import check_scale, plan_file, plan_part
@@ -194,6 +200,39 @@ def move_plan_to(plan, body: Body):
 
 
 @dataclass(frozen=True)
+class NotLifted:
+    """Grasps left out of the lift because a wire or tip of theirs starts inside the convex
+    pieces, after the pieces were refined at the hooks (``physics.colliders``): lifted, the
+    part would start pushed by a hook, and its verdict would be the collider's, not the
+    part's.
+
+    Attributes
+    ----------
+    ids : (e,) int64
+        Their numbers (as :attr:`Prepared.ids`).
+    indices : (e, 4) int or None
+        Their candidate indices (None for given placements).
+    poses : HookPoses
+    depth_m : (e,) float
+        How deep their worst wire or tip starts inside the pieces, m.
+    bulge_m : (e,) float
+        The pieces' largest bulge past the part near their hooks, m.
+    reasons : tuple of str
+        Why the refinement left them so.
+    """
+
+    ids: np.ndarray
+    indices: np.ndarray | None
+    poses: HookPoses
+    depth_m: np.ndarray
+    bulge_m: np.ndarray
+    reasons: tuple
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass(frozen=True)
 class Prepared:
     """A part ready to validate.
 
@@ -222,15 +261,24 @@ class Prepared:
     n_candidates : int or None
         Usable candidate points of the plan.
     pieces : list of ((v, 3) float, (f, 3) int) or None
-        Convex pieces, m (None when not decomposed: no grasp to validate, or not asked for).
+        Convex pieces, m, made true at the bed and the hooks (``colliders``); None when not
+        decomposed (no grasp to validate, or not asked for).
     decomposition_cached : bool
         Whether the pieces came from the cache.
     decompose_cold_s : float or None
         CoACD's wall time for this part when its cache entry was made, s (None if unknown).
     timings_s : dict
-        Seconds per stage: 'plan', 'decompose'.
+        Seconds per stage: 'plan', 'decompose', 'colliders'.
     body : Body or None
         The part of the file that was planned (None for given placements).
+    colliders : physics.colliders.Colliders or None
+        The pieces checked at the bed and the hooks and made true there (``pieces`` are its
+        pieces); None when not decomposed.
+    colliders_cached : bool
+        Whether that came from the cache.
+    not_lifted : NotLifted or None
+        The grasps of the subset that still start inside the convex pieces: not among
+        ``poses``, not lifted (None: none).
     """
 
     path: str
@@ -247,6 +295,9 @@ class Prepared:
     decompose_cold_s: float | None = None
     timings_s: dict = field(default_factory=dict)
     body: Body | None = None
+    colliders: object = None
+    colliders_cached: bool = False
+    not_lifted: NotLifted | None = None
 
     @property
     def n_grasps(self) -> int:
@@ -273,9 +324,12 @@ def move_prepared(prep: Prepared, body: Body, plan) -> Prepared:
     (:func:`move_plan_to`) gives the motion: part, grasps and convex pieces moved."""
     m = plan.moved_by
     pieces = None if prep.pieces is None else [(m.apply(v), f) for v, f in prep.pieces]
+    cols = None if prep.colliders is None else prep.colliders.moved(m)
+    out = None if prep.not_lifted is None else dataclasses.replace(
+        prep.not_lifted, poses=move_poses(prep.not_lifted.poses, m))
     return dataclasses.replace(prep, sha256=body.sha256, part=plan.part,
                                poses=move_poses(prep.poses, m), plan=plan, pieces=pieces,
-                               body=body)
+                               body=body, colliders=cols, not_lifted=out)
 
 
 def move_validation(val, m):
@@ -328,10 +382,51 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     info = {}
     emit(progress, "decompose", 0, 1)
     pieces, hit = decompose_part(prep.part, config.scene, cache_dir, info)
-    emit(progress, "decompose", 1, 1, label="cached" if hit else "")
     timings["decompose"] = time.perf_counter() - t0
-    return dataclasses.replace(prep, pieces=pieces, decomposition_cached=hit,
-                               decompose_cold_s=info.get("compute_s"), timings_s=timings)
+    t0 = time.perf_counter()
+    cols, cols_hit = true_colliders(prep.part, pieces, checked_hooks(prep, config), config.scene,
+                                    cache_dir)
+    timings["colliders"] = time.perf_counter() - t0
+    emit(progress, "decompose", 1, 1, label="cached" if hit and cols_hit else "")
+    prep = dataclasses.replace(prep, pieces=cols.pieces, decomposition_cached=hit,
+                               decompose_cold_s=info.get("compute_s"), timings_s=timings,
+                               colliders=cols, colliders_cached=cols_hit)
+    return leave_out_inside(prep)
+
+
+def checked_hooks(prep: Prepared, config: Config) -> Hooks:
+    """The hooks whose pieces are checked and made true (``physics.colliders``): one per
+    usable candidate point of the plan (whatever subset is lifted, so that the pieces, and a
+    grasp's verdict, do not depend on which other grasps were drawn), or for given placements
+    one per distinct hook of the grasps."""
+    if prep.plan is not None:
+        c = prep.plan.candidates
+        xy, d = c.xy_m[c.usable], c.dir_xy[c.usable]
+    else:
+        xy, d = unique_hooks(prep.poses.xy_m, prep.poses.yaw_rad)
+    geo = hook_geometry(config.plan, config.scene, float(prep.part.bounds_m[0, 2]))
+    return Hooks(xy_m=np.asarray(xy, np.float64), dir_xy=np.asarray(d, np.float64),
+                 wire_radius_m=geo.wire_radius_m, tip_length_m=geo.tip_length_m,
+                 tip_z_m=geo.tip_z_m, wire_length_m=config.scene.wire_length_mm * 1e-3)
+
+
+def leave_out_inside(prep: Prepared) -> Prepared:
+    """``prep`` less the grasps that still start inside its convex pieces (a wire or tip of
+    theirs, after refinement), which go to ``not_lifted`` with their depth and reason."""
+    depth, bulge, reasons = prep.colliders.grasp_figures(prep.poses.xy_m, prep.poses.yaw_rad)
+    inside = depth > 0
+    if not inside.any():
+        return prep
+    keep, out = np.flatnonzero(~inside), np.flatnonzero(inside)
+    ids = prep.ids
+    gone = NotLifted(ids=ids[out], indices=None if prep.indices is None else prep.indices[out],
+                     poses=HookPoses(prep.poses.xy_m[out], prep.poses.yaw_rad[out]),
+                     depth_m=depth[out], bulge_m=bulge[out],
+                     reasons=tuple(reasons[k] or "" for k in out))
+    return dataclasses.replace(
+        prep, poses=HookPoses(prep.poses.xy_m[keep], prep.poses.yaw_rad[keep]),
+        indices=None if prep.indices is None else prep.indices[keep], grasp_ids=ids[keep],
+        not_lifted=gone)
 
 
 def _planned(path, config: Config, on_plan, body) -> Prepared:

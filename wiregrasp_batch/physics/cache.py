@@ -1,12 +1,20 @@
-"""On-disk cache of convex decompositions, keyed by mesh sha256 + parameters. Does file I/O."""
+"""On-disk cache of convex decompositions, keyed by mesh sha256 + parameters, and of the
+pieces made true at the bed and the hooks (``colliders/``), keyed by those and the hooks. Does
+file I/O."""
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 import logging
 import os
 import time
 
+import numpy as np
+
 from wiregrasp_batch.files import write_atomic
+from wiregrasp_batch.physics import colliders
 from wiregrasp_batch.physics.decompose import (
     decompose_isolated,
     mesh_key,
@@ -96,3 +104,86 @@ def decompose_part(part, scene, cache_dir=None, info: dict | None = None):
     """
     return decompose_cached(part.vertices, part.faces, scene.coacd_threshold,
                             scene.max_hull_vertices, scene.max_pieces, cache_dir, info)
+
+
+COLLIDERS_VERSION = 1
+"""Bumped when ``physics.colliders`` computes different pieces from the same input (the key
+then changes, and old entries are not read)."""
+
+
+def colliders_key(part, pieces, hooks, scene) -> str:
+    """The key of a part's pieces made true: the part's mesh, its pieces, the hooks checked
+    (positions, directions, geometry) and the settings the result depends on."""
+    h = hashlib.sha256()
+    for a in (part.vertices, part.faces):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    for v, f in pieces:
+        h.update(np.ascontiguousarray(v, np.float64).tobytes())
+        h.update(np.ascontiguousarray(f, np.int64).tobytes())
+    h.update(hooks.key_bytes())
+    h.update(f"colliders|{COLLIDERS_VERSION}|{scene.collider_tolerance_mm:.9g}|"
+             f"{scene.bed_tolerance_mm:.9g}|{scene.refine_pieces}|"
+             f"{scene.max_hull_vertices}".encode())
+    return h.hexdigest()
+
+
+def true_colliders(part, pieces, hooks, scene, cache_dir=None):
+    """The part's pieces checked and made true at the bed and the hooks
+    (``colliders.make_true``), through the cache.
+
+    Parameters
+    ----------
+    part : planning.part.Part
+    pieces : list of (verts (k, 3), faces (j, 3))
+        Its convex pieces, m (CoACD's, :func:`decompose_part`).
+    hooks : colliders.Hooks
+    scene : params.SceneParams
+        The tolerances and caps.
+
+    Returns
+    -------
+    (colliders.Colliders, hit: bool)
+        A result that its time cap stopped is not stored (a later run may finish it).
+    """
+    cache_dir = cache_dir or default_cache_dir()
+    key = colliders_key(part, pieces, hooks, scene)
+    path = os.path.join(cache_dir, "colliders", key + ".npz")
+    found = _load_colliders(path)
+    if found is not None:
+        return found, True
+    result = colliders.make_true(part.vertices, part.faces, pieces, hooks,
+                                 scene.collider_tolerance_mm * 1e-3,
+                                 scene.bed_tolerance_mm * 1e-3, scene.refine_pieces,
+                                 scene.refine_s, scene.max_hull_vertices)
+    if not result.refinement.timed_out:
+        report = json.dumps(colliders.colliders_to_dict(result)).encode()
+        try:
+            write_atomic(path, _colliders_npz(result.pieces, report))
+        except OSError as e:
+            log.warning("could not write the colliders cache in %s (%s)", cache_dir, e)
+    return result, False
+
+
+def _colliders_npz(pieces, report: bytes) -> bytes:
+    arrays = {"n": np.array(len(pieces)), "report": np.frombuffer(report, np.uint8)}
+    for i, (v, f) in enumerate(pieces):
+        arrays[f"v{i}"], arrays[f"f{i}"] = v, f
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _load_colliders(path: str):
+    """The cached Colliders at ``path``, or None (absent; unreadable: removed)."""
+    if not os.path.exists(path):
+        return None
+    try:
+        with np.load(path) as z:
+            pieces = [(z[f"v{i}"].astype(np.float64), z[f"f{i}"].astype(np.int32))
+                      for i in range(int(z["n"]))]
+            report = json.loads(z["report"].tobytes().decode())
+        return colliders.colliders_from_dict(report, pieces)
+    except Exception as e:  # truncated by a kill, or an old format
+        log.warning("dropping unreadable cache entry %s (%s)", path, e)
+        os.unlink(path)
+        return None

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from wiregrasp_batch import pipeline
 from wiregrasp_batch.params import Config
+from wiregrasp_batch.reporting.colliders import all_inside_reason
 from wiregrasp_batch.reporting.results import (
     no_grasp_summary,
     validation_summary,
@@ -77,7 +78,7 @@ def validate_and_write(prep: pipeline.Prepared, config: Config, out_dir: str, pa
     sha = prep.sha256 if body is None else body.file_sha256
     val = ranking = None
     if prep.n_grasps == 0:
-        reason = no_grasp_reason or prep.plan.no_grasp.message
+        reason = (all_inside_reason(prep) or no_grasp_reason or prep.plan.no_grasp.message)
         summary = no_grasp_summary(prep, time.perf_counter() - started_s, config, reason)
     else:
         val = pipeline.validate(prep, config, cache_dir=cache_dir, progress=progress)

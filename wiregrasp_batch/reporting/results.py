@@ -18,6 +18,7 @@ from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
 from wiregrasp_batch.planning.contour import KIND_NAMES
 from wiregrasp_batch.planning.hooks import yaw_quat
 from wiregrasp_batch.reporting import answer
+from wiregrasp_batch.reporting import colliders as collider_report
 from wiregrasp_batch.reporting.combinations import (
     TRIAL_COLUMNS,
     ranking_entries,
@@ -227,6 +228,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "ranking": ranking_summary(ranking, config.trials),
         "no_grasp_reason": None,
+        "collider": collider_report.collider_summary(prep),
     }
 
 
@@ -257,6 +259,7 @@ def no_grasp_summary(prep, wall_s: float, config, reason: str) -> dict:
         "decomposition_cached": None, "decomposition": None, "notes": [],
         "timings_s": {k: round(float(v), 4) for k, v in prep.timings_s.items()},
         "no_grasp_reason": reason, "ranking": None,
+        "collider": collider_report.collider_summary(prep),
     }
 
 
@@ -291,7 +294,8 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     moved_by : planning.copies.PartMotion, optional
     figures_from : str, optional
     """
-    rows = [] if val is None else validation_rows(val, prep, ranking)
+    rows = [] if val is None else collider_report.add_fields(
+        validation_rows(val, prep, ranking), prep, val.poses)
     tp = config.trials
     best, no_best = answer.best_and_reason(val, rows, prep, ranking, config, summary)
     doc = {"schema_version": SCHEMA_VERSION, "versions": versions(),
@@ -300,7 +304,8 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
            "best": best, "no_best": no_best,
            "combinations": rows,
            "ranking": None if ranking is None else ranking_entries(
-               ranking, rows, tp.ranking_size, tp.robust_p_lower)}
+               ranking, rows, tp.ranking_size, tp.robust_p_lower),
+           "not_lifted": collider_report.not_lifted_rows(prep)}
     _write_csv(out_dir, rows)
     _remove(out_dir, (*ANSWER_FILES, FAILURE_PICTURE))
     if len(rows):
@@ -337,7 +342,7 @@ def _write_csv(out_dir, rows) -> None:
                     "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
                     "trusted"] +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
-                   list(TRIAL_COLUMNS))
+                   list(TRIAL_COLUMNS) + list(collider_report.COLUMNS))
         for row in rows:
             w.writerow([row["grasp"],
                         "" if row["indices"] is None else " ".join(map(str, row["indices"])),
@@ -345,7 +350,8 @@ def _write_csv(out_dir, rows) -> None:
                         row["max_lean_deg"], row["max_yaw_deg"], row["max_slip_mm"],
                         row["max_penetration_mm"], row["trusted"]] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
-                       ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
+                       ["" if row[c] is None else row[c]
+                        for c in TRIAL_COLUMNS + collider_report.COLUMNS])
 
     write_atomic(os.path.join(out_dir, "combinations.csv"), write, text=True)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 
 from wiregrasp_batch.files import as_text
+from wiregrasp_batch.reporting.colliders import collider_lines
 from wiregrasp_batch.reporting.exports import hooks_table
 from wiregrasp_batch.reporting.results import FAILURE_PICTURE
 
@@ -17,7 +18,7 @@ def summary_lines(name: str, summary: dict) -> list:
         return [f"{name}  (no valid quadruple: nothing to validate)",
                 f"  number of valid candidate points  {summary['n_candidates']}",
                 "  number of valid combinations      0",
-                f"  no grasp: {summary['no_grasp_reason']}"]
+                f"  no grasp: {summary['no_grasp_reason']}"] + collider_lines(summary)
     rows = [("number of valid candidate points", "-" if summary["n_candidates"] is None
              else summary["n_candidates"]),
             ("number of valid combinations", summary["n_combinations"]
@@ -50,6 +51,7 @@ def summary_lines(name: str, summary: dict) -> list:
         lim = summary["penetration_limit_mm"]
         lines.append(f"  {'max wire penetration (mm)':<{width}}  {pen:.4f} (the tips meeting "
                      f"the part at pick-up; untrusted above {lim:g})")
+    lines += collider_lines(summary)
     lines += [f"  note: {n}" for n in summary["notes"]]
     return lines
 
