@@ -12,8 +12,9 @@ after ``--`` (through the decomposition cache) and the hooks of every usable can
 * **points**: candidate points failing the hook check (a wire or tip starting inside a piece,
   or a piece bulging past the tolerance near it), as decomposed and after refinement, the
   deepest start inside and the largest bulge, mm; the valid quadruples that start inside;
-* **pieces** before and after, what was done, and the seconds the bed correction, the checks
-  and the refinement took (computed here, not read from the colliders cache);
+* **pieces** before and after, their summed volume over the part's (the simulated mass over
+  the true one), what was done, and the seconds the bed correction, the checks and the
+  refinement took (computed here, not read from the colliders cache);
 * **rest** (``--rest-s`` > 0): the part on the bed on MuJoCo C with each set of pieces, the
   hooks out of reach: how far it moves (mm) and turns (degrees) from its start.
 
@@ -56,6 +57,16 @@ def rest(prep, pieces, config, rest_s: float) -> dict:
     return {"moved_mm": round(float(moved) * 1e3, 4), "turned_deg": round(float(turned), 4)}
 
 
+def volume_ratio(part, pieces):
+    """The pieces' summed volume over the part's (what the simulated mass is of the true one:
+    pieces overlap where their hulls do), or None for a part that is not a closed solid."""
+    from scipy.spatial import ConvexHull
+
+    if not part.watertight:
+        return None
+    return round(sum(ConvexHull(v).volume for v, _ in pieces) / part.trimesh().volume, 4)
+
+
 def check(path: str, orientation: str, extra: list, rest_s: float) -> list:
     """The rows of one file in one orientation (one per body that is not a copy)."""
     import wiregrasp_batch as wg
@@ -93,6 +104,8 @@ def check(path: str, orientation: str, extra: list, rest_s: float) -> list:
                   for k, chk in (("before", c.before), ("after", c.after))}
         row.update({
             "n_quadruples": int(len(quads)),
+            "volume_ratio": {"before": volume_ratio(prep.part, pieces),
+                             "after": volume_ratio(prep.part, c.pieces)},
             "bed": {"before": c.bed_before.to_dict(), "after": c.bed_after.to_dict()},
             "points": {"before": c.before.to_dict(tol), "after": c.after.to_dict(tol)},
             "quadruples_inside": inside,
@@ -113,7 +126,7 @@ def markdown(rows: list) -> str:
     """The table of :func:`check`'s rows (each figure before -> after)."""
     head = ("| part | orientation | points | bed deviation mm | pieces' lowest mm | "
             "failing points | max inside mm | max bulge mm | quadruples inside | pieces | "
-            "seconds check + refine | rest mm / deg |")
+            "volume ratio | seconds check + refine | rest mm / deg |")
     lines = [head, "|" + " --- |" * (head.count("|") - 1)]
 
     def ba(d, key, fmt="{:.3f}"):
@@ -141,6 +154,7 @@ def markdown(rows: list) -> str:
             f"{ba(p, 'max_start_inside_mm')} | {ba(p, 'max_bulge_mm')} | "
             f"{r['quadruples_inside']['before']} -> {r['quadruples_inside']['after']} of "
             f"{r['n_quadruples']} | {r['pieces']['before']} -> {r['pieces']['after']} | "
+            f"{ba({k: {'v': x} for k, x in r['volume_ratio'].items()}, 'v')} | "
             f"{s['check']:.1f} + {s['refine']:.1f} | {rest_text} |")
     return "\n".join(lines) + "\n"
 

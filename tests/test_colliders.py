@@ -159,14 +159,14 @@ def ring(tmp_path_factory):
     prep = pipeline.prepare(stl, RING)
     base, hit = pipeline.decompose_part(prep.part, RING.scene)
     assert hit  # the seeded decomposition, not a cold CoACD run
-    return prep, base
+    return prep, base, stl
 
 
 def test_the_ring_starts_inside_its_coacd_pieces_at_tooth_roots(ring):
     """The planner's 24 points are its tooth roots (concave); CoACD's pieces bridge some gaps:
     wires there start inside them (up to 0.75 mm), and they bulge past the part near every
     root (up to 1.8 mm), hundreds of quadruples starting inside."""
-    prep, _ = ring
+    prep, _, _ = ring
     c = prep.colliders
     kinds = prep.plan.candidates.kind[prep.plan.candidates.usable]
     assert len(c.hooks) == 24 and np.all(kinds == 0)
@@ -180,7 +180,7 @@ def test_refinement_clears_the_tooth_roots(ring):
     largest bulge near a root is a tenth of what it was; where the piece budget ran out the
     points say so; the pieces still cover the ring (its volume, to CoACD's own shortfall) and
     meet the bed as it does."""
-    prep, base = ring
+    prep, base, _ = ring
     c = prep.colliders
     assert np.all(c.after.depth_m <= 0) and prep.not_lifted is None
     assert c.after.bulge_m.max() < 0.2 * c.before.bulge_m.max()
@@ -201,7 +201,7 @@ def test_refinement_clears_the_tooth_roots(ring):
 def test_the_ring_lifts_on_grasps_that_started_inside(ring):
     """Six seeded grasps that started inside the CoACD pieces, lifted 1 s on MuJoCo C with the
     refined pieces at the defaults: all succeed."""
-    prep, _ = ring
+    prep, _, _ = ring
     rows = prep.colliders.rows_of(prep.poses.xy_m, prep.poses.yaw_rad)
     inside = (prep.colliders.before.depth_m[rows] > 0).any(axis=1)
     pick = np.random.default_rng(0).choice(np.flatnonzero(inside), 6, replace=False)
@@ -210,6 +210,20 @@ def test_the_ring_lifts_on_grasps_that_started_inside(ring):
                               indices=prep.indices[pick], grasp_ids=prep.ids[pick])
     v = pipeline.validate(sub, RING)
     assert v.result.counts["success"] == 6, v.result.counts
+
+
+def test_a_replay_lifts_on_the_pieces_the_run_lifted_on(ring):
+    """``replay`` rebuilds a run's part from its STL: its pieces are the refined ones the run
+    lifted on (from the caches), not CoACD's."""
+    pytest.importorskip("mujoco")
+    from wiregrasp_batch.reporting.replay import lifted_part
+
+    prep, base, stl = ring
+    doc = {"part": stl, "body": None,
+           "combinations": [{"grasp": 0, "indices": prep.indices[0].tolist(), "hooks": []}]}
+    _, pieces = lifted_part(doc, RING)
+    assert len(pieces) == len(prep.pieces) != len(base)
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(pieces, prep.pieces, strict=True))
 
 
 def raised_l():

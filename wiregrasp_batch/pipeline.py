@@ -395,19 +395,35 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
 
 
 def checked_hooks(prep: Prepared, config: Config) -> Hooks:
+    """The hooks whose pieces are checked and made true for ``prep`` (:func:`part_hooks` of
+    its plan, or of its given grasps)."""
+    return part_hooks(prep.part, config, prep.plan, prep.poses)
+
+
+def part_hooks(part, config: Config, plan=None, poses: HookPoses | None = None) -> Hooks:
     """The hooks whose pieces are checked and made true (``physics.colliders``): one per
-    usable candidate point of the plan (whatever subset is lifted, so that the pieces, and a
-    grasp's verdict, do not depend on which other grasps were drawn), or for given placements
-    one per distinct hook of the grasps."""
-    if prep.plan is not None:
-        c = prep.plan.candidates
+    usable candidate point of ``plan`` (whatever subset is lifted, so that the pieces, and a
+    grasp's verdict, do not depend on which other grasps were drawn), or without a plan one per
+    distinct hook of the given grasps ``poses``, in their order."""
+    if plan is not None:
+        c = plan.candidates
         xy, d = c.xy_m[c.usable], c.dir_xy[c.usable]
     else:
-        xy, d = unique_hooks(prep.poses.xy_m, prep.poses.yaw_rad)
-    geo = hook_geometry(config.plan, config.scene, float(prep.part.bounds_m[0, 2]))
+        xy, d = unique_hooks(poses.xy_m, poses.yaw_rad)
+    geo = hook_geometry(config.plan, config.scene, float(part.bounds_m[0, 2]))
     return Hooks(xy_m=np.asarray(xy, np.float64), dir_xy=np.asarray(d, np.float64),
                  wire_radius_m=geo.wire_radius_m, tip_length_m=geo.tip_length_m,
                  tip_z_m=geo.tip_z_m, wire_length_m=config.scene.wire_length_mm * 1e-3)
+
+
+def true_pieces(part, config: Config, cache_dir=None, plan=None,
+                poses: HookPoses | None = None) -> list:
+    """The convex pieces a run lifts ``part`` on: CoACD's, made true at the bed and at the
+    hooks of ``plan`` or ``poses`` (:func:`part_hooks`), through both caches."""
+    pieces, _ = decompose_part(part, config.scene, cache_dir)
+    cols, _ = true_colliders(part, pieces, part_hooks(part, config, plan, poses), config.scene,
+                             cache_dir)
+    return cols.pieces
 
 
 def leave_out_inside(prep: Prepared) -> Prepared:

@@ -925,8 +925,8 @@ def _violation(tp, near: _Near, piece: Piece, rows, axes, tolerance_m):
 
 
 def _cut(tp: TruePart, comp, where, box_planes=()):
-    """A part split in two by a plane of the true surface near its worst bulge ``where``, or
-    of the hook's neighbourhood.
+    """A part split by a plane of the true surface near its worst bulge ``where``, or by the
+    sides of the hook's neighbourhood.
 
     The candidates are the plane through the nearest true point square to the bulge, the
     planes of the true triangles within twice the bulge of ``where`` that face it (nearest
@@ -935,8 +935,11 @@ def _cut(tp: TruePart, comp, where, box_planes=()):
     sides of the hook's neighbourhood, grown by :data:`CUT_MARGIN_M`: a cut there parts the
     material far from the hook from the near, whose hull no longer spans what the far one
     closes, such as a pocket's rim). The first that leaves ``where`` outside both sides' hulls
-    is taken; else the one that leaves it least deep inside them. Where no candidate splits
-    the part, the plane through its centre across its longest extent does.
+    is taken. Where none does, the part is split by all four sides one after the other
+    (:func:`_localize`: no one side parts a rim's far stretches from its near one); where that
+    parts nothing, the candidate that leaves ``where`` least deep inside the hulls is taken,
+    and where no candidate splits the part, the plane through its centre across its longest
+    extent. Returns the parts (two or more).
     """
     d, s, _ = tp.distance(where[None])
     tri = tp.triangles
@@ -957,9 +960,8 @@ def _cut(tp: TruePart, comp, where, box_planes=()):
         planes.append((normal[k], tri[k, 0]))
         if len(planes) > CUT_CANDIDATES:
             break
-    planes += list(box_planes)
     best, best_depth = None, math.inf
-    for u, origin in planes:
+    for u, origin in planes + list(box_planes):
         if np.linalg.norm(u) == 0:
             continue
         u = u / np.linalg.norm(u)
@@ -971,12 +973,30 @@ def _cut(tp: TruePart, comp, where, box_planes=()):
             best, best_depth = halves, depth
         if depth <= 0:
             break
+    if best_depth > 0 and box_planes:
+        local = _localize(comp, box_planes)
+        if len(local) > 1:
+            return local
     if best is not None:
         return best
     v = np.asarray(comp.to_mesh64().vert_properties)[:, :3]
     c = v.mean(axis=0)
     _, _, vt = np.linalg.svd(v - c, full_matrices=False)
     return comp.split_by_plane(vt[0].tolist(), float(vt[0] @ c))
+
+
+def _localize(comp, box_planes) -> list:
+    """A part split by the sides of a hook's neighbourhood one after the other, into what lies
+    beyond each side and what lies within them all: disjoint parts, the near one holding only
+    the material by the hook (a pocket's rim spans no more than its stretch there)."""
+    out, rest = [], comp
+    for u, origin in box_planes:
+        u = np.asarray(u, np.float64) / np.linalg.norm(u)
+        beyond, rest_ = rest.split_by_plane(u.tolist(), float(u @ origin))
+        if beyond.volume() > MIN_VOLUME_M3 and rest_.volume() > MIN_VOLUME_M3:
+            out.append(beyond)
+            rest = rest_
+    return out + [rest]
 
 
 def _depth_in_hull(manifold, point) -> float:

@@ -22,11 +22,17 @@ import numpy as np
 
 from wiregrasp_batch.files import copy_atomic
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
-from wiregrasp_batch.physics.cache import decompose_part
 from wiregrasp_batch.physics.scene import add_visuals
 from wiregrasp_batch.physics.trace import trace_mujoco
 from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
-from wiregrasp_batch.pipeline import body_part, copy_motion, split_bodies, whole_part
+from wiregrasp_batch.pipeline import (
+    body_part,
+    copy_motion,
+    plan_body,
+    split_bodies,
+    true_pieces,
+    whole_part,
+)
 from wiregrasp_batch.planning.copies import move_part
 from wiregrasp_batch.planning.hooks import HookPoses, mocap_pose
 
@@ -182,7 +188,9 @@ def lifted_part(doc: dict, config: Config, cache_dir=None):
     """The part and convex pieces that results.json ``doc``'s grasps were lifted on, from the
     STL it names at ``config``: the whole file (``pipeline.whole_part``) or its body; for a
     copy, the body it copies moved onto it, pieces too, as ``run`` validates a copy. The pieces
-    come from the decomposition cache where the run left them. Returns (Part, pieces)."""
+    are CoACD's made true at the bed and the hooks as the run made them (at the plan's
+    candidate points, or at the given grasps' hooks), from the caches where the run left them.
+    Returns (Part, pieces)."""
     path = doc["part"]
     if doc.get("body"):
         bodies = split_bodies(path, config)
@@ -193,11 +201,23 @@ def lifted_part(doc: dict, config: Config, cache_dir=None):
         body = whole_part(path, config)
     first = body if body.copy_of is None else bodies[body.copy_of]
     part = body_part(first, config)
-    pieces, _ = decompose_part(part, config.scene, cache_dir)
+    pieces = true_pieces(part, config, cache_dir, **_checked(doc, first, config))
     if first is body:
         return part, pieces
     m = copy_motion(body, part)
     return move_part(part, m), [(m.apply(v), f) for v, f in pieces]
+
+
+def _checked(doc: dict, body, config: Config) -> dict:
+    """What the run checked its pieces' hooks at: its plan (``run``), or the grasps it was
+    given (``validate``: every grasp of its subset, lifted or not, in their file's order)."""
+    grasps = list(doc.get("combinations") or []) + list(doc.get("not_lifted") or [])
+    if any(g.get("indices") is not None for g in grasps):
+        return {"plan": plan_body(body, config)}
+    grasps.sort(key=lambda g: g["grasp"])
+    xy = np.array([[[h["x_m"], h["y_m"]] for h in g["hooks"]] for g in grasps]).reshape(-1, 4, 2)
+    yaw = np.array([[h["yaw_rad"] for h in g["hooks"]] for g in grasps]).reshape(-1, 4)
+    return {"poses": HookPoses(xy, yaw)}
 
 
 def render_grasp(part, pieces, doc: dict, run_dir: str, grasp: int | None = None,
