@@ -224,12 +224,12 @@ def _rim_args(teeth, pitch_mm, depth_mm):
     return {"teeth": teeth, "r_tip": teeth * pitch_mm / (2 * np.pi), "depth": depth_mm}
 
 
-def toothed_ring(teeth=24, pitch_mm=6.5, depth_mm=4.0, r_in_mm=20.0, height=4.0,
+def toothed_ring(teeth=24, pitch_mm=7.0, depth_mm=4.5, r_in_mm=22.0, height=4.0,
                  root_frac=0.4, tip_frac=0.25):
     """A ring gear: ``teeth`` trapezoidal teeth of circular pitch ``pitch_mm`` at the tip
     circle, ``depth_mm`` deep (:func:`gear_outline`'s, spanning ``root_frac`` of the pitch at
     the root and ``tip_frac`` at the tip), around a bore of radius ``r_in_mm`` (the tests'
-    toothed ring: 24 teeth, 49.7 mm across, 4 mm thick, gaps 3.3 mm wide at the root, where
+    toothed ring: 24 teeth, 53.5 mm across, 4 mm thick, gaps 3.4 mm wide at the root, where
     the planner puts the hooks). CoACD's 32 pieces of it bridge some of the gaps, so that a
     wire at a tooth root starts inside them. Triangles (n, 3, 3), mm: the annulus between the
     outline and the bore meshed quad by quad at the outline's angles."""

@@ -1,8 +1,9 @@
 """The convex pieces made true at the bed and the hooks (``physics/colliders.py``), on shapes
 with known answers: a box (its own piece: nothing to do), a box whose pieces bulge near one
 hook (found to the micrometre, refined away), the toothed ring whose CoACD pieces bridge gaps
-where the hooks stand (found inside, cleared, lifted), and an L laid flat whose pieces stand
-0.3-0.5 mm off the bed (corrected; it then rests without moving)."""
+where the hooks stand (found inside, cleared; unstable on CoACD's pieces, lifted on the
+refined ones), and an L laid flat whose pieces stand 0.3-0.5 mm off the bed (corrected; it
+then rests without moving)."""
 
 import dataclasses
 import os
@@ -164,15 +165,18 @@ def ring(tmp_path_factory):
 
 def test_the_ring_starts_inside_its_coacd_pieces_at_tooth_roots(ring):
     """The planner's 24 points are its tooth roots (concave); CoACD's pieces bridge some gaps:
-    wires there start inside them (up to 0.75 mm), and they bulge past the part near every
-    root (up to 1.8 mm), hundreds of quadruples starting inside."""
+    wires there start inside them (7 points, up to 0.93 mm: deeper than the wire is thick),
+    and they bulge past the part near most roots (up to 1.9 mm), hundreds of quadruples
+    starting inside."""
     prep, _, _ = ring
     c = prep.colliders
     kinds = prep.plan.candidates.kind[prep.plan.candidates.usable]
     assert len(c.hooks) == 24 and np.all(kinds == 0)
-    assert c.before.failing(TOL).all()
-    assert 0.5e-3 < c.before.depth_m.max() < 1e-3 and (c.before.depth_m > 0).sum() >= 3
+    assert c.before.failing(TOL).sum() >= 20
+    assert 0.8e-3 < c.before.depth_m.max() < 1e-3 and (c.before.depth_m > 0).sum() >= 5
     assert c.before.bulge_m.max() > 1.5e-3
+    rows = c.rows_of(prep.poses.xy_m, prep.poses.yaw_rad)
+    assert (c.before.depth_m[rows] > 0).any(axis=1).sum() > 200
 
 
 def test_refinement_clears_the_tooth_roots(ring):
@@ -183,7 +187,7 @@ def test_refinement_clears_the_tooth_roots(ring):
     prep, base, _ = ring
     c = prep.colliders
     assert np.all(c.after.depth_m <= 0) and prep.not_lifted is None
-    assert c.after.bulge_m.max() < 0.2 * c.before.bulge_m.max()
+    assert c.after.bulge_m.max() < 0.1 * c.before.bulge_m.max()
     for i in np.flatnonzero(c.after.failing(TOL)):
         assert "budget" in c.reasons[i]
     assert c.bed_after.deviation_m <= BED_TOL
@@ -198,16 +202,19 @@ def test_refinement_clears_the_tooth_roots(ring):
     assert uncovered(c.pieces) <= uncovered(base) + 1e-12
 
 
-def test_the_ring_lifts_on_grasps_that_started_inside(ring):
-    """Six seeded grasps that started inside the CoACD pieces, lifted 1 s on MuJoCo C with the
-    refined pieces at the defaults: all succeed."""
-    prep, _, _ = ring
+def test_the_ring_lifts_where_its_coacd_pieces_leave_it_unstable(ring):
+    """Six seeded grasps whose wires start more than the wire's thickness inside CoACD's
+    pieces, lifted 1 s on MuJoCo C at the defaults: on CoACD's pieces every one is unstable
+    (the part starts sunk into a wire), on the refined pieces every one succeeds."""
+    prep, base, _ = ring
     rows = prep.colliders.rows_of(prep.poses.xy_m, prep.poses.yaw_rad)
-    inside = (prep.colliders.before.depth_m[rows] > 0).any(axis=1)
-    pick = np.random.default_rng(0).choice(np.flatnonzero(inside), 6, replace=False)
+    deep = prep.colliders.before.depth_m[rows].max(axis=1) > 0.8e-3
+    pick = np.random.default_rng(0).choice(np.flatnonzero(deep), 6, replace=False)
     sub = dataclasses.replace(prep, poses=HookPoses(prep.poses.xy_m[pick],
                                                     prep.poses.yaw_rad[pick]),
                               indices=prep.indices[pick], grasp_ids=prep.ids[pick])
+    v = pipeline.validate(dataclasses.replace(sub, pieces=base), RING)
+    assert v.result.counts["unstable"] == 6, v.result.counts
     v = pipeline.validate(sub, RING)
     assert v.result.counts["success"] == 6, v.result.counts
 
