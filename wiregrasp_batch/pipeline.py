@@ -346,7 +346,10 @@ def plan(path: str, config: Config):
 
 def prepare(path: str, config: Config, placements=None, cache_dir=None, decompose: bool = True,
             on_plan=None, body: Body | None = None, progress=None) -> Prepared:
-    """Plan ``path`` (or one body of it) and get its grasps ready to validate.
+    """Plan ``path`` (or one body of it) and get its grasps ready to validate: the seeded
+    subset's hook poses, the part's convex pieces made true at the bed and the hooks
+    (``physics.colliders``, through the caches), and the grasps that still start inside the
+    pieces set apart (``not_lifted``).
 
     Parameters
     ----------
@@ -361,7 +364,8 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     cache_dir : str, optional
         Decomposition cache (default: ``cache.default_cache_dir()``).
     decompose : bool
-        Compute the convex pieces (skipped anyway when there is no grasp to validate).
+        Compute the convex pieces and make them true (skipped anyway when there is no grasp
+        to validate).
     on_plan : callable(Body, Plan), optional
         Called as soon as the plan exists (before the decomposition), e.g. to write plan.json.
     body : Body, optional

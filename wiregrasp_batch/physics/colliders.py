@@ -210,20 +210,6 @@ class TruePart:
         self.queries += len(pts)
         return np.maximum(dist, 0.0), near, tri
 
-    def winding(self, points) -> np.ndarray:
-        """(m,) generalised winding numbers of the mesh about ``points`` (1 inside a closed
-        part, 0 outside)."""
-        p = np.asarray(points, np.float64).reshape(-1, 3)
-        out = np.empty(len(p))
-        for i, x in enumerate(p):
-            a, b, c = (self.triangles[:, k] - x for k in range(3))
-            la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
-            num = np.einsum("ij,ij->i", a, np.cross(b, c))
-            den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc
-                   + np.einsum("ij,ij->i", b, c) * la + np.einsum("ij,ij->i", c, a) * lb)
-            out[i] = np.arctan2(num, den).sum() / (2 * np.pi)
-        return out
-
 
 # --- convex pieces -------------------------------------------------------------------------
 
@@ -555,10 +541,6 @@ class _Near:
         return [(-x, base - w * x), (x, base + (h.tip_length_m + w) * x),
                 (-y, base - w * y), (y, base + w * y)]
 
-    def pieces_near(self, i: int, pieces) -> list:
-        return [j for j, p in enumerate(pieces)
-                if np.all(p.lo <= self.hi[i]) and np.all(self.lo[i] <= p.hi)]
-
     def hooks_near(self, piece: Piece, rows) -> list:
         return [i for i in rows
                 if np.all(piece.lo <= self.hi[i]) and np.all(self.lo[i] <= piece.hi)]
@@ -742,8 +724,18 @@ def _hook_figures(tp, near: _Near, piece: Piece, outside, i: int, axes, floor_m=
 
 
 def hook_table(tp: TruePart, pieces, hooks: Hooks, near: _Near | None = None, rows=None,
-               floor_m: float = 0.0):
+               floor_m: float = 0.0, memo: dict | None = None):
     """Per point and piece: how deep the hook starts in it, how far it bulges near it.
+
+    Parameters
+    ----------
+    rows : sequence of int, optional
+        The points to measure (default all; the others' entries stay as not near).
+    floor_m : float
+        Bulges up to this only bounded (:func:`max_distance`).
+    memo : dict, optional
+        Columns already measured, by piece (``id``), for all points at this floor: a piece
+        kept from an earlier table is not measured again; filled with the new ones.
 
     Returns
     -------
@@ -753,47 +745,53 @@ def hook_table(tp: TruePart, pieces, hooks: Hooks, near: _Near | None = None, ro
         m (0 where not near; NaN where not measured).
     """
     near = near or _Near(hooks, max(p.hi[2] for p in pieces))
-    rows = range(len(hooks)) if rows is None else rows
+    every = rows is None
+    rows = range(len(hooks)) if every else rows
     axes = hooks.axes()
     depth = np.full((len(hooks), len(pieces)), -np.inf)
     bulge = np.zeros((len(hooks), len(pieces)))
-    outside = [None if tp.solid is None else _outside(tp, p) for p in pieces]
-    for i in rows:
-        for j in near.pieces_near(i, pieces):
-            depth[i, j], bulge[i, j], _ = _hook_figures(tp, near, pieces[j], outside[j], i, axes,
-                                                        floor_m)
+    for j, pc in enumerate(pieces):
+        if memo is not None and every and id(pc) in memo:
+            depth[:, j], bulge[:, j] = memo[id(pc)][1:]
+            continue
+        outside = None if tp.solid is None else _outside(tp, pc)
+        for i in rows:
+            if np.all(pc.lo <= near.hi[i]) and np.all(near.lo[i] <= pc.hi):
+                depth[i, j], bulge[i, j], _ = _hook_figures(tp, near, pc, outside, i, axes,
+                                                            floor_m)
+        if memo is not None and every:
+            memo[id(pc)] = (pc, depth[:, j].copy(), bulge[:, j].copy())
     return depth, bulge
 
 
 def hook_check(tp: TruePart, pieces, hooks: Hooks, near: _Near | None = None,
-               floor_m: float = 0.0) -> HookCheck:
+               floor_m: float = 0.0, memo: dict | None = None) -> HookCheck:
     """The pieces against each hook (:class:`HookCheck`); bulges up to ``floor_m`` only
-    bounded (:func:`max_distance`)."""
+    bounded (:func:`max_distance`); ``memo`` as :func:`hook_table`'s."""
     if not len(hooks):
         return HookCheck(np.zeros(0), np.zeros(0))
-    depth, bulge = hook_table(tp, pieces, hooks, near, floor_m=floor_m)
+    depth, bulge = hook_table(tp, pieces, hooks, near, floor_m=floor_m, memo=memo)
     return HookCheck(depth_m=depth.max(axis=1, initial=-NEAR_M),
                      bulge_m=bulge.max(axis=1, initial=0.0))
 
 
-def true_clearance(tp: TruePart, hooks: Hooks, rows) -> np.ndarray:
-    """(len(rows),) how far each hook's wire and tip start from the true part, m (negative:
-    inside it, by at least that much): the capsules' distance to the surface, signed by the
-    winding number at their axes' ends and middles."""
-    wa, wb, ta, tb = hooks.axes()
-    r = hooks.wire_radius_m
-    out = []
-    for i in rows:
-        best = math.inf
-        for a, b in ((wa[i], wb[i]), (ta[i], tb[i])):
-            ts = np.linspace(0.0, 1.0, 65)
-            pts = a + ts[:, None] * (b - a)
-            d, _, _ = tp.distance(pts)
-            inside = tp.winding(pts) > 0.5
-            sd = np.where(inside, -d, d) - r
-            best = min(best, float(sd.min()))
-        out.append(best)
-    return np.array(out)
+def inside_part(tp: TruePart, hooks: Hooks, rows) -> np.ndarray:
+    """(len(rows),) bool: whether each hook's wire or tip starts inside the true part itself
+    (a square prism about its axis, the wire's radius from it, meets the solid), which no
+    refinement of the pieces can clear. False where the mesh is not a closed solid."""
+    out = np.zeros(len(rows), bool)
+    if tp.solid is None:
+        return out
+    r, f = hooks.wire_radius_m, hooks.frames()
+    z_top = float(tp.vertices[:, 2].max())
+    for k, i in enumerate(rows):
+        m = np.hstack([f[i], [[hooks.xy_m[i, 0]], [hooks.xy_m[i, 1]], [0.0]]])
+        z0 = hooks.tip_z_m - r
+        wire = _box([-r, -r, z0], [r, r, max(z_top, hooks.tip_z_m) + r])
+        tip = _box([-r, -r, z0], [hooks.tip_length_m + r, r, hooks.tip_z_m + r])
+        hit = ((wire + tip).transform(m) ^ tp.solid).volume()
+        out[k] = hit > MIN_VOLUME_M3
+    return out
 
 
 # --- refinement ----------------------------------------------------------------------------
@@ -1206,17 +1204,17 @@ def make_true(vertices, faces, pieces, hooks: Hooks, tolerance_m: float, bed_tol
     z_top = max(float(tp.vertices[:, 2].max()), max(p.hi[2] for p in base))
     near = _Near(hooks, z_top)
     floor = FLOOR_FRACTION * tolerance_m
-    before = hook_check(tp, base, hooks, near, floor)
-    checked = before if current is base else hook_check(tp, current, hooks, near, floor)
+    memo = {}  # a piece kept from one set of pieces to the next is measured once
+    before = hook_check(tp, base, hooks, near, floor, memo)
+    checked = before if current is base else hook_check(tp, current, hooks, near, floor, memo)
     seconds["check"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     failing = checked.failing(tolerance_m)
-    inside_part = np.zeros(len(hooks), bool)
-    if failing.any():
-        rows = np.flatnonzero(failing)
-        inside_part[rows[true_clearance(tp, hooks, rows) < 0]] = True
+    in_part = np.zeros(len(hooks), bool)
+    rows = np.flatnonzero(checked.depth_m > 0)
+    in_part[rows] = inside_part(tp, hooks, rows)
     refinement = Refinement()
-    todo = failing & ~inside_part
+    todo = failing & ~in_part
     if todo.any() and tp.solid is not None and max_added > 0:
         current, refinement = refine(tp, current, hooks, todo, tolerance_m, max_added,
                                      max_seconds, max_hull_vertices, near)
@@ -1226,12 +1224,12 @@ def make_true(vertices, faces, pieces, hooks: Hooks, tolerance_m: float, bed_tol
     seconds["refine"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     after = (checked if refinement.n_replaced == 0 else
-             hook_check(tp, current, hooks, near, floor))
+             hook_check(tp, current, hooks, near, floor, memo))
     bed_after = bed_check(tp.vertices, current)
     seconds["check"] += time.perf_counter() - t0
     reasons = [None] * len(hooks)
     for i in np.flatnonzero(after.failing(tolerance_m)):
-        reasons[i] = _reason(after, i, inside_part[i], tp.solid is not None, max_added,
+        reasons[i] = _reason(after, i, in_part[i], tp.solid is not None, max_added,
                              refinement, tolerance_m)
     return Colliders(pieces=[p.as_tuple() for p in current], hooks=hooks, bed_before=bed_before,
                      bed_after=bed_after, before=before, after=after,

@@ -340,18 +340,18 @@ def _write_csv(out_dir, rows) -> None:
         w = csv.writer(f)
         w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
                     "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
-                    "trusted"] +
+                    "trusted"] + list(collider_report.COLUMNS) +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
-                   list(TRIAL_COLUMNS) + list(collider_report.COLUMNS))
+                   list(TRIAL_COLUMNS))
         for row in rows:
             w.writerow([row["grasp"],
                         "" if row["indices"] is None else " ".join(map(str, row["indices"])),
                         row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
                         row["max_lean_deg"], row["max_yaw_deg"], row["max_slip_mm"],
                         row["max_penetration_mm"], row["trusted"]] +
+                       ["" if row[c] is None else row[c] for c in collider_report.COLUMNS] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
-                       ["" if row[c] is None else row[c]
-                        for c in TRIAL_COLUMNS + collider_report.COLUMNS])
+                       ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
 
     write_atomic(os.path.join(out_dir, "combinations.csv"), write, text=True)
 
