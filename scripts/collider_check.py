@@ -15,8 +15,8 @@ after ``--`` (through the decomposition cache) and the hooks of every usable can
 * **pieces** before and after, their summed volume over the part's (the simulated mass over
   the true one), what was done, and the seconds the bed correction, the checks and the
   refinement took (computed here, not read from the colliders cache);
-* **rest** (``--rest-s`` > 0): the part on the bed on MuJoCo C with each set of pieces, the
-  hooks out of reach: how far it moves (mm) and turns (degrees) from its start.
+* **rest** (``--rest-s`` > 0): the part on a plate (``--bed plate``) on MuJoCo C with each set
+  of pieces, the hooks out of reach: how far it moves (mm) and turns (degrees) from its start.
 
 One markdown table and a JSON document with every number.
 """
@@ -35,17 +35,19 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def rest(prep, pieces, config, rest_s: float) -> dict:
-    """How far the part moves and turns resting on the bed for ``rest_s`` (MuJoCo C, its
-    hooks 5 mm lower than a lift starts them, touching nothing), from its start."""
+    """How far the part moves and turns resting on a plate (``--bed plate``: nothing holds it)
+    for ``rest_s`` (MuJoCo C, its hooks 5 mm lower than a lift starts them, touching nothing),
+    from its start."""
     import dataclasses
 
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.trace import trace_mujoco
     from wiregrasp_batch.physics.validate import verdict_params
 
-    mjm, info, _ = build_scene(pieces, float(prep.part.bounds_m[0, 2]), config.plan,
-                               config.scene, config.sim)
-    still = dataclasses.replace(config, sim=dataclasses.replace(
+    plate = dataclasses.replace(config.scene, bed="plate")
+    mjm, info, _ = build_scene(pieces, float(prep.part.bounds_m[0, 2]), config.plan, plate,
+                               config.sim)
+    still = dataclasses.replace(config, scene=plate, sim=dataclasses.replace(
         config.sim, settle_s=rest_s + 1.0, lift_s=rest_s + 1.1))
     vp = verdict_params(still, info)
     n = int(round(rest_s / config.sim.timestep_s))

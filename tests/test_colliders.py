@@ -252,14 +252,15 @@ def raised_l():
 
 
 def rest_motion(part, pieces, rest_s=0.4):
-    """How far (m) and how much (degrees) the part moves resting on the bed for ``rest_s`` on
-    MuJoCo C, from its start, its hooks out of reach."""
+    """How far (m) and how much (degrees) the part moves resting on a plate (``--bed plate``:
+    nothing holds it) for ``rest_s`` on MuJoCo C, from its start, its hooks out of reach."""
     pytest.importorskip("mujoco")
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.trace import trace_mujoco
     from wiregrasp_batch.physics.validate import verdict_params
 
-    cfg = Config(sim=SimParams(backend="mujoco", settle_s=rest_s + 1.0, lift_s=rest_s + 1.1))
+    cfg = Config(scene=SceneParams(bed="plate"),
+                 sim=SimParams(backend="mujoco", settle_s=rest_s + 1.0, lift_s=rest_s + 1.1))
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
     vp = verdict_params(cfg, info)
     far = np.array([[1.0, 0.0], [1.1, 0.0], [1.0, 0.1], [1.1, 0.1]])
@@ -274,8 +275,8 @@ def rest_motion(part, pieces, rest_s=0.4):
 def test_pieces_off_the_bed_are_corrected_and_the_part_rests_still():
     """The L laid flat on pieces 0.3-0.5 mm off the bed: measured (its resting corners 0.3-0.5
     mm from the pieces), corrected (its six resting vertices added to the pieces above them:
-    0 after), and resting on MuJoCo C it stays within 0.1 mm and 0.1 degree, where on the
-    raised pieces it drops by their height and rocks."""
+    0 after), and resting on a plate on MuJoCo C it stays within 0.1 mm and 0.1 degree, where
+    on the raised pieces it drops by their height and rocks."""
     part, pieces = raised_l()
     hooks = hooks_of(plan_part("l", shapes.l_shape(40.0, 15.0, 6.0),
                                PlanParams(units="mm", orientation="flat")))

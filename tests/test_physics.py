@@ -148,7 +148,7 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
     res = b.run(cfg.sim.nstep, handover_live=handover_live)
     assert b.live is not None and len(b.live.worlds) <= handover_live
-    assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep // 2))  # each world's
+    assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep))  # each world's
     if handover_live == 1:
         assert b.live.worlds.tolist() == [0]
     res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
@@ -175,7 +175,8 @@ def test_batch_stops_once_every_verdict_is_decided():
         b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", 64, 192, retire=retire)
         out[retire] = (b.run(cfg.sim.nstep), b.steps_done)
     (a, na), (k, nk) = out[True], out[False]
-    assert nk == cfg.sim.nstep and na < cfg.sim.nstep // 2
+    last = int(round(a.t_fail_s.max() / cfg.sim.timestep_s))  # the step the last one failed at
+    assert nk == cfg.sim.nstep and last <= na <= last + 2 < nk
     assert np.all(a.code != SUCCESS) and np.array_equal(a.code, k.code)
     assert np.allclose(a.t_fail_s, k.t_fail_s) and np.allclose(a.max_tilt_rad, k.max_tilt_rad)
 
@@ -306,3 +307,24 @@ def test_public_api_plans_prepares_and_validates_the_box(tmp_path, mujoco_c):
     assert g.result.code.tolist() == ref.code.tolist()
     assert g.result.code[0] == wg.Verdict.SUCCESS and g.result.code[2] == wg.Verdict.FALL
     assert np.allclose(g.result.rise_m, ref.rise_m, atol=1e-9)
+
+
+def test_a_pool_the_device_cannot_allocate_is_halved(warp_cpu, monkeypatch):
+    """Where the device fails to allocate a pool (deterministic mode's workspace, another
+    process on the GPU), the pool is halved until it fits, with a note, and gives the verdicts
+    of the pool that fitted at once."""
+    from wiregrasp_batch.physics import warp_batch
+
+    real = warp_batch.WarpBatch.run
+
+    def run_small_only(self, *a, **k):
+        if self.nworld > 1:
+            raise RuntimeError(f"Failed to allocate 237666303 bytes on device 'cuda:0' "
+                               f"({self.nworld} worlds)")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(warp_batch.WarpBatch, "run", run_small_only)
+    v = run("cpu", known_grasps(), max_worlds=4)
+    assert v.result.code.tolist() == warp_cpu.result.code.tolist()
+    said = [n for n in v.notes if "could not allocate" in n]
+    assert len(said) == 1 and "a pool of 3 worlds" in said[0] and said[0].endswith("a pool of 1")

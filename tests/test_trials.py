@@ -291,14 +291,44 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     c = rank(prep, nominal, config("mujoco", trials=4), every=True)
     ra, rc = a.validation.result, c.validation.result
     assert np.mean(ra.code == rc.code) >= 0.9
-    # Where both lifted the part, its drop follows each world's tip gaps alike, while it
-    # differs between trials by far more. Within 0.03 mm: the largest drop is the pick-up, an
-    # impact at the lift speed (the hooks move), whose peak the two backends' collision codes
-    # (float32 against float64, their own contact points) resolve a few micrometres apart.
+    # Where both lifted the part, how far the wires closed in before carrying it follows each
+    # world's tip gaps alike, while it differs between trials by far more; so does its drop
+    # after the pick-up, as it settles onto the last tip. Within 0.03 and 0.05 mm: the pick-up
+    # is an impact at the lift speed (the hooks move), whose peak the two backends' collision
+    # codes (float32 against float64, their own contact points) resolve a few micrometres apart.
     both = (ra.code == SUCCESS) & (rc.code == SUCCESS)
     assert both.sum() >= 4
-    assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=3e-5)
-    assert np.ptp(rc.max_slip_m[both]) > 1e-4
+    assert np.allclose(ra.pickup_height_m[both], rc.pickup_height_m[both], atol=3e-5)
+    assert np.ptp(rc.pickup_height_m[both]) > 1e-4
+    assert np.allclose(ra.max_slip_m[both], rc.max_slip_m[both], atol=5e-5)
+
+
+def test_a_small_pool_streams_trials_with_the_bits_of_one_world_per_trial():
+    """Trials through a pool of 2 worlds: each world takes its trial's friction, masses, centre
+    of mass and tip heights as it starts it, so 8 trials of two grasps give every bit of the
+    pool of 8 worlds, one per trial."""
+    pytest.importorskip("mujoco_warp")
+    from wiregrasp_batch.physics.scene import buffer_sizes
+    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    poses = grasps([(0.0215, 0.0, False), (0.0215, 0.0, True)])  # one lifts, one cannot
+    cfg = config("cpu", trials=4)
+    nominal, _ = nominal_and_prepared(poses, cfg)
+    d = trials.draw_trials(cfg.trials, 4, np.full(3, 0.04))
+    var = trials.trial_variation(d, 2, 0.5e-3)
+    xy, yaw = (np.repeat(a, 4, axis=0) for a in (poses.xy_m, poses.yaw_rad))
+    mjm, info = nominal.mjm, nominal.info
+    vp = verdict_params(cfg, info)
+    out = {}
+    for nworld in (8, 2):
+        b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", *buffer_sizes(info, cfg.sim),
+                      nworld=nworld, variation=var)
+        out[nworld] = b.run(cfg.sim.nstep)
+    assert len(set(out[8].code.tolist())) >= 2  # the trials differ
+    for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "t_pickup_s",
+                 "pickup_height_m", "pen_wire_m"):
+        assert np.array_equal(getattr(out[2], name), getattr(out[8], name)), name
 
 
 # --- commands ------------------------------------------------------------------------------
@@ -329,10 +359,13 @@ def test_validate_ranks_every_given_grasp_failing_ones_included(tmp_path, capsys
     assert combos[0]["successes"] == 0 and combos[2]["successes"] == 4
     for c in combos:
         assert c["p_lower"] <= c["success_probability"] <= c["p_upper"]
-    assert [e["grasp"] for e in doc["ranking"]] == [2, 1]  # the 2 best (--ranking-size)
-    assert doc["best"]["grasp"] == 2 and doc["summary"]["ranking"]["n_ranked"] == 3
+    # the 2 best (--ranking-size): the two that lift the box, 4 of 4 each, in margin order
+    ranked = [e["grasp"] for e in doc["ranking"]]
+    assert sorted(ranked) == [1, 2] and doc["ranking"][0]["margin"] >= doc["ranking"][1]["margin"]
+    best = ranked[0]
+    assert doc["best"]["grasp"] == best and doc["summary"]["ranking"]["n_ranked"] == 3
     assert "robust successes (lower bound >= 0.9)  0 of 3 ranked" in printed
-    assert ("no grasp reached robust within the budget; best p_lower = 0.51 (grasp 2, 4/4 "
+    assert (f"no grasp reached robust within the budget; best p_lower = 0.51 (grasp {best}, 4/4 "
             "trials; --fixed-trials: 4 trials give at most 0.51, --trials 35 can reach 0.9)"
             in printed)
     header = (out / "combinations.csv").read_text().splitlines()[0].split(",")

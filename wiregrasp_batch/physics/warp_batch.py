@@ -24,7 +24,7 @@ from wiregrasp_batch.physics import lift_kernels as lift
 from wiregrasp_batch.physics import state
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
 from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
-from wiregrasp_batch.physics.variations import put_variation, tip_z
+from wiregrasp_batch.physics.variations import grasp_fields, put_variation, tip_z
 from wiregrasp_batch.physics.verdicts import VerdictParams, min_rise_m
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -180,7 +180,8 @@ class WarpBatch:
         Worlds of the pool (default: one per grasp).
     variation : variations.WorldVariation, optional
         Each grasp's friction, density, centre of mass and tip start heights (trials). The
-        model fields are per world, so a pool with a variation has one world per grasp.
+        model fields are per world: a world starting a grasp takes the grasp's (kernel
+        ``reset_rows``), so a pool of any size streams them.
 
     Attributes
     ----------
@@ -201,8 +202,6 @@ class WarpBatch:
         self.info, self.vp, self.retire = info, vp, retire
         self.ngrasp = ng = len(hook_xy)
         self.nworld = nw = max(1, min(nworld or ng, ng))
-        if variation is not None and nw != ng:
-            raise ValueError("per-grasp physics variations need one world per grasp")
         self.dt = float(mjm.opt.timestep)
         self.live = None
         self.steps_done = 0
@@ -210,8 +209,9 @@ class WarpBatch:
         self._graphs = {}  # (steps, nstep) -> graph of ``advance`` on Warp's CPU device
         with wp.ScopedDevice(device):
             self.m = device_model(mjm, deterministic)
-            if variation is not None:
-                put_variation(self.m, mjm, info, variation)
+            # per-grasp Model fields (trials): name -> (each grasp's row, each world's)
+            self.varied = ({} if variation is None else
+                           put_variation(self.m, grasp_fields(self.m, mjm, info, variation), nw))
             self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
             pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
             self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
@@ -230,9 +230,10 @@ class WarpBatch:
                         for kind, rows in state.start_values().items()}
             self.res["untrusted"] = wp.zeros(ng, dtype=int)
             self.progress = wp.array(np.array([nw, 0], np.int32))
+            self.bed_load = wp.zeros(nw, dtype=float)  # per world, each step (bed_load)
             self.counts = wp.zeros(len(Verdict), dtype=int)
             self.args = self._names(mjm, start)
-            lift.launch(lift.reset, nw, self.args)  # every world starts its grasp
+            self._reset()  # every world starts its grasp
         self.timings = {"allocate": time.perf_counter() - t0}
 
     def _names(self, mjm, start) -> dict:
@@ -243,15 +244,19 @@ class WarpBatch:
         info, d = self.info, self.d
         if start is None:
             qpos, qvel, warm, t0 = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv), 0.0
+            cvel = np.zeros((mjm.nbody, 6))
         else:
             qpos, qvel = start.qpos[0], start.qvel[0]
             warm, t0 = start.qacc_warmstart[0], float(start.time[0])
+            cvel = start.cvel[0]
         names = {
             "nq": int(mjm.nq), "nv": int(mjm.nv), "opt_timestep": self.dt,
             "part_qposadr": info.part_qposadr, "part_dofadr": info.part_dofadr,
             "hook_qposadr": info.hook_qposadr, "hook_dofadr": info.hook_dofadr,
             "hook_inertia_kg": info.hook_inertia_kg, "hook_weight_n": info.hook_weight_n,
-            "qfrc_applied": d.qfrc_applied,
+            "qfrc_applied": d.qfrc_applied, "powder_eq": info.powder_eq,
+            "eq_active": d.eq_active, "bed_load": self.bed_load,
+            "contact_efc_address": d.contact.efc_address, "efc_force": d.efc.force,
             "bed_geom": info.bed_geom, "time": d.time, "qpos": d.qpos, "qvel": d.qvel,
             "qacc_warmstart": d.qacc_warmstart, "mocap_pos": d.mocap_pos,
             "mocap_quat": d.mocap_quat, "overflow": d.overflow, "nacon": d.nacon,
@@ -264,6 +269,8 @@ class WarpBatch:
             "max_pen_m": 2.0 * info.wire_radius_m, "overflow_mask": overflow_mask(),
             "start_time": t0, "start_warmstart": _device_array(warm, "float"),
             "start_qpos": _device_array(qpos, "float"), "start_qvel": _device_array(qvel, "float"),
+            "nbody": int(mjm.nbody), "cvel": d.cvel,
+            "start_cvel": wp.array(np.asarray(cvel, np.float32), dtype=wp.spatial_vector),
         }
         names["start"] = lift.world({kind: _device_array(rows[:, None], kind)  # one world
                                      for kind, rows in state.start_values(start).items()})
@@ -296,7 +303,7 @@ class WarpBatch:
 
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
-        penetration and verdict kernels, then the pool's collect and reset."""
+        penetration, bed load and verdict kernels, then the pool's collect and reset."""
         names = {**self.args, **rule_args(self.vp, nstep), **self._collect_args(nstep)}
         nw = self.nworld
         for _ in range(n):
@@ -305,9 +312,19 @@ class WarpBatch:
                 lift.launch(lift.park_failed, nw, names)
             mjw.step(self.m, self.d)
             lift.launch(lift.max_penetration, self.d.naconmax, names)
+            lift.launch(lift.bed_load, self.d.naconmax, names)
             lift.launch(lift.judge_step, nw, names)
             lift.launch(lift.collect, nw, names)
-            lift.launch(lift.reset, nw, names)
+            self._reset(names)
+
+    def _reset(self, names=None) -> None:
+        """Start the grasps of the worlds marked to start one: their per-grasp Model fields
+        (trials), then kernel ``reset``."""
+        names = names or self.args
+        for rows, field in self.varied.values():
+            wp.launch(lift.RESET_ROWS[field.dtype], dim=(self.nworld, field.shape[1]),
+                      inputs=[self.slot, self.reset_flag, rows], outputs=[field])
+        lift.launch(lift.reset, self.nworld, names)
 
     def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0,
             on_steps=None) -> BatchResult:
@@ -403,7 +420,8 @@ class WarpBatch:
             return a.numpy()[worlds].astype(np.float64)
 
         return live_state(self.slot.numpy()[worlds].astype(np.int64), g(d.time), g(d.qpos),
-                          g(d.qvel), g(d.qacc_warmstart), self.world_state(worlds))
+                          g(d.qvel), g(d.qacc_warmstart),
+                          d.cvel.numpy()[worlds].astype(np.float64), self.world_state(worlds))
 
     def _read(self) -> BatchResult:
         """The per-grasp results, one copy to the host (their overflow bits kept for
