@@ -36,7 +36,10 @@ def _check_stages(seen, n, compiles: bool):
     last = {s: len(stages) - 1 - stages[::-1].index(s) for s in first}
     for a, b in zip(names[:-1], names[1:], strict=True):
         assert last[a] < first[b]
-    assert [(e.done, e.total) for e in seen if e.stage == "decompose"] == [(0, 1), (1, 1)]
+    dec = [e for e in seen if e.stage == "decompose"]
+    assert [(e.done, e.total) for e in dec] == [(0, 1)] * (len(dec) - 1) + [(1, 1)]
+    assert all(e.label for e in dec[1:])  # what it is doing, then how many pieces it gave
+    assert dec[-1].label.endswith(" pieces") or dec[-1].label.endswith("from the cache")
     compile_events = [(e.done, e.total) for e in seen if e.stage == "compile"]
     assert compile_events == ([(0, 1), (1, 1)] if compiles else [])
     val = [e for e in seen if e.stage == "validate"]

@@ -18,6 +18,7 @@ from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
 from wiregrasp_batch.planning.contour import KIND_NAMES
 from wiregrasp_batch.planning.hooks import yaw_quat
 from wiregrasp_batch.reporting import answer
+from wiregrasp_batch.reporting import colliders as collider_report
 from wiregrasp_batch.reporting.combinations import (
     TRIAL_COLUMNS,
     marginal_verdicts,
@@ -238,6 +239,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "ranking": ranking_summary(ranking, config.trials),
         "no_grasp_reason": None,
+        "collider": collider_report.collider_summary(prep),
     }
 
 
@@ -270,6 +272,7 @@ def no_grasp_summary(prep, wall_s: float, config, reason: str) -> dict:
         "decomposition_cached": None, "decomposition": None, "notes": [],
         "timings_s": {k: round(float(v), 4) for k, v in prep.timings_s.items()},
         "no_grasp_reason": reason, "ranking": None,
+        "collider": collider_report.collider_summary(prep),
     }
 
 
@@ -304,7 +307,8 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
     moved_by : planning.copies.PartMotion, optional
     figures_from : str, optional
     """
-    rows = [] if val is None else validation_rows(val, prep, ranking, config.sim)
+    rows = [] if val is None else collider_report.add_fields(
+        validation_rows(val, prep, ranking, config.sim), prep, val.poses)
     tp = config.trials
     best, no_best = answer.best_and_reason(val, rows, prep, ranking, config, summary)
     doc = {"schema_version": SCHEMA_VERSION, "versions": versions(),
@@ -313,7 +317,8 @@ def write_validation(out_dir, val, summary: dict, config, prep, part_path=None, 
            "placement": placement_of(prep.part, config.plan), "best": best, "no_best": no_best,
            "combinations": rows,
            "ranking": None if ranking is None else ranking_entries(
-               ranking, rows, tp.ranking_size, tp.robust_p_lower)}
+               ranking, rows, tp.ranking_size, tp.robust_p_lower),
+           "not_lifted": collider_report.not_lifted_rows(prep)}
     _write_csv(out_dir, rows)
     _remove(out_dir, (*ANSWER_FILES, FAILURE_PICTURE))
     if len(rows):
@@ -353,6 +358,7 @@ def _write_csv(out_dir, rows) -> None:
         w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
                     "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
                     "trusted", "marginal", "picked_up", "pickup_height_mm"] +
+                   list(collider_report.COLUMNS) +
                    [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                    list(TRIAL_COLUMNS))
         for row in rows:
@@ -363,6 +369,7 @@ def _write_csv(out_dir, rows) -> None:
                         row["max_penetration_mm"], row["trusted"], row["marginal"],
                         row["picked_up"],
                         "" if row["pickup_height_mm"] is None else row["pickup_height_mm"]] +
+                       ["" if row[c] is None else row[c] for c in collider_report.COLUMNS] +
                        [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
                        ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
 
