@@ -204,3 +204,41 @@ def test_collider_check_tabulates_a_box(tmp_path, capsys):
     table = (tmp_path / "c.md").read_text().splitlines()
     assert len(table) == 3 and table[2].startswith("| box.stl | as-is |")
     assert "1 -> 1" in table[2] and "none" not in capsys.readouterr().err
+
+
+def test_marginal_bands_counts_the_flips_each_band_holds(tmp_path):
+    """scripts/marginal_bands.py on two hand-made runs of three grasps: one flips between a
+    success at 9.6 degrees and a tilt that crept over the threshold at 3 degrees/s (held), one
+    between a success at 2 degrees and a tilt toppling at 400 degrees/s (held by no band of the
+    grid), one agrees."""
+    import json
+
+    mb = _script("marginal_bands")
+
+    def combo(i, verdict, tilt, spin=None):
+        return {"indices": [i, i + 1, i + 2, i + 3], "verdict": verdict, "max_tilt_deg": tilt,
+                "max_slip_mm": 0.1, "fail_spin_deg_s": spin, "fail_drop_mm_s": None,
+                "picked_up": True}
+
+    sim = {"tilt_threshold_deg": 10.0, "fall_threshold_mm": 5.0}
+    runs = {"default": [combo(0, "success", 9.6), combo(4, "success", 2.0),
+                        combo(8, "success", 1.0)],
+            "warp-cpu": [combo(0, "tilt", 10.01, 3.0), combo(4, "tilt", 10.2, 400.0),
+                         combo(8, "success", 1.0)]}
+    for name, combos in runs.items():
+        (tmp_path / "part.stl" / name).mkdir(parents=True)
+        (tmp_path / "part.stl" / name / "results.json").write_text(
+            json.dumps({"params": {"sim": sim}, "combinations": combos}))
+    mb.main([str(tmp_path), "--json", str(tmp_path / "b.json")])
+    rows = json.loads((tmp_path / "b.json").read_text())["rows"]
+
+    def row(tilt, spin):
+        return next(r for r in rows if r["tilt_deg"] == tilt and r["spin_deg_s"] == spin
+                    and r["slip_mm"] == 0.5 and r["drop_mm_s"] == 5.0)
+
+    assert all(r["grasps"] == 3 and r["flips"] == 2 for r in rows)
+    # the slow tilt (3 deg/s) is a marginal failure at every spin band of the grid
+    assert all(row(t, w)["flips_held"] == 1 and row(t, w)["flagged"] == 1
+               for t in (0.5, 1.0, 3.0) for w in (5.0, 60.0))
+    # the toppling flip is never held: it stays among the unflagged, which agree on half
+    assert row(3.0, 5.0)["equal_not_marginal"] == 0.5

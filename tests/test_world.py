@@ -121,7 +121,8 @@ def test_the_powder_holds_a_part_that_tips_on_a_bare_plate():
         live = backends.settle_once(mjm, info, two, vp, cfg.sim, "mujoco", None, notes)
         moved[bed] = (live, notes)
     live, notes = moved["plate"]
-    assert live is None and "moved up to" in notes[0]
+    assert live is None and notes[0].startswith("on the plate the part does not rest as placed")
+    assert "--orientation flat" in notes[0] and "every world settles on its own" in notes[0]
     live, notes = moved["powder"]
     assert live is not None and not notes
     q = live.qpos[0, 3:7]

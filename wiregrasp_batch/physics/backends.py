@@ -30,6 +30,9 @@ from wiregrasp_batch.physics.types import RESULT_FIELDS, BatchResult
 from wiregrasp_batch.physics.verdicts import count_verdicts
 
 MAX_BUFFER_RETRIES = 2  # reruns of an overflowing batch, each with doubled buffers
+# A part on a plate that moves more than this while settling (any point of it) does not rest as
+# placed: said in a note (a resting part moves micrometres: docs/performance.md, "Colliders").
+PLATE_REST_M = 0.1e-3
 MEMORY_BUDGET = 0.6  # fraction of the free device memory one batch may take
 # Bytes of warp's deterministic sort-reduce workspace per world and constraint row (one
 # launch in mujoco_warp's make_constraint): 16384 worlds x 144 rows asked for 3.05e9 bytes on
@@ -168,12 +171,18 @@ def settled_start(live, code: int, mjm, info, tip_gap_m: float, notes: list):
     qa = info.part_qposadr
     moved = displacement_bound_m(live.qpos[0, qa:qa + 7], mjm.qpos0[qa:qa + 7],
                                  part_radius_m(mjm.geom_pos[geoms], mjm.geom_rbound[geoms]))
-    if not settled_start_holds(moved, tip_gap_m):
+    holds = settled_start_holds(moved, tip_gap_m)
+    if not info.powder and moved > PLATE_REST_M:
+        notes.append(f"on the plate the part does not rest as placed: it moved up to "
+                     f"{moved * 1e3:.3g} mm while settling, and its tilt is measured from where "
+                     f"it came to rest (--orientation flat lays it on its largest stable face; "
+                     f"--bed powder holds it as printed)"
+                     + ("" if holds else "; every world settles on its own"))
+    elif not holds:
         notes.append(f"settling once: the part moved up to {moved * 1e3:.3g} mm while settling, "
                      f"over half the {tip_gap_m * 1e3:g} mm tip gap: every world settles on "
                      f"its own")
-        return None
-    return live
+    return live if holds else None
 
 
 def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, notes: list):

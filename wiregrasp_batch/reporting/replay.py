@@ -18,7 +18,6 @@ import os
 import tempfile
 
 import cv2
-import imageio_ffmpeg
 import mujoco
 import numpy as np
 import trimesh
@@ -179,6 +178,8 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
     tmp = tempfile.TemporaryDirectory(prefix=".wiregrasp-video-",
                                       dir=os.path.dirname(os.path.abspath(path)))
     encoded = os.path.join(tmp.name, "lift.mp4")  # then copied as files.write_atomic writes
+    import imageio_ffmpeg  # where a video is made: every other command runs without it
+
     writer = imageio_ffmpeg.write_frames(
         encoded, (width, height), fps=fps, codec="libx264", pix_fmt_in="rgb24",
         pix_fmt_out="yuv420p", quality=None, bitrate=None, macro_block_size=16,
@@ -208,6 +209,8 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
 
 def video_codec(path: str) -> str:
     """The codec of a video's first stream as ffmpeg names it ('h264', ...)."""
+    import imageio_ffmpeg
+
     reader = imageio_ffmpeg.read_frames(path)
     try:
         return str(next(reader)["codec"])
