@@ -89,11 +89,13 @@ def box_scene(backend, bed="powder"):
     return poses, cfg, mjm, info, verdict_params(cfg, info)
 
 
-def bed_load(pos, weight_n=1.0):
-    """A synthetic lift's bed load on the part, (k, n) N: ``weight_n`` while the part is at its
-    start height (within 1 um), 0 once it rose above it. ``pos`` (k, n, 3) m."""
+def loads(pos, weight_n=1.0):
+    """A synthetic lift's vertical loads on the part, (k, n, 2) N, the bed's and the hooks':
+    ``weight_n`` on the bed while the part is at its start height (within 1 um), on the hooks
+    once it rose above it. ``pos`` (k, n, 3) m."""
     z = np.asarray(pos)[..., 2]
-    return np.where(z - z[:, :1] < 1e-6, weight_n, 0.0)
+    on_bed = z - z[:, :1] < 1e-6
+    return np.stack([np.where(on_bed, weight_n, 0.0), np.where(on_bed, 0.0, weight_n)], axis=-1)
 
 
 def kernel_names(vp, nworld, nstep):
@@ -108,20 +110,22 @@ def kernel_names(vp, nworld, nstep):
     return {**rule_args(vp, nstep), "part_qposadr": 0, "part_dofadr": 0,
             "qpos": wp.zeros((nworld, 7), dtype=float), "qvel": wp.zeros((nworld, 6), dtype=float),
             "time": wp.zeros(nworld, dtype=float), "overflow": wp.zeros(nworld, dtype=int),
-            "bed_load": wp.zeros(nworld, dtype=float), "powder_eq": -1,
+            "bed_load": wp.zeros(nworld, dtype=float), "hook_load": wp.zeros(nworld, dtype=float),
+            "powder_eq": -1,
             "eq_active": wp.zeros((nworld, 1), dtype=bool),
             "world": lift.world(world_arrays(nworld))}
 
 
-def kernel_step(names, t, pos, quat, vel, bed, overflow=None):
+def kernel_step(names, t, pos, quat, vel, load, overflow=None):
     """One step of the verdict kernel (``judge_step``) from the part's state after it: t (k,)
-    s, pos (k, 3), quat (k, 4), vel (k, 6), the bed's load on it (k,) N."""
+    s, pos (k, 3), quat (k, 4), vel (k, 6), the bed's and the hooks' loads on it (k, 2) N."""
     from wiregrasp_batch.physics import lift_kernels as lift
 
     k = len(pos)
     names["qpos"].assign(np.concatenate([pos, quat], axis=1).astype(np.float32))
     names["qvel"].assign(np.asarray(vel, np.float32))
-    names["bed_load"].assign(np.asarray(bed, np.float32))
+    names["bed_load"].assign(np.asarray(load, np.float32)[:, 0].copy())
+    names["hook_load"].assign(np.asarray(load, np.float32)[:, 1].copy())
     names["time"].assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
     if overflow is not None:
         names["overflow"].assign(np.asarray(overflow, np.int32))

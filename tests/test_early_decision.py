@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import bed_load, kernel_names, kernel_step, world_state
+from helpers import kernel_names, loads, kernel_step, world_state
 
 from wiregrasp_batch.physics.state import NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker
@@ -65,7 +65,7 @@ def lifts(nstep=600, vp=VPE, seed=0):
 def track(vp, t, pos, quat, vel, bounds=None):
     tr = VerdictTracker(len(pos), vp, np.zeros(len(pos)))
     bounds = bounds or [0, len(t)]
-    bed = bed_load(pos)
+    bed = loads(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], None, bed[:, a:b])
     return tr
@@ -127,7 +127,7 @@ def kernel_run(vp, t, pos, quat, vel):
     wp = pytest.importorskip("warp")
 
     k, n = pos.shape[:2]
-    bed = bed_load(pos)
+    bed = loads(pos)
     with wp.ScopedDevice("cpu"):
         names = kernel_names(vp, k, n)
         after = []
@@ -590,7 +590,7 @@ def feed(tracker, bounds, t, pos, quat, vel):
     rise no longer fed (the backend would continue it elsewhere). Returns each world's jump
     step (-1: none)."""
     jumped = np.full(len(pos), -1)
-    bed = bed_load(pos)
+    bed = loads(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         live = np.flatnonzero(jumped < 0)
         tracker.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], None,

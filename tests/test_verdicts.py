@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import bed_load, kernel_names, kernel_step, world_state
+from helpers import kernel_names, loads, kernel_step, world_state
 
 from wiregrasp_batch.physics.state import NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker
@@ -60,9 +60,10 @@ def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
     quat = np.concatenate([np.cos(ang / 2)[..., None], np.sin(ang / 2)[..., None] * axis], 2)
     pen = np.abs(rng.normal(0, 3e-5, (nworld, nstep, 2)))
     pen[rng.random((nworld, nstep)) < 0.001] = np.nan
-    bed = bed_load(pos)
-    bed[rng.random(bed.shape) < 0.02] = 0.0  # kicks of a step or two: no pick-up
-    bed[6::7] = 1.0  # hooks that never get under the part
+    bed = loads(pos)
+    # kicks of a step or two (the part in the air, carried by nothing): no pick-up
+    bed[rng.random(bed.shape[:2]) < 0.02] = 0.0
+    bed[6::7] = (1.0, 0.0)  # hooks that never get under the part
     return t, pos, quat, vel, pen, bed
 
 
@@ -153,7 +154,7 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
     pos[4, :, 2] = 0.005  # never lifted
     pos[5] += rng.normal(0, 1e-5, pos[5].shape)
     pos[6, 250:, 2] += np.linspace(0, 0.03, nstep - 250)  # flies 30 mm up, slower than 20 m/s
-    return t, pos, quat, vel, bed_load(pos)
+    return t, pos, quat, vel, loads(pos)
 
 
 def test_verdict_kernel_matches_numpy_reference():
@@ -257,19 +258,22 @@ def test_the_hooks_rise_ramps_and_stops_at_the_lift_height(height_m, ramp_s):
         assert accel.max() == pytest.approx(v / dt)
 
 
-def test_a_kick_of_the_bed_load_is_no_pick_up():
-    """With ``pickup_steps`` 3, the bed's load dropping for two steps (a wire touching the
-    part as the hooks start) is no pick-up; its dropping for good is, on its third step, the
-    twin and the kernel agreeing."""
+def test_a_part_kicked_off_the_bed_is_no_pick_up():
+    """With ``pickup_steps`` 3: the bed's load dropping for two steps (a wire touching the
+    part) is no pick-up; the part in the air for longer, carried by neither the bed nor the
+    hooks (a tip's impact kicked it up), is none either; the hooks carrying it for good are,
+    on their third step."""
     nstep = 400
     t = (np.arange(nstep) + 1) * 0.0005
     pos = np.zeros((1, nstep, 3))
     quat = np.zeros((1, nstep, 4))
     quat[..., 0] = 1.0
     vel = np.zeros((1, nstep, 6))
-    bed = np.ones((1, nstep))
-    bed[0, 150:152] = 0.0
-    bed[0, 300:] = 0.05
+    bed = np.zeros((1, nstep, 2))
+    bed[0, :, 0] = 1.0
+    bed[0, 150:152, 0] = 0.0
+    bed[0, 180:200, 0] = 0.0  # 10 ms in the air
+    bed[0, 300:] = (0.05, 0.95)
     for tr in (StepwiseTracker(1, VP, np.zeros(1)), VerdictTracker(1, VP, np.zeros(1))):
         tr.update(t, pos, quat, vel, None, bed)
         assert tr.t_pickup[0] == t[302]

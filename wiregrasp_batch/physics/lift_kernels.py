@@ -461,38 +461,52 @@ def max_penetration(
 
 
 @wp.kernel
-def bed_load(
+def part_loads(
     # Model:
     bed_geom: int,
+    part_body: int,
+    geom_bodyid: wp.array(dtype=int),
     # Data in:
     nacon_in: wp.array(dtype=int),
     contact_geom_in: wp.array(dtype=wp.vec2i),
     contact_worldid_in: wp.array(dtype=int),
+    contact_frame_in: wp.array(dtype=wp.mat33),
+    contact_dim_in: wp.array(dtype=int),
     contact_efc_address_in: wp.array2d(dtype=int),
     efc_force_in: wp.array2d(dtype=float),
     # World state in:
     world_in: World,
-    # Out (per world, summed: kernel judge_step reads it and clears it for the next step):
+    # Out (per world, summed: kernel judge_step reads them and clears them for the next step):
     bed_load_out: wp.array(dtype=float),
+    hook_load_out: wp.array(dtype=float),
 ):
-    """The bed's load on the part per undecided world, N: the normal force of its contacts
-    with the bed (the first constraint row of an elliptic-cone contact; a contact in the gap,
-    not yet touching, has none), as MuJoCo C's netforce contact sensor ``scene.BED_LOAD_SENSOR``
-    gives it (the bed is a plane, its normal vertical). Launched after ``mjw.step``: the forces
-    of the step just taken."""
+    """The vertical forces on the part per undecided world, N: of its contacts with the bed
+    (``bed_load``) and with the hooks (``hook_load``, every other contact of the part): each
+    contact's force in its frame (elliptic cone: its constraint rows in order, normal first; a
+    contact in the gap, not yet touching, has none) turned into the world frame, on the part
+    (MuJoCo applies it to the contact's second geom, against its first), as MuJoCo C's
+    netforce contact sensors ``scene.BED_LOAD_SENSOR`` and ``scene.PART_LOAD_SENSOR`` give it.
+    Launched after ``mjw.step``: the forces of the step just taken."""
     conid = wp.tid()
     if conid >= nacon_in[0]:  # nacon counts past the buffer on overflow
         return
     worldid = contact_worldid_in[conid]
     if not _undecided(world_in, worldid):
         return
+    frame = contact_frame_in[conid]
+    fz = float(0.0)  # noqa: UP018 (a Warp variable the loop adds to, not a constant)
+    for j in range(wp.min(contact_dim_in[conid], 3)):  # normal, then the two tangents
+        adr = contact_efc_address_in[conid, j]
+        if adr < 0 or adr >= efc_force_in.shape[1]:
+            return
+        fz += efc_force_in[worldid, adr] * frame[j, 2]
     g = contact_geom_in[conid]
-    if g[0] != bed_geom and g[1] != bed_geom:
-        return
-    adr = contact_efc_address_in[conid, 0]
-    if adr < 0 or adr >= efc_force_in.shape[1]:
-        return
-    wp.atomic_add(bed_load_out, worldid, efc_force_in[worldid, adr])
+    if geom_bodyid[g[0]] == part_body:  # the part is the first geom: the force on it is opposite
+        fz = -fz
+    if g[0] == bed_geom or g[1] == bed_geom:
+        wp.atomic_add(bed_load_out, worldid, fz)
+    else:
+        wp.atomic_add(hook_load_out, worldid, fz)
 
 
 @wp.func
@@ -570,14 +584,16 @@ def judge_step(
     qvel_in: wp.array2d(dtype=float),
     overflow_in: wp.array(dtype=int),
     bed_load_in: wp.array(dtype=float),
+    hook_load_in: wp.array(dtype=float),
     # World state in:
     world_in: World,
     # Data out (a world jumping over its steady rise: its time and its part's height; the
-    # powder released at the pick-up; the bed's load cleared for the next step):
+    # powder released at the pick-up; the loads cleared for the next step):
     time_out: wp.array(dtype=float),
     qpos_out: wp.array2d(dtype=float),
     eq_active_out: wp.array2d(dtype=bool),
     bed_load_out: wp.array(dtype=float),
+    hook_load_out: wp.array(dtype=float),
     # World state out:
     world_out: World,
 ):
@@ -594,7 +610,9 @@ def judge_step(
     """
     worldid = wp.tid()
     bed = bed_load_in[worldid]
+    hooks = hook_load_in[worldid]
     bed_load_out[worldid] = 0.0
+    hook_load_out[worldid] = 0.0
     count = world_in.ints[STEP, worldid] + 1
     world_out.ints[STEP, worldid] = count
     if not _undecided(world_in, worldid):
@@ -620,7 +638,8 @@ def judge_step(
         height = world_in.floats[PICKUP_HEIGHT, worldid]
         if t_pickup < 0.0:
             run = 0
-            if bed <= (1.0 - pickup_share) * world_in.floats[REF_BED, worldid]:
+            ref_bed = world_in.floats[REF_BED, worldid]
+            if hooks >= pickup_share * ref_bed and bed <= (1.0 - pickup_share) * ref_bed:
                 run = world_in.ints[PICKUP_RUN, worldid] + 1
             world_out.ints[PICKUP_RUN, worldid] = run
             if run >= pickup_steps:

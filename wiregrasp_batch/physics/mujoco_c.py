@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from wiregrasp_batch.physics.drive import drive_state, hook_force, hook_state
-from wiregrasp_batch.physics.scene import BED_LOAD_SENSOR, PEN_SENSORS
+from wiregrasp_batch.physics.scene import BED_LOAD_SENSOR, PART_LOAD_SENSOR, PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
 from wiregrasp_batch.physics.variations import host_models, tip_z
@@ -106,16 +106,16 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     qpos = np.empty((1, nsettle, 7))
     qvel = np.empty((1, nsettle, 6))
     pen = np.empty((1, nsettle, 2))
-    bed = np.empty((1, nsettle))
+    load = np.empty((1, nsettle, 2))
     for s in range(nsettle):  # the hooks hold still while settling
         drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
-        pen[0, s], bed[0, s] = contact_readings(d.sensordata, sens)
+        pen[0, s], load[0, s] = contact_readings(d.sensordata, sens)
     tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
     if nsettle:
         tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen,
-                       bed)
+                       load)
     live = live_state(np.zeros(1, np.int64), np.full(1, d.time), d.qpos[None].copy(),
                       d.qvel[None].copy(), d.qacc_warmstart[None].copy(), d.cvel[None].copy(),
                       tracker.values())
@@ -248,9 +248,9 @@ def _chunk(c: _Ctx, t_start, traj, sd):
     """A rollout's steps as ``VerdictTracker.update`` takes them: times after each step, the
     part's position, orientation and velocity, the deepest contacts and the bed's load."""
     qa, da = c.qa, c.da
-    pen, bed = contact_readings(sd, c.sens)
+    pen, load = contact_readings(sd, c.sens)
     return (t_start + float(c.mjm.opt.timestep), traj[:, :, qa:qa + 3],
-            traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, bed)
+            traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, load)
 
 
 def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chunk,
@@ -332,10 +332,12 @@ def _last_qacc(traj, mjm, dt, prev):
 
 def contact_sensors(mjm):
     """sensordata addresses of the contact sensors: the penetration sensors
-    (scene.PEN_SENSORS: bed, 4 hooks), then the bed's load (its vertical component)."""
+    (scene.PEN_SENSORS: bed, 4 hooks), then the vertical components of the bed's and of all
+    contacts' net force."""
     try:
         pen = [mjm.sensor_adr[mjm.sensor(n).id] for n in PEN_SENSORS]
-        return np.array(pen + [mjm.sensor_adr[mjm.sensor(BED_LOAD_SENSOR).id] + 2])
+        return np.array(pen + [mjm.sensor_adr[mjm.sensor(n).id] + 2
+                               for n in (BED_LOAD_SENSOR, PART_LOAD_SENSOR)])
     except KeyError as e:
         raise ValueError("the scene has no contact sensors (build it with "
                          "scene.build_scene)") from e
@@ -343,6 +345,9 @@ def contact_sensors(mjm):
 
 def contact_readings(sd, adr):
     """From sensordata (..., nsensor): the deepest contact per step, (..., 2) m (-dist of the
-    bed sensor, and of the deepest hook), and the bed's load on the part, (...,) N."""
+    bed sensor, and of the deepest hook), and the vertical loads on the part, (..., 2) N: the
+    bed's and the hooks' (the netforce sensors give the force the part exerts: their
+    negative)."""
     pen = np.stack([-sd[..., adr[0]], -sd[..., adr[1:5]].min(axis=-1)], axis=-1)
-    return pen, np.abs(sd[..., adr[5]])
+    bed, every = -sd[..., adr[5]], -sd[..., adr[6]]
+    return pen, np.stack([bed, every - bed], axis=-1)

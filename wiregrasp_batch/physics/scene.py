@@ -62,6 +62,7 @@ PEN_SENSORS = ("pen_bed", "pen_hook0", "pen_hook1", "pen_hook2", "pen_hook3")
 # force of the bed on the part in the world frame, N (its z the bed's load on the part).
 CONTACT_SENSOR_NETFORCE = [1 << 1, 3, 1]
 BED_LOAD_SENSOR = "bed_load"
+PART_LOAD_SENSOR = "part_load"  # every contact of the part: the bed's and the hooks' together
 POWDER_EQ = "powder"
 # The powder carrier's mass as a share of the part's: it rides with the part while the weld
 # holds (the part 0.1 % heavier in z), touching nothing, and falls away once released. (Gravity
@@ -207,7 +208,8 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
         _add_powder(spec, pieces, scene, sim)
     # Contact sensors for the MuJoCo C backend (mujoco.rollout returns sensor data, not
     # contacts): the deepest contact of the part with the bed and with each hook (the
-    # penetration check), and the bed's load on the part (the pick-up). The Warp backends read
+    # penetration check), and the bed's and all contacts' net force on the part (the pick-up:
+    # the hooks' is their difference). The Warp backends read
     # the contacts themselves and switch sensors off.
     for name, reftype, ref in [("pen_bed", mujoco.mjtObj.mjOBJ_GEOM, "bed")] + [
             (f"pen_hook{h}", mujoco.mjtObj.mjOBJ_BODY, f"hook{h}") for h in range(4)]:
@@ -217,6 +219,9 @@ def build_spec(pieces, z_min_m: float, plan: PlanParams, scene: SceneParams, sim
     spec.add_sensor(name=BED_LOAD_SENSOR, type=mujoco.mjtSensor.mjSENS_CONTACT,
                     objtype=mujoco.mjtObj.mjOBJ_BODY, objname="part",
                     reftype=mujoco.mjtObj.mjOBJ_GEOM, refname="bed",
+                    intprm=CONTACT_SENSOR_NETFORCE)
+    spec.add_sensor(name=PART_LOAD_SENSOR, type=mujoco.mjtSensor.mjSENS_CONTACT,
+                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname="part",
                     intprm=CONTACT_SENSOR_NETFORCE)
     for g in spec.geoms:
         g.solref = solref

@@ -108,10 +108,10 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
     for s in range(nstep):
         drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
         mujoco.mj_step(mjm, d)
-        pen, bed = contact_readings(d.sensordata[None, None], sens)
+        pen, load = contact_readings(d.sensordata[None, None], sens)
         q = d.qpos[None, None]
         rule.update([(s + 1) * dt], q[..., qa:qa + 3], q[..., qa + 3:qa + 7],
-                    d.qvel[None, None, da:da + 6], pen, bed)
+                    d.qvel[None, None, da:da + 6], pen, load)
         if info.powder and rule.t_pickup[0] >= 0:
             d.eq_active[info.powder_eq] = 0
         if (s + 1) % every:

@@ -21,6 +21,7 @@ from wiregrasp_batch.physics.verdicts import (
     UNSTABLE,
     Tracker,
     VerdictParams,
+    carried,
     failure_speeds,
     may_open,
     rotation_angles,
@@ -34,23 +35,23 @@ class VerdictTracker(Tracker):
     """Streaming verdicts over chunks of steps, vectorised (the twin of
     ``verdicts.StepwiseTracker``; parameters and attributes as ``verdicts.Tracker``)."""
 
-    def update(self, times, pos, quat, vel, pen, bed, worlds=None) -> None:
+    def update(self, times, pos, quat, vel, pen, load, worlds=None) -> None:
         """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
         world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
         (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m or None: the step's deepest
         part-bed and part-wire penetration (kernel ``max_penetration``: counted up to and
-        including the step a world is decided in); bed (k, nstep) N: the bed's load on the
-        part at each step. ``worlds`` (k,) int: the tracker's worlds these rows are (default:
-        all, k = nworld); the others are left as they are. Every given world's ``step`` counts
-        the chunk's steps, decided or not.
+        including the step a world is decided in); load (k, nstep, 2) N: the vertical forces of
+        the bed and of the hooks on the part at each step. ``worlds`` (k,) int: the tracker's
+        worlds these rows are (default: all, k = nworld); the others are left as they are.
+        Every given world's ``step`` counts the chunk's steps, decided or not.
 
         Vectorised over the chunk's steps (the rules of ``verdicts.py``, the same bits as
         applying them one step at a time): the settling steps set the reference, then each
         world's first failing step decides it and bounds its metrics. The early success rule's
         windows run event by event (:class:`_Windows`), vectorised over the worlds.
         """
-        pos, times, worlds = self._begin(times, pos, bed, worlds)
-        bed = np.asarray(bed, np.float64)
+        pos, times, worlds = self._begin(times, pos, load, worlds)
+        load = np.asarray(load, np.float64)
         n = pos.shape[1]
         self.step[worlds] += n
         nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
@@ -59,10 +60,10 @@ class VerdictTracker(Tracker):
             for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
                 if sl.stop > sl.start:
                     self._segment(times[g, sl], pos[g, sl], quat[g, sl], vel[g, sl],
-                                  None if pen is None else pen[g, sl], bed[g, sl], settling,
+                                  None if pen is None else pen[g, sl], load[g, sl], settling,
                                   worlds[g], sl.start)
 
-    def _segment(self, times, pos, quat, vel, pen, bed, settling: bool, worlds,
+    def _segment(self, times, pos, quat, vel, pen, load, settling: bool, worlds,
                  offset) -> None:
         vp = self.vp
         n = pos.shape[1]
@@ -71,7 +72,7 @@ class VerdictTracker(Tracker):
         if len(r) == 0:
             return
         w = worlds[r]
-        times, pos, quat, vel, bed = times[r], pos[r], quat[r], vel[r], bed[r]
+        times, pos, quat, vel, load = times[r], pos[r], quat[r], vel[r], load[r]
         with np.errstate(invalid="ignore", over="ignore"):
             finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
                       & np.isfinite(vel).all(2))
@@ -84,7 +85,7 @@ class VerdictTracker(Tracker):
             fails = ~ok
         else:
             ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
-            picked, height, pick, run = self._pickup(w, rel, bed, ok)
+            picked, height, pick, run = self._pickup(w, rel, load, ok)
             base = ref_rel[:, None] - height  # rel at the pick-up (before it: the settled one)
             slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
             up = rel - base
@@ -128,7 +129,7 @@ class VerdictTracker(Tracker):
             self.ref_rel[w[has]] = rel[rows, lg][has]
             self.ref_z[w[has]] = z[rows, lg][has]
             self.ref_quat[w[has]] = quat[rows, lg][has]
-            self.ref_bed[w[has]] = bed[rows, lg][has]
+            self.ref_bed[w[has]] = load[rows, lg, 0][has]
             self.fail_speed[w[failed]] = 0.0
         else:
             self.max_slip[w] = np.maximum(self.max_slip[w],
@@ -163,15 +164,16 @@ class VerdictTracker(Tracker):
         self.finish[w[steady]] = Finish.STEADY
         self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
 
-    def _pickup(self, w, rel, bed, ok):
+    def _pickup(self, w, rel, load, ok):
         """The pick-up over a chunk after settling: per step (k, n) whether the world is
         picked up by then, the ``pickup_height`` the rules use then (0 before it) and the run
-        of steps with the bed's load light enough (``pickup_run``: from the last chunk's on);
+        of steps the tips carried the part (``pickup_run``: from the last chunk's on);
         per world the chunk step of a new pick-up (n if none: already picked up, or not in
         this chunk). A step with a bad state picks nothing up (it fails the world first)."""
         k, n = rel.shape
         before = self.t_pickup[w] >= 0
-        light = ok & (bed <= (1.0 - self.vp.pickup_share) * self.ref_bed[w, None])
+        light = ok & carried(load[..., 0], load[..., 1], self.ref_bed[w, None],
+                             self.vp.pickup_share)
         steps = np.arange(n)[None, :]
         heavy = np.maximum.accumulate(np.where(light, -1, steps), axis=1)  # last heavy step
         run = np.where(heavy >= 0, steps - heavy, self.pickup_run[w, None] + steps + 1)

@@ -3,11 +3,12 @@ specification applied one step at a time. Pure.
 
 Per world and step, after the part has settled (t > settle_s):
 
-* **pick-up**: the part counts as picked up at the step where the bed has carried no more than
-  ``1 - pickup_share`` of the load it carried at the end of settling for ``pickup_steps`` steps
-  in a row (the tips, and whatever else touches it, carry the rest: 90 % of its weight at the
-  defaults; the run, ``pickup_run``, lets a one-step kick not count); the bed's load is the
-  normal force of its contacts with the part, an input per step (``bed``). In powder
+* **pick-up**: the part counts as picked up at the step where, for ``pickup_steps`` steps in
+  a row, the hooks have carried at least ``pickup_share`` of the load the bed carried at the end
+  of settling (90 % of its weight at the defaults) and the bed no more than the rest (the run,
+  ``pickup_run``): the tips carry it. A part a tip's impact kicks off the bed is carried by
+  neither while it is in the air, and is not picked up. The loads are the vertical forces of the
+  part's contacts with the bed and with the hooks, an input per step (``load``). In powder
   (``scene.py``) the part is released there. ``pickup_height``: how far the wires closed in on
   the part before they carried it, ``ref_rel - rel`` then (the tip gap, plus the height of the
   underside above the tips' start where it is curved or chamfered).
@@ -136,7 +137,7 @@ class VerdictParams:
     pickup_share: float = 0.9
     """Share of the bed's load at the end of settling the tips take at the pick-up."""
     pickup_steps: int = 1
-    """Steps in a row the bed must carry no more than ``1 - pickup_share`` of it."""
+    """Steps in a row the hooks must carry ``pickup_share`` of it, and the bed the rest."""
     never_m: float = np.inf
     """The hooks' rise beyond which a part not yet picked up is a fall, m."""
     lift_ramp_s: float = 0.0
@@ -285,7 +286,8 @@ def _lean_yaw(w, ux, uy, uz):
 class Tracker(HostState):
     """What both verdict trackers keep: the per-world state (``state.FIELDS``, (nworld, ...)
     arrays; ``steady``: ``finish`` STEADY), the thresholds and the jumps of the last chunk.
-    Their ``update(times, pos, quat, vel, pen, bed, worlds=None)`` folds in a chunk of steps.
+    Their ``update(times, pos, quat, vel, pen, load, worlds=None)`` folds in a chunk of
+    steps.
 
     Parameters
     ----------
@@ -314,11 +316,12 @@ class Tracker(HostState):
         self.jump_by = np.zeros(nworld, np.int64)
         self.pickup_at = np.full(nworld, -1, np.int64)
 
-    def _begin(self, times, pos, bed, worlds):
+    def _begin(self, times, pos, load, worlds):
         """The start of ``update``: a chunk's times as (k, n) and its worlds (default all),
         their jumps and pick-ups of the last chunk cleared. Returns (pos, times, worlds)."""
-        if bed is None:
-            raise ValueError("the verdicts need the bed's load on the part at every step")
+        if load is None:
+            raise ValueError("the verdicts need the bed's and the hooks' load on the part at "
+                             "every step")
         pos = np.asarray(pos)
         times = np.broadcast_to(np.asarray(times, np.float64), pos.shape[:2])
         worlds = np.arange(len(self.code)) if worlds is None else np.asarray(worlds)
@@ -348,31 +351,32 @@ class StepwiseTracker(Tracker):
     rule's window takes the step (:meth:`_window`). Vectorised over the worlds only.
     """
 
-    def update(self, times, pos, quat, vel, pen, bed, worlds=None) -> None:
+    def update(self, times, pos, quat, vel, pen, load, worlds=None) -> None:
         """Fold in a chunk of steps: times (nstep,) or (k, nstep) s after each step, ascending
         (per world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
         (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m or None: the step's deepest
-        part-bed and part-wire penetration; bed (k, nstep) N: the bed's load on the part at the
-        step (the normal force of its contacts). ``worlds`` (k,) int: the worlds these rows are
+        part-bed and part-wire penetration; load (k, nstep, 2) N: the vertical forces of the
+        bed and of the hooks on the part at the step. ``worlds`` (k,) int: the worlds these rows are
         (default: all); the others are left as they are. Every given world's ``step`` counts
         the chunk's steps, decided or not (as the Warp kernel counts them)."""
-        pos, times, worlds = self._begin(times, pos, bed, worlds)
-        bed = np.asarray(bed)
+        pos, times, worlds = self._begin(times, pos, load, worlds)
+        load = np.asarray(load)
         for s in range(pos.shape[1]):
             self.step[worlds] += 1
             live = ~self.decided()[worlds] & (self.jump_at[worlds] < 0)
             picked = self.t_pickup[worlds] >= 0
             jumped, by = self._step(worlds[live], times[live, s], pos[live, s], quat[live, s],
                                     vel[live, s], None if pen is None else pen[live, s],
-                                    bed[live, s])
+                                    load[live, s])
             self.jump_at[jumped], self.jump_by[jumped] = s, by
             now = worlds[~picked & (self.t_pickup[worlds] >= 0)]
             self.pickup_at[now] = s
 
-    def _step(self, w, t, x, q, v, pen, bed):
+    def _step(self, w, t, x, q, v, pen, load):
         """One step of undecided worlds ``w``: time (k,), the part's position (k, 3),
         orientation (k, 4), velocity (k, 6), the step's penetration (k, 2) or None and the
-        bed's load (k,). Returns the worlds that jump and by how many steps."""
+        bed's and the hooks' loads (k, 2). Returns the worlds that jump and by how many
+        steps."""
         vp = self.vp
         if pen is not None:  # the contacts of every step a world enters undecided count
             self.pen_bed[w] = np.maximum(self.pen_bed[w], pen[:, 0])
@@ -382,22 +386,22 @@ class StepwiseTracker(Tracker):
             speed = np.linalg.norm(np.where(finite[:, None], v[:, :3], 0.0), axis=1)
         ok = finite & (speed <= vp.max_speed_m_s)
         self._fail(w[~ok], UNSTABLE, t[~ok], np.zeros((np.count_nonzero(~ok), 2)))
-        w, t, x, q, v, bed = (a[ok] for a in (w, t, x, q, v, bed))
+        w, t, x, q, v, load = (a[ok] for a in (w, t, x, q, v, load))
         rel = x[:, 2] - (self.wire_z0[w] + wire_rise(t, vp))  # height relative to the wires
         settling = t <= vp.settle_s
         ref = w[settling]  # the state at the end of settling is the reference
         self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref], self.ref_bed[ref] = (
-            rel[settling], x[settling, 2], q[settling], bed[settling])
+            rel[settling], x[settling, 2], q[settling], load[settling, 0])
         on = ~settling
-        return self._judge(w[on], t[on], x[on], q[on], v[on], rel[on], bed[on])
+        return self._judge(w[on], t[on], x[on], q[on], v[on], rel[on], load[on])
 
-    def _judge(self, w, t, x, q, v, rel, bed):
+    def _judge(self, w, t, x, q, v, rel, load):
         """The pick-up, the metrics and the failure rules of worlds ``w`` after settling, then
         the early success rule for those still undecided. Returns the worlds that jump and by
         how much."""
         vp = self.vp
         waiting = self.t_pickup[w] < 0
-        light = bed <= (1.0 - vp.pickup_share) * self.ref_bed[w]
+        light = carried(load[:, 0], load[:, 1], self.ref_bed[w], vp.pickup_share)
         self.pickup_run[w[waiting]] = np.where(light, self.pickup_run[w] + 1, 0)[waiting]
         new = waiting & (self.pickup_run[w] >= vp.pickup_steps)
         self.t_pickup[w[new]] = t[new]
@@ -478,6 +482,12 @@ class StepwiseTracker(Tracker):
         self.code[w] = code
         self.t_fail[w] = t
         self.fail_speed[w] = speeds
+
+
+def carried(bed, hooks, ref_bed, share):
+    """Whether the tips carry the part: the hooks' vertical load on it at least ``share`` of
+    its resting load ``ref_bed`` and the bed's no more than the rest (N, any shapes)."""
+    return (hooks >= share * ref_bed) & (bed <= (1.0 - share) * ref_bed)
 
 
 def failure_speeds(v, hook_speed):

@@ -232,7 +232,9 @@ class WarpBatch:
                         for kind, rows in state.start_values().items()}
             self.res["untrusted"] = wp.zeros(ng, dtype=int)
             self.progress = wp.array(np.array([nw, 0], np.int32))
-            self.bed_load = wp.zeros(nw, dtype=float)  # per world, each step (bed_load)
+            # per world, each step: the bed's and the hooks' vertical loads (part_loads)
+            self.bed_load = wp.zeros(nw, dtype=float)
+            self.hook_load = wp.zeros(nw, dtype=float)
             self.counts = wp.zeros(len(Verdict), dtype=int)
             self.args = self._names(mjm, start)
             self._reset()  # every world starts its grasp
@@ -257,7 +259,9 @@ class WarpBatch:
             "hook_qposadr": info.hook_qposadr, "hook_dofadr": info.hook_dofadr,
             "hook_inertia_kg": info.hook_inertia_kg, "hook_weight_n": info.hook_weight_n,
             "qfrc_applied": d.qfrc_applied, "powder_eq": info.powder_eq,
-            "eq_active": d.eq_active, "bed_load": self.bed_load,
+            "eq_active": d.eq_active, "bed_load": self.bed_load, "hook_load": self.hook_load,
+            "part_body": info.part_body, "geom_bodyid": self.m.geom_bodyid,
+            "contact_frame": d.contact.frame, "contact_dim": d.contact.dim,
             "contact_efc_address": d.contact.efc_address, "efc_force": d.efc.force,
             "bed_geom": info.bed_geom, "time": d.time, "qpos": d.qpos, "qvel": d.qvel,
             "qacc_warmstart": d.qacc_warmstart, "mocap_pos": d.mocap_pos,
@@ -305,7 +309,7 @@ class WarpBatch:
 
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
-        penetration, bed load and verdict kernels, then the pool's collect and reset."""
+        penetration, loads and verdict kernels, then the pool's collect and reset."""
         names = {**self.args, **rule_args(self.vp, nstep), **self._collect_args(nstep)}
         nw = self.nworld
         for _ in range(n):
@@ -314,7 +318,7 @@ class WarpBatch:
                 lift.launch(lift.park_failed, nw, names)
             mjw.step(self.m, self.d)
             lift.launch(lift.max_penetration, self.d.naconmax, names)
-            lift.launch(lift.bed_load, self.d.naconmax, names)
+            lift.launch(lift.part_loads, self.d.naconmax, names)
             lift.launch(lift.judge_step, nw, names)
             lift.launch(lift.collect, nw, names)
             self._reset(names)
