@@ -99,11 +99,14 @@ def lift_with_wire_solref(backend, solref):
 @pytest.mark.parametrize("backend", ["mujoco", "cpu"])
 def test_part_sunk_deeper_into_a_wire_than_it_is_thick_is_never_a_success(backend):
     """Wire contacts made soft (time constant 40 ms) let the part sink ~3 mm into the tips that
-    carry it level: without the penetration check it would rise with them and pass. It must be
-    untrusted, hence unstable; the grasp whose wires never touch the part stays a trusted fall."""
+    carry it level: without the penetration check it would rise with them and pass. It is
+    unstable at the step it sinks past the wire's thickness (untrusted, decided there, not
+    simulated on), before it rose a millimetre; the grasp whose wires never touch the part
+    stays a trusted fall."""
     res = lift_with_wire_solref(backend, (0.04, 1.0))
-    assert res.pen_wire_m[0] > 0.8e-3 and res.rise_m[0] > 0.015  # sunk in, yet carried up
+    assert 0.8e-3 < res.pen_wire_m[0] < 0.85e-3 and res.rise_m[0] < 1e-3  # decided as it sank
     assert res.untrusted[0] and res.code[0] == UNSTABLE and res.counts["success"] == 0
+    assert res.t_fail_s[0] < 0.2  # not at the lift's end
     assert res.code[2] == FALL and not res.untrusted[2]
 
 

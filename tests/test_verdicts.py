@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import kernel_names, loads, kernel_step, world_state
+from helpers import kernel_names, kernel_step, loads, world_state
 
 from wiregrasp_batch.physics.state import NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker

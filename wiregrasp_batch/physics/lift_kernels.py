@@ -570,6 +570,7 @@ def judge_step(
     pickup_share: float,
     pickup_steps: int,
     never_m: float,
+    max_pen_m: float,
     t_end_s: float,
     steady_steps: int,
     steady_window_s: float,
@@ -620,7 +621,8 @@ def judge_step(
     world_out.ints[OVERFLOW, worldid] = world_in.ints[OVERFLOW, worldid] | overflow_in[worldid]
     t = time_in[worldid]
     x, q, v, w = _part(qpos_in, qvel_in, worldid, part_qposadr, part_dofadr)
-    if not _trusted(x, q, v, w, max_speed_m_s):
+    deep = not (world_in.floats[PEN_WIRE, worldid] <= max_pen_m)  # this step's contacts counted
+    if deep or not _trusted(x, q, v, w, max_speed_m_s):
         _fail(worldid, UNSTABLE, t, wp.vec2(0.0), world_out)
         return
     ref_quat = world_in.vec4s[REF_QUAT, worldid]

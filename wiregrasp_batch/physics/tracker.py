@@ -78,11 +78,20 @@ class VerdictTracker(Tracker):
                       & np.isfinite(vel).all(2))
             speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
         ok = finite & (speed <= vp.max_speed_m_s)
+        # sunk deeper into a wire than a trusted lift may (the deepest so far, NaN sticking)
+        if pen is not None:
+            deepest = np.maximum.accumulate(np.concatenate(
+                [self.pen_wire[w, None], pen[r][..., 1]], axis=1), axis=1)[:, 1:]
+            with np.errstate(invalid="ignore"):
+                bad = ~ok | ~(deepest <= vp.max_pen_m)
+        else:
+            with np.errstate(invalid="ignore"):
+                bad = ~ok | ~(self.pen_wire[w, None] <= vp.max_pen_m)
         z = np.where(ok, pos[..., 2], 0.0)
         rel = z - (self.wire_z0[w, None] + wire_rise(times, vp))
         rows = np.arange(len(w))
         if settling:
-            fails = ~ok
+            fails = bad
         else:
             ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
             picked, height, pick, run = self._pickup(w, rel, load, ok)
@@ -95,7 +104,7 @@ class VerdictTracker(Tracker):
             thrown = ok & (up > vp.fall_m)
             fell = ok & ((slip > vp.fall_m) | never)
             tilted = ok & (ang > vp.tilt_rad)
-            fails = ~ok | thrown | fell | tilted
+            fails = bad | thrown | fell | tilted
         failed = fails.any(axis=1)
         first = np.where(failed, fails.argmax(axis=1), n)  # the failing step, n if none
         # the steps the early success rule decides, or jumps at (n if none)
@@ -113,7 +122,7 @@ class VerdictTracker(Tracker):
         stop = np.minimum(np.minimum(first, dec), jmp)  # the deciding step, n if none
         fi = np.minimum(stop, n - 1)
         # the last step judged good: the deciding one too, unless the state itself was bad
-        last = np.where(failed & ~ok[rows, fi], stop - 1, fi)
+        last = np.where(failed & bad[rows, fi], stop - 1, fi)
         upto = np.arange(n)[None, :] <= last[:, None]  # good steps up to the decision
         if pen is not None:  # every step the world entered undecided, the deciding one too
             seen = np.arange(n)[None, :] <= fi[:, None]
@@ -144,7 +153,7 @@ class VerdictTracker(Tracker):
             self.max_spin[w] = np.maximum(self.max_spin[w],
                                           np.where(upto, spin, -np.inf).max(axis=1))
             self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
-            code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
+            code = np.select([bad[rows, fi], thrown[rows, fi], fell[rows, fi]],
                              [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
             # the run as the world's last judged step left it (frozen from the pick-up on)
             waiting = self.t_pickup[w] < 0
@@ -156,7 +165,7 @@ class VerdictTracker(Tracker):
             self.t_pickup[w[got]] = times[rows[got], pick[got]]
             self.pickup_height[w[got]] = height[rows[got], pick[got]]
             self.pickup_at[w[got]] = pick[got] + offset
-            judged = failed & ok[rows, fi]  # a bad state fails at no speed
+            judged = failed & ~bad[rows, fi]  # a bad state fails at no speed
             self.fail_speed[w[judged]] = failure_speeds(
                 vel[rows[judged], fi[judged]], wire_speed(times[rows[judged], fi[judged]], vp))
         self.code[w[failed]] = code[failed]

@@ -80,6 +80,7 @@ def verdict_params(config: Config, info) -> VerdictParams:
                          max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
                          pickup_share=s.pickup_share, pickup_steps=s.pickup_steps,
                          never_m=info.part_height_m + slack + 2.0 * info.wire_radius_m + fall,
+                         max_pen_m=2.0 * info.wire_radius_m,
                          steady_steps=s.steady_steps,
                          steady_window_s=s.steady_steps * s.timestep_s,
                          steady_drift_m=s.steady_drift_mm * 1e-3,

@@ -20,7 +20,10 @@ Per world and step, after the part has settled (t > settle_s):
   still reach under it), **never picked up**.
 * **tilt**: the angle of R_current R_ref^T (``tilt_angle``) exceeds the threshold; R_ref is the
   settled orientation (in powder, the printed one).
-* **unstable**: NaN/Inf in the state, a speed above ``max_speed_m_s``, or the part thrown up:
+* **unstable**: NaN/Inf in the state, a speed above ``max_speed_m_s``, the part sunk into a wire
+  deeper than ``max_pen_m`` (the wire's thickness; decided at once, as a hook that starts inside
+  the part, e.g. a trial's displaced one, would otherwise be simulated to the lift's end), or the
+  part thrown up:
   ``rel`` more than ``fall_m`` *above* its value at the pick-up (before it: at the end of
   settling). Hooks rising at a steady speed can
   carry a part or drop it, never lift it faster than themselves, so that is energy the
@@ -140,6 +143,8 @@ class VerdictParams:
     """Steps in a row the hooks must carry ``pickup_share`` of it, and the bed the rest."""
     never_m: float = np.inf
     """The hooks' rise beyond which a part not yet picked up is a fall, m."""
+    max_pen_m: float = np.inf
+    """Deepest part-wire penetration of a trusted lift, m: deeper (or NaN), unstable at once."""
     lift_ramp_s: float = 0.0
     """The time the hooks take to speed up from rest to ``lift_speed_m_s`` and to brake from it
     to rest at the top, s (constant accelerations, each over ``lift_speed_m_s * lift_ramp_s /
@@ -384,7 +389,8 @@ class StepwiseTracker(Tracker):
         with np.errstate(invalid="ignore", over="ignore"):
             finite = np.isfinite(x).all(1) & np.isfinite(q).all(1) & np.isfinite(v).all(1)
             speed = np.linalg.norm(np.where(finite[:, None], v[:, :3], 0.0), axis=1)
-        ok = finite & (speed <= vp.max_speed_m_s)
+            shallow = self.pen_wire[w] <= vp.max_pen_m
+        ok = finite & (speed <= vp.max_speed_m_s) & shallow
         self._fail(w[~ok], UNSTABLE, t[~ok], np.zeros((np.count_nonzero(~ok), 2)))
         w, t, x, q, v, load = (a[ok] for a in (w, t, x, q, v, load))
         rel = x[:, 2] - (self.wire_z0[w] + wire_rise(t, vp))  # height relative to the wires
