@@ -19,18 +19,21 @@
 # verdicts equal).
 #
 # --cache-dir DIR: the decomposition cache to use (e.g. one carried to the machine).
+# --no-deterministic: leave out the --deterministic runs (the slowest: ~10x the default mode).
 set -euo pipefail
 
 BACKEND=cuda
 TINY=0
+DETERMINISTIC=1
 CACHE=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --backend) BACKEND="$2"; shift 2 ;;
     --tiny) TINY=1; shift ;;
+    --no-deterministic) DETERMINISTIC=0; shift ;;
     --cache-dir) CACHE=(--cache-dir "$2"); shift 2 ;;
     *) echo "error: scripts/gpu_verdicts.sh: unknown option $1 (--backend cuda|cpu, --tiny," \
-            "--cache-dir DIR)" >&2
+            "--no-deterministic, --cache-dir DIR)" >&2
        exit 2 ;;
   esac
 done
@@ -41,6 +44,9 @@ export PYTHONPATH="${PWD}${PYTHONPATH:+:$PYTHONPATH}"
 if [ "$BACKEND" = cuda ]; then
   VARIANTS=(default cuda cuda-again cuda-full-lift cuda-deterministic)
   PAIRS=(cuda:cuda-again cuda:cuda-full-lift cuda:cuda-deterministic)
+  if [ "$DETERMINISTIC" = 0 ]; then
+    VARIANTS=(default cuda cuda-again cuda-full-lift); PAIRS=(cuda:cuda-again cuda:cuda-full-lift)
+  fi
 else  # the same variants on Warp's CPU device (the script's own test)
   VARIANTS=(default warp-cpu)
   PAIRS=(warp-cpu:default)
@@ -65,6 +71,7 @@ tar -C "$OUT" -cJf "$OUT/verdicts.tar.xz" \
   $(cd "$OUT" && find verdicts -name results.json -o -name wall_s.txt)
 
 # --deterministic at a large pool, against the default mode on the same grasps
+[ "$DETERMINISTIC" = 0 ] && exit 0
 if [ "$TINY" = 1 ]; then DET=(--max-combinations 3 --lift-s 0.3 "${RUN[@]}"); PART="$OUT/box.stl"
 else DET=(--max-combinations "${DET_GRASPS:-8192}" --lift-s 2); PART=scenes/parts/trimesh__angle_block.STL; fi
 for mode in default deterministic; do

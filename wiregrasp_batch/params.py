@@ -360,9 +360,9 @@ class SimParams:
         Drop of the part relative to the mean wire height after the pick-up that counts as a
         fall, mm.
     pickup_share : float
-        Share of the part's resting weight the tips must carry for it to count as picked up:
-        the bed's load on it has fallen to ``1 - pickup_share`` of what it was at the end of
-        settling, and stayed there for ``pickup_hold_s``. Falls are measured from there; in
+        Share of the part's weight the tips must carry for it to count as picked up, while
+        the bed's load on it has fallen to ``1 - pickup_share`` of the weight, for
+        ``pickup_hold_s`` in a row. Falls are measured from there; in
         powder the part is released there.
     pickup_hold_s : float
         How long the bed's load must stay that low, s: a kick of a step or two (a wire
@@ -716,7 +716,9 @@ class TrialParams:
 # 8: the part rests in powder by default (held in its printed pose until the tips carry it;
 #    --bed plate: bare), falls measured from the pick-up and "never picked up", the pick-up's
 #    time and height, the failures' speeds and marginal verdicts per combination.
-RESULTS_VERSION = 8
+# 9: the pick-up measured against the part's weight (not the bed's load at the end of
+#    settling); deep wire penetration unstable at once.
+RESULTS_VERSION = 9
 
 
 @dataclass(frozen=True)

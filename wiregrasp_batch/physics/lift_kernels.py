@@ -53,7 +53,6 @@ PEN_WIRE = wp.constant(state.ROW["pen_wire"])
 PEN_BED = wp.constant(state.ROW["pen_bed"])
 REF_REL = wp.constant(state.ROW["ref_rel"])
 REF_Z = wp.constant(state.ROW["ref_z"])
-REF_BED = wp.constant(state.ROW["ref_bed"])
 T_PICKUP = wp.constant(state.ROW["t_pickup"])
 PICKUP_HEIGHT = wp.constant(state.ROW["pickup_height"])
 PICKUP_RUN = wp.constant(state.ROW["pickup_run"])
@@ -568,6 +567,7 @@ def judge_step(
     tilt_rad: float,
     max_speed_m_s: float,
     pickup_share: float,
+    rest_load_n: float,
     pickup_steps: int,
     never_m: float,
     max_pen_m: float,
@@ -634,14 +634,12 @@ def judge_step(
         world_out.floats[REF_REL, worldid] = rel
         world_out.floats[REF_Z, worldid] = x[2]
         world_out.vec4s[REF_QUAT, worldid] = q
-        world_out.floats[REF_BED, worldid] = bed
     else:
         t_pickup = world_in.floats[T_PICKUP, worldid]
         height = world_in.floats[PICKUP_HEIGHT, worldid]
         if t_pickup < 0.0:
             run = 0
-            ref_bed = world_in.floats[REF_BED, worldid]
-            if hooks >= pickup_share * ref_bed and bed <= (1.0 - pickup_share) * ref_bed:
+            if hooks >= pickup_share * rest_load_n and bed <= (1.0 - pickup_share) * rest_load_n:
                 run = world_in.ints[PICKUP_RUN, worldid] + 1
             world_out.ints[PICKUP_RUN, worldid] = run
             if run >= pickup_steps:

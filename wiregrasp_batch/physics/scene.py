@@ -104,6 +104,9 @@ class SceneInfo:
         Id of the powder's weld (equality ``POWDER_EQ``), -1 on a plate.
     part_height_m : float
         Height of the part's convex pieces, m.
+    rest_load_n : float
+        The bed's load under the part at rest, N: the part's weight and, in powder, the
+        carrier's (the weld hangs it on the part).
     """
 
     part_body: int
@@ -123,6 +126,7 @@ class SceneInfo:
     hook_weight_n: float = 0.0
     powder_eq: int = -1
     part_height_m: float = 0.0
+    rest_load_n: float = 0.0
 
     @property
     def powder(self) -> bool:
@@ -344,8 +348,21 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
                      hook_inertia_kg=float(mjm.dof_M0[vadr[0]]),
                      hook_weight_n=float(-mjm.opt.gravity[2]
                                          * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]),
-                     powder_eq=_equality_id(mjm, POWDER_EQ), part_height_m=part_height_m)
+                     powder_eq=_equality_id(mjm, POWDER_EQ), part_height_m=part_height_m,
+                     rest_load_n=_rest_load(mjm, part))
     return mjm, info
+
+
+def _rest_load(mjm, part: int) -> float:
+    """The bed's load under the part at rest, N: the weight of the part and of the powder's
+    carrier if there is one."""
+    import mujoco
+
+    mass = float(mjm.body_subtreemass[part])
+    carrier = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_BODY, "powder")
+    if carrier >= 0:
+        mass += float(mjm.body_mass[carrier])
+    return -float(mjm.opt.gravity[2]) * mass
 
 
 def _equality_id(mjm, name: str) -> int:

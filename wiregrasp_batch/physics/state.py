@@ -115,8 +115,6 @@ FIELDS = (
     Field("ref_rel", "float", from_start=True,
           doc="Height of the part relative to the wires at the end of settling, m."),
     Field("ref_z", "float", from_start=True, doc="The part's height at the end of settling, m."),
-    Field("ref_bed", "float", from_start=True,
-          doc="The bed's load on the part at the end of settling, N."),
     Field("ref_quat", "vec4", (1.0, 0.0, 0.0, 0.0), from_start=True,
           doc="The part's orientation at the end of settling (w, x, y, z)."),
     Field("overflow", "int", 0, from_start=True,

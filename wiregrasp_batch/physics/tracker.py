@@ -138,7 +138,6 @@ class VerdictTracker(Tracker):
             self.ref_rel[w[has]] = rel[rows, lg][has]
             self.ref_z[w[has]] = z[rows, lg][has]
             self.ref_quat[w[has]] = quat[rows, lg][has]
-            self.ref_bed[w[has]] = load[rows, lg, 0][has]
             self.fail_speed[w[failed]] = 0.0
         else:
             self.max_slip[w] = np.maximum(self.max_slip[w],
@@ -181,7 +180,7 @@ class VerdictTracker(Tracker):
         this chunk). A step with a bad state picks nothing up (it fails the world first)."""
         k, n = rel.shape
         before = self.t_pickup[w] >= 0
-        light = ok & carried(load[..., 0], load[..., 1], self.ref_bed[w, None],
+        light = ok & carried(load[..., 0], load[..., 1], self.vp.rest_load_n,
                              self.vp.pickup_share)
         steps = np.arange(n)[None, :]
         heavy = np.maximum.accumulate(np.where(light, -1, steps), axis=1)  # last heavy step

@@ -4,9 +4,9 @@ specification applied one step at a time. Pure.
 Per world and step, after the part has settled (t > settle_s):
 
 * **pick-up**: the part counts as picked up at the step where, for ``pickup_steps`` steps in
-  a row, the hooks have carried at least ``pickup_share`` of the load the bed carried at the end
-  of settling (90 % of its weight at the defaults) and the bed no more than the rest (the run,
-  ``pickup_run``): the tips carry it. A part a tip's impact kicks off the bed is carried by
+  a row, the hooks have carried at least ``pickup_share`` of the part's weight (``rest_load_n``,
+  what the bed carries at rest; 90 % at the defaults) and the bed no more than the rest (the
+  run, ``pickup_run``): the tips carry it. A part a tip's impact kicks off the bed is carried by
   neither while it is in the air, and is not picked up. The loads are the vertical forces of the
   part's contacts with the bed and with the hooks, an input per step (``load``). In powder
   (``scene.py``) the part is released there. ``pickup_height``: how far the wires closed in on
@@ -138,7 +138,11 @@ class VerdictParams:
     t_end_s: float = 0.0
     """End of the lift, s (for the early success rule's extrapolation)."""
     pickup_share: float = 0.9
-    """Share of the bed's load at the end of settling the tips take at the pick-up."""
+    """Share of ``rest_load_n`` the tips take at the pick-up."""
+    rest_load_n: float = 1.0
+    """The load the bed carries under the part at rest, N: its weight (in powder with the
+    carrier's). A known constant, not the bed's load measured at one step, which contacts
+    chattering in float32 (the GPU) can swell enough that the tips never carry the share."""
     pickup_steps: int = 1
     """Steps in a row the hooks must carry ``pickup_share`` of it, and the bed the rest."""
     never_m: float = np.inf
@@ -396,8 +400,8 @@ class StepwiseTracker(Tracker):
         rel = x[:, 2] - (self.wire_z0[w] + wire_rise(t, vp))  # height relative to the wires
         settling = t <= vp.settle_s
         ref = w[settling]  # the state at the end of settling is the reference
-        self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref], self.ref_bed[ref] = (
-            rel[settling], x[settling, 2], q[settling], load[settling, 0])
+        self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref] = (
+            rel[settling], x[settling, 2], q[settling])
         on = ~settling
         return self._judge(w[on], t[on], x[on], q[on], v[on], rel[on], load[on])
 
@@ -407,7 +411,7 @@ class StepwiseTracker(Tracker):
         how much."""
         vp = self.vp
         waiting = self.t_pickup[w] < 0
-        light = carried(load[:, 0], load[:, 1], self.ref_bed[w], vp.pickup_share)
+        light = carried(load[:, 0], load[:, 1], vp.rest_load_n, vp.pickup_share)
         self.pickup_run[w[waiting]] = np.where(light, self.pickup_run[w] + 1, 0)[waiting]
         new = waiting & (self.pickup_run[w] >= vp.pickup_steps)
         self.t_pickup[w[new]] = t[new]
@@ -490,10 +494,10 @@ class StepwiseTracker(Tracker):
         self.fail_speed[w] = speeds
 
 
-def carried(bed, hooks, ref_bed, share):
+def carried(bed, hooks, rest_load, share):
     """Whether the tips carry the part: the hooks' vertical load on it at least ``share`` of
-    its resting load ``ref_bed`` and the bed's no more than the rest (N, any shapes)."""
-    return (hooks >= share * ref_bed) & (bed <= (1.0 - share) * ref_bed)
+    its resting load ``rest_load`` and the bed's no more than the rest (N, any shapes)."""
+    return (hooks >= share * rest_load) & (bed <= (1.0 - share) * rest_load)
 
 
 def failure_speeds(v, hook_speed):
