@@ -466,7 +466,7 @@ class SimParams:
     tilt_threshold_deg: float = option(10.0, "rotation from the settled orientation that "
                                              "counts as a tilt, degrees")
     max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s")
-    marginal_tilt_deg: float = option(1.0, "a success whose tilt came this near the tilt "
+    marginal_tilt_deg: float = option(2.0, "a success whose tilt came this near the tilt "
                                            "threshold is marginal, degrees")
     marginal_slip_mm: float = option(1.0, "a success whose drop came this near the fall "
                                           "threshold is marginal, mm")
