@@ -58,6 +58,7 @@ PICKUP_HEIGHT = wp.constant(state.ROW["pickup_height"])
 PICKUP_RUN = wp.constant(state.ROW["pickup_run"])
 FAIL_SPEED = wp.constant(state.ROW["fail_speed"])
 WIRE_Z0 = wp.constant(state.ROW["wire_z0"])
+REST_LOAD = wp.constant(state.ROW["rest_load"])
 MAX_LEAN_YAW = wp.constant(state.ROW["max_lean_yaw"])
 MAX_SPIN = wp.constant(state.ROW["max_spin"])
 WIN_POS = wp.constant(state.ROW["win_pos"])
@@ -567,7 +568,6 @@ def judge_step(
     tilt_rad: float,
     max_speed_m_s: float,
     pickup_share: float,
-    rest_load_n: float,
     pickup_steps: int,
     never_m: float,
     max_pen_m: float,
@@ -639,7 +639,8 @@ def judge_step(
         height = world_in.floats[PICKUP_HEIGHT, worldid]
         if t_pickup < 0.0:
             run = 0
-            if hooks >= pickup_share * rest_load_n and bed <= (1.0 - pickup_share) * rest_load_n:
+            rest = world_in.floats[REST_LOAD, worldid]
+            if hooks >= pickup_share * rest and bed <= (1.0 - pickup_share) * rest:
                 run = world_in.ints[PICKUP_RUN, worldid] + 1
             world_out.ints[PICKUP_RUN, worldid] = run
             if run >= pickup_steps:
@@ -827,6 +828,7 @@ def reset(
     # Queue in (per grasp):
     queue_pos_in: wp.array2d(dtype=wp.vec3),
     queue_quat_in: wp.array2d(dtype=wp.quat),
+    queue_rest_load_in: wp.array(dtype=float),
     # Pool in/out:
     slot_in: wp.array(dtype=int),
     reset_in: wp.array(dtype=int),
@@ -846,9 +848,10 @@ def reset(
 ):
     """Start the grasp ``slot_in`` in every world marked by ``collect`` (``reset_in``): the
     part at the start state (positions, velocities, solver warm start, the bodies' com-based
-    velocities, time), held by the powder if the scene has it, the grasp's hook poses and mean
-    wire height, its state at its start rows (step count and verdict references: those of the
-    settled world, or of the model's initial state; the rest at their reset values),
+    velocities, time), held by the powder if the scene has it, the grasp's hook poses, mean
+    wire height and part's weight, its state at its start rows (step count and verdict
+    references: those of the settled world, or of the model's initial state; the rest at their
+    reset values),
     mujoco_warp's sticky overflow bits cleared."""
     worldid = wp.tid()
     if reset_in[worldid] == 0:
@@ -872,3 +875,4 @@ def reset(
     _copy(start_in, 0, world_out, worldid)
     world_out.floats[WIRE_Z0, worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
                                                 + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])
+    world_out.floats[REST_LOAD, worldid] = queue_rest_load_in[g]

@@ -27,7 +27,7 @@ from wiregrasp_batch.physics.drive import drive_state, hook_force, hook_state
 from wiregrasp_batch.physics.scene import BED_LOAD_SENSOR, PART_LOAD_SENSOR, PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
-from wiregrasp_batch.physics.variations import host_models, tip_z
+from wiregrasp_batch.physics.variations import host_models, rest_loads, tip_z
 from wiregrasp_batch.physics.verdicts import (
     VerdictParams,
     count_verdicts,
@@ -112,7 +112,7 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
         pen[0, s], load[0, s] = contact_readings(d.sensordata, sens)
-    tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
+    tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1), info.rest_load_n)
     if nsettle:
         tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen,
                        load)
@@ -265,7 +265,7 @@ def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chu
     pos0, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
     models, which = (None, None) if variation is None else host_models(mjm, info, variation)
     state = _initial_states(mjm, pos0, quat, dt, start)
-    tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
+    tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1), rest_loads(info, variation, nw))
     # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
     # step (mujoco.rollout otherwise starts every chunk cold).
     warm = np.zeros((nw, mjm.nv))

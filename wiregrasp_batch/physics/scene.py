@@ -107,6 +107,8 @@ class SceneInfo:
     rest_load_n : float
         The bed's load under the part at rest, N: the part's weight and, in powder, the
         carrier's (the weld hangs it on the part).
+    carrier_weight_n : float
+        The powder carrier's weight, N (0 on a plate).
     """
 
     part_body: int
@@ -127,6 +129,7 @@ class SceneInfo:
     powder_eq: int = -1
     part_height_m: float = 0.0
     rest_load_n: float = 0.0
+    carrier_weight_n: float = 0.0
 
     @property
     def powder(self) -> bool:
@@ -349,20 +352,21 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
                      hook_weight_n=float(-mjm.opt.gravity[2]
                                          * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]),
                      powder_eq=_equality_id(mjm, POWDER_EQ), part_height_m=part_height_m,
-                     rest_load_n=_rest_load(mjm, part))
+                     **_rest_loads(mjm, part))
     return mjm, info
 
 
-def _rest_load(mjm, part: int) -> float:
-    """The bed's load under the part at rest, N: the weight of the part and of the powder's
-    carrier if there is one."""
+def _rest_loads(mjm, part: int) -> dict:
+    """SceneInfo's ``rest_load_n`` and ``carrier_weight_n``: the bed's load under the part at
+    rest (the weight of the part and of the powder's carrier if there is one), the carrier's
+    weight, N."""
     import mujoco
 
-    mass = float(mjm.body_subtreemass[part])
+    g = -float(mjm.opt.gravity[2])
     carrier = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_BODY, "powder")
-    if carrier >= 0:
-        mass += float(mjm.body_mass[carrier])
-    return -float(mjm.opt.gravity[2]) * mass
+    carried = g * float(mjm.body_mass[carrier]) if carrier >= 0 else 0.0
+    return {"rest_load_n": g * float(mjm.body_subtreemass[part]) + carried,
+            "carrier_weight_n": carried}
 
 
 def _equality_id(mjm, name: str) -> int:

@@ -131,6 +131,9 @@ FIELDS = (
               "hooks (m/s) and angular speed (rad/s) in the window so far."),
     Field("wire_z0", "float", exported=False,
           doc="Mean height of the wires at the start, m (from the grasp's hooks)."),
+    Field("rest_load", "float", 1.0, exported=False,
+          doc="The bed's load under the part at rest, N: its weight (a trial's density), in "
+              "powder with the carrier's (variations.rest_loads); the pick-up's reference."),
 )
 """The per-world state, in row order within each kind."""
 

@@ -102,7 +102,7 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
         d.qpos[:], d.qvel[:] = start
     qa, da, ha, hv = info.part_qposadr, info.part_dofadr, info.hook_qposadr, info.hook_dofadr
     dt = float(mjm.opt.timestep)
-    rule = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
+    rule = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1), info.rest_load_n)
     sens = contact_sensors(mjm)
     rec = {k: [] for k in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts", "held")}
     for s in range(nstep):

@@ -180,7 +180,7 @@ class VerdictTracker(Tracker):
         this chunk). A step with a bad state picks nothing up (it fails the world first)."""
         k, n = rel.shape
         before = self.t_pickup[w] >= 0
-        light = ok & carried(load[..., 0], load[..., 1], self.vp.rest_load_n,
+        light = ok & carried(load[..., 0], load[..., 1], self.rest_load[w, None],
                              self.vp.pickup_share)
         steps = np.arange(n)[None, :]
         heavy = np.maximum.accumulate(np.where(light, -1, steps), axis=1)  # last heavy step

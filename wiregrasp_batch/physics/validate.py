@@ -79,7 +79,6 @@ def verdict_params(config: Config, info) -> VerdictParams:
                          tilt_rad=math.radians(s.tilt_threshold_deg),
                          max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
                          pickup_share=s.pickup_share, pickup_steps=s.pickup_steps,
-                         rest_load_n=info.rest_load_n,
                          never_m=info.part_height_m + slack + 2.0 * info.wire_radius_m + fall,
                          max_pen_m=2.0 * info.wire_radius_m,
                          steady_steps=s.steady_steps,

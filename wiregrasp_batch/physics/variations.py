@@ -69,6 +69,15 @@ def tip_z(info, variation: WorldVariation | None):
     return info.tip_z_m + np.asarray(variation.tip_dz_m, np.float64)
 
 
+def rest_loads(info, variation: WorldVariation | None, n: int) -> np.ndarray:
+    """(n,) float64: the bed's load under each world's part at rest, N (the pick-up's
+    reference): the part's weight, scaled by a trial's density, and the powder carrier's."""
+    if variation is None:
+        return np.full(n, info.rest_load_n)
+    part = info.rest_load_n - info.carrier_weight_n
+    return part * np.asarray(variation.density_scale, np.float64) + info.carrier_weight_n
+
+
 def model_keys(variation: WorldVariation) -> np.ndarray:
     """(n, 5) float64: the model parameters of each world (friction, density scale, centre of
     mass shift); worlds with equal rows share one model."""

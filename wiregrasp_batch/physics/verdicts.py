@@ -4,11 +4,14 @@ specification applied one step at a time. Pure.
 Per world and step, after the part has settled (t > settle_s):
 
 * **pick-up**: the part counts as picked up at the step where, for ``pickup_steps`` steps in
-  a row, the hooks have carried at least ``pickup_share`` of the part's weight (``rest_load_n``,
-  what the bed carries at rest; 90 % at the defaults) and the bed no more than the rest (the
-  run, ``pickup_run``): the tips carry it. A part a tip's impact kicks off the bed is carried by
-  neither while it is in the air, and is not picked up. The loads are the vertical forces of the
-  part's contacts with the bed and with the hooks, an input per step (``load``). In powder
+  a row, the hooks have carried at least ``pickup_share`` of the part's weight (``rest_load``,
+  per world: what the bed carries at rest; 90 % at the defaults) and the bed no more than the
+  rest (the run, ``pickup_run``): the tips carry it. The weight is known from the model (a
+  trial's density included), not the bed's load measured at one step, which contacts chattering
+  in float32 (the GPU) can swell enough that the tips never carry the share. A part a tip's
+  impact kicks off the bed is carried by neither while it is in the air, and is not picked up.
+  The loads are the vertical forces of the part's contacts with the bed and with the hooks, an
+  input per step (``load``). In powder
   (``scene.py``) the part is released there. ``pickup_height``: how far the wires closed in on
   the part before they carried it, ``ref_rel - rel`` then (the tip gap, plus the height of the
   underside above the tips' start where it is curved or chamfered).
@@ -138,11 +141,7 @@ class VerdictParams:
     t_end_s: float = 0.0
     """End of the lift, s (for the early success rule's extrapolation)."""
     pickup_share: float = 0.9
-    """Share of ``rest_load_n`` the tips take at the pick-up."""
-    rest_load_n: float = 1.0
-    """The load the bed carries under the part at rest, N: its weight (in powder with the
-    carrier's). A known constant, not the bed's load measured at one step, which contacts
-    chattering in float32 (the GPU) can swell enough that the tips never carry the share."""
+    """Share of the part's weight (the state's ``rest_load``) the tips take at the pick-up."""
     pickup_steps: int = 1
     """Steps in a row the hooks must carry ``pickup_share`` of it, and the bed the rest."""
     never_m: float = np.inf
@@ -304,6 +303,8 @@ class Tracker(HostState):
     vp : VerdictParams
     wire_z0 : (nworld,) float
         Mean wire height at the start, m.
+    rest_load : (nworld,) float or float
+        The bed's load under each world's part at rest, N (``variations.rest_loads``).
 
     Attributes
     ----------
@@ -317,10 +318,11 @@ class Tracker(HostState):
         chunk); in powder the backend releases it from the next step on.
     """
 
-    def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
+    def __init__(self, nworld: int, vp: VerdictParams, wire_z0, rest_load=1.0):
         super().__init__(nworld)
         self.vp = vp
         self.wire_z0[:] = wire_z0
+        self.rest_load[:] = rest_load
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
         self.pickup_at = np.full(nworld, -1, np.int64)
@@ -411,7 +413,7 @@ class StepwiseTracker(Tracker):
         how much."""
         vp = self.vp
         waiting = self.t_pickup[w] < 0
-        light = carried(load[:, 0], load[:, 1], vp.rest_load_n, vp.pickup_share)
+        light = carried(load[:, 0], load[:, 1], self.rest_load[w], vp.pickup_share)
         self.pickup_run[w[waiting]] = np.where(light, self.pickup_run[w] + 1, 0)[waiting]
         new = waiting & (self.pickup_run[w] >= vp.pickup_steps)
         self.t_pickup[w[new]] = t[new]

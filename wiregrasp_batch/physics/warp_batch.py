@@ -25,7 +25,7 @@ from wiregrasp_batch.physics import state
 from wiregrasp_batch.physics.backends import start_warp
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
 from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
-from wiregrasp_batch.physics.variations import grasp_fields, put_variation, tip_z
+from wiregrasp_batch.physics.variations import grasp_fields, put_variation, rest_loads, tip_z
 from wiregrasp_batch.physics.verdicts import VerdictParams, min_rise_m
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -218,6 +218,8 @@ class WarpBatch:
             pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
             self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
             self.queue_quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
+            self.queue_rest_load = wp.array(rest_loads(info, variation, ng).astype(np.float32),
+                                            dtype=float)
             # per world: the grasp it runs (-1: idle), whether to start it, its state (an
             # array per kind, world_<kind>: the kernels' World)
             self.slot = wp.array(np.arange(nw, dtype=np.int32))
@@ -269,6 +271,7 @@ class WarpBatch:
             "contact_dist": d.contact.dist, "contact_geom": d.contact.geom,
             "contact_worldid": d.contact.worldid, "slot": self.slot, "reset": self.reset_flag,
             "queue_pos": self.queue_pos, "queue_quat": self.queue_quat,
+            "queue_rest_load": self.queue_rest_load,
             "progress": self.progress, "counts": self.counts,
             "res_untrusted": self.res["untrusted"], "ngrasp": self.ngrasp,
             "retire": int(self.retire),
