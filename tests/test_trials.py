@@ -467,3 +467,25 @@ def test_the_pinwheel_grasp_holds_as_often_as_the_midpoint_grasp():
     rk = rank(prep, nominal, cfg, every=True)
     assert rk.scores.successes.tolist() == [8, 8] and rk.scores.trials.tolist() == [8, 8]
     assert np.degrees(rk.validation.result.max_yaw_rad).max() < 0.5  # not turned about z
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "cpu"])
+def test_a_trial_lighter_or_heavier_than_the_part_is_picked_up_at_its_own_weight(backend):
+    """The pick-up compares the tips' load with the world's own weight: a trial at half or 1.5
+    times the density is carried level like the nominal part, picked up at the same step
+    (measured against the nominal weight, the light one never hands the tips 90 % of it while
+    the hooks speed up at the default rate, and is 'never picked up')."""
+    from wiregrasp_batch.physics.variations import WorldVariation
+
+    if backend == "cpu":
+        pytest.importorskip("mujoco_warp")
+    poses = grasps([(0.0215, 0.0, False)] * 3)
+    var = WorldVariation(np.full(3, 0.8), np.array([0.5, 1.0, 1.5]), np.zeros((3, 3)),
+                         np.zeros((3, 4)))
+    cfg = Config(sim=SimParams(backend=backend, **{**SHORT, "lift_ramp_s": 0.1}))
+    part = box_part()
+    pieces = [(part.vertices, part.faces.astype(np.int32))]
+    res = validate_grasps(part, poses, cfg, pieces=pieces, variation=var).result
+    assert np.all(res.code == SUCCESS)
+    assert np.all(res.t_pickup_s > 0) and np.ptp(res.t_pickup_s) < 2e-3
+    assert np.all(res.max_slip_m < 1e-3)
