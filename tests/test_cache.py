@@ -123,3 +123,28 @@ def test_a_hostile_entry_is_noted_once_and_computed_again(tmp_path, caplog, monk
         else:  # computed again and cached in its place
             assert decompose_cached(v, f, 0.05, 64, 32, str(tmp_path))[1], name
             entry.unlink()
+
+
+def test_the_example_laid_flat_finds_its_shipped_decomposition(tmp_path, monkeypatch):
+    """The README's first run (examples/angle_block.stl laid flat, the defaults) does not wait
+    for CoACD: its pieces ship with the package (cache.SEEDS), pass the entry's checks and land
+    in the user's cache; a part shipped with none is decomposed."""
+    from wiregrasp_batch.params import Config, PlanParams
+    from wiregrasp_batch.physics import cache
+    from wiregrasp_batch.pipeline import body_part, whole_part
+
+    example = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                           "examples", "angle_block.stl")
+    config = Config(plan=PlanParams(orientation="flat"))
+    part = body_part(whole_part(example, config), config)
+
+    def no_coacd(*args, **kwargs):
+        raise AssertionError("CoACD ran")
+
+    monkeypatch.setattr(cache, "decompose_isolated", no_coacd)
+    info = {}
+    pieces, hit = cache.decompose_part(part, config.scene, str(tmp_path), info)
+    assert hit and len(pieces) == 32 and info["compute_s"] > 0
+    assert len(os.listdir(tmp_path / "coacd")) == 1  # copied into the cache
+    with pytest.raises(AssertionError, match="CoACD ran"):  # nothing shipped for a box
+        decompose_cached(*_box_mesh(), 0.05, 64, 32, str(tmp_path / "b"))

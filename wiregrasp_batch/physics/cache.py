@@ -69,6 +69,32 @@ def _entry_path(cache_dir: str, key: str) -> str:
     return os.path.join(cache_dir, "coacd", key + ".npz")
 
 
+SEEDS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "seeds")
+"""Decompositions shipped with the package (``seeds/coacd/<key>.npz``, as the cache stores
+them): the example's (``examples/angle_block.stl`` laid flat at the defaults), so that the
+README's first run does not wait a minute for CoACD. Read only; a hit is copied into the
+cache."""
+
+
+def _seeded(key: str, info: dict | None, bounds):
+    """The shipped pieces for ``key`` (:data:`SEEDS`), or None: none shipped, or not usable
+    (checked as a cache entry is)."""
+    path = os.path.join(SEEDS, "coacd", key + ".npz")
+    if not os.path.isfile(path):
+        return None
+    extra = {}
+    try:
+        with open(path, "rb") as f:
+            pieces = pieces_from_npz(f.read(), extra)
+        check_pieces(pieces, bounds)
+    except (EntryError, ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as e:
+        log.warning("the shipped decomposition %s: %s; computed instead", path, e)
+        return None
+    if info is not None:
+        info["compute_s"] = extra.get("compute_s")
+    return pieces, extra.get("compute_s")
+
+
 def read_entry(path: str) -> bytes | None:
     """The bytes of the cache entry ``path`` (None: there is none), read as a regular file.
 
@@ -208,6 +234,13 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
         pieces = None
     if pieces is not None:
         return pieces, True
+    seeded = _seeded(key, info, (v.min(axis=0), v.max(axis=0))) if store else None
+    if seeded is not None:
+        try:
+            save_pieces(cache_dir, key, *seeded)
+        except OSError as e:
+            log.warning("could not write the decomposition cache in %s (%s)", cache_dir, e)
+        return seeded[0], True
     t0 = time.perf_counter()
     pieces = decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces,
                                 on_progress=on_progress)
