@@ -517,12 +517,13 @@ esac
 
 
 def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
-    """scripts/gpu_bench.sh --tiny --backend cpu, its two steps run here (in this process, so
-    that no Python start-up or kernel load is paid twice): the correctness check (the box's
-    known grasps on Warp CPU equal MuJoCo C's, full lift and early rule) and the bench rows
-    of the early rule, --full-lift and MuJoCo C with the same rules, side by side with their
-    grasps/s and agreement. The script itself runs with a stand-in ``python``: it calls both,
-    runs the bench even when the check fails, and exits 1 then."""
+    """scripts/gpu_bench.sh --tiny --backend cpu, its three steps run here (in this process,
+    so that no Python start-up or kernel load is paid twice): the correctness check (the box's
+    known grasps on Warp CPU equal MuJoCo C's, full lift and early rule), the bench rows of the
+    early rule, --full-lift and MuJoCo C with the same rules, side by side with their grasps/s
+    and agreement, and the sweep row (two sweeps cold, the same two warm, their rates side by
+    side). The script itself runs with a stand-in ``python``: it calls all three, runs the
+    bench and the sweeps even when the check fails, and exits 1 then."""
     import importlib.util
     import json
     import os
@@ -548,10 +549,15 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
         assert p.returncode == status, p.stderr
         calls[status] = (tmp_path / f"calls{status}").read_text().splitlines()
         assert calls[status][0] == f"scripts/gpu_check.py cpu {out}"
-        assert calls[status][-1].startswith("-m wiregrasp_batch bench ")  # the check failing
+        # the check failing, the bench and the sweeps still run
+        assert [c.split()[2] for c in calls[status] if c.startswith("-m ")] == [
+            "bench", "sweep", "sweep", "sweep", "sweep"]
+        assert calls[status][-1] == f"scripts/sweep_rate.py {out}/sweep"
     assert (tmp_path / "out0" / "box.stl").exists()
-    # --check-only: the check alone, its status; bench options after --: passed on to bench
-    for args, status, n in ((["--check-only"], 1, 1), (["--", "--rule-combinations", "9"], 0, 2)):
+    # --check-only: the check alone, its status; bench options after --: passed on to bench;
+    # --sweep-only: the sweep row alone (4 sweeps, their rates)
+    for args, status, n in ((["--check-only"], 1, 1), (["--sweep-only"], 0, 5),
+                            (["--", "--rule-combinations", "9"], 0, 7)):
         out = tmp_path / f"extra{n}"
         env = {**os.environ, "OUT": str(out), "CALLS": str(out) + ".calls",
                "CHECK_STATUS": str(status), "REAL_PYTHON": sys.executable,
@@ -560,9 +566,17 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
                            env=env, capture_output=True, text=True, timeout=120)
         assert p.returncode == status, p.stderr
         got = open(str(out) + ".calls").read().splitlines()
-        assert len(got) == n and got[0] == f"scripts/gpu_check.py cpu {out}"
-    assert got[-1].startswith("-m wiregrasp_batch bench ")
-    assert got[-1].endswith(f"--rule-combinations 9 --out {out}/bench")
+        assert len(got) == n and (got[0] == f"scripts/gpu_check.py cpu {out}") == (n != 5)
+    assert got[1].startswith("-m wiregrasp_batch bench ")
+    assert got[1].endswith(f"--rule-combinations 9 --out {out}/bench")
+    # the sweep row at the defaults: the shipped parts and angle_block flat, cold then warm,
+    # all four on one cache
+    sweeps = [c.split() for c in got[2:6]]
+    assert [c[3] for c in sweeps] == ["scenes/parts", "scenes/parts/trimesh__angle_block.STL"] * 2
+    assert [c[c.index("--out") + 1] for c in sweeps] == [
+        f"{out}/sweep/{p}/{c}" for p in ("cold", "warm") for c in ("parts", "angle_block_flat")]
+    assert {c[c.index("--cache-dir") + 1] for c in sweeps} == {f"{out}/sweep/cache"}
+    assert all(("--orientation" in c) == ("angle_block_flat" in c[5]) for c in sweeps)
 
     spec = importlib.util.spec_from_file_location("gpu_check", os.path.join(
         root, "scripts", "gpu_check.py"))
@@ -572,7 +586,8 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
     check = json.loads((tmp_path / "out0" / "check.json").read_text())
     assert check["ok"] and set(check["lifts"]) == {"full lift", "early rule"}
     assert check["lifts"]["early rule"]["t_decided_s"][0] < 0.9  # decided before the end
-    code, _, err = run_cli(capsys, *calls[0][-1].split()[2:])  # the bench as the script runs it
+    bench_call = next(c for c in calls[0] if c.startswith("-m wiregrasp_batch bench "))
+    code, _, err = run_cli(capsys, *bench_call.split()[2:])  # the bench as the script runs it
     assert code == 0, err
     doc = json.loads((tmp_path / "out0" / "bench" / "bench.json").read_text())
     rules = doc["parts"][0]["end_to_end_rules"]
@@ -583,6 +598,29 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
     assert rules["full_lift"]["early_successes_failing"] == 0
     assert all(r["grasps_per_s"] > 0 for r in rules.values())
     assert "--full-lift" in (tmp_path / "out0" / "bench" / "bench.md").read_text()
+
+    # the sweep row as the script runs it, then its rates side by side
+    spec = importlib.util.spec_from_file_location("sweep_rate", os.path.join(
+        root, "scripts", "sweep_rate.py"))
+    sweep_rate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep_rate)
+    for call in calls[0]:
+        if call.startswith("-m wiregrasp_batch sweep "):
+            code, _, err = run_cli(capsys, *call.split()[2:])
+            assert code == 0, err
+    sw = tmp_path / "out0" / "sweep"
+    assert sweep_rate.main([str(sw)]) == 0
+    table = capsys.readouterr().out
+    doc = json.loads((sw / "sweep_rate.json").read_text())
+    assert doc["missing"] == [] and set(doc["phases"]) == {"cold", "warm"}
+    for phase in doc["phases"].values():
+        assert set(phase["configs"]) == {"parts", "angle_block_flat"}
+        assert phase["total"]["parts_done"] == 2 and phase["total"]["grasps"] == 8
+        assert 0 < phase["total"]["validating_share"] <= phase["total"]["busy_share"] <= 1
+        assert phase["total"]["parts_per_hour"] > 0 and phase["total"]["grasps_per_s"] > 0
+    assert "| warm | total | 2 |" in table
+    assert sweep_rate.main([str(tmp_path / "out1" / "sweep")]) == 1  # recorded, never run
+    capsys.readouterr()
 
 
 def feed(tracker, bounds, t, pos, quat, vel):

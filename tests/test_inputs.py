@@ -93,6 +93,7 @@ BAD_PARAMETERS = [
                                                   "1000, got 0"),
     ("run", ["--timestep-s", "0.5"], "part", "--timestep-s must be between 1e-05 and 0.02, "
                                              "got 0.5"),
+    ("sweep", ["--ahead", "-1"], "out", "--ahead must be between 0 and 256, got -1"),
     ("bench", ["--sizes", "0"], "out", "--sizes must be between 1 and 4194304, got 0"),
     ("bench", ["--nstep", "1"], "out", "--nstep must be between 2 and 10000000, got 1"),
     ("bench", ["--lift-s", "0.2"], "out",  # refused before any row is measured

@@ -233,6 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--retry-errors", action="store_true", help="retry parts that failed")
     sw.add_argument("--workers", type=int, default=None,
                     help="CPU workers planning/decomposing ahead (default: cores - 1)")
+    sw.add_argument("--ahead", type=int, default=None,
+                    help="prepared parts that may wait for the validation, each held in "
+                         "memory (default: --workers; 0: no part is prepared while one is "
+                         "validated; local sweeps)")
     sw.add_argument("--ray", default=None, metavar="auto|ADDRESS",
                     help="run each part as a Ray task (one GPU each where GPUs exist)")
     sw.add_argument("--quiet", action="store_true",

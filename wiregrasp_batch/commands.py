@@ -506,13 +506,15 @@ def cmd_sweep(a, config: Config) -> int:
     """Sweep the inputs into OUT/results.sqlite; print a line per part computed."""
     if a.workers is not None:
         check_range("--workers", a.workers, 1, 256)
+    if a.ahead is not None:
+        check_range("--ahead", a.ahead, 0, 256)
     if a.ray is not None:
         check_ray_address(a.ray)  # before OUT is made: Ray would wait minutes
     check_out_dir(a.out)
     display = ProgressDisplay(a.quiet)
     try:
         res = run_sweep(a.inputs, a.out, config, a.cache_dir, a.workers, a.retry_errors, a.ray,
-                        progress=display, wait=a.wait)
+                        progress=display, wait=a.wait, ahead=a.ahead)
     except FileNotFoundError as e:
         raise InputError(str(e), "no such file or folder") from None
     finally:

@@ -1,8 +1,11 @@
 """Overnight sweeps: many STL files, resumable, isolated, pipelined.
 
 The driver process alone writes SQLite (``store.py``), one transaction per part. CPU workers
-(local processes, or Ray tasks: ``pool.py``) plan and decompose the next parts while the driver
-validates the current one on the GPU (or Warp's CPU device). A failure in one part becomes that
+(local processes: ``pool.run_local``) plan and decompose the next parts while the driver
+validates one after the other on the GPU (or the CPU's cores), taking the parts in the order
+they became ready; on Ray (``pool.run_ray``) CPU tasks prepare and GPU tasks validate. Each
+part's results are written and stored as it finishes, and the sweep's rate (``rate.py``) goes to
+``OUT/sweep.json`` with them. A failure in one part becomes that
 part's error row; the sweep goes on. Rerunning the same command skips parts already done with
 the same parameters (content sha256 + params hash). A file of several bodies gives one part per
 body (``jobs.py``); a part without a valid quadruple is done, with no combination and the
@@ -21,10 +24,12 @@ before it reads any input.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import json
 import logging
 import os
+import time
 
 from wiregrasp_batch.errors import InputError, OutputError
 from wiregrasp_batch.files import as_text, open_lock
@@ -33,6 +38,7 @@ from wiregrasp_batch.progress import emit
 from wiregrasp_batch.sweep import pool, tasks
 from wiregrasp_batch.sweep.inputs import find_stl_files
 from wiregrasp_batch.sweep.jobs import MAX_CHANGES, Job, Work, path_key
+from wiregrasp_batch.sweep.rate import SweepRate
 from wiregrasp_batch.sweep.rows import PartRow, SweepResult
 from wiregrasp_batch.sweep.store import Store
 
@@ -84,7 +90,7 @@ def sweep_lock(out: str, wait: bool = False):
 
 def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | None = None,
               retry_errors: bool = False, ray_address: str | None = None,
-              progress=None, wait: bool = False) -> SweepResult:
+              progress=None, wait: bool = False, ahead: int | None = None) -> SweepResult:
     """Run a sweep of the STL files under ``inputs`` (folders or globs) into ``out``.
 
     ``progress``: told after each part ('part' events of ``wiregrasp_batch.progress``); each
@@ -92,7 +98,10 @@ def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | N
     no STL file found, nothing is made, not even OUT), then holds ``out``'s lock throughout
     (:func:`sweep_lock`; ``wait``: wait for it) and checks the store before reading any input.
     The result's ``failed`` counts every part that did not finish in this run, files that
-    could not be read included.
+    could not be read included; its ``rate`` is ``OUT/sweep.json``'s document (``rate.py``),
+    written after every part and at the end. ``workers``: local processes preparing parts
+    (default: the cores less one); ``ahead``: prepared parts that may wait for the validation
+    (default: ``workers``; 0: none is prepared while one is validated; ``pool.run_local``).
 
     Raises
     ------
@@ -110,42 +119,58 @@ def run_sweep(inputs, out: str, config: Config, cache_dir=None, workers: int | N
         store = Store(os.path.join(out, "results.sqlite"))
         try:
             work = Work(store, config, os.path.abspath(out), retry_errors)
+            rate = SweepRate(out, work.params_hash)
             for path, problem in files:
                 work.add_file(path, problem)
-            sink = _Sink(work, cache_dir, progress)
-            sink.run(ray_address, workers)
+            rate.skipped = work.skipped
+            sink = _Sink(work, cache_dir, progress, rate)
+            sink.run(ray_address, workers, ahead)
             return SweepResult(files=len(files), rows=tuple(sink.rows), skipped=work.skipped,
-                               skipped_errors=work.skipped_errors)
+                               skipped_errors=work.skipped_errors,
+                               rate=rate.write(finished=True))
         finally:
             store.close()
 
 
 class _Sink:
     """Where the sweep's outcomes go: each part's row into the store, the rows of this run,
-    the progress; and the parts of a file that changed, found again."""
+    its rate, the progress; and the parts of a file that changed, found again."""
 
-    def __init__(self, work: Work, cache_dir, progress):
-        self.work, self.cache_dir, self.progress = work, cache_dir, progress
+    def __init__(self, work: Work, cache_dir, progress, rate: SweepRate):
+        self.work, self.cache_dir, self.progress, self.rate = work, cache_dir, progress, rate
         self.rows = []
         self.total = len(work.jobs) + len(work.failed)  # grows when a file changed
 
-    def run(self, ray_address, workers) -> None:
+    def run(self, ray_address, workers, ahead=None) -> None:
         """Record the rows of the files that failed already, then compute every job."""
         emit(self.progress, "part", 0, self.total)
         for row in self.work.failed:
             self.record(row)
         w = self.work
         if ray_address is not None:
-            pool.run_ray(w.jobs, lambda job: (tasks.run_part_remote, (
-                job, w.config, self.cache_dir, w.params_hash)), self.finished, self.record_error,
-                ray_address)
+            self.rate.where = "ray"
+            self.rate.workers, self.rate.validators = pool.run_ray(
+                w.jobs, lambda job: (tasks.prepare_remote, self._prepare_args(job)),
+                lambda job, ready: (tasks.finish_part, (job, ready, w.config, w.params_hash,
+                                                        self.cache_dir)),
+                self.prepared, self.finished, self.record_error, ray_address)
         else:
-            pool.run_local(w.jobs, lambda job: (tasks.prepare_part, (
-                job.path, w.config, self.cache_dir, job.out_dir, job.part, job.sha256)),
-                self.prepared, self.lost, workers)
+            self.rate.workers = workers or pool.default_workers()
+            self.rate.ahead = pool.default_ahead(self.rate.workers) if ahead is None else ahead
+            nice = pool.WORKER_NICE if tasks.validates_on_gpu(w.config) else 0
+            pool.run_local(w.jobs, lambda job: (tasks.prepare_part, self._prepare_args(job)),
+                           self.prepared, self.lost, self.rate.workers, self.rate.ahead,
+                           nice=nice,
+                           on_start=lambda: tasks.start_validation(w.config) if w.jobs else None)
 
-    def record(self, row: PartRow, combos=()) -> None:
-        """Store ``row`` (and its combinations) and tell the progress."""
+    def _prepare_args(self, job: Job) -> tuple:
+        w = self.work
+        return job.path, w.config, self.cache_dir, job.out_dir, job.part, job.sha256
+
+    def record(self, row: PartRow, combos=(), cost=None, since: float | None = None) -> None:
+        """Store ``row`` (and its combinations), add it to the rate (``cost``: what it cost,
+        ``rate.PartCost``; ``since``: when the driver took the part, its validating worker's
+        seconds then counted from there to the row stored) and tell the progress."""
         # stored relative to OUT, so that OUT can move and ``report OUT`` works from anywhere
         row = row.replace(out_dir=os.path.relpath(row.out_dir, self.work.out)
                           if row.out_dir else None)
@@ -159,23 +184,30 @@ class _Sink:
         stale = [] if row.sha256 == key else [(key, row.params_hash)]
         self.work.store.write_part(row.to_dict(), combos, replaces=stale)
         self.rows.append(row.replace(copies=job.copies if job is not None else 1))
+        if cost is not None and since is not None:
+            cost = dataclasses.replace(cost, busy_s=time.perf_counter() - since)
+        self.rate.add(row.status, cost)
+        self.rate.write()
         log.info("[%d/%d] %s: %s", len(self.rows), self.total, row.name, row.outcome())
         emit(self.progress, "part", len(self.rows), self.total,
              label=as_text(os.path.basename(row.path)))
 
     def prepared(self, job: Job, ready) -> list:
-        """A worker's answer (``tasks.Ready``): the part finished and recorded. Returns the
-        jobs of its file found again, where it changed."""
-        return self.finished(job, tasks.finish_part(job, ready, self.work.config,
-                                                    self.work.params_hash, self.cache_dir))
+        """A worker's answer (``tasks.Ready``): the part finished here and recorded, the
+        driver's seconds on it its validating worker's. Returns the jobs of its file found
+        again, where it changed."""
+        t0 = time.perf_counter()
+        done = tasks.finish_part(job, ready, self.work.config, self.work.params_hash,
+                                 self.cache_dir)
+        return self.finished(job, done, t0)
 
-    def finished(self, job: Job, result) -> list:
-        """A finished part's (row, combinations): recorded; a row None (its file changed):
-        returns the jobs of the file found again."""
-        row, combos = result
-        if row is None:
+    def finished(self, job: Job, done: tasks.Finished, since: float | None = None) -> list:
+        """A finished part (``tasks.Finished``): recorded (``since``: when the driver, its
+        validating worker, took it); a row None (its file changed): returns the jobs of the
+        file found again."""
+        if done.row is None:
             return self.again(job)
-        self.record(row, combos)
+        self.record(done.row, done.combinations, done.cost, since)
         return []
 
     def lost(self, job: Job) -> None:

@@ -1,18 +1,26 @@
-"""Where a sweep's parts are prepared: a pool of local worker processes ahead of the driver,
-or one Ray task per part.
+"""Where a sweep's parts are prepared and validated: local worker processes planning and
+decomposing ahead of the driver, which validates; or Ray tasks, a CPU task preparing each part
+and a GPU task (a CPU one on a cluster without GPUs) validating it.
+
+Locally a thread of the driver (:class:`Ahead`) keeps every worker on the next parts while the
+driver's main thread validates, and hands the prepared parts over in the order they became
+ready. Where the driver validates on a GPU, the workers run at a lower priority
+(``WORKER_NICE``), so that the GPU's host thread, which every part waits for, gets a core the
+moment it needs one.
 
 Workers ignore Ctrl-C and die with the driver however it dies (``children.die_with_parent``);
 a driver stopped by Ctrl-C, SIGTERM or an error kills them on its way out, so no process goes
 on computing for nobody. A worker that dies (CoACD aborting, the OOM killer) loses what was in
 flight: those parts run again, and a part lost twice is given up.
 
-Both runners take ``task(job) -> (function, args)``, what a worker (or Ray task) runs for a
+The runners take ``task(job) -> (function, args)``, what a worker (or Ray task) runs for a
 job, and ``on_result(job, result)``, the driver's use of its answer, which returns jobs to run
 too (a changed file's parts, found again).
 """
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import contextlib
 import importlib.util
@@ -22,6 +30,7 @@ import os
 import signal
 import socket
 import sys
+import threading
 import warnings
 
 from wiregrasp_batch import lazy
@@ -35,16 +44,27 @@ QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
 nothing the user can act on. It is passed to the tracker on its command line (``-W``), which
 multiprocessing builds from ``sys.warnoptions`` when it starts it."""
 
+WORKER_NICE = 10
+"""How much lower than the driver's a worker's scheduling priority is where the driver
+validates on a GPU (``os.nice``; its CoACD process inherits it): with every core decomposing,
+the thread that feeds the GPU still runs when it has work. Where the validation itself runs on
+the cores (MuJoCo C, Warp CPU) the workers keep the driver's priority: the decompositions, when
+they are what the sweep waits for, then get their share, as do the single-threaded stages of
+the preparation beside a validation."""
 
-def _worker_init(parent_pid: int) -> None:
+
+def _worker_init(parent_pid: int, nice: int = 0) -> None:
     """Runs first in every worker: ignore Ctrl-C (the driver takes the workers down), take
     SIGTERM again (blocked while the driver started it), die with the driver, however it
-    dies, and say a library's warning (NumPy's RuntimeWarnings) in one line, not Python's
-    two."""
+    dies, lower its priority by ``nice``, and say a library's warning (NumPy's
+    RuntimeWarnings) in one line, not Python's two."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     die_with_parent(parent_pid)
+    if nice:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
     warnings.showwarning = _one_line_warning
 
 
@@ -52,28 +72,12 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     sys.stderr.write(f"warning: {category.__name__}: {one_line(message)}\n")
 
 
-@contextlib.contextmanager
-def _signals_blocked():
-    """SIGINT and SIGTERM blocked in the calling thread for the block, which starts worker
-    processes: a signal then never lands in the middle of starting one (leaving the pool half
-    made, or a worker printing a traceback); the driver gets it when the block ends. Processes
-    started in it inherit the mask: a Ctrl-C in the terminal reaches the driver alone."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _new_pool(workers: int):
+def _new_pool(workers: int, nice: int = 0):
     if QUIET_TRACKER not in sys.warnoptions:
         sys.warnoptions.append(QUIET_TRACKER)
     ctx = multiprocessing.get_context("spawn")  # never fork a process that holds CUDA
     return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                  initargs=(os.getpid(),))
+                                  initargs=(os.getpid(), nice))
 
 
 def _kill_pool(pool) -> None:
@@ -92,68 +96,238 @@ def _kill_pool(pool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_local(jobs: list, task, on_result, on_lost, workers: int | None = None) -> None:
-    """Run ``jobs`` on ``workers`` processes (default: cores - 1) ahead of the driver (a
-    bounded look-ahead), the driver taking their answers in completion order.
+def default_workers() -> int:
+    """Worker processes of a local sweep: the cores less one, left to the driver, which
+    validates."""
+    return max(1, (os.cpu_count() or 2) - 1)
 
-    ``on_lost(job)``: a part whose worker died twice. Whatever ends the driver early (Ctrl-C,
-    SIGTERM, an error) kills the workers first.
+
+def default_ahead(workers: int) -> int:
+    """Prepared parts that may wait for the validation by default: one per worker."""
+    return workers
+
+
+def run_local(jobs: list, task, on_result, on_lost, workers: int | None = None,
+              ahead: int | None = None, on_start=None, nice: int = 0) -> None:
+    """Run ``jobs`` on ``workers`` processes (default :func:`default_workers`) ahead of the
+    driver, the driver taking their answers in the order they became ready (:class:`Ahead`:
+    the workers go on with the next jobs while the driver uses an answer; at most ``ahead``
+    answers, default ``workers``, wait for it; 0: no job starts while the driver uses one).
+
+    ``on_lost(job)``: a part whose worker died twice. ``on_start()``: run by the driver once
+    the workers have their first jobs, before it waits for an answer. ``nice``: the workers'
+    priority below the driver's (``WORKER_NICE`` where it validates on a GPU). Whatever ends
+    the driver early (Ctrl-C, SIGTERM, an error) kills the workers first.
     """
-    workers = workers or max(1, (os.cpu_count() or 2) - 1)
-    pending = list(jobs)
-    inflight = {}
-    pool = _new_pool(workers)
+    workers = workers or default_workers()
+    feeder = Ahead(jobs, task, workers, default_ahead(workers) if ahead is None else ahead,
+                   nice).start()
     try:
-        while pending or inflight:
-            refused = _submit(pool, pending, inflight, workers + 1, task)
-            done = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)[0] if inflight else ()
-            if _finish(done, inflight, pending, on_result, on_lost) or refused:
-                for job in list(inflight.values()):  # a worker died: rerun what was in flight
-                    job.crashes += 1
-                    pending.insert(0, job)
-                inflight.clear()
-                _kill_pool(pool)
-                pool = _new_pool(workers)
-    except BaseException:
-        _kill_pool(pool)
-        raise
-    pool.shutdown(wait=True)
-
-
-def _submit(pool, pending, inflight, limit: int, task) -> bool:
-    """Submit pending jobs until ``limit`` are in flight; returns True if the pool refused one
-    (a worker died since the last look: the pool is broken)."""
-    while pending and len(inflight) < limit:
-        job = pending[0]
-        job.started_at = job.started_at or now()
-        fn, args = task(job)
-        try:
-            with _signals_blocked():  # submit may start a worker process
-                fut = pool.submit(fn, *args)
-        except cf.process.BrokenProcessPool:
-            return True
-        inflight[fut] = pending.pop(0)
-    return False
-
-
-def _finish(done, inflight, pending, on_result, on_lost) -> bool:
-    """Hand the answers ``done`` to ``on_result``; returns whether a worker died (its part is
-    run again once, then given to ``on_lost``)."""
-    broken = False
-    for fut in done:
-        job = inflight.pop(fut)
-        try:
-            result = fut.result()
-        except cf.process.BrokenProcessPool:
-            broken = True
-            job.crashes += 1
-            if job.crashes >= 2:
+        if on_start is not None:
+            on_start()
+        while (item := feeder.next()) is not None:
+            job, answer = item
+            if answer is LOST:
                 on_lost(job)
             else:
-                pending.insert(0, job)
-            continue
-        pending[:0] = on_result(job, result)
-    return broken
+                feeder.add(on_result(job, answer))
+    except BaseException:
+        feeder.close(kill=True)
+        raise
+    feeder.close()
+
+
+def _block_signals_here() -> None:
+    """Block SIGINT and SIGTERM in the calling thread for good (a thread of the driver's own):
+    the main thread alone takes them, and the processes this thread starts inherit the mask
+    (a worker unblocks SIGTERM itself)."""
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+LOST = object()
+"""The answer :class:`Ahead` queues for a job whose worker died twice."""
+
+
+class Ahead:
+    """The workers' side of :func:`run_local`: a thread of the driver that keeps every worker
+    busy with the next jobs while the driver's main thread uses the answers.
+
+    The thread starts a job as soon as a worker is free, as long as fewer than ``workers +
+    ahead`` jobs are in flight or answered and not yet taken, and queues each answer as it
+    comes: :meth:`next` hands them over in the order they became ready. So the driver never
+    waits on a job that could have been started earlier, and at most ``ahead`` answers wait
+    for it (each holds a prepared part in memory). With ``ahead`` 0 no job starts while the
+    main thread holds an answer (between two calls of :meth:`next`): with one worker, each
+    part is prepared, then used, one after the other. A worker that dies breaks the pool: the
+    jobs in flight run again in a new one, and a job lost twice is answered :data:`LOST`.
+
+    The main thread's calls (:meth:`next`, :meth:`add`, :meth:`close`) and the thread share
+    the queues under one lock; the pool itself is touched by the thread alone, outside the
+    lock.
+
+    Parameters
+    ----------
+    jobs : list
+        The jobs, started in this order.
+    task : callable(job) -> (function, args)
+        What a worker runs for a job.
+    workers : int
+        Worker processes.
+    ahead : int
+        Answers that may wait for the main thread (0: none, and no job starts while it holds
+        one).
+    nice : int
+        How much lower the workers' priority is than the driver's (``os.nice``).
+    """
+
+    def __init__(self, jobs, task, workers: int, ahead: int, nice: int = 0):
+        self.task, self.workers, self.ahead, self.nice = task, workers, max(0, ahead), nice
+        self.held = False  # the main thread holds an answer (between two next() calls)
+        self.cond = threading.Condition()
+        self.pending = collections.deque(jobs)
+        self.ready = collections.deque()  # (job, answer or LOST), in the order they came
+        self.inflight = {}  # future -> job
+        self.starting = 0  # jobs taken from pending, not yet submitted
+        self.stopping = False
+        self.kill = False
+        self.error = None  # what ended the thread, raised by next()
+        self.wake = cf.Future()  # set to wake the thread from its wait on the workers
+        self.thread = threading.Thread(target=self._run, name="wiregrasp-ahead", daemon=True)
+
+    def start(self) -> Ahead:
+        self.thread.start()
+        return self
+
+    # ---- the main thread's side ----
+
+    def next(self, poll_s: float = 1.0):
+        """The next (job, answer) in the order they became ready, waiting for one; None once
+        every job is answered and taken. The wait wakes every ``poll_s`` so that a signal
+        delivered to another thread is handled."""
+        with self.cond:
+            self.held = False
+            self._wake()  # the last answer used: room for one more ahead
+            while True:
+                if self.error is not None:
+                    raise self.error
+                if self.ready:
+                    item = self.ready.popleft()
+                    self.held = True
+                    self._wake()  # room for one more ahead (ahead > 0)
+                    return item
+                if not (self.pending or self.inflight or self.starting):
+                    return None
+                self.cond.wait(poll_s)
+
+    def add(self, jobs) -> None:
+        """Jobs to start before the others still pending (a changed file's parts)."""
+        if jobs:
+            with self.cond:
+                self.pending.extendleft(reversed(list(jobs)))
+                self._wake()
+
+    def close(self, kill: bool = False, timeout_s: float = 60.0) -> None:
+        """Stop the thread and the pool: ``kill`` kills the workers now (an interrupted or
+        failed sweep), else the pool (idle by then) is shut down."""
+        with self.cond:
+            self.stopping, self.kill = True, kill
+            self._wake()
+        if self.thread.is_alive():
+            self.thread.join(timeout_s)
+
+    # ---- the thread ----
+
+    def _wake(self) -> None:  # under the lock
+        if not self.wake.done():
+            self.wake.set_result(None)
+
+    def _take(self) -> list:
+        """Jobs to submit now (under the lock): while a worker is free and there is room."""
+        picked = []
+        if self.held and not self.ahead:
+            return picked
+        while (self.pending and len(self.inflight) + self.starting < self.workers
+               and len(self.inflight) + self.starting + len(self.ready)
+               < self.workers + self.ahead):
+            picked.append(self.pending.popleft())
+            self.starting += 1
+        return picked
+
+    def _run(self) -> None:
+        _block_signals_here()
+        pool = None
+        try:
+            pool = _new_pool(self.workers, self.nice)
+            while True:
+                with self.cond:
+                    if self.stopping:
+                        break
+                    self.wake = cf.Future()
+                    picked = self._take()
+                broken = self._submit(pool, picked)
+                if not broken:
+                    with self.cond:
+                        waits = [*self.inflight, self.wake]
+                    cf.wait(waits, return_when=cf.FIRST_COMPLETED)
+                broken = self._collect() or broken
+                if broken:  # every job in flight runs again (once: LOST the second time)
+                    with self.cond:
+                        for job in self.inflight.values():
+                            self._lost(job)
+                        self.inflight.clear()
+                        self.cond.notify_all()
+                    _kill_pool(pool)
+                    pool = _new_pool(self.workers, self.nice)
+        except BaseException as e:  # told to the main thread, which raises it
+            with self.cond:
+                self.error, self.kill = e, True
+                self.cond.notify_all()
+        finally:
+            if pool is not None:
+                if self.kill:
+                    _kill_pool(pool)
+                else:
+                    pool.shutdown(wait=True)
+
+    def _submit(self, pool, picked: list) -> bool:
+        """Submit the jobs ``picked``; True if the pool refused one (a worker died since the
+        last look): that one and the rest go back to the front of the queue."""
+        for k, job in enumerate(picked):
+            job.started_at = job.started_at or now()
+            fn, args = self.task(job)
+            try:
+                fut = pool.submit(fn, *args)
+            except cf.process.BrokenProcessPool:
+                with self.cond:
+                    self.pending.extendleft(reversed(picked[k:]))
+                    self.starting -= len(picked) - k
+                return True
+            with self.cond:
+                self.inflight[fut] = job
+                self.starting -= 1
+        return False
+
+    def _collect(self) -> bool:
+        """Queue the answers that came; returns whether a worker died (the pool is broken)."""
+        with self.cond:
+            broken = False
+            for fut in [f for f in self.inflight if f.done()]:
+                job = self.inflight.pop(fut)
+                try:
+                    self.ready.append((job, fut.result()))
+                except cf.process.BrokenProcessPool:
+                    broken = True
+                    self._lost(job)
+            self.cond.notify_all()
+            return broken
+
+    def _lost(self, job) -> None:  # under the lock
+        job.crashes += 1
+        if job.crashes >= 2:
+            self.ready.append((job, LOST))
+        else:
+            self.pending.appendleft(job)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -197,37 +371,83 @@ def _connect_ray(address: str) -> None:
         ray.init(**quiet)  # no cluster running: start a local one
 
 
-def run_ray(jobs: list, task, on_result, on_failed, address: str) -> None:
-    """One Ray task per job (one GPU each where the cluster has GPUs), on the cluster at
-    ``address``. ``on_failed(job, message)``: a task whose worker died. Interrupted, it
-    cancels every task still running."""
+def ray_slots(resources: dict) -> tuple:
+    """(prepare tasks, validation tasks) a Ray cluster of ``resources`` (its
+    ``cluster_resources()``) runs at once: a validation task per GPU, the CPUs less one per GPU
+    (each validation keeps a core) for the preparing; without a GPU, validations and
+    preparations share the CPUs."""
+    cpus, gpus = int(resources.get("CPU", 1)), int(resources.get("GPU", 0))
+    if gpus:
+        return max(1, cpus - gpus), gpus
+    return max(1, cpus), max(1, cpus)
+
+
+def run_ray(jobs: list, prepare, finish, on_prepared, on_finished, on_failed,
+            address: str) -> tuple:
+    """Each job as two Ray tasks on the cluster at ``address``: ``prepare(job) -> (function,
+    args)`` on one CPU, whose function returns (head, ready): head None for a part prepared
+    (``ready``, left in Ray's object store), else a small answer the driver takes itself
+    (``on_prepared(job, head)``: an error, a changed file); then ``finish(job, ready_ref) ->
+    (function, args)`` validating it on one GPU (one CPU on a cluster without GPUs), given
+    the object, never through the driver: ``on_finished(job, result)``. Both callbacks
+    return jobs to run too. Preparations start as soon as a CPU is free for them
+    (:func:`ray_slots`) while at most as many prepared parts as they wait for a validation.
+    ``on_failed(job, message)``: a task whose worker died. Interrupted, it cancels every task
+    still running. Returns :func:`ray_slots`: (preparations, validations) run at once."""
     ray = lazy.ray
     _connect_ray(address)
-    opts = {"num_gpus": 1} if ray.cluster_resources().get("GPU", 0) > 0 else {"num_cpus": 1}
-    remote, refs = {}, {}
+    resources = ray.cluster_resources()
+    n_prep, n_val = ray_slots(resources)
+    on_gpu = {"num_gpus": 1} if resources.get("GPU", 0) > 0 else {"num_cpus": 1}
+    remote = {}
+    preparing, validating = {}, {}  # head ref -> (job, ready ref); result ref -> job
+    pending = collections.deque(jobs)
 
-    def submit(batch):
-        for job in batch:
+    def start(fn, args, opts):
+        if fn not in remote:
+            remote[fn] = ray.remote(max_retries=0)(fn)
+        return remote[fn].options(**opts).remote(*args)
+
+    def top_up():
+        while (pending and len(preparing) < n_prep
+               and len(preparing) + len(validating) < 2 * n_prep + n_val):
+            job = pending.popleft()
             job.started_at = job.started_at or now()
-            fn, args = task(job)
-            if fn not in remote:
-                remote[fn] = ray.remote(max_retries=0)(fn)
-            refs[remote[fn].options(**opts).remote(*args)] = job
+            fn, args = prepare(job)
+            head, ready = start(fn, args, {"num_cpus": 1, "num_returns": 2})
+            preparing[head] = (job, ready)
 
-    submit(jobs)
+    def more(new):
+        pending.extendleft(reversed(list(new)))
+
+    top_up()
     try:
-        while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1)
-            for ref in ready:
-                job = refs.pop(ref)
+        while preparing or validating:
+            (ref,), _ = ray.wait([*preparing, *validating], num_returns=1)
+            if ref in preparing:
+                job, ready = preparing.pop(ref)
                 try:
-                    result = ray.get(ref)
+                    head = ray.get(ref)
                 except Exception as e:  # the task's worker died
                     on_failed(job, f"Ray task failed: {e}")
-                    continue
-                submit(on_result(job, result))
+                else:
+                    if head is None:
+                        fn, args = finish(job, ready)
+                        validating[start(fn, args, on_gpu)] = job
+                    else:
+                        more(on_prepared(job, head))
+            else:
+                job = validating.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as e:
+                    on_failed(job, f"Ray task failed: {e}")
+                else:
+                    more(on_finished(job, result))
+            top_up()
     except BaseException:  # interrupted: no task goes on computing for nobody
-        for ref in refs:
+        for ref in [*preparing, *validating]:
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)
         raise
+    return n_prep, n_val

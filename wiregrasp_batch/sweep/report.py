@@ -1,4 +1,5 @@
-"""``report OUT``: a static HTML page and CSVs from a sweep's results.sqlite. Touches files."""
+"""``report OUT``: a static HTML page and CSVs from a sweep's results.sqlite (and the rate of its
+last run, OUT/sweep.json). Touches files."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import re
 
 from wiregrasp_batch.errors import InputError
 from wiregrasp_batch.files import copy_atomic, inside, make_dir, write_atomic
+from wiregrasp_batch.sweep.rate import RATE_NAME, read_rate, sentence
 from wiregrasp_batch.sweep.store import PART_COLUMNS, Store
 
 # The table fits the window (fixed layout over its whole width: columns of set shares, every
@@ -380,6 +382,8 @@ def write_report(out: str) -> dict:
     Trusts nothing in results.sqlite: every value is escaped into the HTML, and every file
     written lies in OUT/report under a name made here. The store is opened for reading only:
     the report changes nothing in it (and a store it refuses gets no report folder beside it).
+    The rate of the sweep's last run comes from OUT/sweep.json where that is a plain file of
+    figures (``rate.read_rate``).
 
     Raises
     ------
@@ -431,6 +435,8 @@ def write_report(out: str) -> dict:
     n_none = sum(_no_success(p) for p in parts)
     n_robust = sum(p.get("robust") == 1 for p in parts)
     n_weak = sum(_not_robust(p) for p in parts)
+    said = sentence(read_rate(out) or {})
+    rate = f"<p id=\"rate\">The sweep's last run ({RATE_NAME}): {_esc(said)}.</p>" if said else ""
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>wiregrasp_batch report
 </title><style>{_CSS}</style></head><body>
 <h1>wiregrasp_batch sweep report</h1>
@@ -438,6 +444,7 @@ def write_report(out: str) -> dict:
 {n_done - n_none} with a grasp to send ({n_robust} robust, {n_weak} not robust),
 {n_none} without a successful grasp.
 <a href="parts.csv">parts.csv</a>, <a href="combinations.csv">combinations.csv</a></p>
+{rate}
 <h2>Grasps by verdict</h2>
 {_chart_svg(parts)}
 <h2>Parts</h2>

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from wiregrasp_batch.errors import InputError, OutputError
 from wiregrasp_batch.files import as_text
+from wiregrasp_batch.sweep.rate import sentence
 from wiregrasp_batch.sweep.store import PART_COLUMNS, now
 
 
@@ -139,12 +140,16 @@ class SweepResult:
         Parts already in the store with these parameters (computed, or failed).
     skipped_errors : int
         Of those, the ones that failed (``--retry-errors`` retries them).
+    rate : dict or None
+        The run's rate, ``OUT/sweep.json``'s document (``rate.SweepRate.to_dict``; None: no
+        file was found, nothing ran).
     """
 
     files: int
     rows: tuple = ()
     skipped: int = 0
     skipped_errors: int = 0
+    rate: dict | None = None
 
     @property
     def done(self) -> int:
@@ -156,11 +161,13 @@ class SweepResult:
         return sum(r.status == "error" for r in self.rows)
 
     def lines(self, store: str) -> list:
-        """The printed summary: the counts, then a line per row (``store``: the store's
-        path)."""
+        """The printed summary: the counts, a line per row (``store``: the store's path), then
+        the rate where the run computed something."""
         tail = (f", {self.skipped_errors} of them failed earlier: --retry-errors retries them)"
                 if self.skipped_errors else ")")
         lines = [f"sweep: {self.files} files, {self.done} done, {self.failed} failed, "
                  f"{self.skipped} skipped (already in {as_text(store)}" + tail]
         w = max((len(r.name) for r in self.rows), default=0)
-        return lines + [f"  {r.name:<{w}}  {r.outcome(columns=True)}" for r in self.rows]
+        lines += [f"  {r.name:<{w}}  {r.outcome(columns=True)}" for r in self.rows]
+        said = None if self.rate is None else sentence(self.rate)
+        return lines + ([f"rate: {said}"] if said else [])

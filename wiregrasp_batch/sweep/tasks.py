@@ -1,7 +1,7 @@
 """The work of one part of a sweep: what a worker runs (:func:`prepare_part`: plan, write
-plan.json, decompose), what the driver runs on its answer (:func:`finish_part`: validate, rank,
-write, make the row), and both as one Ray task (:func:`run_part_remote`). None of them raises:
-a failure is the part's error row.
+plan.json, decompose; :func:`prepare_remote` as a Ray task), and what the validating worker
+runs on its answer (:func:`finish_part`: validate, rank, write, make the row: the driver
+locally, a GPU task on Ray). None of them raises: a failure is the part's error row.
 
 Content addressing holds end to end: a job's part is what the driver read and split, and the
 worker first checks that the file still holds that content; a file changed since is found
@@ -16,15 +16,17 @@ import logging
 import os
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from wiregrasp_batch import pipeline
 from wiregrasp_batch.files import make_dir
 from wiregrasp_batch.params import Config
+from wiregrasp_batch.physics import backends
 from wiregrasp_batch.planning.loading import file_sha256
 from wiregrasp_batch.reporting import outcome
 from wiregrasp_batch.reporting.results import write_plan
 from wiregrasp_batch.sweep.jobs import FileChangedError, Job
+from wiregrasp_batch.sweep.rate import PartCost
 from wiregrasp_batch.sweep.rows import PartRow, error_message
 
 log = logging.getLogger(__name__)
@@ -80,11 +82,11 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body=None,
                  sha256: str | None = None) -> Ready:
     """Plan (writing plan.json) and decompose one part of a file, ``body`` (a
     ``pipeline.Body``) or with None the whole file (runs in a worker). Never raises."""
+    t0 = time.perf_counter()
     try:
         def on_plan(b, plan):
             write_plan(out_dir, plan, path, b.file_sha256, config.to_dict(), b)
 
-        t0 = time.perf_counter()
         part = _part_to_plan(path, config, body, sha256)
         make_dir(out_dir, os.path.dirname(os.path.dirname(out_dir)))  # OUT/parts/<name>
         prep = pipeline.prepare(path, config, cache_dir=cache_dir, on_plan=on_plan, body=part)
@@ -92,20 +94,74 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body=None,
         return Ready(prepared=dataclasses.replace(prep, plan=None), no_grasp_reason=no_grasp,
                      prepare_s=time.perf_counter() - t0)
     except FileChangedError:
-        return Ready(error="the file changed while the sweep ran", changed=True)
+        return Ready(error="the file changed while the sweep ran", changed=True,
+                     prepare_s=time.perf_counter() - t0)
     except Exception as e:  # isolation: every failure becomes this part's error row
         log.debug("prepare failed for %s\n%s", path, traceback.format_exc())
-        return Ready(error=error_message(e, path))
+        return Ready(error=error_message(e, path), prepare_s=time.perf_counter() - t0)
 
 
-def finish_part(job: Job, ready: Ready, config: Config, params_hash: str, cache_dir=None):
-    """Validate, rank and write a prepared part. Returns (its row, its combinations: the
-    ``combinations`` of results.json), the error row of a part that failed, or (None, [])
-    when its file changed (its parts are to be found again). Never raises."""
+def validates_on_gpu(config: Config) -> bool:
+    """Whether the validation is to run on a GPU: ``--backend cuda``, or ``auto`` where the
+    CUDA driver is present (told without starting Warp)."""
+    return config.sim.backend in ("auto", "cuda") and backends.cuda_driver_present()
+
+
+def start_validation(config: Config) -> None:
+    """What the validating worker does while the first parts are prepared: start the
+    validation's backend (on a Warp device: Warp started, mujoco_warp and the lift's kernels'
+    module imported), which the first validation would otherwise wait for; nothing for MuJoCo
+    C. Never raises: a backend that cannot start says so in the parts' rows."""
+    try:
+        backend = backends.resolve_backend(config.sim.backend)
+        if backend != "mujoco":
+            from wiregrasp_batch.physics.warp_batch import resolve_device
+
+            resolve_device(backend)
+    except Exception:  # the validations meet it again, each its own error row
+        log.debug("the validation's backend did not start\n%s", traceback.format_exc())
+
+
+@dataclass(frozen=True)
+class Finished:
+    """A part finished by the validating worker.
+
+    Attributes
+    ----------
+    row : rows.PartRow or None
+        Its row (done, or its error); None: its file changed (its parts are to be found
+        again).
+    combinations : list
+        Its combinations (results.json's ``combinations``).
+    cost : rate.PartCost
+        What it cost the worker that prepared it and the validating worker.
+    """
+
+    row: PartRow | None
+    combinations: list = field(default_factory=list)
+    cost: PartCost = field(default_factory=PartCost)
+
+
+def prepare_remote(path: str, config: Config, cache_dir, out_dir: str, body=None,
+                   sha256: str | None = None):
+    """:func:`prepare_part` as a Ray task of two returns: (None, the answer) for a part
+    prepared, whose answer stays in Ray's object store for the validating task, else (the
+    answer, the answer), small, for the driver to take (an error, a changed file)."""
+    ready = prepare_part(path, config, cache_dir, out_dir, body, sha256)
+    return (None if ready.prepared is not None else ready), ready
+
+
+def finish_part(job: Job, ready: Ready, config: Config, params_hash: str,
+                cache_dir=None) -> Finished:
+    """Validate, rank and write a prepared part: its row and combinations (results.json's
+    ``combinations``), the error row of a part that failed, or no row when its file changed
+    (its parts are to be found again), with what it cost. Never raises."""
+    t0 = time.perf_counter()
     if ready.changed:
-        return None, []
+        return Finished(None)
     if ready.error:
-        return PartRow.failed(job, params_hash, ready.error), []
+        return Finished(PartRow.failed(job, params_hash, ready.error),
+                        cost=PartCost(prepare_s=ready.prepare_s))
     try:
         out = outcome.validate_and_write(ready.prepared, config, job.out_dir, job.path,
                                          time.perf_counter() - ready.prepare_s,
@@ -113,12 +169,8 @@ def finish_part(job: Job, ready: Ready, config: Config, params_hash: str, cache_
                                          no_grasp_reason=ready.no_grasp_reason)
     except Exception as e:  # isolation: a simulation failure is this part's error
         log.debug("validation failed for %s\n%s", job.path, traceback.format_exc())
-        return PartRow.failed(job, params_hash, error_message(e, job.path)), []
-    return PartRow.done(job, params_hash, out), out.doc["combinations"]
-
-
-def run_part_remote(job: Job, config: Config, cache_dir, params_hash: str):
-    """Prepare and finish one part in one task (the Ray path): :func:`finish_part`'s
-    answer."""
-    ready = prepare_part(job.path, config, cache_dir, job.out_dir, job.part, job.sha256)
-    return finish_part(job, ready, config, params_hash, cache_dir)
+        return Finished(PartRow.failed(job, params_hash, error_message(e, job.path)),
+                        cost=PartCost(prepare_s=ready.prepare_s,
+                                      busy_s=time.perf_counter() - t0))
+    return Finished(PartRow.done(job, params_hash, out), out.doc["combinations"],
+                    PartCost.of(out, ready, time.perf_counter() - t0))
