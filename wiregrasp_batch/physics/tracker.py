@@ -21,6 +21,7 @@ from wiregrasp_batch.physics.verdicts import (
     UNSTABLE,
     Tracker,
     VerdictParams,
+    carried,
     failure_speeds,
     may_open,
     rotation_angles,
@@ -34,23 +35,23 @@ class VerdictTracker(Tracker):
     """Streaming verdicts over chunks of steps, vectorised (the twin of
     ``verdicts.StepwiseTracker``; parameters and attributes as ``verdicts.Tracker``)."""
 
-    def update(self, times, pos, quat, vel, pen, bed, worlds=None) -> None:
+    def update(self, times, pos, quat, vel, pen, load, worlds=None) -> None:
         """Fold in a chunk: times (nstep,) or (k, nstep) s after each step, ascending (per
         world when 2-D); pos (k, nstep, 3) m; quat (k, nstep, 4) (w, x, y, z); vel
         (k, nstep, 6) (linear, angular); pen (k, nstep, 2) m or None: the step's deepest
         part-bed and part-wire penetration (kernel ``max_penetration``: counted up to and
-        including the step a world is decided in); bed (k, nstep) N: the bed's load on the
-        part at each step. ``worlds`` (k,) int: the tracker's worlds these rows are (default:
-        all, k = nworld); the others are left as they are. Every given world's ``step`` counts
-        the chunk's steps, decided or not.
+        including the step a world is decided in); load (k, nstep, 2) N: the vertical forces of
+        the bed and of the hooks on the part at each step. ``worlds`` (k,) int: the tracker's
+        worlds these rows are (default: all, k = nworld); the others are left as they are.
+        Every given world's ``step`` counts the chunk's steps, decided or not.
 
         Vectorised over the chunk's steps (the rules of ``verdicts.py``, the same bits as
         applying them one step at a time): the settling steps set the reference, then each
         world's first failing step decides it and bounds its metrics. The early success rule's
         windows run event by event (:class:`_Windows`), vectorised over the worlds.
         """
-        pos, times, worlds = self._begin(times, pos, bed, worlds)
-        bed = np.asarray(bed, np.float64)
+        pos, times, worlds = self._begin(times, pos, load, worlds)
+        load = np.asarray(load, np.float64)
         n = pos.shape[1]
         self.step[worlds] += n
         nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
@@ -59,10 +60,10 @@ class VerdictTracker(Tracker):
             for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
                 if sl.stop > sl.start:
                     self._segment(times[g, sl], pos[g, sl], quat[g, sl], vel[g, sl],
-                                  None if pen is None else pen[g, sl], bed[g, sl], settling,
+                                  None if pen is None else pen[g, sl], load[g, sl], settling,
                                   worlds[g], sl.start)
 
-    def _segment(self, times, pos, quat, vel, pen, bed, settling: bool, worlds,
+    def _segment(self, times, pos, quat, vel, pen, load, settling: bool, worlds,
                  offset) -> None:
         vp = self.vp
         n = pos.shape[1]
@@ -71,20 +72,29 @@ class VerdictTracker(Tracker):
         if len(r) == 0:
             return
         w = worlds[r]
-        times, pos, quat, vel, bed = times[r], pos[r], quat[r], vel[r], bed[r]
+        times, pos, quat, vel, load = times[r], pos[r], quat[r], vel[r], load[r]
         with np.errstate(invalid="ignore", over="ignore"):
             finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
                       & np.isfinite(vel).all(2))
             speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
         ok = finite & (speed <= vp.max_speed_m_s)
+        # sunk deeper into a wire than a trusted lift may (the deepest so far, NaN sticking)
+        if pen is not None:
+            deepest = np.maximum.accumulate(np.concatenate(
+                [self.pen_wire[w, None], pen[r][..., 1]], axis=1), axis=1)[:, 1:]
+            with np.errstate(invalid="ignore"):
+                bad = ~ok | ~(deepest <= vp.max_pen_m)
+        else:
+            with np.errstate(invalid="ignore"):
+                bad = ~ok | ~(self.pen_wire[w, None] <= vp.max_pen_m)
         z = np.where(ok, pos[..., 2], 0.0)
         rel = z - (self.wire_z0[w, None] + wire_rise(times, vp))
         rows = np.arange(len(w))
         if settling:
-            fails = ~ok
+            fails = bad
         else:
             ref_rel, ref_q = self.ref_rel[w], self.ref_quat[w]
-            picked, height, pick, run = self._pickup(w, rel, bed, ok)
+            picked, height, pick, run = self._pickup(w, rel, load, ok)
             base = ref_rel[:, None] - height  # rel at the pick-up (before it: the settled one)
             slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
             up = rel - base
@@ -94,7 +104,7 @@ class VerdictTracker(Tracker):
             thrown = ok & (up > vp.fall_m)
             fell = ok & ((slip > vp.fall_m) | never)
             tilted = ok & (ang > vp.tilt_rad)
-            fails = ~ok | thrown | fell | tilted
+            fails = bad | thrown | fell | tilted
         failed = fails.any(axis=1)
         first = np.where(failed, fails.argmax(axis=1), n)  # the failing step, n if none
         # the steps the early success rule decides, or jumps at (n if none)
@@ -112,7 +122,7 @@ class VerdictTracker(Tracker):
         stop = np.minimum(np.minimum(first, dec), jmp)  # the deciding step, n if none
         fi = np.minimum(stop, n - 1)
         # the last step judged good: the deciding one too, unless the state itself was bad
-        last = np.where(failed & ~ok[rows, fi], stop - 1, fi)
+        last = np.where(failed & bad[rows, fi], stop - 1, fi)
         upto = np.arange(n)[None, :] <= last[:, None]  # good steps up to the decision
         if pen is not None:  # every step the world entered undecided, the deciding one too
             seen = np.arange(n)[None, :] <= fi[:, None]
@@ -128,7 +138,7 @@ class VerdictTracker(Tracker):
             self.ref_rel[w[has]] = rel[rows, lg][has]
             self.ref_z[w[has]] = z[rows, lg][has]
             self.ref_quat[w[has]] = quat[rows, lg][has]
-            self.ref_bed[w[has]] = bed[rows, lg][has]
+            self.ref_bed[w[has]] = load[rows, lg, 0][has]
             self.fail_speed[w[failed]] = 0.0
         else:
             self.max_slip[w] = np.maximum(self.max_slip[w],
@@ -143,7 +153,7 @@ class VerdictTracker(Tracker):
             self.max_spin[w] = np.maximum(self.max_spin[w],
                                           np.where(upto, spin, -np.inf).max(axis=1))
             self.rise[w[has]] = z[rows, lg][has] - self.ref_z[w[has]]
-            code = np.select([~ok[rows, fi], thrown[rows, fi], fell[rows, fi]],
+            code = np.select([bad[rows, fi], thrown[rows, fi], fell[rows, fi]],
                              [UNSTABLE, UNSTABLE, FALL], TILT).astype(np.int32)
             # the run as the world's last judged step left it (frozen from the pick-up on)
             waiting = self.t_pickup[w] < 0
@@ -155,7 +165,7 @@ class VerdictTracker(Tracker):
             self.t_pickup[w[got]] = times[rows[got], pick[got]]
             self.pickup_height[w[got]] = height[rows[got], pick[got]]
             self.pickup_at[w[got]] = pick[got] + offset
-            judged = failed & ok[rows, fi]  # a bad state fails at no speed
+            judged = failed & ~bad[rows, fi]  # a bad state fails at no speed
             self.fail_speed[w[judged]] = failure_speeds(
                 vel[rows[judged], fi[judged]], wire_speed(times[rows[judged], fi[judged]], vp))
         self.code[w[failed]] = code[failed]
@@ -163,15 +173,16 @@ class VerdictTracker(Tracker):
         self.finish[w[steady]] = Finish.STEADY
         self.t_decided[w[steady]] = times[rows[steady], dec[steady]]
 
-    def _pickup(self, w, rel, bed, ok):
+    def _pickup(self, w, rel, load, ok):
         """The pick-up over a chunk after settling: per step (k, n) whether the world is
         picked up by then, the ``pickup_height`` the rules use then (0 before it) and the run
-        of steps with the bed's load light enough (``pickup_run``: from the last chunk's on);
+        of steps the tips carried the part (``pickup_run``: from the last chunk's on);
         per world the chunk step of a new pick-up (n if none: already picked up, or not in
         this chunk). A step with a bad state picks nothing up (it fails the world first)."""
         k, n = rel.shape
         before = self.t_pickup[w] >= 0
-        light = ok & (bed <= (1.0 - self.vp.pickup_share) * self.ref_bed[w, None])
+        light = ok & carried(load[..., 0], load[..., 1], self.ref_bed[w, None],
+                             self.vp.pickup_share)
         steps = np.arange(n)[None, :]
         heavy = np.maximum.accumulate(np.where(light, -1, steps), axis=1)  # last heavy step
         run = np.where(heavy >= 0, steps - heavy, self.pickup_run[w, None] + steps + 1)
