@@ -98,6 +98,8 @@ def test_ahead_zero_prepares_no_part_while_one_is_used(tmp_path):
 
 
 DECOMPOSITION_FAILS = '''
+import os
+
 from wiregrasp_batch import pipeline
 from wiregrasp_batch.physics.decompose import DecompositionError
 from wiregrasp_batch.sweep.tasks import prepare_part
@@ -105,7 +107,9 @@ from wiregrasp_batch.sweep.tasks import prepare_part
 
 def prepare(path, *args):
     """box1's decomposition fails as CoACD's would (the worker lives on: it prepares the
-    next parts with the real one)."""
+    next parts with the real one). Each part's worker notes its niceness (PATH.nice)."""
+    with open(path + ".nice", "w") as f:
+        f.write(str(os.nice(0)))
     if "box1" not in path:
         return prepare_part(path, *args)
     real = pipeline.decompose_part
@@ -160,6 +164,8 @@ def test_parts_are_prepared_ahead_of_the_validation_and_a_failed_decomposition_i
                                             "failed: exit status -6")
     assert got == {f"box{k}.stl": ("done", None) for k in (0, 2, 3)}
     assert sorted(seen) == [f"box{k}.stl" for k in range(4)]
+    nice = str(min(19, os.nice(0) + pool.WORKER_NICE))  # below the validation, MuJoCo C's
+    assert [(tmp_path / "in" / f"box{k}.stl.nice").read_text() for k in range(4)] == [nice] * 4
 
     rate = json.loads((out / "sweep.json").read_text())
     assert rate == res.rate and rate["finished_at"] is not None
@@ -214,43 +220,74 @@ def _rows(db, sql):
         return c.execute(sql).fetchall()
 
 
+HELD = '''
+"""The sweep's CLI with its validations held: the first until every part is planned (the
+workers went on ahead of it), the second until the process is killed."""
+import glob
+import os
+import sys
+import time
+
+from wiregrasp_batch.cli import main
+from wiregrasp_batch.sweep import tasks
+
+real, seen = tasks.finish_part, []
+
+
+def held(job, ready, *args):
+    seen.append(job)
+    out = os.path.dirname(os.path.dirname(job.out_dir))  # OUT/parts/<name>
+    while len(seen) == 2 or len(glob.glob(os.path.join(out, "parts", "*", "plan.json"))) < 4:
+        time.sleep(0.02)
+    return real(job, ready, *args)
+
+
+if __name__ == "__main__":
+    tasks.finish_part = held
+    sys.exit(main(sys.argv[1:]))
+'''
+
+
 def test_a_sweep_killed_with_parts_prepared_ahead_resumes_losing_no_finished_part(tmp_path,
                                                                                    capsys):
-    """SIGKILL once a part is stored and at least two more are prepared ahead (planned, not
-    stored): the rerun keeps every stored part as it was and computes the others."""
+    """SIGKILL once a part is stored and the three others are prepared ahead (planned, not
+    stored; the second held in its validation): the rerun keeps the stored part as it was and
+    computes the others."""
     (tmp_path / "in").mkdir()
     for k in range(4):
         shapes.write_binary_stl(tmp_path / "in" / f"box{k}.stl", shapes.square(30.0 + 4 * k, 8.0))
     out = tmp_path / "out"
     db = out / "results.sqlite"
-    # lifts to the end of 1 s keep the driver busy while both workers prepare ahead
-    cmd = [sys.executable, "-m", "wiregrasp_batch", "sweep", str(tmp_path / "in"), "--out",
-           str(out), *[a for a in FAST if a not in ("--workers", "1")], "--workers", "2",
-           "--lift-s", "1", "--full-lift"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    (tmp_path / "held.py").write_text(HELD)
+    args = ["sweep", str(tmp_path / "in"), "--out", str(out),
+            *[a for a in FAST if a not in ("--workers", "1")], "--workers", "2"]
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "held.py"), *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     try:
         def stored_and_ahead():
-            """a part stored, two more planned and not stored"""
+            """a part stored, the three others planned and not stored"""
             with contextlib.suppress(sqlite3.Error):
                 if db.exists():
                     n = _rows(db, "SELECT COUNT(*) FROM parts")[0][0]
-                    return n >= 1 and len(list(out.glob("parts/*/plan.json"))) >= n + 2
+                    return n == 1 and len(list(out.glob("parts/*/plan.json"))) == 4
             return False
 
         wait_for(stored_and_ahead, timeout_s=300)
-        assert proc.poll() is None, "the sweep finished before it could be killed"
+        assert proc.poll() is None, "the sweep ended before it could be killed"
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
     kept = _rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
-    assert 1 <= len(kept) <= 2
-    assert _rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 4 * len(kept)
+    assert len(kept) == 1
+    assert _rows(db, "SELECT COUNT(*) FROM combinations")[0][0] == 4
+    rate = json.loads((out / "sweep.json").read_text())  # the killed run's, as of its last part
+    assert (rate["parts_done"], rate["finished_at"]) == (1, None)
     from wiregrasp_batch.cli import main
 
-    assert main(cmd[3:]) == 0  # the same sweep again, here
+    assert main(args) == 0  # the same sweep again, here
     capsys.readouterr()
     final = _rows(db, "SELECT sha256, finished_at FROM parts WHERE status='done'")
     assert len(final) == 4 and set(kept) <= set(final)

@@ -157,10 +157,9 @@ class _Sink:
         else:
             self.rate.workers = workers or pool.default_workers()
             self.rate.ahead = pool.default_ahead(self.rate.workers) if ahead is None else ahead
-            nice = pool.WORKER_NICE if tasks.validates_on_gpu(w.config) else 0
             pool.run_local(w.jobs, lambda job: (tasks.prepare_part, self._prepare_args(job)),
                            self.prepared, self.lost, self.rate.workers, self.rate.ahead,
-                           nice=nice,
+                           nice=pool.WORKER_NICE,
                            on_start=lambda: tasks.start_validation(w.config) if w.jobs else None)
 
     def _prepare_args(self, job: Job) -> tuple:

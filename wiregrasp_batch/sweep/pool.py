@@ -4,9 +4,8 @@ and a GPU task (a CPU one on a cluster without GPUs) validating it.
 
 Locally a thread of the driver (:class:`Ahead`) keeps every worker on the next parts while the
 driver's main thread validates, and hands the prepared parts over in the order they became
-ready. Where the driver validates on a GPU, the workers run at a lower priority
-(``WORKER_NICE``), so that the GPU's host thread, which every part waits for, gets a core the
-moment it needs one.
+ready. The workers run at a lower priority (``WORKER_NICE``), so that the validation, which
+every part waits for, gets the cores the moment it needs them.
 
 Workers ignore Ctrl-C and die with the driver however it dies (``children.die_with_parent``);
 a driver stopped by Ctrl-C, SIGTERM or an error kills them on its way out, so no process goes
@@ -45,12 +44,12 @@ nothing the user can act on. It is passed to the tracker on its command line (``
 multiprocessing builds from ``sys.warnoptions`` when it starts it."""
 
 WORKER_NICE = 10
-"""How much lower than the driver's a worker's scheduling priority is where the driver
-validates on a GPU (``os.nice``; its CoACD process inherits it): with every core decomposing,
-the thread that feeds the GPU still runs when it has work. Where the validation itself runs on
-the cores (MuJoCo C, Warp CPU) the workers keep the driver's priority: the decompositions, when
-they are what the sweep waits for, then get their share, as do the single-threaded stages of
-the preparation beside a validation."""
+"""How much lower than the driver's a worker's scheduling priority is (``os.nice``; its CoACD
+process inherits it): the decompositions take the cores the validation leaves idle. On a GPU
+machine the thread that feeds the GPU (and the MuJoCo C tail on all cores) runs the moment it
+has work; on a CPU-only machine MuJoCo C's threads, one per core, are not held up by a
+decomposition beside them (at one priority the validation ran at half its speed while a part
+was decomposed: docs/performance.md, "A sweep's schedule")."""
 
 
 def _worker_init(parent_pid: int, nice: int = 0) -> None:
@@ -116,7 +115,7 @@ def run_local(jobs: list, task, on_result, on_lost, workers: int | None = None,
 
     ``on_lost(job)``: a part whose worker died twice. ``on_start()``: run by the driver once
     the workers have their first jobs, before it waits for an answer. ``nice``: the workers'
-    priority below the driver's (``WORKER_NICE`` where it validates on a GPU). Whatever ends
+    priority below the driver's (``WORKER_NICE`` for a sweep). Whatever ends
     the driver early (Ctrl-C, SIGTERM, an error) kills the workers first.
     """
     workers = workers or default_workers()

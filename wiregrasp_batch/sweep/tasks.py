@@ -101,12 +101,6 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body=None,
         return Ready(error=error_message(e, path), prepare_s=time.perf_counter() - t0)
 
 
-def validates_on_gpu(config: Config) -> bool:
-    """Whether the validation is to run on a GPU: ``--backend cuda``, or ``auto`` where the
-    CUDA driver is present (told without starting Warp)."""
-    return config.sim.backend in ("auto", "cuda") and backends.cuda_driver_present()
-
-
 def start_validation(config: Config) -> None:
     """What the validating worker does while the first parts are prepared: start the
     validation's backend (on a Warp device: Warp started, mujoco_warp and the lift's kernels'
