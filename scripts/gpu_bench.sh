@@ -21,7 +21,9 @@
 #    configurations at the defaults (scenes/parts/, and angle_block laid flat: a sweep of its
 #    own), cold (an empty --cache-dir: every CoACD decomposition computed) then warm (the same
 #    cache again, into new folders), each sweep's rate (its OUT/sweep.json: parts/h, grasps/s,
-#    the validating device's busy share) side by side and in all. --tiny: a box, small.
+#    the validating device's busy share) side by side and in all. --tiny: a box, small. A sweep
+#    killed midway (a time limit) keeps in its sweep.json the figures of the parts it stored:
+#    `python scripts/sweep_rate.py $OUT/sweep` tabulates them afterwards, marked unfinished.
 #
 # Exit status: 0, or 1 if the correctness check failed or a sweep left no rate (the other
 # rows run anyway).

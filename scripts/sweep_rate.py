@@ -8,7 +8,8 @@ warm/parts, warm/angle_block_flat: the shipped parts at the defaults and angle_b
 first with an empty decomposition cache, then with the same cache again). Writes
 DIR/sweep_rate.json and prints a Markdown table. A phase's total adds its sweeps up as if
 they were one sweep run after the other: parts done over the walls added, grasps over the
-validations' seconds added, the validating worker's seconds over the walls.
+validations' seconds added, the validating worker's seconds over the walls. A sweep killed before
+its end (a time limit) left the figures of the parts it stored: its row says "unfinished".
 
 Exit status 0, or 1 where a sweep left no sweep.json (it failed) or none ran.
 """
@@ -74,6 +75,8 @@ def to_markdown(doc: dict) -> str:
     for phase, p in doc.items():
         rows = [*p["configs"].items(), ("total", p["total"])]
         for name, r in rows:
+            if name != "total" and r.get("finished_at") is None:
+                name += " (unfinished)"
             lines.append(
                 f"| {phase} | {name} | {r.get('parts_done')} | {r.get('parts_failed')} | "
                 f"{_cell(r.get('wall_seconds'), '.1f')} | "

@@ -618,7 +618,12 @@ def test_gpu_bench_script_runs_small_on_the_cpu(tmp_path, capsys):
         assert phase["total"]["parts_done"] == 2 and phase["total"]["grasps"] == 8
         assert 0 < phase["total"]["validating_share"] <= phase["total"]["busy_share"] <= 1
         assert phase["total"]["parts_per_hour"] > 0 and phase["total"]["grasps_per_s"] > 0
-    assert "| warm | total | 2 |" in table
+    assert "| warm | total | 2 |" in table and "unfinished" not in table
+    # a sweep killed before its end: its figures so far, said to be unfinished
+    path = sw / "warm" / "parts" / "sweep.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "finished_at": None}))
+    assert sweep_rate.main([str(sw)]) == 0
+    assert "| warm | parts (unfinished) | 1 |" in capsys.readouterr().out
     assert sweep_rate.main([str(tmp_path / "out1" / "sweep")]) == 1  # recorded, never run
     capsys.readouterr()
 

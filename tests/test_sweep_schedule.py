@@ -189,7 +189,8 @@ def test_the_rate_file_follows_its_schema_and_the_report_shows_it(tmp_path, caps
     (tmp_path / "in").mkdir()
     shapes.write_binary_stl(tmp_path / "in" / "box.stl", shapes.square(30.0, 8.0))
     out = tmp_path / "out"
-    assert main(["sweep", str(tmp_path / "in"), "--out", str(out), *FAST, "--ahead", "0"]) == 0
+    assert main(["sweep", str(tmp_path / "in"), "--out", str(out), *FAST, "--ahead", "0",
+                 "--cache-dir", str(tmp_path / "cache")]) == 0
     said = capsys.readouterr().out.splitlines()
     assert said[-1].startswith("rate: 1 part done in ")
     assert said[-1].endswith("; 1 worker preparing, 1 part decomposed (not from the cache)")
