@@ -53,12 +53,12 @@ PEN_WIRE = wp.constant(state.ROW["pen_wire"])
 PEN_BED = wp.constant(state.ROW["pen_bed"])
 REF_REL = wp.constant(state.ROW["ref_rel"])
 REF_Z = wp.constant(state.ROW["ref_z"])
-REF_BED = wp.constant(state.ROW["ref_bed"])
 T_PICKUP = wp.constant(state.ROW["t_pickup"])
 PICKUP_HEIGHT = wp.constant(state.ROW["pickup_height"])
 PICKUP_RUN = wp.constant(state.ROW["pickup_run"])
 FAIL_SPEED = wp.constant(state.ROW["fail_speed"])
 WIRE_Z0 = wp.constant(state.ROW["wire_z0"])
+REST_LOAD = wp.constant(state.ROW["rest_load"])
 MAX_LEAN_YAW = wp.constant(state.ROW["max_lean_yaw"])
 MAX_SPIN = wp.constant(state.ROW["max_spin"])
 WIN_POS = wp.constant(state.ROW["win_pos"])
@@ -634,14 +634,13 @@ def judge_step(
         world_out.floats[REF_REL, worldid] = rel
         world_out.floats[REF_Z, worldid] = x[2]
         world_out.vec4s[REF_QUAT, worldid] = q
-        world_out.floats[REF_BED, worldid] = bed
     else:
         t_pickup = world_in.floats[T_PICKUP, worldid]
         height = world_in.floats[PICKUP_HEIGHT, worldid]
         if t_pickup < 0.0:
             run = 0
-            ref_bed = world_in.floats[REF_BED, worldid]
-            if hooks >= pickup_share * ref_bed and bed <= (1.0 - pickup_share) * ref_bed:
+            rest = world_in.floats[REST_LOAD, worldid]
+            if hooks >= pickup_share * rest and bed <= (1.0 - pickup_share) * rest:
                 run = world_in.ints[PICKUP_RUN, worldid] + 1
             world_out.ints[PICKUP_RUN, worldid] = run
             if run >= pickup_steps:
@@ -829,6 +828,7 @@ def reset(
     # Queue in (per grasp):
     queue_pos_in: wp.array2d(dtype=wp.vec3),
     queue_quat_in: wp.array2d(dtype=wp.quat),
+    queue_rest_load_in: wp.array(dtype=float),
     # Pool in/out:
     slot_in: wp.array(dtype=int),
     reset_in: wp.array(dtype=int),
@@ -848,9 +848,10 @@ def reset(
 ):
     """Start the grasp ``slot_in`` in every world marked by ``collect`` (``reset_in``): the
     part at the start state (positions, velocities, solver warm start, the bodies' com-based
-    velocities, time), held by the powder if the scene has it, the grasp's hook poses and mean
-    wire height, its state at its start rows (step count and verdict references: those of the
-    settled world, or of the model's initial state; the rest at their reset values),
+    velocities, time), held by the powder if the scene has it, the grasp's hook poses, mean
+    wire height and part's weight, its state at its start rows (step count and verdict
+    references: those of the settled world, or of the model's initial state; the rest at their
+    reset values),
     mujoco_warp's sticky overflow bits cleared."""
     worldid = wp.tid()
     if reset_in[worldid] == 0:
@@ -874,3 +875,4 @@ def reset(
     _copy(start_in, 0, world_out, worldid)
     world_out.floats[WIRE_Z0, worldid] = 0.25 * (queue_pos_in[g, 0][2] + queue_pos_in[g, 1][2]
                                                 + queue_pos_in[g, 2][2] + queue_pos_in[g, 3][2])
+    world_out.floats[REST_LOAD, worldid] = queue_rest_load_in[g]

@@ -104,6 +104,11 @@ class SceneInfo:
         Id of the powder's weld (equality ``POWDER_EQ``), -1 on a plate.
     part_height_m : float
         Height of the part's convex pieces, m.
+    rest_load_n : float
+        The bed's load under the part at rest, N: the part's weight and, in powder, the
+        carrier's (the weld hangs it on the part).
+    carrier_weight_n : float
+        The powder carrier's weight, N (0 on a plate).
     """
 
     part_body: int
@@ -123,6 +128,8 @@ class SceneInfo:
     hook_weight_n: float = 0.0
     powder_eq: int = -1
     part_height_m: float = 0.0
+    rest_load_n: float = 0.0
+    carrier_weight_n: float = 0.0
 
     @property
     def powder(self) -> bool:
@@ -344,8 +351,22 @@ def compile_scene(spec, tip_z: float, tip_len: float, npieces: int, wire_radius_
                      hook_inertia_kg=float(mjm.dof_M0[vadr[0]]),
                      hook_weight_n=float(-mjm.opt.gravity[2]
                                          * mjm.body_mass[mjm.dof_bodyid[vadr[0]]]),
-                     powder_eq=_equality_id(mjm, POWDER_EQ), part_height_m=part_height_m)
+                     powder_eq=_equality_id(mjm, POWDER_EQ), part_height_m=part_height_m,
+                     **_rest_loads(mjm, part))
     return mjm, info
+
+
+def _rest_loads(mjm, part: int) -> dict:
+    """SceneInfo's ``rest_load_n`` and ``carrier_weight_n``: the bed's load under the part at
+    rest (the weight of the part and of the powder's carrier if there is one), the carrier's
+    weight, N."""
+    import mujoco
+
+    g = -float(mjm.opt.gravity[2])
+    carrier = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_BODY, "powder")
+    carried = g * float(mjm.body_mass[carrier]) if carrier >= 0 else 0.0
+    return {"rest_load_n": g * float(mjm.body_subtreemass[part]) + carried,
+            "carrier_weight_n": carried}
 
 
 def _equality_id(mjm, name: str) -> int:

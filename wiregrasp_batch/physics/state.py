@@ -115,8 +115,6 @@ FIELDS = (
     Field("ref_rel", "float", from_start=True,
           doc="Height of the part relative to the wires at the end of settling, m."),
     Field("ref_z", "float", from_start=True, doc="The part's height at the end of settling, m."),
-    Field("ref_bed", "float", from_start=True,
-          doc="The bed's load on the part at the end of settling, N."),
     Field("ref_quat", "vec4", (1.0, 0.0, 0.0, 0.0), from_start=True,
           doc="The part's orientation at the end of settling (w, x, y, z)."),
     Field("overflow", "int", 0, from_start=True,
@@ -133,6 +131,9 @@ FIELDS = (
               "hooks (m/s) and angular speed (rad/s) in the window so far."),
     Field("wire_z0", "float", exported=False,
           doc="Mean height of the wires at the start, m (from the grasp's hooks)."),
+    Field("rest_load", "float", 1.0, exported=False,
+          doc="The bed's load under the part at rest, N: its weight (a trial's density), in "
+              "powder with the carrier's (variations.rest_loads); the pick-up's reference."),
 )
 """The per-world state, in row order within each kind."""
 
