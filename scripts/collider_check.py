@@ -42,16 +42,15 @@ def rest(prep, pieces, config, rest_s: float) -> dict:
 
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.trace import trace_mujoco
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     plate = dataclasses.replace(config.scene, bed="plate")
     mjm, info, _ = build_scene(pieces, float(prep.part.bounds_m[0, 2]), config.plan, plate,
                                config.sim)
     still = dataclasses.replace(config, scene=plate, sim=dataclasses.replace(
         config.sim, settle_s=rest_s + 1.0, lift_s=rest_s + 1.1))
-    vp = verdict_params(still, info)
     n = int(round(rest_s / config.sim.timestep_s))
-    tr = trace_mujoco(mjm, info, prep.poses.xy_m[0], prep.poses.yaw_rad[0], vp, n,
+    tr = trace_mujoco(Lift.of(still, mjm, info), prep.poses.xy_m[0], prep.poses.yaw_rad[0], n,
                       tip_z=info.tip_z_m - 5e-3)
     q0 = np.asarray(mjm.qpos0[info.part_qposadr:info.part_qposadr + 7])
     moved = np.linalg.norm(tr.pos - q0[:3], axis=1).max()

@@ -40,7 +40,7 @@ def check_part(part: str, n_grasps: int, rest_s: float, lift_s: float, extra: li
     from wiregrasp_batch.cli import build_parser, config_from_args
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.trace import trace_mujoco
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     path, flat = (part[:-5], True) if part.endswith(":flat") else (part, False)
     args = ["run", path, "--out", os.devnull, "--backend", "mujoco", "--lift-s", repr(lift_s),
@@ -50,14 +50,13 @@ def check_part(part: str, n_grasps: int, rest_s: float, lift_s: float, extra: li
     prep = wg.prepare(path, config)
     mjm, info, _ = build_scene(prep.pieces, float(prep.part.bounds_m[0, 2]), config.plan,
                                config.scene, config.sim)
-    vp = verdict_params(config, info)
+    lift = Lift.of(config, mjm, info)
     dt = config.sim.timestep_s
     xy, yaw = prep.poses.xy_m, prep.poses.yaw_rad
     # rest: the verdict parameters' settle is irrelevant, the hooks never move during it
-    rest_vp = verdict_params(dataclass_replace(config, settle_s=rest_s + 1.0,
-                                               lift_s=rest_s + 1.1), info)
-    tr = trace_mujoco(mjm, info, xy[0], yaw[0], rest_vp, int(round(rest_s / dt)),
-                      tip_z=info.tip_z_m - 5e-3)
+    resting = Lift.of(dataclass_replace(config, settle_s=rest_s + 1.0, lift_s=rest_s + 1.1),
+                      mjm, info)
+    tr = trace_mujoco(resting, xy[0], yaw[0], int(round(rest_s / dt)), tip_z=info.tip_z_m - 5e-3)
     m = tr.t >= 0.2
     n = np.array([len(c["dist"]) for c in tr.contacts])[m]
     rest = {"moved_mm": float(np.linalg.norm(tr.pos[m] - tr.pos[m][0], axis=1).max() * 1e3),
@@ -67,8 +66,8 @@ def check_part(part: str, n_grasps: int, rest_s: float, lift_s: float, extra: li
     carry = []
     wires = np.asarray(info.wire_geoms)
     for g in range(len(xy)):
-        tr = trace_mujoco(mjm, info, xy[g], yaw[g], vp, config.sim.nstep)
-        m = tr.t >= vp.settle_s + 0.2
+        tr = trace_mujoco(lift, xy[g], yaw[g], config.sim.nstep)
+        m = tr.t >= lift.motion.settle_s + 0.2
         n = np.array([int(np.isin(c["geom"], wires).any(axis=1).sum())
                       for c in tr.contacts])[m]
         depth = [-c["dist"][np.isin(c["geom"], wires).any(axis=1)].min(initial=np.inf)

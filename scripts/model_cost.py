@@ -38,11 +38,11 @@ def measure(part: str, sizes, nstep: int, mujoco_nstep: int, run_args) -> dict:
 
     a = build_parser().parse_args(["run", part, "--out", os.devnull, *run_args])
     config = config_from_args(a)
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     prep, mjm, info, _ = bench.prepare_part(part, None, config)
-    vp = verdict_params(config, info)
-    dev, bufs, sizes, _ = bench._warp_setup(mjm, info, prep.poses, config, sizes, nstep, vp)
+    lift = Lift.of(config, mjm, info)
+    dev, bufs, sizes, _ = bench._warp_setup(lift, prep.poses, config, sizes, nstep)
     rows = []
     for n in sizes:
         xy, yaw = bench._tile(prep.poses, n)
@@ -50,7 +50,7 @@ def measure(part: str, sizes, nstep: int, mujoco_nstep: int, run_args) -> dict:
         for key, fn, args in (("warp", bench._warp_row, (dev, bufs, nstep)),
                               ("mujoco", bench._mujoco_row, (mujoco_nstep,))):
             c0 = time.process_time()
-            row.update(fn(mjm, info, xy, yaw, vp, *args))
+            row.update(fn(lift, xy, yaw, *args))
             cpu = time.process_time() - c0
             steps = n * (nstep - 1) if key == "warp" else row["mujoco_nworld"] * mujoco_nstep
             row[f"{key}_cpu_s"] = cpu  # CPU time of all the process's threads: load-proof

@@ -54,10 +54,10 @@ def record(config, mjm, info, poses, success, t_fail):
     """Roll the grasps out without the early success rule; returns the tracker's chunks, each
     (times, pos, quat, vel, pen, bed, worlds) in float32 with the grasps' indices."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     full = dataclasses.replace(config, sim=dataclasses.replace(config.sim, early_success=False))
-    vp = verdict_params(full, info)
+    lift = Lift.of(full, mjm, info)
     dt = config.sim.timestep_s
     chunks = []
     groups = [(np.flatnonzero(success), config.sim.nstep)]
@@ -72,20 +72,20 @@ def record(config, mjm, info, poses, success, t_fail):
             chunks.append(tuple(np.asarray(x, np.float32)
                                 for x in (times, pos, quat, vel, pen, bed)) + (g[rows],))
 
-        run_mujoco(mjm, info, poses.xy_m[worlds], poses.yaw_rad[worlds], vp, nstep,
-                   on_chunk=keep)
+        run_mujoco(lift, poses.xy_m[worlds], poses.yaw_rad[worlds], nstep, on_chunk=keep)
     return chunks
 
 
-def replay(chunks, vp, nworld, wire_z0):
+def replay(chunks, lift, nworld, wire_z0):
     """The early success rule on recorded chunks. Returns per world the time of its first
     jump and of its decision (NaN: none), s. After a jump only the world's states from the
     stop on are judged, as the rule then simulates it from shortly before the stop."""
     from wiregrasp_batch.physics.tracker import VerdictTracker
 
-    tr = VerdictTracker(nworld, vp, np.full(nworld, wire_z0))
+    m = lift.motion
+    tr = VerdictTracker(nworld, m, lift.rules, np.full(nworld, wire_z0))
     t_jump = np.full(nworld, np.nan)
-    t_stop = vp.stop_step * vp.timestep_s if vp.stop_step else np.inf
+    t_stop = m.stop_step * m.timestep_s if m.stop_step else np.inf
     for times, pos, quat, vel, pen, bed, worlds in chunks:
         f = [np.asarray(x, np.float64) for x in (times, pos, quat, vel, pen, bed)]
         times = np.broadcast_to(f[0], pos.shape[:2])
@@ -115,21 +115,21 @@ def series(chunks, w):
         np.concatenate([c[i][r] for c, r in parts]).astype(np.float64) for i in (1, 2, 3))
 
 
-def tumbling(chunks, vp, w):
+def tumbling(chunks, lift, w):
     """Grasp ``w``'s tumbling windows: end times (m,) s and statistics (m, 4) SI (largest
     change of the position relative to the hooks and of the orientation over the window,
     largest speed relative to the hooks and angular speed in it)."""
-    from wiregrasp_batch.physics.verdicts import tilt_angle, wire_rise, wire_speed
+    from wiregrasp_batch.physics.verdicts import tilt_angle
 
     got = series(chunks, w)
     if got is None:
         return np.zeros(0), np.zeros((0, 4))
     t, pos, quat, vel = got
     prel = pos.copy()
-    prel[:, 2] -= wire_rise(t, vp)
+    prel[:, 2] -= lift.motion.rise(t)
     vrel = vel[:, :3].copy()
-    vrel[:, 2] -= wire_speed(t, vp)
-    n = vp.steady_steps
+    vrel[:, 2] -= lift.motion.speed(t)
+    n = lift.rules.steady_steps
     ends, stats = [], []
     for a in range(0, len(t) - n, n):
         s = slice(a, a + n + 1)
@@ -141,12 +141,12 @@ def tumbling(chunks, vp, w):
     return np.array(ends), np.array(stats).reshape(-1, 4)
 
 
-def closest(chunks, tol_si, vp, failures):
+def closest(chunks, tol_si, lift, failures):
     """Per failure: the least over the tumbling windows of its recording of the largest
     statistic-to-tolerance ratio, and that window's statistics (in the options' units)."""
     out = []
     for w in failures:
-        ends, st = tumbling(chunks, vp, w)
+        ends, st = tumbling(chunks, lift, w)
         if len(ends):
             r = (st / tol_si).max(axis=1)
             k = int(np.argmin(r))
@@ -161,17 +161,19 @@ def _spread(x):
                                     "p90": float(np.percentile(x, 90)), "max": float(x.max())}
 
 
-def summarise(chunks, vp, tol_si, success, t_fail, wire_z0):
+def summarise(chunks, lift, tol_si, success, t_fail, wire_z0):
     """The printed numbers, as a dict."""
     n = len(success)
-    t_stop = vp.stop_step * vp.timestep_s if vp.stop_step else np.inf
+    motion = lift.motion
+    t_stop = motion.stop_step * motion.timestep_s if motion.stop_step else np.inf
     doc = {"n_grasps": n, "n_success_full_lift": int(success.sum()),
-           "stop_s": None if vp.stop_step == 0 else t_stop, "multiples": []}
+           "stop_s": None if motion.stop_step == 0 else t_stop, "multiples": []}
     for m in MULTIPLES:
-        vm = dataclasses.replace(vp, steady_drift_m=m * tol_si[0], steady_rot_rad=m * tol_si[1],
-                                 steady_speed_m_s=m * tol_si[2],
-                                 steady_spin_rad_s=m * tol_si[3])
-        t_jump, t_dec = replay(chunks, vm, n, wire_z0)
+        rules = dataclasses.replace(lift.rules, steady_drift_m=m * tol_si[0],
+                                    steady_rot_rad=m * tol_si[1],
+                                    steady_speed_m_s=m * tol_si[2],
+                                    steady_spin_rad_s=m * tol_si[3])
+        t_jump, t_dec = replay(chunks, dataclasses.replace(lift, rules=rules), n, wire_z0)
         first = np.fmin(t_jump, t_dec)
         with np.errstate(invalid="ignore"):
             before = (t_fail < t_stop) & (first < t_fail)  # the jump skips the failure
@@ -189,9 +191,9 @@ def summarise(chunks, vp, tol_si, success, t_fail, wire_z0):
     return doc
 
 
-def floor_after(chunks, vp, success, t0=1.0):
+def floor_after(chunks, lift, success, t0=1.0):
     """Spread of the window statistics over the successes' tumbling windows after ``t0`` s."""
-    st = [tumbling(chunks, vp, w) for w in np.flatnonzero(success)]
+    st = [tumbling(chunks, lift, w) for w in np.flatnonzero(success)]
     st = [s[e > t0] for e, s in st if len(e)]
     if not st:
         return None
@@ -216,7 +218,8 @@ def main(argv=None):
 
     import wiregrasp_batch as wg
     from wiregrasp_batch.cli import build_parser, config_from_args
-    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+    from wiregrasp_batch.physics.types import Lift
+    from wiregrasp_batch.physics.validate import build_part_scene
 
     ra = build_parser().parse_args(["run", a.part, "--out", os.devnull, "--backend", "mujoco",
                                     *extra])
@@ -230,17 +233,17 @@ def main(argv=None):
     short = dataclasses.replace(config, sim=dataclasses.replace(config.sim,
                                                                 lift_s=a.success_s))
     chunks = record(short, mjm, info, prep.poses, success, t_fail)
-    vp = verdict_params(config, info)
+    lift = Lift.of(config, mjm, info)
     s = config.sim
     tol_si = np.array([s.steady_drift_mm, s.steady_rotation_deg, s.steady_speed_mm_s,
                        s.steady_spin_deg_s]) / SCALE
-    doc = summarise(chunks, vp, tol_si, success, t_fail, info.tip_z_m)
-    doc["success_windows_after_1s"] = floor_after(chunks, vp, success)
-    near = closest(chunks, tol_si, vp, np.flatnonzero(~success))
+    doc = summarise(chunks, lift, tol_si, success, t_fail, info.tip_z_m)
+    doc["success_windows_after_1s"] = floor_after(chunks, lift, success)
+    near = closest(chunks, tol_si, lift, np.flatnonzero(~success))
     for x in near:
         x["t_fail_s"] = float(t_fail[x["grasp"]])
     doc.update(failures_closest_to_steady=near[:10], part=os.path.basename(a.part),
-               options=extra, window_s=vp.steady_window_s,
+               options=extra, window_s=lift.rules.steady_window_s,
                tolerances=dict(zip(STATS, (tol_si * SCALE).tolist(), strict=True)))
     print(json.dumps(doc, indent=1))
     if a.json:

@@ -39,7 +39,7 @@ def main(argv=None):
     import wiregrasp_batch as wg
     from wiregrasp_batch.cli import build_parser, config_from_args
     from wiregrasp_batch.physics.trace import trace_mujoco
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     ra = build_parser().parse_args(["run", a.part, "--out", os.devnull, "--backend", "mujoco",
                                     "--lift-s", str(a.lift_s), *extra])
@@ -54,9 +54,8 @@ def main(argv=None):
     print(f"verdict {wg.Verdict(int(r.code[0])).label} at {r.t_fail_s[0]:.4f} s; hooks (mm): "
           f"{np.round(poses.xy_m[0] * 1e3, 1).tolist()}")
     mjm, info = v.mjm, v.info
-    vp = verdict_params(config, info)
-    tr = trace_mujoco(mjm, info, poses.xy_m[0], poses.yaw_rad[0], vp, config.sim.nstep,
-                      every=a.every)
+    tr = trace_mujoco(Lift.of(config, mjm, info), poses.xy_m[0], poses.yaw_rad[0],
+                      config.sim.nstep, every=a.every)
     geom = lambda i: mujoco.mj_id2name(mjm, mujoco.mjtObj.mjOBJ_GEOM, i) or str(i)  # noqa: E731
     z0 = tr.pos[0, 2]
     for k in np.flatnonzero(tr.t + 1e-12 >= a.from_s):

@@ -1,6 +1,6 @@
 """What several test files share: the command line run in this process and its one error
 line, the 40 x 40 x 10 mm box whose physics answers are known (its part, its three known
-grasps, its scene), and the Warp verdict kernels run over given part states."""
+grasps, its scene), and the Warp verdict kernel run over given part states."""
 
 from __future__ import annotations
 
@@ -76,17 +76,17 @@ def known_placements():
 
 
 def box_scene(backend, bed="powder"):
-    """(poses, config, MjModel, SceneInfo, VerdictParams) of the box and its known grasps, the
-    box being its own single convex piece, with a short lift on ``backend`` from ``bed``."""
+    """(poses, config, physics.types.Lift) of the box and its known grasps, the box being its
+    own single convex piece, with a short lift on ``backend`` from ``bed``."""
     from wiregrasp_batch.params import Config, SceneParams, SimParams
     from wiregrasp_batch.physics.scene import build_scene
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     part, poses = box_part(), known_grasps()
     cfg = Config(scene=SceneParams(bed=bed), sim=SimParams(backend=backend, **SHORT))
     pieces = [(part.vertices, part.faces.astype(np.int32))]
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
-    return poses, cfg, mjm, info, verdict_params(cfg, info)
+    return poses, cfg, Lift.of(cfg, mjm, info)
 
 
 def bed_load(pos, weight_n=1.0):
@@ -96,42 +96,70 @@ def bed_load(pos, weight_n=1.0):
     return np.where(z - z[:, :1] < 1e-6, weight_n, 0.0)
 
 
-def kernel_names(vp, nworld, nstep):
-    """The arguments of the verdict kernels over ``nworld`` worlds by name
-    (``lift_kernels.launch``): the part at qpos / qvel addresses 0, the world state
-    (``world``) at its reset values (its wires at z = 0), no powder."""
-    wp = pytest.importorskip("warp")
-    pytest.importorskip("mujoco_warp")
-    from wiregrasp_batch.physics import lift_kernels as lift
-    from wiregrasp_batch.physics.warp_batch import rule_args, world_arrays
+class KernelWorlds:
+    """The verdict kernel (``judge_step``) over ``nworld`` worlds of given part states: the
+    part at qpos / qvel addresses 0, the world state at its reset values (its wires at
+    z = 0), no powder, a lift of ``nstep`` steps of ``motion`` judged by ``rules``.
 
-    return {**rule_args(vp, nstep), "part_qposadr": 0, "part_dofadr": 0,
-            "qpos": wp.zeros((nworld, 7), dtype=float), "qvel": wp.zeros((nworld, 6), dtype=float),
-            "time": wp.zeros(nworld, dtype=float), "overflow": wp.zeros(nworld, dtype=int),
-            "bed_load": wp.zeros(nworld, dtype=float), "powder_eq": -1,
-            "eq_active": wp.zeros((nworld, 1), dtype=bool),
-            "world": lift.world(world_arrays(nworld))}
+    Attributes
+    ----------
+    data : lift_kernels.Data
+        The arrays the kernel reads and writes (time, qpos, qvel, overflow, bed_load,
+        eq_active).
+    world : lift_kernels.World
+        The per-world state.
+    """
 
+    def __init__(self, motion, rules, nworld: int, nstep: int):
+        wp = pytest.importorskip("warp")
+        pytest.importorskip("mujoco_warp")
+        from wiregrasp_batch.physics import drive_warp
+        from wiregrasp_batch.physics import lift_kernels as kernels
+        from wiregrasp_batch.physics.warp_batch import world_arrays
 
-def kernel_step(names, t, pos, quat, vel, bed, overflow=None):
-    """One step of the verdict kernel (``judge_step``) from the part's state after it: t (k,)
-    s, pos (k, 3), quat (k, 4), vel (k, 6), the bed's load on it (k,) N."""
-    from wiregrasp_batch.physics import lift_kernels as lift
+        self.wp, self.kernels, self.nworld = wp, kernels, nworld
+        self.part = kernels.Part()
+        self.part.qposadr = self.part.dofadr = 0
+        self.part.powder_eq, self.part.bed_geom = -1, 0
+        self.motion = drive_warp.lift_motion(motion)
+        self.rules = kernels.verdict_rules(rules, 8)
+        self.run = kernels.Run()
+        self.run.nstep = nstep
+        d = kernels.Data()
+        d.time = wp.zeros(nworld, dtype=float)
+        d.qpos = wp.zeros((nworld, 7), dtype=float)
+        d.qvel = wp.zeros((nworld, 6), dtype=float)
+        d.overflow = wp.zeros(nworld, dtype=int)
+        d.bed_load = wp.zeros(nworld, dtype=float)
+        d.eq_active = wp.zeros((nworld, 1), dtype=bool)
+        self.data = d
+        self.arrays = world_arrays(nworld)
+        self.world = kernels.world(self.arrays)
 
-    k = len(pos)
-    names["qpos"].assign(np.concatenate([pos, quat], axis=1).astype(np.float32))
-    names["qvel"].assign(np.asarray(vel, np.float32))
-    names["bed_load"].assign(np.asarray(bed, np.float32))
-    names["time"].assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
-    if overflow is not None:
-        names["overflow"].assign(np.asarray(overflow, np.int32))
-    lift.launch(lift.judge_step, k, names)
+    def step(self, t, pos, quat, vel, bed, overflow=None):
+        """One step of ``judge_step`` from the part's state after it: t (k,) s, pos (k, 3),
+        quat (k, 4), vel (k, 6), the bed's load on it (k,) N, mujoco_warp's overflow bits
+        (k,)."""
+        k, d = len(pos), self.data
+        d.qpos.assign(np.concatenate([pos, quat], axis=1).astype(np.float32))
+        d.qvel.assign(np.asarray(vel, np.float32))
+        d.bed_load.assign(np.asarray(bed, np.float32))
+        d.time.assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
+        if overflow is not None:
+            d.overflow.assign(np.asarray(overflow, np.int32))
+        self.wp.launch(self.kernels.judge_step, dim=k,
+                       inputs=[self.part, self.motion, self.rules, self.run, d, self.world],
+                       outputs=[d, self.world])
+
+    def state(self) -> dict:
+        """The per-world state, name -> (k, ...) host array."""
+        return world_state(self.world)
 
 
 def world_state(w):
     """A ``lift_kernels.World`` (the kernels' per-world state, or per-grasp results) as host
     arrays, name -> (k, ...)."""
-    from wiregrasp_batch.physics import lift_kernels as lift
+    from wiregrasp_batch.physics import lift_kernels as kernels
     from wiregrasp_batch.physics import state
 
-    return state.unpack({kind: getattr(w, m).numpy() for kind, m in lift.MEMBERS.items()})
+    return state.unpack({kind: getattr(w, m).numpy() for kind, m in kernels.MEMBERS.items()})

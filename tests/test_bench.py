@@ -64,9 +64,10 @@ def test_one_tiny_throughput_row_on_warp_cpu_and_mujoco_c():
     """Three worlds (the box's known grasps), a few steps: the row's rates agree with its
     times, the ratio with its rates, and each measurement reaches ``on_row``."""
     pytest.importorskip("mujoco_warp")
-    poses, cfg, mjm, info, _ = box_scene("cpu")
+    poses, cfg, lift = box_scene("cpu")
     seen = []
-    rows, t_compile = bench.sim_throughput(mjm, info, poses, cfg, [3], nstep=3, mujoco_nstep=2,
+    rows, t_compile = bench.sim_throughput(lift.mjm, lift.info, poses, cfg, [3], nstep=3,
+                                           mujoco_nstep=2,
                                            on_row=seen.append)
     assert seen == rows and len(rows) == 1 and t_compile > 0
     r = rows[0]
@@ -81,7 +82,8 @@ def test_one_tiny_throughput_row_on_warp_cpu_and_mujoco_c():
     assert not r["warp_overflow"] and r["device_bytes_per_world"] is None  # no GPU to ask
     # device arrays per world: mujoco_warp Data of a 5-body scene is tens of kB
     assert 1e3 < r["array_bytes_per_world"] < 1e6
-    only_c, t_none = bench.sim_throughput(mjm, info, poses, cfg, [2], 3, 2, backends=("mujoco",))
+    only_c, t_none = bench.sim_throughput(lift.mjm, lift.info, poses, cfg, [2], 3, 2,
+                                          backends=("mujoco",))
     assert t_none is None and set(only_c[0]) == {"nworld", "mujoco_nworld", "mujoco_nstep",
                                                  "mujoco_s", "mujoco_world_steps_per_s",
                                                  "mujoco_combinations_per_s"}

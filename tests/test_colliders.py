@@ -257,15 +257,15 @@ def rest_motion(part, pieces, rest_s=0.4):
     pytest.importorskip("mujoco")
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.trace import trace_mujoco
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
 
     cfg = Config(scene=SceneParams(bed="plate"),
                  sim=SimParams(backend="mujoco", settle_s=rest_s + 1.0, lift_s=rest_s + 1.1))
     mjm, info, _ = build_scene(pieces, float(part.bounds_m[0, 2]), cfg.plan, cfg.scene, cfg.sim)
-    vp = verdict_params(cfg, info)
     far = np.array([[1.0, 0.0], [1.1, 0.0], [1.0, 0.1], [1.1, 0.1]])
-    tr = trace_mujoco(mjm, info, far, np.zeros(4), vp, int(round(rest_s / cfg.sim.timestep_s)),
-                      every=10, tip_z=info.tip_z_m - 5e-3)
+    tr = trace_mujoco(Lift.of(cfg, mjm, info), far, np.zeros(4),
+                      int(round(rest_s / cfg.sim.timestep_s)), every=10,
+                      tip_z=info.tip_z_m - 5e-3)
     q0 = mjm.qpos0[info.part_qposadr:info.part_qposadr + 7]
     moved = np.linalg.norm(tr.pos - q0[:3], axis=1).max()
     turned = np.degrees(2 * np.arccos(np.clip(np.abs(tr.quat @ q0[3:]), 0, 1))).max()

@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from helpers import bed_load, kernel_names, kernel_step, world_state
+from helpers import KernelWorlds, bed_load
 
+from wiregrasp_batch.physics.drive import LiftMotion
 from wiregrasp_batch.physics.state import NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.verdicts import (
@@ -18,35 +19,35 @@ from wiregrasp_batch.physics.verdicts import (
     UNDECIDED,
     Finish,
     StepwiseTracker,
-    VerdictParams,
-    jump_state,
-    wire_rise,
-    wire_speed,
+    VerdictRules,
 )
 
 DT = 0.0005
 # Synthetic lifts: 0.3 s, settling 0.05 s, windows of 0.05 s (100 steps); the hooks' stop lies
 # beyond the end unless a test moves it.
-VPE = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
-                    fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, t_end_s=0.3,
-                    steady_steps=100, steady_window_s=100 * DT, steady_drift_m=1e-5,
-                    steady_rot_rad=math.radians(0.01), steady_speed_m_s=1e-3,
-                    steady_spin_rad_s=math.radians(1.0), timestep_s=DT, never_m=0.0101)
+MOTION = LiftMotion(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, timestep_s=DT,
+                    t_end_s=0.3)
+RULES = VerdictRules(slack_m=0.5e-3, fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0,
+                     steady_steps=100, steady_window_s=100 * DT, steady_drift_m=1e-5,
+                     steady_rot_rad=math.radians(0.01), steady_speed_m_s=1e-3,
+                     steady_spin_rad_s=math.radians(1.0), never_m=0.0101)
+# the hooks stop at 0.25 s: 20 mm up
+STOPPING = dataclasses.replace(MOTION, lift_height_m=0.02, stop_step=500, jump_step=480)
 KINDS = ("steady", "sinks 1 mm/s", "turns 1 deg/s", "jitters 5 mm/s", "slides 1 mm/s sideways",
          "spins", "near the tilt limit, turning 0.1 deg/s", "left on the bed", "noisy steady")
 
 
-def lifts(nstep=600, vp=VPE, seed=0):
+def lifts(nstep=600, motion=MOTION, seed=0):
     """One world per KINDS entry: times (n,), pos (k, n, 3), quat (k, n, 4), vel (k, n, 6)."""
     rng = np.random.default_rng(seed)
     t = (np.arange(nstep) + 1) * DT
     k = len(KINDS)
-    carried = np.maximum(wire_rise(t, vp) - vp.slack_m, 0.0)
-    after = np.maximum(t - (vp.settle_s + vp.slack_m / vp.lift_speed_m_s), 0.0)  # on the tips
+    carried = np.maximum(motion.rise(t) - RULES.slack_m, 0.0)
+    after = np.maximum(t - (motion.settle_s + RULES.slack_m / motion.lift_speed_m_s), 0.0)
     pos = np.zeros((k, nstep, 3))
     pos[..., 2] = 0.01 + carried
     vel = np.zeros((k, nstep, 6))
-    vel[..., 2] = np.where(carried > 0, wire_speed(t, vp), 0.0)
+    vel[..., 2] = np.where(carried > 0, motion.speed(t), 0.0)
     ang = np.zeros((k, nstep))
     pos[1, :, 2] -= 1e-3 * after
     ang[2] = math.radians(1.0) * after
@@ -62,8 +63,8 @@ def lifts(nstep=600, vp=VPE, seed=0):
     return t, pos, quat, vel
 
 
-def track(vp, t, pos, quat, vel, bounds=None):
-    tr = VerdictTracker(len(pos), vp, np.zeros(len(pos)))
+def track(t, pos, quat, vel, bounds=None, motion=MOTION, rules=RULES):
+    tr = VerdictTracker(len(pos), motion, rules, np.zeros(len(pos)))
     bounds = bounds or [0, len(t)]
     bed = bed_load(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
@@ -77,16 +78,16 @@ def test_only_a_steady_lift_is_decided_and_in_any_chunking():
     spinning, creeping towards the tilt limit and never lifted are not. Chunked anyhow, the
     tracker holds the same bits (its window runs step by step)."""
     t, pos, quat, vel = lifts()
-    ref = track(VPE, t, pos, quat, vel)
+    ref = track(t, pos, quat, vel)
     assert ref.steady.tolist() == [True] + [False] * 7 + [True]
-    picked = VPE.settle_s + (VPE.clear_m + VPE.slack_m) / VPE.lift_speed_m_s  # on the tips
-    assert np.allclose(ref.t_decided[[0, 8]], picked + VPE.steady_window_s, atol=2 * DT)
+    picked = MOTION.settle_s + (RULES.clear_m + RULES.slack_m) / MOTION.lift_speed_m_s  # tips
+    assert np.allclose(ref.t_decided[[0, 8]], picked + RULES.steady_window_s, atol=2 * DT)
     assert ref.code[7] == FALL and ref.code[6] == TILT  # left on the bed; crossed 10 degrees
     assert np.all(ref.code[[1, 2, 3, 4, 5]] == UNDECIDED)  # never proven, never failed: run on
     rng = np.random.default_rng(1)
     for bounds in ([0, 1, 250, 251, 600], [0, *np.sort(rng.choice(599, 7, replace=False) + 1),
                                             600]):
-        tr = track(VPE, t, pos, quat, vel, bounds)
+        tr = track(t, pos, quat, vel, bounds)
         for name in VerdictTracker.STATE:
             assert np.array_equal(getattr(tr, name), getattr(ref, name)), name
 
@@ -98,8 +99,8 @@ def test_a_decided_world_is_frozen():
     late = t > 0.2
     quat[0, late, 0] = np.cos(math.radians(20) / 2)
     quat[0, late, 1] = np.sin(math.radians(20) / 2)
-    early = track(VPE, t, pos, quat, vel)
-    full = track(dataclasses.replace(VPE, steady_steps=0), t, pos, quat, vel)
+    early = track(t, pos, quat, vel)
+    full = track(t, pos, quat, vel, rules=dataclasses.replace(RULES, steady_steps=0))
     assert early.steady[0] and early.code[0] == UNDECIDED and early.max_tilt[0] < 1e-6
     assert full.code[0] == TILT
 
@@ -107,35 +108,33 @@ def test_a_decided_world_is_frozen():
 def test_a_steady_world_before_the_stop_jumps_to_it():
     """With the hooks' stop ahead (here at 0.25 s), a window proven steady makes the world
     jump to shortly before the stop instead of deciding; the tracker reports the step and the
-    jump, and jump_state raises the part with the wires."""
-    stop = int(round((0.05 + 0.02 / 0.1) / DT))
-    vp = dataclasses.replace(VPE, lift_height_m=0.02, stop_step=stop, jump_step=stop - 20)
-    t, pos, quat, vel = lifts(vp=vp)
-    tr = track(vp, t, pos, quat, vel)
+    jump, and the motion's jump raises the part with the wires."""
+    t, pos, quat, vel = lifts(motion=STOPPING)
+    tr = track(t, pos, quat, vel, motion=STOPPING)
     j = int(tr.jump_at[0])
     assert j >= 0 and not tr.steady[0]
-    assert j + 1 + tr.jump_by[0] == stop - 20  # lands on jump_step (counts are steps done)
-    z, t1 = jump_state(pos[0, j, 2], t[j], int(tr.jump_by[0]), vp)
-    assert t1 == pytest.approx((stop - 20) * DT)
+    assert j + 1 + tr.jump_by[0] == 480  # lands on jump_step (counts are steps done)
+    z, t1 = STOPPING.jump(pos[0, j, 2], t[j], int(tr.jump_by[0]))
+    assert t1 == pytest.approx(480 * DT)
     assert z - pos[0, j, 2] == pytest.approx(0.1 * tr.jump_by[0] * DT)
 
 
-def kernel_run(vp, t, pos, quat, vel):
-    """The verdict kernels (lift_kernels.judge_step) over the trajectories on
-    Warp's CPU device. Returns the world state as NumPy and the time / height / step of each
-    world after each step."""
+def kernel_run(t, pos, quat, vel, motion=MOTION):
+    """The verdict kernel (lift_kernels.judge_step) over the trajectories on Warp's CPU device.
+    Returns the world state as NumPy and the time / height / step of each world after each
+    step."""
     wp = pytest.importorskip("warp")
 
     k, n = pos.shape[:2]
     bed = bed_load(pos)
     with wp.ScopedDevice("cpu"):
-        names = kernel_names(vp, k, n)
+        kw = KernelWorlds(motion, RULES, k, n)
         after = []
         for s in range(n):
-            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s], bed[:, s])
-            after.append((names["time"].numpy().copy(), names["qpos"].numpy()[:, 2].copy(),
-                          world_state(names["world"])["step"]))
-        return world_state(names["world"]), after
+            kw.step(t[s], pos[:, s], quat[:, s], vel[:, s], bed[:, s])
+            after.append((kw.data.time.numpy().copy(), kw.data.qpos.numpy()[:, 2].copy(),
+                          kw.state()["step"]))
+        return kw.state(), after
 
 
 def test_kernel_decides_as_the_numpy_twin():
@@ -143,8 +142,8 @@ def test_kernel_decides_as_the_numpy_twin():
     same worlds decided, at the same step, the same failures, close metrics; undecided worlds
     are marked at the end of their lift (ENDED)."""
     t, pos, quat, vel = lifts()
-    ref = track(VPE, t, pos, quat, vel)
-    k, _ = kernel_run(VPE, t, pos, quat, vel)
+    ref = track(t, pos, quat, vel)
+    k, _ = kernel_run(t, pos, quat, vel)
 
     assert np.array_equal(k["code"], ref.code)
     assert ((k["finish"] == Finish.STEADY) == ref.steady).all()
@@ -161,17 +160,16 @@ def test_kernel_decides_as_the_numpy_twin():
 
 def test_kernel_jumps_as_the_numpy_twin():
     """The jump in the kernel: at the step the twin reports, the world's time, its part's
-    height and its step count move to just before the stop, by jump_state."""
-    stop = int(round((0.05 + 0.02 / 0.1) / DT))
-    vp = dataclasses.replace(VPE, lift_height_m=0.02, stop_step=stop, jump_step=stop - 20)
-    t, pos, quat, vel = lifts(vp=vp)
-    ref = track(vp, t, pos, quat, vel)
-    _, after = kernel_run(vp, t, pos, quat, vel)
+    height and its step count move to just before the stop, by the motion's jump."""
+    t, pos, quat, vel = lifts(motion=STOPPING)
+    ref = track(t, pos, quat, vel, motion=STOPPING)
+    _, after = kernel_run(t, pos, quat, vel, motion=STOPPING)
+    assert (ref.jump_at >= 0).any()
     for w in np.flatnonzero(ref.jump_at >= 0):
         j = int(ref.jump_at[w])
         time, z, step = after[j]
-        z1, t1 = jump_state(pos[w, j, 2], t[j], int(ref.jump_by[w]), vp)
-        assert step[w] == stop - 20
+        z1, t1 = STOPPING.jump(pos[w, j, 2], t[j], int(ref.jump_by[w]))
+        assert step[w] == 480
         assert time[w] == pytest.approx(t1, abs=1e-6) and z[w] == pytest.approx(z1, abs=1e-6)
 
 
@@ -223,7 +221,7 @@ def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
     from wiregrasp_batch.physics.scene import build_scene
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
     from wiregrasp_batch.planning.hooks import HookPoses
 
     poses = HookPoses(xy_m=np.array([[[-H, -0.01], [-H, 0.01], [H, -0.01], [H, 0.01]]]),
@@ -238,13 +236,13 @@ def test_a_box_sliding_slowly_off_its_tips_is_not_called_a_success():
         mjm.opt.gravity[:] = (0.0, 9.81 * math.sin(0.021), -9.81 * math.cos(0.021))
         mjm.geom_friction[:, 0] = 0.02
         mjm.geom_friction[info.bed_geom, 0] = 1.0
-        vp = verdict_params(cfg, info)
-        out[early] = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep,
-                                nthread=1, on_chunk=lambda *a: chunks.append(a))
+        lift = Lift.of(cfg, mjm, info)
+        out[early] = run_mujoco(lift, poses.xy_m, poses.yaw_rad, cfg.sim.nstep, nthread=1,
+                                on_chunk=lambda *a: chunks.append(a))
     times = np.concatenate([np.broadcast_to(c[0], c[1].shape[:2])[0] for c in chunks])
     vel = np.concatenate([np.asarray(c[3])[0] for c in chunks])
     s = int(np.argmax(times >= 0.25))  # picked up at 0.11 s
-    assert np.linalg.norm(vel[s, :3] - [0, 0, 0.1]) < 5e-3 < vp.steady_speed_m_s
+    assert np.linalg.norm(vel[s, :3] - [0, 0, 0.1]) < 5e-3 < lift.rules.steady_speed_m_s
     assert out[True].code[0] == out[False].code[0] == TILT
     assert out[True].t_fail_s[0] == pytest.approx(out[False].t_fail_s[0])
     assert out[True].t_fail_s[0] > 1.0
@@ -369,15 +367,16 @@ def test_a_part_that_moves_while_settling_settles_in_every_world(backend):
 
     device = None if backend == "mujoco" else "cpu"
     for bed in ("powder", "plate"):
-        poses, cfg, mjm, info, vp = box_scene(backend, bed)
+        poses, cfg, lift = box_scene(backend, bed)
+        mjm = lift.mjm
         notes = []
-        live = backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes)
+        live = backends.settle_once(lift, poses, cfg.sim, backend, device, notes)
         assert live is not None and not notes
         assert live.step.tolist() == [int(round(cfg.sim.settle_s / cfg.sim.timestep_s))]
         assert abs(live.qpos[0, 2]) < 1e-6 and abs(live.ref_z[0] - live.qpos[0, 2]) < 1e-6
         mjm.opt.gravity[:] = (9.81 * math.sin(0.05), 0.0, -9.81 * math.cos(0.05))
         mjm.geom_friction[:, 0] = 0.02
-        live = backends.settle_once(mjm, info, poses, vp, cfg.sim, backend, device, notes)
+        live = backends.settle_once(lift, poses, cfg.sim, backend, device, notes)
         if bed == "powder":
             assert live is not None and not notes and abs(live.qpos[0, 0]) < 0.05e-3
         else:
@@ -436,7 +435,8 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
 
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics import backends
-    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+    from wiregrasp_batch.physics.types import Lift
+    from wiregrasp_batch.physics.validate import build_part_scene
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses = box_grasps(64)
@@ -444,13 +444,13 @@ def test_pool_size_and_order_do_not_change_the_verdicts():
     part = box_part()
     mjm, info, _ = build_part_scene(part, [(part.vertices, part.faces.astype(np.int32))], poses,
                                     cfg)
-    vp = verdict_params(cfg, info)
-    settled = backends.settle_once(mjm, info, poses, vp, cfg.sim, "cpu", "cpu", [])
+    lift = Lift.of(cfg, mjm, info)
+    settled = backends.settle_once(lift, poses, cfg.sim, "cpu", "cpu", [])
     assert settled is not None
     n = len(poses.xy_m)
     out = {}
     for nworld, order in ((64, np.arange(n)), (4, np.arange(n)), (4, np.arange(n)[::-1])):
-        b = WarpBatch(mjm, info, poses.xy_m[order], poses.yaw_rad[order], vp, "cpu", 64, 192,
+        b = WarpBatch(lift, poses.xy_m[order], poses.yaw_rad[order], "cpu", (64, 192),
                       start=settled, nworld=nworld)
         res = b.run(cfg.sim.nstep)
         assert b.nworld == nworld and not b.overflowed()
@@ -478,7 +478,8 @@ def test_a_pool_reruns_only_the_grasps_whose_buffers_overflowed():
 
     from wiregrasp_batch.params import Config, SimParams
     from wiregrasp_batch.physics import backends
-    from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+    from wiregrasp_batch.physics.types import Lift
+    from wiregrasp_batch.physics.validate import build_part_scene
 
     poses = box_grasps(n=6)
     part = box_part()
@@ -487,10 +488,9 @@ def test_a_pool_reruns_only_the_grasps_whose_buffers_overflowed():
         cfg = Config(sim=SimParams(backend="cpu", lift_s=0.3, settle_s=0.05, nconmax=ncon))
         mjm, info, _ = build_part_scene(part, [(part.vertices, part.faces.astype(np.int32))],
                                         poses, cfg)
-        vp = verdict_params(cfg, info)
         notes = []
-        res, live = backends.run_warp_pool(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu",
-                                           cfg.sim, 4, 0, notes)
+        res, live = backends.run_warp_pool(Lift.of(cfg, mjm, info), poses, "cpu", cfg.sim, 4,
+                                           0, notes)
         assert live is None
         out[ncon] = (res, notes)
     ample, (four, notes4), (one, notes1) = out[None][0], out[4], out[1]
@@ -610,14 +610,14 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
     rng = np.random.default_rng(seed)
     k, nstep = 40, 700
     stop = 560
-    vp = dataclasses.replace(VPE, t_end_s=nstep * DT, stop_step=stop if seed else 0,
-                             jump_step=stop - 20 if seed else 0)
+    motion = dataclasses.replace(MOTION, t_end_s=nstep * DT, stop_step=stop if seed else 0,
+                                 jump_step=stop - 20 if seed else 0)
     t = (np.arange(nstep) + 1) * DT
-    carried = np.maximum(wire_rise(t, vp) - vp.slack_m, 0.0)
+    carried = np.maximum(motion.rise(t) - RULES.slack_m, 0.0)
     pos = np.zeros((k, nstep, 3))
     pos[..., 2] = 0.01 + carried
     vel = np.zeros((k, nstep, 6))
-    vel[..., 2] = np.where(carried > 0, wire_speed(t, vp), 0.0)
+    vel[..., 2] = np.where(carried > 0, motion.speed(t), 0.0)
     ang = np.zeros((k, nstep))
     for w in range(k):
         a = 10 ** rng.uniform(-6.5, -4.5)  # position noise, m: around the 1e-5 tolerance
@@ -631,14 +631,14 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
             vel[w, s0 - 1, 0] += 2e-3
     quat = np.zeros((k, nstep, 4))
     quat[..., 0], quat[..., 1] = np.cos(ang / 2), np.sin(ang / 2)
-    ref = StepwiseTracker(k, vp, np.zeros(k))  # the rule, one step at a time
+    ref = StepwiseTracker(k, motion, RULES, np.zeros(k))  # the rule, one step at a time
     ref_jump = feed(ref, [0, nstep], t, pos, quat, vel)
     kinds = {"steady" if ref.steady[w] else "jump" if ref_jump[w] >= 0 else "none"
              for w in range(k)}
     assert {"none", "jump" if seed else "steady"} <= kinds  # the rule does each thing
     assert (ref.code == TILT).sum() >= 3
     for bounds in ([0, nstep], [0, 100, 200, 333, 500, 501, nstep]):
-        tr = VerdictTracker(k, vp, np.zeros(k))
+        tr = VerdictTracker(k, motion, RULES, np.zeros(k))
         jumped = feed(tr, bounds, t, pos, quat, vel)
         for w in range(k):
             assert tr.code[w] == ref.code[w], w
@@ -646,7 +646,7 @@ def test_the_tracker_applies_the_rule_as_the_kernel_does_step_by_step(seed):
             if tr.steady[w]:
                 assert tr.t_decided[w] == ref.t_decided[w], w
             assert jumped[w] == ref_jump[w], w
-        same = ref if len(bounds) == 2 else StepwiseTracker(k, vp, np.zeros(k))
+        same = ref if len(bounds) == 2 else StepwiseTracker(k, motion, RULES, np.zeros(k))
         if same is not ref:
             assert np.array_equal(feed(same, bounds, t, pos, quat, vel), jumped)
         for name in NAMES:  # every bit of the state, the windows' too, as the rule leaves it

@@ -15,7 +15,7 @@ pytest.importorskip("mujoco")
 from wiregrasp_batch.params import Config, SceneParams, SimParams  # noqa: E402
 from wiregrasp_batch.physics.scene import build_scene  # noqa: E402
 from wiregrasp_batch.physics.trace import trace_mujoco, trace_warp  # noqa: E402
-from wiregrasp_batch.physics.validate import verdict_params  # noqa: E402
+from wiregrasp_batch.physics.types import Lift  # noqa: E402
 from wiregrasp_batch.physics.variations import WorldVariation  # noqa: E402
 from wiregrasp_batch.physics.verdicts import lean_yaw  # noqa: E402
 
@@ -43,22 +43,23 @@ def scene(pieces=None, z_min=None, bed="powder", **sim):
     cfg = Config(scene=SceneParams(bed=bed),
                  sim=SimParams(**{"backend": "mujoco", "settle_s": SETTLE_S, **sim}))
     mjm, info, _ = build_scene(pieces, z_min, cfg.plan, cfg.scene, cfg.sim)
-    return cfg, mjm, info, verdict_params(cfg, info)
+    return cfg, mjm, info, Lift.of(cfg, mjm, info)
 
 
-def trace(backend, mjm, info, vp, nstep, xy, yaw, tip_dz=None):
+def trace(backend, lift, nstep, xy, yaw, tip_dz=None):
     """Traces of grasps (k, 4, 2) / (k, 4), each with its tips' start heights changed by
     ``tip_dz`` (k, 4) m."""
     k = len(xy)
+    mjm, info = lift.mjm, lift.info
     tip_dz = np.zeros((k, 4)) if tip_dz is None else np.asarray(tip_dz)
     if backend == "mujoco":
-        return [trace_mujoco(mjm, info, xy[i], yaw[i], vp, nstep, tip_z=info.tip_z_m + tip_dz[i])
+        return [trace_mujoco(lift, xy[i], yaw[i], nstep, tip_z=info.tip_z_m + tip_dz[i])
                 for i in range(k)]
     var = None
     if tip_dz.any():  # per-world tips (a variation also sets the part-wire friction: the scene's)
         friction = float(mjm.geom_friction[info.wire_geoms[0], 0])
         var = WorldVariation(np.full(k, friction), np.ones(k), np.zeros((k, 3)), tip_dz)
-    return trace_warp(mjm, info, xy, yaw, vp, nstep, every=RECORD["cpu"], variation=var)
+    return trace_warp(lift, xy, yaw, nstep, every=RECORD["cpu"], variation=var)
 
 
 def wire_contacts(tr, info, acting=True):
@@ -79,11 +80,11 @@ def carried(request):
     backend = request.param
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
-    cfg, mjm, info, vp = scene(lift_s=LIFT_S[backend])
+    cfg, mjm, info, lift = scene(lift_s=LIFT_S[backend])
     xy = np.stack([MID, yawed(PINWHEEL, YAW)])
     yaw = np.stack([INWARD, INWARD + YAW])
     tip_dz = np.stack([np.zeros(4), (0.5 - GAPS_MM) * 1e-3])
-    return backend, info, vp, trace(backend, mjm, info, vp, cfg.sim.nstep, xy, yaw, tip_dz)
+    return backend, info, lift.motion, trace(backend, lift, cfg.sim.nstep, xy, yaw, tip_dz)
 
 
 RAMP_S = SimParams().lift_ramp_s  # the hooks reach the lift speed this long after starting
@@ -98,17 +99,14 @@ def carry(tr, after_s=0.1):
 def test_the_hooks_move_with_their_velocity(carried):
     """The slide joints follow the rise and carry its speed: the contact solver sees the tips
     moving (a mocap hook has zero velocity there)."""
-    from wiregrasp_batch.physics.drive import step_speed
-    from wiregrasp_batch.physics.verdicts import wire_rise
-
-    _, _, vp, traces = carried
+    _, _, motion, traces = carried
     for tr in traces:
-        dt = vp.timestep_s
-        cruise = tr.t > SETTLE_S + vp.lift_ramp_s + dt
-        assert np.allclose(tr.hook_z, wire_rise(tr.t, vp)[:, None], atol=1e-6)
+        dt = motion.timestep_s
+        cruise = tr.t > SETTLE_S + motion.lift_ramp_s + dt
+        assert np.allclose(tr.hook_z, motion.rise(tr.t)[:, None], atol=1e-6)
         # each record: the velocity of the step just taken (speeding up, then the lift speed)
-        assert np.allclose(tr.hook_vz, step_speed(tr.t - dt, dt, vp)[:, None], atol=1e-5)
-        assert np.allclose(tr.hook_vz[cruise], vp.lift_speed_m_s, rtol=1e-4)
+        assert np.allclose(tr.hook_vz, motion.step_speed(tr.t - dt)[:, None], atol=1e-5)
+        assert np.allclose(tr.hook_vz[cruise], motion.lift_speed_m_s, rtol=1e-4)
 
 
 def test_a_carried_box_rides_the_hooks_without_drifting(carried):
@@ -134,7 +132,7 @@ def test_carried_contacts_are_quiet(carried):
     every record (MuJoCo C), and the part's angular velocity neither jumps from step to step
     (MuJoCo C, traced every step) nor rises above a trickle. (Which of them act may change
     where a tip touches with no load: the tilted box settles onto its fourth tip.)"""
-    backend, info, vp, traces = carried
+    backend, info, motion, traces = carried
     for tr in traces:
         m = carry(tr, 0.15)
         found = wire_contacts(tr, info, acting=False)
@@ -171,19 +169,17 @@ def test_the_hooks_brake_to_rest_and_the_box_stays_on_its_tips(backend):
     hooks changes less than 0.02 mm and a tip touches it at every record."""
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
-    from wiregrasp_batch.physics.drive import step_speed
-    from wiregrasp_batch.physics.verdicts import top_time_s, wire_rise
-
-    cfg, mjm, info, vp = scene(**RAMP_LIFT)
-    assert top_time_s(vp) == pytest.approx(SETTLE_S + 0.3)
+    cfg, mjm, info, lift = scene(**RAMP_LIFT)
+    motion = lift.motion
+    assert motion.top_s == pytest.approx(SETTLE_S + 0.3)
     dt = cfg.sim.timestep_s
-    tr = trace(backend, mjm, info, vp, cfg.sim.nstep, MID[None], INWARD[None])[0]
-    assert np.allclose(tr.hook_z, wire_rise(tr.t, vp)[:, None], atol=1e-6)
+    tr = trace(backend, lift, cfg.sim.nstep, MID[None], INWARD[None])[0]
+    assert np.allclose(tr.hook_z, motion.rise(tr.t)[:, None], atol=1e-6)
     assert tr.hook_z[-1] == pytest.approx(np.full(4, 0.02), abs=1e-6)
     # the velocity of the step just taken, through the brake to rest
-    assert np.allclose(tr.hook_vz, step_speed(tr.t - dt, dt, vp)[:, None], atol=1e-5)
-    braking = (tr.t > top_time_s(vp) - 0.1 + dt) & (tr.t < top_time_s(vp))
-    assert 0.0 < tr.hook_vz[braking].min() < tr.hook_vz[braking].max() < vp.lift_speed_m_s
+    assert np.allclose(tr.hook_vz, motion.step_speed(tr.t - dt)[:, None], atol=1e-5)
+    braking = (tr.t > motion.top_s - 0.1 + dt) & (tr.t < motion.top_s)
+    assert 0.0 < tr.hook_vz[braking].min() < tr.hook_vz[braking].max() < motion.lift_speed_m_s
     m = carry(tr)
     rel = tr.pos[m, 2] - tr.hook_z[m].mean(axis=1)
     assert np.abs(rel - rel[0]).max() < 0.02e-3
@@ -194,8 +190,8 @@ def test_hooks_that_stop_dead_throw_the_box_off_its_tips():
     """With ``lift_ramp_s`` 0 the hooks stop within one step (200 m/s^2): the box, still moving
     up at the lift speed, leaves the tips and flies up (v^2 / 2 g = 0.5 mm ballistic) before
     it lands back; the jolt the braking takes out of every verdict."""
-    cfg, mjm, info, vp = scene(**{**RAMP_LIFT, "lift_ramp_s": 0.0})
-    tr = trace("mujoco", mjm, info, vp, cfg.sim.nstep, MID[None], INWARD[None])[0]
+    cfg, mjm, info, lift = scene(**{**RAMP_LIFT, "lift_ramp_s": 0.0})
+    tr = trace("mujoco", lift, cfg.sim.nstep, MID[None], INWARD[None])[0]
     m = carry(tr)
     rel = tr.pos[m, 2] - tr.hook_z[m].mean(axis=1)
     assert (rel - rel[0]).max() > 0.3e-3
@@ -212,7 +208,7 @@ def test_a_wire_the_part_leans_on_sees_no_friction_while_both_rise(backend):
     of several newtons that throw the box off the wire)."""
     if backend == "cpu":
         pytest.importorskip("mujoco_warp")
-    cfg, mjm, info, vp = scene(lift_s=LIFT_S[backend])
+    cfg, mjm, info, lift = scene(lift_s=LIFT_S[backend])
     tilt = math.radians(3.0)
     mjm.opt.gravity[:] = (9.81 * math.sin(tilt), 0.0, -9.81 * math.cos(tilt))
     mjm.geom_friction[:, 0] = 0.02
@@ -220,7 +216,7 @@ def test_a_wire_the_part_leans_on_sees_no_friction_while_both_rise(backend):
     mjm.geom_friction[wire0, 0] = 0.8
     xy = MID.copy()
     xy[0, 0] = 0.020 + info.wire_radius_m + 0.05e-3
-    tr = trace(backend, mjm, info, vp, cfg.sim.nstep, xy[None], INWARD[None])[0]
+    tr = trace(backend, lift, cfg.sim.nstep, xy[None], INWARD[None])[0]
     load = float(mjm.body_subtreemass[info.part_body]) * 9.81 * math.sin(tilt)
     m = carry(tr, 0.2)  # the friction that helped pick the box up has relaxed
     normal, friction = [], []
@@ -267,11 +263,11 @@ def test_a_part_resting_on_the_bed_stays_put(backend):
         pytest.importorskip("mujoco_warp")
     v, f, z_min = rough_box()
     rest_s = 1.0 if backend == "mujoco" else 0.5
-    cfg, mjm, info, vp = scene([(v, f)], z_min, bed="plate", lift_s=rest_s + 0.1,
+    cfg, mjm, info, lift = scene([(v, f)], z_min, bed="plate", lift_s=rest_s + 0.1,
                                settle_s=rest_s + 0.05)
     nstep = int(round(rest_s / cfg.sim.timestep_s))
     tip_dz = np.full((1, 4), -5e-3)  # the tips 5 mm lower than they start a lift
-    tr = trace(backend, mjm, info, vp, nstep, MID[None], INWARD[None], tip_dz)[0]
+    tr = trace(backend, lift, nstep, MID[None], INWARD[None], tip_dz)[0]
     m = tr.t >= 0.05
     p, q = tr.pos[m], tr.quat[m]
     assert np.linalg.norm(p - p[0], axis=1).max() < 0.01e-3
@@ -290,8 +286,7 @@ def test_without_hull_merging_and_contact_gap_the_resting_contacts_chatter():
     cfg = Config(scene=SceneParams(hull_tolerance_mm=0.0, contact_gap_mm=0.0, bed="plate"),
                  sim=SimParams(backend="mujoco", settle_s=1.05, lift_s=1.1))
     mjm, info, _ = build_scene([(v, f)], z_min, cfg.plan, cfg.scene, cfg.sim)
-    vp = verdict_params(cfg, info)
-    tr = trace_mujoco(mjm, info, MID, INWARD, vp, 2000, tip_z=info.tip_z_m - 5e-3)
+    tr = trace_mujoco(Lift.of(cfg, mjm, info), MID, INWARD, 2000, tip_z=info.tip_z_m - 5e-3)
     m = tr.t >= 0.05
     n = np.array([len(c["dist"]) for c in tr.contacts])[m]
     assert np.count_nonzero(np.diff(n)) > 20

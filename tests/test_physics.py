@@ -63,17 +63,22 @@ def test_warp_cpu_agrees_with_mujoco_c(warp_cpu, mujoco_c):
         assert abs(a.max_slip_m[w] - b.max_slip_m[w]) < 0.05e-3
 
 
-def test_same_run_twice_gives_identical_verdicts(warp_cpu):
+def test_same_run_twice_gives_identical_results(warp_cpu):
+    """Warp's CPU device repeats a validation bit for bit: every per-grasp result array."""
+    from wiregrasp_batch.physics.types import RESULT_FIELDS
+
     again = run("cpu", known_grasps())
-    assert np.array_equal(again.result.code, warp_cpu.result.code)
-    assert np.allclose(again.result.max_tilt_rad, warp_cpu.result.max_tilt_rad)
+    for name in RESULT_FIELDS:
+        assert np.array_equal(getattr(again.result, name), getattr(warp_cpu.result, name),
+                              equal_nan=True), name
+    assert again.result.counts == warp_cpu.result.counts
 
 
 def test_tiny_contact_buffer_is_detected_and_never_passes():
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses, cfg, mjm, info, vp = box_scene("cpu")
-    batch = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", nconmax=1, njmax=3)
+    poses, cfg, lift = box_scene("cpu")
+    batch = WarpBatch(lift, poses.xy_m, poses.yaw_rad, "cpu", (1, 3))
     res = batch.run(cfg.sim.nstep)
     assert batch.overflowed()
     assert res.untrusted.all() and np.all(res.code == UNSTABLE)
@@ -86,14 +91,15 @@ def lift_with_wire_solref(backend, solref):
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses, cfg, mjm, info, vp = box_scene(backend)
+    poses, cfg, lift = box_scene(backend)
+    mjm, info = lift.mjm, lift.info
     wires = np.flatnonzero((mjm.geom_contype == 1) & (mjm.geom_conaffinity == 0))
     assert sorted(wires) == sorted(info.wire_geoms) and len(wires) == 8
     mjm.geom_priority[wires] = 1
     mjm.geom_solref[wires] = solref
     if backend == "mujoco":
-        return run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
-    return WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192).run(cfg.sim.nstep)
+        return run_mujoco(lift, poses.xy_m, poses.yaw_rad, cfg.sim.nstep, nthread=2)
+    return WarpBatch(lift, poses.xy_m, poses.yaw_rad, "cpu", (64, 192)).run(cfg.sim.nstep)
 
 
 @pytest.mark.parametrize("backend", ["mujoco", "cpu"])
@@ -128,8 +134,8 @@ def test_mujoco_c_results_do_not_depend_on_the_thread_count():
     warm start across chunks: 1 thread and 3 give the same bits."""
     from wiregrasp_batch.physics.mujoco_c import run_mujoco
 
-    poses, cfg, mjm, info, vp = box_scene("mujoco")  # 600 steps: two rollout chunks
-    a, b = (run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=k,
+    poses, cfg, lift = box_scene("mujoco")  # 600 steps: two rollout chunks
+    a, b = (run_mujoco(lift, poses.xy_m, poses.yaw_rad, cfg.sim.nstep, nthread=k,
                        retire=False) for k in (1, 3))
     for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "pen_wire_m"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
@@ -144,15 +150,14 @@ def test_handing_the_undecided_worlds_to_mujoco_c_keeps_the_answers(warp_cpu, ha
     from wiregrasp_batch.physics.backends import finish_on_cpu
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses, cfg, mjm, info, vp = box_scene("cpu")
-    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192)
+    poses, cfg, lift = box_scene("cpu")
+    b = WarpBatch(lift, poses.xy_m, poses.yaw_rad, "cpu", (64, 192))
     res = b.run(cfg.sim.nstep, handover_live=handover_live)
     assert b.live is not None and len(b.live.worlds) <= handover_live
     assert np.all((1 < b.live.step) & (b.live.step < cfg.sim.nstep))  # each world's
     if handover_live == 1:
         assert b.live.worlds.tolist() == [0]
-    res = finish_on_cpu(res, b.live, mjm, info, poses.xy_m, poses.yaw_rad, vp,
-                         cfg.sim.nstep, 2)
+    res = finish_on_cpu(res, b.live, lift, poses, cfg.sim.nstep, 2)
     ref = warp_cpu.result
     assert res.code.tolist() == ref.code.tolist() == [SUCCESS, res.code[1], FALL]
     assert res.counts == ref.counts
@@ -168,11 +173,11 @@ def test_batch_stops_once_every_verdict_is_decided():
     one failed, with the verdicts, times and metrics of the run that steps to the end."""
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses, cfg, mjm, info, vp = box_scene("cpu")
+    poses, cfg, lift = box_scene("cpu")
     xy, yaw = poses.xy_m[1:], poses.yaw_rad[1:]  # one-sided and outward: both fail early
     out = {}
     for retire in (True, False):
-        b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", 64, 192, retire=retire)
+        b = WarpBatch(lift, xy, yaw, "cpu", (64, 192), retire=retire)
         out[retire] = (b.run(cfg.sim.nstep), b.steps_done)
     (a, na), (k, nk) = out[True], out[False]
     last = int(round(a.t_fail_s.max() / cfg.sim.timestep_s))  # the step the last one failed at
@@ -207,16 +212,16 @@ def test_retiring_failed_worlds_changes_no_verdict(backend):
     from wiregrasp_batch.physics.verdicts import PARK_Z_M
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    poses, cfg, mjm, info, vp = box_scene(backend)
+    poses, cfg, lift = box_scene(backend)
     out = {}
     for retire in (False, True):
         if backend == "mujoco":
-            out[retire] = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep,
-                                     nthread=2, retire=retire)
+            out[retire] = run_mujoco(lift, poses.xy_m, poses.yaw_rad, cfg.sim.nstep, nthread=2,
+                                     retire=retire)
             continue
-        b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192, retire=retire)
+        b = WarpBatch(lift, poses.xy_m, poses.yaw_rad, "cpu", (64, 192), retire=retire)
         out[retire] = b.run(cfg.sim.nstep)
-        z = b.d.qpos.numpy()[:, info.part_qposadr + 2]
+        z = b.d.qpos.numpy()[:, lift.info.part_qposadr + 2]
         failed = out[retire].code != SUCCESS
         assert failed.tolist() == [False, True, True]
         assert np.allclose(z[failed], PARK_Z_M) == retire and np.all(z[~failed] < 1.0)
@@ -264,17 +269,30 @@ def test_deterministic_batches_fit_warps_array_cap(warp_cpu, monkeypatch):
     assert abs(v.result.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3
 
 
-def test_deterministic_mode_reaches_the_model_and_keeps_the_answers(warp_cpu):
-    """--deterministic turns on mujoco_warp's sorted contacts and canonical rows; on the box it
-    gives the known answers of the default mode (Warp CPU is deterministic either way)."""
-    from wiregrasp_batch.physics.warp_batch import WarpBatch
+def test_deterministic_mode_reaches_every_model_stepped(warp_cpu, monkeypatch):
+    """--deterministic goes from the options through validate to mujoco_warp: every model
+    stepped (the settling world's and the pool's) is in its deterministic mode, and without
+    the option none is; Warp's CPU device repeats its answers bit for bit either way."""
+    import mujoco_warp as mjw
 
-    poses, cfg, mjm, info, vp = box_scene("cpu")
-    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", 64, 192, deterministic=True)
-    assert b.m.opt.deterministic == 7  # mjw.DeterminismType.ALL
-    res = b.run(cfg.sim.nstep)
-    assert np.array_equal(res.code, warp_cpu.result.code)
-    assert abs(res.rise_m[0] - warp_cpu.result.rise_m[0]) < 0.05e-3
+    from wiregrasp_batch.physics import warp_batch
+    from wiregrasp_batch.physics.types import RESULT_FIELDS
+
+    modes = []
+    real = warp_batch.mjw.step
+
+    def step(m, d):
+        modes.append(int(m.opt.deterministic))
+        return real(m, d)
+
+    monkeypatch.setattr(warp_batch.mjw, "step", step)
+    v = run("cpu", known_grasps(), deterministic=True)
+    stepped, modes[:] = set(modes), []
+    run("cpu", known_grasps())
+    assert stepped == {int(mjw.DeterminismType.ALL)} and set(modes) == {0}
+    for name in RESULT_FIELDS:
+        assert np.array_equal(getattr(v.result, name), getattr(warp_cpu.result, name),
+                              equal_nan=True), name
 
 
 def test_public_api_plans_prepares_and_validates_the_box(tmp_path, mujoco_c):

@@ -262,7 +262,7 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     repeats bit for bit; the trials match MuJoCo C's on the same worlds."""
     pytest.importorskip("mujoco_warp")
     from wiregrasp_batch.physics.scene import buffer_sizes
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
     from wiregrasp_batch.physics.variations import variation_fields
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
@@ -273,8 +273,8 @@ def test_warp_cpu_trials_repeat_bit_for_bit_and_agree_with_mujoco_c():
     var = trials.trial_variation(d, 1, 0.5e-3)
     mjm, info = nominal.mjm, nominal.info
     xy, yaw = (np.repeat(a[:1], 4, axis=0) for a in (poses.xy_m, poses.yaw_rad))
-    batch = WarpBatch(mjm, info, xy, yaw, verdict_params(cfg, info), "cpu",
-                      *buffer_sizes(info, cfg.sim), variation=var)
+    batch = WarpBatch(Lift.of(cfg, mjm, info), xy, yaw, "cpu", buffer_sizes(info, cfg.sim),
+                      variation=var)
     for name, want in variation_fields(mjm, info, var).items():
         assert np.array_equal(getattr(batch.m, name).numpy(), want.astype(np.float32)), name
     assert np.allclose(batch.d.mocap_pos.numpy()[:, :, 2], info.tip_z_m + var.tip_dz_m)
@@ -309,7 +309,7 @@ def test_a_small_pool_streams_trials_with_the_bits_of_one_world_per_trial():
     pool of 8 worlds, one per trial."""
     pytest.importorskip("mujoco_warp")
     from wiregrasp_batch.physics.scene import buffer_sizes
-    from wiregrasp_batch.physics.validate import verdict_params
+    from wiregrasp_batch.physics.types import Lift
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
     poses = grasps([(0.0215, 0.0, False), (0.0215, 0.0, True)])  # one lifts, one cannot
@@ -319,11 +319,11 @@ def test_a_small_pool_streams_trials_with_the_bits_of_one_world_per_trial():
     var = trials.trial_variation(d, 2, 0.5e-3)
     xy, yaw = (np.repeat(a, 4, axis=0) for a in (poses.xy_m, poses.yaw_rad))
     mjm, info = nominal.mjm, nominal.info
-    vp = verdict_params(cfg, info)
+    setup = Lift.of(cfg, mjm, info)
     out = {}
     for nworld in (8, 2):
-        b = WarpBatch(mjm, info, xy, yaw, vp, "cpu", *buffer_sizes(info, cfg.sim),
-                      nworld=nworld, variation=var)
+        b = WarpBatch(setup, xy, yaw, "cpu", buffer_sizes(info, cfg.sim), nworld=nworld,
+                      variation=var)
         out[nworld] = b.run(cfg.sim.nstep)
     assert len(set(out[8].code.tolist())) >= 2  # the trials differ
     for name in ("code", "t_fail_s", "max_tilt_rad", "max_slip_m", "rise_m", "t_pickup_s",

@@ -2,13 +2,16 @@
 (verdicts.StepwiseTracker, the specification), and the Warp kernels (on Warp's CPU device)
 against the tracker."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
-from helpers import bed_load, kernel_names, kernel_step, world_state
+from helpers import KernelWorlds, bed_load, world_state
 
-from wiregrasp_batch.physics.state import NAMES
+from wiregrasp_batch.physics.codes import Finish
+from wiregrasp_batch.physics.drive import LiftMotion
+from wiregrasp_batch.physics.state import FIELDS, NAMES
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.verdicts import (
     FALL,
@@ -17,16 +20,15 @@ from wiregrasp_batch.physics.verdicts import (
     UNDECIDED,
     UNSTABLE,
     StepwiseTracker,
-    VerdictParams,
+    VerdictRules,
     final_verdicts,
     lean_yaw,
     tilt_angle,
-    wire_rise,
 )
 
-VP = VerdictParams(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, slack_m=0.5e-3,
-                   fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0, never_m=0.0101,
-                   pickup_steps=3)
+MOTION = LiftMotion(settle_s=0.05, lift_speed_m_s=0.1, lift_height_m=0.8, timestep_s=0.0005)
+RULES = VerdictRules(slack_m=0.5e-3, fall_m=5e-3, tilt_rad=math.radians(10), max_speed_m_s=20.0,
+                     never_m=0.0101, pickup_steps=3)
 
 
 def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
@@ -35,7 +37,7 @@ def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
     penetrations with a few NaN; the bed's load (1 N on the bed, 0 once lifted)."""
     rng = np.random.default_rng(seed)
     t = (np.arange(nstep) + 1) * dt
-    rise = wire_rise(t, VP)
+    rise = MOTION.rise(t)
     z0 = rng.uniform(-1e-3, 1e-3, nworld)
     pos = np.zeros((nworld, nstep, 3))
     pos[..., 2] = z0[:, None] + np.maximum(rise - 0.5e-3, 0)[None]
@@ -70,14 +72,14 @@ def trajectories(nworld=60, nstep=500, dt=0.0005, seed=0):
 def test_vectorised_tracker_gives_the_stepwise_bits_in_any_chunking(seed):
     t, pos, quat, vel, pen, bed = trajectories(seed=seed)
     nw = pos.shape[0]
-    ref = StepwiseTracker(nw, VP, np.zeros(nw))
+    ref = StepwiseTracker(nw, MOTION, RULES, np.zeros(nw))
     ref.update(t, pos, quat, vel, pen, bed)
     assert set(np.unique(ref.code)) == {UNDECIDED, FALL, TILT, UNSTABLE}  # every rule fires
     assert (ref.t_pickup[6::7] < 0).all() and (ref.code[6::7] != UNDECIDED).all()
     rng = np.random.default_rng(seed)
     cuts = np.sort(rng.choice(np.arange(1, len(t)), 9, replace=False))
     for bounds in ([0, len(t)], [0, *cuts, len(t)], [0, 99, 100, 101, len(t)]):
-        tr = VerdictTracker(nw, VP, np.zeros(nw))
+        tr = VerdictTracker(nw, MOTION, RULES, np.zeros(nw))
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], pen[:, a:b], bed[:, a:b])
         for name in NAMES:  # every field of the per-world state
@@ -89,16 +91,16 @@ def test_tracker_updates_only_the_worlds_it_is_given():
     same state as the full arrays; the other worlds are untouched."""
     t, pos, quat, vel, pen, bed = trajectories(seed=4)
     nw = pos.shape[0]
-    full = VerdictTracker(nw, VP, np.zeros(nw))
+    full = VerdictTracker(nw, MOTION, RULES, np.zeros(nw))
     full.update(t, pos, quat, vel, pen, bed)
     sub = np.arange(0, nw, 3)
-    part = VerdictTracker(nw, VP, np.zeros(nw))
+    part = VerdictTracker(nw, MOTION, RULES, np.zeros(nw))
     part.update(t[:200], pos[sub, :200], quat[sub, :200], vel[sub, :200], pen[sub, :200],
                 bed[sub, :200], worlds=sub)
     part.update(t[200:], pos[sub, 200:], quat[sub, 200:], vel[sub, 200:], pen[sub, 200:],
                 bed[sub, 200:], worlds=sub)
     others = np.setdiff1d(np.arange(nw), sub)
-    fresh = VerdictTracker(nw, VP, np.zeros(nw))
+    fresh = VerdictTracker(nw, MOTION, RULES, np.zeros(nw))
     assert fresh.code.tolist() == [UNDECIDED] * nw
     for name in ("code", "t_fail", "max_tilt", "max_slip", "rise", "pen_wire", "t_pickup"):
         a, b = getattr(part, name), getattr(full, name)
@@ -138,7 +140,7 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
     thrown up off the wires; and the bed's load on them."""
     rng = np.random.default_rng(seed)
     t = (np.arange(nstep) + 1) * dt
-    rise = np.clip(VP.lift_speed_m_s * (t - VP.settle_s), 0, VP.lift_height_m)
+    rise = MOTION.rise(t)
     pos = np.zeros((nworld, nstep, 3))
     quat = np.zeros((nworld, nstep, 4))
     quat[..., 0] = 1
@@ -156,24 +158,32 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
     return t, pos, quat, vel, bed_load(pos)
 
 
+# How near the kernels' float32 state comes to the twin's float64, per field: the tolerance of
+# a quantity of its unit (m, rad, s, rad/s, m/s; codes and counts exactly).
+KERNEL_ATOL = {"max_tilt": 1e-4, "max_lean_yaw": 1e-4, "ref_quat": 1e-6, "win_quat": 1e-6,
+               "t_fail": 1e-6, "t_decided": 1e-6, "t_pickup": 1e-6, "ref_bed": 1e-6}
+
+
 def test_verdict_kernel_matches_numpy_reference():
+    """Every field of the per-world state (``state.FIELDS``) the kernel keeps is the twin's:
+    codes, counts and steps exactly, the rest to float32's precision; then the final verdicts
+    of ``collect`` are ``final_verdicts``', the counts reduced on the device."""
     wp = pytest.importorskip("warp")
-    from wiregrasp_batch.physics import lift_kernels as lift
+    from wiregrasp_batch.physics import lift_kernels as kernels
     from wiregrasp_batch.physics import state
 
     t, pos, quat, vel, bed = synthetic()
     nworld, nstep = pos.shape[:2]
-    ref = VerdictTracker(nworld, VP, np.zeros(nworld))
+    ref = VerdictTracker(nworld, MOTION, RULES, np.zeros(nworld))
     ref.update(t, pos, quat, vel, None, bed)
     with wp.ScopedDevice("cpu"):
-        names = kernel_names(VP, nworld, nstep)
+        kw = KernelWorlds(MOTION, RULES, nworld, nstep)
         for s in range(nstep):
             # world 4 overflows from the start; world 1 only at the last step, after its fall
-            kernel_step(names, t[s], pos[:, s], quat[:, s], vel[:, s], bed[:, s],
-                        [0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0])
-        k = world_state(names["world"])
+            kw.step(t[s], pos[:, s], quat[:, s], vel[:, s], bed[:, s],
+                    [0, 8 * (s == nstep - 1), 0, 0, 8, 0, 0])
+        k = kw.state()
         t_end = float(t[-1])
-        min_rise = 0.5 * float(np.clip(VP.lift_speed_m_s * (t_end - VP.settle_s), 0, 0.8))
         # overflow bits and metrics are frozen at the failure: world 1's late overflow is not
         # seen, world 2's tilt stops at the step that crossed 10 degrees (of its 20)
         assert k["overflow"].tolist() == [0, 0, 0, 0, 8, 0, 0]
@@ -181,37 +191,44 @@ def test_verdict_kernel_matches_numpy_reference():
         assert 10.0 < math.degrees(k["max_tilt"][2]) <= 10.0 + step_deg + 1e-3
         # each world's grasp collected (world w runs grasp w): final verdicts per grasp; world
         # 5 went deep into a wire
-        floats = names["world"].floats.numpy()
-        floats[state.ROW["pen_wire"]] = [0, 0, 0, 0, 0, 1e-3, 0]
-        names["world"].floats.assign(floats)
-        names["res"] = lift.world({kind: wp.zeros_like(getattr(names["world"], m))
-                                   for kind, m in lift.MEMBERS.items()})
-        names.update(res_untrusted=wp.zeros(nworld, dtype=int), counts=wp.zeros(4, dtype=int),
-                     progress=wp.zeros(2, dtype=int), reset=wp.zeros(nworld, dtype=int),
-                     slot=wp.array(np.arange(nworld, dtype=np.int32)), ngrasp=nworld,
-                     retire=1, flush=0, end_s=t_end, min_rise_m=min_rise, max_pen_m=0.8e-3,
-                     overflow_mask=8)
-        lift.launch(lift.collect, nworld, names)
-        res = world_state(names["res"])
-        counts = names["counts"].numpy()
-    assert np.array_equal(k["code"], ref.code)
+        floats = kw.arrays["float"].numpy()
+        floats[state.Row.pen_wire] = [0, 0, 0, 0, 0, 1e-3, 0]
+        kw.arrays["float"].assign(floats)
+        results = kernels.world({kind: wp.zeros_like(a) for kind, a in kw.arrays.items()})
+        untrusted = wp.zeros(nworld, dtype=int)
+        pool = kernels.Pool()
+        pool.slot = wp.array(np.arange(nworld, dtype=np.int32))
+        pool.reset, pool.progress = wp.zeros(nworld, dtype=int), wp.zeros(2, dtype=int)
+        pool.counts, pool.ngrasp = wp.zeros(4, dtype=int), nworld
+        run = kernels.Run()
+        run.nstep, run.end_s, run.retire, run.flush = nstep, t_end, 1, 0
+        run.min_rise_m = MOTION.min_rise_m(t_end)
+        rules = kernels.verdict_rules(dataclasses.replace(RULES, max_penetration_m=0.8e-3), 8)
+        wp.launch(kernels.collect, dim=nworld, inputs=[run, rules, pool, kw.world],
+                  outputs=[pool, results, untrusted])
+        res = world_state(results)
+        counts = pool.counts.numpy()
     assert k["code"].tolist() == [UNDECIDED, FALL, TILT, UNSTABLE, FALL, UNDECIDED, UNSTABLE]
-    assert np.allclose(k["max_tilt"], ref.max_tilt, atol=1e-4)
-    assert np.allclose(k["max_lean_yaw"], ref.max_lean_yaw, atol=1e-4)
-    assert np.allclose(res["max_lean_yaw"], ref.max_lean_yaw, atol=1e-4)  # collected per grasp
-    assert np.allclose(k["max_slip"], ref.max_slip, atol=2e-6)
-    assert np.allclose(k["rise"], ref.rise, atol=2e-6)
     fail = ref.code != UNDECIDED
-    assert np.allclose(k["t_fail"][fail], ref.t_fail[fail], atol=1e-6)
-    assert np.allclose(k["t_pickup"], ref.t_pickup, atol=1e-6)
-    assert np.allclose(k["pickup_height"], ref.pickup_height, atol=2e-6)
-    assert np.allclose(k["fail_speed"], ref.fail_speed, rtol=1e-4, atol=1e-6)
-    assert np.allclose(k["max_spin"], ref.max_spin, rtol=1e-4, atol=1e-6)
-    ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, VP,
+    # the kernel alone ends an undecided world at its lift's end, and alone sees the overflow
+    k["finish"] = np.where(k["finish"] == Finish.ENDED, Finish.RUNNING, k["finish"])
+    k["overflow"] = ref.overflow
+    for f in FIELDS:  # every field, the kernel's against the twin's
+        a, b = k[f.name], getattr(ref, f.name)
+        if f.name == "t_fail":  # undefined where nothing failed
+            a, b = a[fail], b[fail]
+        if f.kind == "int":
+            assert np.array_equal(a, b), f.name
+        else:
+            assert np.allclose(a, b, rtol=1e-4, atol=KERNEL_ATOL.get(f.name, 2e-6),
+                               equal_nan=True), f.name
+    assert np.allclose(res["max_lean_yaw"], ref.max_lean_yaw, atol=1e-4)  # collected per grasp
+    ref_code, _ = final_verdicts(ref.code, ref.t_fail, ref.rise, t_end, MOTION,
                                  untrusted=np.array([0, 0, 0, 0, 1, 1, 0], bool))
     assert np.array_equal(res["code"], ref_code)
     assert res["code"].tolist() == [SUCCESS, FALL, TILT, UNSTABLE, UNSTABLE, UNSTABLE,
                                     UNSTABLE]
+    assert untrusted.numpy().tolist() == [0, 0, 0, 0, 1, 1, 0]
     assert counts.tolist() == np.bincount(ref_code, minlength=4).tolist()
 
 
@@ -219,42 +236,14 @@ def test_a_part_never_picked_up_is_a_fall_once_no_tip_can_reach_under_it():
     """World 4 stays on the bed, its load never taken: it is a fall once the hooks rose by
     ``never_m``, at the hooks' speed; the others were picked up as they left the bed."""
     t, pos, quat, vel, bed = synthetic()
-    ref = VerdictTracker(len(pos), VP, np.zeros(len(pos)))
+    ref = VerdictTracker(len(pos), MOTION, RULES, np.zeros(len(pos)))
     ref.update(t, pos, quat, vel, None, bed)
     assert ref.code[4] == FALL and ref.t_pickup[4] == -1
-    assert wire_rise(ref.t_fail[4], VP) == pytest.approx(VP.never_m, abs=VP.lift_speed_m_s * 6e-4)
-    assert ref.fail_speed[4, 1] == pytest.approx(VP.lift_speed_m_s)
+    assert MOTION.rise(ref.t_fail[4]) == pytest.approx(RULES.never_m,
+                                                       abs=MOTION.lift_speed_m_s * 6e-4)
+    assert ref.fail_speed[4, 1] == pytest.approx(MOTION.lift_speed_m_s)
     lifted = [0, 1, 2, 5]
-    assert np.all(ref.t_pickup[lifted] > VP.settle_s)
-
-
-@pytest.mark.parametrize("height_m, ramp_s", [(0.8, 0.1), (0.02, 0.1), (0.005, 0.1), (0.8, 0.0)])
-def test_the_hooks_rise_ramps_and_stops_at_the_lift_height(height_m, ramp_s):
-    """The rise on the timestep grid: it ends at the lift height, each step's velocity carries
-    the hooks from one grid point to the next, the speed never exceeds the lift speed, and the
-    acceleration stays at lift speed / ramp time (ramps that would not fit in the rise are
-    shortened: a 5 mm rise at 0.1 m/s speeds up for 50 ms to the lift speed, reached only at
-    that instant, and brakes for 50 ms)."""
-    from wiregrasp_batch.physics.drive import hook_state, step_speed
-    from wiregrasp_batch.physics.verdicts import ramp_time, top_time_s
-
-    v = 0.1
-    ramp = ramp_time(ramp_s, v, height_m)
-    assert ramp == pytest.approx(min(ramp_s, height_m / v))
-    vp = VerdictParams(settle_s=0.05, lift_speed_m_s=v, lift_height_m=height_m, slack_m=5e-4,
-                       fall_m=5e-3, tilt_rad=0.17, max_speed_m_s=20.0, lift_ramp_s=ramp)
-    dt = 0.0005
-    t = np.arange(int(round((top_time_s(vp) + 0.05) / dt))) * dt
-    z, s = wire_rise(t, vp), step_speed(t, dt, vp)
-    assert z[0] == 0.0 and z[-1] == height_m
-    assert np.abs(z[1:] - (z[:-1] + s[:-1] * dt)).max() < 1e-12
-    # the fastest step: the lift speed, or its mean over a step of the peak (50 um/s less)
-    assert s.min() == 0.0 and v - 0.5 * v * dt / max(ramp, dt) <= s.max() <= v + 1e-12
-    accel = np.abs(hook_state(t, dt, vp)[2])
-    if ramp > 0:
-        assert accel.max() == pytest.approx(v / ramp, rel=1e-6)
-    else:  # within one step
-        assert accel.max() == pytest.approx(v / dt)
+    assert np.all(ref.t_pickup[lifted] > MOTION.settle_s)
 
 
 def test_a_kick_of_the_bed_load_is_no_pick_up():
@@ -270,7 +259,8 @@ def test_a_kick_of_the_bed_load_is_no_pick_up():
     bed = np.ones((1, nstep))
     bed[0, 150:152] = 0.0
     bed[0, 300:] = 0.05
-    for tr in (StepwiseTracker(1, VP, np.zeros(1)), VerdictTracker(1, VP, np.zeros(1))):
+    for tr in (StepwiseTracker(1, MOTION, RULES, np.zeros(1)),
+               VerdictTracker(1, MOTION, RULES, np.zeros(1))):
         tr.update(t, pos, quat, vel, None, bed)
         assert tr.t_pickup[0] == t[302]
         assert tr.pickup_run[0] == 3

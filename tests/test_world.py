@@ -15,7 +15,7 @@ from wiregrasp_batch.physics import backends  # noqa: E402
 from wiregrasp_batch.physics.codes import Verdict  # noqa: E402
 from wiregrasp_batch.physics.mujoco_c import run_mujoco  # noqa: E402
 from wiregrasp_batch.physics.scene import build_scene  # noqa: E402
-from wiregrasp_batch.physics.validate import verdict_params  # noqa: E402
+from wiregrasp_batch.physics.types import Lift  # noqa: E402
 from wiregrasp_batch.planning.hooks import HookPoses  # noqa: E402
 
 SUCCESS, FALL, TILT = Verdict.SUCCESS, Verdict.FALL, Verdict.TILT
@@ -96,14 +96,14 @@ def sides(half_mm):
 
 
 def lift(pieces, poses, bed="powder", **sim):
-    """(BatchResult, MjModel, SceneInfo, VerdictParams, Config) of the grasps ``poses`` on the
-    part ``pieces``, lifted from ``bed`` on MuJoCo C."""
+    """(BatchResult, physics.types.Lift, Config) of the grasps ``poses`` on the part
+    ``pieces``, lifted from ``bed`` on MuJoCo C."""
     cfg = Config(scene=SceneParams(bed=bed), sim=SimParams(**{**LIFT, **sim}))
     z_min = min(float(v[:, 2].min()) for v, _ in pieces)
     mjm, info, _ = build_scene(pieces, z_min, cfg.plan, cfg.scene, cfg.sim)
-    vp = verdict_params(cfg, info)
-    res = run_mujoco(mjm, info, poses.xy_m, poses.yaw_rad, vp, cfg.sim.nstep, nthread=2)
-    return res, mjm, info, vp, cfg
+    setup = Lift.of(cfg, mjm, info)
+    res = run_mujoco(setup, poses.xy_m, poses.yaw_rad, cfg.sim.nstep, nthread=2)
+    return res, setup, cfg
 
 
 def test_the_powder_holds_a_part_that_tips_on_a_bare_plate():
@@ -115,10 +115,9 @@ def test_the_powder_holds_a_part_that_tips_on_a_bare_plate():
     for bed in ("plate", "powder"):
         cfg = Config(scene=SceneParams(bed=bed), sim=SimParams(**LIFT))
         mjm, info, _ = build_scene(pieces, 0.0, cfg.plan, cfg.scene, cfg.sim)
-        vp = verdict_params(cfg, info)
         notes = []
         two = HookPoses(np.repeat(poses.xy_m, 2, axis=0), np.repeat(poses.yaw_rad, 2, axis=0))
-        live = backends.settle_once(mjm, info, two, vp, cfg.sim, "mujoco", None, notes)
+        live = backends.settle_once(Lift.of(cfg, mjm, info), two, cfg.sim, "mujoco", None, notes)
         moved[bed] = (live, notes)
     live, notes = moved["plate"]
     assert live is None and "moved up to" in notes[0]
@@ -170,11 +169,12 @@ def test_a_part_the_tips_never_reach_is_never_picked_up():
     pieces = [block(-20, 20, -20, 20, 0, 10)]
     poses = sides(20.0)
     poses = HookPoses(poses.xy_m, poses.yaw_rad + np.pi)
-    res, mjm, info, vp, cfg = lift(pieces, poses)
+    res, setup, cfg = lift(pieces, poses)
+    rules = setup.rules
     assert res.code.tolist() == [FALL] and res.t_pickup_s[0] == -1.0
     rise = (res.t_fail_s[0] - cfg.sim.settle_s) * 0.1  # at the lift speed after a short ramp
-    assert vp.never_m == pytest.approx(10e-3 + 0.5e-3 + 0.8e-3 + 5e-3)
-    assert abs(rise - vp.never_m) < 2e-3
+    assert rules.never_m == pytest.approx(10e-3 + 0.5e-3 + 0.8e-3 + 5e-3)
+    assert abs(rise - rules.never_m) < 2e-3
     assert res.fail_drop_m_s[0] == pytest.approx(0.1, rel=1e-3)
 
 
@@ -193,8 +193,8 @@ def test_the_release_comes_at_the_step_after_the_pick_up_on_both_backends():
          inward([[-1.5, 0], [41.5, 0], [20, 21.5], [20, -21.5]]).yaw_rad),
         (inward([[30, 21.5], [30, -21.5], [10, 21.5], [10, -21.5]]).xy_m,
          inward([[30, 21.5], [30, -21.5], [10, 21.5], [10, -21.5]]).yaw_rad), strict=True)))
-    c, mjm, info, vp, cfg = lift(pieces, poses)
-    b = WarpBatch(mjm, info, poses.xy_m, poses.yaw_rad, vp, "cpu", *buffer_sizes(info, cfg.sim))
+    c, setup, cfg = lift(pieces, poses)
+    b = WarpBatch(setup, poses.xy_m, poses.yaw_rad, "cpu", buffer_sizes(setup.info, cfg.sim))
     w = b.run(cfg.sim.nstep)
     dt = cfg.sim.timestep_s
     assert (c.t_pickup_s > 0).all() and np.allclose(w.t_pickup_s, c.t_pickup_s, atol=dt * 1.01)

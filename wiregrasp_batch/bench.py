@@ -29,13 +29,11 @@ from wiregrasp_batch.params import (
 )
 from wiregrasp_batch.physics.backends import worlds_in_memory_budget
 from wiregrasp_batch.physics.cache import decompose_part
+from wiregrasp_batch.physics.drive import check_lift_is_judgeable
 from wiregrasp_batch.physics.mujoco_c import run_mujoco
 from wiregrasp_batch.physics.scene import buffer_sizes
-from wiregrasp_batch.physics.validate import (
-    build_part_scene,
-    check_lift_is_judgeable,
-    verdict_params,
-)
+from wiregrasp_batch.physics.types import Lift
+from wiregrasp_batch.physics.validate import build_part_scene
 from wiregrasp_batch.pipeline import prepare, rank, validate
 from wiregrasp_batch.planning.plan import plan_file
 from wiregrasp_batch.planning.quadruples import select_subset
@@ -116,31 +114,31 @@ def _tile(poses, n):
     return poses.xy_m[k], poses.yaw_rad[k]
 
 
-def _warp_setup(mjm, info, poses, config: Config, sizes, nstep: int, vp):
+def _warp_setup(lift: Lift, poses, config: Config, sizes, nstep: int):
     """The Warp device, its buffers, the sizes that fit its memory budget, and the compile time
     of a small warm-up batch. Returns (device, (nconmax, njmax), sizes, compile s)."""
     warp_batch = lazy.warp_batch
     dev = warp_batch.resolve_device(config.sim.backend if config.sim.backend != "mujoco"
                                     else "auto")
-    bufs = buffer_sizes(info, config.sim)
+    bufs = buffer_sizes(lift.info, config.sim)
     if dev != "cpu":  # sizes past the memory budget are left out, with a line
-        cap = worlds_in_memory_budget(mjm, info, config.sim, dev)
+        cap = worlds_in_memory_budget(lift.mjm, lift.info, config.sim, dev)
         for n in [n for n in sizes if n > cap]:
             print(f"bench: {n} worlds do not fit the device memory budget ({cap}), skipped",
                   flush=True)
         sizes = [n for n in sizes if n <= cap]
-    warm = warp_batch.WarpBatch(mjm, info, *_tile(poses, 8), vp, dev, *bufs)
+    warm = warp_batch.WarpBatch(lift, *_tile(poses, 8), dev, bufs)
     t0 = time.perf_counter()
     warm.run(min(nstep, 2 * 100 + 1))
     return dev, bufs, sizes, time.perf_counter() - t0
 
 
-def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
+def _warp_row(lift: Lift, xy, yaw, dev, bufs, nstep: int) -> dict:
     """Raw physics on Warp: every world simulated to the end (failed worlds are not parked)."""
     wp = lazy.warp
     n = len(xy)
     free0 = wp.get_device(dev).free_memory if dev != "cpu" else None
-    b = lazy.warp_batch.WarpBatch(mjm, info, xy, yaw, vp, dev, *bufs, retire=False)
+    b = lazy.warp_batch.WarpBatch(lift, xy, yaw, dev, bufs, retire=False)
     free1 = wp.get_device(dev).free_memory if dev != "cpu" else None
     res = b.run(nstep)
     t = res.timings_s
@@ -152,11 +150,11 @@ def _warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep: int) -> dict:
             "array_bytes_per_world": device_array_bytes(b) / n}
 
 
-def _mujoco_row(mjm, info, xy, yaw, vp, mujoco_nstep: int) -> dict:
+def _mujoco_row(lift: Lift, xy, yaw, mujoco_nstep: int) -> dict:
     """Raw physics on MuJoCo C, all cores, on at most 4096 of the same worlds."""
     nm = min(len(xy), 4096)
     t0 = time.perf_counter()
-    run_mujoco(mjm, info, xy[:nm], yaw[:nm], vp, mujoco_nstep, retire=False)
+    run_mujoco(lift, xy[:nm], yaw[:nm], mujoco_nstep, retire=False)
     dt = time.perf_counter() - t0
     return {"mujoco_nworld": nm, "mujoco_nstep": mujoco_nstep, "mujoco_s": dt,
             "mujoco_world_steps_per_s": nm * mujoco_nstep / dt}
@@ -169,17 +167,17 @@ def sim_throughput(mjm, info, poses, config: Config, sizes, nstep: int, mujoco_n
     ``on_row(row)`` is called after each size, so a run cut short keeps what it measured.
     Returns (rows, compile s of the Warp warm-up or None).
     """
-    vp = verdict_params(config, info)
+    lift = Lift.of(config, mjm, info)
     rows, t_compile = [], None
     if "warp" in backends:
-        dev, bufs, sizes, t_compile = _warp_setup(mjm, info, poses, config, sizes, nstep, vp)
+        dev, bufs, sizes, t_compile = _warp_setup(lift, poses, config, sizes, nstep)
     for n in sizes:
         row = {"nworld": int(n)}
         xy, yaw = _tile(poses, n)
         if "warp" in backends:
-            row.update(_warp_row(mjm, info, xy, yaw, vp, dev, bufs, nstep))
+            row.update(_warp_row(lift, xy, yaw, dev, bufs, nstep))
         if "mujoco" in backends:
-            row.update(_mujoco_row(mjm, info, xy, yaw, vp, mujoco_nstep))
+            row.update(_mujoco_row(lift, xy, yaw, mujoco_nstep))
         for k in ("warp", "mujoco"):  # whole lifts at the default length
             if f"{k}_world_steps_per_s" in row:
                 row[f"{k}_combinations_per_s"] = row[f"{k}_world_steps_per_s"] / config.sim.nstep

@@ -22,7 +22,7 @@ from wiregrasp_batch.display import ProgressDisplay
 from wiregrasp_batch.errors import InputError, ParamError
 from wiregrasp_batch.files import as_text, make_dir
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, check_range
-from wiregrasp_batch.physics.validate import check_lift_is_judgeable
+from wiregrasp_batch.physics.drive import check_lift_is_judgeable
 from wiregrasp_batch.planning.hooks import hook_geometry
 from wiregrasp_batch.planning.loading import check_regular_file, read_grasps
 from wiregrasp_batch.planning.part import UNIT_TO_M, detect_units

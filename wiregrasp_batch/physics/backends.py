@@ -176,30 +176,31 @@ def settled_start(live, code: int, mjm, info, tip_gap_m: float, notes: list):
     return live
 
 
-def settle_once(mjm, info, poses, vp, sim, backend: str, device: str | None, notes: list):
+def settle_once(lift, poses, sim, backend: str, device: str | None, notes: list):
     """With ``settle_once`` (the default; ``--settle-each-world`` turns it off) and two or more
     grasps: one world settled on the backend that lifts them (MuJoCo C, or the Warp
     ``device``), as a one-world LiveState every world starts from; None where each world
-    settles on its own (:func:`settled_start`)."""
+    settles on its own (:func:`settled_start`). ``lift``: the ``types.Lift``."""
     if not sim.settle_once or len(poses.xy_m) < 2:
         return None
-    nsettle = settle_steps(vp.settle_s, sim.timestep_s)
+    nsettle = settle_steps(lift.motion.settle_s, sim.timestep_s)
     xy, yaw = poses.xy_m[0], poses.yaw_rad[0]
     if backend == "mujoco":
-        live, code, _ = settle_mujoco(mjm, info, xy, yaw, vp, nsettle)
+        live, code, _ = settle_mujoco(lift, xy, yaw, nsettle)
     else:
         from wiregrasp_batch.physics.warp_batch import settle_warp
 
-        live, code, _ = settle_warp(mjm, info, xy, yaw, vp, device, *buffer_sizes(info, sim),
+        live, code, _ = settle_warp(lift, xy, yaw, device, *buffer_sizes(lift.info, sim),
                                     nsettle, sim.nstep, sim.deterministic)
-    return settled_start(live, code, mjm, info, vp.slack_m, notes)
+    return settled_start(live, code, lift.mjm, lift.info, lift.rules.slack_m, notes)
 
 
-def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handover_live: int,
-                  notes: list, settled=None, on_steps=None, variation=None):
-    """Every grasp through one Warp pool of ``nworld`` worlds (``warp_batch.WarpBatch``); the
-    grasps whose contact or constraint buffers overflowed are run again in a pool with doubled
-    buffers (``MAX_BUFFER_RETRIES`` times at most; then they stay untrusted, hence unstable).
+def run_warp_pool(lift, poses, device: str, sim, nworld: int, handover_live: int, notes: list,
+                  settled=None, on_steps=None, variation=None):
+    """Every grasp of ``poses`` through one Warp pool of ``nworld`` worlds
+    (``warp_batch.WarpBatch``; ``lift``: the ``types.Lift``); the grasps whose contact or
+    constraint buffers overflowed are run again in a pool with doubled buffers
+    (``MAX_BUFFER_RETRIES`` times at most; then they stay untrusted, hence unstable).
 
     ``settled``: the one-world state every grasp starts from (:func:`settle_once`), or None.
     ``handover_live`` > 0: the first pool stops once at most that many grasps are running and
@@ -207,14 +208,20 @@ def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handove
     progress (``WarpBatch.run``). ``variation``: each grasp's physics (trials; then no shared
     settled state). Returns (BatchResult of every grasp, LiveState or
     None: the running grasps handed over, to finish with :func:`finish_on_cpu`)."""
-    todo, res, live = np.arange(len(xy)), None, None
+    from wiregrasp_batch.physics.warp_batch import WarpBatch
+
+    todo, res, live = np.arange(len(poses.xy_m)), None, None
     for attempt in range(MAX_BUFFER_RETRIES + 1):
-        nconmax, njmax = buffer_sizes(info, sim, 2 ** attempt)
+        buffers = buffer_sizes(lift.info, sim, 2 ** attempt)
         var = None if variation is None else variation.take(todo)
+
+        def make(n, rows=todo, buffers=buffers, var=var):
+            return WarpBatch(lift, poses.xy_m[rows], poses.yaw_rad[rows], device, buffers,
+                             sim.retire_failed, sim.deterministic, settled, n, var)
+
         pool, got, nworld = _pool_that_fits(
-            (mjm, info, xy[todo], yaw[todo], vp, device, nconmax, njmax, sim.retire_failed,
-             sim.deterministic, settled), nworld, var, sim.nstep,
-            handover_live if attempt == 0 else 0, on_steps if attempt == 0 else None, notes)
+            make, min(nworld, len(todo)), sim.nstep, handover_live if attempt == 0 else 0,
+            on_steps if attempt == 0 else None, notes)
         bad = pool.overflowed_grasps()
         if attempt == 0:
             res, live = got, pool.live
@@ -226,7 +233,7 @@ def run_warp_pool(mjm, info, xy, yaw, vp, device: str, sim, nworld: int, handove
         what = ("rerun with doubled buffers" if attempt < MAX_BUFFER_RETRIES else
                 "their grasps are marked unstable")
         notes.append(f"{len(bad)} grasps' contact/constraint buffers overflowed at "
-                     f"nconmax={nconmax}, njmax={njmax}; {what}")
+                     f"nconmax={buffers[0]}, njmax={buffers[1]}; {what}")
         todo = todo[bad]
     res.counts = count_verdicts(res.code)
     return res, live
@@ -238,20 +245,18 @@ def allocation_failed(error: Exception) -> bool:
     return "failed to allocate" in text or "out of memory" in text
 
 
-def _pool_that_fits(args: tuple, nworld: int, variation, nstep: int, handover_live: int,
-                    on_steps, notes: list):
-    """A Warp pool (``WarpBatch(*args, nworld, variation)``) run for ``nstep`` steps; where the
+def _pool_that_fits(make, nworld: int, nstep: int, handover_live: int, on_steps,
+                    notes: list):
+    """A Warp pool of ``nworld`` worlds (``make(nworld)``) run for ``nstep`` steps; where the
     device cannot allocate it (a pool the memory estimate let through: deterministic mode's sort
     workspace, another process on the GPU), the pool is halved and run again, with a note,
     down to one world. Returns (the pool, its BatchResult, the worlds it had)."""
     import gc
 
-    from wiregrasp_batch.physics.warp_batch import WarpBatch
-
-    nworld = max(1, min(nworld, len(args[2])))
+    nworld = max(1, nworld)
     while True:
         try:
-            pool = WarpBatch(*args, nworld, variation)
+            pool = make(nworld)
             return pool, pool.run(nstep, handover_live=handover_live, on_steps=on_steps), nworld
         except RuntimeError as e:
             if not (nworld > 1 and allocation_failed(e)):
@@ -281,13 +286,14 @@ def _write_rows(res: BatchResult, rows, got: BatchResult) -> None:
     res.notes.extend(got.notes)
 
 
-def finish_on_cpu(res: BatchResult, live, mjm, info, xy, yaw, vp, nstep, nthread,
+def finish_on_cpu(res: BatchResult, live, lift, poses, nstep: int, nthread: int,
                   variation=None):
     """Finish a batch's undecided worlds (``live``, a LiveState handed over by the GPU) on
-    MuJoCo C and write their outcome into ``res``; counts are recounted. ``variation``: every
-    grasp's physics (trials), or None."""
+    MuJoCo C and write their outcome into ``res``; counts are recounted. ``lift``: the
+    ``types.Lift``; ``poses``: every grasp's; ``variation``: every grasp's physics (trials), or
+    None."""
     w = live.worlds
-    t = run_mujoco(mjm, info, xy[w], yaw[w], vp, nstep, nthread, True, live,
+    t = run_mujoco(lift, poses.xy_m[w], poses.yaw_rad[w], nstep, nthread, True, live,
                    variation=None if variation is None else variation.take(w))
     for name in RESULT_FIELDS:
         getattr(res, name)[w] = getattr(t, name)

@@ -1,5 +1,5 @@
 """The codes a world's verdict state holds, declared once for the host and the Warp kernels
-(``lift_kernels`` derives its constants from these classes). Pure.
+(``lift_kernels`` uses these classes in its kernels as they are). Pure.
 
 A world's ``code`` is :data:`UNDECIDED` while no failure rule has fired, then the failure's
 :class:`Verdict`; its ``finish`` (:class:`Finish`) tells a world still running from one proven

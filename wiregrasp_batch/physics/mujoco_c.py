@@ -18,23 +18,18 @@ commands that simulate nothing never load it.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import time
 
 import numpy as np
 
-from wiregrasp_batch.physics.drive import drive_state, hook_force, hook_state
+from wiregrasp_batch.physics.drive import drive_state, hook_force
 from wiregrasp_batch.physics.scene import BED_LOAD_SENSOR, PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
-from wiregrasp_batch.physics.types import BatchResult, live_state, result_arrays
+from wiregrasp_batch.physics.types import BatchResult, Lift, live_state, result_arrays
 from wiregrasp_batch.physics.variations import host_models, tip_z
-from wiregrasp_batch.physics.verdicts import (
-    VerdictParams,
-    count_verdicts,
-    decision_times,
-    final_verdicts,
-    jump_state,
-)
+from wiregrasp_batch.physics.verdicts import count_verdicts, decision_times, final_verdicts
 from wiregrasp_batch.planning.hooks import mocap_pose
 
 # Steps of one rollout at most: a decided world steps on to the end of its rollout, wasted, so
@@ -44,9 +39,9 @@ _TIME_CHUNK = 100
 _MAX_PHASES = 4
 
 
-def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
-               nthread: int | None = None, retire: bool = True, start=None,
-               on_chunk=None, on_steps=None, variation=None) -> BatchResult:
+def run_mujoco(lift: Lift, hook_xy, hook_yaw, nstep: int, nthread: int | None = None,
+               retire: bool = True, start=None, on_chunk=None, on_steps=None,
+               variation=None) -> BatchResult:
     """Roll out every world in MuJoCo C and judge it.
 
     Parameters as :class:`~wiregrasp_batch.physics.warp_batch.WarpBatch`; ``nthread`` defaults
@@ -64,11 +59,30 @@ def run_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int,
     of every ``VerdictTracker.update`` (times, pos, quat, vel, pen, worlds), before it.
     ``on_steps(steps done, worlds decided)``, if given, is called after each round of
     rollouts. ``variation``: each world's ``variations.WorldVariation`` (trials): the rollout
-    gets one model per world, copies of ``mjm`` shared by the worlds of equal variation, and
-    each world's own tip start heights.
+    gets one model per world, copies of the scene's shared by the worlds of equal variation,
+    and each world's own tip start heights.
     """
-    return _run(no_autoreset(mjm), info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start,
-                on_chunk, on_steps, variation)
+    from mujoco import rollout
+
+    t0 = time.perf_counter()
+    c = _context(dataclasses.replace(lift, mjm=no_autoreset(lift.mjm)), hook_xy, hook_yaw,
+                 nthread, start, variation)
+    c.on_chunk = on_chunk
+    timings = {"allocate": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    tracker, step = c.tracker, c.step
+    with rollout.Rollout(nthread=len(c.datas)) as r:
+        while True:
+            # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
+            run = np.flatnonzero((step < nstep) & (~tracker.decided() if retire else True))
+            if len(run) == 0:
+                break
+            for rows, n in _groups(step[run], nstep):
+                _roll(r, c, run[rows], n)
+            if on_steps is not None:
+                on_steps(int(min(step.max(), nstep)), int(np.count_nonzero(tracker.decided())))
+    timings["step"] = time.perf_counter() - t0
+    return _result(c, nstep, timings)
 
 
 def no_autoreset(mjm):
@@ -86,7 +100,7 @@ def no_autoreset(mjm):
     return mjm
 
 
-def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int):
+def settle_mujoco(lift: Lift, hook_xy, hook_yaw, nsettle: int):
     """Settle one world (hooks ``hook_xy`` (4, 2), ``hook_yaw`` (4,)) for ``nsettle`` steps,
     one ``mj_step`` at a time, so that its solver warm start is MuJoCo's own (what a rollout
     carries from step to step).
@@ -96,7 +110,7 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     """
     import mujoco
 
-    mjm = no_autoreset(mjm)
+    mjm, info = no_autoreset(lift.mjm), lift.info
     dt = float(mjm.opt.timestep)
     pos0, quat = mocap_pose(np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], info.tip_z_m)
     d = mujoco.MjData(mjm)
@@ -108,11 +122,11 @@ def settle_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nsettle: int)
     pen = np.empty((1, nsettle, 2))
     bed = np.empty((1, nsettle))
     for s in range(nsettle):  # the hooks hold still while settling
-        drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
+        drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], lift.motion, info)
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
         pen[0, s], bed[0, s] = contact_readings(d.sensordata, sens)
-    tracker = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
+    tracker = VerdictTracker(1, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1))
     if nsettle:
         tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen,
                        bed)
@@ -158,23 +172,55 @@ def _groups(step, nstep: int):
                                                        for p in phases)]
 
 
+@dataclasses.dataclass
 class _Ctx:
-    """What every rollout of ``_run`` reads and updates: the model, the hooks' start poses
-    (k, 4, 3) and quaternions (k, 4, 4), the tracker (with each world's step count) and each
-    world's FULLPHYSICS state and warm start."""
+    """What every rollout of :func:`run_mujoco` reads and updates: the lift (its model with
+    MuJoCo's auto-reset off), the hooks' start poses (k, 4, 3) and quaternions (k, 4, 4), the
+    tracker (with each world's step count), each world's FULLPHYSICS state and warm start, the
+    rollout's MjData (one per thread), the per-world models (trials: the distinct ones and each
+    world's, else None) and the diagnostics' callback."""
 
-    def __init__(self, mjm, info, vp, pos0, quat, tracker, state, warm, datas, on_chunk,
-                 models=None, which=None):
-        self.mjm, self.info, self.vp, self.pos0, self.quat = mjm, info, vp, pos0, quat
-        self.tracker, self.state, self.step, self.warm = tracker, state, tracker.step, warm
-        self.datas, self.on_chunk = datas, on_chunk
+    lift: Lift
+    pos0: np.ndarray
+    quat: np.ndarray
+    tracker: VerdictTracker
+    state: np.ndarray
+    warm: np.ndarray
+    datas: list
+    models: list | None = None
+    which: np.ndarray | None = None
+    on_chunk: object = None
+
+    def __post_init__(self):
+        info, mjm = self.lift.info, self.lift.mjm
+        self.mjm, self.info, self.step = mjm, info, self.tracker.step
         # per world: the powder still holds its part (not yet picked up)
-        self.held = info.powder & (tracker.t_pickup < 0)
-        # per-world models (trials): the distinct ones and each world's, else None
-        self.models, self.which = models, which
+        self.held = info.powder & (self.tracker.t_pickup < 0)
         self.qa = 1 + info.part_qposadr
         self.da = 1 + mjm.nq + info.part_dofadr
         self.sens = contact_sensors(mjm)
+
+
+def _context(lift: Lift, hook_xy, hook_yaw, nthread, start, variation) -> _Ctx:
+    """The rollouts' context of worlds ``hook_xy``, ``hook_yaw`` from ``start`` (or the
+    model's initial state), ``nthread`` MjData (default: one per core)."""
+    import mujoco
+
+    mjm, info = lift.mjm, lift.info
+    nw = len(hook_xy)
+    nthread = nthread or os.cpu_count() or 1
+    pos0, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
+    models, which = (None, None) if variation is None else host_models(mjm, info, variation)
+    state = _initial_states(mjm, pos0, quat, lift.timestep_s, start)
+    tracker = VerdictTracker(nw, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1))
+    # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
+    # step (mujoco.rollout otherwise starts every chunk cold).
+    warm = np.zeros((nw, mjm.nv))
+    if start is not None:  # each world's step count and verdict state go on
+        tracker.load(start)
+        warm = np.array(start.qacc_warmstart)
+    datas = [mujoco.MjData(mjm) for _ in range(nthread)]
+    return _Ctx(lift, pos0, quat, tracker, state, warm, datas, models, which)
 
 
 def _roll(r, c: _Ctx, run, n: int) -> None:
@@ -201,7 +247,7 @@ def _roll(r, c: _Ctx, run, n: int) -> None:
         c.on_chunk(*_chunk(c, t_start, traj, sd), run)
     c.warm[run] = _last_qacc(traj, c.mjm, dt, before)
     c.state[run] = traj[:, -1]
-    _apply_jumps(c.tracker, run, traj, c.state, c.step, c.warm, before, n, c.qa, c.mjm, c.vp)
+    _apply_jumps(c, run, traj, before, n)
 
 
 def _rollout(r, c: _Ctx, run, n: int, t_start, release=None):
@@ -212,8 +258,8 @@ def _rollout(r, c: _Ctx, run, n: int, t_start, release=None):
     poses. Returns (trajectories (k, n, nstate), sensordata (k, n, nsensor))."""
     import mujoco
 
-    dt, k, nv = float(c.mjm.opt.timestep), len(run), c.mjm.nv
-    force = hook_force(hook_state(t_start, dt, c.vp)[2], c.info)  # (k, n)
+    k, nv, motion = len(run), c.mjm.nv, c.lift.motion
+    force = hook_force(motion.hook_state(t_start)[2], c.info)  # (k, n)
     held = np.broadcast_to(c.held[run, None], (k, n)).astype(np.float64)
     if release is not None:
         held = held * (np.arange(n)[None, :] <= np.asarray(release)[:, None])
@@ -238,7 +284,7 @@ def _rollout(r, c: _Ctx, run, n: int, t_start, release=None):
     model = c.mjm if c.models is None else [c.models[i] for i in c.which[run]]
     state = c.state[run]  # a copy: the hooks' position and velocity at the rollout's start go in
     nq = c.mjm.nq
-    drive_state(state[:, 1:1 + nq], state[:, 1 + nq:1 + nq + nv], None, c.step[run], dt, c.vp,
+    drive_state(state[:, 1:1 + nq], state[:, 1 + nq:1 + nq + nv], None, c.step[run], motion,
                 c.info)
     return r.rollout(model, c.datas, state, np.concatenate(parts, axis=2), control_spec=spec,
                      nstep=n, initial_warmstart=c.warm[run])
@@ -253,70 +299,39 @@ def _chunk(c: _Ctx, t_start, traj, sd):
             traj[:, :, qa + 3:qa + 7], traj[:, :, da:da + 6], pen, bed)
 
 
-def _run(mjm, info, hook_xy, hook_yaw, vp, nstep, nthread, retire, start, on_chunk,
-         on_steps=None, variation=None):
-    import mujoco
-    from mujoco import rollout
-
-    t0 = time.perf_counter()
-    nw = len(hook_xy)
-    nthread = nthread or os.cpu_count() or 1
-    dt = float(mjm.opt.timestep)
-    pos0, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
-    models, which = (None, None) if variation is None else host_models(mjm, info, variation)
-    state = _initial_states(mjm, pos0, quat, dt, start)
-    tracker = VerdictTracker(nw, vp, pos0[:, :, 2].mean(axis=1))
-    # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
-    # step (mujoco.rollout otherwise starts every chunk cold).
-    warm = np.zeros((nw, mjm.nv))
-    if start is not None:  # each world's step count and verdict state go on
-        tracker.load(start)
-        warm = np.array(start.qacc_warmstart)
-    step = tracker.step
-    datas = [mujoco.MjData(mjm) for _ in range(nthread)]
-    timings = {"allocate": time.perf_counter() - t0}
-    t0 = time.perf_counter()
-    ctx = _Ctx(mjm, info, vp, pos0, quat, tracker, state, warm, datas, on_chunk, models, which)
-    with rollout.Rollout(nthread=nthread) as r:
-        while True:
-            # Retired worlds (verdict decided: frozen) are simply not rolled out any more.
-            run = np.flatnonzero((step < nstep) & (~tracker.decided() if retire else True))
-            if len(run) == 0:
-                break
-            for rows, n in _groups(step[run], nstep):
-                _roll(r, ctx, run[rows], n)
-            if on_steps is not None:
-                on_steps(int(min(step.max(), nstep)), int(np.count_nonzero(tracker.decided())))
-    timings["step"] = time.perf_counter() - t0
-    t_end = nstep * dt
-    # Penetration deeper than the wire is thick (NaN included), or an earlier backend's overflow
-    untrusted = ~(tracker.pen_wire <= 2.0 * info.wire_radius_m) | (tracker.overflow != 0)
+def _result(c: _Ctx, nstep: int, timings: dict) -> BatchResult:
+    """The rollouts' BatchResult: the trackers' state with the final verdicts of a lift of
+    ``nstep`` steps."""
+    tracker = c.tracker
+    t_end = nstep * float(c.mjm.opt.timestep)
+    untrusted = c.lift.rules.untrusted(tracker.pen_wire, tracker.overflow)
     values = tracker.values()
     values["code"], values["t_fail"] = final_verdicts(
-        tracker.code, tracker.t_fail, tracker.rise, t_end, vp, untrusted, tracker.steady,
-        tracker.t_decided)
+        tracker.code, tracker.t_fail, tracker.rise, t_end, c.lift.motion, untrusted,
+        tracker.steady, tracker.t_decided)
     values["t_decided"] = decision_times(values["code"], values["t_fail"], t_end,
                                          tracker.steady, tracker.t_decided)
     return BatchResult(**result_arrays(values, untrusted), counts=count_verdicts(values["code"]),
                        timings_s=timings)
 
 
-def _apply_jumps(tracker, run, traj, state, step, warm, before, n, qa, mjm, vp):
-    """Worlds that jumped over their steady rise in the last chunk (``tracker.jump_at``):
-    continue each from its state at the jumping step, its time advanced and its part raised
-    with the wires (``verdicts.jump_state``), its warm start that step's (``before``: the
-    chunk's initial warm starts, rows of ``run``)."""
+def _apply_jumps(c: _Ctx, run, traj, before, n: int) -> None:
+    """Worlds of ``run`` that jumped over their steady rise in the last chunk of ``n`` steps
+    (``tracker.jump_at``): continue each from its state at the jumping step, its time advanced
+    and its part raised with the wires (``drive.LiftMotion.jump``), its warm start that step's
+    (``before``: the chunk's initial warm starts, rows of ``run``)."""
+    tracker, step, mjm = c.tracker, c.step, c.mjm
     rows = np.flatnonzero(tracker.jump_at[run] >= 0)
     dt = float(mjm.opt.timestep)
     for k in rows:
         w, j = run[k], int(tracker.jump_at[run[k]])
         st = traj[k, j].copy()  # FULLPHYSICS: time, qpos, qvel, ...
         at = int(step[w]) - n + j + 1  # the world's step count after the jumping step
-        st[qa + 2], _ = jump_state(st[qa + 2], at * dt, int(tracker.jump_by[w]), vp)
+        st[c.qa + 2], _ = c.lift.motion.jump(st[c.qa + 2], at * dt, int(tracker.jump_by[w]))
         step[w] = at + int(tracker.jump_by[w])
         st[0] = step[w] * dt
-        state[w] = st
-        warm[w] = _last_qacc(traj[k:k + 1, :j + 1], mjm, dt, before[k:k + 1])[0]
+        c.state[w] = st
+        c.warm[w] = _last_qacc(traj[k:k + 1, :j + 1], mjm, dt, before[k:k + 1])[0]
 
 
 def _last_qacc(traj, mjm, dt, prev):

@@ -288,15 +288,17 @@ def add_visuals(spec) -> None:
 VIEWER_DRIVE_TIMECONST_S = 0.01
 
 
-def add_viewer_drive(spec, speed_m_s: float, height_m: float) -> None:
+def add_viewer_drive(spec, motion) -> None:
     """Make the hooks of ``spec`` lift by themselves, for a scene opened in a viewer.
 
     The batch prescribes the slide joints' state every step and needs no actuator. A viewer
-    steps the model as it is, so each slide joint gets a velocity servo towards ``speed_m_s``
-    (a bias-only actuator, force = kv (speed - velocity), kv = armature / 10 ms: the hooks reach
-    the lift speed within a few hundredths of a second, whatever the part weighs) and a joint
-    range that stops it at ``height_m``, as the paper's actuator stops at its upper limit.
+    steps the model as it is, so each slide joint gets a velocity servo towards the lift speed
+    of ``motion`` (a ``drive.LiftMotion``; a bias-only actuator, force = kv (speed - velocity),
+    kv = armature / 10 ms: the hooks reach the lift speed within a few hundredths of a second,
+    whatever the part weighs, instead of over its ramps) and a joint range that stops it at the
+    lift height, as the paper's actuator stops at its upper limit.
     """
+    speed_m_s, height_m = motion.lift_speed_m_s, motion.lift_height_m
     import mujoco
 
     kv = HOOK_ARMATURE_KG / VIEWER_DRIVE_TIMECONST_S

@@ -7,9 +7,10 @@ carries it (``types.LiveState``) and the per-grasp result arrays it gives
 (``types.BatchResult``). Everything else is built from the table:
 
 * the Warp pool (``warp_batch``) holds one ``(rows, nworld)`` array per kind, ``world_<kind>``,
-  whose rows are the kind's fields in table order (:data:`ROW`; the kernels name them by row
-  constants), resets a world from :func:`start_values`, keeps a grasp's results as a copy of its
-  world's rows, and exports a hand-over through :func:`unpack`;
+  whose rows are the kind's fields in table order (:class:`Row`; the kernels index them by
+  field name, ``world_in.floats[Row.max_slip, worldid]``), resets a world from
+  :func:`start_values`, keeps a grasp's results as a copy of its world's rows, and exports a
+  hand-over through :func:`unpack`;
 * the host keeps the same fields as NumPy attributes (:class:`HostState`: the verdict trackers
   of MuJoCo C);
 * ``types.LiveState`` and ``types.BatchResult`` take their fields from it.
@@ -146,8 +147,10 @@ def rows(kind: str) -> tuple:
     return tuple(f for f in FIELDS if f.kind == kind)
 
 
-ROW = {f.name: i for kind in KINDS for i, f in enumerate(rows(kind))}
-"""Each field's row in its kind's array."""
+Row = type("Row", (), {"__module__": __name__, "__doc__": (
+    "Each field's row in its kind's array, as an attribute of the field's name (``Row.max_slip``: "
+    "the row of ``max_slip`` in the floats). The kernels index the per-world state by these."),
+    **{f.name: i for kind in KINDS for i, f in enumerate(rows(kind))}})
 
 
 def start_values(start=None) -> dict:

@@ -15,7 +15,7 @@ import numpy as np
 from wiregrasp_batch.physics.drive import drive_state
 from wiregrasp_batch.physics.mujoco_c import contact_readings, contact_sensors, no_autoreset
 from wiregrasp_batch.physics.tracker import VerdictTracker
-from wiregrasp_batch.physics.verdicts import VerdictParams
+from wiregrasp_batch.physics.types import Lift
 from wiregrasp_batch.planning.hooks import mocap_pose
 
 
@@ -75,8 +75,8 @@ def _record_contacts(mjm, d):
     return {"geom": geom, "dist": dist, "force": force, "frame": frame}
 
 
-def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, every: int = 1,
-                 tip_z=None, start=None) -> Trace:
+def trace_mujoco(lift: Lift, hook_xy, hook_yaw, nstep: int, every: int = 1, tip_z=None,
+                 start=None) -> Trace:
     """Lift one grasp on MuJoCo C for ``nstep`` steps, recording every ``every`` steps. The
     verdict rule follows it step by step, so that the powder releases the part at the step
     after its pick-up, as in a batch.
@@ -93,7 +93,7 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
     """
     import mujoco
 
-    mjm = no_autoreset(mjm)
+    mjm, info = no_autoreset(lift.mjm), lift.info
     d = mujoco.MjData(mjm)
     pos0, quat = mocap_pose(np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None],
                             info.tip_z_m if tip_z is None else np.asarray(tip_z))
@@ -102,11 +102,11 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
         d.qpos[:], d.qvel[:] = start
     qa, da, ha, hv = info.part_qposadr, info.part_dofadr, info.hook_qposadr, info.hook_dofadr
     dt = float(mjm.opt.timestep)
-    rule = VerdictTracker(1, vp, pos0[:, :, 2].mean(axis=1))
+    rule = VerdictTracker(1, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1))
     sens = contact_sensors(mjm)
     rec = {k: [] for k in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts", "held")}
     for s in range(nstep):
-        drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], dt, vp, info)
+        drive_state(d.qpos[None], d.qvel[None], d.qfrc_applied[None], [s], lift.motion, info)
         mujoco.mj_step(mjm, d)
         pen, bed = contact_readings(d.sensordata[None, None], sens)
         q = d.qpos[None, None]
@@ -127,20 +127,21 @@ def trace_mujoco(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, ev
     return Trace(**{k: (v if k == "contacts" else np.array(v)) for k, v in rec.items()})
 
 
-def trace_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, nstep: int, every: int = 1,
-               nconmax: int = 64, njmax: int = 192, variation=None) -> list:
+def trace_warp(lift: Lift, hook_xy, hook_yaw, nstep: int, every: int = 1, buffers=(64, 192),
+               variation=None) -> list:
     """Lift grasps on Warp's CPU device (``hook_xy`` (k, 4, 2), ``hook_yaw`` (k, 4)), one world
     each, for ``nstep`` steps, recording every ``every`` steps (the steps between replay a
     two-step graph: ``WarpBatch.advance``); failed worlds are not parked.
     Returns one :class:`Trace` per grasp (contact forces from ``mujoco_warp.contact_force``).
-    ``variation``: per-world physics (trials), e.g. unequal tip start heights."""
+    ``buffers``: contacts and constraint rows per world; ``variation``: per-world physics
+    (trials), e.g. unequal tip start heights."""
     import mujoco_warp as mjw
     import warp as wp
 
     from wiregrasp_batch.physics.warp_batch import WarpBatch
 
-    b = WarpBatch(mjm, info, hook_xy, hook_yaw, vp, "cpu", nconmax, njmax, retire=False,
-                  variation=variation)
+    b = WarpBatch(lift, hook_xy, hook_yaw, "cpu", buffers, retire=False, variation=variation)
+    mjm, info = lift.mjm, lift.info
     k = len(hook_xy)
     qa, da, ha, hv = info.part_qposadr, info.part_dofadr, info.hook_qposadr, info.hook_dofadr
     dt = float(mjm.opt.timestep)

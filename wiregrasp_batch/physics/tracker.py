@@ -15,18 +15,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiregrasp_batch.physics.codes import Finish
+from wiregrasp_batch.physics.drive import LiftMotion
 from wiregrasp_batch.physics.verdicts import (
     FALL,
     TILT,
     UNSTABLE,
     Tracker,
-    VerdictParams,
+    VerdictRules,
     failure_speeds,
-    may_open,
     rotation_angles,
     tilt_angle,
-    wire_rise,
-    wire_speed,
 )
 
 
@@ -53,7 +51,7 @@ class VerdictTracker(Tracker):
         bed = np.asarray(bed, np.float64)
         n = pos.shape[1]
         self.step[worlds] += n
-        nset = np.count_nonzero(times <= self.vp.settle_s, axis=1)
+        nset = np.count_nonzero(times <= self.motion.settle_s, axis=1)
         for ks in np.unique(nset):  # worlds whose settling ends at the same step of the chunk
             g = np.flatnonzero(nset == ks)
             for sl, settling in ((slice(0, ks), True), (slice(ks, n), False)):
@@ -64,7 +62,7 @@ class VerdictTracker(Tracker):
 
     def _segment(self, times, pos, quat, vel, pen, bed, settling: bool, worlds,
                  offset) -> None:
-        vp = self.vp
+        rules, motion = self.rules, self.motion
         n = pos.shape[1]
         r = np.flatnonzero(~self.decided()[worlds]  # not frozen
                            & (self.jump_at[worlds] < 0))  # nor jumped earlier in the chunk
@@ -76,9 +74,9 @@ class VerdictTracker(Tracker):
             finite = (np.isfinite(pos).all(2) & np.isfinite(quat).all(2)
                       & np.isfinite(vel).all(2))
             speed = np.linalg.norm(np.where(finite[..., None], vel[..., :3], 0.0), axis=2)
-        ok = finite & (speed <= vp.max_speed_m_s)
+        ok = finite & (speed <= rules.max_speed_m_s)
         z = np.where(ok, pos[..., 2], 0.0)
-        rel = z - (self.wire_z0[w, None] + wire_rise(times, vp))
+        rel = z - (self.wire_z0[w, None] + motion.rise(times))
         rows = np.arange(len(w))
         if settling:
             fails = ~ok
@@ -88,18 +86,18 @@ class VerdictTracker(Tracker):
             base = ref_rel[:, None] - height  # rel at the pick-up (before it: the settled one)
             slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
             up = rel - base
-            never = ~picked & (wire_rise(times, vp) > vp.never_m)
+            never = ~picked & (motion.rise(times) > rules.never_m)
             ang, lean, yaw = rotation_angles(np.where(ok[..., None], quat, ref_q[:, None]),
                                              ref_q[:, None])
-            thrown = ok & (up > vp.fall_m)
-            fell = ok & ((slip > vp.fall_m) | never)
-            tilted = ok & (ang > vp.tilt_rad)
+            thrown = ok & (up > rules.fall_m)
+            fell = ok & ((slip > rules.fall_m) | never)
+            tilted = ok & (ang > rules.tilt_rad)
             fails = ~ok | thrown | fell | tilted
         failed = fails.any(axis=1)
         first = np.where(failed, fails.argmax(axis=1), n)  # the failing step, n if none
         # the steps the early success rule decides, or jumps at (n if none)
         dec = jmp = np.full(len(w), n)
-        if not settling and vp.early:
+        if not settling and rules.early:
             prel = np.concatenate([np.where(ok[..., None], pos[..., :2], 0.0), rel[..., None]],
                                   axis=2)  # position relative to the hooks
             dec, jmp, by = self._windows(w, times, z, prel, quat, vel, ok, slip, up, ang,
@@ -157,7 +155,7 @@ class VerdictTracker(Tracker):
             self.pickup_at[w[got]] = pick[got] + offset
             judged = failed & ok[rows, fi]  # a bad state fails at no speed
             self.fail_speed[w[judged]] = failure_speeds(
-                vel[rows[judged], fi[judged]], wire_speed(times[rows[judged], fi[judged]], vp))
+                vel[rows[judged], fi[judged]], motion.speed(times[rows[judged], fi[judged]]))
         self.code[w[failed]] = code[failed]
         self.t_fail[w[failed]] = times[rows[failed], first[failed]]
         self.finish[w[steady]] = Finish.STEADY
@@ -171,11 +169,11 @@ class VerdictTracker(Tracker):
         this chunk). A step with a bad state picks nothing up (it fails the world first)."""
         k, n = rel.shape
         before = self.t_pickup[w] >= 0
-        light = ok & (bed <= (1.0 - self.vp.pickup_share) * self.ref_bed[w, None])
+        light = ok & (bed <= (1.0 - self.rules.pickup_share) * self.ref_bed[w, None])
         steps = np.arange(n)[None, :]
         heavy = np.maximum.accumulate(np.where(light, -1, steps), axis=1)  # last heavy step
         run = np.where(heavy >= 0, steps - heavy, self.pickup_run[w, None] + steps + 1)
-        hit = light & (run >= self.vp.pickup_steps) & ~before[:, None]
+        hit = light & (run >= self.rules.pickup_steps) & ~before[:, None]
         has = hit.any(axis=1)
         pick = np.where(has, hit.argmax(axis=1), n)
         picked = before[:, None] | (steps >= pick[:, None])
@@ -197,25 +195,24 @@ class VerdictTracker(Tracker):
         and opens again there: so after such steps the window that can last opens at the first
         step where the part may be judged and its speeds are in tolerance.
         """
-        vp = self.vp
+        rules, motion = self.rules, self.motion
         k, n = z.shape
         hook_v = np.zeros(vel.shape[:2] + (3,))
-        hook_v[..., 2] = wire_speed(times, vp)
+        hook_v[..., 2] = motion.speed(times)
         good = ok[..., None]
-        count = np.rint(times / vp.timestep_s).astype(np.int64)  # steps done
+        count = np.rint(times / motion.timestep_s).astype(np.int64)  # steps done
         vrel = np.linalg.norm(np.where(good, vel[..., :3] - hook_v, 0.0), axis=2)
         spin = np.linalg.norm(np.where(good, vel[..., 3:6], 0.0), axis=2)
-        tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
-                        vp.steady_spin_rad_s])
-        can_open = (ok & picked & (z - self.ref_z[w, None] >= vp.clear_m)
-                    & may_open(count, vp))
+        tol = rules.steady_tolerances
+        can_open = (ok & picked & (z - self.ref_z[w, None] >= rules.clear_m)
+                    & motion.may_open(count, rules.steady_steps))
         c = _Chunk(times=times, count=count, prel=prel, quat=quat, slip=slip,
                    up=up, ang=ang, vrel=vrel, spin=spin,
                    limit=np.minimum(first, n), tol=tol, can_open=can_open,
                    good_open=can_open & (vrel <= tol[2]) & (spin <= tol[3]))
         st = _Windows(self.win_n[w].copy(), self.win_pos[w].copy(), self.win_quat[w].copy(),
                       self.win_max[w].copy(), n)
-        st.skip_to_last_bad_speed(c, vp)
+        st.skip_to_last_bad_speed(c, rules)
         while True:
             live = st.live(c.limit)
             closed = np.flatnonzero(live & (st.wn < 0))
@@ -225,7 +222,7 @@ class VerdictTracker(Tracker):
             if not len(opened) and not len(closed):
                 break
             if len(opened):
-                st.advance(opened, c, vp)
+                st.advance(opened, c, motion, rules)
         closed = st.wn < 0  # a closed window's state is all zeros (as the kernel keeps it)
         st.wpos[closed], st.wq[closed], st.wmax[closed] = 0.0, 0.0, 0.0
         self.win_n[w], self.win_pos[w], self.win_quat[w], self.win_max[w] = (
@@ -286,7 +283,7 @@ class _Windows:
         self.jmp = np.full(k, n)
         self.by = np.zeros(k, np.int64)
 
-    def skip_to_last_bad_speed(self, c: _Chunk, vp: VerdictParams) -> None:
+    def skip_to_last_bad_speed(self, c: _Chunk, rules: VerdictRules) -> None:
         """Start each world at its chunk's last step with a speed out of tolerance, closed: any
         window open there leaves its tolerance there, so what went before cannot matter, unless
         a window could complete before it (``steady_steps`` + 1 steps in a row with the speeds
@@ -299,8 +296,8 @@ class _Windows:
         run = steps - np.maximum.accumulate(np.where(bad, steps, -1), axis=1)
         longest = np.where(~bad & (steps < b[:, None]), run, 0).max(axis=1)
         first_bad = np.argmax(bad, axis=1)
-        carried = (self.wn >= 0) & (vp.steady_steps - self.wn <= first_bad)
-        skip = has & (longest <= vp.steady_steps) & ~carried
+        carried = (self.wn >= 0) & (rules.steady_steps - self.wn <= first_bad)
+        skip = has & (longest <= rules.steady_steps) & ~carried
         self.cur[skip] = b[skip]
         self.wn[skip] = -1
 
@@ -336,7 +333,7 @@ class _Windows:
         self.wmax[rows] = np.stack([np.zeros(len(rows)), np.zeros(len(rows)),
                                     c.vrel[rows, at], c.spin[rows, at]], axis=1)
 
-    def advance(self, rows, c: _Chunk, vp: VerdictParams) -> None:
+    def advance(self, rows, c: _Chunk, motion: LiftMotion, rules: VerdictRules) -> None:
         """Run the open windows of worlds ``rows`` to their next event: the first step at which
         a statistic leaves its tolerance (the window closes there, to open again) or the
         window completes (decided, jumping, or closed to open again); else to the chunk's end
@@ -353,7 +350,7 @@ class _Windows:
             np.where(span[..., None], dev, 0.0), axis=1))  # (r, n - c0, 4) maxima so far
         wn = self.wn[rows, None] + (steps - cur + 1)
         out = span & (run > c.tol).any(axis=2)
-        whole = span & ~out & (wn >= vp.steady_steps)
+        whole = span & ~out & (wn >= rules.steady_steps)
         ev = out | whole
         has = ev.any(axis=1)
         e = np.where(has, np.argmax(ev, axis=1), np.maximum(limit[:, 0] - 1 - c0, 0))
@@ -363,23 +360,24 @@ class _Windows:
         self.wn[rows] = np.where(moved, wn[r, e], self.wn[rows])
         self.cur[rows] = np.where(has, e + c0, limit[:, 0])
         judged = has & whole[r, e]
-        self._judge(rows[judged], e[judged] + c0, c, vp)
+        self._judge(rows[judged], e[judged] + c0, c, motion, rules)
         self.wn[rows[has & out[r, e]]] = -1  # left a tolerance: opens again from here
 
-    def _judge(self, rows, e, c: _Chunk, vp: VerdictParams) -> None:
+    def _judge(self, rows, e, c: _Chunk, motion: LiftMotion, rules: VerdictRules) -> None:
         """Windows of ``rows`` complete at steps ``e``: decide, jump, or close to open again."""
         m = self.wmax[rows]
-        rate = m[:, :2] / vp.steady_window_s  # drift per second: position, rotation
-        rem = vp.t_end_s - c.times[rows, e]
+        rate = m[:, :2] / rules.steady_window_s  # drift per second: position, rotation
+        rem = motion.t_end_s - c.times[rows, e]
         with np.errstate(invalid="ignore"):
-            proven = ((c.slip[rows, e] + rate[:, 0] * rem < vp.fall_m)
-                      & (c.up[rows, e] + rate[:, 0] * rem < vp.fall_m)
-                      & (c.ang[rows, e] + rate[:, 1] * rem < vp.tilt_rad))
+            proven = ((c.slip[rows, e] + rate[:, 0] * rem < rules.fall_m)
+                      & (c.up[rows, e] + rate[:, 0] * rem < rules.fall_m)
+                      & (c.ang[rows, e] + rate[:, 1] * rem < rules.tilt_rad))
         cnt = c.count[rows, e]
         # decide unless the hooks' stop lies ahead of the window (or within it)
-        done = proven & ((vp.stop_step == 0) | (cnt - vp.steady_steps >= vp.stop_step))
-        leap = proven & ~done & (cnt < vp.jump_step)  # jump over the steady rise
+        done = proven & ((motion.stop_step == 0)
+                         | (cnt - rules.steady_steps >= motion.stop_step))
+        leap = proven & ~done & (cnt < motion.jump_step)  # jump over the steady rise
         self.dec[rows[done]] = e[done]
         self.jmp[rows[leap]] = e[leap]
-        self.by[rows[leap]] = vp.jump_step - cnt[leap]
+        self.by[rows[leap]] = motion.jump_step - cnt[leap]
         self.wn[rows[~done]] = -1

@@ -1,6 +1,7 @@
-"""Result types shared by the simulation backends (Warp and MuJoCo C), their fields taken from
-the per-world state table (``state.FIELDS``). Pure data.
+"""What the simulation backends (Warp and MuJoCo C) take and give, their fields taken from the
+per-world state table (``state.FIELDS``). Pure data.
 
+:class:`Lift`: what a backend lifts grasps in (the scene, the hooks' motion, the rules).
 :class:`LiveState`: the undecided worlds of a batch handed from one backend to another
 mid-lift: ``worlds``, the MuJoCo state of :data:`DATA_FIELDS` and every exported field of the
 table. :class:`BatchResult`: the per-grasp outcome of a batch: the table's result arrays
@@ -10,10 +11,46 @@ table. :class:`BatchResult`: the per-grasp outcome of a batch: the table's resul
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
 from wiregrasp_batch.physics import state
+from wiregrasp_batch.physics.drive import LiftMotion
+from wiregrasp_batch.physics.verdicts import VerdictRules
+
+
+@dataclass(frozen=True)
+class Lift:
+    """What every backend lifts grasps in: the scene and the lift that judges them.
+
+    Attributes
+    ----------
+    mjm : mujoco.MjModel
+        The scene (``scene.build_scene``).
+    info : scene.SceneInfo
+        Its addresses and sizes.
+    motion : drive.LiftMotion
+        The hooks' motion.
+    rules : verdicts.VerdictRules
+        The verdicts' thresholds.
+    """
+
+    mjm: object
+    info: object
+    motion: LiftMotion
+    rules: VerdictRules
+
+    @classmethod
+    def of(cls, config, mjm, info) -> Lift:
+        """The lift of a run (``params.Config``) in a scene."""
+        return cls(mjm=mjm, info=info, motion=LiftMotion.of(config.sim),
+                   rules=VerdictRules.of(config, info))
+
+    @property
+    def timestep_s(self) -> float:
+        """The model's timestep, s."""
+        return float(self.mjm.opt.timestep)
 
 DATA_FIELDS = (
     ("time", "(k,) float64", "Each world's time, s (``step * timestep`` up to the backend's "

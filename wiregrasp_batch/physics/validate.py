@@ -9,21 +9,19 @@ where they run.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import platform
 import time
 from dataclasses import dataclass, field
 
-from wiregrasp_batch.errors import ParamError
 from wiregrasp_batch.params import Config
 from wiregrasp_batch.physics import backends
 from wiregrasp_batch.physics.cache import decompose_part
+from wiregrasp_batch.physics.drive import check_lift_is_judgeable
 from wiregrasp_batch.physics.mujoco_c import run_mujoco
 from wiregrasp_batch.physics.scene import build_scene
 from wiregrasp_batch.physics.settle import broadcast
-from wiregrasp_batch.physics.types import BatchResult
-from wiregrasp_batch.physics.verdicts import VerdictParams, ramp_time, stop_steps
+from wiregrasp_batch.physics.types import BatchResult, Lift
 from wiregrasp_batch.planning.hooks import HookPoses
 from wiregrasp_batch.progress import emit
 
@@ -62,41 +60,6 @@ class Validation:
     timings_s: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     decomposition_cached: bool = False
-
-
-def verdict_params(config: Config, info) -> VerdictParams:
-    """The verdict thresholds of a run, SI units. A part not picked up by the time the hooks
-    rose past its height, the tip gap, the tip's thickness and the fall threshold is never
-    picked up: no tip can still reach under it."""
-    s = config.sim
-    slack, fall = config.scene.tip_gap_mm * 1e-3, s.fall_threshold_mm * 1e-3
-    ramp = ramp_time(s.lift_ramp_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3)
-    stop, jump = stop_steps(s.settle_s, s.lift_speed_mm_s * 1e-3, s.lift_height_mm * 1e-3,
-                            s.timestep_s, s.nstep, s.steady_steps, ramp)
-    return VerdictParams(settle_s=s.settle_s, lift_speed_m_s=s.lift_speed_mm_s * 1e-3,
-                         lift_height_m=s.lift_height_mm * 1e-3, lift_ramp_s=ramp,
-                         slack_m=slack, fall_m=fall,
-                         tilt_rad=math.radians(s.tilt_threshold_deg),
-                         max_speed_m_s=s.max_speed_m_s, t_end_s=s.nstep * s.timestep_s,
-                         pickup_share=s.pickup_share, pickup_steps=s.pickup_steps,
-                         never_m=info.part_height_m + slack + 2.0 * info.wire_radius_m + fall,
-                         steady_steps=s.steady_steps,
-                         steady_window_s=s.steady_steps * s.timestep_s,
-                         steady_drift_m=s.steady_drift_mm * 1e-3,
-                         steady_rot_rad=math.radians(s.steady_rotation_deg),
-                         steady_speed_m_s=s.steady_speed_mm_s * 1e-3,
-                         steady_spin_rad_s=math.radians(s.steady_spin_deg_s),
-                         timestep_s=s.timestep_s, stop_step=stop, jump_step=jump)
-
-
-def check_lift_is_judgeable(config: Config) -> None:
-    """The hooks must rise well past the fall threshold, or no verdict can be told apart."""
-    s = config.sim
-    rise_mm = min(s.lift_speed_mm_s * (s.lift_s - s.settle_s), s.lift_height_mm)
-    need = 2.0 * (s.fall_threshold_mm + config.scene.tip_gap_mm)
-    if rise_mm < need:
-        raise ParamError(f"--lift-s the hooks rise only {rise_mm:.3g} mm; at least {need:.3g} mm "
-                         f"(twice fall threshold + tip gap) is needed to judge a grasp")
 
 
 def build_part_scene(part, pieces, poses: HookPoses, config: Config):
@@ -184,7 +147,7 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
     report = _Report(progress, len(poses.xy_m), config.sim.nstep, stage, label)
     mjm, info, spec = build_part_scene(part, pieces, poses, config)
     timings["scene"] = time.perf_counter() - t0
-    vp = verdict_params(config, info)
+    lift = Lift.of(config, mjm, info)
     nthread = os.cpu_count() or 1
     backend = backends.resolve_backend(config.sim.backend)
     if backends.starts_on_cpu(len(poses.xy_m), config.sim, backend, nthread):
@@ -196,9 +159,11 @@ def validate_grasps(part, poses: HookPoses, config: Config, cache_dir=None,
         report.start()
     else:  # the first Warp step loads (or compiles) the kernels
         report.compile_start()
-    run = _run_mujoco if backend == "mujoco" else _run_warp
-    result, backend, device = run(mjm, info, poses, vp, config.sim, backend, nthread, notes,
-                                  report, variation)
+    if backend == "mujoco":
+        result, device = _run_mujoco(lift, poses, config.sim, nthread, notes, report, variation)
+    else:
+        result, backend, device = _run_warp(lift, poses, config.sim, backend, nthread, notes,
+                                            report, variation)
     report.done()
     timings["simulate"] = time.perf_counter() - t0
     notes.extend(result.notes)
@@ -214,25 +179,26 @@ def _part(variation, rows):
     return None if variation is None else variation.take(rows)
 
 
-def _run_mujoco(mjm, info, poses, vp, sim, backend, nthread, notes, report, variation=None):
+def _run_mujoco(lift: Lift, poses, sim, nthread: int, notes: list, report, variation=None):
     """Every grasp on MuJoCo C, ``--max-worlds`` at a time, from one settled state where it
     holds (not with per-grasp physics, which settle each on their own). Returns (result,
-    backend, device)."""
+    device)."""
     device = f"MuJoCo C, {nthread} threads ({platform.processor() or platform.machine()})"
     n, step = len(poses.xy_m), sim.max_worlds
     settled = (None if variation is not None else
-               backends.settle_once(mjm, info, poses, vp, sim, "mujoco", None, notes))
+               backends.settle_once(lift, poses, sim, "mujoco", None, notes))
     results = []
     for s in range(0, n, step):
         xy, yaw = poses.xy_m[s:s + step], poses.yaw_rad[s:s + step]
         start = None if settled is None else broadcast(settled, len(xy))
-        results.append(run_mujoco(mjm, info, xy, yaw, vp, sim.nstep, nthread, sim.retire_failed,
-                                  start, on_steps=report.batch(s, len(xy)),
+        results.append(run_mujoco(lift, xy, yaw, sim.nstep, nthread, sim.retire_failed, start,
+                                  on_steps=report.batch(s, len(xy)),
                                   variation=_part(variation, slice(s, s + step))))
-    return backends.concat_results(results), "mujoco", device
+    return backends.concat_results(results), device
 
 
-def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report, variation=None):
+def _run_warp(lift: Lift, poses, sim, backend: str, nthread: int, notes: list, report,
+              variation=None):
     """Every grasp through one pool of worlds on a Warp device; with ``auto`` on a GPU the
     pool's last running grasps finish on MuJoCo C on all cores. With per-grasp physics
     (``variation``, the trials) each grasp settles on its own, its world taking the grasp's
@@ -246,16 +212,14 @@ def _run_warp(mjm, info, poses, vp, sim, backend, nthread, notes, report, variat
     backend = "cuda" if dev.startswith("cuda") else "cpu"
     tail = backends.tail_worlds(sim, backend)
     n = len(poses.xy_m)
-    nworld = backends.warp_pool_size(mjm, info, sim, dev, n, notes)
+    nworld = backends.warp_pool_size(lift.mjm, lift.info, sim, dev, n, notes)
     settled = (None if variation is not None else
-               backends.settle_once(mjm, info, poses, vp, sim, backend, dev, notes))
-    result, live = backends.run_warp_pool(mjm, info, poses.xy_m, poses.yaw_rad, vp, dev, sim,
-                                          nworld, tail, notes, settled, report.batch(0, n),
-                                          variation)
+               backends.settle_once(lift, poses, sim, backend, dev, notes))
+    result, live = backends.run_warp_pool(lift, poses, dev, sim, nworld, tail, notes, settled,
+                                          report.batch(0, n), variation)
     handed = 0
     if live is not None:
-        backends.finish_on_cpu(result, live, mjm, info, poses.xy_m, poses.yaw_rad, vp, sim.nstep,
-                               nthread, variation)
+        backends.finish_on_cpu(result, live, lift, poses, sim.nstep, nthread, variation)
         handed = len(live.worlds)
     if not handed:
         return result, backend, device

@@ -37,7 +37,7 @@ part, kernel ``lift_kernels.park_failed``) without changing any verdict, and a g
 plainly fell is reported as a fall even if the tumbling part later upsets the simulation. A
 world succeeds when nothing failed and the part rose by at least half the hooks' rise.
 
-**Early success** (``VerdictParams.steady_steps`` > 0): a world is also decided, as a success,
+**Early success** (``VerdictRules.steady_steps`` > 0): a world is also decided, as a success,
 once it is proven steady. It must have been picked up and be clear of the bed: the part rose
 above its settled height by more than the fall threshold plus the tip gap (``clear_m``). From
 the first such step a window of ``steady_steps`` steps opens, its first state the window's
@@ -48,21 +48,21 @@ and its angular speed (``steady_spin_rad_s``) below theirs at every step; a wind
 a tolerance starts again at that step, with the state there as its sample (if the part is still
 picked up), so a window proves the ``steady_steps`` steps after the last disturbance. At the
 window's last step the drift seen over it, extrapolated at its rate over the rest of the lift
-(to ``t_end_s``), must not reach the fall, thrown-up or tilt threshold; then the world is
-decided there (``steady``, at ``t_decided``), else the next window starts at that step.
+(to ``LiftMotion.t_end_s``), must not reach the fall, thrown-up or tilt threshold; then the world
+is decided there (``steady``, at ``t_decided``), else the next window starts at that step.
 
 A part carried steadily while the wires rise a window's height is off the bed (every point of it
 rose by that height), and in the hooks' frame a lift at constant speed is a hold, so from then
 on nothing changes but the height, until the hooks brake to a stop at the top: they slow at a
-constant rate over ``lift_ramp_s`` (``brake_time_s`` to ``top_time_s``), a disturbance that can
+constant rate over ``lift_ramp_s`` (``LiftMotion.brake_s`` to ``top_s``), a disturbance that can
 tip a marginal grasp over (and with ``lift_ramp_s`` 0 a jolt: the part, moving up at the lift
 speed, leaves the tips and lands back on them). So a window proven steady while the stop lies
-ahead does not decide: the world **jumps** over the steady rise instead, to ``jump_step``
-(shortly before the brake): its time advances and its part rises with the wires by the hooks'
-rise in between, its velocities and everything relative to the hooks unchanged, and it is
-simulated through the stop until a window in the hold (from ``stop_step``) proves it steady
-(no window opens that would straddle the stop). A decided success
-is frozen like a failure: its metrics are those up to the decision, and the final rules count
+ahead does not decide: the world **jumps** over the steady rise instead, to
+``LiftMotion.jump_step`` (shortly before the brake): its time advances and its part rises with
+the wires by the hooks' rise in between, its velocities and everything relative to the hooks
+unchanged, and it is simulated through the stop until a window in the hold (from ``stop_step``)
+proves it steady (no window opens that would straddle the stop). A decided success is frozen
+like a failure: its metrics are those up to the decision, and the final rules count
 it a success without the half-rise.
 
 Three implementations apply these rules: :class:`StepwiseTracker` (here, one step at a time:
@@ -74,38 +74,17 @@ tested against the twin). The state they keep per world is ``state.FIELDS``; a w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
+from wiregrasp_batch.physics.drive import LiftMotion
 from wiregrasp_batch.physics.state import HostState
 
 SUCCESS, FALL, TILT, UNSTABLE = Verdict.SUCCESS, Verdict.FALL, Verdict.TILT, Verdict.UNSTABLE
 PARK_Z_M = 100.0  # a retired world's part is parked at rest this high, m (lift_kernels)
-JUMP_LEAD_S = 0.01  # a world jumping over its steady rise lands this long before the stop, s
-
-
-def stop_steps(settle_s, lift_speed_m_s, lift_height_m, timestep_s, nstep, steady_steps,
-               lift_ramp_s=0.0):
-    """(stop_step, jump_step) of ``VerdictParams``: the first step count at whose end the
-    hooks are at the top (at most ``nstep``), and the step at which they start braking less the
-    jump's lead (``JUMP_LEAD_S``, at least one step); (0, 0) if they start braking no earlier
-    than the lift's end or the rule is off. ``lift_ramp_s``: the ramps' time, as
-    ``VerdictParams.lift_ramp_s`` holds it (:func:`ramp_time`)."""
-    top = settle_s + lift_height_m / lift_speed_m_s + lift_ramp_s
-    brake = int(np.ceil((top - lift_ramp_s) / timestep_s - 1e-9))
-    if steady_steps <= 0 or brake >= nstep:
-        return 0, 0
-    stop = min(int(np.ceil(top / timestep_s - 1e-9)), nstep)
-    return stop, brake - max(1, int(round(JUMP_LEAD_S / timestep_s)))
-
-
-def ramp_time(lift_ramp_s: float, lift_speed_m_s: float, lift_height_m: float) -> float:
-    """The time of each of the hooks' ramps, s: ``lift_ramp_s``, or less where the two ramps
-    at the rate it gives would not fit in the rise (``lift_height_m / lift_speed_m_s``: the
-    hooks then turn from speeding up to braking halfway, at the lift speed)."""
-    return min(float(lift_ramp_s), lift_height_m / lift_speed_m_s)
 
 
 def count_verdicts(code) -> dict:
@@ -120,50 +99,79 @@ def count_verdicts(code) -> dict:
     return {v.label: int(counts[v]) for v in Verdict}
 
 
-@dataclass(frozen=True)
-class VerdictParams:
-    """Thresholds of the verdicts, SI units."""
+def penetration_limit_m(wire_radius_m: float) -> float:
+    """The deepest part-wire penetration a trusted simulation may reach, m: the wire's
+    thickness (deeper, the part went through the wire)."""
+    return 2.0 * wire_radius_m
 
-    settle_s: float
-    lift_speed_m_s: float
-    lift_height_m: float
+
+@dataclass(frozen=True)
+class VerdictRules:
+    """The verdicts' thresholds, SI units (:meth:`of` makes them from the options; the motion
+    they judge against is ``drive.LiftMotion``).
+
+    Attributes
+    ----------
+    slack_m : float
+        The tip gap: how far below the part the tips start, m.
+    fall_m : float
+        Drop below (or rise above) the wires since the pick-up that fails a world, m.
+    tilt_rad : float
+        Rotation from the settled orientation that fails a world, rad.
+    max_speed_m_s : float
+        A part faster than this is unstable, m/s.
+    pickup_share : float
+        Share of the bed's load at the end of settling the tips take at the pick-up.
+    pickup_steps : int
+        Steps in a row the bed must carry no more than ``1 - pickup_share`` of it.
+    never_m : float
+        The hooks' rise beyond which a part not yet picked up is a fall, m.
+    steady_steps : int
+        Steps of the early success rule's window; 0 turns the rule off.
+    steady_window_s : float
+        The window's length, s (``steady_steps`` x timestep).
+    steady_drift_m, steady_rot_rad : float
+        Largest change of the position relative to the hooks (m) and of the orientation (rad)
+        over the window.
+    steady_speed_m_s, steady_spin_rad_s : float
+        Largest speed relative to the hooks (m/s) and angular speed (rad/s) in the window.
+    max_penetration_m : float
+        Deepest part-wire penetration of a trusted simulation (:func:`penetration_limit_m`).
+    """
+
     slack_m: float
     fall_m: float
     tilt_rad: float
     max_speed_m_s: float
-    t_end_s: float = 0.0
-    """End of the lift, s (for the early success rule's extrapolation)."""
     pickup_share: float = 0.9
-    """Share of the bed's load at the end of settling the tips take at the pick-up."""
     pickup_steps: int = 1
-    """Steps in a row the bed must carry no more than ``1 - pickup_share`` of it."""
     never_m: float = np.inf
-    """The hooks' rise beyond which a part not yet picked up is a fall, m."""
-    lift_ramp_s: float = 0.0
-    """The time the hooks take to speed up from rest to ``lift_speed_m_s`` and to brake from it
-    to rest at the top, s (constant accelerations, each over ``lift_speed_m_s * lift_ramp_s /
-    2`` of the rise; 0: instantly; at most ``lift_height_m / lift_speed_m_s``,
-    :func:`ramp_time`)."""
     steady_steps: int = 0
-    """Steps of the early success rule's window; 0 turns the rule off."""
     steady_window_s: float = 0.0
-    """The window's length, s (``steady_steps`` x timestep)."""
     steady_drift_m: float = 0.0
-    """Largest change of the position relative to the hooks over the window, m."""
     steady_rot_rad: float = 0.0
-    """Largest rotation over the window, rad."""
     steady_speed_m_s: float = 0.0
-    """Largest speed relative to the hooks in the window, m/s."""
     steady_spin_rad_s: float = 0.0
-    """Largest angular speed in the window, rad/s."""
-    timestep_s: float = 0.0
-    """The physics timestep, s (step counts from times)."""
-    stop_step: int = 0
-    """The first step at whose end the hooks have stopped at the top (at most the lift's
-    steps), if they start braking before the lift's end; 0: no stop ahead in the lift."""
-    jump_step: int = 0
-    """The step a world proven steady before the stop jumps to (the brake's first step less a
-    lead)."""
+    max_penetration_m: float = np.inf
+
+    @classmethod
+    def of(cls, config, info) -> VerdictRules:
+        """The rules of a run (``params.Config``) on a scene (``scene.SceneInfo``: the part's
+        height and the wire). A part not picked up by the time the hooks rose past its height,
+        the tip gap, the tip's thickness and the fall threshold is never picked up: no tip can
+        still reach under it."""
+        s = config.sim
+        slack, fall = config.scene.tip_gap_mm * 1e-3, s.fall_threshold_mm * 1e-3
+        return cls(slack_m=slack, fall_m=fall, tilt_rad=math.radians(s.tilt_threshold_deg),
+                   max_speed_m_s=s.max_speed_m_s, pickup_share=s.pickup_share,
+                   pickup_steps=s.pickup_steps,
+                   never_m=info.part_height_m + slack + 2.0 * info.wire_radius_m + fall,
+                   steady_steps=s.steady_steps, steady_window_s=s.steady_steps * s.timestep_s,
+                   steady_drift_m=s.steady_drift_mm * 1e-3,
+                   steady_rot_rad=math.radians(s.steady_rotation_deg),
+                   steady_speed_m_s=s.steady_speed_mm_s * 1e-3,
+                   steady_spin_rad_s=math.radians(s.steady_spin_deg_s),
+                   max_penetration_m=penetration_limit_m(info.wire_radius_m))
 
     @property
     def early(self) -> bool:
@@ -176,58 +184,18 @@ class VerdictParams:
         early success rule's windows may open), m."""
         return self.fall_m + self.slack_m
 
+    @property
+    def steady_tolerances(self) -> np.ndarray:
+        """(4,) the early success rule's tolerances: drift m, rotation rad, speed m/s, spin
+        rad/s."""
+        return np.array([self.steady_drift_m, self.steady_rot_rad, self.steady_speed_m_s,
+                         self.steady_spin_rad_s])
 
-def brake_time_s(vp: VerdictParams) -> float:
-    """When the hooks start braking, s."""
-    return vp.settle_s + vp.lift_height_m / vp.lift_speed_m_s
-
-
-def top_time_s(vp: VerdictParams) -> float:
-    """When the hooks reach the top of their rise and stop, s."""
-    return vp.settle_s + vp.lift_height_m / vp.lift_speed_m_s + vp.lift_ramp_s
-
-
-def wire_rise(t, vp: VerdictParams):
-    """Hook rise above the start height at time t (s), m: 0 while settling, then speeding up at
-    the constant rate v / lift_ramp_s to v, rising at v, and braking at that rate to rest at
-    lift_height_m (``lift_kernels._rise`` the same in float32)."""
-    t = np.asarray(t, np.float64)
-    v, h, ramp = vp.lift_speed_m_s, vp.lift_height_m, vp.lift_ramp_s
-    if ramp <= 0.0:
-        return np.clip(v * (t - vp.settle_s), 0.0, h)
-    since = np.maximum(t - vp.settle_s, 0.0)  # time since the start
-    left = np.maximum(top_time_s(vp) - t, 0.0)  # time to the top
-    cruise = v * (since - 0.5 * ramp)
-    return np.where(since < ramp, v * since * since / (2.0 * ramp),
-                    np.where(left < ramp, h - v * left * left / (2.0 * ramp), cruise))
-
-
-def wire_speed(t, vp: VerdictParams):
-    """Hook speed at time t (s), m/s: rising linearly from 0 to the lift speed over the first
-    ramp, the lift speed, falling linearly to 0 over the braking, 0 at rest
-    (``lift_kernels._hook_speed``)."""
-    t = np.asarray(t, np.float64)
-    v, ramp = vp.lift_speed_m_s, vp.lift_ramp_s
-    since, left = t - vp.settle_s, top_time_s(vp) - t
-    rising = (since > 0.0) & (left > 0.0)
-    if ramp <= 0.0:
-        return np.where(rising, v, 0.0)
-    return np.where(rising, v * np.minimum(np.minimum(since, left) / ramp, 1.0), 0.0)
-
-
-def may_open(count, vp: VerdictParams):
-    """Whether a window may start at step count ``count``: one that would straddle the hooks'
-    stop (ending after ``jump_step``, starting before ``stop_step``) could neither decide nor
-    jump."""
-    c = np.asarray(count)
-    return (vp.stop_step == 0) | (c >= vp.stop_step) | (c + vp.steady_steps < vp.jump_step)
-
-
-def jump_state(qpos_z, t_s, by: int, vp: VerdictParams):
-    """A world's part height (m) and time (s) after jumping ``by`` steps over its steady
-    rise from height ``qpos_z`` at time ``t_s``: the part rises with the wires."""
-    t1 = t_s + by * vp.timestep_s
-    return qpos_z + float(wire_rise(t1, vp) - wire_rise(t_s, vp)), t1
+    def untrusted(self, pen_wire_m, overflow) -> np.ndarray:
+        """(n,) bool: worlds whose simulation cannot be trusted, whatever they did: deeper into
+        a wire than :attr:`max_penetration_m` (NaN included), or a contact or constraint
+        buffer overflowed (``overflow``: the bits that count, nonzero)."""
+        return ~(np.asarray(pen_wire_m) <= self.max_penetration_m) | (np.asarray(overflow) != 0)
 
 
 def relative_rotation(q, q_ref):
@@ -290,7 +258,8 @@ class Tracker(HostState):
     Parameters
     ----------
     nworld : int
-    vp : VerdictParams
+    motion : drive.LiftMotion
+    rules : VerdictRules
     wire_z0 : (nworld,) float
         Mean wire height at the start, m.
 
@@ -300,15 +269,15 @@ class Tracker(HostState):
         After ``update``: the chunk step (index along its step axis) at which a world jumped
         over its steady rise (-1: none), and by how many steps; the chunk's later steps of that
         world are not judged, and the backend continues it from its state at that step, moved
-        by :func:`jump_state` (its ``step`` too).
+        by ``motion.jump`` (its ``step`` too).
     pickup_at : (nworld,) int
         After ``update``: the chunk step at which a world was picked up (-1: not in this
         chunk); in powder the backend releases it from the next step on.
     """
 
-    def __init__(self, nworld: int, vp: VerdictParams, wire_z0):
+    def __init__(self, nworld: int, motion: LiftMotion, rules: VerdictRules, wire_z0):
         super().__init__(nworld)
-        self.vp = vp
+        self.motion, self.rules = motion, rules
         self.wire_z0[:] = wire_z0
         self.jump_at = np.full(nworld, -1, np.int64)
         self.jump_by = np.zeros(nworld, np.int64)
@@ -373,18 +342,17 @@ class StepwiseTracker(Tracker):
         """One step of undecided worlds ``w``: time (k,), the part's position (k, 3),
         orientation (k, 4), velocity (k, 6), the step's penetration (k, 2) or None and the
         bed's load (k,). Returns the worlds that jump and by how many steps."""
-        vp = self.vp
         if pen is not None:  # the contacts of every step a world enters undecided count
             self.pen_bed[w] = np.maximum(self.pen_bed[w], pen[:, 0])
             self.pen_wire[w] = np.maximum(self.pen_wire[w], pen[:, 1])
         with np.errstate(invalid="ignore", over="ignore"):
             finite = np.isfinite(x).all(1) & np.isfinite(q).all(1) & np.isfinite(v).all(1)
             speed = np.linalg.norm(np.where(finite[:, None], v[:, :3], 0.0), axis=1)
-        ok = finite & (speed <= vp.max_speed_m_s)
+        ok = finite & (speed <= self.rules.max_speed_m_s)
         self._fail(w[~ok], UNSTABLE, t[~ok], np.zeros((np.count_nonzero(~ok), 2)))
         w, t, x, q, v, bed = (a[ok] for a in (w, t, x, q, v, bed))
-        rel = x[:, 2] - (self.wire_z0[w] + wire_rise(t, vp))  # height relative to the wires
-        settling = t <= vp.settle_s
+        rel = x[:, 2] - (self.wire_z0[w] + self.motion.rise(t))  # height relative to the wires
+        settling = t <= self.motion.settle_s
         ref = w[settling]  # the state at the end of settling is the reference
         self.ref_rel[ref], self.ref_z[ref], self.ref_quat[ref], self.ref_bed[ref] = (
             rel[settling], x[settling, 2], q[settling], bed[settling])
@@ -395,31 +363,31 @@ class StepwiseTracker(Tracker):
         """The pick-up, the metrics and the failure rules of worlds ``w`` after settling, then
         the early success rule for those still undecided. Returns the worlds that jump and by
         how much."""
-        vp = self.vp
+        rules, motion = self.rules, self.motion
         waiting = self.t_pickup[w] < 0
-        light = bed <= (1.0 - vp.pickup_share) * self.ref_bed[w]
+        light = bed <= (1.0 - rules.pickup_share) * self.ref_bed[w]
         self.pickup_run[w[waiting]] = np.where(light, self.pickup_run[w] + 1, 0)[waiting]
-        new = waiting & (self.pickup_run[w] >= vp.pickup_steps)
+        new = waiting & (self.pickup_run[w] >= rules.pickup_steps)
         self.t_pickup[w[new]] = t[new]
         self.pickup_height[w[new]] = self.ref_rel[w[new]] - rel[new]
         picked = self.t_pickup[w] >= 0
         base = self.ref_rel[w] - self.pickup_height[w]  # rel at the pick-up (the settled one)
         slip = np.where(picked, np.maximum(base - rel, 0.0), 0.0)
         up = rel - base
-        never = ~picked & (wire_rise(t, vp) > vp.never_m)
+        never = ~picked & (motion.rise(t) > rules.never_m)
         ang, lean, yaw = rotation_angles(q, self.ref_quat[w])
         self.max_slip[w] = np.maximum(self.max_slip[w], slip)
         self.max_tilt[w] = np.maximum(self.max_tilt[w], ang)
         self.max_lean_yaw[w] = np.maximum(self.max_lean_yaw[w], np.stack([lean, yaw], axis=1))
         self.max_spin[w] = np.maximum(self.max_spin[w],
                                       np.where(picked, np.linalg.norm(v[:, 3:6], axis=1), 0.0))
-        code = np.select([up > vp.fall_m, (slip > vp.fall_m) | never, ang > vp.tilt_rad],
+        code = np.select([up > rules.fall_m, (slip > rules.fall_m) | never, ang > rules.tilt_rad],
                          [UNSTABLE, FALL, TILT], UNDECIDED)  # thrown up, fallen, tilted
         failed = code != UNDECIDED
         self._fail(w[failed], code[failed], t[failed],
-                   failure_speeds(v[failed], wire_speed(t[failed], vp)))
+                   failure_speeds(v[failed], motion.speed(t[failed])))
         self.rise[w] = x[:, 2] - self.ref_z[w]
-        if not vp.early:
+        if not rules.early:
             return w[:0], np.zeros(0, np.int64)
         go = ~failed
         return self._window(w[go], t[go], x[go], q[go], v[go], rel[go], slip[go], up[go],
@@ -431,38 +399,38 @@ class StepwiseTracker(Tracker):
         its last step it decides the world steady, jumps it over its steady rise, or closes to
         open again here; a closed window opens where the part is picked up and clear of the
         bed and a window may start. Returns the worlds that jump and by how many steps."""
-        vp = self.vp
+        rules, motion = self.rules, self.motion
         count = self.step[w]
         prel = np.stack([x[:, 0], x[:, 1], rel], axis=1)  # position relative to the hooks
         hook_v = np.zeros((len(w), 3))
-        hook_v[:, 2] = wire_speed(t, vp)
+        hook_v[:, 2] = motion.speed(t)
         vrel = np.linalg.norm(v[:, :3] - hook_v, axis=1)
         spin = np.linalg.norm(v[:, 3:6], axis=1)
-        tol = np.array([vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
-                        vp.steady_spin_rad_s])
+        tol = rules.steady_tolerances
         was_open = self.win_n[w] >= 0
         n = self.win_n[w] + 1
         m = np.maximum(self.win_max[w], np.stack([
             np.linalg.norm(prel - self.win_pos[w], axis=1), tilt_angle(q, self.win_quat[w]),
             vrel, spin], axis=1))
         quiet = was_open & (m <= tol).all(axis=1)
-        whole = quiet & (n >= vp.steady_steps)
-        rate = m[:, :2] / vp.steady_window_s  # drift per second: position, rotation
-        rem = vp.t_end_s - t  # the rest of the lift, s
+        whole = quiet & (n >= rules.steady_steps)
+        rate = m[:, :2] / rules.steady_window_s  # drift per second: position, rotation
+        rem = motion.t_end_s - t  # the rest of the lift, s
         with np.errstate(invalid="ignore"):
-            proven = whole & ((slip + rate[:, 0] * rem < vp.fall_m)
-                              & (up + rate[:, 0] * rem < vp.fall_m)
-                              & (ang + rate[:, 1] * rem < vp.tilt_rad))
-        ahead = (vp.stop_step != 0) & (count - vp.steady_steps < vp.stop_step)  # the stop
+            proven = whole & ((slip + rate[:, 0] * rem < rules.fall_m)
+                              & (up + rate[:, 0] * rem < rules.fall_m)
+                              & (ang + rate[:, 1] * rem < rules.tilt_rad))
+        # the hooks' stop lies ahead of the window (or within it)
+        ahead = (motion.stop_step != 0) & (count - rules.steady_steps < motion.stop_step)
         steady = proven & ~ahead
-        jump = proven & ahead & (count < vp.jump_step)
+        jump = proven & ahead & (count < motion.jump_step)
         self.finish[w[steady]] = Finish.STEADY
         self.t_decided[w[steady]] = t[steady]
         kept = (quiet & ~whole) | steady  # open on; a decided world keeps its last window
         self.win_n[w[kept]], self.win_max[w[kept]] = n[kept], m[kept]
         again = ~kept & ~jump
-        opens = (again & picked & (x[:, 2] - self.ref_z[w] >= vp.clear_m)
-                 & may_open(count, vp))
+        opens = (again & picked & (x[:, 2] - self.ref_z[w] >= rules.clear_m)
+                 & motion.may_open(count, rules.steady_steps))
         shut = w[jump | (again & ~opens)]  # a closed window's state is all zeros
         self.win_n[shut], self.win_pos[shut], self.win_quat[shut], self.win_max[shut] = (
             -1, 0.0, 0.0, 0.0)
@@ -470,7 +438,7 @@ class StepwiseTracker(Tracker):
         self.win_n[o], self.win_pos[o], self.win_quat[o] = 0, prel[opens], q[opens]
         self.win_max[o] = np.stack([np.zeros(len(o)), np.zeros(len(o)), vrel[opens],
                                     spin[opens]], axis=1)
-        return w[jump], vp.jump_step - count[jump]
+        return w[jump], motion.jump_step - count[jump]
 
     def _fail(self, w, code, t, speeds) -> None:
         """Worlds ``w`` fail with ``code`` at times ``t``, at ``speeds`` (k, 2)
@@ -489,14 +457,15 @@ def failure_speeds(v, hook_speed):
     return np.stack([np.linalg.norm(v[:, 3:6], axis=1), drop], axis=1)
 
 
-def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=None,
-                   steady=None, t_decided=None):
+def final_verdicts(code, t_fail, rise_m, t_end_s, motion: LiftMotion, untrusted=None, steady=None,
+                   t_decided=None):
     """Final verdicts of the trackers' worlds (the twin of kernel ``collect``'s).
 
     ``code``: the trackers' codes (``UNDECIDED`` where no failure rule fired). An untrusted
     world (overflow, deep penetration) is unstable whatever it did; an undecided world that
     was not proven steady (``steady``, decided at ``t_decided``) and did not rise by half the
-    hooks' rise is a fall at ``t_end_s``; the other undecided worlds succeed.
+    hooks' rise by ``t_end_s`` (``motion``: the ``drive.LiftMotion``) is a fall at
+    ``t_end_s``; the other undecided worlds succeed.
 
     Returns (code, t_fail) copies.
     """
@@ -512,7 +481,7 @@ def final_verdicts(code, t_fail, rise_m, t_end_s, vp: VerdictParams, untrusted=N
     t_fail[bad & open_] = t_stop[bad & open_]
     code[bad] = UNSTABLE
     with np.errstate(invalid="ignore"):
-        not_lifted = ~bad & ~steady & open_ & ~(rise >= min_rise_m(t_end_s, vp))
+        not_lifted = ~bad & ~steady & open_ & ~(rise >= motion.min_rise_m(t_end_s))
     code[not_lifted] = FALL
     t_fail[not_lifted] = t_end_s
     code[code == UNDECIDED] = SUCCESS
@@ -527,8 +496,3 @@ def decision_times(code, t_fail, t_end_s, steady=None, t_decided=None):
     if steady is not None:
         t = np.where(np.asarray(steady, bool), t_decided, t)
     return np.where(code != SUCCESS, t_fail, t)
-
-
-def min_rise_m(t_end_s, vp: VerdictParams) -> float:
-    """Least part rise that counts as 'rose with the wires': half the hooks' rise, m."""
-    return 0.5 * float(wire_rise(t_end_s, vp))

@@ -2,8 +2,9 @@
 
 Arrays are allocated once per pool: mujoco_warp's Data, the per-world state of ``state.FIELDS``
 (one (rows, nworld) array per kind, :func:`world_arrays`, the kernels' ``lift_kernels.World``),
-the queue and the per-grasp results.
-The step loop (hook motion, ``mjw.step``, the verdict and penetration kernels of
+the queue and the per-grasp results; the kernels get them as the structs of ``lift_kernels``,
+each launch listing its inputs and outputs.
+The step loop (the hooks' drive, ``mjw.step``, the verdict and penetration kernels of
 ``lift_kernels``, collecting the grasps that are over and starting the next ones) is captured
 in a graph of ``chunk`` steps and replayed with one host read of the queue's progress per graph;
 the host copies results once per pool. Imports warp and mujoco_warp (with ``lift_kernels``):
@@ -12,7 +13,6 @@ the other physics modules import this one only where a Warp backend runs.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 
@@ -20,13 +20,12 @@ import mujoco_warp as mjw
 import numpy as np
 import warp as wp
 
-from wiregrasp_batch.physics import lift_kernels as lift
-from wiregrasp_batch.physics import state
+from wiregrasp_batch.physics import drive_warp, state
+from wiregrasp_batch.physics import lift_kernels as kernels
 from wiregrasp_batch.physics.backends import start_warp
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
-from wiregrasp_batch.physics.types import BatchResult, LiveState, live_state, result_arrays
+from wiregrasp_batch.physics.types import BatchResult, Lift, LiveState, live_state, result_arrays
 from wiregrasp_batch.physics.variations import grasp_fields, put_variation, tip_z
-from wiregrasp_batch.physics.verdicts import VerdictParams, min_rise_m
 from wiregrasp_batch.planning.hooks import mocap_pose
 
 log = logging.getLogger(__name__)
@@ -90,17 +89,6 @@ def world_arrays(nworld: int) -> dict:
             for kind, rows in state.start_values().items()}
 
 
-def rule_args(vp: VerdictParams, nstep: int) -> dict:
-    """The Params of kernel ``judge_step`` by name, for a lift of ``nstep`` steps: the
-    VerdictParams fields, the early success rule's tolerances as one vector and its window's
-    length kept above zero."""
-    args = {f.name: getattr(vp, f.name) for f in dataclasses.fields(vp)}
-    args.update(steady_tol=wp.vec4(vp.steady_drift_m, vp.steady_rot_rad, vp.steady_speed_m_s,
-                                   vp.steady_spin_rad_s),
-                steady_window_s=max(vp.steady_window_s, 1e-9), nstep=nstep)
-    return args
-
-
 def device_model(mjm, deterministic: bool = False):
     """The scene's mujoco_warp Model on the current Warp device, tuned for the lift.
 
@@ -157,17 +145,16 @@ class WarpBatch:
 
     Parameters
     ----------
-    mjm : mujoco.MjModel
-    info : scene.SceneInfo
+    lift : types.Lift
+        The scene, the hooks' motion and the rules.
     hook_xy : (ngrasp, 4, 2) float
         Hook positions per grasp, m.
     hook_yaw : (ngrasp, 4) float
         Hook yaws per grasp, rad.
-    vp : VerdictParams
     device : str
         'cpu' or 'cuda:N'.
-    nconmax, njmax : int
-        Contact and constraint buffers per world.
+    buffers : (int, int)
+        Contact and constraint buffers per world (nconmax, njmax).
     retire : bool
         A decided grasp is over (its world takes the next grasp, or is parked: kernel
         ``park_failed``) rather than simulated to the end of its lift; verdicts are the same
@@ -196,15 +183,15 @@ class WarpBatch:
         Seconds per phase: allocate, first_step, capture, step, read.
     """
 
-    def __init__(self, mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str,
-                 nconmax: int, njmax: int, retire: bool = True, deterministic: bool = False,
+    def __init__(self, lift: Lift, hook_xy, hook_yaw, device: str, buffers,
+                 retire: bool = True, deterministic: bool = False,
                  start: LiveState | None = None, nworld: int | None = None, variation=None):
         t0 = time.perf_counter()
-        self.device = device
-        self.info, self.vp, self.retire = info, vp, retire
+        mjm, info = lift.mjm, lift.info
+        self.lift, self.device, self.info, self.retire = lift, device, info, retire
         self.ngrasp = ng = len(hook_xy)
         self.nworld = nw = max(1, min(nworld or ng, ng))
-        self.dt = float(mjm.opt.timestep)
+        self.dt = lift.timestep_s
         self.live = None
         self.steps_done = 0
         self._overflow = np.zeros(0, np.int64)  # the results' overflow bits (``_read``)
@@ -214,77 +201,43 @@ class WarpBatch:
             # per-grasp Model fields (trials): name -> (each grasp's row, each world's)
             self.varied = ({} if variation is None else
                            put_variation(self.m, grasp_fields(self.m, mjm, info, variation), nw))
-            self.d = mjw.make_data(mjm, nworld=nw, nconmax=nconmax, njmax=njmax)
+            self.d = mjw.make_data(mjm, nworld=nw, nconmax=buffers[0], njmax=buffers[1])
             pos, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
-            self.queue_pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
-            self.queue_quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
-            # per world: the grasp it runs (-1: idle), whether to start it, its state (an
-            # array per kind, world_<kind>: the kernels' World)
-            self.slot = wp.array(np.arange(nw, dtype=np.int32))
-            self.reset_flag = wp.full(nw, 1, dtype=int)
-            world = world_arrays(nw)
-            self.world_int, self.world_float = world["int"], world["float"]
-            self.world_vec2, self.world_vec3, self.world_vec4 = (world["vec2"], world["vec3"],
-                                                                 world["vec4"])
-            # per grasp: the results (its world's state at the end, finalised); the queue's
+            self.queue = kernels.Queue()
+            self.queue.pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
+            self.queue.quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
+            # per world: the grasp it runs (-1: idle), whether to start it; the queue's
             # progress [handed out, collected]; the verdict counts
+            self.pool = kernels.Pool()
+            self.pool.slot = wp.array(np.arange(nw, dtype=np.int32))
+            self.pool.reset = wp.full(nw, 1, dtype=int)
+            self.pool.progress = wp.array(np.array([nw, 0], np.int32))
+            self.pool.counts = wp.zeros(len(Verdict), dtype=int)
+            self.pool.ngrasp = ng
+            # per world its state (an array per kind, world_<kind>: the kernels' World); per
+            # grasp the results (its world's state at the end, finalised)
+            self.world_arrays = world_arrays(nw)
+            self.world = kernels.world(self.world_arrays)
             self.res = {kind: _device_array(np.zeros((len(rows), ng) + rows.shape[1:]), kind)
                         for kind, rows in state.start_values().items()}
-            self.res["untrusted"] = wp.zeros(ng, dtype=int)
-            self.progress = wp.array(np.array([nw, 0], np.int32))
-            self.bed_load = wp.zeros(nw, dtype=float)  # per world, each step (bed_load)
-            self.counts = wp.zeros(len(Verdict), dtype=int)
-            self.args = self._names(mjm, start)
+            self.res_untrusted = wp.zeros(ng, dtype=int)
+            self.results = kernels.world(self.res)
+            self.data = kernels.data_of(self.d, wp.zeros(nw, dtype=float))
+            self.part = kernels.part_of(info)
+            self.hooks = drive_warp.hooks_of(info)
+            self.motion = drive_warp.lift_motion(lift.motion)
+            self.rules = kernels.verdict_rules(lift.rules, overflow_mask())
+            self.start = start_struct(mjm, start)
             self._reset()  # every world starts its grasp
         self.timings = {"allocate": time.perf_counter() - t0}
 
-    def _names(self, mjm, start) -> dict:
-        """Every kernel argument of the pool by name (``lift_kernels.launch``): the model's
-        addresses, mujoco_warp's Data, the per-world state, the pool, the results and the start
-        state every grasp starts from (kernel ``reset``: ``start``, or the model's initial
-        state at step 0)."""
-        info, d = self.info, self.d
-        if start is None:
-            qpos, qvel, warm, t0 = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv), 0.0
-            cvel = np.zeros((mjm.nbody, 6))
-        else:
-            qpos, qvel = start.qpos[0], start.qvel[0]
-            warm, t0 = start.qacc_warmstart[0], float(start.time[0])
-            cvel = start.cvel[0]
-        names = {
-            "nq": int(mjm.nq), "nv": int(mjm.nv), "opt_timestep": self.dt,
-            "part_qposadr": info.part_qposadr, "part_dofadr": info.part_dofadr,
-            "hook_qposadr": info.hook_qposadr, "hook_dofadr": info.hook_dofadr,
-            "hook_inertia_kg": info.hook_inertia_kg, "hook_weight_n": info.hook_weight_n,
-            "qfrc_applied": d.qfrc_applied, "powder_eq": info.powder_eq,
-            "eq_active": d.eq_active, "bed_load": self.bed_load,
-            "contact_efc_address": d.contact.efc_address, "efc_force": d.efc.force,
-            "bed_geom": info.bed_geom, "time": d.time, "qpos": d.qpos, "qvel": d.qvel,
-            "qacc_warmstart": d.qacc_warmstart, "mocap_pos": d.mocap_pos,
-            "mocap_quat": d.mocap_quat, "overflow": d.overflow, "nacon": d.nacon,
-            "contact_dist": d.contact.dist, "contact_geom": d.contact.geom,
-            "contact_worldid": d.contact.worldid, "slot": self.slot, "reset": self.reset_flag,
-            "queue_pos": self.queue_pos, "queue_quat": self.queue_quat,
-            "progress": self.progress, "counts": self.counts,
-            "res_untrusted": self.res["untrusted"], "ngrasp": self.ngrasp,
-            "retire": int(self.retire),
-            "max_pen_m": 2.0 * info.wire_radius_m, "overflow_mask": overflow_mask(),
-            "start_time": t0, "start_warmstart": _device_array(warm, "float"),
-            "start_qpos": _device_array(qpos, "float"), "start_qvel": _device_array(qvel, "float"),
-            "nbody": int(mjm.nbody), "cvel": d.cvel,
-            "start_cvel": wp.array(np.asarray(cvel, np.float32), dtype=wp.spatial_vector),
-        }
-        names["start"] = lift.world({kind: _device_array(rows[:, None], kind)  # one world
-                                     for kind, rows in state.start_values(start).items()})
-        names["world"] = lift.world({kind: getattr(self, f"world_{kind}") for kind in state.KINDS})
-        names["res"] = lift.world(self.res)
-        return names
-
-    def _collect_args(self, nstep: int, flush: bool = False) -> dict:
-        """The Params of kernel ``collect`` for a lift of ``nstep`` steps."""
-        end_s = float(nstep * self.dt)
-        return {"nstep": nstep, "flush": int(flush), "end_s": end_s,
-                "min_rise_m": min_rise_m(end_s, self.vp)}
+    def _run(self, nstep: int, flush: bool = False):
+        """The kernels' :class:`lift_kernels.Run` of a lift of ``nstep`` steps."""
+        r = kernels.Run()
+        r.nstep, r.retire, r.flush = nstep, int(self.retire), int(flush)
+        r.end_s = float(nstep * self.dt)
+        r.min_rise_m = self.lift.motion.min_rise_m(r.end_s)
+        return r
 
     def advance(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps (the settle of ``settle_warp``): on a GPU
@@ -306,27 +259,41 @@ class WarpBatch:
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
         penetration, bed load and verdict kernels, then the pool's collect and reset."""
-        names = {**self.args, **rule_args(self.vp, nstep), **self._collect_args(nstep)}
-        nw = self.nworld
+        run, nw, naconmax = self._run(nstep), self.nworld, self.d.naconmax
+        part, data, world = self.part, self.data, self.world
         for _ in range(n):
-            lift.launch(lift.hook_drive, (nw, 4), names)
+            wp.launch(drive_warp.hook_drive, dim=(nw, 4),
+                      inputs=[self.hooks, self.motion, self.d.time],
+                      outputs=[self.d.qpos, self.d.qvel, self.d.qfrc_applied])
             if self.retire:
-                lift.launch(lift.park_failed, nw, names)
+                wp.launch(kernels.park_failed, dim=nw, inputs=[part, world], outputs=[data])
             mjw.step(self.m, self.d)
-            lift.launch(lift.max_penetration, self.d.naconmax, names)
-            lift.launch(lift.bed_load, self.d.naconmax, names)
-            lift.launch(lift.judge_step, nw, names)
-            lift.launch(lift.collect, nw, names)
-            self._reset(names)
+            wp.launch(kernels.max_penetration, dim=naconmax, inputs=[part, data, world],
+                      outputs=[world])
+            wp.launch(kernels.bed_load, dim=naconmax, inputs=[part, data, world],
+                      outputs=[data])
+            wp.launch(kernels.judge_step, dim=nw,
+                      inputs=[part, self.motion, self.rules, run, data, world],
+                      outputs=[data, world])
+            self._collect(run)
+            self._reset()
 
-    def _reset(self, names=None) -> None:
+    def _collect(self, run) -> None:
+        """Kernel ``collect``: the grasps that are over to their results, the next ones
+        handed out."""
+        wp.launch(kernels.collect, dim=self.nworld, inputs=[run, self.rules, self.pool, self.world],
+                  outputs=[self.pool, self.results, self.res_untrusted])
+
+    def _reset(self) -> None:
         """Start the grasps of the worlds marked to start one: their per-grasp Model fields
         (trials), then kernel ``reset``."""
-        names = names or self.args
+        pool = self.pool
         for rows, field in self.varied.values():
-            wp.launch(lift.RESET_ROWS[field.dtype], dim=(self.nworld, field.shape[1]),
-                      inputs=[self.slot, self.reset_flag, rows], outputs=[field])
-        lift.launch(lift.reset, self.nworld, names)
+            wp.launch(kernels.RESET_ROWS[field.dtype], dim=(self.nworld, field.shape[1]),
+                      inputs=[pool.slot, pool.reset, rows], outputs=[field])
+        wp.launch(kernels.reset, dim=self.nworld,
+                  inputs=[self.part, self.start, self.queue, pool],
+                  outputs=[pool, self.data, self.world])
 
     def run(self, nstep: int, use_graph: bool = True, handover_live: int = 0,
             on_steps=None) -> BatchResult:
@@ -352,14 +319,12 @@ class WarpBatch:
             t0 = time.perf_counter()
             done, what = self._replay(graph, chunk, nstep, handover_live, on_steps)
             if what == "handover":
-                ints = self.world_int.numpy()
-                live = np.flatnonzero(undecided_worlds(self.slot.numpy(),
-                                                       ints[state.ROW["code"]],
-                                                       ints[state.ROW["finish"]]))
+                ints = self.world_arrays["int"].numpy()
+                live = np.flatnonzero(undecided_worlds(self.pool.slot.numpy(),
+                                                       ints[state.Row.code],
+                                                       ints[state.Row.finish]))
                 self.live = self._export(live)
-                # decided grasps still stepping
-                lift.launch(lift.collect, self.nworld,
-                            {**self.args, **self._collect_args(nstep, flush=True)})
+                self._collect(self._run(nstep, flush=True))  # decided grasps still stepping
             wp.synchronize()
             self.timings["step"] = time.perf_counter() - t0
             self.steps_done = done
@@ -396,7 +361,7 @@ class WarpBatch:
                 else:
                     self._steps(chunk, nstep)
                 done += chunk
-            progress = self.progress.numpy()
+            progress = self.pool.progress.numpy()
             if on_steps is not None:
                 on_steps(min(done, nstep), int(progress[1]))
             what = pool_stop(progress, self.ngrasp, handover_live)
@@ -408,8 +373,8 @@ class WarpBatch:
     def world_state(self, worlds) -> dict:
         """Name -> (k, ...) host array (int64 / float64): the state of pool ``worlds``
         (indices); its overflow bits only those of :func:`overflow_mask`."""
-        values = state.unpack({kind: getattr(self, f"world_{kind}").numpy()[:, worlds]
-                               for kind in state.KINDS})
+        values = state.unpack({kind: a.numpy()[:, worlds]
+                               for kind, a in self.world_arrays.items()})
         values["overflow"] &= overflow_mask()
         return values
 
@@ -421,7 +386,7 @@ class WarpBatch:
         def g(a):
             return a.numpy()[worlds].astype(np.float64)
 
-        return live_state(self.slot.numpy()[worlds].astype(np.int64), g(d.time), g(d.qpos),
+        return live_state(self.pool.slot.numpy()[worlds].astype(np.int64), g(d.time), g(d.qpos),
                           g(d.qvel), g(d.qacc_warmstart),
                           d.cvel.numpy()[worlds].astype(np.float64), self.world_state(worlds))
 
@@ -434,9 +399,10 @@ class WarpBatch:
         notes = []
         if nacon > naconmax:  # every world running then got the overflow bit: untrusted
             notes.append(f"contact pool overflow: {nacon} contacts for {naconmax} slots")
+        counts = self.pool.counts.numpy()
         return BatchResult(
-            **result_arrays(values, self.res["untrusted"].numpy()),
-            counts={v.label: int(n) for v, n in zip(Verdict, self.counts.numpy(), strict=True)},
+            **result_arrays(values, self.res_untrusted.numpy()),
+            counts={v.label: int(n) for v, n in zip(Verdict, counts, strict=True)},
             notes=notes)
 
     def overflowed_grasps(self):
@@ -451,6 +417,26 @@ class WarpBatch:
                     or (self.live is not None and self.live.untrusted.any()))
 
 
+def start_struct(mjm, start=None):
+    """The kernels' :class:`lift_kernels.Start` every grasp starts from: ``start`` (a one-world
+    ``LiveState``), or the model's initial state at step 0."""
+    if start is None:
+        qpos, qvel, warm, t0 = mjm.qpos0, np.zeros(mjm.nv), np.zeros(mjm.nv), 0.0
+        cvel = np.zeros((mjm.nbody, 6))
+    else:
+        qpos, qvel = start.qpos[0], start.qvel[0]
+        warm, t0 = start.qacc_warmstart[0], float(start.time[0])
+        cvel = start.cvel[0]
+    s = kernels.Start()
+    s.time = t0
+    s.qpos, s.qvel = _device_array(qpos, "float"), _device_array(qvel, "float")
+    s.qacc_warmstart = _device_array(warm, "float")
+    s.cvel = wp.array(np.asarray(cvel, np.float32), dtype=wp.spatial_vector)
+    s.state = kernels.world({kind: _device_array(rows[:, None], kind)  # one world
+                             for kind, rows in state.start_values(start).items()})
+    return s
+
+
 def undecided_worlds(slot, code, finish):
     """(nworld,) bool: pool worlds running a grasp that is neither failed, nor proven a
     success, nor at its lift's end."""
@@ -458,15 +444,15 @@ def undecided_worlds(slot, code, finish):
         np.asarray(finish) == Finish.RUNNING)
 
 
-def settle_warp(mjm, info, hook_xy, hook_yaw, vp: VerdictParams, device: str, nconmax: int,
-                njmax: int, nsettle: int, nstep: int, deterministic: bool = False):
+def settle_warp(lift: Lift, hook_xy, hook_yaw, device: str, nconmax: int, njmax: int,
+                nsettle: int, nstep: int, deterministic: bool = False):
     """Settle one world (hooks ``hook_xy`` (4, 2), ``hook_yaw`` (4,)) on the device for
     ``nsettle`` steps of a lift of ``nstep``.
 
     Returns (LiveState of the one world at step ``nsettle``, its verdict code: ``UNDECIDED``,
     or ``UNSTABLE`` if it blew up while settling, with its failure time)."""
-    b = WarpBatch(mjm, info, np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], vp, device,
-                  nconmax, njmax, deterministic=deterministic)
+    b = WarpBatch(lift, np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], device,
+                  (nconmax, njmax), deterministic=deterministic)
     b.advance(nsettle, nstep)
     live = b._export(np.zeros(1, np.int64))
     return live, int(b.world_state([0])["code"][0]), float(live.t_fail[0])

@@ -27,7 +27,8 @@ from wiregrasp_batch.files import copy_atomic, output_path
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, SimParams, TrialParams
 from wiregrasp_batch.physics.scene import add_visuals
 from wiregrasp_batch.physics.trace import trace_mujoco
-from wiregrasp_batch.physics.validate import build_part_scene, verdict_params
+from wiregrasp_batch.physics.types import Lift
+from wiregrasp_batch.physics.validate import build_part_scene
 from wiregrasp_batch.pipeline import (
     body_part,
     copy_motion,
@@ -126,17 +127,17 @@ def add_part_mesh(spec, part, show_pieces: bool = False) -> None:
     g.group = 0
 
 
-def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, verdict=None,
+def render_lift(lift: Lift, hook_xy, hook_yaw, seconds: float, path: str, *, verdict=None,
                 t_fail_s=None, fps: float = 30.0, size=VIDEO_SIZE) -> dict:
     """Trace and render one grasp's lift into the H.264 MP4 file ``path``.
 
     Parameters
     ----------
-    mjm, info : the scene (``scene.build_scene``, drawn: :func:`add_part_mesh`) and its
-        ``SceneInfo``.
+    lift : physics.types.Lift
+        The scene (``scene.build_scene``, drawn: :func:`add_part_mesh`), its ``SceneInfo``,
+        the hooks' motion and the rules.
     hook_xy : (4, 2) float
         Hook positions, m; ``hook_yaw`` (4,) their yaws, rad.
-    vp : verdicts.VerdictParams
     seconds : float
         Simulated seconds to show, s.
     verdict, t_fail_s : str, float, optional
@@ -156,6 +157,7 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
         work).
     """
     _gl_backend()
+    mjm, info = lift.mjm, lift.info
     dt = float(mjm.opt.timestep)
     nstep = max(1, int(round(seconds / dt)))
     every = frame_steps(nstep, dt, fps)
@@ -163,7 +165,7 @@ def render_lift(mjm, info, hook_xy, hook_yaw, vp, seconds: float, path: str, *, 
         raise ValueError(f"--seconds {seconds:g} at --fps {fps:g} gives {nstep // every} "
                          f"frame(s): a video needs {MIN_FRAMES} at least (--seconds "
                          f"{MIN_FRAMES / fps:g} or more)")
-    tr = trace_mujoco(mjm, info, hook_xy, hook_yaw, vp, nstep, every=every)
+    tr = trace_mujoco(lift, hook_xy, hook_yaw, nstep, every=every)
     d = mujoco.MjData(mjm)
     pos, quat = mocap_pose(np.asarray(hook_xy)[None], np.asarray(hook_yaw)[None], info.tip_z_m)
     d.mocap_pos[:], d.mocap_quat[:] = pos[0], quat[0]
@@ -322,11 +324,11 @@ def render_grasp(part, pieces, doc: dict, run_dir: str, grasp: int | None = None
     add_visuals(spec)
     add_part_mesh(spec, part, show_pieces)
     mjm = spec.compile()  # the same physics, lit, on a checkered bed, the part as it is
-    vp = verdict_params(config, info)
+    lift = Lift.of(config, mjm, info)
     t_end = config.sim.nstep * config.sim.timestep_s
     if seconds is None:
         seconds = min(t_end, float(combo.get("t_decided_s") or t_end) + 1.0)
     out = out or output_path(run_dir, f"lift_grasp_{int(combo['grasp'])}.mp4")
-    r = render_lift(mjm, info, xy, yaw, vp, seconds, out, verdict=combo["verdict"],
+    r = render_lift(lift, xy, yaw, seconds, out, verdict=combo["verdict"],
                     t_fail_s=combo.get("t_fail_s"), fps=fps)
     return {**r, "grasp": combo["grasp"], "verdict": combo["verdict"]}

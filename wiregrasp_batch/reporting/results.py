@@ -11,6 +11,7 @@ import numpy as np
 
 from wiregrasp_batch.files import copy_atomic, write_atomic, write_json_atomic
 from wiregrasp_batch.params import SimParams
+from wiregrasp_batch.physics.drive import LiftMotion
 from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
 from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals, remove_powder
 from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
@@ -411,7 +412,7 @@ def write_scene_xml(path, val, k: int, moved_by=None, sim=None) -> None:
     spec = val.spec.copy()  # the validation's own spec stays as it was
     remove_powder(spec)
     sim = sim or SimParams()
-    add_viewer_drive(spec, sim.lift_speed_mm_s * 1e-3, sim.lift_height_mm * 1e-3)
+    add_viewer_drive(spec, LiftMotion.of(sim))
     add_visuals(spec)
     dz = 0.0 if moved_by is None else float(moved_by.offset_m[2])
     for h in range(4):
