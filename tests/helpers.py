@@ -89,11 +89,13 @@ def box_scene(backend, bed="powder"):
     return poses, cfg, Lift.of(cfg, mjm, info)
 
 
-def bed_load(pos, weight_n=1.0):
-    """A synthetic lift's bed load on the part, (k, n) N: ``weight_n`` while the part is at its
-    start height (within 1 um), 0 once it rose above it. ``pos`` (k, n, 3) m."""
+def loads(pos, weight_n=1.0):
+    """A synthetic lift's vertical loads on the part, (k, n, 2) N, the bed's and the hooks':
+    ``weight_n`` on the bed while the part is at its start height (within 1 um), on the hooks
+    once it rose above it. ``pos`` (k, n, 3) m."""
     z = np.asarray(pos)[..., 2]
-    return np.where(z - z[:, :1] < 1e-6, weight_n, 0.0)
+    on_bed = z - z[:, :1] < 1e-6
+    return np.stack([np.where(on_bed, weight_n, 0.0), np.where(on_bed, 0.0, weight_n)], axis=-1)
 
 
 class KernelWorlds:
@@ -105,7 +107,7 @@ class KernelWorlds:
     ----------
     data : lift_kernels.Data
         The arrays the kernel reads and writes (time, qpos, qvel, overflow, bed_load,
-        eq_active).
+        hook_load, eq_active).
     world : lift_kernels.World
         The per-world state.
     """
@@ -131,19 +133,21 @@ class KernelWorlds:
         d.qvel = wp.zeros((nworld, 6), dtype=float)
         d.overflow = wp.zeros(nworld, dtype=int)
         d.bed_load = wp.zeros(nworld, dtype=float)
+        d.hook_load = wp.zeros(nworld, dtype=float)
         d.eq_active = wp.zeros((nworld, 1), dtype=bool)
         self.data = d
         self.arrays = world_arrays(nworld)
         self.world = kernels.world(self.arrays)
 
-    def step(self, t, pos, quat, vel, bed, overflow=None):
+    def step(self, t, pos, quat, vel, load, overflow=None):
         """One step of ``judge_step`` from the part's state after it: t (k,) s, pos (k, 3),
-        quat (k, 4), vel (k, 6), the bed's load on it (k,) N, mujoco_warp's overflow bits
-        (k,)."""
+        quat (k, 4), vel (k, 6), the bed's and the hooks' loads on it (k, 2) N, mujoco_warp's
+        overflow bits (k,)."""
         k, d = len(pos), self.data
         d.qpos.assign(np.concatenate([pos, quat], axis=1).astype(np.float32))
         d.qvel.assign(np.asarray(vel, np.float32))
-        d.bed_load.assign(np.asarray(bed, np.float32))
+        d.bed_load.assign(np.asarray(load, np.float32)[:, 0].copy())
+        d.hook_load.assign(np.asarray(load, np.float32)[:, 1].copy())
         d.time.assign(np.broadcast_to(np.asarray(t, np.float32), (k,)).copy())
         if overflow is not None:
             d.overflow.assign(np.asarray(overflow, np.int32))

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import KernelWorlds, bed_load
+from helpers import KernelWorlds, loads
 
 from wiregrasp_batch.physics.drive import LiftMotion
 from wiregrasp_batch.physics.state import NAMES
@@ -66,7 +66,7 @@ def lifts(nstep=600, motion=MOTION, seed=0):
 def track(t, pos, quat, vel, bounds=None, motion=MOTION, rules=RULES):
     tr = VerdictTracker(len(pos), motion, rules, np.zeros(len(pos)))
     bounds = bounds or [0, len(t)]
-    bed = bed_load(pos)
+    bed = loads(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         tr.update(t[a:b], pos[:, a:b], quat[:, a:b], vel[:, a:b], None, bed[:, a:b])
     return tr
@@ -126,7 +126,7 @@ def kernel_run(t, pos, quat, vel, motion=MOTION):
     wp = pytest.importorskip("warp")
 
     k, n = pos.shape[:2]
-    bed = bed_load(pos)
+    bed = loads(pos)
     with wp.ScopedDevice("cpu"):
         kw = KernelWorlds(motion, RULES, k, n)
         after = []
@@ -590,7 +590,7 @@ def feed(tracker, bounds, t, pos, quat, vel):
     rise no longer fed (the backend would continue it elsewhere). Returns each world's jump
     step (-1: none)."""
     jumped = np.full(len(pos), -1)
-    bed = bed_load(pos)
+    bed = loads(pos)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         live = np.flatnonzero(jumped < 0)
         tracker.update(t[a:b], pos[live, a:b], quat[live, a:b], vel[live, a:b], None,

@@ -169,7 +169,7 @@ def _launches():
 def test_every_launch_lists_the_kernels_inputs_and_outputs():
     launches = _launches()
     assert {name for _, name, _, _ in launches} == {
-        "hook_drive", "park_failed", "max_penetration", "bed_load", "judge_step", "collect",
+        "hook_drive", "park_failed", "max_penetration", "part_loads", "judge_step", "collect",
         "reset"}
     for line, name, n_in, n_out in launches:
         params = _params(FUNCTIONS[name][1])

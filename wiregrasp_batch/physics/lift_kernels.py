@@ -1,4 +1,4 @@
-"""Warp kernels of one batched lift: per-step verdicts, penetration, the bed's load, and the
+"""Warp kernels of one batched lift: per-step verdicts, penetration, the loads on the part, and the
 world pool (each world's grasp collected when it is over, the next one of the queue started).
 The hooks' drive is ``drive_warp.hook_drive``.
 
@@ -68,27 +68,31 @@ def world(arrays: dict) -> World:
 @wp.struct
 class Part:
     """Where the part is in the model (``scene.SceneInfo``): its free joint's first position
-    and velocity addresses, the powder's weld (-1: none) and the bed's geom."""
+    and velocity addresses, the powder's weld (-1: none), the bed's geom, the part's body and
+    the model's geom -> body map (which geom of a contact is the part's)."""
 
     qposadr: int
     dofadr: int
     powder_eq: int
     bed_geom: int
+    body: int
+    geom_bodyid: wp.array(dtype=int)
 
 
-def part_of(info) -> Part:
-    """The :class:`Part` of a ``scene.SceneInfo``."""
+def part_of(info, m) -> Part:
+    """The :class:`Part` of a ``scene.SceneInfo`` in mujoco_warp's Model ``m``."""
     p = Part()
     p.qposadr, p.dofadr = info.part_qposadr, info.part_dofadr
     p.powder_eq, p.bed_geom = info.powder_eq, info.bed_geom
+    p.body, p.geom_bodyid = info.part_body, m.geom_bodyid
     return p
 
 
 @wp.struct
 class Data:
     """The arrays of mujoco_warp's Data the lift's kernels read or write (its contacts' and
-    constraints' too), and the bed's load on the part per world, N (kernel ``bed_load`` sums
-    it, ``judge_step`` reads and clears it)."""
+    constraints' too), and the bed's and the hooks' vertical loads on the part per world, N
+    (kernel ``part_loads`` sums them, ``judge_step`` reads and clears them)."""
 
     time: wp.array(dtype=float)
     qpos: wp.array2d(dtype=float)
@@ -103,20 +107,25 @@ class Data:
     contact_dist: wp.array(dtype=float)
     contact_geom: wp.array(dtype=wp.vec2i)
     contact_worldid: wp.array(dtype=int)
+    contact_frame: wp.array(dtype=wp.mat33)
+    contact_dim: wp.array(dtype=int)
     contact_efc_address: wp.array2d(dtype=int)
     efc_force: wp.array2d(dtype=float)
     bed_load: wp.array(dtype=float)
+    hook_load: wp.array(dtype=float)
 
 
-def data_of(d, bed_load) -> Data:
-    """The :class:`Data` of mujoco_warp's Data ``d`` and the pool's ``bed_load`` array."""
+def data_of(d, bed_load, hook_load) -> Data:
+    """The :class:`Data` of mujoco_warp's Data ``d`` and the pool's ``bed_load`` and
+    ``hook_load`` arrays."""
     out = Data()
     for name in ("time", "qpos", "qvel", "qacc_warmstart", "cvel", "mocap_pos", "mocap_quat",
                  "eq_active", "overflow", "nacon"):
         setattr(out, name, getattr(d, name))
     out.contact_dist, out.contact_geom = d.contact.dist, d.contact.geom
     out.contact_worldid, out.contact_efc_address = d.contact.worldid, d.contact.efc_address
-    out.efc_force, out.bed_load = d.efc.force, bed_load
+    out.contact_frame, out.contact_dim = d.contact.frame, d.contact.dim
+    out.efc_force, out.bed_load, out.hook_load = d.efc.force, bed_load, hook_load
     return out
 
 
@@ -307,6 +316,13 @@ def _trusted(s: Observed, max_speed_m_s: float) -> bool:
 
 
 @wp.func
+def _sunk(world_in: World, worldid: int, rules: VerdictRules) -> bool:
+    """The part deeper into a wire than a trusted lift may go, NaN included (else: unstable at
+    once); this step's contacts are counted (kernel ``max_penetration`` runs first)."""
+    return not (world_in.floats[Row.pen_wire, worldid] <= rules.max_penetration_m)
+
+
+@wp.func
 def _reference(worldid: int, s: Observed, bed: float, world_out: World):
     """While settling: the state at its end is the reference the rules judge against."""
     world_out.floats[Row.ref_rel, worldid] = s.rel
@@ -316,17 +332,20 @@ def _reference(worldid: int, s: Observed, bed: float, world_out: World):
 
 
 @wp.func
-def _pickup(worldid: int, s: Observed, bed: float, part: Part, rules: VerdictRules,
+def _pickup(worldid: int, s: Observed, load: wp.vec2, part: Part, rules: VerdictRules,
             world_in: World, d_out: Data, world_out: World):
-    """The pick-up rule: a world not yet picked up is at the step its bed has carried no more
-    than ``1 - pickup_share`` of its settled load for ``pickup_steps`` steps in a row (in
+    """The pick-up rule (``verdicts.carried``): a world not yet picked up is at the step the
+    hooks have carried at least ``pickup_share`` of its settled bed load and the bed no more
+    than the rest (``load``: the bed's, the hooks') for ``pickup_steps`` steps in a row (in
     powder, the part is released from the next step on). Returns (its pick-up time, -1: none;
     its pickup_height)."""
     t_pickup = world_in.floats[Row.t_pickup, worldid]
     height = world_in.floats[Row.pickup_height, worldid]
     if t_pickup < 0.0:
         run = 0
-        if bed <= (1.0 - rules.pickup_share) * world_in.floats[Row.ref_bed, worldid]:
+        ref_bed = world_in.floats[Row.ref_bed, worldid]
+        if load[1] >= rules.pickup_share * ref_bed and load[0] <= (
+                1.0 - rules.pickup_share) * ref_bed:
             run = world_in.ints[Row.pickup_run, worldid] + 1
         world_out.ints[Row.pickup_run, worldid] = run
         if run >= rules.pickup_steps:
@@ -503,12 +522,12 @@ def _jump(worldid: int, s: Observed, part: Part, motion: LiftMotion, d_out: Data
 
 
 @wp.func
-def _judge(worldid: int, s: Observed, bed: float, part: Part, motion: LiftMotion,
+def _judge(worldid: int, s: Observed, load: wp.vec2, part: Part, motion: LiftMotion,
            rules: VerdictRules, world_in: World, d_out: Data, world_out: World) -> int:
     """One step after settling of a world still undecided: the pick-up, the metrics and the
     failure rules, then the early success rule's window (and its jump). Returns the window's
     action, or ``Window.FAILED``."""
-    t_pickup, height = _pickup(worldid, s, bed, part, rules, world_in, d_out, world_out)
+    t_pickup, height = _pickup(worldid, s, load, part, rules, world_in, d_out, world_out)
     s = _measure(worldid, s, t_pickup, height, rules, world_in, world_out)
     code = _failure(s, motion, rules)
     if code != UNDECIDED:
@@ -583,34 +602,43 @@ def max_penetration(
 
 
 @wp.kernel
-def bed_load(
+def part_loads(
     # Model:
     part: Part,
     # Data in:
     d_in: Data,
     # World state in:
     world_in: World,
-    # Data out (its bed_load: summed per world, read and cleared by judge_step):
+    # Data out (its bed_load and hook_load: summed per world, read and cleared by judge_step):
     d_out: Data,
 ):
-    """The bed's load on the part per undecided world, N: the normal force of its contacts
-    with the bed (the first constraint row of an elliptic-cone contact; a contact in the gap,
-    not yet touching, has none), as MuJoCo C's netforce contact sensor ``scene.BED_LOAD_SENSOR``
-    gives it (the bed is a plane, its normal vertical). Launched after ``mjw.step``: the forces
-    of the step just taken."""
+    """The vertical forces on the part per undecided world, N: of its contacts with the bed
+    (``bed_load``) and with the hooks (``hook_load``, every other contact of the part): each
+    contact's force in its frame (elliptic cone: its constraint rows in order, normal first; a
+    contact in the gap, not yet touching, has none) turned into the world frame, on the part
+    (MuJoCo applies it to the contact's second geom, against its first), as MuJoCo C's
+    netforce contact sensors ``scene.BED_LOAD_SENSOR`` and ``scene.PART_LOAD_SENSOR`` give it.
+    Launched after ``mjw.step``: the forces of the step just taken."""
     conid = wp.tid()
     if conid >= d_in.nacon[0]:  # nacon counts past the buffer on overflow
         return
     worldid = d_in.contact_worldid[conid]
     if not _undecided(world_in, worldid):
         return
+    frame = d_in.contact_frame[conid]
+    fz = float(0.0)  # noqa: UP018 (a Warp variable the loop adds to, not a constant)
+    for j in range(wp.min(d_in.contact_dim[conid], 3)):  # normal, then the two tangents
+        adr = d_in.contact_efc_address[conid, j]
+        if adr < 0 or adr >= d_in.efc_force.shape[1]:
+            return
+        fz += d_in.efc_force[worldid, adr] * frame[j, 2]
     g = d_in.contact_geom[conid]
-    if g[0] != part.bed_geom and g[1] != part.bed_geom:
-        return
-    adr = d_in.contact_efc_address[conid, 0]
-    if adr < 0 or adr >= d_in.efc_force.shape[1]:
-        return
-    wp.atomic_add(d_out.bed_load, worldid, d_in.efc_force[worldid, adr])
+    if part.geom_bodyid[g[0]] == part.body:  # the part is the first geom: the force on it is
+        fz = -fz  # opposite
+    if g[0] == part.bed_geom or g[1] == part.bed_geom:
+        wp.atomic_add(d_out.bed_load, worldid, fz)
+    else:
+        wp.atomic_add(d_out.hook_load, worldid, fz)
 
 
 @wp.kernel
@@ -624,8 +652,7 @@ def judge_step(
     d_in: Data,
     world_in: World,
     # Data out (a world jumping over its steady rise: its time and its part's height; the
-    # powder released at the pick-up; the bed's load cleared for the next step), world state
-    # out:
+    # powder released at the pick-up; the loads cleared for the next step), world state out:
     d_out: Data,
     world_out: World,
 ):
@@ -642,8 +669,9 @@ def judge_step(
     step.
     """
     worldid = wp.tid()
-    bed = d_in.bed_load[worldid]
+    load = wp.vec2(d_in.bed_load[worldid], d_in.hook_load[worldid])
     d_out.bed_load[worldid] = 0.0
+    d_out.hook_load[worldid] = 0.0
     count = world_in.ints[Row.step, worldid] + 1
     world_out.ints[Row.step, worldid] = count
     if not _undecided(world_in, worldid):
@@ -651,14 +679,14 @@ def judge_step(
     world_out.ints[Row.overflow, worldid] = (world_in.ints[Row.overflow, worldid]
                                              | d_in.overflow[worldid])
     s = _observe(part, motion, d_in, world_in, worldid, count)
-    if not _trusted(s, rules.max_speed_m_s):
+    if _sunk(world_in, worldid, rules) or not _trusted(s, rules.max_speed_m_s):
         _fail(worldid, Verdict.UNSTABLE, s.t, wp.vec2(0.0), world_out)
         return
     what = Window.KEEP
     if s.t <= motion.settle_s:
-        _reference(worldid, s, bed, world_out)
+        _reference(worldid, s, load[0], world_out)
     else:
-        what = _judge(worldid, s, bed, part, motion, rules, world_in, d_out, world_out)
+        what = _judge(worldid, s, load, part, motion, rules, world_in, d_out, world_out)
     if count >= run.nstep and what != Window.DECIDE and what != Window.FAILED:
         world_out.ints[Row.finish, worldid] = Finish.ENDED
 
@@ -667,8 +695,8 @@ def judge_step(
 def _untrusted(world_in: World, worldid: int, rules: VerdictRules) -> bool:
     """``verdicts.VerdictRules.untrusted``: an overflow bit that counts, or the part deeper
     into a wire than the limit (NaN included)."""
-    return (world_in.ints[Row.overflow, worldid] & rules.overflow_mask) != 0 or not (
-        world_in.floats[Row.pen_wire, worldid] <= rules.max_penetration_m)
+    return (world_in.ints[Row.overflow, worldid] & rules.overflow_mask) != 0 or _sunk(
+        world_in, worldid, rules)
 
 
 @wp.func

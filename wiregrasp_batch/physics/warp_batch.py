@@ -222,8 +222,10 @@ class WarpBatch:
                         for kind, rows in state.start_values().items()}
             self.res_untrusted = wp.zeros(ng, dtype=int)
             self.results = kernels.world(self.res)
-            self.data = kernels.data_of(self.d, wp.zeros(nw, dtype=float))
-            self.part = kernels.part_of(info)
+            # per world, each step: the bed's and the hooks' vertical loads (part_loads)
+            self.data = kernels.data_of(self.d, wp.zeros(nw, dtype=float),
+                                        wp.zeros(nw, dtype=float))
+            self.part = kernels.part_of(info, self.m)
             self.hooks = drive_warp.hooks_of(info)
             self.motion = drive_warp.lift_motion(lift.motion)
             self.rules = kernels.verdict_rules(lift.rules, overflow_mask())
@@ -258,7 +260,7 @@ class WarpBatch:
 
     def _steps(self, n: int, nstep: int) -> None:
         """``n`` steps of a lift of ``nstep`` steps: the hooks' drive, parking, mjw.step, the
-        penetration, bed load and verdict kernels, then the pool's collect and reset."""
+        penetration, loads and verdict kernels, then the pool's collect and reset."""
         run, nw, naconmax = self._run(nstep), self.nworld, self.d.naconmax
         part, data, world = self.part, self.data, self.world
         for _ in range(n):
@@ -270,7 +272,7 @@ class WarpBatch:
             mjw.step(self.m, self.d)
             wp.launch(kernels.max_penetration, dim=naconmax, inputs=[part, data, world],
                       outputs=[world])
-            wp.launch(kernels.bed_load, dim=naconmax, inputs=[part, data, world],
+            wp.launch(kernels.part_loads, dim=naconmax, inputs=[part, data, world],
                       outputs=[data])
             wp.launch(kernels.judge_step, dim=nw,
                       inputs=[part, self.motion, self.rules, run, data, world],
