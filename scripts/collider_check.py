@@ -71,7 +71,8 @@ def volume_ratio(part, pieces):
 def check(path: str, orientation: str, extra: list, rest_s: float) -> list:
     """The rows of one file in one orientation (one per body that is not a copy)."""
     import wiregrasp_batch as wg
-    from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.cli import build_parser
+    from wiregrasp_batch.options import config_from_args
     from wiregrasp_batch.physics import colliders
     from wiregrasp_batch.physics.cache import decompose_part
     from wiregrasp_batch.pipeline import checked_hooks

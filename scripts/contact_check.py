@@ -37,7 +37,8 @@ def _turned_deg(q) -> float:
 def check_part(part: str, n_grasps: int, rest_s: float, lift_s: float, extra: list) -> dict:
     """The rest and carry figures of one part (see the module docstring)."""
     import wiregrasp_batch as wg
-    from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.cli import build_parser
+    from wiregrasp_batch.options import config_from_args
     from wiregrasp_batch.physics.scene import build_scene
     from wiregrasp_batch.physics.trace import trace_mujoco
     from wiregrasp_batch.physics.types import Lift

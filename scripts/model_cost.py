@@ -34,7 +34,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def measure(part: str, sizes, nstep: int, mujoco_nstep: int, run_args) -> dict:
     """One variant's throughput rows, in this process (the package on ``sys.path``)."""
     from wiregrasp_batch import bench
-    from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.cli import build_parser
+    from wiregrasp_batch.options import config_from_args
 
     a = build_parser().parse_args(["run", part, "--out", os.devnull, *run_args])
     config = config_from_args(a)

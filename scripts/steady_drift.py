@@ -217,7 +217,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
 
     import wiregrasp_batch as wg
-    from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.cli import build_parser
+    from wiregrasp_batch.options import config_from_args
     from wiregrasp_batch.physics.types import Lift
     from wiregrasp_batch.physics.validate import build_part_scene
 

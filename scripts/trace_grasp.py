@@ -37,7 +37,8 @@ def main(argv=None):
     import mujoco
 
     import wiregrasp_batch as wg
-    from wiregrasp_batch.cli import build_parser, config_from_args
+    from wiregrasp_batch.cli import build_parser
+    from wiregrasp_batch.options import config_from_args
     from wiregrasp_batch.physics.trace import trace_mujoco
     from wiregrasp_batch.physics.types import Lift
 

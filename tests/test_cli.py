@@ -15,8 +15,9 @@ import shapes
 from helpers import SHORT_ARGS, assert_error_line, known_placements, run_cli, write_box
 
 from wiregrasp_batch.bench import default_part as default_bench_part
-from wiregrasp_batch.cli import build_parser, config_from_args
+from wiregrasp_batch.cli import build_parser
 from wiregrasp_batch.errors import ParamError
+from wiregrasp_batch.options import config_from_args
 from wiregrasp_batch.params import (
     Config,
     PlanParams,

@@ -1,10 +1,11 @@
 """The package's layers: no module imports a module of a higher layer. Read from every import
 statement of every module (those inside functions included) with ``ast``; nothing is imported.
 
-Layers, low to high (a module may import its own layer and those below it): the basics
-(errors, parameters, files, progress events), planning, physics (its kernels included),
-pipeline, reporting, sweep and bench, then the command line (display, commands, cli,
-__main__). Scripts stand outside the package and may import any of it."""
+Layers, low to high (a module may import its own layer and those below it), as
+docs/architecture.md has them: the basics (errors, parameters and their options, files,
+progress events), planning, physics, pipeline, reporting, sweep, the commands (bench, display,
+commands), then the command line (cli, __main__). Scripts stand outside the package and may
+import any of it."""
 
 from __future__ import annotations
 
@@ -17,13 +18,15 @@ ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 PACKAGE = "wiregrasp_batch"
 
 LAYERS = (
-    ("", "errors", "params", "files", "progress", "versions", "children", "lazy", "scenes"),
+    ("", "errors", "params", "options", "files", "progress", "versions", "children", "lazy",
+     "scenes"),
     ("planning",),
-    ("physics", "kernels"),
+    ("physics",),
     ("pipeline",),
     ("reporting",),
-    ("sweep", "bench"),
-    ("display", "commands", "cli", "__main__"),
+    ("sweep",),
+    ("bench", "display", "commands"),
+    ("cli", "__main__"),
 )
 """Each layer's top-level modules and folders of the package ('' is the package itself)."""
 
@@ -96,7 +99,8 @@ def test_no_module_imports_a_higher_layer():
 
 
 def test_every_module_has_a_layer():
-    """A new top-level module or folder must be given its place in ``LAYERS``."""
+    """A new top-level module or folder must be given its place in ``LAYERS``, and every
+    place there is a module or folder of the package (none that was removed)."""
     unplaced = []
     for path in package_files():
         try:
@@ -104,6 +108,42 @@ def test_every_module_has_a_layer():
         except KeyError:
             unplaced.append(module_name(path))
     assert not unplaced
+    installed_from_root = {"scenes"}  # pyproject.toml's package-dir: the top-level scenes/
+    assert not [name for name in LAYER if name and not _is_module(f"{PACKAGE}.{name}")
+                and not (name in installed_from_root and _is_module(name))]
+
+
+def test_the_layers_are_those_of_architecture_md():
+    """docs/architecture.md's numbered list of layers names each layer's modules and folders,
+    in this order."""
+    import re
+
+    with open(os.path.join(ROOT, "docs", "architecture.md")) as f:
+        text = f.read()
+    section = text[text.index("## Layers"):text.index("## Data flow")]
+    items = re.findall(r"^\d+\. (.+?)(?=^\d+\. |\Z)", section, re.M | re.S)
+    documented = [set(re.findall(r"`([a-z_]+)(?:/|\.py)?`", item)) for item in items]
+    assert len(documented) == len(LAYERS)
+    for k, (names, doc) in enumerate(zip(LAYERS, documented, strict=True)):
+        assert set(names) - {""} <= doc, (k + 1, set(names) - doc)
+
+
+def test_every_module_has_its_tests_in_the_map():
+    """tests/README.md's map names every module of the package once, with test files that
+    exist, and every test file of tests/ is in it (a new module or test file gets its place)."""
+    import re
+
+    with open(os.path.join(ROOT, "tests", "README.md")) as f:
+        rows = re.findall(r"^\| `([^`]+)` \| (.+) \|$", f.read(), re.M)
+    mapped = [name for name, _ in rows]
+    modules = sorted(os.path.relpath(p, os.path.join(ROOT, PACKAGE)) for p in package_files()
+                     if not (p.endswith("__init__.py") and os.path.dirname(p) != os.path.join(
+                         ROOT, PACKAGE)))
+    assert sorted(mapped) == modules
+    named = {t for _, tests in rows for t in re.findall(r"test_[a-z_]+\.py", tests)}
+    files = {f for f in os.listdir(os.path.join(ROOT, "tests")) if re.fullmatch(r"test_.+\.py", f)}
+    assert named <= files, named - files
+    assert files - named <= {"test_layers.py", "test_scripts.py"}
 
 
 @pytest.mark.parametrize("source, bad", [
@@ -112,6 +152,7 @@ def test_every_module_has_a_layer():
     ("def f():\n    from wiregrasp_batch import sweep\n", True),
     ("from ..sweep import store", True),
     ("from wiregrasp_batch.physics.verdicts import Verdict", False),
+    ("from wiregrasp_batch.commands import cmd_run", True),
     ("from wiregrasp_batch.reporting import text", False),
     ("from wiregrasp_batch import files", False),
     ("import numpy", False),

@@ -1,7 +1,7 @@
 """Progress: the library reports stages to a callback; the CLI draws them on a terminal only."""
 
 import io
-import os
+import sys
 
 import numpy as np
 import pytest
@@ -217,8 +217,18 @@ def test_the_display_draws_on_a_terminal_only_and_not_when_quiet():
         assert stream.getvalue() == ""
 
 
-def test_run_has_quiet():
-    from wiregrasp_batch.cli import build_parser
+@pytest.mark.parametrize("quiet", [False, True])
+def test_run_draws_its_progress_on_a_terminal_unless_quiet(tmp_path, monkeypatch, quiet):
+    """``run`` with stderr a terminal draws its stages there (the decomposition, the lifts);
+    with ``--quiet`` nothing but what it has to say."""
+    from helpers import SHORT_ARGS, write_box
 
-    a = build_parser().parse_args(["run", "x.stl", "--out", "o", "--quiet"])
-    assert a.quiet and os.path.basename(a.part) == "x.stl"
+    term = _Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    code = main(["run", write_box(tmp_path), "--out", str(tmp_path / "o"), "--units", "mm",
+                 "--backend", "mujoco", "--max-combinations", "2", "--trials", "0",
+                 *SHORT_ARGS, *(["--quiet"] if quiet else [])])
+    assert code in (0, 3)
+    drawn = term.getvalue()
+    for what in ("convex decomposition (CoACD)", "validating", "2/2 grasps decided"):
+        assert (what in drawn) != quiet, what

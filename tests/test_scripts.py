@@ -172,7 +172,10 @@ def test_model_cost_times_variants_side_by_side(tmp_path, monkeypatch):
         assert r["nv"] == 11  # the free part, four hook slides, the powder's carrier
         assert len(r["all"]["warp_world_steps_per_s@2"]) == 2
         assert r["median"]["mujoco_world_steps_per_cpu_s@2"] > 0
-    assert res["default"]["ratio_to_default"]["mujoco_world_steps_per_s@2"] == 1.0
+    soft, default = res["soft"], res["default"]
+    assert set(soft["ratio_to_default"]) == set(default["median"])
+    for key, ratio in soft["ratio_to_default"].items():  # each rate against the default's
+        assert ratio == pytest.approx(soft["median"][key] / default["median"][key]), key
 
 
 def test_collider_check_tabulates_a_box(tmp_path, capsys):

@@ -1,7 +1,7 @@
 """The commands of the command line, one function each (``cmd_plan``, ``cmd_run``,
 ``cmd_validate``, ``cmd_bench``, ``cmd_sweep``, ``cmd_replay``, ``cmd_report``). ``cli``
-parses the options (and makes the Config of those that plan or lift) and calls them; each
-returns its exit status and prints its results. Bad input raises
+parses the options and calls them (:func:`run_command` makes the Config of those that plan or
+lift); each returns its exit status and prints its results. Bad input raises
 :class:`~wiregrasp_batch.errors.InputError` or :class:`~wiregrasp_batch.errors.ParamError`,
 which ``cli`` turns into one line.
 """
@@ -17,10 +17,10 @@ import mujoco
 import numpy as np
 
 from wiregrasp_batch import bench, pipeline
-from wiregrasp_batch.cli import config_from_args, params_from_args
 from wiregrasp_batch.display import ProgressDisplay
 from wiregrasp_batch.errors import InputError, ParamError
 from wiregrasp_batch.files import as_text, make_dir
+from wiregrasp_batch.options import config_from_args, params_from_args
 from wiregrasp_batch.params import Config, PlanParams, SceneParams, check_range
 from wiregrasp_batch.physics.drive import check_lift_is_judgeable
 from wiregrasp_batch.planning.hooks import hook_geometry
