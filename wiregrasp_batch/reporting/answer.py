@@ -26,7 +26,7 @@ from wiregrasp_batch.reporting.exports import (
 )
 from wiregrasp_batch.reporting.figures import failure_modes_figure, grasp_figure
 
-FAILURE_MODES = ("fall", "tilt", "unstable")
+FAILURE_MODES = tuple(v.label for v in Verdict if v != Verdict.SUCCESS)
 
 
 def _least_tilt_and_slip(val, among) -> int:

@@ -6,13 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiregrasp_batch.reporting.columns import COLLIDER_COLUMNS as COLUMNS
 from wiregrasp_batch.reporting.combinations import rounded
-
-COLUMNS = ("start_inside_mm", "collider_bulge_mm")
-"""Each combination's collider figures, the worst of its four hooks (results.json and
-combinations.csv): how deep a wire or tip of it starts inside the convex pieces (0: clear; a
-grasp that starts inside is not lifted and is listed in ``not_lifted`` instead), and how far
-the pieces bulge past the part's true surface near its hooks, mm (None: not checked)."""
 
 
 def add_fields(rows: list, prep, poses) -> list:

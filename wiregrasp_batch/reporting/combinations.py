@@ -8,6 +8,7 @@ import numpy as np
 from wiregrasp_batch.params import SimParams
 from wiregrasp_batch.physics.marginal import Bands, marginal
 from wiregrasp_batch.physics.verdicts import Verdict
+from wiregrasp_batch.reporting.columns import TRIAL_COLUMNS
 
 
 def rounded(x, scale=1.0, nd=6):
@@ -16,16 +17,8 @@ def rounded(x, scale=1.0, nd=6):
     return None if x is None or not np.isfinite(x) else round(float(x) * scale, nd)
 
 
-# The trial scores of a combination (None where it was not ranked), in results.json,
-# combinations.csv and the sweep's store: the race's trials of it, their successes, the
-# success probability with its 95 % interval, its rank (1 = best) and the worst tilt and drop
-# of its successful trials.
-TRIAL_COLUMNS = ("trials", "successes", "success_probability", "p_lower", "p_upper", "rank",
-                 "worst_trial_tilt_deg", "worst_trial_slip_mm")
-
-
 def trial_scores(n: int, ranking) -> list:
-    """Per validated grasp, a dict of :data:`TRIAL_COLUMNS` (``rank``: 1 = best), None values
+    """Per validated grasp, a dict of ``columns.TRIAL_COLUMNS`` (``rank``: 1 = best), None values
     for grasps not ranked (and for all without a ranking)."""
     out = [dict.fromkeys(TRIAL_COLUMNS) for _ in range(n)]
     if ranking is None:

@@ -14,14 +14,14 @@ from wiregrasp_batch.params import SimParams
 from wiregrasp_batch.physics.drive import LiftMotion
 from wiregrasp_batch.physics.ranking import ORDER_KEY, robust_count
 from wiregrasp_batch.physics.scene import add_viewer_drive, add_visuals, remove_powder
-from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts
+from wiregrasp_batch.physics.verdicts import Verdict, count_verdicts, penetration_limit_m
 from wiregrasp_batch.planning.bodies import MIN_BODY_FRACTION
 from wiregrasp_batch.planning.contour import KIND_NAMES
 from wiregrasp_batch.planning.hooks import yaw_quat
 from wiregrasp_batch.reporting import answer
 from wiregrasp_batch.reporting import colliders as collider_report
+from wiregrasp_batch.reporting.columns import csv_cells, csv_header, verdict_counts
 from wiregrasp_batch.reporting.combinations import (
-    TRIAL_COLUMNS,
     marginal_verdicts,
     ranking_entries,
     rounded,
@@ -210,8 +210,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         "n_candidates": None if prep.n_candidates is None else int(prep.n_candidates),
         "n_combinations": n,
         "n_valid_combinations": None if prep.n_valid is None else int(prep.n_valid),
-        "n_fall": counts["fall"], "n_tilt": counts["tilt"], "n_unstable": counts["unstable"],
-        "n_success": counts["success"],
+        **verdict_counts(counts),
         "success_rate": round(counts["success"] / n, 6) if n else None,
         "bed": config.scene.bed,
         "n_never_picked_up": int(np.count_nonzero((r.code == Verdict.FALL) & (r.t_pickup_s < 0))),
@@ -230,7 +229,7 @@ def validation_summary(val, prep, wall_s: float, config, ranking=None) -> dict:
         "max_rest_penetration_mm": pen_rest,
         "max_bed_penetration_mm": (None if r.pen_bed_m is None else
                                    rounded(np.max(r.pen_bed_m) if n else np.nan, 1e3)),
-        "penetration_limit_mm": round(2e3 * val.info.wire_radius_m, 6),
+        "penetration_limit_mm": round(1e3 * penetration_limit_m(val.info.wire_radius_m), 6),
         "n_untrusted": int(np.count_nonzero(r.untrusted)),
         "n_pieces": val.info.npieces,
         "part_mass_kg": round(val.info.part_mass_kg, 6),
@@ -261,7 +260,7 @@ def no_grasp_summary(prep, wall_s: float, config, reason: str) -> dict:
     return {
         "n_candidates": None if prep.n_candidates is None else int(prep.n_candidates),
         "n_combinations": 0, "n_valid_combinations": 0,
-        "n_fall": 0, "n_tilt": 0, "n_unstable": 0, "n_success": 0, "success_rate": None,
+        **verdict_counts(None), "success_rate": None,
         "bed": config.scene.bed, "n_never_picked_up": 0, "n_marginal": 0,
         "n_marginal_success": 0,
         "backend": None, "device": None, "timestep_s": sim.timestep_s,
@@ -353,26 +352,13 @@ def _remove(out_dir, names) -> None:
 
 
 def _write_csv(out_dir, rows) -> None:
-    """combinations.csv: one row per grasp (written atomically)."""
+    """combinations.csv: one row per grasp, the columns of ``columns.COMBINATION_COLUMNS``
+    (written atomically)."""
     def write(f):
         w = csv.writer(f)
-        w.writerow(["grasp", "indices", "verdict", "t_fail_s", "t_decided_s", "max_tilt_deg",
-                    "max_lean_deg", "max_yaw_deg", "max_slip_mm", "max_penetration_mm",
-                    "trusted", "marginal", "picked_up", "pickup_height_mm"] +
-                   list(collider_report.COLUMNS) +
-                   [f"hook{h}_{c}" for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
-                   list(TRIAL_COLUMNS))
+        w.writerow(csv_header())
         for row in rows:
-            w.writerow([row["grasp"],
-                        "" if row["indices"] is None else " ".join(map(str, row["indices"])),
-                        row["verdict"], row["t_fail_s"], row["t_decided_s"], row["max_tilt_deg"],
-                        row["max_lean_deg"], row["max_yaw_deg"], row["max_slip_mm"],
-                        row["max_penetration_mm"], row["trusted"], row["marginal"],
-                        row["picked_up"],
-                        "" if row["pickup_height_mm"] is None else row["pickup_height_mm"]] +
-                       ["" if row[c] is None else row[c] for c in collider_report.COLUMNS] +
-                       [row["hooks"][h][c] for h in range(4) for c in ("x_m", "y_m", "yaw_rad")] +
-                       ["" if row[c] is None else row[c] for c in TRIAL_COLUMNS])
+            w.writerow(csv_cells(row))
 
     write_atomic(os.path.join(out_dir, "combinations.csv"), write, text=True)
 
