@@ -81,14 +81,7 @@ def violations(name: str, func) -> list:
     bad, allowed = [], set()
     for node in ast.walk(tree):
         if isinstance(node, (ast.Assign, ast.AugAssign)):
-            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-            for t in targets:
-                for leaf in (t.elts if isinstance(t, ast.Tuple) else [t]):
-                    r = _root(leaf)
-                    if r in read_only and not isinstance(leaf, ast.Name):
-                        bad.append(f"{name}: writes {r}")
-                    if r in outs:
-                        allowed.add(id(_name_node(leaf)))
+            _assigned(name, node, outs, read_only, bad, allowed)
         elif isinstance(node, ast.Call) and _callee(node) in ATOMICS:
             r = _root(node.args[0])
             if r in read_only:
@@ -96,20 +89,37 @@ def violations(name: str, func) -> list:
             if r in outs:
                 allowed.add(id(_name_node(node.args[0])))
         elif isinstance(node, ast.Call) and _callee(node) in FUNCTIONS:
-            callee = _params(FUNCTIONS[_callee(node)][1])
-            for arg, p in zip(node.args, callee, strict=False):
-                r = _root(arg)
-                if r in outs and p.endswith("_out"):
-                    allowed.add(id(_name_node(arg)))
-                elif r in outs:
-                    bad.append(f"{name}: passes {r} on as {p}")
-                elif r in read_only and p.endswith("_out"):
-                    bad.append(f"{name}: passes {r} on as {p}, which is written")
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Name) and node.id in outs and isinstance(node.ctx, ast.Load) \
-                and id(node) not in allowed:
-            bad.append(f"{name}: reads {node.id} at line {node.lineno}")
-    return bad
+            _passed(name, node, outs, read_only, bad, allowed)
+    return bad + [f"{name}: reads {node.id} at line {node.lineno}" for node in ast.walk(tree)
+                  if isinstance(node, ast.Name) and node.id in outs
+                  and isinstance(node.ctx, ast.Load) and id(node) not in allowed]
+
+
+def _assigned(name, node, outs, read_only, bad: list, allowed: set) -> None:
+    """An assignment's breaks of the rule (a write to an ``_in``) into ``bad``, and the
+    ``_out`` names it writes (not reads) into ``allowed``."""
+    targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+    for t in targets:
+        for leaf in (t.elts if isinstance(t, ast.Tuple) else [t]):
+            r = _root(leaf)
+            if r in read_only and not isinstance(leaf, ast.Name):
+                bad.append(f"{name}: writes {r}")
+            if r in outs:
+                allowed.add(id(_name_node(leaf)))
+
+
+def _passed(name, node, outs, read_only, bad: list, allowed: set) -> None:
+    """A call of one of the kernels' functions: an ``_out`` passed on as anything but an
+    ``_out``, or an ``_in`` passed on as an ``_out``, into ``bad``."""
+    callee = _params(FUNCTIONS[_callee(node)][1])
+    for arg, p in zip(node.args, callee, strict=False):
+        r = _root(arg)
+        if r in outs and p.endswith("_out"):
+            allowed.add(id(_name_node(arg)))
+        elif r in outs:
+            bad.append(f"{name}: passes {r} on as {p}")
+        elif r in read_only and p.endswith("_out"):
+            bad.append(f"{name}: passes {r} on as {p}, which is written")
 
 
 def _name_node(expr):

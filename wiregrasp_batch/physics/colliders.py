@@ -854,38 +854,21 @@ def refine(tp: TruePart, pieces, hooks: Hooks, failing, tolerance_m: float, max_
     near = near or _Near(hooks, max(p.hi[2] for p in pieces))
     rows = np.flatnonzero(failing)
     axes = hooks.axes()
-    depth, bulge = hook_table(tp, pieces, hooks, near, rows, tolerance_m)
-    bad = (depth[rows] > 0) | (bulge[rows] > tolerance_m)
-    offending = sorted(set(np.flatnonzero(bad.any(axis=0)).tolist()))
+    offending = _offending(tp, pieces, hooks, near, rows, tolerance_m)
     if not offending:
         return list(pieces), Refinement()
     kept = [p for j, p in enumerate(pieces) if j not in set(offending)]
-    heap, accepted, count = [], [], 0
-    dropped = cuts = 0
+    queue = _Worst(lambda manifold: _parts(tp, near, manifold, rows, axes, tolerance_m))
+    accepted, cuts = [], 0
     timed_out = spent = False
-
-    def push(manifold):
-        nonlocal count, dropped
-        for comp in manifold.decompose():
-            if comp.volume() <= MIN_VOLUME_M3:
-                dropped += 1
-                continue
-            pc = _piece_of(comp)
-            if pc is None:
-                dropped += 1
-                continue
-            score, where, hook = _violation(tp, near, pc, rows, axes, tolerance_m)
-            count += 1
-            heapq.heappush(heap, (-score, count, comp, pc, where, hook))
-
     for j in offending:
-        push(pieces[j].manifold ^ tp.solid)
-    while heap:
-        score, _, comp, pc, where, hook = heapq.heappop(heap)
+        queue.push(pieces[j].manifold ^ tp.solid)
+    while queue.heap:
+        score, _, comp, pc, where, hook = heapq.heappop(queue.heap)
         if -score <= 0 or where is None:
             accepted.append(pc)
             continue
-        if len(kept) + len(accepted) + len(heap) + 2 - len(pieces) > max_added:
+        if len(kept) + len(accepted) + len(queue.heap) + 2 - len(pieces) > max_added:
             spent = True
         elif time.perf_counter() - t0 > max_seconds:
             timed_out = True
@@ -895,12 +878,49 @@ def refine(tp: TruePart, pieces, hooks: Hooks, failing, tolerance_m: float, max_
         halves = _cut(tp, comp, where, near.planes(hook))
         cuts += 1
         for h in halves:
-            push(h)
+            queue.push(h)
     final = kept + [_capped(p, max_hull_vertices) for p in accepted]
     final = [p for p in final if p is not None]
     return final, Refinement(n_replaced=len(offending), n_cuts=cuts,
                              n_added=len(final) - len(pieces), budget_spent=spent,
-                             timed_out=timed_out, n_dropped=dropped)
+                             timed_out=timed_out, n_dropped=queue.dropped)
+
+
+class _Worst:
+    """The refinement's parts, the worst violation first (a heap of (-violation, the order
+    pushed, part, Piece, where to cut, hook)); ``parts`` gives a manifold's (:func:`_parts`)."""
+
+    def __init__(self, parts):
+        self.parts, self.heap, self.count, self.dropped = parts, [], 0, 0
+
+    def push(self, manifold) -> None:
+        """Push the parts of ``manifold`` kept, counting those dropped."""
+        kept, n = self.parts(manifold)
+        self.dropped += n
+        for comp, pc, (score, where, hook) in kept:
+            self.count += 1
+            heapq.heappush(self.heap, (-score, self.count, comp, pc, where, hook))
+
+
+def _offending(tp, pieces, hooks: Hooks, near: _Near, rows, tolerance_m: float) -> list:
+    """The pieces (their indices, ascending) a failing point's hook (``rows``) starts inside
+    or that bulge past ``tolerance_m`` near it."""
+    depth, bulge = hook_table(tp, pieces, hooks, near, rows, tolerance_m)
+    bad = (depth[rows] > 0) | (bulge[rows] > tolerance_m)
+    return sorted(set(np.flatnonzero(bad.any(axis=0)).tolist()))
+
+
+def _parts(tp, near: _Near, manifold, rows, axes, tolerance_m):
+    """The parts of ``manifold`` a refinement keeps, each (part, its Piece, its
+    :func:`_violation`), in order, and how many it drops (too thin, or no hull)."""
+    out, dropped = [], 0
+    for comp in manifold.decompose():
+        pc = _piece_of(comp) if comp.volume() > MIN_VOLUME_M3 else None
+        if pc is None:
+            dropped += 1
+            continue
+        out.append((comp, pc, _violation(tp, near, pc, rows, axes, tolerance_m)))
+    return out, dropped
 
 
 def _capped(piece: Piece, max_vertices):
@@ -939,6 +959,23 @@ def _cut(tp: TruePart, comp, where, box_planes=()):
     and where no candidate splits the part, the plane through its centre across its longest
     extent. Returns the parts (two or more).
     """
+    best, best_depth = _best_split(comp, where, _surface_planes(tp, where) + list(box_planes))
+    if best_depth > 0 and box_planes:
+        local = _localize(comp, box_planes)
+        if len(local) > 1:
+            return local
+    if best is not None:
+        return best
+    v = np.asarray(comp.to_mesh64().vert_properties)[:, :3]
+    c = v.mean(axis=0)
+    _, _, vt = np.linalg.svd(v - c, full_matrices=False)
+    return comp.split_by_plane(vt[0].tolist(), float(vt[0] @ c))
+
+
+def _surface_planes(tp: TruePart, where) -> list:
+    """:func:`_cut`'s planes of the true surface near ``where``, each (normal, a point of it):
+    through the nearest true point square to the bulge, then those of the true triangles within
+    twice the bulge that face it, nearest first, each once, at most :data:`CUT_CANDIDATES`."""
     d, s, _ = tp.distance(where[None])
     tri = tp.triangles
     near = triangle_distance(tri, np.broadcast_to(where, (len(tri), 3)))
@@ -958,8 +995,15 @@ def _cut(tp: TruePart, comp, where, box_planes=()):
         planes.append((normal[k], tri[k, 0]))
         if len(planes) > CUT_CANDIDATES:
             break
+    return planes
+
+
+def _best_split(comp, where, planes):
+    """Of the splits of ``comp`` by ``planes`` (each moved :data:`CUT_OFFSET_M` along its
+    normal) that leave no sliver, the first that leaves ``where`` outside both parts' hulls,
+    else the one that leaves it least deep inside. Returns (the parts or None, that depth)."""
     best, best_depth = None, math.inf
-    for u, origin in planes + list(box_planes):
+    for u, origin in planes:
         if np.linalg.norm(u) == 0:
             continue
         u = u / np.linalg.norm(u)
@@ -971,16 +1015,7 @@ def _cut(tp: TruePart, comp, where, box_planes=()):
             best, best_depth = halves, depth
         if depth <= 0:
             break
-    if best_depth > 0 and box_planes:
-        local = _localize(comp, box_planes)
-        if len(local) > 1:
-            return local
-    if best is not None:
-        return best
-    v = np.asarray(comp.to_mesh64().vert_properties)[:, :3]
-    c = v.mean(axis=0)
-    _, _, vt = np.linalg.svd(v - c, full_matrices=False)
-    return comp.split_by_plane(vt[0].tolist(), float(vt[0] @ c))
+    return best, best_depth
 
 
 def _localize(comp, box_planes) -> list:
