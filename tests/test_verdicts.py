@@ -162,7 +162,7 @@ def synthetic(nworld=7, nstep=400, dt=0.0005, seed=3):
 # How near the kernels' float32 state comes to the twin's float64, per field: the tolerance of
 # a quantity of its unit (m, rad, s, rad/s, m/s; codes and counts exactly).
 KERNEL_ATOL = {"max_tilt": 1e-4, "max_lean_yaw": 1e-4, "ref_quat": 1e-6, "win_quat": 1e-6,
-               "t_fail": 1e-6, "t_decided": 1e-6, "t_pickup": 1e-6, "ref_bed": 1e-6}
+               "t_fail": 1e-6, "t_decided": 1e-6, "t_pickup": 1e-6}
 
 
 def test_verdict_kernel_matches_numpy_reference():

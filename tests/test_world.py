@@ -106,6 +106,29 @@ def lift(pieces, poses, bed="powder", **sim):
     return res, setup, cfg
 
 
+def test_the_pick_up_reference_is_the_parts_weight_at_each_trials_density():
+    """A 40 x 40 x 10 mm box at 4500 kg/m^3: the bed carries its weight at rest (on a plate),
+    with the powder's carrier (a thousandth of the part's mass) in powder; a trial's density
+    scales the part's share alone."""
+    from wiregrasp_batch.physics.variations import WorldVariation, rest_loads
+
+    pieces = [block(-20, 20, -20, 20, 0, 10)]
+    cfg = Config()
+    for bed, carrier_share in (("plate", 0.0), ("powder", 1e-3)):
+        scene = SceneParams(bed=bed)
+        mjm, info, _ = build_scene(pieces, 0.0, cfg.plan, scene, cfg.sim)
+        # the mesh's vertices are float32: its volume to 1e-6
+        weight = -mjm.opt.gravity[2] * scene.density_kg_m3 * 40e-3 * 40e-3 * 10e-3
+        assert info.carrier_weight_n == pytest.approx(carrier_share * weight, rel=1e-6, abs=1e-9)
+        assert info.rest_load_n == pytest.approx((1 + carrier_share) * weight, rel=1e-6)
+        assert np.array_equal(rest_loads(info, None, 2), [info.rest_load_n] * 2)
+        scale = np.array([0.85, 1.0, 1.15])
+        trials = WorldVariation(friction=np.ones(3), density_scale=scale,
+                                com_shift_m=np.zeros((3, 3)), tip_dz_m=np.zeros((3, 4)))
+        assert np.allclose(rest_loads(info, trials, 3),
+                           scale * weight + carrier_share * weight, rtol=1e-6)
+
+
 def test_the_powder_holds_a_part_that_tips_on_a_bare_plate():
     """The overhung plate: on a bare plate it tips while settling (every world then settles on
     its own, with a note); in powder it stays where it was printed."""

@@ -340,10 +340,10 @@ class SimParams(_Checked):
     pickup_share: float = option(0.9, "share of the part's weight the tips must carry for it "
                                       "to count as picked up (in powder: released)",
                                  lo=0.01, hi=1.0,
-                                 doc="Of the bed's load on it at the end of settling: the "
-                                     "hooks carry at least this share and the bed no more "
-                                     "than the rest, for ``pickup_hold_s``; falls are "
-                                     "measured from there.")
+                                 doc="Of the part's weight (a trial's density included; in "
+                                     "powder with the carrier's): the hooks carry at least "
+                                     "this share and the bed no more than the rest, for "
+                                     "``pickup_hold_s``; falls are measured from there.")
     pickup_hold_s: float = option(0.002, "how long the tips must carry that share for the "
                                          "part to count as picked up, s", lo=0.0, hi=1.0,
                                   doc="So that a kick of a step or two (a wire touching a "
@@ -352,7 +352,7 @@ class SimParams(_Checked):
                                              "counts as a tilt, degrees", lo=0.01, hi=180.0)
     max_speed_m_s: float = option(20.0, "a part faster than this is unstable (runaway), m/s",
                                   lo=0.01, hi=1e4)
-    marginal_tilt_deg: float = option(1.0, "a success whose tilt came this near the tilt "
+    marginal_tilt_deg: float = option(2.0, "a success whose tilt came this near the tilt "
                                            "threshold is marginal, degrees",
                                       lo=0.0, hi=field_bound("tilt_threshold_deg"),
                                       doc="See ``physics/marginal.py``.")
@@ -540,7 +540,7 @@ class TrialParams(_Checked):
 
 # Bumped when the meaning of stored results changes, so that a sweep recomputes them
 # (docs/architecture.md, "Results versions", says what each changed).
-RESULTS_VERSION = 8
+RESULTS_VERSION = 9
 
 
 @dataclass(frozen=True)

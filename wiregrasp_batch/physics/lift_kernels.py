@@ -203,10 +203,12 @@ class Start:
 
 @wp.struct
 class Queue:
-    """Each grasp's four hook bases (mocap poses), per grasp."""
+    """Each grasp's four hook bases (mocap poses) and its part's weight at rest (N: the
+    pick-up's reference, ``variations.rest_loads``), per grasp."""
 
     pos: wp.array2d(dtype=wp.vec3)
     quat: wp.array2d(dtype=wp.quat)
+    rest_load: wp.array(dtype=float)
 
 
 @wp.struct
@@ -323,29 +325,28 @@ def _sunk(world_in: World, worldid: int, rules: VerdictRules) -> bool:
 
 
 @wp.func
-def _reference(worldid: int, s: Observed, bed: float, world_out: World):
+def _reference(worldid: int, s: Observed, world_out: World):
     """While settling: the state at its end is the reference the rules judge against."""
     world_out.floats[Row.ref_rel, worldid] = s.rel
     world_out.floats[Row.ref_z, worldid] = s.x[2]
     world_out.vec4s[Row.ref_quat, worldid] = s.q
-    world_out.floats[Row.ref_bed, worldid] = bed
 
 
 @wp.func
 def _pickup(worldid: int, s: Observed, load: wp.vec2, part: Part, rules: VerdictRules,
             world_in: World, d_out: Data, world_out: World):
     """The pick-up rule (``verdicts.carried``): a world not yet picked up is at the step the
-    hooks have carried at least ``pickup_share`` of its settled bed load and the bed no more
-    than the rest (``load``: the bed's, the hooks') for ``pickup_steps`` steps in a row (in
-    powder, the part is released from the next step on). Returns (its pick-up time, -1: none;
-    its pickup_height)."""
+    hooks have carried at least ``pickup_share`` of its part's weight (``rest_load``) and the
+    bed no more than the rest (``load``: the bed's, the hooks') for ``pickup_steps`` steps in a
+    row (in powder, the part is released from the next step on). Returns (its pick-up time, -1:
+    none; its pickup_height)."""
     t_pickup = world_in.floats[Row.t_pickup, worldid]
     height = world_in.floats[Row.pickup_height, worldid]
     if t_pickup < 0.0:
         run = 0
-        ref_bed = world_in.floats[Row.ref_bed, worldid]
-        if load[1] >= rules.pickup_share * ref_bed and load[0] <= (
-                1.0 - rules.pickup_share) * ref_bed:
+        rest = world_in.floats[Row.rest_load, worldid]
+        if load[1] >= rules.pickup_share * rest and load[0] <= (
+                1.0 - rules.pickup_share) * rest:
             run = world_in.ints[Row.pickup_run, worldid] + 1
         world_out.ints[Row.pickup_run, worldid] = run
         if run >= rules.pickup_steps:
@@ -684,7 +685,7 @@ def judge_step(
         return
     what = Window.KEEP
     if s.t <= motion.settle_s:
-        _reference(worldid, s, load[0], world_out)
+        _reference(worldid, s, world_out)
     else:
         what = _judge(worldid, s, load, part, motion, rules, world_in, d_out, world_out)
     if count >= run.nstep and what != Window.DECIDE and what != Window.FAILED:
@@ -825,10 +826,10 @@ def reset(
 ):
     """Start the grasp the pool gives every world marked by ``collect`` (``pool_in.reset``):
     the part at the start state (positions, velocities, solver warm start, the bodies'
-    com-based velocities, time), held by the powder if the scene has it, the grasp's hook poses
-    and mean wire height, its state at its start rows (step count and verdict references:
-    those of the settled world, or of the model's initial state; the rest at their reset
-    values), mujoco_warp's sticky overflow bits cleared."""
+    com-based velocities, time), held by the powder if the scene has it, the grasp's hook poses,
+    mean wire height and part's weight, its state at its start rows (step count and verdict
+    references: those of the settled world, or of the model's initial state; the rest at their
+    reset values), mujoco_warp's sticky overflow bits cleared."""
     worldid = wp.tid()
     if pool_in.reset[worldid] == 0:
         return
@@ -851,3 +852,4 @@ def reset(
     _copy(start_in.state, 0, world_out, worldid)
     world_out.floats[Row.wire_z0, worldid] = 0.25 * (queue_in.pos[g, 0][2] + queue_in.pos[g, 1][2]
                                                     + queue_in.pos[g, 2][2] + queue_in.pos[g, 3][2])
+    world_out.floats[Row.rest_load, worldid] = queue_in.rest_load[g]

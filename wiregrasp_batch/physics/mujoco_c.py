@@ -28,7 +28,7 @@ from wiregrasp_batch.physics.drive import drive_state, hook_force
 from wiregrasp_batch.physics.scene import BED_LOAD_SENSOR, PART_LOAD_SENSOR, PEN_SENSORS
 from wiregrasp_batch.physics.tracker import VerdictTracker
 from wiregrasp_batch.physics.types import BatchResult, Lift, live_state, result_arrays
-from wiregrasp_batch.physics.variations import host_models, tip_z
+from wiregrasp_batch.physics.variations import host_models, rest_loads, tip_z
 from wiregrasp_batch.physics.verdicts import count_verdicts, decision_times, final_verdicts
 from wiregrasp_batch.planning.hooks import mocap_pose
 
@@ -126,7 +126,8 @@ def settle_mujoco(lift: Lift, hook_xy, hook_yaw, nsettle: int):
         mujoco.mj_step(mjm, d)
         qpos[0, s], qvel[0, s] = d.qpos[qa:qa + 7], d.qvel[da:da + 6]
         pen[0, s], load[0, s] = contact_readings(d.sensordata, sens)
-    tracker = VerdictTracker(1, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1))
+    tracker = VerdictTracker(1, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1),
+                             info.rest_load_n)
     if nsettle:
         tracker.update((1 + np.arange(nsettle)) * dt, qpos[..., :3], qpos[..., 3:], qvel, pen,
                        load)
@@ -212,7 +213,8 @@ def _context(lift: Lift, hook_xy, hook_yaw, nthread, start, variation) -> _Ctx:
     pos0, quat = mocap_pose(hook_xy, hook_yaw, tip_z(info, variation))
     models, which = (None, None) if variation is None else host_models(mjm, info, variation)
     state = _initial_states(mjm, pos0, quat, lift.timestep_s, start)
-    tracker = VerdictTracker(nw, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1))
+    tracker = VerdictTracker(nw, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1),
+                             rest_loads(info, variation, nw))
     # Each world's solver warm start, carried across chunks as MuJoCo carries it from step to
     # step (mujoco.rollout otherwise starts every chunk cold).
     warm = np.zeros((nw, mjm.nv))

@@ -102,7 +102,8 @@ def trace_mujoco(lift: Lift, hook_xy, hook_yaw, nstep: int, every: int = 1, tip_
         d.qpos[:], d.qvel[:] = start
     qa, da, ha, hv = info.part_qposadr, info.part_dofadr, info.hook_qposadr, info.hook_dofadr
     dt = float(mjm.opt.timestep)
-    rule = VerdictTracker(1, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1))
+    rule = VerdictTracker(1, lift.motion, lift.rules, pos0[:, :, 2].mean(axis=1),
+                          info.rest_load_n)
     sens = contact_sensors(mjm)
     rec = {k: [] for k in ("t", "pos", "quat", "vel", "hook_z", "hook_vz", "contacts", "held")}
     for s in range(nstep):

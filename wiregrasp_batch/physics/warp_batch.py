@@ -25,7 +25,7 @@ from wiregrasp_batch.physics import lift_kernels as kernels
 from wiregrasp_batch.physics.backends import start_warp
 from wiregrasp_batch.physics.codes import UNDECIDED, Finish, Verdict
 from wiregrasp_batch.physics.types import BatchResult, Lift, LiveState, live_state, result_arrays
-from wiregrasp_batch.physics.variations import grasp_fields, put_variation, tip_z
+from wiregrasp_batch.physics.variations import grasp_fields, put_variation, rest_loads, tip_z
 from wiregrasp_batch.planning.hooks import mocap_pose
 
 log = logging.getLogger(__name__)
@@ -206,6 +206,8 @@ class WarpBatch:
             self.queue = kernels.Queue()
             self.queue.pos = wp.array(pos.astype(np.float32), dtype=wp.vec3)
             self.queue.quat = wp.array(quat.astype(np.float32), dtype=wp.quat)
+            self.queue.rest_load = wp.array(
+                rest_loads(info, variation, ng).astype(np.float32), dtype=float)
             # per world: the grasp it runs (-1: idle), whether to start it; the queue's
             # progress [handed out, collected]; the verdict counts
             self.pool = kernels.Pool()
