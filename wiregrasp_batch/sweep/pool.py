@@ -396,57 +396,77 @@ def run_ray(jobs: list, prepare, finish, on_prepared, on_finished, on_failed,
     ray = lazy.ray
     _connect_ray(address)
     resources = ray.cluster_resources()
-    n_prep, n_val = ray_slots(resources)
-    on_gpu = {"num_gpus": 1} if resources.get("GPU", 0) > 0 else {"num_cpus": 1}
-    remote = {}
-    preparing, validating = {}, {}  # head ref -> (job, ready ref); result ref -> job
-    pending = collections.deque(jobs)
-
-    def start(fn, args, opts):
-        if fn not in remote:
-            remote[fn] = ray.remote(max_retries=0)(fn)
-        return remote[fn].options(**opts).remote(*args)
-
-    def top_up():
-        while (pending and len(preparing) < n_prep
-               and len(preparing) + len(validating) < 2 * n_prep + n_val):
-            job = pending.popleft()
-            job.started_at = job.started_at or now()
-            fn, args = prepare(job)
-            head, ready = start(fn, args, {"num_cpus": 1, "num_returns": 2})
-            preparing[head] = (job, ready)
-
-    def more(new):
-        pending.extendleft(reversed(list(new)))
-
-    top_up()
+    run = _RayRun(ray, jobs, prepare, finish, on_prepared, on_finished, on_failed,
+                  *ray_slots(resources), resources.get("GPU", 0) > 0)
+    run.top_up()
     try:
-        while preparing or validating:
-            (ref,), _ = ray.wait([*preparing, *validating], num_returns=1)
-            if ref in preparing:
-                job, ready = preparing.pop(ref)
-                try:
-                    head = ray.get(ref)
-                except Exception as e:  # the task's worker died
-                    on_failed(job, f"Ray task failed: {e}")
-                else:
-                    if head is None:
-                        fn, args = finish(job, ready)
-                        validating[start(fn, args, on_gpu)] = job
-                    else:
-                        more(on_prepared(job, head))
+        while run.preparing or run.validating:
+            (ref,), _ = ray.wait([*run.preparing, *run.validating], num_returns=1)
+            if ref in run.preparing:
+                run.prepared(ref)
             else:
-                job = validating.pop(ref)
-                try:
-                    result = ray.get(ref)
-                except Exception as e:
-                    on_failed(job, f"Ray task failed: {e}")
-                else:
-                    more(on_finished(job, result))
-            top_up()
+                run.validated(ref)
+            run.top_up()
     except BaseException:  # interrupted: no task goes on computing for nobody
-        for ref in [*preparing, *validating]:
+        for ref in [*run.preparing, *run.validating]:
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)
         raise
-    return n_prep, n_val
+    return run.n_prep, run.n_val
+
+
+class _RayRun:
+    """The tasks of :func:`run_ray` in flight: head ref -> (job, ready ref) while preparing,
+    result ref -> job while validating, and the jobs still to start."""
+
+    def __init__(self, ray, jobs, prepare, finish, on_prepared, on_finished, on_failed,
+                 n_prep: int, n_val: int, gpu: bool):
+        self.ray, self.prepare, self.finish = ray, prepare, finish
+        self.on_prepared, self.on_finished, self.on_failed = on_prepared, on_finished, on_failed
+        self.n_prep, self.n_val = n_prep, n_val
+        self.on_gpu = {"num_gpus": 1} if gpu else {"num_cpus": 1}
+        self.remote, self.preparing, self.validating = {}, {}, {}
+        self.pending = collections.deque(jobs)
+
+    def start(self, fn, args, opts):
+        if fn not in self.remote:
+            self.remote[fn] = self.ray.remote(max_retries=0)(fn)
+        return self.remote[fn].options(**opts).remote(*args)
+
+    def top_up(self) -> None:
+        """Start preparations while a CPU is free for one and at most as many prepared parts
+        as they wait for a validation."""
+        while (self.pending and len(self.preparing) < self.n_prep
+               and len(self.preparing) + len(self.validating) < 2 * self.n_prep + self.n_val):
+            job = self.pending.popleft()
+            job.started_at = job.started_at or now()
+            fn, args = self.prepare(job)
+            head, ready = self.start(fn, args, {"num_cpus": 1, "num_returns": 2})
+            self.preparing[head] = (job, ready)
+
+    def _more(self, new) -> None:
+        self.pending.extendleft(reversed(list(new)))
+
+    def prepared(self, ref) -> None:
+        """A preparation done: its part goes on to a validation, or its answer to the driver."""
+        job, ready = self.preparing.pop(ref)
+        try:
+            head = self.ray.get(ref)
+        except Exception as e:  # the task's worker died
+            self.on_failed(job, f"Ray task failed: {e}")
+            return
+        if head is None:
+            fn, args = self.finish(job, ready)
+            self.validating[self.start(fn, args, self.on_gpu)] = job
+        else:
+            self._more(self.on_prepared(job, head))
+
+    def validated(self, ref) -> None:
+        """A validation done: its result to the driver."""
+        job = self.validating.pop(ref)
+        try:
+            result = self.ray.get(ref)
+        except Exception as e:
+            self.on_failed(job, f"Ray task failed: {e}")
+            return
+        self._more(self.on_finished(job, result))
