@@ -294,13 +294,11 @@ def cmd_run(a, config: Config) -> int:
         t0 = time.perf_counter()
         display.prefix = "" if body.index is None else f"{body.name}: "
 
-        def on_plan(b, p):
-            _warn_not_watertight(p, b)
-            _check_exports(a, b, p)
-            write_plan(out, p, a.part, b.file_sha256, config.to_dict(), b)
-
-        prep = pipeline.prepare(a.part, config, cache_dir=a.cache_dir, on_plan=on_plan,
-                                body=body, progress=display)
+        prep = pipeline.planned(a.part, config, body)
+        _warn_not_watertight(prep.plan, body)
+        _check_exports(a, body, prep.plan)
+        write_plan(out, prep.plan, a.part, body.file_sha256, config.to_dict(), body)
+        prep = pipeline.make_ready(prep, config, cache_dir=a.cache_dir, progress=display)
         result = outcome.validate_and_write(prep, config, out, a.part, t0,
                                             cache_dir=a.cache_dir, progress=display)
         display.close()  # the ranking's bar ends before anything is printed

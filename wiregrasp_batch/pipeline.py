@@ -348,12 +348,12 @@ def plan(path: str, config: Config):
 
 
 def prepare(path: str, config: Config, placements=None, cache_dir=None, decompose: bool = True,
-            on_plan=None, body: Body | None = None, progress=None,
-            grasp_ids=None) -> Prepared:
+            body: Body | None = None, progress=None, grasp_ids=None) -> Prepared:
     """Plan ``path`` (or one body of it) and get its grasps ready to validate: the seeded
-    subset's hook poses, the part's convex pieces made true at the bed and the hooks
-    (``physics.colliders``, through the caches), and the grasps that still start inside the
-    pieces set apart (``not_lifted``).
+    subset's hook poses (:func:`planned` or :func:`given`), the part's convex pieces made true
+    at the bed and the hooks and the grasps that still start inside them set apart
+    (:func:`make_ready`). A caller that writes the plan before the decomposition (``run``, the
+    sweep) calls the two steps itself.
 
     Parameters
     ----------
@@ -370,8 +370,6 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     decompose : bool
         Compute the convex pieces and make them true (skipped anyway when there is no grasp
         to validate).
-    on_plan : callable(Body, Plan), optional
-        Called as soon as the plan exists (before the decomposition), e.g. to write plan.json.
     body : Body, optional
         The part of the file to plan (from :func:`split_bodies`); default: the whole file
         (:func:`whole_part`).
@@ -381,14 +379,22 @@ def prepare(path: str, config: Config, placements=None, cache_dir=None, decompos
     grasp_ids : (k,) int, optional
         The given placements' numbers (a grasp file's own; default: their place, 0..k-1).
     """
-    t0 = time.perf_counter()
     if placements is None:
-        prep = _planned(path, config, on_plan, body)
+        prep = planned(path, config, body)
     else:
-        prep = _given(path, config, placements, grasp_ids)
-    timings = {"plan": time.perf_counter() - t0}
-    if not decompose or prep.n_grasps == 0:
-        return dataclasses.replace(prep, timings_s=timings)
+        prep = given(path, config, placements, grasp_ids)
+    return make_ready(prep, config, cache_dir, progress) if decompose else prep
+
+
+def make_ready(prep: Prepared, config: Config, cache_dir=None, progress=None) -> Prepared:
+    """The grasps of a planned (or given) ``prep`` made ready to validate: the part's convex
+    pieces (the decomposition cache, or CoACD) made true at the bed and the hooks
+    (``physics.colliders``, through the caches), and the grasps that still start inside them
+    set apart (``not_lifted``); nothing to do when there is no grasp to validate. ``cache_dir``
+    and ``progress`` as :func:`prepare` takes them."""
+    if prep.n_grasps == 0:
+        return prep
+    timings = dict(prep.timings_s)
     t0 = time.perf_counter()
     info = {}
     emit(progress, "decompose", 0, 1)
@@ -461,31 +467,37 @@ def leave_out_inside(prep: Prepared) -> Prepared:
         not_lifted=gone)
 
 
-def _planned(path, config: Config, on_plan, body) -> Prepared:
+def planned(path: str, config: Config, body: Body | None = None) -> Prepared:
+    """``path`` (or one ``body`` of it, :func:`split_bodies`) planned: the seeded subset of its
+    valid quadruples as hook poses, the plan kept (``Prepared.plan``), no convex pieces yet
+    (:func:`make_ready`); ``timings_s`` holds the planning's seconds (``plan``)."""
+    t0 = time.perf_counter()
     if body is None:
         body = whole_part(path, config)
-    t0 = time.perf_counter()
+    t1 = time.perf_counter()
     p = plan_body(body, config)
-    p.timings_s["total"] = time.perf_counter() - t0 + body.read_s
-    if on_plan is not None:
-        on_plan(body, p)
+    p.timings_s["total"] = time.perf_counter() - t1 + body.read_s
     c = p.candidates
     everything = Prepared(path=path, sha256=body.sha256, part=p.part,
                           poses=hook_poses(c.xy_m, c.dir_xy, p.quadruples),
                           indices=p.quadruples, plan=p,
                           n_valid=p.n_valid_quadruples or len(p.quadruples),
                           n_candidates=int(c.usable.sum()), body=body)
-    return everything.subset(config.sim.max_combinations, config.sim.seed)
+    return dataclasses.replace(everything.subset(config.sim.max_combinations, config.sim.seed),
+                               timings_s={"plan": time.perf_counter() - t0})
 
 
-def _given(path, config: Config, placements, grasp_ids=None) -> Prepared:
-    """The whole file as the part of given placements (:func:`whole_part`), numbered
-    ``grasp_ids`` (None: by their place)."""
+def given(path: str, config: Config, placements, grasp_ids=None) -> Prepared:
+    """The whole file as the part of given placements (:func:`whole_part`; placements as
+    :func:`prepare` takes them), numbered ``grasp_ids`` (None: by their place), the seeded
+    subset of them; no convex pieces yet (:func:`make_ready`)."""
+    t0 = time.perf_counter()
     whole = whole_part(path, config)
-    given = Prepared(path=path, sha256=whole.file_sha256, part=body_part(whole, config),
-                     poses=poses_from_placements(placements), n_valid=len(placements[0]),
-                     grasp_ids=None if grasp_ids is None else np.asarray(grasp_ids, np.int64))
-    return given.subset(config.sim.max_combinations, config.sim.seed)
+    prep = Prepared(path=path, sha256=whole.file_sha256, part=body_part(whole, config),
+                    poses=poses_from_placements(placements), n_valid=len(placements[0]),
+                    grasp_ids=None if grasp_ids is None else np.asarray(grasp_ids, np.int64))
+    return dataclasses.replace(prep.subset(config.sim.max_combinations, config.sim.seed),
+                               timings_s={"plan": time.perf_counter() - t0})
 
 
 def validate(prepared: Prepared, config: Config, cache_dir=None, progress=None):

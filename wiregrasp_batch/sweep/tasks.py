@@ -84,12 +84,11 @@ def prepare_part(path: str, config: Config, cache_dir, out_dir: str, body=None,
     ``pipeline.Body``) or with None the whole file (runs in a worker). Never raises."""
     t0 = time.perf_counter()
     try:
-        def on_plan(b, plan):
-            write_plan(out_dir, plan, path, b.file_sha256, config.to_dict(), b)
-
         part = _part_to_plan(path, config, body, sha256)
         make_dir(out_dir, os.path.dirname(os.path.dirname(out_dir)))  # OUT/parts/<name>
-        prep = pipeline.prepare(path, config, cache_dir=cache_dir, on_plan=on_plan, body=part)
+        prep = pipeline.planned(path, config, part)
+        write_plan(out_dir, prep.plan, path, prep.body.file_sha256, config.to_dict(), prep.body)
+        prep = pipeline.make_ready(prep, config, cache_dir)
         no_grasp = None if prep.plan.no_grasp is None else prep.plan.no_grasp.message
         return Ready(prepared=dataclasses.replace(prep, plan=None), no_grasp_reason=no_grasp,
                      prepare_s=time.perf_counter() - t0)
