@@ -45,10 +45,7 @@ def test_trace_grasp_prints_the_verdict_and_the_steps(tmp_path, capsys):
     pytest.importorskip("mujoco")
     from helpers import write_box
 
-    spec = importlib.util.spec_from_file_location(
-        "trace_grasp", os.path.join(HERE, "..", "scripts", "trace_grasp.py"))
-    trace = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(trace)
+    trace = _script("trace_grasp")
     stl = write_box(tmp_path)
     trace.main([str(stl), "--indices", "0", "20", "40", "60", "--lift-s", "0.3", "--every",
                 "100", "--", "--settle-s", "0.05", "--lift-ramp-s", "0.02"])
@@ -189,10 +186,7 @@ def test_collider_check_tabulates_a_box(tmp_path, capsys):
     pytest.importorskip("mujoco")
     from helpers import write_box
 
-    spec = importlib.util.spec_from_file_location(
-        "collider_check", os.path.join(HERE, "..", "scripts", "collider_check.py"))
-    check = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(check)
+    check = _script("collider_check")
     stl = write_box(tmp_path)
     out = tmp_path / "c.json"
     doc = check.main([str(stl), "--rest-s", "0.2", "--json", str(out), "--markdown",

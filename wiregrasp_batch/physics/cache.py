@@ -76,23 +76,15 @@ README's first run does not wait a minute for CoACD. Read only; a hit is copied 
 cache."""
 
 
-def _seeded(key: str, info: dict | None, bounds):
-    """The shipped pieces for ``key`` (:data:`SEEDS`), or None: none shipped, or not usable
-    (checked as a cache entry is)."""
-    path = os.path.join(SEEDS, "coacd", key + ".npz")
-    if not os.path.isfile(path):
-        return None
-    extra = {}
+def _seeded(key: str, info: dict, bounds):
+    """The shipped pieces for ``key`` (:data:`SEEDS`, read as a cache entry is), or None:
+    none shipped, or not usable (said in one line)."""
     try:
-        with open(path, "rb") as f:
-            pieces = pieces_from_npz(f.read(), extra)
-        check_pieces(pieces, bounds)
-    except (EntryError, ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as e:
-        log.warning("the shipped decomposition %s: %s; computed instead", path, e)
+        return load_pieces(SEEDS, key, info, bounds, read_only=True)
+    except EntryError as e:
+        log.warning("the shipped decomposition %s: %s; computed instead", _entry_path(SEEDS, key),
+                    e)
         return None
-    if info is not None:
-        info["compute_s"] = extra.get("compute_s")
-    return pieces, extra.get("compute_s")
 
 
 def read_entry(path: str) -> bytes | None:
@@ -166,7 +158,8 @@ def check_pieces(pieces, bounds=None) -> None:
                            f"than {tol:.3g} m)")
 
 
-def load_pieces(cache_dir: str, key: str, info: dict | None = None, bounds=None):
+def load_pieces(cache_dir: str, key: str, info: dict | None = None, bounds=None,
+                read_only: bool = False):
     """Cached pieces for ``key``, or None (a miss).
 
     ``info``, if given, receives ``compute_s``: how long the decomposition took when the entry
@@ -177,7 +170,7 @@ def load_pieces(cache_dir: str, key: str, info: dict | None = None, bounds=None)
     ------
     EntryError
         The entry cannot be used (see :func:`read_entry`, :func:`check_pieces`): a regular
-        file is removed first.
+        file is removed first, unless ``read_only`` (:data:`SEEDS`).
     """
     path = _entry_path(cache_dir, key)
     data = read_entry(path)
@@ -193,7 +186,8 @@ def load_pieces(cache_dir: str, key: str, info: dict | None = None, bounds=None)
             raise EntryError(f"unreadable ({e})") from None
         check_pieces(pieces, bounds)
     except EntryError:
-        os.unlink(path)  # a regular file of the cache's: the computed entry replaces it
+        if not read_only:
+            os.unlink(path)  # a regular file of the cache's: the computed entry replaces it
         raise
     if info is not None:
         info["compute_s"] = extra.get("compute_s")
@@ -234,13 +228,16 @@ def decompose_cached(vertices, faces, threshold, max_hull_vertices, max_pieces=3
         pieces = None
     if pieces is not None:
         return pieces, True
-    seeded = _seeded(key, info, (v.min(axis=0), v.max(axis=0))) if store else None
+    shipped = {}
+    seeded = _seeded(key, shipped, (v.min(axis=0), v.max(axis=0))) if store else None
     if seeded is not None:
+        if info is not None:
+            info.update(shipped)
         try:
-            save_pieces(cache_dir, key, *seeded)
+            save_pieces(cache_dir, key, seeded, shipped.get("compute_s"))
         except OSError as e:
             log.warning("could not write the decomposition cache in %s (%s)", cache_dir, e)
-        return seeded[0], True
+        return seeded, True
     t0 = time.perf_counter()
     pieces = decompose_isolated(vertices, faces, threshold, max_hull_vertices, max_pieces,
                                 on_progress=on_progress)

@@ -54,6 +54,8 @@ import manifold3d as m3
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from wiregrasp_batch.physics.decompose import farthest_points
+
 BED_FACE_M = 1e-5
 """Mesh vertices within this of the part's lowest point are where it meets the bed, m."""
 BED_REACH_M = 2e-3
@@ -234,21 +236,6 @@ def hull(points):
     return p[keep], index[tri].astype(np.int32)
 
 
-def farthest_points(points, k: int) -> np.ndarray:
-    """At most ``k`` of ``points`` (n, 3), chosen farthest first from the one farthest from
-    their mean (``decompose.cap_hull_vertices``' selection)."""
-    v = np.asarray(points, np.float64)
-    if len(v) <= k:
-        return v
-    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
-    d = np.linalg.norm(v - v[chosen[0]], axis=1)
-    while len(chosen) < k:
-        j = int(np.argmax(d))
-        chosen.append(j)
-        d = np.minimum(d, np.linalg.norm(v - v[j], axis=1))
-    return v[chosen]
-
-
 class Piece:
     """A convex piece: its hull, planes and manifold, made once.
 
@@ -288,7 +275,7 @@ class Piece:
 
 def make_piece(points, max_vertices: int | None = None):
     """The hull of ``points`` (k, 3) m as a :class:`Piece` (of at most ``max_vertices`` of
-    them, :func:`farthest_points`), or None where it has no volume."""
+    them, ``decompose.farthest_points``), or None where it has no volume."""
     p = np.asarray(points, np.float64)
     if max_vertices is not None:
         h = hull(p)
@@ -843,7 +830,7 @@ def refine(tp: TruePart, pieces, hooks: Hooks, failing, tolerance_m: float, max_
     max_seconds : float
         Time it may take, s.
     max_hull_vertices : int, optional
-        Cap on a new piece's vertices (:func:`farthest_points`: a capped hull lies inside the
+        Cap on a new piece's vertices (``decompose.farthest_points``: a capped hull lies inside the
         uncapped one).
 
     Returns

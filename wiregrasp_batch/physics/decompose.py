@@ -124,20 +124,28 @@ def merge_coplanar(vertices, faces, tolerance_m: float):
     return v[keep], index[hull.simplices].astype(np.int32)
 
 
+def farthest_points(points, k: int) -> np.ndarray:
+    """At most ``k`` of ``points`` (n, 3), chosen farthest first from the one farthest from
+    their mean."""
+    v = np.asarray(points, np.float64)
+    if len(v) <= k:
+        return v
+    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
+    d = np.linalg.norm(v - v[chosen[0]], axis=1)
+    while len(chosen) < k:
+        j = int(np.argmax(d))
+        chosen.append(j)
+        d = np.minimum(d, np.linalg.norm(v - v[j], axis=1))
+    return v[chosen]
+
+
 def cap_hull_vertices(hull, max_vertices: int):
-    """Hull of at most ``max_vertices`` of its vertices (farthest-point selection)."""
-    v = np.asarray(hull.vertices)
-    if len(v) <= max_vertices:
+    """Hull of at most ``max_vertices`` of its vertices (:func:`farthest_points`)."""
+    if len(hull.vertices) <= max_vertices:
         return hull
     import trimesh
 
-    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
-    d = np.linalg.norm(v - v[chosen[0]], axis=1)
-    while len(chosen) < max_vertices:
-        k = int(np.argmax(d))
-        chosen.append(k)
-        d = np.minimum(d, np.linalg.norm(v - v[k], axis=1))
-    return trimesh.Trimesh(v[chosen]).convex_hull
+    return trimesh.Trimesh(farthest_points(hull.vertices, max_vertices)).convex_hull
 
 
 def is_small_and_convex(v, f) -> bool:
